@@ -1,0 +1,154 @@
+//! The no-SLOD baseline: the same scene, every particle simulated, in a dedicated loop.
+//!
+//! It is as strong as we can make plain per-particle code: SoA `f32` lanes, the branch-free
+//! field kernel (packed SIMD after inlining), parallel over chunks with rayon, deaths found in
+//! the same chunk while it is still in cache, removal by swap from the top so a step moves
+//! only the dead. Bytes moved per particle per step: read position, velocity and death time
+//! (28 B), write position and velocity (24 B): [`BYTES_PER_PARTICLE`].
+
+use crate::dynamics::{field::FieldForces, CHUNK};
+use crate::emitter::Emitter;
+use crate::error::Result;
+use crate::scene::Scene;
+use crate::sim::{ms, FieldSim, StepTimings};
+use crate::store::{ParticleInit, ParticleStore};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Memory traffic of one particle's step.
+pub const BYTES_PER_PARTICLE: usize = 52;
+
+/// Every particle simulated.
+#[derive(Debug, Clone)]
+pub struct BaselineSim {
+    /// Absolute particle states.
+    pub store: ParticleStore,
+    /// Field forces.
+    pub forces: FieldForces,
+    /// Emitters (same seeds as the SLOD run, so the same particles are born).
+    pub emitters: Vec<Emitter>,
+    /// Kill plane.
+    pub floor: Option<f32>,
+    /// Simulated time.
+    pub time: f64,
+    /// Fixed step.
+    pub dt: f32,
+    /// The last step's timings.
+    pub last: StepTimings,
+    batch: Vec<ParticleInit>,
+    dead: Vec<u32>,
+}
+
+impl BaselineSim {
+    /// The baseline for a scene.
+    pub fn new(scene: &Scene) -> Result<Self> {
+        scene.forces.validate()?;
+        Ok(Self {
+            store: ParticleStore::new(),
+            forces: scene.forces,
+            emitters: scene.emitters.clone(),
+            floor: scene.floor,
+            time: 0.0,
+            dt: scene.dt,
+            last: StepTimings::default(),
+            batch: Vec::new(),
+            dead: Vec::new(),
+        })
+    }
+
+    /// Spawns one checked particle; returns its id.
+    pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
+        let i = self.store.spawn(p)?;
+        Ok(self.store.id[i])
+    }
+
+    /// Advances and culls: one parallel pass, chunk by chunk.
+    fn advance(&mut self) -> Vec<Vec<u32>> {
+        let kernel = self.forces.kernel::<f32>();
+        let shape = self.forces.shape();
+        let dt = self.dt;
+        let t = (self.time + f64::from(dt)) as f32;
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        let s = &mut self.store;
+        let [px, py, pz] = &mut s.pos;
+        let [vx, vy, vz] = &mut s.vel;
+        let death = &s.death;
+        (
+            px.par_chunks_mut(CHUNK),
+            py.par_chunks_mut(CHUNK),
+            pz.par_chunks_mut(CHUNK),
+            vx.par_chunks_mut(CHUNK),
+            vy.par_chunks_mut(CHUNK),
+            vz.par_chunks_mut(CHUNK),
+        )
+            .into_par_iter()
+            .enumerate()
+            .map(|(k, (px, py, pz, vx, vy, vz))| {
+                kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
+                // The chunk is still in L1: find its dead now (rare, so a branchy scan).
+                let start = k * CHUNK;
+                let d = &death[start..start + py.len()];
+                py.iter()
+                    .zip(d)
+                    .enumerate()
+                    .filter(|(_, (&y, &dt))| y < floor || dt <= t)
+                    .map(|(i, _)| (start + i) as u32)
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+impl FieldSim for BaselineSim {
+    fn step(&mut self) {
+        let t0 = Instant::now();
+        let mut batch = std::mem::take(&mut self.batch);
+        batch.clear();
+        for e in &mut self.emitters {
+            e.emit(self.time, self.dt, &mut batch);
+        }
+        for p in &batch {
+            self.store.push_unchecked(p);
+        }
+        self.batch = batch;
+        self.last.spawn_ms = ms(t0);
+        let t1 = Instant::now();
+        let dead = self.advance();
+        self.time += f64::from(self.dt);
+        self.last.dynamics_ms = ms(t1);
+        let t2 = Instant::now();
+        self.dead.clear();
+        for d in dead {
+            self.dead.extend(d);
+        }
+        // Highest index first: each swap brings in a live particle from the top.
+        for &i in self.dead.iter().rev() {
+            self.store.swap_remove(i as usize);
+        }
+        self.last.cull_ms = ms(t2);
+        self.last.relocation_ms = 0.0;
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn store(&self) -> &ParticleStore {
+        &self.store
+    }
+
+    fn bodies(&self) -> usize {
+        self.store.len()
+    }
+
+    fn timings(&self) -> StepTimings {
+        self.last
+    }
+
+    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
+        for (o, p) in out.iter_mut().zip(&self.store.pos) {
+            o.clear();
+            o.extend_from_slice(p);
+        }
+    }
+}

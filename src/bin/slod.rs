@@ -1,0 +1,419 @@
+//! The `slod` program: run a scene with or without SLOD, or sweep cluster sizes side by side.
+
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+use slod::baseline::{BaselineSim, BYTES_PER_PARTICLE};
+use slod::metrics::{density_error, position_error, Snapshot};
+use slod::prelude::*;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(
+    name = "slod",
+    about = "Simulation levels of detail for particle systems",
+    version
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SceneName {
+    Fountain,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run one scene, printing a line about once per simulated second.
+    Run {
+        /// The scene.
+        scene: SceneName,
+        /// Simulate every particle with the dedicated baseline loop.
+        #[arg(long)]
+        no_slod: bool,
+        /// Maximum cluster size of the background ROI.
+        #[arg(long, default_value_t = 16)]
+        max_cluster: u32,
+        /// Simulated seconds.
+        #[arg(long, default_value_t = 15.0)]
+        seconds: f64,
+        /// paper (about 2,000 particles a stream) or large (about 1,000,000 live).
+        #[arg(long, default_value = "paper")]
+        scale: Scale,
+        /// Seed of the emitters.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Emitter clusters keep their first particle's velocity (§5.1).
+        #[arg(long)]
+        first_particle_velocity: bool,
+        /// Write the per-frame records here as a JSON array.
+        #[arg(long)]
+        json: Option<std::path::PathBuf>,
+        /// Write a flamegraph of the run here (needs `--features profile`).
+        #[arg(long)]
+        flamegraph: Option<std::path::PathBuf>,
+    },
+    /// Run the baseline and SLOD at several maximum cluster sizes side by side in one process
+    /// (steps interleaved, order rotated) and print the speed-up and error table.
+    Sweep {
+        /// The scene.
+        scene: SceneName,
+        /// Maximum cluster sizes.
+        #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
+        sizes: Vec<u32>,
+        /// Simulated seconds.
+        #[arg(long, default_value_t = 15.0)]
+        seconds: f64,
+        /// paper or large.
+        #[arg(long, default_value = "paper")]
+        scale: Scale,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Write the table rows here as JSON.
+        #[arg(long)]
+        json: Option<std::path::PathBuf>,
+    },
+    /// Measure memory bandwidth with a parallel triad.
+    Bandwidth,
+}
+
+#[derive(Serialize)]
+struct Frame {
+    time: f64,
+    particles: usize,
+    clusters: usize,
+    mean_cluster_size: f64,
+    step_ms: f64,
+    spawn_ms: f64,
+    dynamics_ms: f64,
+    cull_ms: f64,
+    relocation_ms: f64,
+    extraction_ms: f64,
+    relocations: u64,
+    bottom_up_hops: u64,
+    top_down_searches: u64,
+}
+
+fn scene_for(scale: Scale, seed: u64, max_cluster: u32, fpv: bool) -> slod::Result<Scene> {
+    fountain(&FountainConfig {
+        scale,
+        seed,
+        max_cluster,
+        first_particle_velocity: fpv,
+        ..FountainConfig::default()
+    })
+}
+
+fn main() {
+    if let Err(e) = real_main() {
+        eprintln!("slod: {e}");
+        std::process::exit(2);
+    }
+}
+
+fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
+    match Cli::parse().command {
+        Command::Run {
+            scene: SceneName::Fountain,
+            no_slod,
+            max_cluster,
+            seconds,
+            scale,
+            seed,
+            first_particle_velocity,
+            json,
+            flamegraph,
+        } => {
+            let scene = scene_for(scale, seed, max_cluster, first_particle_velocity)?;
+            let guard = start_profile(flamegraph.is_some())?;
+            let frames = if no_slod {
+                let gbs = slod::bandwidth::triad_gbs(1 << 25, 5);
+                println!("memory bandwidth (parallel triad): {gbs:.1} GB/s");
+                let mut sim = BaselineSim::new(&scene)?;
+                run(&mut sim, &scene, seconds, |_| (0, 0, 0), Some(gbs))
+            } else {
+                let mut sim = SlodSim::new(&scene)?;
+                run(
+                    &mut sim,
+                    &scene,
+                    seconds,
+                    |s: &SlodSim| {
+                        let st = s.tree.stats;
+                        (st.relocations, st.bottom_up_hops, st.top_down_searches)
+                    },
+                    None,
+                )
+            };
+            finish_profile(guard, flamegraph.as_deref())?;
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&frames)?)?;
+                println!("wrote {} frames to {}", frames.len(), path.display());
+            }
+        }
+        Command::Sweep {
+            scene: SceneName::Fountain,
+            sizes,
+            seconds,
+            scale,
+            seed,
+            json,
+        } => sweep(&sizes, seconds, scale, seed, json.as_deref())?,
+        Command::Bandwidth => {
+            println!(
+                "{:.1} GB/s (parallel triad, best of 5, 3 x 128 MiB)",
+                slod::bandwidth::triad_gbs(1 << 25, 5)
+            );
+        }
+    }
+    Ok(())
+}
+
+fn run<S: FieldSim>(
+    sim: &mut S,
+    scene: &Scene,
+    seconds: f64,
+    counters: impl Fn(&S) -> (u64, u64, u64),
+    bandwidth: Option<f64>,
+) -> Vec<Frame> {
+    let steps = (seconds / f64::from(scene.dt)).round() as usize;
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    let mut frames = Vec::with_capacity(steps);
+    let mut next_print = 1.0;
+    for _ in 0..steps {
+        sim.step();
+        let t = Instant::now();
+        sim.extract_positions(&mut out);
+        std::hint::black_box(&out);
+        let extraction_ms = t.elapsed().as_secs_f64() * 1e3;
+        let tm = sim.timings();
+        let (relocations, bottom_up_hops, top_down_searches) = counters(sim);
+        let particles = sim.store().len();
+        let clusters = sim.bodies();
+        let f = Frame {
+            time: sim.time(),
+            particles,
+            clusters,
+            mean_cluster_size: particles as f64 / clusters.max(1) as f64,
+            step_ms: tm.total(),
+            spawn_ms: tm.spawn_ms,
+            dynamics_ms: tm.dynamics_ms,
+            cull_ms: tm.cull_ms,
+            relocation_ms: tm.relocation_ms,
+            extraction_ms,
+            relocations,
+            bottom_up_hops,
+            top_down_searches,
+        };
+        if f.time + 1e-9 >= next_print {
+            next_print += 1.0;
+            print!(
+                "t={:5.2}s particles={:8} clusters={:8} mean size={:6.2}  step {:7.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}) extraction {:.3} ms",
+                f.time, f.particles, f.clusters, f.mean_cluster_size, f.step_ms, f.spawn_ms, f.dynamics_ms, f.cull_ms, f.relocation_ms, f.extraction_ms
+            );
+            if let Some(gbs) = bandwidth {
+                let bytes = (particles * BYTES_PER_PARTICLE) as f64;
+                print!(
+                    "  dynamics moves {:.1} MB at {:.1} GB/s ({:.0}% of triad)",
+                    bytes / 1e6,
+                    bytes / (f.dynamics_ms * 1e6),
+                    100.0 * bytes / (f.dynamics_ms * 1e6) / gbs
+                );
+            } else {
+                print!(
+                    "  relocations {} (bottom-up hops {}, top-down {})",
+                    f.relocations, f.bottom_up_hops, f.top_down_searches
+                );
+            }
+            println!();
+        }
+        frames.push(f);
+    }
+    frames
+}
+
+#[derive(Serialize)]
+struct SweepRow {
+    method: String,
+    max_cluster: Option<u32>,
+    mean_cluster_size: f64,
+    step_ms_mean: f64,
+    step_ms_median_steady: f64,
+    extract_ms_mean: f64,
+    speedup_mean: f64,
+    speedup_steady: f64,
+    speedup_with_extraction: f64,
+    paper_speedup: Option<f64>,
+    position_error: Option<f64>,
+    density_error: Option<f64>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+fn sweep(
+    sizes: &[u32],
+    seconds: f64,
+    scale: Scale,
+    seed: u64,
+    json: Option<&std::path::Path>,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    let base_scene = scene_for(scale, seed, 1, false)?;
+    let mut sims: Vec<Box<dyn FieldSim>> = vec![Box::new(BaselineSim::new(&base_scene)?)];
+    for &k in sizes {
+        sims.push(Box::new(SlodSim::new(&scene_for(scale, seed, k, false)?)?));
+    }
+    let steps = (seconds / f64::from(base_scene.dt)).round() as usize;
+    let n = sims.len();
+    let mut step_ms = vec![Vec::with_capacity(steps); n];
+    let mut extract_ms = vec![Vec::with_capacity(steps); n];
+    let mut sizes_seen = vec![Vec::with_capacity(steps); n];
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    println!(
+        "sweep: {} settings, {steps} steps each, interleaved step by step (order rotated)",
+        n
+    );
+    for s in 0..steps {
+        for k in 0..n {
+            let j = (s + k) % n;
+            sims[j].step();
+            step_ms[j].push(sims[j].timings().total());
+            let t = Instant::now();
+            sims[j].extract_positions(&mut out);
+            std::hint::black_box(&out);
+            extract_ms[j].push(t.elapsed().as_secs_f64() * 1e3);
+            sizes_seen[j].push(sims[j].store().len() as f64 / sims[j].bodies().max(1) as f64);
+        }
+        if (s + 1) % (steps / 10).max(1) == 0 {
+            println!(
+                "  {:3.0}% t={:.1}s particles={}",
+                100.0 * (s + 1) as f64 / steps as f64,
+                sims[0].time(),
+                sims[0].store().len()
+            );
+        }
+    }
+    let steady = steps * 4 / 5;
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let mut ref_pos = [Vec::new(), Vec::new(), Vec::new()];
+    sims[0].extract_positions(&mut ref_pos);
+    let rs = sims[0].store();
+    let reference = Snapshot {
+        pos: [&ref_pos[0], &ref_pos[1], &ref_pos[2]],
+        mass: &rs.mass,
+        id: &rs.id,
+    };
+    let base_mean = mean(&step_ms[0]);
+    let base_steady = median(&mut step_ms[0][steady..].to_vec());
+    let base_with = base_mean + mean(&extract_ms[0]);
+    let paper = [(8, 1.79), (16, 3.07), (32, 6.33), (64, 10.53)];
+    let mut rows = Vec::new();
+    for j in 0..n {
+        let (method, k) = if j == 0 {
+            ("no-slod".to_string(), None)
+        } else {
+            ("slod".to_string(), Some(sizes[j - 1]))
+        };
+        let mut p = [Vec::new(), Vec::new(), Vec::new()];
+        sims[j].extract_positions(&mut p);
+        let st = sims[j].store();
+        let test = Snapshot {
+            pos: [&p[0], &p[1], &p[2]],
+            mass: &st.mass,
+            id: &st.id,
+        };
+        let m = mean(&step_ms[j]);
+        let steady_med = median(&mut step_ms[j][steady..].to_vec());
+        rows.push(SweepRow {
+            method,
+            max_cluster: k,
+            mean_cluster_size: mean(&sizes_seen[j][steady..]),
+            step_ms_mean: m,
+            step_ms_median_steady: steady_med,
+            extract_ms_mean: mean(&extract_ms[j]),
+            speedup_mean: base_mean / m,
+            speedup_steady: base_steady / steady_med,
+            speedup_with_extraction: base_with / (m + mean(&extract_ms[j])),
+            paper_speedup: k.and_then(|k| paper.iter().find(|p| p.0 == k).map(|p| p.1)),
+            position_error: position_error(reference, test),
+            density_error: Some(density_error(reference, test, &base_scene.view)),
+        });
+    }
+    println!("\nfountain, scale {scale:?}, {seconds} s simulated, {} live particles at the end (no-SLOD)", sims[0].store().len());
+    println!("| method | max cluster | mean cluster size | step ms (mean) | step ms (steady median) | speed-up (mean) | speed-up (steady) | speed-up incl. extraction | paper Fig. 5 | position error | density error |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} | {} | {:.1} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
+            r.method,
+            r.max_cluster.map_or("-".into(), |k| k.to_string()),
+            r.mean_cluster_size,
+            r.step_ms_mean,
+            r.step_ms_median_steady,
+            r.speedup_mean,
+            r.speedup_steady,
+            r.speedup_with_extraction,
+            r.paper_speedup.map_or("-".into(), |p| format!("{p:.2}")),
+            r.position_error.map_or("-".into(), |e| format!("{e:.2e}")),
+            r.density_error.map_or("-".into(), |e| format!("{e:.3}")),
+        );
+    }
+    if let Some(path) = json {
+        std::fs::write(path, serde_json::to_string_pretty(&rows)?)?;
+    }
+    Ok(())
+}
+
+#[cfg(feature = "profile")]
+type Guard = Option<pprof::ProfilerGuard<'static>>;
+#[cfg(not(feature = "profile"))]
+type Guard = ();
+
+#[cfg(feature = "profile")]
+fn start_profile(on: bool) -> std::result::Result<Guard, Box<dyn std::error::Error>> {
+    Ok(if on {
+        Some(
+            pprof::ProfilerGuardBuilder::default()
+                .frequency(250)
+                .build()?,
+        )
+    } else {
+        None
+    })
+}
+
+#[cfg(not(feature = "profile"))]
+fn start_profile(on: bool) -> std::result::Result<Guard, Box<dyn std::error::Error>> {
+    if on {
+        return Err("--flamegraph needs a build with `--features profile`".into());
+    }
+    Ok(())
+}
+
+#[cfg(feature = "profile")]
+fn finish_profile(
+    guard: Guard,
+    path: Option<&std::path::Path>,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    if let (Some(g), Some(path)) = (guard, path) {
+        let report = g.report().build()?;
+        report.flamegraph(std::fs::File::create(path)?)?;
+        println!("wrote flamegraph to {}", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "profile"))]
+fn finish_profile(
+    _: Guard,
+    _: Option<&std::path::Path>,
+) -> std::result::Result<(), Box<dyn std::error::Error>> {
+    Ok(())
+}

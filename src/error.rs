@@ -1,0 +1,98 @@
+//! Typed errors for everything a user hands the engine: particle states, ROI and scene
+//! parameters. Inside the hot loops invariants are `debug_assert!`s; user data is checked here,
+//! once, where it enters.
+
+use thiserror::Error;
+
+/// Why the engine refused an input.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum SlodError {
+    /// A position, velocity or lifetime was NaN or infinite.
+    #[error("{what} {component} is not finite ({value})")]
+    NonFinite {
+        /// Which kind of value, e.g. "particle position".
+        what: &'static str,
+        /// Which component, e.g. "x".
+        component: &'static str,
+        /// The offending value.
+        value: f32,
+    },
+    /// A particle mass below zero.
+    #[error("particle mass must be >= 0, got {0}")]
+    NegativeMass(f32),
+    /// Maximum cluster size 0: no cluster could hold a particle.
+    #[error("maximum cluster size must be at least 1, got {0}")]
+    ZeroMaxCluster(u32),
+    /// Maximum cluster breadth not strictly positive (or not finite).
+    #[error("maximum cluster breadth must be finite and > 0, got {0}")]
+    BadBreadth(f32),
+    /// Velocity-angle limit θ outside (0, π].
+    #[error("velocity angle limit theta must be in (0, pi], got {0}")]
+    ThetaOutOfRange(f32),
+    /// Speed-ratio limit λ below 1 (or not finite).
+    #[error("speed ratio limit lambda must be finite and >= 1, got {0}")]
+    LambdaBelowOne(f32),
+    /// An ROI region with no volume, inverted or non-finite bounds.
+    #[error("region of interest {name:?} is empty or not finite: min {min:?}, max {max:?}")]
+    EmptyRegion {
+        /// The ROI's name.
+        name: String,
+        /// Lower corner given.
+        min: [f32; 3],
+        /// Upper corner given.
+        max: [f32; 3],
+    },
+    /// An ROI grid would need more cells than the engine allows.
+    #[error("region of interest {name:?} needs {cells} grid cells (limit {limit}); raise the breadth or shrink the region")]
+    GridTooLarge {
+        /// The ROI's name.
+        name: String,
+        /// Cells the grid would need.
+        cells: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// Physical-parameter bin edges that are not finite and strictly increasing.
+    #[error("physical axis edges must be finite and strictly increasing, got {0:?}")]
+    BadAxisEdges(Vec<f32>),
+    /// Any other scalar parameter out of its domain.
+    #[error("parameter {name} = {value} is invalid: {why}")]
+    BadParameter {
+        /// The parameter's name.
+        name: &'static str,
+        /// The offending value.
+        value: f64,
+        /// What it must be.
+        why: &'static str,
+    },
+    /// An ROI index that does not exist.
+    #[error("no region of interest with index {0}")]
+    NoSuchRoi(usize),
+    /// The SLOD-tree has no ROI that covers all space, so a particle had nowhere to go.
+    #[error("the last region of interest must cover all space (a background ROI)")]
+    NoBackground,
+}
+
+/// Result alias for fallible slod calls.
+pub type Result<T> = std::result::Result<T, SlodError>;
+
+/// Checks that `value` is finite, naming it in the error otherwise.
+pub(crate) fn finite(what: &'static str, component: &'static str, value: f32) -> Result<f32> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(SlodError::NonFinite {
+            what,
+            component,
+            value,
+        })
+    }
+}
+
+/// Checks every component of a vector, naming the first bad one.
+pub(crate) fn finite3(what: &'static str, v: glam::Vec3) -> Result<glam::Vec3> {
+    finite(what, "x", v.x)?;
+    finite(what, "y", v.y)?;
+    finite(what, "z", v.z)?;
+    Ok(v)
+}

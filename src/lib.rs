@@ -1,0 +1,57 @@
+//! # slod: simulation levels of detail for particle systems
+//!
+//! An implementation of O'Brien, Fisher and Lin, *Automatic Simplification of Particle System
+//! Dynamics*: particles are grouped into clusters by a SLOD-tree, and each cluster is simulated
+//! as one particle at its mass-weighted centre (§4.4).
+//!
+//! * [`store`]: structure-of-arrays particles with stable ids.
+//! * [`cluster`]: clusters with lazy deltas (a step is O(clusters), not O(particles)).
+//! * [`tree`]: the SLOD-tree: master node, ROI grids, arena k-D trees, merge/split rules,
+//!   incremental relocation (§4.2–4.3).
+//! * [`roi`]: regions of interest and their partitioning parameters (§4.1, §5.1).
+//! * [`dynamics`]: field forces with an unconditionally stable integrator.
+//! * [`emitter`], [`scene`]: seeded sources and the fountain of §6.1.
+//! * [`sim`] (SLOD) and [`baseline`] (no-SLOD, vectorised and parallel) run the same scene.
+//! * [`metrics`]: position and density error against a reference run.
+//!
+//! ```
+//! use slod::prelude::*;
+//! let scene = fountain(&FountainConfig::default()).unwrap();
+//! let mut sim = SlodSim::new(&scene).unwrap();
+//! for _ in 0..60 {
+//!     sim.step();
+//! }
+//! assert!(sim.store.len() > 0);
+//! assert!(sim.bodies() < sim.store.len()); // fewer clusters than particles
+//! let mut pos = [Vec::new(), Vec::new(), Vec::new()];
+//! sim.extract_positions(&mut pos);
+//! assert_eq!(pos[0].len(), sim.store.len());
+//! ```
+
+#![warn(missing_docs)]
+
+pub mod bandwidth;
+pub mod baseline;
+pub mod cluster;
+pub mod dynamics;
+pub mod emitter;
+pub mod error;
+pub mod metrics;
+pub mod roi;
+pub mod scene;
+pub mod sim;
+pub mod store;
+pub mod tree;
+
+pub use error::{Result, SlodError};
+
+/// The types most programs need.
+pub mod prelude {
+    pub use crate::baseline::BaselineSim;
+    pub use crate::roi::{Aabb, PhysicalAxis, Quantity, Region, Roi, RoiParams};
+    pub use crate::scene::fountain::{fountain, FountainConfig, Scale};
+    pub use crate::scene::Scene;
+    pub use crate::sim::{FieldSim, SlodSim, StepTimings};
+    pub use crate::store::{ParticleInit, ParticleStore};
+    pub use crate::{Result, SlodError};
+}

@@ -1,0 +1,98 @@
+//! Error metrics against a reference run (`../shared/DESIGN.md`): runs compared share a seed,
+//! so the same particles are born with the same ids.
+//!
+//! * **Position error**: RMS over particles alive in both runs of `|x − x_ref|`, divided by the
+//!   diagonal of the reference's bounding box. Dimensionless; 0 for identical states.
+//! * **Density error**: both states projected onto a 128×128 grid over the view rectangle (x–y),
+//!   mass-weighted, smoothed by a 3×3 box; half the L1 difference of the normalised maps.
+//!   0 = same picture, 1 = disjoint. This is the "visual appearance" measure.
+
+use crate::roi::Aabb;
+
+/// Particles as positions, masses and ids, in any order.
+#[derive(Debug, Clone, Copy)]
+pub struct Snapshot<'a> {
+    /// Positions per axis.
+    pub pos: [&'a [f32]; 3],
+    /// Masses.
+    pub mass: &'a [f32],
+    /// Stable ids.
+    pub id: &'a [u64],
+}
+
+/// RMS position error relative to the reference's bounding-box diagonal, over particles alive
+/// in both; `None` when no particle is shared.
+pub fn position_error(reference: Snapshot, test: Snapshot) -> Option<f64> {
+    let max_id = reference.id.iter().chain(test.id).copied().max()? as usize;
+    let mut at = vec![u32::MAX; max_id + 1];
+    for (i, &id) in reference.id.iter().enumerate() {
+        at[id as usize] = i as u32;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for i in 0..reference.id.len() {
+        for a in 0..3 {
+            let x = f64::from(reference.pos[a][i]);
+            lo[a] = lo[a].min(x);
+            hi[a] = hi[a].max(x);
+        }
+    }
+    let diag = (0..3)
+        .map(|a| (hi[a] - lo[a]).powi(2))
+        .sum::<f64>()
+        .sqrt()
+        .max(f64::MIN_POSITIVE);
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (j, &id) in test.id.iter().enumerate() {
+        let i = at[id as usize];
+        if i == u32::MAX {
+            continue;
+        }
+        let d2: f64 = (0..3)
+            .map(|a| (f64::from(test.pos[a][j]) - f64::from(reference.pos[a][i as usize])).powi(2))
+            .sum();
+        sum += d2;
+        n += 1;
+    }
+    (n > 0).then(|| (sum / n as f64).sqrt() / diag)
+}
+
+/// Side of the density grid.
+pub const DENSITY_GRID: usize = 128;
+
+/// The smoothed, normalised mass map of a snapshot over `view`'s x–y rectangle.
+pub fn density_map(s: Snapshot, view: &Aabb) -> Vec<f64> {
+    let g = DENSITY_GRID;
+    let mut raw = vec![0.0f64; g * g];
+    let (x0, y0) = (view.min.x, view.min.y);
+    let (sx, sy) = (g as f32 / (view.max.x - x0), g as f32 / (view.max.y - y0));
+    for i in 0..s.mass.len() {
+        let (fx, fy) = ((s.pos[0][i] - x0) * sx, (s.pos[1][i] - y0) * sy);
+        if fx >= 0.0 && fy >= 0.0 && (fx as usize) < g && (fy as usize) < g {
+            raw[fy as usize * g + fx as usize] += f64::from(s.mass[i]);
+        }
+    }
+    let mut out = vec![0.0f64; g * g];
+    for y in 0..g {
+        for x in 0..g {
+            let mut acc = 0.0;
+            for yy in y.saturating_sub(1)..(y + 2).min(g) {
+                for xx in x.saturating_sub(1)..(x + 2).min(g) {
+                    acc += raw[yy * g + xx];
+                }
+            }
+            out[y * g + x] = acc;
+        }
+    }
+    let total: f64 = out.iter().sum();
+    if total > 0.0 {
+        out.iter_mut().for_each(|v| *v /= total);
+    }
+    out
+}
+
+/// Half the L1 distance of the two density maps: 0 same, 1 disjoint.
+pub fn density_error(reference: Snapshot, test: Snapshot, view: &Aabb) -> f64 {
+    let a = density_map(reference, view);
+    let b = density_map(test, view);
+    0.5 * a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f64>()
+}

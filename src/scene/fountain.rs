@@ -1,0 +1,159 @@
+//! The fountain of §6.1: three streams of water particles under gravity, air drag and a light
+//! wind; the second stream starts at 5 s, the third at 10 s. Each emitter sits in a small fine
+//! ROI (§5.1); a background ROI covers all space. Nothing else is modelled: no collider, no
+//! speed axis, because this scene needs none.
+
+use super::Scene;
+use crate::dynamics::field::{FieldForces, Wind};
+use crate::emitter::{Emitter, EmitterSpec};
+use crate::error::{Result, SlodError};
+use crate::roi::{Aabb, Region, Roi, RoiParams};
+use glam::Vec3;
+
+/// How many particles the fountain keeps alive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scale {
+    /// About 2,000 live particles per stream, as the paper.
+    Paper,
+    /// About 1,000,000 live particles once all three streams run.
+    Large,
+}
+
+impl std::str::FromStr for Scale {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "paper" => Ok(Scale::Paper),
+            "large" => Ok(Scale::Large),
+            _ => Err(format!("unknown scale {s:?} (paper or large)")),
+        }
+    }
+}
+
+/// Fountain settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FountainConfig {
+    /// Particle count scale.
+    pub scale: Scale,
+    /// Seed of the emitters' random streams.
+    pub seed: u64,
+    /// Maximum cluster size of the background ROI.
+    pub max_cluster: u32,
+    /// Maximum cluster size near the emitters (capped at `max_cluster`).
+    pub emitter_max_cluster: u32,
+    /// Use the first particle's velocity for emitter clusters (§5.1).
+    pub first_particle_velocity: bool,
+    /// Velocity-angle limit θ, radians.
+    pub theta: f32,
+    /// Speed-ratio limit λ.
+    pub lambda: f32,
+    /// Maximum cluster breadth of the background, m.
+    pub breadth: f32,
+    /// Time step, s.
+    pub dt: f32,
+}
+
+impl Default for FountainConfig {
+    fn default() -> Self {
+        Self {
+            scale: Scale::Paper,
+            seed: 1,
+            max_cluster: 16,
+            emitter_max_cluster: 4,
+            first_particle_velocity: false,
+            theta: 0.15,
+            lambda: 1.15,
+            breadth: 0.5,
+            dt: 1.0 / 60.0,
+        }
+    }
+}
+
+/// Seconds a droplet is in flight, about (launch at 9.5 m/s, 1 m up, to the floor): sets the
+/// emission rate for a live-particle target.
+const FLIGHT_TIME: f32 = 2.0;
+
+/// Builds the fountain.
+///
+/// ```
+/// use slod::scene::fountain::{fountain, FountainConfig};
+/// let scene = fountain(&FountainConfig::default()).unwrap();
+/// assert_eq!(scene.emitters.len(), 3);
+/// assert_eq!(scene.rois.len(), 4); // three emitter ROIs, then the background
+/// ```
+pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
+    let per_stream = match cfg.scale {
+        Scale::Paper => 2_000.0,
+        Scale::Large => 333_000.0,
+    };
+    if !(cfg.dt.is_finite() && cfg.dt > 0.0) {
+        return Err(SlodError::BadParameter {
+            name: "dt",
+            value: f64::from(cfg.dt),
+            why: "must be finite and > 0",
+        });
+    }
+    let rate = per_stream / FLIGHT_TIME;
+    let nozzles = [
+        (Vec3::new(0.0, 1.0, 0.0), Vec3::new(0.05, 1.0, 0.0), 0.0),
+        (Vec3::new(-2.5, 1.0, 0.0), Vec3::new(0.45, 1.0, 0.1), 5.0),
+        (Vec3::new(2.5, 1.0, 0.0), Vec3::new(-0.45, 1.0, -0.1), 10.0),
+    ];
+    let mut emitters = Vec::new();
+    let mut rois = Vec::new();
+    let emitter_params = RoiParams {
+        first_particle_velocity: cfg.first_particle_velocity,
+        ..RoiParams::new(
+            cfg.emitter_max_cluster.min(cfg.max_cluster),
+            0.1,
+            cfg.theta,
+            cfg.lambda,
+        )?
+    };
+    for (k, &(position, direction, start)) in nozzles.iter().enumerate() {
+        let spec = EmitterSpec {
+            position,
+            direction,
+            spread: 0.06,
+            speed: 9.5,
+            speed_jitter: 0.04,
+            rate,
+            lifetime: 4.0,
+            lifetime_jitter: 0.2,
+            mass: 1e-4,
+            start,
+        };
+        emitters.push(Emitter::new(
+            spec,
+            cfg.seed
+                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                .wrapping_add(k as u64),
+        )?);
+        rois.push(Roi::new(
+            &format!("emitter {k}"),
+            Region::Box(Aabb::around(position + Vec3::Y * 0.3, 0.4)),
+            emitter_params,
+        )?);
+    }
+    let grid = Aabb::new(Vec3::new(-8.0, 0.0, -6.0), Vec3::new(8.0, 8.0, 6.0));
+    let params = RoiParams::new(cfg.max_cluster, cfg.breadth, cfg.theta, cfg.lambda)?;
+    rois.push(Roi::new("background", Region::Everywhere { grid }, params)?);
+    let forces = FieldForces::new(
+        Vec3::new(0.0, -9.81, 0.0),
+        Some(0.03),
+        Some(Wind {
+            base: Vec3::new(0.4, 0.0, 0.15),
+            shear: Vec3::new(0.12, 0.0, 0.0),
+        }),
+    )?;
+    Ok(Scene {
+        name: "fountain".into(),
+        forces,
+        emitters,
+        floor: Some(0.0),
+        rois,
+        dt: cfg.dt,
+        view: Aabb::new(Vec3::new(-7.0, 0.0, -6.0), Vec3::new(7.0, 6.5, 6.0)),
+        topdown_every: 10,
+    })
+}

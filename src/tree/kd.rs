@@ -1,0 +1,116 @@
+//! The k-D trees under grid cells (§4.2): nodes in one index arena (`Vec` of nodes, `u32`
+//! handles, `NONE` for "none", a free list), leaf payloads (cluster lists) in a parallel `Vec`.
+//! A leaf splits in two when a cluster in it exceeds the maximum cluster size; siblings are
+//! pruned back into their parent when clusters merge back or leave.
+
+use crate::store::NONE;
+use glam::Vec3;
+
+/// One k-D node.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KdNode {
+    /// Lower corner (may be -inf on an unbounded grid's border).
+    pub lo: Vec3,
+    /// Upper corner (may be +inf).
+    pub hi: Vec3,
+    /// Parent node, `NONE` for a cell root.
+    pub parent: u32,
+    /// Children, `[NONE, NONE]` for a leaf.
+    pub children: [u32; 2],
+    /// Split axis of an inner node.
+    pub axis: u8,
+    /// Depth below the cell root.
+    pub depth: u8,
+    /// Split coordinate of an inner node: child 0 holds `p[axis] < split`.
+    pub split: f32,
+    /// The ROI (precedence index) this node belongs to.
+    pub roi: u32,
+    /// The grid cell (including physical bin) this node lies in.
+    pub cell: u32,
+}
+
+impl KdNode {
+    /// True for a leaf.
+    #[inline]
+    pub fn is_leaf(&self) -> bool {
+        self.children[0] == NONE
+    }
+
+    /// Half-open spatial containment.
+    #[inline]
+    pub fn contains(&self, p: Vec3) -> bool {
+        p.cmpge(self.lo).all() && p.cmplt(self.hi).all()
+    }
+
+    /// The child on `p`'s side of the split.
+    #[inline]
+    pub fn child_for(&self, p: Vec3) -> u32 {
+        self.children[usize::from(p[self.axis as usize] >= self.split)]
+    }
+}
+
+/// The node arena shared by every ROI subtree.
+#[derive(Debug, Clone, Default)]
+pub struct KdArena {
+    /// Nodes, addressed by `u32`.
+    pub nodes: Vec<KdNode>,
+    /// Clusters held by each leaf (empty for inner and free nodes).
+    pub clusters: Vec<Vec<u32>>,
+    free: Vec<u32>,
+}
+
+impl KdArena {
+    /// Nodes in use.
+    pub fn in_use(&self) -> usize {
+        self.nodes.len() - self.free.len()
+    }
+
+    /// A new leaf.
+    pub fn alloc(&mut self, node: KdNode) -> u32 {
+        if let Some(n) = self.free.pop() {
+            self.nodes[n as usize] = node;
+            debug_assert!(self.clusters[n as usize].is_empty());
+            return n;
+        }
+        self.nodes.push(node);
+        self.clusters.push(Vec::new());
+        (self.nodes.len() - 1) as u32
+    }
+
+    /// Returns a node to the free list (its cluster list must be empty).
+    pub fn release(&mut self, n: u32) {
+        debug_assert!(self.clusters[n as usize].is_empty());
+        self.nodes[n as usize].children = [NONE, NONE];
+        self.free.push(n);
+    }
+
+    /// Descends from `n` to the leaf whose box holds `p`.
+    #[inline]
+    pub fn leaf_for(&self, mut n: u32, p: Vec3) -> u32 {
+        while !self.nodes[n as usize].is_leaf() {
+            n = self.nodes[n as usize].child_for(p);
+        }
+        n
+    }
+
+    /// Splits leaf `n` at `split` on `axis`, returning the two new leaves.
+    pub fn split(&mut self, n: u32, axis: usize, split: f32) -> [u32; 2] {
+        let parent = self.nodes[n as usize];
+        let mut left = KdNode {
+            parent: n,
+            children: [NONE, NONE],
+            depth: parent.depth.saturating_add(1),
+            ..parent
+        };
+        let mut right = left;
+        left.hi[axis] = split;
+        right.lo[axis] = split;
+        let l = self.alloc(left);
+        let r = self.alloc(right);
+        let node = &mut self.nodes[n as usize];
+        node.children = [l, r];
+        node.axis = axis as u8;
+        node.split = split;
+        [l, r]
+    }
+}

@@ -1,0 +1,531 @@
+//! The SLOD-tree (§4.2, Figs. 2–3): a master node holding one subtree per ROI in precedence
+//! order, the background last. Each subtree is a flat uniform grid ([`grid`]) whose cells root
+//! k-D trees ([`kd`]) in one shared node arena. Leaves hold clusters; merge rules are in
+//! [`rules`], relocation (§4.3) in [`relocate`].
+
+pub mod grid;
+pub mod kd;
+pub mod relocate;
+pub mod rules;
+
+use crate::cluster::{Clusters, MemberState};
+use crate::error::{Result, SlodError};
+use crate::roi::{Region, Roi, RoiParams};
+use crate::store::{ParticleStore, NONE};
+use glam::Vec3;
+use grid::UniformGrid;
+use kd::{KdArena, KdNode};
+use serde::Serialize;
+
+/// Deepest a k-D tree under one cell may grow.
+pub const MAX_DEPTH: u8 = 40;
+
+/// One ROI subtree: the ROI and its grid.
+#[derive(Debug, Clone)]
+pub struct RoiTree {
+    /// The region and its parameters.
+    pub roi: Roi,
+    /// The uniform grid over it.
+    pub grid: UniformGrid,
+    cos_theta: f64,
+}
+
+impl RoiTree {
+    fn new(roi: Roi) -> Result<Self> {
+        let grid = UniformGrid::new(&roi)?;
+        let cos_theta = f64::from(roi.params.theta).cos();
+        Ok(Self {
+            roi,
+            grid,
+            cos_theta,
+        })
+    }
+}
+
+/// Counters of tree maintenance, cumulative since the tree was built.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct TreeStats {
+    /// Clusters that left their leaf and were placed again (§4.3).
+    pub relocations: u64,
+    /// Parent steps taken by bottom-up searches (leaf → parent → … → grid).
+    pub bottom_up_hops: u64,
+    /// Searches from the master node through the ROIs in precedence order.
+    pub top_down_searches: u64,
+    /// Particles inserted through the master node.
+    pub inserts: u64,
+    /// Cluster merges.
+    pub merges: u64,
+    /// Clusters split because they exceeded their ROI's maximum size.
+    pub splits: u64,
+    /// k-D sibling pairs pruned back into their parent.
+    pub prunes: u64,
+}
+
+/// The master node and everything under it.
+#[derive(Debug, Clone)]
+pub struct SlodTree {
+    rois: Vec<RoiTree>,
+    /// Node arena shared by all subtrees.
+    pub arena: KdArena,
+    /// Maintenance counters.
+    pub stats: TreeStats,
+    scratch: Vec<MemberState>,
+    formed: Vec<u32>,
+}
+
+impl SlodTree {
+    /// A tree over `rois` in precedence order; the last must cover all space.
+    ///
+    /// ```
+    /// use slod::roi::{Aabb, Region, Roi, RoiParams};
+    /// use slod::tree::SlodTree;
+    /// use glam::Vec3;
+    /// let params = RoiParams::new(16, 1.0, 0.3, 1.2).unwrap();
+    /// let grid = Aabb::new(Vec3::splat(-5.0), Vec3::splat(5.0));
+    /// let bg = Roi::new("background", Region::Everywhere { grid }, params).unwrap();
+    /// let tree = SlodTree::new(vec![bg]).unwrap();
+    /// assert_eq!(tree.rois().len(), 1);
+    /// ```
+    pub fn new(rois: Vec<Roi>) -> Result<Self> {
+        match rois.last() {
+            Some(r) if r.region.is_everywhere() => {}
+            _ => return Err(SlodError::NoBackground),
+        }
+        let rois = rois
+            .into_iter()
+            .map(RoiTree::new)
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Self {
+            rois,
+            arena: KdArena::default(),
+            stats: TreeStats::default(),
+            scratch: Vec::new(),
+            formed: Vec::new(),
+        })
+    }
+
+    /// The ROI subtrees in precedence order.
+    pub fn rois(&self) -> &[RoiTree] {
+        &self.rois
+    }
+
+    /// Master node search (Fig. 3): the first ROI that takes a particle at `p` with mass `m`;
+    /// the background catches whatever no band admits.
+    #[inline]
+    pub fn master_find(&self, p: Vec3, mass: f32) -> u32 {
+        self.rois
+            .iter()
+            .position(|t| t.roi.accepts(p, mass))
+            .unwrap_or(self.rois.len() - 1) as u32
+    }
+
+    #[inline]
+    fn bin(&self, r: u32, speed: f32, mean_mass: f32) -> u32 {
+        let t = &self.rois[r as usize];
+        if t.roi.axes.is_empty() {
+            0
+        } else {
+            UniformGrid::bin(&t.roi, speed, mean_mass)
+        }
+    }
+
+    /// The root of `cell` in ROI `r`, made on first use.
+    fn root_for(&mut self, r: u32, cell: u32) -> u32 {
+        let t = &mut self.rois[r as usize];
+        let root = t.grid.roots[cell as usize];
+        if root != NONE {
+            return root;
+        }
+        let (lo, hi) = t.grid.cell_bounds(cell);
+        let n = self.arena.alloc(KdNode {
+            lo,
+            hi,
+            parent: NONE,
+            children: [NONE, NONE],
+            axis: 0,
+            depth: 0,
+            split: 0.0,
+            roi: r,
+            cell,
+        });
+        self.rois[r as usize].grid.roots[cell as usize] = n;
+        n
+    }
+
+    /// The leaf of ROI `r` for a cluster or particle at `p`.
+    fn leaf_in(&mut self, r: u32, p: Vec3, speed: f32, mean_mass: f32) -> u32 {
+        let bin = self.bin(r, speed, mean_mass);
+        let cell = self.rois[r as usize].grid.cell_of(p, bin);
+        let root = self.root_for(r, cell);
+        self.arena.leaf_for(root, p)
+    }
+
+    /// Does node `n` hold a cluster at `p` with this speed and mean mass (space and bin)?
+    #[inline]
+    pub(crate) fn node_holds(&self, n: u32, p: Vec3, speed: f32, mean_mass: f32) -> bool {
+        let node = &self.arena.nodes[n as usize];
+        node.contains(p)
+            && (self.rois[node.roi as usize].roi.axes.is_empty()
+                || self.rois[node.roi as usize].grid.bin_of_cell(node.cell)
+                    == self.bin(node.roi, speed, mean_mass))
+    }
+
+    /// Inserts unowned particle `p` (absolute stored state) through the master node: it joins
+    /// a compatible cluster of its leaf or starts a new one.
+    pub(crate) fn insert_particle(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        p: u32,
+    ) {
+        self.stats.inserts += 1;
+        let pos = store.stored_pos(p as usize);
+        let vel = store.stored_vel(p as usize);
+        let mass = store.mass[p as usize];
+        let r = self.master_find(pos, mass);
+        let leaf = self.leaf_in(r, pos, vel.length(), mass);
+        let t = &self.rois[r as usize];
+        let params = t.roi.params;
+        let v = vel.as_dvec3().to_array();
+        let reach = 2.0 * params.max_breadth;
+        for &c in &self.arena.clusters[leaf as usize] {
+            if clusters.size(c) >= params.max_cluster as usize {
+                continue;
+            }
+            if !rules::velocities_compatible(
+                clusters.velocity_of(c),
+                v,
+                t.cos_theta,
+                f64::from(params.lambda),
+            ) {
+                continue;
+            }
+            let f = clusters.frame(c);
+            let (lo, hi) = (clusters.off_lo[c as usize], clusters.off_hi[c as usize]);
+            let fits = (0..3).all(|a| {
+                let off = (f64::from(pos[a]) - f[a]) as f32;
+                off.max(hi[a]) - off.min(lo[a]) <= reach
+            });
+            if fits {
+                clusters.join(store, c, p, params.first_particle_velocity);
+                return;
+            }
+        }
+        let c = clusters.create(store, p);
+        clusters.node[c as usize] = leaf;
+        clusters.roi[c as usize] = r;
+        self.arena.clusters[leaf as usize].push(c);
+    }
+
+    /// Can `a` and `b` merge under ROI `r`'s limits?
+    fn can_merge(&self, clusters: &Clusters, r: u32, a: u32, b: u32) -> bool {
+        let t = &self.rois[r as usize];
+        let params = &t.roi.params;
+        if clusters.size(a) + clusters.size(b) > params.max_cluster as usize {
+            return false;
+        }
+        if !rules::velocities_compatible(
+            clusters.velocity_of(a),
+            clusters.velocity_of(b),
+            t.cos_theta,
+            f64::from(params.lambda),
+        ) {
+            return false;
+        }
+        let (fa, fb) = (clusters.frame(a), clusters.frame(b));
+        let (ia, ib) = (a as usize, b as usize);
+        let reach = 2.0 * f64::from(params.max_breadth);
+        (0..3).all(|ax| {
+            let lo = (fa[ax] + f64::from(clusters.off_lo[ia][ax]))
+                .min(fb[ax] + f64::from(clusters.off_lo[ib][ax]));
+            let hi = (fa[ax] + f64::from(clusters.off_hi[ia][ax]))
+                .max(fb[ax] + f64::from(clusters.off_hi[ib][ax]));
+            hi - lo <= reach
+        })
+    }
+
+    /// Places cluster `c` into `leaf` of ROI `r`: splits it if it exceeds the ROI's maximum
+    /// size, else merges it with the first compatible cluster there, else adds it.
+    pub(crate) fn place(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        c: u32,
+        r: u32,
+        leaf: u32,
+    ) {
+        clusters.roi[c as usize] = r;
+        if clusters.size(c) > self.rois[r as usize].roi.params.max_cluster as usize {
+            self.split_cluster(clusters, store, c, r, leaf);
+            return;
+        }
+        let n = self.arena.clusters[leaf as usize].len();
+        for k in 0..n {
+            let o = self.arena.clusters[leaf as usize][k];
+            if self.can_merge(clusters, r, o, c) {
+                let s = clusters.absorb(store, o, c);
+                self.stats.merges += 1;
+                self.arena.clusters[leaf as usize][k] = s;
+                clusters.node[s as usize] = leaf;
+                clusters.roi[s as usize] = r;
+                return;
+            }
+        }
+        self.arena.clusters[leaf as usize].push(c);
+        clusters.node[c as usize] = leaf;
+    }
+
+    /// Splits an oversized cluster by the k-D rule (§4.1): members are halved at the median of
+    /// their widest axis, the leaf splitting with them where it can, until every piece fits.
+    /// Pieces are formed from members' absolute states, so their differential motion returns.
+    /// The parent's mass, centre and momentum are conserved exactly (f64) by the last piece.
+    fn split_cluster(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        c: u32,
+        r: u32,
+        leaf: u32,
+    ) {
+        self.stats.splits += 1;
+        let max = self.rois[r as usize].roi.params.max_cluster as usize;
+        let (m_total, c_total, v_total) = (
+            clusters.mass[c as usize],
+            clusters.centre_of(c),
+            clusters.velocity_of(c),
+        );
+        let mut states = std::mem::take(&mut self.scratch);
+        states.clear();
+        clusters.dissolve(store, c, &mut states);
+        self.formed.clear();
+        let mut stack = vec![(0usize, states.len(), leaf)];
+        while let Some((s, e, leaf)) = stack.pop() {
+            let part = &mut states[s..e];
+            // An earlier piece may have split this leaf: go down to where this piece's centre is.
+            let leaf = self.arena.leaf_for(leaf, weighted_centre(part));
+            if part.len() <= max {
+                let k = clusters.form(store, part);
+                clusters.node[k as usize] = leaf;
+                clusters.roi[k as usize] = r;
+                self.arena.clusters[leaf as usize].push(k);
+                self.formed.push(k);
+                continue;
+            }
+            let mut spread = [0.0f64; 3];
+            for (a, sp) in spread.iter_mut().enumerate() {
+                let (lo, hi) = part
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), m| {
+                        (lo.min(m.pos[a]), hi.max(m.pos[a]))
+                    });
+                *sp = hi - lo;
+            }
+            let axis = (0..3)
+                .max_by(|&a, &b| spread[a].total_cmp(&spread[b]))
+                .unwrap_or(0);
+            part.sort_unstable_by(|x, y| {
+                x.pos[axis]
+                    .total_cmp(&y.pos[axis])
+                    .then(x.particle.cmp(&y.particle))
+            });
+            let mid = part.len() / 2;
+            let split = part[mid].pos[axis] as f32;
+            let cut = part.partition_point(|m| (m.pos[axis] as f32) < split);
+            let node = self.arena.nodes[leaf as usize];
+            let spatial = cut > 0
+                && cut < part.len()
+                && node.depth < MAX_DEPTH
+                && split > node.lo[axis]
+                && split < node.hi[axis];
+            if spatial {
+                let kids = self.arena.split(leaf, axis, split);
+                let held = std::mem::take(&mut self.arena.clusters[leaf as usize]);
+                for &o in &held {
+                    let p = Vec3::from(clusters.centre_of(o).map(|x| x as f32));
+                    let child = kids[usize::from(p[axis] >= split)];
+                    self.arena.clusters[child as usize].push(o);
+                    clusters.node[o as usize] = child;
+                }
+                stack.push((s, s + cut, kids[0]));
+                stack.push((s + cut, e, kids[1]));
+            } else {
+                stack.push((s, s + mid, leaf));
+                stack.push((s + mid, e, leaf));
+            }
+        }
+        // Exact conservation: the last piece takes whatever the others leave of the parent's
+        // mass moments.
+        if let Some((&last, rest)) = self.formed.split_last() {
+            let ml = clusters.mass[last as usize];
+            if m_total > 0.0 && ml > 0.0 && rest.iter().all(|&k| clusters.mass[k as usize] > 0.0) {
+                let mut cp = c_total.map(|x| x * m_total);
+                let mut cv = v_total.map(|x| x * m_total);
+                for &k in rest {
+                    let (m, ck, vk) = (
+                        clusters.mass[k as usize],
+                        clusters.centre_of(k),
+                        clusters.velocity_of(k),
+                    );
+                    for a in 0..3 {
+                        cp[a] -= m * ck[a];
+                        cv[a] -= m * vk[a];
+                    }
+                }
+                clusters.shift_centre(last, cp.map(|x| x / ml), cv.map(|x| x / ml));
+            }
+        }
+        self.scratch = states;
+    }
+
+    /// Particles held by a leaf.
+    fn leaf_count(&self, clusters: &Clusters, n: u32) -> usize {
+        self.arena.clusters[n as usize]
+            .iter()
+            .map(|&c| clusters.size(c))
+            .sum()
+    }
+
+    /// Takes `c` out of its leaf and prunes what that leaves empty or small. Returns the node
+    /// that now covers the old leaf's space, or `NONE` if the cell root itself was freed.
+    pub(crate) fn detach(&mut self, clusters: &mut Clusters, c: u32) -> u32 {
+        let leaf = clusters.node[c as usize];
+        let list = &mut self.arena.clusters[leaf as usize];
+        if let Some(k) = list.iter().position(|&x| x == c) {
+            list.swap_remove(k);
+        }
+        clusters.node[c as usize] = NONE;
+        self.prune(clusters, leaf)
+    }
+
+    fn prune(&mut self, clusters: &mut Clusters, mut n: u32) -> u32 {
+        loop {
+            let node = self.arena.nodes[n as usize];
+            if node.parent == NONE {
+                if self.arena.clusters[n as usize].is_empty() && node.is_leaf() {
+                    self.rois[node.roi as usize].grid.roots[node.cell as usize] = NONE;
+                    self.arena.release(n);
+                    return NONE;
+                }
+                return n;
+            }
+            let parent = node.parent;
+            let kids = self.arena.nodes[parent as usize].children;
+            let sib = if kids[0] == n { kids[1] } else { kids[0] };
+            if !self.arena.nodes[sib as usize].is_leaf() {
+                return n;
+            }
+            let (cn, cs) = (self.leaf_count(clusters, n), self.leaf_count(clusters, sib));
+            let max = self.rois[node.roi as usize].roi.params.max_cluster as usize;
+            if cn != 0 && cs != 0 && cn + cs > max {
+                return n;
+            }
+            let mut merged = std::mem::take(&mut self.arena.clusters[n as usize]);
+            merged.append(&mut self.arena.clusters[sib as usize]);
+            for &c in &merged {
+                clusters.node[c as usize] = parent;
+            }
+            self.arena.clusters[parent as usize] = merged;
+            self.arena.release(n);
+            self.arena.release(sib);
+            self.arena.nodes[parent as usize].children = [NONE, NONE];
+            self.stats.prunes += 1;
+            n = parent;
+        }
+    }
+
+    /// Changes ROI `r`'s parameters. Clusters adapt as they are next placed (§5.2); a new
+    /// breadth relays the grid and reinserts the ROI's clusters.
+    pub fn set_params(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        r: usize,
+        params: RoiParams,
+    ) -> Result<()> {
+        params.validate()?;
+        let t = self.rois.get(r).ok_or(SlodError::NoSuchRoi(r))?;
+        let mut roi = t.roi.clone();
+        let relay = roi.params.max_breadth != params.max_breadth;
+        roi.params = params;
+        if relay {
+            self.replace_roi(clusters, store, r, roi)
+        } else {
+            self.rois[r].cos_theta = f64::from(params.theta).cos();
+            self.rois[r].roi.params = params;
+            Ok(())
+        }
+    }
+
+    /// Moves or resizes ROI `r` (§4: ROIs move and resize as the simulation runs). Its clusters
+    /// are reinserted from the master node.
+    pub fn set_region(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        r: usize,
+        region: Region,
+    ) -> Result<()> {
+        let t = self.rois.get(r).ok_or(SlodError::NoSuchRoi(r))?;
+        if r + 1 == self.rois.len() && !region.is_everywhere() {
+            return Err(SlodError::NoBackground);
+        }
+        let mut roi = t.roi.clone();
+        roi.region = region;
+        self.replace_roi(clusters, store, r, roi)
+    }
+
+    fn replace_roi(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        r: usize,
+        roi: Roi,
+    ) -> Result<()> {
+        let fresh = RoiTree::new(roi)?;
+        let mine: Vec<u32> = (0..clusters.slots() as u32)
+            .filter(|&c| clusters.alive[c as usize] && clusters.roi[c as usize] == r as u32)
+            .collect();
+        for &c in &mine {
+            self.detach(clusters, c);
+        }
+        self.rois[r] = fresh;
+        for &c in &mine {
+            if clusters.alive[c as usize] {
+                self.reinsert(clusters, store, c);
+            }
+        }
+        Ok(())
+    }
+
+    /// Places a detached cluster from the master node down.
+    pub(crate) fn reinsert(&mut self, clusters: &mut Clusters, store: &mut ParticleStore, c: u32) {
+        self.stats.top_down_searches += 1;
+        let p = Vec3::from(clusters.centre_of(c).map(|x| x as f32));
+        let speed = Vec3::from(clusters.velocity_of(c).map(|x| x as f32)).length();
+        let mm = clusters.mean_mass(c);
+        let r = self.master_find(p, mm);
+        let leaf = self.leaf_in(r, p, speed, mm);
+        self.place(clusters, store, c, r, leaf);
+    }
+
+    /// Removes an empty cluster (all members died) from the tree and frees its slot.
+    pub(crate) fn remove_empty(&mut self, clusters: &mut Clusters, c: u32) {
+        self.detach(clusters, c);
+        clusters.release(c);
+    }
+}
+
+/// Mass-weighted centre of member states (equal weights if all are massless), as `f32`.
+fn weighted_centre(part: &[MemberState]) -> Vec3 {
+    let w: f64 = part.iter().map(|m| m.weight).sum();
+    let equal = w <= 0.0;
+    let total = if equal { part.len() as f64 } else { w };
+    let mut c = [0.0f64; 3];
+    for m in part {
+        let wi = if equal { 1.0 } else { m.weight };
+        for (a, ca) in c.iter_mut().enumerate() {
+            *ca += wi * m.pos[a];
+        }
+    }
+    Vec3::from(c.map(|x| (x / total) as f32))
+}

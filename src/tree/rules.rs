@@ -1,0 +1,85 @@
+//! Merge rules (§4.1) and the merge error bounds of §6.2.
+//!
+//! Two clusters in one cell merge when the result stays within the maximum cluster size, their
+//! velocities are within angle θ and their speeds within ratio λ, and the merged box of member
+//! offsets stays within twice the maximum breadth (breadth is a goal, not a hard cap: §4.1).
+//!
+//! The paper bounds cluster α's change on absorbing β (weight `w = β/(α+β)`) by
+//! `Δsp ≤ w·|v_α|·(λ−1)` and `Δdir ≤ w·θ`. Both are first-order: the merged velocity is
+//! `v = (1−w)·v_α + w·v_β`, and the exact worst cases over every `v_β` the limits allow are:
+//!
+//! * speed: `|v| − |v_α|` is largest at `φ = 0, |v_β| = λ|v_α|`, which gives the paper's
+//!   `w·|v_α|·(λ−1)`; but the speed can also *fall*, by up to
+//!   `|v_α|·(1 − min_{r∈[1/λ,λ]} |(1−w) + w·r·e^{iθ}|)`, which exceeds the paper's figure when
+//!   θ is large (θ = π, λ = 1: the paper says 0, the truth is `2w|v_α|`).
+//! * direction: the angle of `(1−w) + w·r·e^{iφ}` grows with `r`, so the worst case is
+//!   `r = λ`, at `φ = θ` or, if the circle of radius `wλ` is inside `1−w`, at the tangent
+//!   `cos φ = −wλ/(1−w)` when that is below θ. This exceeds `w·θ` whenever `w > 1/2` or `λ > 1`.
+//!
+//! [`exact_bounds`] computes these; the tests check every merge of a long run against them.
+
+/// Speeds below this (m/s) count as "at rest": the angle is undefined, only rest merges rest.
+pub const REST_SPEED: f64 = 1e-6;
+
+/// Whether velocities `a` and `b` satisfy the θ/λ limits (`cos_theta = cos θ`).
+#[inline]
+pub fn velocities_compatible(a: [f64; 3], b: [f64; 3], cos_theta: f64, lambda: f64) -> bool {
+    let sa2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2];
+    let sb2 = b[0] * b[0] + b[1] * b[1] + b[2] * b[2];
+    let (sa, sb) = (sa2.sqrt(), sb2.sqrt());
+    if sa < REST_SPEED && sb < REST_SPEED {
+        return true;
+    }
+    let (lo, hi) = if sa < sb { (sa, sb) } else { (sb, sa) };
+    if hi > lambda * lo {
+        return false;
+    }
+    let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    dot >= cos_theta * sa * sb
+}
+
+/// The paper's first-order bounds (speed change, direction change in radians) for a cluster of
+/// speed `speed_a` absorbing weight fraction `w`.
+pub fn paper_bounds(w: f64, speed_a: f64, theta: f64, lambda: f64) -> (f64, f64) {
+    (w * speed_a * (lambda - 1.0), w * theta)
+}
+
+/// The exact bounds (largest |speed change|, largest direction change) over every partner
+/// velocity that the θ/λ limits allow, for weight fraction `w` of the partner.
+pub fn exact_bounds(w: f64, speed_a: f64, theta: f64, lambda: f64) -> (f64, f64) {
+    let u = 1.0 - w;
+    // |u + w r e^{iθ}|² is a parabola in r; its minimum over [1/λ, λ].
+    let norm2 = |r: f64, phi: f64| u * u + w * w * r * r + 2.0 * u * w * r * phi.cos();
+    let r_star = if w > 0.0 { -u * theta.cos() / w } else { 1.0 };
+    let r_min = r_star.clamp(1.0 / lambda, lambda);
+    let min_norm = norm2(r_min, theta)
+        .min(norm2(1.0 / lambda, theta))
+        .max(0.0)
+        .sqrt();
+    let rise = w * (lambda - 1.0);
+    let fall = 1.0 - min_norm;
+    let speed = speed_a * rise.max(fall);
+    let angle_at = |phi: f64| (w * lambda * phi.sin()).atan2(u + w * lambda * phi.cos());
+    let mut dir = angle_at(theta);
+    if w * lambda < u {
+        let tangent = (-(w * lambda) / u).acos();
+        if tangent < theta {
+            dir = dir.max(angle_at(tangent));
+        }
+    }
+    (speed, dir)
+}
+
+/// Speed change and direction change (radians) of `v_a` becoming `v`.
+pub fn measured_change(v_a: [f64; 3], v: [f64; 3]) -> (f64, f64) {
+    let na = (v_a[0] * v_a[0] + v_a[1] * v_a[1] + v_a[2] * v_a[2]).sqrt();
+    let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let dot = v_a[0] * v[0] + v_a[1] * v[1] + v_a[2] * v[2];
+    let cross = [
+        v_a[1] * v[2] - v_a[2] * v[1],
+        v_a[2] * v[0] - v_a[0] * v[2],
+        v_a[0] * v[1] - v_a[1] * v[0],
+    ];
+    let cn = (cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2]).sqrt();
+    ((n - na).abs(), cn.atan2(dot))
+}
