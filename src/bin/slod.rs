@@ -94,6 +94,8 @@ struct Frame {
     relocations: u64,
     bottom_up_hops: u64,
     top_down_searches: u64,
+    merges: u64,
+    splits: u64,
 }
 
 fn scene_for(scale: Scale, seed: u64, max_cluster: u32, fpv: bool) -> slod::Result<Scene> {
@@ -132,7 +134,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 let gbs = slod::bandwidth::triad_gbs(1 << 25, 5);
                 println!("memory bandwidth (parallel triad): {gbs:.1} GB/s");
                 let mut sim = BaselineSim::new(&scene)?;
-                run(&mut sim, &scene, seconds, |_| (0, 0, 0), Some(gbs))
+                run(&mut sim, &scene, seconds, |_| (0, 0, 0, 0, 0), Some(gbs))
             } else {
                 let mut sim = SlodSim::new(&scene)?;
                 run(
@@ -141,7 +143,13 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     seconds,
                     |s: &SlodSim| {
                         let st = s.tree.stats;
-                        (st.relocations, st.bottom_up_hops, st.top_down_searches)
+                        (
+                            st.relocations,
+                            st.bottom_up_hops,
+                            st.top_down_searches,
+                            st.merges,
+                            st.splits,
+                        )
                     },
                     None,
                 )
@@ -174,7 +182,7 @@ fn run<S: FieldSim>(
     sim: &mut S,
     scene: &Scene,
     seconds: f64,
-    counters: impl Fn(&S) -> (u64, u64, u64),
+    counters: impl Fn(&S) -> (u64, u64, u64, u64, u64),
     bandwidth: Option<f64>,
 ) -> Vec<Frame> {
     let steps = (seconds / f64::from(scene.dt)).round() as usize;
@@ -188,7 +196,7 @@ fn run<S: FieldSim>(
         std::hint::black_box(&out);
         let extraction_ms = t.elapsed().as_secs_f64() * 1e3;
         let tm = sim.timings();
-        let (relocations, bottom_up_hops, top_down_searches) = counters(sim);
+        let (relocations, bottom_up_hops, top_down_searches, merges, splits) = counters(sim);
         let particles = sim.store().len();
         let clusters = sim.bodies();
         let f = Frame {
@@ -205,6 +213,8 @@ fn run<S: FieldSim>(
             relocations,
             bottom_up_hops,
             top_down_searches,
+            merges,
+            splits,
         };
         if f.time + 1e-9 >= next_print {
             next_print += 1.0;

@@ -20,6 +20,11 @@ use serde::Serialize;
 /// Deepest a k-D tree under one cell may grow.
 pub const MAX_DEPTH: u8 = 40;
 
+/// A leaf holding more clusters than this splits at the median of their centres (the k-D
+/// tree's adaptivity to density, §4.2). It keeps merge searches and relocation short where
+/// many clusters that may not merge (θ, λ) crowd one grid cell.
+pub const LEAF_CLUSTERS: usize = 16;
+
 /// One ROI subtree: the ROI and its grid.
 #[derive(Debug, Clone)]
 pub struct RoiTree {
@@ -160,16 +165,6 @@ impl SlodTree {
         self.arena.leaf_for(root, p)
     }
 
-    /// Does node `n` hold a cluster at `p` with this speed and mean mass (space and bin)?
-    #[inline]
-    pub(crate) fn node_holds(&self, n: u32, p: Vec3, speed: f32, mean_mass: f32) -> bool {
-        let node = &self.arena.nodes[n as usize];
-        node.contains(p)
-            && (self.rois[node.roi as usize].roi.axes.is_empty()
-                || self.rois[node.roi as usize].grid.bin_of_cell(node.cell)
-                    == self.bin(node.roi, speed, mean_mass))
-    }
-
     /// Inserts unowned particle `p` (absolute stored state) through the master node: it joins
     /// a compatible cluster of its leaf or starts a new one.
     pub(crate) fn insert_particle(
@@ -215,6 +210,47 @@ impl SlodTree {
         clusters.node[c as usize] = leaf;
         clusters.roi[c as usize] = r;
         self.arena.clusters[leaf as usize].push(c);
+        self.split_crowded(clusters, leaf);
+    }
+
+    /// Splits `leaf` at the median of its clusters' centres along their widest axis when it
+    /// holds more than [`LEAF_CLUSTERS`]. Clusters are not touched, only redistributed.
+    fn split_crowded(&mut self, clusters: &mut Clusters, leaf: u32) {
+        let list = &self.arena.clusters[leaf as usize];
+        let node = self.arena.nodes[leaf as usize];
+        // Tried when the list first passes the limit and again at each further multiple, so a
+        // leaf that cannot split (its clusters drifted off its box, or sit on one plane) costs
+        // an attempt per LEAF_CLUSTERS arrivals, not one per arrival.
+        if list.len() % LEAF_CLUSTERS != 1 || list.len() < LEAF_CLUSTERS || node.depth >= MAX_DEPTH
+        {
+            return;
+        }
+        let centres: Vec<Vec3> = list
+            .iter()
+            .map(|&c| Vec3::from(clusters.centre_of(c).map(|x| x as f32)))
+            .collect();
+        let (lo, hi) = centres
+            .iter()
+            .fold((Vec3::INFINITY, Vec3::NEG_INFINITY), |(lo, hi), &p| {
+                (lo.min(p), hi.max(p))
+            });
+        let axis = (hi - lo).max_position();
+        let mut keys: Vec<f32> = centres.iter().map(|p| p[axis]).collect();
+        let mid = keys.len() / 2;
+        let split = *keys.select_nth_unstable_by(mid, f32::total_cmp).1;
+        if keys.iter().all(|&k| k >= split) || split <= node.lo[axis] || split >= node.hi[axis] {
+            return;
+        }
+        let kids = self.arena.split(leaf, axis, split);
+        let held = std::mem::take(&mut self.arena.clusters[leaf as usize]);
+        for (&c, p) in held.iter().zip(&centres) {
+            let child = kids[usize::from(p[axis] >= split)];
+            self.arena.clusters[child as usize].push(c);
+            clusters.node[c as usize] = child;
+        }
+        let mut recycled = held;
+        recycled.clear();
+        self.arena.clusters[leaf as usize] = recycled;
     }
 
     /// Can `a` and `b` merge under ROI `r`'s limits?
@@ -273,6 +309,7 @@ impl SlodTree {
         }
         self.arena.clusters[leaf as usize].push(c);
         clusters.node[c as usize] = leaf;
+        self.split_crowded(clusters, leaf);
     }
 
     /// Splits an oversized cluster by the k-D rule (§4.1): members are halved at the median of
@@ -377,14 +414,6 @@ impl SlodTree {
         self.scratch = states;
     }
 
-    /// Particles held by a leaf.
-    fn leaf_count(&self, clusters: &Clusters, n: u32) -> usize {
-        self.arena.clusters[n as usize]
-            .iter()
-            .map(|&c| clusters.size(c))
-            .sum()
-    }
-
     /// Takes `c` out of its leaf and prunes what that leaves empty or small. Returns the node
     /// that now covers the old leaf's space, or `NONE` if the cell root itself was freed.
     pub(crate) fn detach(&mut self, clusters: &mut Clusters, c: u32) -> u32 {
@@ -414,9 +443,12 @@ impl SlodTree {
             if !self.arena.nodes[sib as usize].is_leaf() {
                 return n;
             }
-            let (cn, cs) = (self.leaf_count(clusters, n), self.leaf_count(clusters, sib));
-            let max = self.rois[node.roi as usize].roi.params.max_cluster as usize;
-            if cn != 0 && cs != 0 && cn + cs > max {
+            let (cn, cs) = (
+                self.arena.clusters[n as usize].len(),
+                self.arena.clusters[sib as usize].len(),
+            );
+            // Hysteresis: collapse at half the crowding that splits a leaf.
+            if cn != 0 && cs != 0 && cn + cs > LEAF_CLUSTERS / 2 {
                 return n;
             }
             let mut merged = std::mem::take(&mut self.arena.clusters[n as usize]);

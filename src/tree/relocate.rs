@@ -1,12 +1,19 @@
-//! Incremental relocation (§4.3): each step, a cluster whose centre has left its leaf searches
-//! bottom-up (parent bounds first, then the ROI's grid) and then top-down from the enclosing
-//! node. Bottom-up search cannot see a higher-precedence ROI that overlaps, so every
+//! Incremental relocation (§4.3): each step, a cluster whose centre has crossed a grid cell
+//! boundary searches bottom-up (parent bounds first, then the ROI's grid) and then top-down from
+//! the enclosing node.
+//!
+//! The trigger is the *grid cell*, as in §4.3 ("when clusters cross grid cell boundaries"), not
+//! the k-D leaf: in a dense stream leaves are a few centimetres wide and a leaf trigger moved
+//! 90% of the clusters every step (measured on the large fountain: 20k relocations a step for
+//! 22k clusters, 8.7 ms). Within its cell a cluster keeps its leaf; leaves are the buckets in
+//! which merge partners are sought, and clusters of one cell move coherently, so a leaf's
+//! clusters stay neighbours. Field forces never read the tree, so this changes no dynamics. Bottom-up search cannot see a higher-precedence ROI that overlaps, so every
 //! `topdown_every` steps a pass sends clusters that moved into such an ROI through the master
 //! node.
 
 use super::SlodTree;
 use crate::cluster::Clusters;
-use crate::store::{ParticleStore, NONE};
+use crate::store::ParticleStore;
 use glam::Vec3;
 
 impl SlodTree {
@@ -34,10 +41,18 @@ impl SlodTree {
                 self.stats.relocations += 1;
                 self.detach(clusters, c);
                 self.reinsert(clusters, store, c);
-            } else if !self.node_holds(clusters.node[c as usize], p, speed, mm) {
+            } else if !self.cell_holds(clusters.node[c as usize], p, speed, mm) {
                 self.relocate(clusters, store, c, p, speed, mm);
             }
         }
+    }
+
+    /// Is a cluster at `p` still in the grid cell (and physical bin, and region) of `leaf`?
+    #[inline]
+    fn cell_holds(&self, leaf: u32, p: Vec3, speed: f32, mm: f32) -> bool {
+        let node = &self.arena.nodes[leaf as usize];
+        let t = &self.rois[node.roi as usize];
+        t.roi.region.contains(p) && t.grid.cell_of(p, self.bin(node.roi, speed, mm)) == node.cell
     }
 
     /// Bottom-up, then top-down placement of one cluster that left its leaf.
@@ -52,24 +67,16 @@ impl SlodTree {
     ) {
         self.stats.relocations += 1;
         let r = clusters.roi[c as usize];
-        let mut n = self.detach(clusters, c);
-        while n != NONE && !self.node_holds(n, p, speed, mm) {
-            n = self.arena.nodes[n as usize].parent;
-            self.stats.bottom_up_hops += 1;
+        self.detach(clusters, c);
+        // Every k-D node lies inside its cell, and the cell no longer holds the cluster, so the
+        // climb through the k-D parents is answered already: one hop to the ROI's grid, which
+        // finds the new cell in O(1) if the ROI still takes the cluster; else the master node.
+        self.stats.bottom_up_hops += 1;
+        if self.rois[r as usize].roi.accepts(p, mm) {
+            let leaf = self.leaf_in(r, p, speed, mm);
+            self.place(clusters, store, c, r, leaf);
+        } else {
+            self.reinsert(clusters, store, c);
         }
-        if n == NONE {
-            // Above the cell roots is the ROI's grid: O(1) if the ROI still takes the cluster,
-            // else the master node's search in precedence order.
-            self.stats.bottom_up_hops += 1;
-            if self.rois[r as usize].roi.accepts(p, mm) {
-                let leaf = self.leaf_in(r, p, speed, mm);
-                self.place(clusters, store, c, r, leaf);
-            } else {
-                self.reinsert(clusters, store, c);
-            }
-            return;
-        }
-        let leaf = self.arena.leaf_for(n, p);
-        self.place(clusters, store, c, r, leaf);
     }
 }
