@@ -1,0 +1,270 @@
+//! Bad parameters give a typed error naming the bad value, never a panic or a silent NaN.
+
+use glam::Vec3;
+use slod::dynamics::field::FieldForces;
+use slod::prelude::*;
+
+fn params() -> RoiParams {
+    RoiParams::new(8, 0.5, 0.3, 1.2).unwrap()
+}
+
+fn sim() -> SlodSim {
+    let grid = Aabb::new(Vec3::splat(-1.0), Vec3::splat(1.0));
+    let scene = Scene {
+        name: "t".into(),
+        forces: FieldForces::new(Vec3::ZERO, None, None).unwrap(),
+        emitters: vec![],
+        floor: None,
+        rois: vec![Roi::new("bg", Region::Everywhere { grid }, params()).unwrap()],
+        dt: 0.01,
+        view: grid,
+        topdown_every: 1,
+    };
+    SlodSim::new(&scene).unwrap()
+}
+
+fn particle() -> ParticleInit {
+    ParticleInit {
+        pos: Vec3::ZERO,
+        vel: Vec3::X,
+        mass: 1.0,
+        death_time: f32::INFINITY,
+    }
+}
+
+#[test]
+fn non_finite_positions_and_velocities_are_refused_by_name() {
+    let mut s = sim();
+    for (p, what, comp) in [
+        (
+            ParticleInit {
+                pos: Vec3::new(f32::NAN, 0.0, 0.0),
+                ..particle()
+            },
+            "particle position",
+            "x",
+        ),
+        (
+            ParticleInit {
+                pos: Vec3::new(0.0, f32::INFINITY, 0.0),
+                ..particle()
+            },
+            "particle position",
+            "y",
+        ),
+        (
+            ParticleInit {
+                vel: Vec3::new(0.0, 0.0, f32::NEG_INFINITY),
+                ..particle()
+            },
+            "particle velocity",
+            "z",
+        ),
+    ] {
+        match s.spawn(&p) {
+            Err(SlodError::NonFinite {
+                what: w,
+                component: c,
+                ..
+            }) => assert_eq!((w, c), (what, comp)),
+            other => panic!("expected NonFinite, got {other:?}"),
+        }
+    }
+    assert!(s.store.is_empty(), "nothing was half-spawned");
+}
+
+#[test]
+fn negative_mass_is_refused_with_its_value() {
+    let err = sim()
+        .spawn(&ParticleInit {
+            mass: -2.0,
+            ..particle()
+        })
+        .unwrap_err();
+    assert_eq!(err, SlodError::NegativeMass(-2.0));
+    assert!(err.to_string().contains("-2"));
+}
+
+#[test]
+fn roi_parameters_out_of_domain_are_refused_by_name() {
+    assert_eq!(
+        RoiParams::new(0, 0.5, 0.3, 1.2).unwrap_err(),
+        SlodError::ZeroMaxCluster(0)
+    );
+    assert_eq!(
+        RoiParams::new(8, 0.0, 0.3, 1.2).unwrap_err(),
+        SlodError::BadBreadth(0.0)
+    );
+    assert_eq!(
+        RoiParams::new(8, -1.0, 0.3, 1.2).unwrap_err(),
+        SlodError::BadBreadth(-1.0)
+    );
+    assert!(matches!(
+        RoiParams::new(8, f32::NAN, 0.3, 1.2),
+        Err(SlodError::BadBreadth(_))
+    ));
+    assert_eq!(
+        RoiParams::new(8, 0.5, 0.0, 1.2).unwrap_err(),
+        SlodError::ThetaOutOfRange(0.0)
+    );
+    assert_eq!(
+        RoiParams::new(8, 0.5, 3.5, 1.2).unwrap_err(),
+        SlodError::ThetaOutOfRange(3.5)
+    );
+    assert!(
+        RoiParams::new(8, 0.5, std::f32::consts::PI, 1.2).is_ok(),
+        "θ = π is allowed"
+    );
+    assert_eq!(
+        RoiParams::new(8, 0.5, 0.3, 0.9).unwrap_err(),
+        SlodError::LambdaBelowOne(0.9)
+    );
+    assert!(RoiParams::new(8, 0.5, 0.3, 1.0).is_ok(), "λ = 1 is allowed");
+}
+
+#[test]
+fn empty_or_inverted_regions_are_refused() {
+    for (min, max) in [
+        (Vec3::ONE, Vec3::ONE),
+        (Vec3::ONE, Vec3::ZERO),
+        (Vec3::ZERO, Vec3::new(1.0, 1.0, f32::NAN)),
+    ] {
+        match Roi::new("r", Region::Box(Aabb::new(min, max)), params()) {
+            Err(SlodError::EmptyRegion { name, .. }) => assert_eq!(name, "r"),
+            other => panic!("expected EmptyRegion, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn bad_changes_to_a_running_tree_are_refused_and_change_nothing() {
+    let mut s = sim();
+    s.spawn(&particle()).unwrap();
+    let bad = RoiParams {
+        max_cluster: 0,
+        ..params()
+    };
+    assert_eq!(
+        s.tree
+            .set_params(&mut s.clusters, &mut s.store, 0, bad)
+            .unwrap_err(),
+        SlodError::ZeroMaxCluster(0)
+    );
+    assert_eq!(
+        s.tree
+            .set_params(&mut s.clusters, &mut s.store, 5, params())
+            .unwrap_err(),
+        SlodError::NoSuchRoi(5)
+    );
+    let empty = Region::Box(Aabb::new(Vec3::ONE, Vec3::ONE));
+    assert_eq!(
+        s.tree
+            .set_region(&mut s.clusters, &mut s.store, 0, empty)
+            .unwrap_err(),
+        SlodError::NoBackground
+    );
+    s.check_invariants().unwrap();
+    assert_eq!(s.store.len(), 1);
+}
+
+#[test]
+fn a_tree_without_background_and_a_huge_grid_are_refused() {
+    let boxed = Roi::new("box", Region::Box(Aabb::around(Vec3::ZERO, 1.0)), params()).unwrap();
+    assert_eq!(
+        slod::tree::SlodTree::new(vec![boxed]).unwrap_err(),
+        SlodError::NoBackground
+    );
+    let tiny = RoiParams::new(8, 1e-4, 0.3, 1.2).unwrap();
+    let grid = Aabb::new(Vec3::splat(-10.0), Vec3::splat(10.0));
+    let huge = Roi::new("huge", Region::Everywhere { grid }, tiny).unwrap();
+    assert!(matches!(
+        slod::tree::SlodTree::new(vec![huge]),
+        Err(SlodError::GridTooLarge { .. })
+    ));
+}
+
+#[test]
+fn bad_forces_and_scene_settings_are_refused() {
+    assert!(matches!(
+        FieldForces::new(Vec3::new(0.0, f32::NAN, 0.0), None, None),
+        Err(SlodError::NonFinite {
+            what: "gravity",
+            ..
+        })
+    ));
+    assert!(matches!(
+        FieldForces::new(Vec3::ZERO, Some(-1.0), None),
+        Err(SlodError::BadParameter { name: "drag", .. })
+    ));
+    let cfg = FountainConfig {
+        max_cluster: 0,
+        ..FountainConfig::default()
+    };
+    assert!(matches!(fountain(&cfg), Err(SlodError::ZeroMaxCluster(0))));
+    let cfg = FountainConfig {
+        theta: -0.1,
+        ..FountainConfig::default()
+    };
+    assert!(matches!(fountain(&cfg), Err(SlodError::ThetaOutOfRange(_))));
+    let cfg = FountainConfig {
+        dt: 0.0,
+        ..FountainConfig::default()
+    };
+    assert!(matches!(
+        fountain(&cfg),
+        Err(SlodError::BadParameter { name: "dt", .. })
+    ));
+}
+
+#[test]
+fn hard_cases_stay_finite() {
+    // Coincident particles, zero-mass tracers, a far-away particle, huge speeds.
+    let mut s = sim();
+    for _ in 0..200 {
+        s.spawn(&ParticleInit {
+            pos: Vec3::splat(0.5),
+            vel: Vec3::Y,
+            mass: 1.0,
+            death_time: f32::INFINITY,
+        })
+        .unwrap();
+    }
+    for _ in 0..50 {
+        s.spawn(&ParticleInit {
+            pos: Vec3::splat(0.5),
+            vel: Vec3::Y,
+            mass: 0.0,
+            death_time: f32::INFINITY,
+        })
+        .unwrap();
+    }
+    s.spawn(&ParticleInit {
+        pos: Vec3::splat(1e6),
+        vel: Vec3::X * 1e4,
+        mass: 1.0,
+        death_time: f32::INFINITY,
+    })
+    .unwrap();
+    let p = RoiParams {
+        max_cluster: 3,
+        ..params()
+    };
+    s.tree
+        .set_params(&mut s.clusters, &mut s.store, 0, p)
+        .unwrap();
+    let region = s.tree.rois()[0].roi.region;
+    s.tree
+        .set_region(&mut s.clusters, &mut s.store, 0, region)
+        .unwrap();
+    for _ in 0..100 {
+        s.step();
+    }
+    s.check_invariants().unwrap();
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    s.extract_positions(&mut out);
+    assert!(out.iter().flatten().all(|x| x.is_finite()));
+    assert_eq!(s.store.len(), 251);
+    assert!((0..s.clusters.slots())
+        .filter(|&c| s.clusters.alive[c])
+        .all(|c| s.clusters.members[c].len() <= 3));
+}

@@ -1,0 +1,174 @@
+//! No particle is ever lost or duplicated: random spawn / step / kill / ROI-change sequences
+//! (proptest), checked against an independent set of expected live ids, plus the tree's own
+//! invariant check after every operation.
+
+use glam::Vec3;
+use proptest::prelude::*;
+use slod::dynamics::field::FieldForces;
+use slod::prelude::*;
+use std::collections::BTreeSet;
+
+#[derive(Debug, Clone)]
+enum Op {
+    Spawn {
+        pos: [f32; 3],
+        vel: [f32; 3],
+        mass: f32,
+    },
+    Step(u8),
+    Kill(usize),
+    MoveRoi([f32; 3], f32),
+    SetMax(u32),
+}
+
+fn op() -> impl Strategy<Value = Op> {
+    prop_oneof![
+        4 => (prop::array::uniform3(-3.0f32..3.0), prop::array::uniform3(-2.0f32..2.0), 0.0f32..2.0)
+            .prop_map(|(pos, vel, mass)| Op::Spawn { pos, vel, mass }),
+        3 => (1u8..8).prop_map(Op::Step),
+        2 => any::<usize>().prop_map(Op::Kill),
+        1 => (prop::array::uniform3(-2.0f32..2.0), 0.2f32..2.0).prop_map(|(c, h)| Op::MoveRoi(c, h)),
+        1 => (1u32..40).prop_map(Op::SetMax),
+    ]
+}
+
+fn scene() -> Scene {
+    let fine = Roi::new(
+        "fine",
+        Region::Box(Aabb::around(Vec3::ZERO, 1.0)),
+        RoiParams::new(2, 0.25, 0.4, 1.3).unwrap(),
+    )
+    .unwrap();
+    let speedy = Roi::new(
+        "speed-banded",
+        Region::Box(Aabb::around(Vec3::new(1.5, 0.0, 0.0), 1.5)),
+        RoiParams::new(6, 0.5, 0.6, 1.5).unwrap(),
+    )
+    .unwrap()
+    .with_axis(PhysicalAxis::new(Quantity::Speed, vec![0.5, 1.5]).unwrap());
+    let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
+    let bg = Roi::new(
+        "background",
+        Region::Everywhere { grid },
+        RoiParams::new(16, 0.7, 0.8, 2.0).unwrap(),
+    )
+    .unwrap();
+    Scene {
+        name: "bookkeeping".into(),
+        forces: FieldForces::new(Vec3::new(0.0, -1.0, 0.0), Some(0.1), None).unwrap(),
+        emitters: Vec::new(),
+        floor: None,
+        rois: vec![fine, speedy, bg],
+        dt: 0.05,
+        view: grid,
+        topdown_every: 3,
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+
+    #[test]
+    fn no_particle_is_lost_or_duplicated(ops in prop::collection::vec(op(), 1..120)) {
+        let mut sim = SlodSim::new(&scene()).unwrap();
+        let mut expected = BTreeSet::new();
+        for op in &ops {
+            match *op {
+                Op::Spawn { pos, vel, mass } => {
+                    let id = sim.spawn(&ParticleInit { pos: pos.into(), vel: vel.into(), mass, death_time: f32::INFINITY }).unwrap();
+                    prop_assert!(expected.insert(id), "id {id} given twice");
+                }
+                Op::Step(n) => (0..n).for_each(|_| sim.step()),
+                Op::Kill(k) => {
+                    if !sim.store.is_empty() {
+                        let i = k % sim.store.len();
+                        prop_assert!(expected.remove(&sim.store.id[i]));
+                        sim.kill(i);
+                    }
+                }
+                Op::MoveRoi(c, h) => {
+                    let region = Region::Box(Aabb::around(c.into(), h));
+                    sim.tree.set_region(&mut sim.clusters, &mut sim.store, 0, region).unwrap();
+                }
+                Op::SetMax(k) => {
+                    let p = RoiParams { max_cluster: k, ..sim.tree.rois()[2].roi.params };
+                    sim.tree.set_params(&mut sim.clusters, &mut sim.store, 2, p).unwrap();
+                }
+            }
+            if let Err(e) = sim.check_invariants() {
+                return Err(TestCaseError::fail(format!("after {op:?}: {e}")));
+            }
+            let live: BTreeSet<u64> = sim.store.id.iter().copied().collect();
+            prop_assert_eq!(live.len(), sim.store.len(), "duplicate ids in the store");
+            prop_assert_eq!(&live, &expected);
+        }
+    }
+}
+
+#[test]
+fn fountain_deaths_keep_every_particle_in_exactly_one_cluster() {
+    let scene = fountain(&FountainConfig {
+        max_cluster: 24,
+        ..FountainConfig::default()
+    })
+    .unwrap();
+    let mut sim = SlodSim::new(&scene).unwrap();
+    let mut base = BaselineSim::new(&scene).unwrap();
+    for step in 0..900 {
+        sim.step();
+        base.step();
+        if step % 100 == 0 {
+            sim.check_invariants().unwrap();
+        }
+    }
+    sim.check_invariants().unwrap();
+    let ids: BTreeSet<u64> = sim.store.id.iter().copied().collect();
+    assert_eq!(ids.len(), sim.store.len());
+    // Both runs saw the same births; deaths differ only where clustering moved a particle.
+    assert_eq!(sim.store.next_id(), base.store.next_id());
+    assert!(ids.iter().all(|&id| id < sim.store.next_id()));
+    let ratio = sim.store.len() as f64 / base.store.len() as f64;
+    assert!(
+        (0.8..1.25).contains(&ratio),
+        "live counts {} vs {}",
+        sim.store.len(),
+        base.store.len()
+    );
+}
+
+#[test]
+fn a_speed_axis_keeps_slow_and_fast_particles_apart() {
+    let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
+    let roi = Roi::new(
+        "bg",
+        Region::Everywhere { grid },
+        RoiParams::new(64, 1.0, std::f32::consts::PI, 100.0).unwrap(),
+    )
+    .unwrap()
+    .with_axis(PhysicalAxis::new(Quantity::Speed, vec![1.0]).unwrap());
+    let mut s = scene();
+    s.rois = vec![roi];
+    let mut sim = SlodSim::new(&s).unwrap();
+    for i in 0..40 {
+        let speed = if i % 2 == 0 { 0.5 } else { 3.0 };
+        sim.spawn(&ParticleInit {
+            pos: Vec3::splat(0.1),
+            vel: Vec3::X * speed,
+            mass: 1.0,
+            death_time: f32::INFINITY,
+        })
+        .unwrap();
+    }
+    sim.check_invariants().unwrap();
+    // θ = π and λ = 100 would merge everything; only the speed dimension separates them.
+    assert_eq!(sim.bodies(), 2);
+    for c in (0..sim.clusters.slots()).filter(|&c| sim.clusters.alive[c]) {
+        let speeds: BTreeSet<u32> = sim.clusters.members[c]
+            .iter()
+            .map(|&p| {
+                (sim.clusters.member_state(&sim.store, c as u32, p).1[0] * 10.0).round() as u32
+            })
+            .collect();
+        assert_eq!(speeds.len(), 1, "a cluster mixes speed bands");
+    }
+}

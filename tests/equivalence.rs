@@ -1,0 +1,132 @@
+//! SLOD against its oracles: the no-SLOD baseline (every cluster one particle), the paper's eager
+//! Δp/Δv scheme (lazy deltas), and itself across thread counts and runs.
+
+mod common;
+
+use common::{fountain_at, positions_by_id};
+use slod::metrics::{position_error, Snapshot};
+use slod::prelude::*;
+
+#[test]
+fn max_cluster_one_matches_the_baseline_after_300_steps() {
+    let scene = fountain_at(1, 3);
+    let mut slod = SlodSim::new(&scene).unwrap();
+    let mut base = BaselineSim::new(&scene).unwrap();
+    for _ in 0..300 {
+        slod.step();
+        base.step();
+    }
+    assert_eq!(slod.store.len(), base.store.len(), "same particles alive");
+    assert_eq!(
+        slod.bodies(),
+        slod.store.len(),
+        "every cluster is one particle"
+    );
+    let (a, b) = (positions_by_id(&slod), positions_by_id(&base));
+    assert!(
+        a.iter().map(|e| e.0).eq(b.iter().map(|e| e.0)),
+        "same ids alive"
+    );
+    let mut pa = [Vec::new(), Vec::new(), Vec::new()];
+    let mut pb = [Vec::new(), Vec::new(), Vec::new()];
+    slod.extract_positions(&mut pa);
+    base.extract_positions(&mut pb);
+    let err = position_error(
+        Snapshot {
+            pos: [&pb[0], &pb[1], &pb[2]],
+            mass: &base.store.mass,
+            id: &base.store.id,
+        },
+        Snapshot {
+            pos: [&pa[0], &pa[1], &pa[2]],
+            mass: &slod.store.mass,
+            id: &slod.store.id,
+        },
+    )
+    .unwrap();
+    // Not bitwise: SLOD integrates cluster centres in f64, the baseline integrates f32 lanes
+    // with the same kernel, so the two differ by f32 rounding accumulated over 300 steps.
+    println!("max-cluster-1 relative position error after 300 steps: {err:.3e}");
+    assert!(err <= 1e-5, "relative position error {err:e}");
+    assert!(err > 0.0 || a == b);
+}
+
+#[test]
+fn lazy_deltas_equal_applying_deltas_to_every_member() {
+    let scene = fountain_at(16, 5);
+    let mut sim = SlodSim::new(&scene).unwrap();
+    sim.eager = Some(Default::default());
+    let mut worst = 0.0f64;
+    for step in 0..300 {
+        sim.step();
+        if step % 50 == 49 {
+            let eager = sim.eager.as_ref().unwrap();
+            let lazy = positions_by_id(&sim);
+            assert_eq!(
+                lazy.len(),
+                eager.len(),
+                "eager and lazy track the same particles"
+            );
+            for (id, p) in &lazy {
+                let e = eager[id];
+                for a in 0..3 {
+                    worst = worst.max((f64::from(p[a]) - e[a]).abs());
+                }
+            }
+        }
+    }
+    assert!(
+        sim.bodies() * 4 < sim.store.len(),
+        "the run really clusters"
+    );
+    // Lazy positions are an f64 frame rounded to f32 plus an f32 offset: f32 rounding of
+    // coordinates of a few metres is about 5e-7 m.
+    println!("largest |lazy - eager| over 300 steps: {worst:.3e} m");
+    assert!(worst < 2e-5, "lazy and eager deltas differ by {worst:e} m");
+}
+
+fn run_with_threads(threads: usize, seed: u64) -> (Vec<(u64, [f32; 3])>, usize) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let mut sim = SlodSim::new(&fountain_at(16, seed)).unwrap();
+        let mut base = BaselineSim::new(&fountain_at(16, seed)).unwrap();
+        for _ in 0..400 {
+            sim.step();
+            base.step();
+        }
+        let mut all = positions_by_id(&sim);
+        all.extend(positions_by_id(&base));
+        (all, sim.bodies())
+    })
+}
+
+#[test]
+fn results_are_identical_with_one_and_two_threads() {
+    let one = run_with_threads(1, 11);
+    let two = run_with_threads(2, 11);
+    assert_eq!(one.1, two.1);
+    assert!(
+        one.0.len() == two.0.len()
+            && one
+                .0
+                .iter()
+                .zip(&two.0)
+                .all(|(a, b)| a.0 == b.0 && a.1.map(f32::to_bits) == b.1.map(f32::to_bits))
+    );
+}
+
+#[test]
+fn runs_with_one_seed_are_identical_and_seeds_differ() {
+    let a = run_with_threads(2, 21);
+    let b = run_with_threads(2, 21);
+    let c = run_with_threads(2, 22);
+    assert!(a
+        .0
+        .iter()
+        .zip(&b.0)
+        .all(|(x, y)| x.1.map(f32::to_bits) == y.1.map(f32::to_bits)));
+    assert_ne!(a.0, c.0);
+}
