@@ -53,6 +53,9 @@ pub struct Clusters {
     pub mass: Vec<f64>,
     /// Member particle indices.
     pub members: Vec<Vec<u32>>,
+    /// Member count (`members[c].len()`, kept in a compact array: merge searches read it for
+    /// every candidate, and 4 bytes a cluster stay in cache where 24-byte `Vec` headers do not).
+    pub count: Vec<u32>,
     /// Live flag per slot.
     pub alive: Vec<bool>,
     /// The k-D leaf holding the cluster.
@@ -99,7 +102,7 @@ impl Clusters {
     /// Number of members of `c`.
     #[inline]
     pub fn size(&self, c: u32) -> usize {
-        self.members[c as usize].len()
+        self.count[c as usize] as usize
     }
 
     /// Centre of `c` as `f64` triple.
@@ -165,6 +168,7 @@ impl Clusters {
         self.bias.push([0.0; 6]);
         self.mass.push(0.0);
         self.members.push(Vec::new());
+        self.count.push(0);
         self.alive.push(true);
         self.node.push(NONE);
         self.roi.push(0);
@@ -207,6 +211,7 @@ impl Clusters {
         self.off_hi[i] = [0.0; 3];
         self.min_death[i] = store.death[pi];
         self.members[i].push(p);
+        self.count[i] = 1;
         store.owner[pi] = c;
         store.slot[pi] = 0;
         c
@@ -247,6 +252,7 @@ impl Clusters {
         store.owner[pi] = c;
         store.slot[pi] = n as u32;
         self.members[i].push(p);
+        self.count[i] += 1;
     }
 
     /// Merges `b` into `a` (or `a` into `b`, whichever is smaller is rewritten) and returns the
@@ -294,6 +300,8 @@ impl Clusters {
                 self.off_hi[k][ax].max((f64::from(self.off_hi[g][ax]) + d[ax]) as f32);
         }
         self.members[k].extend_from_slice(&moved);
+        self.count[k] = self.members[k].len() as u32;
+        self.count[g] = 0;
         let mut recycled = moved;
         recycled.clear();
         self.members[g] = recycled;
@@ -333,6 +341,7 @@ impl Clusters {
         let n = self.members[i].len();
         let rest = self.mass[i] - mp;
         self.members[i].swap_remove(slot);
+        self.count[i] -= 1;
         if let Some(&moved) = self.members[i].get(slot) {
             store.slot[moved as usize] = slot as u32;
         }
@@ -430,6 +439,7 @@ impl Clusters {
         let mut recycled = members;
         recycled.clear();
         self.members[i] = recycled;
+        self.count[i] = 0;
         self.release(c);
     }
 
@@ -478,6 +488,7 @@ impl Clusters {
             store.slot[pi] = n as u32;
             self.members[i].push(s.particle);
         }
+        self.count[i] = states.len() as u32;
         self.mass[i] = mass;
         self.off_lo[i] = lo;
         self.off_hi[i] = hi;

@@ -76,6 +76,8 @@ pub struct SlodTree {
     pub stats: TreeStats,
     scratch: Vec<MemberState>,
     formed: Vec<u32>,
+    /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass).
+    physical: bool,
 }
 
 impl SlodTree {
@@ -101,6 +103,9 @@ impl SlodTree {
             .map(RoiTree::new)
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
+            physical: rois
+                .iter()
+                .any(|t| !t.roi.axes.is_empty() || t.roi.mass_band.is_some()),
             rois,
             arena: KdArena::default(),
             stats: TreeStats::default(),
@@ -213,17 +218,29 @@ impl SlodTree {
         self.split_crowded(clusters, leaf);
     }
 
-    /// Splits `leaf` at the median of its clusters' centres along their widest axis when it
-    /// holds more than [`LEAF_CLUSTERS`]. Clusters are not touched, only redistributed.
+    /// Keeps leaves short where clusters crowd (the k-D tree's adaptivity to density, §4.2):
+    /// when a leaf passes [`LEAF_CLUSTERS`] (and again at each further multiple, so a leaf that
+    /// cannot split costs one attempt per `LEAF_CLUSTERS` arrivals) it splits at the median of
+    /// its clusters' centres. Clusters drift within their cell without relocating (see
+    /// [`relocate`]), so a leaf's box can be stale; if the median falls outside it, the whole
+    /// cell's k-D tree is rebuilt from the current centres.
     fn split_crowded(&mut self, clusters: &mut Clusters, leaf: u32) {
+        let len = self.arena.clusters[leaf as usize].len();
+        if len % LEAF_CLUSTERS != 1 || len < LEAF_CLUSTERS {
+            return;
+        }
+        if !self.split_leaf(clusters, leaf, false) {
+            self.rebuild_cell(clusters, leaf);
+        }
+    }
+
+    /// Splits one leaf at its clusters' median (recursively with `deep`). Returns false when
+    /// the median lies outside the leaf's box (stale box).
+    fn split_leaf(&mut self, clusters: &mut Clusters, leaf: u32, deep: bool) -> bool {
         let list = &self.arena.clusters[leaf as usize];
         let node = self.arena.nodes[leaf as usize];
-        // Tried when the list first passes the limit and again at each further multiple, so a
-        // leaf that cannot split (its clusters drifted off its box, or sit on one plane) costs
-        // an attempt per LEAF_CLUSTERS arrivals, not one per arrival.
-        if list.len() % LEAF_CLUSTERS != 1 || list.len() < LEAF_CLUSTERS || node.depth >= MAX_DEPTH
-        {
-            return;
+        if list.len() <= LEAF_CLUSTERS || node.depth >= MAX_DEPTH {
+            return true;
         }
         let centres: Vec<Vec3> = list
             .iter()
@@ -238,8 +255,11 @@ impl SlodTree {
         let mut keys: Vec<f32> = centres.iter().map(|p| p[axis]).collect();
         let mid = keys.len() / 2;
         let split = *keys.select_nth_unstable_by(mid, f32::total_cmp).1;
-        if keys.iter().all(|&k| k >= split) || split <= node.lo[axis] || split >= node.hi[axis] {
-            return;
+        if keys.iter().all(|&k| k >= split) {
+            return true; // all on one plane: nothing a split could separate
+        }
+        if split <= node.lo[axis] || split >= node.hi[axis] {
+            return false;
         }
         let kids = self.arena.split(leaf, axis, split);
         let held = std::mem::take(&mut self.arena.clusters[leaf as usize]);
@@ -251,6 +271,39 @@ impl SlodTree {
         let mut recycled = held;
         recycled.clear();
         self.arena.clusters[leaf as usize] = recycled;
+        if deep {
+            for k in kids {
+                self.split_leaf(clusters, k, true);
+            }
+        }
+        true
+    }
+
+    /// Collapses the k-D tree of `leaf`'s cell into its root and splits it again from the
+    /// clusters' current centres.
+    fn rebuild_cell(&mut self, clusters: &mut Clusters, leaf: u32) {
+        let mut root = leaf;
+        while self.arena.nodes[root as usize].parent != NONE {
+            root = self.arena.nodes[root as usize].parent;
+        }
+        let mut all = Vec::new();
+        let mut stack = vec![root];
+        while let Some(n) = stack.pop() {
+            all.append(&mut self.arena.clusters[n as usize]);
+            let kids = self.arena.nodes[n as usize].children;
+            if kids[0] != NONE {
+                stack.extend(kids);
+            }
+            if n != root {
+                self.arena.release(n);
+            }
+        }
+        self.arena.nodes[root as usize].children = [NONE, NONE];
+        for &c in &all {
+            clusters.node[c as usize] = root;
+        }
+        self.arena.clusters[root as usize] = all;
+        self.split_leaf(clusters, root, true);
     }
 
     /// Can `a` and `b` merge under ROI `r`'s limits?
@@ -296,9 +349,13 @@ impl SlodTree {
             return;
         }
         let n = self.arena.clusters[leaf as usize].len();
-        for k in 0..n {
+        let room = self.rois[r as usize].roi.params.max_cluster as usize - clusters.size(c);
+        // A full cluster cannot merge: skip the search.
+        let candidates = if room == 0 { 0 } else { n };
+        for k in 0..candidates {
             let o = self.arena.clusters[leaf as usize][k];
-            if self.can_merge(clusters, r, o, c) {
+            // The size test first: it reads one compact array; full clusters are the common case.
+            if clusters.size(o) <= room && self.can_merge(clusters, r, o, c) {
                 let s = clusters.absorb(store, o, c);
                 self.stats.merges += 1;
                 self.arena.clusters[leaf as usize][k] = s;
@@ -521,6 +578,10 @@ impl SlodTree {
             self.detach(clusters, c);
         }
         self.rois[r] = fresh;
+        self.physical = self
+            .rois
+            .iter()
+            .any(|t| !t.roi.axes.is_empty() || t.roi.mass_band.is_some());
         for &c in &mine {
             if clusters.alive[c as usize] {
                 self.reinsert(clusters, store, c);

@@ -33,9 +33,16 @@ impl SlodTree {
                 continue;
             }
             let p = Vec3::from(clusters.centre_of(c).map(|x| x as f32));
-            let speed = Vec3::from(clusters.velocity_of(c).map(|x| x as f32)).length();
-            let mm = clusters.mean_mass(c);
             let r = clusters.roi[c as usize];
+            // Speed and mean mass are needed only by ROIs with physical axes or mass bands.
+            let (speed, mm) = if self.physical {
+                (
+                    Vec3::from(clusters.velocity_of(c).map(|x| x as f32)).length(),
+                    clusters.mean_mass(c),
+                )
+            } else {
+                (0.0, 0.0)
+            };
             let outranked = top_down && r > 0 && self.master_find(p, mm) < r;
             if outranked {
                 self.stats.relocations += 1;
