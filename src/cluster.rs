@@ -293,11 +293,10 @@ impl Clusters {
             store.owner[pi] = keep;
             store.slot[pi] = base + n as u32;
         }
-        for ax in 0..3 {
-            self.off_lo[k][ax] =
-                self.off_lo[k][ax].min((f64::from(self.off_lo[g][ax]) + d[ax]) as f32);
-            self.off_hi[k][ax] =
-                self.off_hi[k][ax].max((f64::from(self.off_hi[g][ax]) + d[ax]) as f32);
+        let (glo, ghi) = (self.off_lo[g], self.off_hi[g]);
+        for (ax, shift) in d.iter().take(3).enumerate() {
+            self.off_lo[k][ax] = self.off_lo[k][ax].min((f64::from(glo[ax]) + shift) as f32);
+            self.off_hi[k][ax] = self.off_hi[k][ax].max((f64::from(ghi[ax]) + shift) as f32);
         }
         self.members[k].extend_from_slice(&moved);
         self.count[k] = self.members[k].len() as u32;

@@ -383,8 +383,9 @@ fn sweep(
 
 #[cfg(feature = "profile")]
 type Guard = Option<pprof::ProfilerGuard<'static>>;
+/// Stands in for the profiler guard in builds without the `profile` feature.
 #[cfg(not(feature = "profile"))]
-type Guard = ();
+struct Guard;
 
 #[cfg(feature = "profile")]
 fn start_profile(on: bool) -> std::result::Result<Guard, Box<dyn std::error::Error>> {
@@ -404,7 +405,7 @@ fn start_profile(on: bool) -> std::result::Result<Guard, Box<dyn std::error::Err
     if on {
         return Err("--flamegraph needs a build with `--features profile`".into());
     }
-    Ok(())
+    Ok(Guard)
 }
 
 #[cfg(feature = "profile")]
