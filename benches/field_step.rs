@@ -1,1 +1,157 @@
-fn main() {}
+//! Benchmarks of the fountain scene (§6.1) at paper scale, in steady state.
+//!
+//! * `field_step`: one full `step()` (spawn, dynamics, cull, relocation) with SLOD at maximum
+//!   cluster sizes 8/16/32/64 and for the no-SLOD baseline.
+//! * `relocation`: one `SlodTree::relocate_all` pass after one step's worth of cluster motion.
+//! * `extraction`: absolute positions of every live particle (`FieldSim::extract_positions`).
+//!
+//! Every benchmark is warmed to steady state first, outside the timed loop: 12 simulated
+//! seconds (720 steps at 1/60 s), by which time all three streams (started at 0, 5 and 10 s)
+//! are running and the first particles of the last one have reached the floor.
+//!
+//! Throughput is in live particles, so criterion's elements/s is particles advanced (or
+//! relocated, or extracted) per second.
+//!
+//! Flamegraphs: `cargo bench --bench field_step -- --profile-time 5` writes
+//! `target/criterion/<group>/<id>/profile/flamegraph.svg` for each benchmark (see
+//! `profiling/README.md`).
+
+use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion, Throughput};
+use pprof::criterion::{Output, PProfProfiler};
+use slod::dynamics::{par_chunks6, CHUNK};
+use slod::prelude::*;
+use std::hint::black_box;
+use std::time::Duration;
+
+/// Steps of warm-up before anything is timed: 12 simulated seconds at dt = 1/60.
+const WARMUP_STEPS: usize = 720;
+
+/// Maximum cluster sizes of the background ROI, as in the paper's Fig. 5.
+const SIZES: [u32; 4] = [8, 16, 32, 64];
+
+fn scene(max_cluster: u32) -> Scene {
+    fountain(&FountainConfig {
+        scale: Scale::Paper,
+        max_cluster,
+        ..Default::default()
+    })
+    .expect("the fountain scene builds")
+}
+
+fn warmed<S: FieldSim>(mut sim: S) -> S {
+    for _ in 0..WARMUP_STEPS {
+        sim.step();
+    }
+    sim
+}
+
+fn warmed_slod(max_cluster: u32) -> SlodSim {
+    warmed(SlodSim::new(&scene(max_cluster)).expect("SLOD sim builds"))
+}
+
+fn warmed_baseline() -> BaselineSim {
+    // The baseline ignores the ROIs; the cluster size only matters for the scene's SLOD side.
+    warmed(BaselineSim::new(&scene(16)).expect("baseline sim builds"))
+}
+
+/// Advances every cluster centre one step with the scene's field kernel: the dynamics phase of
+/// `SlodSim::step` (same kernel, same chunking, free slots included), without spawning or
+/// culling, so that the relocation pass timed afterwards sees one step's motion.
+fn advance_clusters(sim: &mut SlodSim) {
+    let kernel = sim.forces.kernel::<f64>();
+    let shape = sim.forces.shape();
+    let dt = f64::from(sim.dt);
+    let [cx, cy, cz] = &mut sim.clusters.centre;
+    let [vx, vy, vz] = &mut sim.clusters.velocity;
+    par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
+        kernel.advance_all(shape, s, dt)
+    });
+}
+
+fn field_step(c: &mut Criterion) {
+    let mut g = c.benchmark_group("field_step");
+    // `step()` mutates the simulation, so each iteration times a different step; that is fine
+    // because after warm-up the fountain is stationary (emission balances deaths), so every
+    // step is a sample of the same steady-state distribution. Criterion's iteration counts
+    // advance each sim by at most some thousands of steps (tens of simulated seconds), over
+    // which the scene stays stationary.
+    for k in SIZES {
+        let mut sim = warmed_slod(k);
+        g.throughput(Throughput::Elements(sim.store.len() as u64));
+        g.bench_function(BenchmarkId::new("slod", k), |b| b.iter(|| sim.step()));
+    }
+    let mut sim = warmed_baseline();
+    g.throughput(Throughput::Elements(sim.store.len() as u64));
+    g.bench_function(BenchmarkId::new("no-slod", "all"), |b| {
+        b.iter(|| sim.step())
+    });
+    g.finish();
+}
+
+fn relocation(c: &mut Criterion) {
+    let mut g = c.benchmark_group("relocation");
+    for k in SIZES {
+        // A warmed sim, settled: its last step ended with a relocation pass. Each batch gets a
+        // fresh clone whose clusters have then moved one step (dynamics only), so every timed
+        // pass does the work of one real step's relocation phase (cell crossings, merges,
+        // splits) on the same state. The clone and the motion are outside the timing.
+        let base = warmed_slod(k);
+        g.throughput(Throughput::Elements(base.store.len() as u64));
+        g.bench_function(BenchmarkId::new("slod", k), |b| {
+            b.iter_batched(
+                || {
+                    let mut s = base.clone();
+                    advance_clusters(&mut s);
+                    s
+                },
+                |mut s| {
+                    s.tree.relocate_all(&mut s.clusters, &mut s.store, false);
+                    s
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    g.finish();
+}
+
+fn extraction(c: &mut Criterion) {
+    let mut g = c.benchmark_group("extraction");
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    let sim = warmed_slod(16);
+    g.throughput(Throughput::Elements(sim.store.len() as u64));
+    g.bench_function(BenchmarkId::new("slod", 16), |b| {
+        b.iter(|| {
+            sim.extract_positions(&mut out);
+            black_box(&out);
+        })
+    });
+    let sim = warmed_baseline();
+    g.throughput(Throughput::Elements(sim.store.len() as u64));
+    g.bench_function(BenchmarkId::new("no-slod", "all"), |b| {
+        b.iter(|| {
+            sim.extract_positions(&mut out);
+            black_box(&out);
+        })
+    });
+    g.finish();
+}
+
+/// Small samples so the whole suite runs in a few minutes on two cores; command-line flags
+/// (`--warm-up-time`, `--measurement-time`, `--sample-size`, `--profile-time`) override these.
+/// No plots: criterion's plotters backend can panic on a missing font.
+fn config() -> Criterion {
+    Criterion::default()
+        .without_plots()
+        .sample_size(20)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3))
+        .with_profiler(PProfProfiler::new(250, Output::Flamegraph(None)))
+}
+
+criterion_group! {
+    name = benches;
+    config = config();
+    targets = field_step, relocation, extraction
+}
+criterion_main!(benches);
