@@ -102,12 +102,6 @@ impl UniformGrid {
         self.origin[a] + i as f32 * self.cell[a]
     }
 
-    /// The physical bin a cell belongs to.
-    #[inline]
-    pub fn bin_of_cell(&self, cell: u32) -> u32 {
-        cell / self.spatial_cells
-    }
-
     /// Spatial bounds of a cell; border cells of an unbounded grid reach infinity.
     pub fn cell_bounds(&self, cell: u32) -> (Vec3, Vec3) {
         let s = cell % self.spatial_cells;

@@ -36,12 +36,6 @@ impl KdNode {
         self.children[0] == NONE
     }
 
-    /// Half-open spatial containment.
-    #[inline]
-    pub fn contains(&self, p: Vec3) -> bool {
-        p.cmpge(self.lo).all() && p.cmplt(self.hi).all()
-    }
-
     /// The child on `p`'s side of the split.
     #[inline]
     pub fn child_for(&self, p: Vec3) -> u32 {

@@ -261,22 +261,35 @@ impl SlodTree {
         if split <= node.lo[axis] || split >= node.hi[axis] {
             return false;
         }
-        let kids = self.arena.split(leaf, axis, split);
-        let held = std::mem::take(&mut self.arena.clusters[leaf as usize]);
-        for (&c, p) in held.iter().zip(&centres) {
-            let child = kids[usize::from(p[axis] >= split)];
-            self.arena.clusters[child as usize].push(c);
-            clusters.node[c as usize] = child;
-        }
-        let mut recycled = held;
-        recycled.clear();
-        self.arena.clusters[leaf as usize] = recycled;
+        let kids = self.split_node(clusters, leaf, axis, split);
         if deep {
             for k in kids {
                 self.split_leaf(clusters, k, true);
             }
         }
         true
+    }
+
+    /// Splits leaf `leaf` at `split` on `axis` and hands its clusters to the child on their
+    /// centre's side. Returns the children.
+    fn split_node(
+        &mut self,
+        clusters: &mut Clusters,
+        leaf: u32,
+        axis: usize,
+        split: f32,
+    ) -> [u32; 2] {
+        let kids = self.arena.split(leaf, axis, split);
+        let mut held = std::mem::take(&mut self.arena.clusters[leaf as usize]);
+        for &c in &held {
+            let p = clusters.centre_of(c)[axis] as f32;
+            let child = kids[usize::from(p >= split)];
+            self.arena.clusters[child as usize].push(c);
+            clusters.node[c as usize] = child;
+        }
+        held.clear();
+        self.arena.clusters[leaf as usize] = held;
+        kids
     }
 
     /// Collapses the k-D tree of `leaf`'s cell into its root and splits it again from the
@@ -432,14 +445,7 @@ impl SlodTree {
                 && split > node.lo[axis]
                 && split < node.hi[axis];
             if spatial {
-                let kids = self.arena.split(leaf, axis, split);
-                let held = std::mem::take(&mut self.arena.clusters[leaf as usize]);
-                for &o in &held {
-                    let p = Vec3::from(clusters.centre_of(o).map(|x| x as f32));
-                    let child = kids[usize::from(p[axis] >= split)];
-                    self.arena.clusters[child as usize].push(o);
-                    clusters.node[o as usize] = child;
-                }
+                let kids = self.split_node(clusters, leaf, axis, split);
                 stack.push((s, s + cut, kids[0]));
                 stack.push((s + cut, e, kids[1]));
             } else {

@@ -1,13 +1,18 @@
 //! Incremental relocation (§4.3): each step, a cluster whose centre has crossed a grid cell
-//! boundary searches bottom-up (parent bounds first, then the ROI's grid) and then top-down from
-//! the enclosing node.
+//! boundary is placed again. Every k-D node lies inside its cell, so once the cell test fails
+//! the bottom-up climb through the k-D parents is already answered: the search goes one hop up
+//! to the ROI's grid, which finds the new cell in O(1) while the ROI still takes the cluster,
+//! and to the master node (top-down, in precedence order) when it does not. Then it descends
+//! the new cell's k-D tree.
 //!
 //! The trigger is the *grid cell*, as in §4.3 ("when clusters cross grid cell boundaries"), not
 //! the k-D leaf: in a dense stream leaves are a few centimetres wide and a leaf trigger moved
 //! 90% of the clusters every step (measured on the large fountain: 20k relocations a step for
 //! 22k clusters, 8.7 ms). Within its cell a cluster keeps its leaf; leaves are the buckets in
 //! which merge partners are sought, and clusters of one cell move coherently, so a leaf's
-//! clusters stay neighbours. Field forces never read the tree, so this changes no dynamics. Bottom-up search cannot see a higher-precedence ROI that overlaps, so every
+//! clusters stay neighbours. Field forces never read the tree, so this changes no dynamics.
+//!
+//! Bottom-up search cannot see a higher-precedence ROI that overlaps, so every
 //! `topdown_every` steps a pass sends clusters that moved into such an ROI through the master
 //! node.
 
