@@ -6,6 +6,8 @@
 //! * **Density error**: both states projected onto a 128×128 grid over the view rectangle (x–y),
 //!   mass-weighted, smoothed by a 3×3 box; half the L1 difference of the normalised maps.
 //!   0 = same picture, 1 = disjoint. This is the "visual appearance" measure.
+//! * **Relative force error** (N-body): per body `|a − a_ref| / |a_ref|` against direct `f64`
+//!   summation; RMS, 99th percentile and maximum over bodies.
 
 use crate::roi::Aabb;
 
@@ -95,4 +97,42 @@ pub fn density_error(reference: Snapshot, test: Snapshot, view: &Aabb) -> f64 {
     let a = density_map(reference, view);
     let b = density_map(test, view);
     0.5 * a.iter().zip(&b).map(|(x, y)| (x - y).abs()).sum::<f64>()
+}
+
+/// Relative force errors over bodies (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ForceError {
+    /// Root mean square of the per-body relative errors.
+    pub rms: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Largest.
+    pub max: f64,
+}
+
+/// Relative force error of `test` against `reference` (accelerations per axis, same order).
+/// Bodies whose reference acceleration is zero are skipped.
+pub fn force_error(test: &[Vec<f64>; 3], reference: &[Vec<f64>; 3]) -> ForceError {
+    let mut e: Vec<f64> = (0..reference[0].len())
+        .filter_map(|i| {
+            let r2: f64 = (0..3).map(|a| reference[a][i].powi(2)).sum();
+            let d2: f64 = (0..3).map(|a| (test[a][i] - reference[a][i]).powi(2)).sum();
+            (r2 > 0.0).then(|| (d2 / r2).sqrt())
+        })
+        .collect();
+    if e.is_empty() {
+        return ForceError {
+            rms: 0.0,
+            p99: 0.0,
+            max: 0.0,
+        };
+    }
+    e.sort_by(f64::total_cmp);
+    let rms = (e.iter().map(|x| x * x).sum::<f64>() / e.len() as f64).sqrt();
+    let p99 = e[((e.len() - 1) as f64 * 0.99).round() as usize];
+    ForceError {
+        rms,
+        p99,
+        max: e[e.len() - 1],
+    }
 }

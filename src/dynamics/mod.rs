@@ -2,6 +2,8 @@
 //! per particle in the no-SLOD baseline, with the same kernel.
 
 pub mod field;
+pub mod gravity;
+pub mod leapfrog;
 
 use rayon::prelude::*;
 

@@ -2,10 +2,13 @@
 //! needs"), as one [`Scene`] that both the SLOD engine and the no-SLOD baseline run.
 
 pub mod fountain;
+pub mod galaxy;
+pub mod plummer;
 
 use crate::dynamics::field::FieldForces;
 use crate::emitter::Emitter;
 use crate::roi::{Aabb, Roi};
+use crate::store::ParticleInit;
 
 /// A field-system scene.
 #[derive(Debug, Clone)]
@@ -26,4 +29,25 @@ pub struct Scene {
     pub view: Aabb,
     /// Steps between top-down relocation passes (§4.3).
     pub topdown_every: u32,
+}
+
+/// An N-body scene: initial bodies and the SLOD-tree that clusters them.
+#[derive(Debug, Clone)]
+pub struct NbodyScene {
+    /// Name for reports.
+    pub name: String,
+    /// Initial states (death times are ignored: N-body bodies live forever).
+    pub bodies: Vec<ParticleInit>,
+    /// ROIs in precedence order, the background last (used by SLOD only).
+    pub rois: Vec<Roi>,
+    /// The first `heavy_rois` ROIs hold the heavy band (§6.1); 0 for no mass partition.
+    pub heavy_rois: usize,
+    /// Heavy clusters bypass the light tree.
+    pub bypass: bool,
+    /// Fixed time step.
+    pub dt: f64,
+    /// Plummer softening length ε.
+    pub softening: f64,
+    /// The view box for pictures and the density error (its x–y plane).
+    pub view: Aabb,
 }

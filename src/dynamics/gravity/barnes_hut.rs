@@ -1,0 +1,657 @@
+//! Barnes-Hut gravity (the paper's reference [1], §3: the N-body force model of the galaxy):
+//! an octree over the bodies, rebuilt every step, monopole moments, opening angle θ, Plummer
+//! softening ε.
+//!
+//! # Memory layout, and why
+//!
+//! * **Bodies sorted by Morton key.** Each body gets a 63-bit key (21 bits an axis, interleaved)
+//!   in the root cube; the keys are sorted in parallel. Every octree node then covers one
+//!   contiguous run of sorted bodies, so a leaf is a slice and copying a leaf's bodies into an
+//!   interaction list is four `memcpy`s. Sorting also puts spatial neighbours next to each
+//!   other in memory, which is what the target groups below need.
+//! * **Nodes in preorder in one flat array, with skip links.** A node's subtree is the run of
+//!   nodes after it, up to `skip`. Traversal is a single forward loop with no stack: opening a
+//!   node steps to `i + 1`, accepting or finishing it jumps to `skip`. Every node read is a
+//!   forward read of 48 bytes.
+//! * **One `bumpalo` arena per step.** Keys, sorted copies, nodes and groups are allocated from
+//!   arenas owned by the solver and reset at the start of each evaluation: no allocator calls
+//!   in the steady state. The build is parallel: the 64 depth-2 subtrees are built at once, each
+//!   into its own arena, and then stitched below the two top levels into the main arena.
+//! * **Group traversal.** Targets are walked in groups (one leaf, or a slice of at most
+//!   [`GROUP`] bodies of a large leaf). A group walks the tree once, building one list of point
+//!   masses (accepted nodes' monopoles and opened leaves' bodies, f32 structure of arrays), then
+//!   every target of the group runs the lane kernel ([`super::kernel`]) over that list. The
+//!   tree walk is amortised over the group and the force loop is pure streaming SIMD.
+//!
+//! # Opening criterion
+//!
+//! A node of side `s` whose centre of mass is `δ` from its cell centre is accepted as a point
+//! mass by a group when the group's bounding box is farther than `s/θ + δ` from the centre of
+//! mass (Barnes' `b_max` form, which stays safe when the mass sits in a corner), and the box
+//! does not touch the node's cell. θ = 0 opens everything: the tree then equals direct
+//! summation (in `f32`).
+//!
+//! # Hard cases
+//!
+//! Keys have 21 levels; a node at depth 21 (all its bodies share a key, e.g. coincident
+//! bodies) is a leaf of any size, so the build always terminates and no body is ever dropped.
+//! Zero-mass bodies are targets like any other and pull nothing; zero-mass nodes are skipped.
+
+use super::kernel::{accel, potential, SourceList};
+use super::{check_bodies, check_softening, Bodies};
+use crate::error::{Result, SlodError};
+use bumpalo::collections::Vec as BVec;
+use bumpalo::Bump;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::time::Instant;
+
+/// A node with at most this many bodies is a leaf.
+pub const LEAF_SIZE: usize = 16;
+/// Most targets walked together (a larger leaf is cut into groups of this size).
+pub const GROUP: usize = 32;
+/// Levels of the Morton key.
+const KEY_LEVELS: u32 = 21;
+/// Depth at which subtrees are built in parallel (8² = 64 of them).
+const SPLIT_DEPTH: u32 = 2;
+
+/// One octree node (48 bytes).
+#[derive(Debug, Clone, Copy, Default)]
+#[repr(C)]
+struct Node {
+    /// Centre of mass.
+    com: [f32; 3],
+    mass: f32,
+    /// Geometric cell centre and half side.
+    centre: [f32; 3],
+    half: f32,
+    /// Squared opening radius `(s/θ + δ)²` (infinite for θ = 0).
+    open2: f32,
+    /// First sorted body and count.
+    start: u32,
+    count: u32,
+    /// Index of the first node after this subtree; a leaf has `skip == self + 1`.
+    skip: u32,
+    leaf: bool,
+}
+
+/// What the last build made (for tests and reports).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct BuildStats {
+    /// Bodies given.
+    pub bodies: usize,
+    /// Nodes built.
+    pub nodes: usize,
+    /// Leaves built.
+    pub leaves: usize,
+    /// Bodies found in the leaves (always equal to `bodies`).
+    pub bodies_in_leaves: usize,
+    /// Deepest node.
+    pub max_depth: u32,
+    /// Largest leaf.
+    pub max_leaf: usize,
+    /// Mass at the root (equals the bodies' total up to rounding).
+    pub root_mass: f64,
+}
+
+/// Timing and work of one evaluation.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct ForceStats {
+    /// Target–source interactions evaluated (list entries × targets, padding excluded).
+    pub interactions: u64,
+    /// Tree build (keys, sort, nodes), ms.
+    pub build_ms: f64,
+    /// Traversal and kernels, ms.
+    pub force_ms: f64,
+}
+
+/// One built tree, living in the solver's arenas for one evaluation.
+struct Tree<'b> {
+    nodes: &'b [Node],
+    x: &'b [f32],
+    y: &'b [f32],
+    z: &'b [f32],
+    m: &'b [f32],
+    /// Sorted position → input index.
+    order: &'b [u32],
+    /// Target groups: (first sorted body, count).
+    groups: &'b [(u32, u32)],
+}
+
+/// Parallel Barnes-Hut gravity (G = 1).
+#[derive(Debug)]
+pub struct BarnesHut {
+    theta: f64,
+    softening: f64,
+    main: Bump,
+    pools: Vec<Bump>,
+    /// What the last build made.
+    pub last_build: BuildStats,
+}
+
+impl Clone for BarnesHut {
+    fn clone(&self) -> Self {
+        Self::new(self.theta, self.softening).expect("parameters were checked")
+    }
+}
+
+struct Sorted<'b> {
+    keys: &'b [(u64, u32)],
+    x64: &'b [f64],
+    y64: &'b [f64],
+    z64: &'b [f64],
+    m64: &'b [f64],
+}
+
+impl BarnesHut {
+    /// A solver with opening angle `theta` (≥ 0; 0 is exact) and softening `softening`.
+    ///
+    /// ```
+    /// use slod::dynamics::gravity::{BarnesHut, Bodies};
+    /// let mut bh = BarnesHut::new(0.5, 0.01).unwrap();
+    /// let (x, y, z, m) = ([0.0, 1.0, 5.0], [0.0; 3], [0.0; 3], [1.0; 3]);
+    /// let mut acc = [vec![], vec![], vec![]];
+    /// let stats = bh.accelerations(Bodies::new([&x, &y, &z], &m), &mut acc).unwrap();
+    /// assert!(acc[0][0] > 0.0 && acc[0][2] < 0.0);
+    /// assert!(stats.interactions > 0);
+    /// assert_eq!(bh.last_build.bodies_in_leaves, 3);
+    /// assert!(BarnesHut::new(-1.0, 0.01).is_err());
+    /// ```
+    pub fn new(theta: f64, softening: f64) -> Result<Self> {
+        if !(theta.is_finite() && theta >= 0.0) {
+            return Err(SlodError::BadParameter {
+                name: "theta",
+                value: theta,
+                why: "the opening angle must be finite and >= 0",
+            });
+        }
+        check_softening(softening)?;
+        Ok(Self {
+            theta,
+            softening,
+            main: Bump::new(),
+            pools: (0..1 << (3 * SPLIT_DEPTH)).map(|_| Bump::new()).collect(),
+            last_build: BuildStats::default(),
+        })
+    }
+
+    /// The opening angle θ.
+    pub fn theta(&self) -> f64 {
+        self.theta
+    }
+
+    /// The softening length ε.
+    pub fn softening(&self) -> f64 {
+        self.softening
+    }
+
+    /// Accelerations of every body from every body, into `acc` (resized).
+    pub fn accelerations(&mut self, bodies: Bodies, acc: &mut [Vec<f64>; 3]) -> Result<ForceStats> {
+        check_bodies(&bodies)?;
+        self.reset();
+        let t0 = Instant::now();
+        let (theta, pools) = (self.theta, &mut self.pools);
+        let tree = build(&self.main, pools, &bodies, theta);
+        self.last_build = tree.stats();
+        let build_ms = ms(t0);
+        let t1 = Instant::now();
+        let eps2 = (self.softening * self.softening) as f32;
+        let interactions = evaluate(&tree, &[&tree], eps2, Kind::Accel, acc);
+        Ok(ForceStats {
+            interactions,
+            build_ms,
+            force_ms: ms(t1),
+        })
+    }
+
+    /// Mass-partitioned evaluation (§6.1): one tree over the heavy bodies and one over the
+    /// light. Heavy bodies feel the heavy tree only when `bypass` is set ("clusters can simply
+    /// bypass the lighter subtree"), both otherwise; light bodies always feel both.
+    pub fn accelerations_partitioned(
+        &mut self,
+        heavy: Bodies,
+        light: Bodies,
+        bypass: bool,
+        acc_heavy: &mut [Vec<f64>; 3],
+        acc_light: &mut [Vec<f64>; 3],
+    ) -> Result<ForceStats> {
+        check_bodies(&heavy)?;
+        check_bodies(&light)?;
+        self.reset();
+        let t0 = Instant::now();
+        let (theta, pools) = (self.theta, &mut self.pools);
+        let th = build(&self.main, pools, &heavy, theta);
+        let tl = build(&self.main, pools, &light, theta);
+        let (sh, sl) = (th.stats(), tl.stats());
+        self.last_build = BuildStats {
+            bodies: sh.bodies + sl.bodies,
+            nodes: sh.nodes + sl.nodes,
+            leaves: sh.leaves + sl.leaves,
+            bodies_in_leaves: sh.bodies_in_leaves + sl.bodies_in_leaves,
+            max_depth: sh.max_depth.max(sl.max_depth),
+            max_leaf: sh.max_leaf.max(sl.max_leaf),
+            root_mass: sh.root_mass + sl.root_mass,
+        };
+        let build_ms = ms(t0);
+        let t1 = Instant::now();
+        let eps2 = (self.softening * self.softening) as f32;
+        let heavy_sources: &[&Tree] = if bypass { &[&th] } else { &[&th, &tl] };
+        let mut interactions = evaluate(&th, heavy_sources, eps2, Kind::Accel, acc_heavy);
+        interactions += evaluate(&tl, &[&th, &tl], eps2, Kind::Accel, acc_light);
+        Ok(ForceStats {
+            interactions,
+            build_ms,
+            force_ms: ms(t1),
+        })
+    }
+
+    /// Potential energy `−½ Σ_i Σ_{j≠i} m_i m_j / sqrt(r² + ε²)` with tree potentials.
+    pub fn potential_energy(&mut self, bodies: Bodies) -> Result<f64> {
+        check_bodies(&bodies)?;
+        self.reset();
+        let (theta, pools) = (self.theta, &mut self.pools);
+        let tree = build(&self.main, pools, &bodies, theta);
+        let eps2 = (self.softening * self.softening) as f32;
+        let mut pot = [Vec::new(), Vec::new(), Vec::new()];
+        evaluate(&tree, &[&tree], eps2, Kind::Potential, &mut pot);
+        // Every body meets itself in its own leaf (r = 0, so −m/ε when ε > 0): remove it, in
+        // the kernel's own precision.
+        let self_term = if eps2 > 0.0 {
+            f64::from(1.0 / eps2.sqrt())
+        } else {
+            0.0
+        };
+        Ok(0.5
+            * pot[0]
+                .iter()
+                .zip(bodies.mass)
+                .map(|(&p, &m)| m * (p + f64::from(m as f32) * self_term))
+                .sum::<f64>())
+    }
+
+    fn reset(&mut self) {
+        self.main.reset();
+        for p in &mut self.pools {
+            p.reset();
+        }
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+impl Tree<'_> {
+    fn stats(&self) -> BuildStats {
+        let mut s = BuildStats {
+            bodies: self.order.len(),
+            nodes: self.nodes.len(),
+            root_mass: self.nodes.first().map_or(0.0, |n| f64::from(n.mass)),
+            ..BuildStats::default()
+        };
+        // Depth from the skip links: a stack of open subtree ends.
+        let mut ends: Vec<u32> = Vec::new();
+        for (i, n) in self.nodes.iter().enumerate() {
+            while ends.last().is_some_and(|&e| e as usize <= i) {
+                ends.pop();
+            }
+            s.max_depth = s.max_depth.max(ends.len() as u32);
+            if n.leaf {
+                s.leaves += 1;
+                s.bodies_in_leaves += n.count as usize;
+                s.max_leaf = s.max_leaf.max(n.count as usize);
+            } else {
+                ends.push(n.skip);
+            }
+        }
+        s
+    }
+}
+
+/// Spreads the low 21 bits of `v` to every third bit.
+#[inline]
+fn spread(v: u64) -> u64 {
+    let mut x = v & 0x1f_ffff;
+    x = (x | x << 32) & 0x001f_0000_0000_ffff;
+    x = (x | x << 16) & 0x001f_0000_ff00_00ff;
+    x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+    x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+    x = (x | x << 2) & 0x1249_2492_4924_9249;
+    x
+}
+
+/// The root cube: centre and half side, from the bodies' bounding box (a cube of side 1
+/// around a single point).
+fn root_cube(b: &Bodies) -> ([f64; 3], f64) {
+    let bounds = |a: usize| {
+        b.pos[a]
+            .par_iter()
+            .fold(
+                || (f64::INFINITY, f64::NEG_INFINITY),
+                |(lo, hi), &x| (lo.min(x), hi.max(x)),
+            )
+            .reduce(
+                || (f64::INFINITY, f64::NEG_INFINITY),
+                |p, q| (p.0.min(q.0), p.1.max(q.1)),
+            )
+    };
+    let (bx, by, bz) = (bounds(0), bounds(1), bounds(2));
+    let centre = [
+        (bx.0 + bx.1) / 2.0,
+        (by.0 + by.1) / 2.0,
+        (bz.0 + bz.1) / 2.0,
+    ];
+    let ext = (bx.1 - bx.0).max(by.1 - by.0).max(bz.1 - bz.0);
+    let half = if ext > 0.0 {
+        ext * 0.5 * (1.0 + 1e-9)
+    } else {
+        0.5
+    };
+    (centre, half)
+}
+
+fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree<'b> {
+    let n = b.len();
+    let (centre, half) = root_cube(b);
+    let scale = f64::from(1u32 << KEY_LEVELS) / (2.0 * half);
+    let lo = centre.map(|c| c - half);
+    let top = f64::from((1u32 << KEY_LEVELS) - 1);
+    let mut keys = BVec::from_iter_in((0..n).map(|_| (0u64, 0u32)), main);
+    keys.par_iter_mut().enumerate().for_each(|(i, k)| {
+        let q = |a: usize| ((b.pos[a][i] - lo[a]) * scale).clamp(0.0, top) as u64;
+        *k = (
+            spread(q(0)) << 2 | spread(q(1)) << 1 | spread(q(2)),
+            i as u32,
+        );
+    });
+    // (key, index) pairs are unique, so the unstable sort is deterministic.
+    keys.par_sort_unstable();
+    let keys = keys.into_bump_slice();
+    let gather = |src: &[f64]| {
+        let mut v = BVec::from_iter_in((0..n).map(|_| 0.0f64), main);
+        v.par_iter_mut()
+            .zip(keys.par_iter())
+            .for_each(|(o, &(_, i))| *o = src[i as usize]);
+        v.into_bump_slice()
+    };
+    let s = Sorted {
+        keys,
+        x64: gather(b.pos[0]),
+        y64: gather(b.pos[1]),
+        z64: gather(b.pos[2]),
+        m64: gather(b.mass),
+    };
+    let narrow =
+        |src: &[f64]| BVec::from_iter_in(src.iter().map(|&v| v as f32), main).into_bump_slice();
+    let order = BVec::from_iter_in(keys.iter().map(|k| k.1), main).into_bump_slice();
+    let inv_theta = if theta > 0.0 {
+        1.0 / theta
+    } else {
+        f64::INFINITY
+    };
+
+    // Depth-2 subtrees in parallel, each into its own arena.
+    let buckets = 1usize << (3 * SPLIT_DEPTH);
+    let shift = 3 * (KEY_LEVELS - SPLIT_DEPTH);
+    let bounds: Vec<(usize, usize)> = (0..buckets)
+        .map(|k| {
+            let a = keys.partition_point(|e| (e.0 >> shift) < k as u64);
+            let z = keys.partition_point(|e| (e.0 >> shift) <= k as u64);
+            (a, z)
+        })
+        .collect();
+    let sub: Vec<&[Node]> = pools
+        .par_iter_mut()
+        .zip(bounds.par_iter())
+        .enumerate()
+        .map(|(k, (pool, &(a, z)))| {
+            let pool: &Bump = pool;
+            if a == z {
+                return &[][..];
+            }
+            let (c, h) = cell_of_bucket(k as u64, centre, half);
+            let mut out = BVec::new_in(pool);
+            build_range(&mut out, &s, a, z, SPLIT_DEPTH, c, h, inv_theta, None);
+            out.into_bump_slice()
+        })
+        .collect();
+    let mut nodes = BVec::with_capacity_in(sub.iter().map(|t| t.len()).sum::<usize>() + 80, main);
+    if n > 0 {
+        build_range(&mut nodes, &s, 0, n, 0, centre, half, inv_theta, Some(&sub));
+    }
+    let nodes = nodes.into_bump_slice();
+    let mut groups = BVec::new_in(main);
+    for nd in nodes.iter().filter(|nd| nd.leaf) {
+        let mut st = nd.start;
+        let end = nd.start + nd.count;
+        while st < end {
+            let c = (end - st).min(GROUP as u32);
+            groups.push((st, c));
+            st += c;
+        }
+    }
+    Tree {
+        nodes,
+        x: narrow(s.x64),
+        y: narrow(s.y64),
+        z: narrow(s.z64),
+        m: narrow(s.m64),
+        order,
+        groups: groups.into_bump_slice(),
+    }
+}
+
+/// Centre and half side of depth-[`SPLIT_DEPTH`] cell `k` (its key prefix).
+fn cell_of_bucket(k: u64, mut centre: [f64; 3], mut half: f64) -> ([f64; 3], f64) {
+    for d in (0..SPLIT_DEPTH).rev() {
+        let o = (k >> (3 * d)) & 7;
+        half *= 0.5;
+        for (a, c) in centre.iter_mut().enumerate() {
+            let bit = (o >> (2 - a)) & 1;
+            *c += if bit == 1 { half } else { -half };
+        }
+    }
+    (centre, half)
+}
+
+/// Builds the subtree of sorted bodies `a..z` (a cell at `depth`) in preorder onto `out` and
+/// returns (mass, Σ m x). With `sub`, depth-[`SPLIT_DEPTH`] subtrees are copied from it.
+#[allow(clippy::too_many_arguments)]
+fn build_range(
+    out: &mut BVec<Node>,
+    s: &Sorted,
+    a: usize,
+    z: usize,
+    depth: u32,
+    centre: [f64; 3],
+    half: f64,
+    inv_theta: f64,
+    sub: Option<&[&[Node]]>,
+) -> (f64, [f64; 3]) {
+    let leaf = z - a <= LEAF_SIZE || depth == KEY_LEVELS;
+    if let (Some(sub), false, true) = (sub, leaf, depth == SPLIT_DEPTH) {
+        // Copy the subtree built in parallel, shifting its skip links.
+        let k = (s.keys[a].0 >> (3 * (KEY_LEVELS - SPLIT_DEPTH))) as usize;
+        let base = out.len() as u32;
+        out.extend(sub[k].iter().map(|nd| Node {
+            skip: nd.skip + base,
+            ..*nd
+        }));
+        let r = &sub[k][0];
+        let m = f64::from(r.mass);
+        return moments_of(s, a, z).unwrap_or((m, r.com.map(|c| f64::from(c) * m)));
+    }
+    let me = out.len();
+    out.push(Node::default());
+    let (mass, mx) = if leaf {
+        moments_of(s, a, z).expect("a leaf's moments are computed")
+    } else {
+        let mut mass = 0.0;
+        let mut mx = [0.0; 3];
+        let shift = 3 * (KEY_LEVELS - 1 - depth);
+        let mut st = a;
+        for o in 0..8u64 {
+            let end = st + s.keys[st..z].partition_point(|e| (e.0 >> shift) & 7 <= o);
+            if end > st {
+                let h = half * 0.5;
+                let c: [f64; 3] = std::array::from_fn(|ax| {
+                    centre[ax] + if (o >> (2 - ax)) & 1 == 1 { h } else { -h }
+                });
+                let (m, x) = build_range(out, s, st, end, depth + 1, c, h, inv_theta, sub);
+                mass += m;
+                for ax in 0..3 {
+                    mx[ax] += x[ax];
+                }
+            }
+            st = end;
+        }
+        (mass, mx)
+    };
+    let com = if mass > 0.0 {
+        mx.map(|v| v / mass)
+    } else {
+        centre
+    };
+    let delta = ((com[0] - centre[0]).powi(2)
+        + (com[1] - centre[1]).powi(2)
+        + (com[2] - centre[2]).powi(2))
+    .sqrt();
+    let open = 2.0 * half * inv_theta + delta;
+    out[me] = Node {
+        com: com.map(|v| v as f32),
+        mass: mass as f32,
+        centre: centre.map(|v| v as f32),
+        half: half as f32,
+        open2: (open * open) as f32,
+        start: a as u32,
+        count: (z - a) as u32,
+        skip: out.len() as u32,
+        leaf,
+    };
+    (mass, mx)
+}
+
+/// Moments of a leaf's bodies, summed in `f64`; `None` above [`LEAF_SIZE`] bodies when the
+/// caller already has them from the node.
+fn moments_of(s: &Sorted, a: usize, z: usize) -> Option<(f64, [f64; 3])> {
+    if z - a > LEAF_SIZE && s.keys[a].0 != s.keys[z - 1].0 {
+        return None;
+    }
+    let mut mass = 0.0;
+    let mut mx = [0.0; 3];
+    for i in a..z {
+        let m = s.m64[i];
+        mass += m;
+        mx[0] += m * s.x64[i];
+        mx[1] += m * s.y64[i];
+        mx[2] += m * s.z64[i];
+    }
+    Some((mass, mx))
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Kind {
+    Accel,
+    Potential,
+}
+
+/// Walks `sources` once per group of `targets` and runs the kernel for each target; writes
+/// accelerations (or, for [`Kind::Potential`], potentials into `out[0]`) in the targets' input
+/// order. Returns the interactions.
+fn evaluate(
+    targets: &Tree,
+    sources: &[&Tree],
+    eps2: f32,
+    kind: Kind,
+    out: &mut [Vec<f64>; 3],
+) -> u64 {
+    let n = targets.order.len();
+    let mut sorted = vec![[0.0f32; 3]; n];
+    // Groups partition the sorted targets in order, so each gets its own output slice.
+    let mut slices = Vec::with_capacity(targets.groups.len());
+    let mut rest = &mut sorted[..];
+    for &(_, c) in targets.groups {
+        let (h, t) = rest.split_at_mut(c as usize);
+        slices.push(h);
+        rest = t;
+    }
+    let interactions: u64 = slices
+        .into_par_iter()
+        .zip(targets.groups.par_iter())
+        .map_init(SourceList::default, |list, (dst, &(st, c))| {
+            let (st, c) = (st as usize, c as usize);
+            let (tx, ty, tz) = (
+                &targets.x[st..st + c],
+                &targets.y[st..st + c],
+                &targets.z[st..st + c],
+            );
+            let lo = [min(tx), min(ty), min(tz)];
+            let hi = [max(tx), max(ty), max(tz)];
+            list.clear();
+            for src in sources {
+                gather(src, lo, hi, list);
+            }
+            let used = list.len() as u64;
+            list.pad();
+            for (k, d) in dst.iter_mut().enumerate() {
+                let t = [tx[k], ty[k], tz[k]];
+                *d = match kind {
+                    Kind::Accel => accel(t, list, eps2),
+                    Kind::Potential => [potential(t, list, eps2), 0.0, 0.0],
+                };
+            }
+            used * c as u64
+        })
+        .sum();
+    let mut rank = vec![0u32; n];
+    for (s, &i) in targets.order.iter().enumerate() {
+        rank[i as usize] = s as u32;
+    }
+    let axes = if kind == Kind::Accel { 3 } else { 1 };
+    for (a, o) in out.iter_mut().enumerate().take(axes) {
+        o.resize(n, 0.0);
+        o.par_iter_mut()
+            .zip(rank.par_iter())
+            .for_each(|(v, &r)| *v = f64::from(sorted[r as usize][a]));
+    }
+    interactions
+}
+
+fn min(v: &[f32]) -> f32 {
+    v.iter().copied().fold(f32::INFINITY, f32::min)
+}
+
+fn max(v: &[f32]) -> f32 {
+    v.iter().copied().fold(f32::NEG_INFINITY, f32::max)
+}
+
+/// Appends to `list` what a group with bounding box `lo..hi` feels of `tree`: accepted nodes'
+/// monopoles and opened leaves' bodies.
+fn gather(tree: &Tree, lo: [f32; 3], hi: [f32; 3], list: &mut SourceList) {
+    let nodes = tree.nodes;
+    let mut i = 0;
+    while i < nodes.len() {
+        let nd = &nodes[i];
+        if nd.mass <= 0.0 {
+            i = nd.skip as usize;
+            continue;
+        }
+        let mut d2 = 0.0f32;
+        let mut touches = true;
+        for a in 0..3 {
+            let d = (lo[a] - nd.com[a]).max(nd.com[a] - hi[a]).max(0.0);
+            d2 += d * d;
+            touches &= lo[a] <= nd.centre[a] + nd.half && hi[a] >= nd.centre[a] - nd.half;
+        }
+        if !touches && d2 > nd.open2 {
+            list.push(nd.com[0], nd.com[1], nd.com[2], nd.mass);
+            i = nd.skip as usize;
+        } else if nd.leaf {
+            let (a, z) = (nd.start as usize, (nd.start + nd.count) as usize);
+            list.extend(&tree.x[a..z], &tree.y[a..z], &tree.z[a..z], &tree.m[a..z]);
+            i = nd.skip as usize;
+        } else {
+            i += 1;
+        }
+    }
+}

@@ -1,0 +1,369 @@
+//! Interaction kernels: the sum of Plummer-softened pulls of a list of point masses on one
+//! target, `a = Σ m_j (x_j − x) / (|x_j − x|² + ε²)^{3/2}` (G = 1), and the matching potential.
+//!
+//! Each kernel exists twice, side by side, and a test checks that they agree:
+//! * a scalar reference (`*_scalar`), one source at a time;
+//! * a lane kernel, sources in chunks of [`LANES`] with one partial sum per lane. Floating-point
+//!   addition is not associative, so the compiler will not vectorise a plain reduction; with
+//!   one accumulator per lane the lanes are independent and the loop becomes SIMD. The lane
+//!   sums are added in a fixed order at the end, so the result depends on the list alone, never
+//!   on the thread count or the instruction set.
+//!
+//! The lane kernels are compiled twice, for the baseline x86-64 target (SSE2) and with AVX2
+//! enabled, and picked at run time. Rust never contracts `a * b + c` into an FMA, and `sqrt`
+//! and `/` are correctly rounded in both, so both builds give the same bits.
+//!
+//! Lists are padded to a multiple of [`LANES`] with zero-mass entries; a zero separation (a
+//! body's pull on itself, coincident bodies with ε = 0) contributes zero instead of NaN.
+
+/// Sources per lane chunk: 8 f32 lanes fill one AVX2 register.
+pub const LANES: usize = 8;
+
+/// Point masses in structure of arrays, `f32`, padded to a multiple of [`LANES`].
+#[derive(Debug, Clone, Default)]
+pub struct SourceList {
+    /// Positions per axis.
+    pub x: Vec<f32>,
+    /// Positions per axis.
+    pub y: Vec<f32>,
+    /// Positions per axis.
+    pub z: Vec<f32>,
+    /// Masses.
+    pub m: Vec<f32>,
+}
+
+impl SourceList {
+    /// Empties the list, keeping its storage.
+    #[inline]
+    pub fn clear(&mut self) {
+        self.x.clear();
+        self.y.clear();
+        self.z.clear();
+        self.m.clear();
+    }
+
+    /// Entries (padding included once [`Self::pad`] ran).
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.m.len()
+    }
+
+    /// No entries.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.m.is_empty()
+    }
+
+    /// Appends one point mass.
+    #[inline]
+    pub fn push(&mut self, x: f32, y: f32, z: f32, m: f32) {
+        self.x.push(x);
+        self.y.push(y);
+        self.z.push(z);
+        self.m.push(m);
+    }
+
+    /// Appends a run of point masses.
+    #[inline]
+    pub fn extend(&mut self, x: &[f32], y: &[f32], z: &[f32], m: &[f32]) {
+        self.x.extend_from_slice(x);
+        self.y.extend_from_slice(y);
+        self.z.extend_from_slice(z);
+        self.m.extend_from_slice(m);
+    }
+
+    /// Pads with zero-mass entries to a multiple of [`LANES`].
+    #[inline]
+    pub fn pad(&mut self) {
+        while self.m.len() % LANES != 0 {
+            self.push(0.0, 0.0, 0.0, 0.0);
+        }
+    }
+}
+
+/// One source's pull per unit target mass: `m / r³` with the zero-separation guard.
+#[inline(always)]
+fn pull(dx: f32, dy: f32, dz: f32, m: f32, eps2: f32) -> f32 {
+    let r2 = dx * dx + dy * dy + dz * dz + eps2;
+    let inv = if r2 > 0.0 {
+        1.0 / (r2 * r2.sqrt())
+    } else {
+        0.0
+    };
+    m * inv
+}
+
+/// Scalar reference of [`accel`].
+pub fn accel_scalar(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
+    let mut a = [0.0f32; 3];
+    for j in 0..s.len() {
+        let (dx, dy, dz) = (s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]);
+        let k = pull(dx, dy, dz, s.m[j], eps2);
+        a[0] += k * dx;
+        a[1] += k * dy;
+        a[2] += k * dz;
+    }
+    a
+}
+
+#[inline(always)]
+fn accel_lanes(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
+    debug_assert!(s.len() % LANES == 0);
+    let mut ax = [0.0f32; LANES];
+    let mut ay = [0.0f32; LANES];
+    let mut az = [0.0f32; LANES];
+    // Four parallel slices walked in lockstep, one lane array each: the shape the SLP
+    // vectoriser turns into packed loads, one rsqrt-free sqrt/div pair per 8 sources.
+    for (((x, y), z), m) in
+        s.x.chunks_exact(LANES)
+            .zip(s.y.chunks_exact(LANES))
+            .zip(s.z.chunks_exact(LANES))
+            .zip(s.m.chunks_exact(LANES))
+    {
+        for l in 0..LANES {
+            let (dx, dy, dz) = (x[l] - t[0], y[l] - t[1], z[l] - t[2]);
+            let k = pull(dx, dy, dz, m[l], eps2);
+            ax[l] += k * dx;
+            ay[l] += k * dy;
+            az[l] += k * dz;
+        }
+    }
+    [hsum(&ax), hsum(&ay), hsum(&az)]
+}
+
+/// Lane sums added pairwise in a fixed order.
+#[inline(always)]
+fn hsum(v: &[f32; LANES]) -> f32 {
+    ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn accel_avx2(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
+    accel_lanes(t, s, eps2)
+}
+
+/// Does this CPU run the AVX2 builds? (Checked once; the answer is cached by std.)
+#[inline]
+pub fn has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Acceleration of a target at `t` from every entry of the padded list `s`.
+#[inline]
+pub fn accel(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { accel_avx2(t, s, eps2) };
+    }
+    accel_lanes(t, s, eps2)
+}
+
+/// Scalar reference of [`potential`]: `−Σ m / sqrt(r² + ε²)`, zero separations skipped.
+pub fn potential_scalar(t: [f32; 3], s: &SourceList, eps2: f32) -> f32 {
+    let mut p = 0.0f32;
+    for j in 0..s.len() {
+        let (dx, dy, dz) = (s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]);
+        let r2 = dx * dx + dy * dy + dz * dz + eps2;
+        if r2 > 0.0 {
+            p -= s.m[j] / r2.sqrt();
+        }
+    }
+    p
+}
+
+/// Potential at `t` of every entry of the padded list `s` (the target itself included when it
+/// is in the list: callers remove that self term).
+#[inline]
+pub fn potential(t: [f32; 3], s: &SourceList, eps2: f32) -> f32 {
+    let mut p = [0.0f32; LANES];
+    for (((x, y), z), m) in
+        s.x.chunks_exact(LANES)
+            .zip(s.y.chunks_exact(LANES))
+            .zip(s.z.chunks_exact(LANES))
+            .zip(s.m.chunks_exact(LANES))
+    {
+        for l in 0..LANES {
+            let (dx, dy, dz) = (x[l] - t[0], y[l] - t[1], z[l] - t[2]);
+            let r2 = dx * dx + dy * dy + dz * dz + eps2;
+            let inv = if r2 > 0.0 { 1.0 / r2.sqrt() } else { 0.0 };
+            p[l] -= m[l] * inv;
+        }
+    }
+    hsum(&p)
+}
+
+/// `f64` lanes of the direct-sum kernel: 4 fill one AVX2 register.
+pub const LANES64: usize = 4;
+
+/// Sources for the `f64` direct sum, padded to a multiple of [`LANES64`].
+#[derive(Debug, Clone, Default)]
+pub struct SourceList64 {
+    /// Positions per axis.
+    pub x: Vec<f64>,
+    /// Positions per axis.
+    pub y: Vec<f64>,
+    /// Positions per axis.
+    pub z: Vec<f64>,
+    /// Masses.
+    pub m: Vec<f64>,
+}
+
+impl SourceList64 {
+    /// The padded list of `pos`/`mass`.
+    pub fn new(pos: [&[f64]; 3], mass: &[f64]) -> Self {
+        let mut s = Self {
+            x: pos[0].to_vec(),
+            y: pos[1].to_vec(),
+            z: pos[2].to_vec(),
+            m: mass.to_vec(),
+        };
+        while s.m.len() % LANES64 != 0 {
+            s.x.push(0.0);
+            s.y.push(0.0);
+            s.z.push(0.0);
+            s.m.push(0.0);
+        }
+        s
+    }
+}
+
+/// `f64` acceleration and potential of a target at `t` from every entry of `s`, scalar
+/// reference of [`accel_pot64`].
+pub fn accel_pot64_scalar(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64) {
+    let (mut a, mut p) = ([0.0f64; 3], 0.0f64);
+    for j in 0..s.m.len() {
+        let (dx, dy, dz) = (s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]);
+        let r2 = dx * dx + dy * dy + dz * dz + eps2;
+        if r2 > 0.0 {
+            let inv = 1.0 / r2.sqrt();
+            let k = s.m[j] * inv * inv * inv;
+            a[0] += k * dx;
+            a[1] += k * dy;
+            a[2] += k * dz;
+            p -= s.m[j] * inv;
+        }
+    }
+    (a, p)
+}
+
+#[inline(always)]
+fn accel_pot64_lanes(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64) {
+    let mut ax = [0.0f64; LANES64];
+    let mut ay = [0.0f64; LANES64];
+    let mut az = [0.0f64; LANES64];
+    let mut p = [0.0f64; LANES64];
+    // The same lane shape as the f32 kernel; one sqrt and one division per source, shared by
+    // the force and the potential.
+    for (((x, y), z), m) in
+        s.x.chunks_exact(LANES64)
+            .zip(s.y.chunks_exact(LANES64))
+            .zip(s.z.chunks_exact(LANES64))
+            .zip(s.m.chunks_exact(LANES64))
+    {
+        for l in 0..LANES64 {
+            let (dx, dy, dz) = (x[l] - t[0], y[l] - t[1], z[l] - t[2]);
+            let r2 = dx * dx + dy * dy + dz * dz + eps2;
+            let inv = if r2 > 0.0 { 1.0 / r2.sqrt() } else { 0.0 };
+            let mi = m[l] * inv;
+            let k = mi * inv * inv;
+            ax[l] += k * dx;
+            ay[l] += k * dy;
+            az[l] += k * dz;
+            p[l] -= mi;
+        }
+    }
+    let h = |v: [f64; 4]| (v[0] + v[2]) + (v[1] + v[3]);
+    ([h(ax), h(ay), h(az)], h(p))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn accel_pot64_avx2(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64) {
+    accel_pot64_lanes(t, s, eps2)
+}
+
+/// `f64` acceleration and potential of a target at `t` from every entry of `s` (self term
+/// included in the potential when `t` is in `s`; zero separations contribute nothing).
+#[inline]
+pub fn accel_pot64(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64) {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { accel_pot64_avx2(t, s, eps2) };
+    }
+    accel_pot64_lanes(t, s, eps2)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn list(n: usize) -> SourceList {
+        let mut s = SourceList::default();
+        for j in 0..n {
+            let f = j as f32;
+            s.push(
+                (f * 0.37).sin(),
+                (f * 0.11).cos(),
+                f * 0.01,
+                1.0 + (f * 0.5).sin().abs(),
+            );
+        }
+        s.push(0.2, 0.3, 0.4, 1.0); // the target itself
+        s.pad();
+        s
+    }
+
+    #[test]
+    fn lane_kernel_agrees_with_scalar_reference() {
+        let s = list(101);
+        let t = [0.2, 0.3, 0.4];
+        for eps2 in [0.0, 1e-4] {
+            let (a, r) = (accel(t, &s, eps2), accel_scalar(t, &s, eps2));
+            for k in 0..3 {
+                assert!(
+                    (a[k] - r[k]).abs() <= 1e-5 * r[k].abs().max(1.0),
+                    "{a:?} {r:?}"
+                );
+                assert!(a[k].is_finite());
+            }
+            let (p, q) = (potential(t, &s, eps2), potential_scalar(t, &s, eps2));
+            assert!((p - q).abs() <= 1e-5 * q.abs());
+        }
+    }
+
+    #[test]
+    fn simd_and_portable_builds_give_the_same_bits() {
+        let s = list(77);
+        let t = [0.5, -0.1, 0.3];
+        let portable = accel_lanes(t, &s, 1e-3);
+        assert_eq!(portable, accel(t, &s, 1e-3));
+        let s64 = SourceList64::new(
+            [&s.x, &s.y, &s.z]
+                .map(|v| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>())
+                .each_ref()
+                .map(|v| v.as_slice()),
+            &s.m.iter().map(|&m| f64::from(m)).collect::<Vec<_>>(),
+        );
+        let t64 = t.map(f64::from);
+        assert_eq!(
+            accel_pot64_lanes(t64, &s64, 1e-3),
+            accel_pot64(t64, &s64, 1e-3)
+        );
+        let (a, p) = accel_pot64(t64, &s64, 1e-3);
+        let (b, q) = accel_pot64_scalar(t64, &s64, 1e-3);
+        for k in 0..3 {
+            assert!((a[k] - b[k]).abs() <= 1e-12 * b[k].abs().max(1.0));
+        }
+        assert!((p - q).abs() <= 1e-12 * q.abs());
+    }
+}

@@ -1,0 +1,169 @@
+//! Self-gravity for N-body systems (§3: the galaxy's force model), G = 1, Plummer softening:
+//! `a_i = Σ_j m_j (x_j − x_i) / (|x_j − x_i|² + ε²)^{3/2}`.
+//!
+//! Two solvers behind one interface, [`Gravity`]: [`DirectSum`] (`f64`, exact, O(N²)) and
+//! [`BarnesHut`] (octree, O(N log N), the paper's reference [1]). Both take bodies as
+//! [`Bodies`] (`f64` structure of arrays: particles in the no-SLOD run, cluster centres under
+//! SLOD) and both support the mass partition of §6.1: heavy bodies may bypass the light ones.
+
+pub mod barnes_hut;
+pub mod direct;
+pub mod kernel;
+
+pub use barnes_hut::{BarnesHut, BuildStats, ForceStats};
+pub use direct::DirectSum;
+
+use crate::error::{Result, SlodError};
+use std::time::Instant;
+
+/// Point masses: positions per axis and masses, all of one length.
+#[derive(Debug, Clone, Copy)]
+pub struct Bodies<'a> {
+    /// Positions per axis.
+    pub pos: [&'a [f64]; 3],
+    /// Masses (≥ 0).
+    pub mass: &'a [f64],
+}
+
+impl<'a> Bodies<'a> {
+    /// Bodies from positions and masses (checked when a solver runs).
+    pub fn new(pos: [&'a [f64]; 3], mass: &'a [f64]) -> Self {
+        Self { pos, mass }
+    }
+
+    /// Number of bodies.
+    pub fn len(&self) -> usize {
+        self.mass.len()
+    }
+
+    /// No bodies.
+    pub fn is_empty(&self) -> bool {
+        self.mass.is_empty()
+    }
+}
+
+pub(crate) fn check_softening(eps: f64) -> Result<()> {
+    if eps.is_finite() && eps >= 0.0 {
+        Ok(())
+    } else {
+        Err(SlodError::BadParameter {
+            name: "softening",
+            value: eps,
+            why: "the softening length must be finite and >= 0",
+        })
+    }
+}
+
+pub(crate) fn check_positions(pos: [&[f64]; 3]) -> Result<()> {
+    for (a, name) in ["x", "y", "z"].into_iter().enumerate() {
+        if pos[a].len() != pos[0].len() {
+            return Err(SlodError::BadParameter {
+                name: "body positions",
+                value: pos[a].len() as f64,
+                why: "every axis must have one value per body",
+            });
+        }
+        if let Some(&v) = pos[a].iter().find(|v| !v.is_finite()) {
+            return Err(SlodError::NonFinite {
+                what: "body position",
+                component: name,
+                value: v as f32,
+            });
+        }
+    }
+    Ok(())
+}
+
+pub(crate) fn check_bodies(b: &Bodies) -> Result<()> {
+    check_positions(b.pos)?;
+    if b.pos[0].len() != b.mass.len() {
+        return Err(SlodError::BadParameter {
+            name: "body masses",
+            value: b.mass.len() as f64,
+            why: "there must be one mass per body",
+        });
+    }
+    if let Some(&m) = b.mass.iter().find(|m| !(m.is_finite() && **m >= 0.0)) {
+        return Err(SlodError::NegativeMass(m as f32));
+    }
+    Ok(())
+}
+
+/// Either solver, for code that lets the user choose.
+#[derive(Debug, Clone)]
+pub enum Gravity {
+    /// Direct summation.
+    Direct(DirectSum),
+    /// Barnes-Hut.
+    BarnesHut(BarnesHut),
+}
+
+impl Gravity {
+    /// Accelerations of every body from every body, into `acc` (resized).
+    pub fn accelerations(&mut self, bodies: Bodies, acc: &mut [Vec<f64>; 3]) -> Result<ForceStats> {
+        match self {
+            Self::Direct(d) => {
+                let t = Instant::now();
+                let interactions = d.accelerations(bodies, acc)?;
+                Ok(ForceStats {
+                    interactions,
+                    build_ms: 0.0,
+                    force_ms: t.elapsed().as_secs_f64() * 1e3,
+                })
+            }
+            Self::BarnesHut(b) => b.accelerations(bodies, acc),
+        }
+    }
+
+    /// The mass-partitioned evaluation of §6.1 (see
+    /// [`BarnesHut::accelerations_partitioned`]).
+    pub fn accelerations_partitioned(
+        &mut self,
+        heavy: Bodies,
+        light: Bodies,
+        bypass: bool,
+        acc_heavy: &mut [Vec<f64>; 3],
+        acc_light: &mut [Vec<f64>; 3],
+    ) -> Result<ForceStats> {
+        match self {
+            Self::Direct(d) => {
+                let t = Instant::now();
+                // Direct sum over the union, built once: heavy bodies first.
+                let all: [Vec<f64>; 3] =
+                    std::array::from_fn(|a| [heavy.pos[a], light.pos[a]].concat());
+                let all_m = [heavy.mass, light.mass].concat();
+                let all_b = Bodies::new([&all[0], &all[1], &all[2]], &all_m);
+                let mut interactions = if bypass {
+                    d.accelerations(heavy, acc_heavy)?
+                } else {
+                    d.accelerations_from(heavy.pos, all_b, acc_heavy)?
+                };
+                interactions += d.accelerations_from(light.pos, all_b, acc_light)?;
+                Ok(ForceStats {
+                    interactions,
+                    build_ms: 0.0,
+                    force_ms: t.elapsed().as_secs_f64() * 1e3,
+                })
+            }
+            Self::BarnesHut(b) => {
+                b.accelerations_partitioned(heavy, light, bypass, acc_heavy, acc_light)
+            }
+        }
+    }
+
+    /// Potential energy of the bodies with this solver's approximation.
+    pub fn potential_energy(&mut self, bodies: Bodies) -> Result<f64> {
+        match self {
+            Self::Direct(d) => d.potential_energy(bodies),
+            Self::BarnesHut(b) => b.potential_energy(bodies),
+        }
+    }
+
+    /// Softening length ε.
+    pub fn softening(&self) -> f64 {
+        match self {
+            Self::Direct(d) => d.softening,
+            Self::BarnesHut(b) => b.softening(),
+        }
+    }
+}

@@ -1,0 +1,435 @@
+//! N-body systems (§3, §6: the galaxy): self-gravity from a [`Gravity`] solver and
+//! kick-drift-kick leapfrog, either on every particle ([`NbodyBaseline`], no SLOD) or on the
+//! clusters of a SLOD-tree ([`SlodNbody`]), built on the same store, clusters, tree and
+//! relocation as the fountain.
+//!
+//! Under SLOD the bodies the solver sees are cluster centres of mass with the clusters' total
+//! masses (§4.4: "each cluster is simulated as one particle"). With a mass partition (§6.1) the
+//! heavy-band clusters form one tree and the light-band clusters another; heavy clusters feel
+//! only the heavy tree, light clusters both.
+//!
+//! One step: kick (½ dt, the acceleration kept from the last step), drift, relocate (merges and
+//! splits happen here, between the drift and the force evaluation, so every cluster the next
+//! kick reads has an acceleration of its own), forces, kick (½ dt).
+
+use crate::cluster::Clusters;
+use crate::dynamics::gravity::{BarnesHut, Bodies, DirectSum, ForceStats, Gravity};
+use crate::dynamics::leapfrog::{drift, kick};
+use crate::error::{Result, SlodError};
+use crate::scene::NbodyScene;
+use crate::sim::ms;
+use crate::store::{ParticleInit, ParticleStore};
+use crate::tree::SlodTree;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::time::Instant;
+
+/// Wall time of one N-body step's phases, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct NbodyTimings {
+    /// Tree build (zero for direct summation).
+    pub build_ms: f64,
+    /// Force evaluation.
+    pub force_ms: f64,
+    /// The two kicks and the drift.
+    pub integrate_ms: f64,
+    /// SLOD-tree maintenance (zero without SLOD).
+    pub relocate_ms: f64,
+}
+
+impl NbodyTimings {
+    /// The whole step.
+    pub fn total(&self) -> f64 {
+        self.build_ms + self.force_ms + self.integrate_ms + self.relocate_ms
+    }
+}
+
+/// Absolute `f64` states of every particle, in store order (spawn order: N-body particles
+/// never die, so store index = id).
+#[derive(Debug, Clone, Default)]
+pub struct ParticleStates {
+    /// Positions per axis.
+    pub pos: [Vec<f64>; 3],
+    /// Velocities per axis.
+    pub vel: [Vec<f64>; 3],
+    /// Masses.
+    pub mass: Vec<f64>,
+}
+
+impl ParticleStates {
+    /// The bodies view of these states.
+    pub fn bodies(&self) -> Bodies<'_> {
+        Bodies::new([&self.pos[0], &self.pos[1], &self.pos[2]], &self.mass)
+    }
+
+    /// Kinetic energy `½ Σ m v²`.
+    pub fn kinetic_energy(&self) -> f64 {
+        0.5 * (0..self.mass.len())
+            .map(|i| {
+                self.mass[i]
+                    * (self.vel[0][i].powi(2) + self.vel[1][i].powi(2) + self.vel[2][i].powi(2))
+            })
+            .sum::<f64>()
+    }
+
+    /// Total momentum and `Σ m |v|` (the scale momentum errors are measured against).
+    pub fn momentum(&self) -> ([f64; 3], f64) {
+        let mut p = [0.0; 3];
+        let mut scale = 0.0;
+        for i in 0..self.mass.len() {
+            let v = [self.vel[0][i], self.vel[1][i], self.vel[2][i]];
+            for a in 0..3 {
+                p[a] += self.mass[i] * v[a];
+            }
+            scale += self.mass[i] * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        }
+        (p, scale)
+    }
+
+    /// Total energy, kinetic plus potential: the potential by direct `f64` summation up to
+    /// [`DIRECT_ENERGY_MAX`] particles, by Barnes-Hut at θ = 0.25 above.
+    pub fn total_energy(&self, softening: f64) -> Result<f64> {
+        let pot = if self.mass.len() <= DIRECT_ENERGY_MAX {
+            DirectSum::new(softening)?.potential_energy(self.bodies())?
+        } else {
+            BarnesHut::new(0.25, softening)?.potential_energy(self.bodies())?
+        };
+        Ok(self.kinetic_energy() + pot)
+    }
+}
+
+/// Largest particle count whose energy is computed by direct summation.
+pub const DIRECT_ENERGY_MAX: usize = 20_000;
+
+/// What every N-body simulation offers the program, the benchmarks and the metrics.
+pub trait NbodySim {
+    /// Advances one fixed step.
+    fn step(&mut self) -> Result<()>;
+    /// Simulated time.
+    fn time(&self) -> f64;
+    /// Bodies the solver sees: clusters, or particles without SLOD.
+    fn bodies(&self) -> usize;
+    /// Particles.
+    fn particles(&self) -> usize;
+    /// The last step's phase timings.
+    fn timings(&self) -> NbodyTimings;
+    /// Interactions of the last force evaluation.
+    fn interactions(&self) -> u64;
+    /// Absolute states of every particle, in store order.
+    fn states(&self, out: &mut ParticleStates);
+}
+
+fn check_dt(dt: f64) -> Result<()> {
+    if dt.is_finite() && dt > 0.0 {
+        Ok(())
+    } else {
+        Err(SlodError::BadParameter {
+            name: "dt",
+            value: dt,
+            why: "the time step must be finite and > 0",
+        })
+    }
+}
+
+fn zeros3() -> [Vec<f64>; 3] {
+    [Vec::new(), Vec::new(), Vec::new()]
+}
+
+/// No SLOD: every particle is a body of the solver.
+#[derive(Debug, Clone)]
+pub struct NbodyBaseline {
+    /// Positions per axis.
+    pub pos: [Vec<f64>; 3],
+    /// Velocities per axis.
+    pub vel: [Vec<f64>; 3],
+    /// Masses.
+    pub mass: Vec<f64>,
+    acc: [Vec<f64>; 3],
+    /// The solver.
+    pub gravity: Gravity,
+    /// Fixed step.
+    pub dt: f64,
+    /// Simulated time.
+    pub time: f64,
+    last: NbodyTimings,
+    interactions: u64,
+}
+
+impl NbodyBaseline {
+    /// The baseline for a scene; evaluates the initial forces.
+    pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
+        check_dt(scene.dt)?;
+        let n = scene.bodies.len();
+        let mut s = Self {
+            pos: zeros3(),
+            vel: zeros3(),
+            mass: Vec::with_capacity(n),
+            acc: zeros3(),
+            gravity,
+            dt: scene.dt,
+            time: 0.0,
+            last: NbodyTimings::default(),
+            interactions: 0,
+        };
+        for p in &scene.bodies {
+            p.validate()?;
+            for a in 0..3 {
+                s.pos[a].push(f64::from(p.pos[a]));
+                s.vel[a].push(f64::from(p.vel[a]));
+            }
+            s.mass.push(f64::from(p.mass));
+        }
+        s.forces()?;
+        Ok(s)
+    }
+
+    fn forces(&mut self) -> Result<()> {
+        let b = Bodies::new([&self.pos[0], &self.pos[1], &self.pos[2]], &self.mass);
+        let f = self.gravity.accelerations(b, &mut self.acc)?;
+        self.record(f);
+        Ok(())
+    }
+
+    fn record(&mut self, f: ForceStats) {
+        self.last.build_ms = f.build_ms;
+        self.last.force_ms = f.force_ms;
+        self.interactions = f.interactions;
+    }
+}
+
+impl NbodySim for NbodyBaseline {
+    fn step(&mut self) -> Result<()> {
+        let t0 = Instant::now();
+        kick(&mut self.vel, &self.acc, 0.5 * self.dt);
+        drift(&mut self.pos, &self.vel, self.dt);
+        let mut integrate = ms(t0);
+        self.forces()?;
+        let t1 = Instant::now();
+        kick(&mut self.vel, &self.acc, 0.5 * self.dt);
+        integrate += ms(t1);
+        self.last.integrate_ms = integrate;
+        self.time += self.dt;
+        Ok(())
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn bodies(&self) -> usize {
+        self.mass.len()
+    }
+
+    fn particles(&self) -> usize {
+        self.mass.len()
+    }
+
+    fn timings(&self) -> NbodyTimings {
+        self.last
+    }
+
+    fn interactions(&self) -> u64 {
+        self.interactions
+    }
+
+    fn states(&self, out: &mut ParticleStates) {
+        out.pos.clone_from(&self.pos);
+        out.vel.clone_from(&self.vel);
+        out.mass.clone_from(&self.mass);
+    }
+}
+
+/// Gathered cluster bodies of one mass band.
+#[derive(Debug, Clone, Default)]
+struct Band {
+    slots: Vec<u32>,
+    pos: [Vec<f64>; 3],
+    mass: Vec<f64>,
+    acc: [Vec<f64>; 3],
+}
+
+impl Band {
+    fn gather(&mut self, cl: &Clusters, keep: impl Fn(u32) -> bool) {
+        self.slots.clear();
+        self.slots
+            .extend((0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && keep(c)));
+        for a in 0..3 {
+            self.pos[a].clear();
+            self.pos[a].extend(self.slots.iter().map(|&c| cl.centre[a][c as usize]));
+        }
+        self.mass.clear();
+        self.mass
+            .extend(self.slots.iter().map(|&c| cl.mass[c as usize]));
+    }
+
+    fn scatter(&self, acc: &mut [Vec<f64>; 3]) {
+        for (a, dst) in acc.iter_mut().enumerate() {
+            for (k, &c) in self.slots.iter().enumerate() {
+                dst[c as usize] = self.acc[a][k];
+            }
+        }
+    }
+}
+
+/// SLOD: the solver's bodies are cluster centres.
+#[derive(Debug, Clone)]
+pub struct SlodNbody {
+    /// Particles (offsets from their clusters' frames).
+    pub store: ParticleStore,
+    /// Clusters.
+    pub clusters: Clusters,
+    /// The SLOD-tree.
+    pub tree: SlodTree,
+    /// The solver.
+    pub gravity: Gravity,
+    /// The first `heavy_rois` ROIs are the heavy band.
+    pub heavy_rois: usize,
+    /// Heavy clusters bypass the light tree.
+    pub bypass: bool,
+    /// Fixed step.
+    pub dt: f64,
+    /// Simulated time.
+    pub time: f64,
+    /// Acceleration per cluster slot (zero in free slots).
+    acc: [Vec<f64>; 3],
+    heavy: Band,
+    light: Band,
+    last: NbodyTimings,
+    interactions: u64,
+}
+
+impl SlodNbody {
+    /// The SLOD engine for a scene: every body is inserted through the master node, then the
+    /// initial forces are evaluated.
+    pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
+        check_dt(scene.dt)?;
+        if scene.heavy_rois >= scene.rois.len().max(1) {
+            return Err(SlodError::NoSuchRoi(scene.heavy_rois));
+        }
+        let mut s = Self {
+            store: ParticleStore::new(),
+            clusters: Clusters::new(),
+            tree: SlodTree::new(scene.rois.clone())?,
+            gravity,
+            heavy_rois: scene.heavy_rois,
+            bypass: scene.bypass,
+            dt: scene.dt,
+            time: 0.0,
+            acc: zeros3(),
+            heavy: Band::default(),
+            light: Band::default(),
+            last: NbodyTimings::default(),
+            interactions: 0,
+        };
+        for p in &scene.bodies {
+            let p = ParticleInit {
+                death_time: f32::INFINITY,
+                ..*p
+            };
+            let i = s.store.spawn(&p)?;
+            s.tree
+                .insert_particle(&mut s.clusters, &mut s.store, i as u32);
+        }
+        s.forces()?;
+        Ok(s)
+    }
+
+    fn forces(&mut self) -> Result<()> {
+        let cl = &self.clusters;
+        let h = self.heavy_rois as u32;
+        let f = if h == 0 {
+            self.light.gather(cl, |_| true);
+            let lb = &mut self.light;
+            self.gravity.accelerations(
+                Bodies::new([&lb.pos[0], &lb.pos[1], &lb.pos[2]], &lb.mass),
+                &mut lb.acc,
+            )?
+        } else {
+            self.heavy.gather(cl, |c| cl.roi[c as usize] < h);
+            self.light.gather(cl, |c| cl.roi[c as usize] >= h);
+            let (hb, lb) = (&mut self.heavy, &mut self.light);
+            self.gravity.accelerations_partitioned(
+                Bodies::new([&hb.pos[0], &hb.pos[1], &hb.pos[2]], &hb.mass),
+                Bodies::new([&lb.pos[0], &lb.pos[1], &lb.pos[2]], &lb.mass),
+                self.bypass,
+                &mut hb.acc,
+                &mut lb.acc,
+            )?
+        };
+        let slots = self.clusters.slots();
+        for a in &mut self.acc {
+            a.clear();
+            a.resize(slots, 0.0);
+        }
+        self.light.scatter(&mut self.acc);
+        if h > 0 {
+            self.heavy.scatter(&mut self.acc);
+        }
+        self.last.build_ms = f.build_ms;
+        self.last.force_ms = f.force_ms;
+        self.interactions = f.interactions;
+        Ok(())
+    }
+
+    /// Accelerations of the live clusters, by slot (for tests of the mass partition).
+    pub fn cluster_accelerations(&self) -> &[Vec<f64>; 3] {
+        &self.acc
+    }
+}
+
+impl NbodySim for SlodNbody {
+    fn step(&mut self) -> Result<()> {
+        let t0 = Instant::now();
+        kick(&mut self.clusters.velocity, &self.acc, 0.5 * self.dt);
+        drift(&mut self.clusters.centre, &self.clusters.velocity, self.dt);
+        let mut integrate = ms(t0);
+        let t1 = Instant::now();
+        self.tree
+            .relocate_all(&mut self.clusters, &mut self.store, false);
+        self.last.relocate_ms = ms(t1);
+        self.forces()?;
+        let t2 = Instant::now();
+        kick(&mut self.clusters.velocity, &self.acc, 0.5 * self.dt);
+        integrate += ms(t2);
+        self.last.integrate_ms = integrate;
+        self.time += self.dt;
+        Ok(())
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn bodies(&self) -> usize {
+        self.clusters.live()
+    }
+
+    fn particles(&self) -> usize {
+        self.store.len()
+    }
+
+    fn timings(&self) -> NbodyTimings {
+        self.last
+    }
+
+    fn interactions(&self) -> u64 {
+        self.interactions
+    }
+
+    fn states(&self, out: &mut ParticleStates) {
+        let (cl, store) = (&self.clusters, &self.store);
+        let st: Vec<([f64; 3], [f64; 3])> = (0..store.len())
+            .into_par_iter()
+            .map(|i| cl.member_state(store, store.owner[i], i as u32))
+            .collect();
+        for a in 0..3 {
+            out.pos[a].clear();
+            out.pos[a].extend(st.iter().map(|s| s.0[a]));
+            out.vel[a].clear();
+            out.vel[a].extend(st.iter().map(|s| s.1[a]));
+        }
+        out.mass.clear();
+        out.mass
+            .extend(self.store.mass.iter().map(|&m| f64::from(m)));
+    }
+}

@@ -1,0 +1,242 @@
+//! The rotating disk galaxy of §6 (Fig. 4): an exponential disk with a central Plummer bulge,
+//! G = 1, total mass 1, disk scale length 1. Circular velocities come from the enclosed mass
+//! (softened), so the disk holds together for several rotations (about 22 time units a turn at
+//! two scale lengths). Masses follow a two-level spectrum: a few heavy stars among many light
+//! ones, and the SLOD-tree partitions by mass (§3.3, §6.1): two ROIs over all space, the heavy
+//! band first with small clusters, the light band with large clusters; heavy clusters bypass the
+//! light tree when forces are computed.
+
+use super::plummer::recentre;
+use super::NbodyScene;
+use crate::error::{Result, SlodError};
+use crate::roi::{Aabb, Region, Roi, RoiParams};
+use crate::store::ParticleInit;
+use glam::Vec3;
+use rand::{RngExt, SeedableRng};
+use rand_pcg::Pcg64Mcg;
+
+/// Galaxy settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GalaxyConfig {
+    /// Stars.
+    pub stars: usize,
+    /// Seed of the sampler.
+    pub seed: u64,
+    /// Fraction of stars that are heavy.
+    pub heavy_fraction: f64,
+    /// Mass of a heavy star over a light one.
+    pub heavy_mass_ratio: f64,
+    /// Fraction of the mass in the bulge.
+    pub bulge_fraction: f64,
+    /// Bulge Plummer scale.
+    pub bulge_scale: f64,
+    /// Disk sech² scale height.
+    pub disk_height: f64,
+    /// Velocity dispersion of the disk, as a fraction of the circular velocity.
+    pub dispersion: f64,
+    /// Plummer softening length ε.
+    pub softening: f64,
+    /// Time step.
+    pub dt: f64,
+    /// Maximum cluster size of the light band.
+    pub max_cluster: u32,
+    /// Maximum cluster size of the heavy band.
+    pub heavy_max_cluster: u32,
+    /// Maximum cluster breadth (both bands); `None` picks one that keeps about the same number
+    /// of stars per grid cell at any star count.
+    pub breadth: Option<f32>,
+    /// Velocity-angle limit θ of merges, radians.
+    pub merge_theta: f32,
+    /// Speed-ratio limit λ of merges.
+    pub merge_lambda: f32,
+    /// Partition by mass (two ROIs); without it one ROI holds every star.
+    pub partition: bool,
+    /// Heavy clusters ignore the light ones (§6.1); light clusters always feel both.
+    pub bypass: bool,
+}
+
+impl Default for GalaxyConfig {
+    fn default() -> Self {
+        Self {
+            stars: 100_000,
+            seed: 1,
+            heavy_fraction: 0.01,
+            heavy_mass_ratio: 30.0,
+            bulge_fraction: 0.2,
+            bulge_scale: 0.2,
+            disk_height: 0.05,
+            dispersion: 0.05,
+            softening: 0.05,
+            dt: 0.01,
+            max_cluster: 16,
+            heavy_max_cluster: 2,
+            breadth: None,
+            merge_theta: 0.3,
+            merge_lambda: 1.3,
+            partition: true,
+            bypass: true,
+        }
+    }
+}
+
+impl GalaxyConfig {
+    /// Mass of a light star and the heavy/light threshold.
+    pub fn masses(&self) -> (f64, f64) {
+        let n = self.stars as f64;
+        let light = 1.0
+            / (n * (1.0 - self.heavy_fraction) + n * self.heavy_fraction * self.heavy_mass_ratio);
+        (light, light * self.heavy_mass_ratio.sqrt())
+    }
+
+    /// The breadth used: the configured one, or `0.8 · sqrt(10⁴ / stars)` within [0.05, 2].
+    pub fn breadth(&self) -> f32 {
+        self.breadth
+            .unwrap_or((0.8 * (1e4 / self.stars.max(1) as f64).sqrt()).clamp(0.05, 2.0) as f32)
+    }
+}
+
+/// Samples the galaxy's stars.
+///
+/// ```
+/// use slod::scene::galaxy::{galaxy, GalaxyConfig};
+/// let s = galaxy(&GalaxyConfig { stars: 1_000, ..Default::default() }).unwrap();
+/// assert_eq!(s.bodies.len(), 1_000);
+/// assert_eq!(s.rois.len(), 2); // heavy band, light band
+/// assert!(galaxy(&GalaxyConfig { stars: 0, ..Default::default() }).is_err());
+/// ```
+pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
+    let bad = |name, value: f64, why| Err(SlodError::BadParameter { name, value, why });
+    if cfg.stars == 0 {
+        return bad("stars", 0.0, "a galaxy needs at least one star");
+    }
+    if !(0.0..=1.0).contains(&cfg.heavy_fraction) || !(0.0..=1.0).contains(&cfg.bulge_fraction) {
+        return bad(
+            "fraction",
+            cfg.heavy_fraction,
+            "fractions must lie in [0, 1]",
+        );
+    }
+    if !(cfg.heavy_mass_ratio >= 1.0 && cfg.heavy_mass_ratio.is_finite()) {
+        return bad(
+            "heavy_mass_ratio",
+            cfg.heavy_mass_ratio,
+            "must be finite and >= 1",
+        );
+    }
+    if !(cfg.dt > 0.0 && cfg.dt.is_finite()) {
+        return bad("dt", cfg.dt, "the time step must be finite and > 0");
+    }
+    let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
+    let n = cfg.stars;
+    let (light, threshold) = cfg.masses();
+    let mut pos = Vec::with_capacity(n);
+    let mut mass = Vec::with_capacity(n);
+    let mut in_disk = Vec::with_capacity(n);
+    for _ in 0..n {
+        let heavy = rng.random::<f64>() < cfg.heavy_fraction;
+        mass.push(if heavy {
+            light * cfg.heavy_mass_ratio
+        } else {
+            light
+        });
+        let phi = 2.0 * std::f64::consts::PI * rng.random::<f64>();
+        if rng.random::<f64>() < cfg.bulge_fraction {
+            // Plummer bulge: r = a / sqrt(X^{-2/3} − 1), cut at 99 % of its mass.
+            let x = (rng.random::<f64>() * 0.99).max(1e-12);
+            let r = cfg.bulge_scale / (x.powf(-2.0 / 3.0) - 1.0).sqrt();
+            let z = 2.0 * rng.random::<f64>() - 1.0;
+            let s = (1.0 - z * z).sqrt();
+            pos.push([r * s * phi.cos(), r * s * phi.sin(), r * z]);
+            in_disk.push(false);
+        } else {
+            // Exponential disk: R e^{−R} is Gamma(2), the sum of two unit exponentials;
+            // truncated at 6 scale lengths. sech² vertical profile: z = h artanh(2u − 1).
+            let r = loop {
+                let r = -(rng.random::<f64>().max(1e-300) * rng.random::<f64>().max(1e-300)).ln();
+                if r < 6.0 {
+                    break r;
+                }
+            };
+            let u = rng.random::<f64>().clamp(1e-9, 1.0 - 1e-9);
+            let z = cfg.disk_height * (2.0 * u - 1.0).atanh();
+            pos.push([r * phi.cos(), r * phi.sin(), z]);
+            in_disk.push(true);
+        }
+    }
+    // Enclosed mass by spherical radius, then the softened circular speed.
+    let mut by_r: Vec<usize> = (0..n).collect();
+    let radius = |p: &[f64; 3]| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+    by_r.sort_by(|&a, &b| radius(&pos[a]).total_cmp(&radius(&pos[b])).then(a.cmp(&b)));
+    let mut enclosed = vec![0.0; n];
+    let mut acc = 0.0;
+    for &i in &by_r {
+        acc += mass[i];
+        enclosed[i] = acc;
+    }
+    let eps2 = cfg.softening * cfg.softening;
+    let mut vel = Vec::with_capacity(n);
+    for i in 0..n {
+        let p = pos[i];
+        let r = radius(&p);
+        let vc = (enclosed[i] * r * r / (r * r + eps2).powf(1.5)).sqrt();
+        let mut gauss = || {
+            let u1: f64 = rng.random::<f64>().max(1e-300);
+            let u2: f64 = rng.random();
+            (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+        };
+        if in_disk[i] {
+            let rc = (p[0] * p[0] + p[1] * p[1]).sqrt().max(1e-12);
+            let s = cfg.dispersion * vc;
+            vel.push([
+                -vc * p[1] / rc + s * gauss(),
+                vc * p[0] / rc + s * gauss(),
+                s * gauss(),
+            ]);
+        } else {
+            // Isotropic bulge, σ² = v_c² / 3.
+            let s = vc / 3f64.sqrt();
+            vel.push([s * gauss(), s * gauss(), s * gauss()]);
+        }
+    }
+    recentre(&mut pos, &mut vel, &mass);
+    let bodies = (0..n)
+        .map(|i| ParticleInit {
+            pos: Vec3::from(pos[i].map(|x| x as f32)),
+            vel: Vec3::from(vel[i].map(|x| x as f32)),
+            mass: mass[i] as f32,
+            death_time: f32::INFINITY,
+        })
+        .collect();
+    let breadth = cfg.breadth();
+    let grid = Aabb::new(Vec3::new(-8.0, -8.0, -2.0), Vec3::new(8.0, 8.0, 2.0));
+    let params = |k| RoiParams::new(k, breadth, cfg.merge_theta, cfg.merge_lambda);
+    let light_roi = Roi::new(
+        "light",
+        Region::Everywhere { grid },
+        params(cfg.max_cluster)?,
+    )?;
+    let rois = if cfg.partition {
+        let t = threshold as f32;
+        vec![
+            Roi::new(
+                "heavy",
+                Region::Everywhere { grid },
+                params(cfg.heavy_max_cluster)?,
+            )?
+            .with_mass_band(t, f32::INFINITY)?,
+            light_roi.with_mass_band(0.0, t)?,
+        ]
+    } else {
+        vec![light_roi]
+    };
+    Ok(NbodyScene {
+        name: "galaxy".into(),
+        bodies,
+        heavy_rois: usize::from(cfg.partition),
+        bypass: cfg.partition && cfg.bypass,
+        rois,
+        dt: cfg.dt,
+        softening: cfg.softening,
+        view: Aabb::new(Vec3::new(-6.0, -6.0, -1.0), Vec3::new(6.0, 6.0, 1.0)),
+    })
+}
