@@ -371,6 +371,11 @@ impl SlodNbody {
         Ok(())
     }
 
+    /// Checks the bookkeeping (see [`crate::sim::check_bookkeeping`]).
+    pub fn check_invariants(&self) -> std::result::Result<(), String> {
+        crate::sim::check_bookkeeping(&self.store, &self.clusters, &self.tree)
+    }
+
     /// Accelerations of the live clusters, by slot (for tests of the mass partition).
     pub fn cluster_accelerations(&self) -> &[Vec<f64>; 3] {
         &self.acc

@@ -252,11 +252,21 @@ impl SlodSim {
         }
     }
 
-    /// Checks the bookkeeping: every live particle in exactly one live cluster at the slot it
-    /// records, every live cluster in exactly one leaf, which is a leaf of its ROI, and cluster
-    /// masses equal their members' sums.
+    /// Checks the bookkeeping (see [`check_bookkeeping`]).
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
-        let (store, cl) = (&self.store, &self.clusters);
+        check_bookkeeping(&self.store, &self.clusters, &self.tree)
+    }
+}
+
+/// Checks the bookkeeping: every live particle in exactly one live cluster at the slot it
+/// records, every live cluster in exactly one leaf, which is a leaf of its ROI, and cluster
+/// masses equal their members' sums.
+pub fn check_bookkeeping(
+    store: &ParticleStore,
+    cl: &Clusters,
+    tree: &SlodTree,
+) -> std::result::Result<(), String> {
+    {
         let mut seen = vec![0u32; store.len()];
         let mut live = 0;
         for c in 0..cl.slots() {
@@ -289,8 +299,7 @@ impl SlodSim {
                 return Err(format!("cluster {c} mass {} != members' {m}", cl.mass[c]));
             }
             let leaf = cl.node[c];
-            let node = self
-                .tree
+            let node = tree
                 .arena
                 .nodes
                 .get(leaf as usize)
@@ -301,7 +310,7 @@ impl SlodSim {
                     cl.roi[c]
                 ));
             }
-            let holders = self.tree.arena.clusters[leaf as usize]
+            let holders = tree.arena.clusters[leaf as usize]
                 .iter()
                 .filter(|&&x| x as usize == c)
                 .count();
@@ -312,7 +321,7 @@ impl SlodSim {
         if live != cl.live() {
             return Err(format!("{live} live clusters, counter says {}", cl.live()));
         }
-        let listed: usize = self.tree.arena.clusters.iter().map(Vec::len).sum();
+        let listed: usize = tree.arena.clusters.iter().map(Vec::len).sum();
         if listed != live {
             return Err(format!("leaves list {listed} clusters, {live} are live"));
         }
@@ -346,7 +355,7 @@ impl FieldSim for SlodSim {
         self.cull();
         self.last.cull_ms = ms(t2);
         let t3 = Instant::now();
-        let top_down = self.steps % u64::from(self.topdown_every) == 0;
+        let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
         self.tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
         self.last.relocation_ms = ms(t3);

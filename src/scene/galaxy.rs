@@ -60,8 +60,8 @@ impl Default for GalaxyConfig {
         Self {
             stars: 100_000,
             seed: 1,
-            heavy_fraction: 0.01,
-            heavy_mass_ratio: 30.0,
+            heavy_fraction: 0.1,
+            heavy_mass_ratio: 100.0,
             bulge_fraction: 0.2,
             bulge_scale: 0.2,
             disk_height: 0.05,

@@ -17,8 +17,8 @@
 //!   arenas owned by the solver and reset at the start of each evaluation: no allocator calls
 //!   in the steady state. The build is parallel: the 64 depth-2 subtrees are built at once, each
 //!   into its own arena, and then stitched below the two top levels into the main arena.
-//! * **Group traversal.** Targets are walked in groups (one leaf, or a slice of at most
-//!   [`GROUP`] bodies of a large leaf). A group walks the tree once, building one list of point
+//! * **Group traversal.** Targets are walked in groups (the topmost nodes of at most [`GROUP`]
+//!   bodies, or slices of that size of a larger leaf). A group walks the tree once, building one list of point
 //!   masses (accepted nodes' monopoles and opened leaves' bodies, f32 structure of arrays), then
 //!   every target of the group runs the lane kernel ([`super::kernel`]) over that list. The
 //!   tree walk is amortised over the group and the force loop is pure streaming SIMD.
@@ -49,7 +49,7 @@ use std::time::Instant;
 /// A node with at most this many bodies is a leaf.
 pub const LEAF_SIZE: usize = 16;
 /// Most targets walked together (a larger leaf is cut into groups of this size).
-pub const GROUP: usize = 32;
+pub const GROUP: usize = 64;
 /// Levels of the Morton key.
 const KEY_LEVELS: u32 = 21;
 /// Depth at which subtrees are built in parallel (8² = 64 of them).
@@ -420,14 +420,23 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
         build_range(&mut nodes, &s, 0, n, 0, centre, half, inv_theta, Some(&sub));
     }
     let nodes = nodes.into_bump_slice();
+    // Groups: the topmost nodes with at most GROUP bodies (larger leaves cut into GROUP-sized
+    // runs), in preorder, so they partition the sorted bodies in order.
     let mut groups = BVec::new_in(main);
-    for nd in nodes.iter().filter(|nd| nd.leaf) {
-        let mut st = nd.start;
-        let end = nd.start + nd.count;
-        while st < end {
-            let c = (end - st).min(GROUP as u32);
-            groups.push((st, c));
-            st += c;
+    let mut i = 0;
+    while i < nodes.len() {
+        let nd = &nodes[i];
+        if nd.count as usize <= GROUP || nd.leaf {
+            let mut st = nd.start;
+            let end = nd.start + nd.count;
+            while st < end {
+                let c = (end - st).min(GROUP as u32);
+                groups.push((st, c));
+                st += c;
+            }
+            i = nd.skip as usize;
+        } else {
+            i += 1;
         }
     }
     Tree {

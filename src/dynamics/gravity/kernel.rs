@@ -9,9 +9,13 @@
 //!   sums are added in a fixed order at the end, so the result depends on the list alone, never
 //!   on the thread count or the instruction set.
 //!
-//! The lane kernels are compiled twice, for the baseline x86-64 target (SSE2) and with AVX2
-//! enabled, and picked at run time. Rust never contracts `a * b + c` into an FMA, and `sqrt`
-//! and `/` are correctly rounded in both, so both builds give the same bits.
+//! The lane kernels are compiled for the baseline x86-64 target (SSE2) and for AVX2, picked at
+//! run time. The `f64` direct-sum kernel is the same code in both builds (Rust never contracts
+//! `a * b + c` into an FMA; `sqrt` and `/` are correctly rounded), so both give the same bits.
+//! The `f32` tree kernel's AVX2 build is written with intrinsics and uses the hardware
+//! reciprocal square root with a Newton step and FMAs; it agrees with the portable build to
+//! about 1e-6 relative (tested), and on one machine it is deterministic whatever the thread
+//! count.
 //!
 //! Lists are padded to a multiple of [`LANES`] with zero-mass entries; a zero separation (a
 //! body's pull on itself, coincident bodies with ε = 0) contributes zero instead of NaN.
@@ -75,7 +79,7 @@ impl SourceList {
     /// Pads with zero-mass entries to a multiple of [`LANES`].
     #[inline]
     pub fn pad(&mut self) {
-        while self.m.len() % LANES != 0 {
+        while !self.m.len().is_multiple_of(LANES) {
             self.push(0.0, 0.0, 0.0, 0.0);
         }
     }
@@ -108,18 +112,19 @@ pub fn accel_scalar(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
 
 #[inline(always)]
 fn accel_lanes(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
-    debug_assert!(s.len() % LANES == 0);
+    debug_assert!(s.len().is_multiple_of(LANES));
     let mut ax = [0.0f32; LANES];
     let mut ay = [0.0f32; LANES];
     let mut az = [0.0f32; LANES];
-    // Four parallel slices walked in lockstep, one lane array each: the shape the SLP
-    // vectoriser turns into packed loads, one rsqrt-free sqrt/div pair per 8 sources.
-    for (((x, y), z), m) in
-        s.x.chunks_exact(LANES)
-            .zip(s.y.chunks_exact(LANES))
-            .zip(s.z.chunks_exact(LANES))
-            .zip(s.m.chunks_exact(LANES))
-    {
+    // Fixed-size array chunks (the length is in the type), one accumulator per lane: the loop
+    // body is straight-line code over 8 lanes, which LLVM turns into one packed op per line
+    // (8 sources per sqrt/div pair in a ymm register).
+    let (x, _) = s.x.as_chunks::<LANES>();
+    let (y, _) = s.y.as_chunks::<LANES>();
+    let (z, _) = s.z.as_chunks::<LANES>();
+    let (m, _) = s.m.as_chunks::<LANES>();
+    for j in 0..m.len() {
+        let (x, y, z, m) = (&x[j], &y[j], &z[j], &m[j]);
         for l in 0..LANES {
             let (dx, dy, dz) = (x[l] - t[0], y[l] - t[1], z[l] - t[2]);
             let k = pull(dx, dy, dz, m[l], eps2);
@@ -137,18 +142,72 @@ fn hsum(v: &[f32; LANES]) -> f32 {
     ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]))
 }
 
+/// The lane kernel written with AVX2 intrinsics: LLVM's SLP vectoriser packs the portable
+/// version across x/y/z instead of across sources (measured: 4 ns an interaction), so the one
+/// loop that matters is spelled out. It differs from [`accel_lanes`] only in how 1/r³ is
+/// rounded (reciprocal square root and a Newton step instead of sqrt and div, fused
+/// multiply-adds).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 fn accel_avx2(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
-    accel_lanes(t, s, eps2)
+    use std::arch::x86_64::*;
+    debug_assert!(s.len().is_multiple_of(LANES));
+    let (tx, ty, tz) = (
+        _mm256_set1_ps(t[0]),
+        _mm256_set1_ps(t[1]),
+        _mm256_set1_ps(t[2]),
+    );
+    let (e2, zero) = (_mm256_set1_ps(eps2), _mm256_setzero_ps());
+    let (half, three_halves) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.5));
+    let (mut ax, mut ay, mut az) = (zero, zero, zero);
+    let n = s.len().min(s.x.len()).min(s.y.len()).min(s.z.len());
+    let mut j = 0;
+    while j + LANES <= n {
+        // SAFETY: j + 8 <= n <= the length of every list array.
+        let (x, y, z, m) = unsafe {
+            (
+                _mm256_loadu_ps(s.x.as_ptr().add(j)),
+                _mm256_loadu_ps(s.y.as_ptr().add(j)),
+                _mm256_loadu_ps(s.z.as_ptr().add(j)),
+                _mm256_loadu_ps(s.m.as_ptr().add(j)),
+            )
+        };
+        let (dx, dy, dz) = (
+            _mm256_sub_ps(x, tx),
+            _mm256_sub_ps(y, ty),
+            _mm256_sub_ps(z, tz),
+        );
+        let r2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
+        // 1/r³ from the hardware reciprocal square root (12 bits) and one Newton step (about
+        // 23 bits): a quarter of the cost of sqrt + div, and far below Barnes-Hut's own error.
+        let y = _mm256_rsqrt_ps(r2);
+        let y = _mm256_mul_ps(
+            y,
+            _mm256_fnmadd_ps(_mm256_mul_ps(half, r2), _mm256_mul_ps(y, y), three_halves),
+        );
+        let inv = _mm256_mul_ps(_mm256_mul_ps(y, y), y);
+        let inv = _mm256_and_ps(inv, _mm256_cmp_ps::<_CMP_GT_OQ>(r2, zero));
+        let k = _mm256_mul_ps(m, inv);
+        ax = _mm256_fmadd_ps(k, dx, ax);
+        ay = _mm256_fmadd_ps(k, dy, ay);
+        az = _mm256_fmadd_ps(k, dz, az);
+        j += LANES;
+    }
+    let lanes = |v: __m256| {
+        let mut o = [0.0f32; LANES];
+        // SAFETY: `o` holds exactly 8 f32.
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
+        o
+    };
+    [hsum(&lanes(ax)), hsum(&lanes(ay)), hsum(&lanes(az))]
 }
 
-/// Does this CPU run the AVX2 builds? (Checked once; the answer is cached by std.)
+/// Does this CPU run the AVX2 (and FMA) builds? (Checked once; the answer is cached by std.)
 #[inline]
 pub fn has_avx2() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
-        std::arch::is_x86_feature_detected!("avx2")
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
     }
     #[cfg(not(target_arch = "x86_64"))]
     {
@@ -226,7 +285,7 @@ impl SourceList64 {
             z: pos[2].to_vec(),
             m: mass.to_vec(),
         };
-        while s.m.len() % LANES64 != 0 {
+        while !s.m.len().is_multiple_of(LANES64) {
             s.x.push(0.0);
             s.y.push(0.0);
             s.z.push(0.0);
@@ -342,11 +401,9 @@ mod tests {
     }
 
     #[test]
-    fn simd_and_portable_builds_give_the_same_bits() {
+    fn f64_simd_and_portable_builds_give_the_same_bits() {
         let s = list(77);
         let t = [0.5, -0.1, 0.3];
-        let portable = accel_lanes(t, &s, 1e-3);
-        assert_eq!(portable, accel(t, &s, 1e-3));
         let s64 = SourceList64::new(
             [&s.x, &s.y, &s.z]
                 .map(|v| v.iter().map(|&x| f64::from(x)).collect::<Vec<_>>())

@@ -1,5 +1,7 @@
 //! The `slod` program: run a scene with or without SLOD, or sweep cluster sizes side by side.
 
+mod nbody;
+
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 use slod::baseline::{BaselineSim, BYTES_PER_PARTICLE};
@@ -20,7 +22,32 @@ struct Cli {
 
 #[derive(Clone, Copy, clap::ValueEnum)]
 enum SceneName {
+    /// The three-stream fountain (field system).
     Fountain,
+    /// The rotating disk galaxy (N-body, mass-partitioned).
+    Galaxy,
+    /// An equal-mass Plummer sphere (N-body).
+    Plummer,
+}
+
+/// N-body options shared by `run` and `sweep`.
+#[derive(clap::Args, Clone, Copy)]
+struct NbodyOpts {
+    /// Stars (bodies); overrides --scale.
+    #[arg(long)]
+    stars: Option<usize>,
+    /// Maximum cluster size of the heavy band (galaxy; default max-cluster / 8, at least 1).
+    #[arg(long)]
+    heavy_max_cluster: Option<u32>,
+    /// Plummer softening length (default 0.05 galaxy, 0.01 plummer).
+    #[arg(long)]
+    softening: Option<f64>,
+    /// Maximum cluster breadth (default: scaled with the star count).
+    #[arg(long)]
+    breadth: Option<f32>,
+    /// Heavy clusters feel the light ones too (no bypass of the lighter subtree).
+    #[arg(long)]
+    no_bypass: bool,
 }
 
 #[derive(Subcommand)]
@@ -32,15 +59,27 @@ enum Command {
         /// Simulate every particle with the dedicated baseline loop.
         #[arg(long)]
         no_slod: bool,
-        /// Maximum cluster size of the background ROI.
+        /// N-body: direct summation instead of Barnes-Hut.
+        #[arg(long)]
+        direct: bool,
+        /// N-body: Barnes-Hut opening angle.
+        #[arg(long, default_value_t = 0.5)]
+        theta: f64,
+        /// N-body: compute the energy every this many time units (0: start and end only).
+        #[arg(long)]
+        energy_every: Option<f64>,
+        #[command(flatten)]
+        nbody: NbodyOpts,
+        /// Maximum cluster size of the background ROI (the light band for the galaxy).
         #[arg(long, default_value_t = 16)]
         max_cluster: u32,
-        /// Simulated seconds.
+        /// Simulated seconds (time units for N-body scenes).
         #[arg(long, default_value_t = 15.0)]
         seconds: f64,
-        /// paper (about 2,000 particles a stream) or large (about 1,000,000 live).
-        #[arg(long, default_value = "paper")]
-        scale: Scale,
+        /// Fountain: paper (about 2,000 particles a stream, the default) or large (about
+        /// 1,000,000 live). Galaxy: paper 10,000 stars, default 100,000, large 1,000,000.
+        #[arg(long)]
+        scale: Option<Scale>,
         /// Seed of the emitters.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -62,12 +101,17 @@ enum Command {
         /// Maximum cluster sizes.
         #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
         sizes: Vec<u32>,
-        /// Simulated seconds.
+        /// Simulated seconds (time units for N-body scenes).
         #[arg(long, default_value_t = 15.0)]
         seconds: f64,
-        /// paper or large.
-        #[arg(long, default_value = "paper")]
-        scale: Scale,
+        /// paper or large (see `run`).
+        #[arg(long)]
+        scale: Option<Scale>,
+        #[command(flatten)]
+        nbody: NbodyOpts,
+        /// N-body: steps of direct summation timed when N is too large to run it throughout.
+        #[arg(long, default_value_t = 2)]
+        direct_steps: usize,
         /// Seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -108,6 +152,34 @@ fn scene_for(scale: Scale, seed: u64, max_cluster: u32, fpv: bool) -> slod::Resu
     })
 }
 
+fn nbody_args(
+    sn: SceneName,
+    o: &NbodyOpts,
+    scale: Option<Scale>,
+    seed: u64,
+    max_cluster: u32,
+) -> nbody::SceneArgs {
+    let stars = o.stars.unwrap_or(match scale {
+        Some(Scale::Paper) => 10_000,
+        None => 100_000,
+        Some(Scale::Large) => 1_000_000,
+    });
+    nbody::SceneArgs {
+        kind: if matches!(sn, SceneName::Galaxy) {
+            nbody::Kind::Galaxy
+        } else {
+            nbody::Kind::Plummer
+        },
+        stars,
+        seed,
+        max_cluster,
+        heavy_max_cluster: o.heavy_max_cluster,
+        softening: o.softening,
+        breadth: o.breadth,
+        bypass: !o.no_bypass,
+    }
+}
+
 fn main() {
     if let Err(e) = real_main() {
         eprintln!("slod: {e}");
@@ -118,6 +190,47 @@ fn main() {
 fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     match Cli::parse().command {
         Command::Run {
+            scene: sn @ (SceneName::Galaxy | SceneName::Plummer),
+            no_slod,
+            direct,
+            theta,
+            energy_every,
+            nbody: o,
+            max_cluster,
+            seconds,
+            scale,
+            seed,
+            json,
+            flamegraph,
+            ..
+        } => {
+            let a = nbody_args(sn, &o, scale, seed, max_cluster);
+            let guard = start_profile(flamegraph.is_some())?;
+            nbody::run(
+                &a,
+                no_slod,
+                direct,
+                theta,
+                seconds,
+                energy_every,
+                json.as_deref(),
+            )?;
+            finish_profile(guard, flamegraph.as_deref())?;
+        }
+        Command::Sweep {
+            scene: sn @ (SceneName::Galaxy | SceneName::Plummer),
+            sizes,
+            seconds,
+            scale,
+            seed,
+            json,
+            nbody: o,
+            direct_steps,
+        } => {
+            let a = nbody_args(sn, &o, scale, seed, 1);
+            nbody::sweep(&a, &sizes, seconds, direct_steps, json.as_deref())?;
+        }
+        Command::Run {
             scene: SceneName::Fountain,
             no_slod,
             max_cluster,
@@ -127,7 +240,9 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             first_particle_velocity,
             json,
             flamegraph,
+            ..
         } => {
+            let scale = scale.unwrap_or(Scale::Paper);
             let scene = scene_for(scale, seed, max_cluster, first_particle_velocity)?;
             let guard = start_profile(flamegraph.is_some())?;
             let frames = if no_slod {
@@ -167,7 +282,14 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             scale,
             seed,
             json,
-        } => sweep(&sizes, seconds, scale, seed, json.as_deref())?,
+            ..
+        } => sweep(
+            &sizes,
+            seconds,
+            scale.unwrap_or(Scale::Paper),
+            seed,
+            json.as_deref(),
+        )?,
         Command::Bandwidth => {
             println!(
                 "{:.1} GB/s (parallel triad, best of 5, 3 x 128 MiB)",

@@ -1,0 +1,172 @@
+//! The SLOD N-body engine against the no-SLOD run, the mass partition's bypass, thread-count
+//! determinism and bookkeeping.
+
+use slod::dynamics::gravity::{BarnesHut, Gravity};
+use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
+use slod::scene::galaxy::{galaxy, GalaxyConfig};
+
+fn bh() -> Gravity {
+    Gravity::BarnesHut(BarnesHut::new(0.5, 0.05).unwrap())
+}
+
+fn states(sim: &dyn NbodySim) -> ParticleStates {
+    let mut s = ParticleStates::default();
+    sim.states(&mut s);
+    s
+}
+
+#[test]
+fn with_every_cluster_one_particle_slod_equals_the_no_slod_galaxy() {
+    let scene = galaxy(&GalaxyConfig {
+        stars: 3_000,
+        max_cluster: 1,
+        heavy_max_cluster: 1,
+        partition: false,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut slod = SlodNbody::new(&scene, bh()).unwrap();
+    let mut base = NbodyBaseline::new(&scene, bh()).unwrap();
+    for _ in 0..100 {
+        slod.step().unwrap();
+        base.step().unwrap();
+    }
+    assert_eq!(slod.bodies(), 3_000);
+    let (a, b) = (states(&slod), states(&base));
+    let mut worst = 0.0f64;
+    for ax in 0..3 {
+        for i in 0..3_000 {
+            worst = worst
+                .max((a.pos[ax][i] - b.pos[ax][i]).abs())
+                .max((a.vel[ax][i] - b.vel[ax][i]).abs());
+        }
+    }
+    println!("max cluster 1 against no-SLOD after 100 steps: worst state difference {worst:.1e}");
+    assert!(worst <= 1e-12, "{worst}");
+    slod.check_invariants().unwrap();
+}
+
+/// Heavy clusters' accelerations keyed by their smallest member id.
+fn heavy_accelerations(sim: &SlodNbody) -> Vec<(u64, [f64; 3])> {
+    let acc = sim.cluster_accelerations();
+    let cl = &sim.clusters;
+    let mut out: Vec<(u64, [f64; 3])> = (0..cl.slots())
+        .filter(|&c| cl.alive[c] && (cl.roi[c] as usize) < sim.heavy_rois)
+        .map(|c| {
+            let id = cl.members[c]
+                .iter()
+                .map(|&p| sim.store.id[p as usize])
+                .min()
+                .unwrap();
+            (id, [acc[0][c], acc[1][c], acc[2][c]])
+        })
+        .collect();
+    out.sort_by_key(|e| e.0);
+    out
+}
+
+#[test]
+fn heavy_clusters_do_not_feel_the_light_stars() {
+    let cfg = GalaxyConfig {
+        stars: 4_000,
+        max_cluster: 16,
+        heavy_max_cluster: 2,
+        ..Default::default()
+    };
+    let scene = galaxy(&cfg).unwrap();
+    let (_, threshold) = cfg.masses();
+    let mut moved = scene.clone();
+    let mut light = 0;
+    for (k, b) in moved.bodies.iter_mut().enumerate() {
+        if f64::from(b.mass) < threshold {
+            // Shift every light star: a different light tree, different light clusters.
+            b.pos.x += 0.3 * ((k as f32) * 0.7).sin();
+            b.pos.y -= 0.2;
+            light += 1;
+        }
+    }
+    assert!(light > 3_000);
+    let a = SlodNbody::new(&scene, bh()).unwrap();
+    let b = SlodNbody::new(&moved, bh()).unwrap();
+    let (ha, hb) = (heavy_accelerations(&a), heavy_accelerations(&b));
+    assert!(ha.len() > 100);
+    assert_eq!(
+        ha, hb,
+        "heavy accelerations changed when only light stars moved"
+    );
+    // The light stars do feel the change (so the comparison above could have failed).
+    let la: f64 = a.cluster_accelerations()[0].iter().map(|v| v.abs()).sum();
+    let lb: f64 = b.cluster_accelerations()[0].iter().map(|v| v.abs()).sum();
+    assert!((la - lb).abs() > 1e-6 * la);
+
+    // Without the bypass, heavy clusters do feel them.
+    let nb = |s: &slod::scene::NbodyScene| {
+        SlodNbody::new(
+            &slod::scene::NbodyScene {
+                bypass: false,
+                ..s.clone()
+            },
+            bh(),
+        )
+        .unwrap()
+    };
+    assert_ne!(
+        heavy_accelerations(&nb(&scene)),
+        heavy_accelerations(&nb(&moved))
+    );
+}
+
+#[test]
+fn one_and_two_threads_give_identical_slod_galaxies() {
+    let scene = galaxy(&GalaxyConfig {
+        stars: 5_000,
+        max_cluster: 32,
+        heavy_max_cluster: 4,
+        ..Default::default()
+    })
+    .unwrap();
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut sim = SlodNbody::new(&scene, bh()).unwrap();
+                for _ in 0..40 {
+                    sim.step().unwrap();
+                }
+                sim.check_invariants().unwrap();
+                let s = states(&sim);
+                (s.pos, s.vel, sim.bodies())
+            })
+    };
+    let one = run(1);
+    assert!(one.2 < 5_000, "clusters formed");
+    assert_eq!(one, run(2));
+}
+
+#[test]
+fn slod_galaxy_keeps_every_star_and_its_mass_through_relocation() {
+    let scene = galaxy(&GalaxyConfig {
+        stars: 6_000,
+        max_cluster: 64,
+        heavy_max_cluster: 8,
+        ..Default::default()
+    })
+    .unwrap();
+    let m0: f64 = scene.bodies.iter().map(|b| f64::from(b.mass)).sum();
+    let mut sim = SlodNbody::new(&scene, bh()).unwrap();
+    for _ in 0..100 {
+        sim.step().unwrap();
+    }
+    sim.check_invariants().unwrap();
+    assert_eq!(sim.particles(), 6_000);
+    let m1: f64 = (0..sim.clusters.slots())
+        .filter(|&c| sim.clusters.alive[c])
+        .map(|c| sim.clusters.mass[c])
+        .sum();
+    assert!((m1 - m0).abs() <= 1e-9 * m0);
+    assert!(sim.tree.stats.relocations > 0, "clusters crossed cells");
+    let s = states(&sim);
+    assert!(s.pos.iter().flatten().all(|v| v.is_finite()));
+}
