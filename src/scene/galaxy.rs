@@ -1,8 +1,10 @@
 //! The rotating disk galaxy of §6 (Fig. 4): an exponential disk with a central Plummer bulge,
 //! G = 1, total mass 1, disk scale length 1. Circular velocities come from the enclosed mass
-//! (softened), so the disk holds together for several rotations (about 22 time units a turn at
+//! (softened), so the disk holds together for several rotations (about 20 time units a turn at
 //! two scale lengths). Masses follow a two-level spectrum: a few heavy stars among many light
-//! ones, and the SLOD-tree partitions by mass (§3.3, §6.1): two ROIs over all space, the heavy
+//! ones (by default 10 % of the disk's stars and the whole bulge are heavy, 100 times a light
+//! star: the light 88 % of the stars carry 7 % of the mass, which is what makes ignoring them
+//! in the heavy stars' forces a fair approximation), and the SLOD-tree partitions by mass (§3.3, §6.1): two ROIs over all space, the heavy
 //! band first with small clusters, the light band with large clusters; heavy clusters bypass the
 //! light tree when forces are computed.
 
@@ -22,11 +24,13 @@ pub struct GalaxyConfig {
     pub stars: usize,
     /// Seed of the sampler.
     pub seed: u64,
-    /// Fraction of stars that are heavy.
+    /// Fraction of the disk's stars that are heavy (bulge stars are all heavy).
     pub heavy_fraction: f64,
     /// Mass of a heavy star over a light one.
     pub heavy_mass_ratio: f64,
-    /// Fraction of the mass in the bulge.
+    /// Fraction of the stars in the bulge (all of them heavy: a hot, isotropic bulge never
+    /// passes the velocity tests of a merge, so its stars stay single; few and heavy, they stay
+    /// cheap).
     pub bulge_fraction: f64,
     /// Bulge Plummer scale.
     pub bulge_scale: f64,
@@ -62,7 +66,7 @@ impl Default for GalaxyConfig {
             seed: 1,
             heavy_fraction: 0.1,
             heavy_mass_ratio: 100.0,
-            bulge_fraction: 0.2,
+            bulge_fraction: 0.02,
             bulge_scale: 0.2,
             disk_height: 0.05,
             dispersion: 0.05,
@@ -133,14 +137,15 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     let mut mass = Vec::with_capacity(n);
     let mut in_disk = Vec::with_capacity(n);
     for _ in 0..n {
-        let heavy = rng.random::<f64>() < cfg.heavy_fraction;
+        let bulge = rng.random::<f64>() < cfg.bulge_fraction;
+        let heavy = bulge || rng.random::<f64>() < cfg.heavy_fraction;
         mass.push(if heavy {
             light * cfg.heavy_mass_ratio
         } else {
             light
         });
         let phi = 2.0 * std::f64::consts::PI * rng.random::<f64>();
-        if rng.random::<f64>() < cfg.bulge_fraction {
+        if bulge {
             // Plummer bulge: r = a / sqrt(X^{-2/3} − 1), cut at 99 % of its mass.
             let x = (rng.random::<f64>() * 0.99).max(1e-12);
             let r = cfg.bulge_scale / (x.powf(-2.0 / 3.0) - 1.0).sqrt();
