@@ -36,7 +36,8 @@ struct NbodyOpts {
     /// Stars (bodies); overrides --scale.
     #[arg(long)]
     stars: Option<usize>,
-    /// Maximum cluster size of the heavy band (galaxy; default max-cluster / 8, at least 1).
+    /// Maximum cluster size of the heavy band (galaxy; default 1: heavy stars carry most of the
+    /// mass, and clustering them costs the most error).
     #[arg(long)]
     heavy_max_cluster: Option<u32>,
     /// Plummer softening length (default 0.05 galaxy, 0.01 plummer).

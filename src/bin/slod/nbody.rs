@@ -41,7 +41,7 @@ pub fn scene(a: &SceneArgs, k: u32) -> slod::Result<NbodyScene> {
                 stars: a.stars,
                 seed: a.seed,
                 max_cluster: k,
-                heavy_max_cluster: a.heavy_max_cluster.unwrap_or((k / 8).max(1)),
+                heavy_max_cluster: a.heavy_max_cluster.unwrap_or(1),
                 softening: a.softening.unwrap_or(d.softening),
                 breadth: a.breadth,
                 bypass: a.bypass,

@@ -54,6 +54,11 @@ pub const GROUP: usize = 64;
 const KEY_LEVELS: u32 = 21;
 /// Depth at which subtrees are built in parallel (8² = 64 of them).
 const SPLIT_DEPTH: u32 = 2;
+/// Below this many bodies the build runs on one thread: rayon's hand-offs cost more than the
+/// work (measured: 0.6 ms to build over 1,400 cluster centres in parallel).
+const PARALLEL_BUILD: usize = 16_384;
+/// Elements per parallel work item in the build's streaming passes.
+const MIN_LEN: usize = 4_096;
 
 /// One octree node (48 bytes).
 #[derive(Debug, Clone, Copy, Default)]
@@ -326,6 +331,7 @@ fn root_cube(b: &Bodies) -> ([f64; 3], f64) {
     let bounds = |a: usize| {
         b.pos[a]
             .par_iter()
+            .with_min_len(MIN_LEN)
             .fold(
                 || (f64::INFINITY, f64::NEG_INFINITY),
                 |(lo, hi), &x| (lo.min(x), hi.max(x)),
@@ -357,19 +363,27 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
     let lo = centre.map(|c| c - half);
     let top = f64::from((1u32 << KEY_LEVELS) - 1);
     let mut keys = BVec::from_iter_in((0..n).map(|_| (0u64, 0u32)), main);
-    keys.par_iter_mut().enumerate().for_each(|(i, k)| {
-        let q = |a: usize| ((b.pos[a][i] - lo[a]) * scale).clamp(0.0, top) as u64;
-        *k = (
-            spread(q(0)) << 2 | spread(q(1)) << 1 | spread(q(2)),
-            i as u32,
-        );
-    });
+    keys.par_iter_mut()
+        .with_min_len(MIN_LEN)
+        .enumerate()
+        .for_each(|(i, k)| {
+            let q = |a: usize| ((b.pos[a][i] - lo[a]) * scale).clamp(0.0, top) as u64;
+            *k = (
+                spread(q(0)) << 2 | spread(q(1)) << 1 | spread(q(2)),
+                i as u32,
+            );
+        });
     // (key, index) pairs are unique, so the unstable sort is deterministic.
-    keys.par_sort_unstable();
+    if n >= PARALLEL_BUILD {
+        keys.par_sort_unstable();
+    } else {
+        keys.sort_unstable();
+    }
     let keys = keys.into_bump_slice();
     let gather = |src: &[f64]| {
         let mut v = BVec::from_iter_in((0..n).map(|_| 0.0f64), main);
         v.par_iter_mut()
+            .with_min_len(MIN_LEN)
             .zip(keys.par_iter())
             .for_each(|(o, &(_, i))| *o = src[i as usize]);
         v.into_bump_slice()
@@ -400,13 +414,14 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
             (a, z)
         })
         .collect();
+    let parallel = n >= PARALLEL_BUILD;
     let sub: Vec<&[Node]> = pools
         .par_iter_mut()
         .zip(bounds.par_iter())
         .enumerate()
         .map(|(k, (pool, &(a, z)))| {
             let pool: &Bump = pool;
-            if a == z {
+            if a == z || !parallel {
                 return &[][..];
             }
             let (c, h) = cell_of_bucket(k as u64, centre, half);
@@ -417,7 +432,8 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
         .collect();
     let mut nodes = BVec::with_capacity_in(sub.iter().map(|t| t.len()).sum::<usize>() + 80, main);
     if n > 0 {
-        build_range(&mut nodes, &s, 0, n, 0, centre, half, inv_theta, Some(&sub));
+        let sub = parallel.then_some(&sub[..]);
+        build_range(&mut nodes, &s, 0, n, 0, centre, half, inv_theta, sub);
     }
     let nodes = nodes.into_bump_slice();
     // Groups: the topmost nodes with at most GROUP bodies (larger leaves cut into GROUP-sized

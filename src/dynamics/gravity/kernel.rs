@@ -344,10 +344,66 @@ fn accel_pot64_lanes(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64
     ([h(ax), h(ay), h(az)], h(p))
 }
 
+/// [`accel_pot64_lanes`] in AVX2 intrinsics (the portable loop is packed across axes by the
+/// SLP vectoriser, as in the `f32` kernel). The same operations in the same order, no FMA,
+/// correctly rounded sqrt and div: the same bits as the portable build (tested).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn accel_pot64_avx2(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64) {
-    accel_pot64_lanes(t, s, eps2)
+    use std::arch::x86_64::*;
+    let (tx, ty, tz) = (
+        _mm256_set1_pd(t[0]),
+        _mm256_set1_pd(t[1]),
+        _mm256_set1_pd(t[2]),
+    );
+    let (e2, one, zero) = (
+        _mm256_set1_pd(eps2),
+        _mm256_set1_pd(1.0),
+        _mm256_setzero_pd(),
+    );
+    let (mut ax, mut ay, mut az, mut p) = (zero, zero, zero, zero);
+    let n = s.m.len().min(s.x.len()).min(s.y.len()).min(s.z.len());
+    let mut j = 0;
+    while j + LANES64 <= n {
+        // SAFETY: j + 4 <= n <= the length of every list array.
+        let (x, y, z, m) = unsafe {
+            (
+                _mm256_loadu_pd(s.x.as_ptr().add(j)),
+                _mm256_loadu_pd(s.y.as_ptr().add(j)),
+                _mm256_loadu_pd(s.z.as_ptr().add(j)),
+                _mm256_loadu_pd(s.m.as_ptr().add(j)),
+            )
+        };
+        let (dx, dy, dz) = (
+            _mm256_sub_pd(x, tx),
+            _mm256_sub_pd(y, ty),
+            _mm256_sub_pd(z, tz),
+        );
+        let r2 = _mm256_add_pd(
+            _mm256_add_pd(
+                _mm256_add_pd(_mm256_mul_pd(dx, dx), _mm256_mul_pd(dy, dy)),
+                _mm256_mul_pd(dz, dz),
+            ),
+            e2,
+        );
+        let inv = _mm256_div_pd(one, _mm256_sqrt_pd(r2));
+        let inv = _mm256_and_pd(inv, _mm256_cmp_pd::<_CMP_GT_OQ>(r2, zero));
+        let mi = _mm256_mul_pd(m, inv);
+        let k = _mm256_mul_pd(_mm256_mul_pd(mi, inv), inv);
+        ax = _mm256_add_pd(ax, _mm256_mul_pd(k, dx));
+        ay = _mm256_add_pd(ay, _mm256_mul_pd(k, dy));
+        az = _mm256_add_pd(az, _mm256_mul_pd(k, dz));
+        p = _mm256_sub_pd(p, mi);
+        j += LANES64;
+    }
+    let lanes = |v: __m256d| {
+        let mut o = [0.0f64; LANES64];
+        // SAFETY: `o` holds exactly 4 f64.
+        unsafe { _mm256_storeu_pd(o.as_mut_ptr(), v) };
+        o
+    };
+    let h = |v: [f64; 4]| (v[0] + v[2]) + (v[1] + v[3]);
+    ([h(lanes(ax)), h(lanes(ay)), h(lanes(az))], h(lanes(p)))
 }
 
 /// `f64` acceleration and potential of a target at `t` from every entry of `s` (self term
