@@ -38,6 +38,7 @@ pub mod emitter;
 pub mod error;
 pub mod metrics;
 pub mod nbody;
+pub mod report;
 pub mod roi;
 pub mod scene;
 pub mod sim;

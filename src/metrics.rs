@@ -6,6 +6,11 @@
 //! * **Density error**: both states projected onto a 128×128 grid over the view rectangle (x–y),
 //!   mass-weighted, smoothed by a 3×3 box; half the L1 difference of the normalised maps.
 //!   0 = same picture, 1 = disjoint. This is the "visual appearance" measure.
+//! * **Energy drift** (N-body): `|E(t) − E(0)| / |E(0)|` of the particles' total energy
+//!   (kinetic plus softened potential), see [`crate::nbody::ParticleStates::total_energy`].
+//! * **Momentum drift** (N-body): `|P(t) − P(0)| / Σ m|v|(0)`.
+//! * **Lagrangian radii error** (N-body): the radii about the centre of mass that enclose 10,
+//!   50 and 90 % of the mass; the mean over the three of `|r / r_ref − 1|`.
 //! * **Relative force error** (N-body): per body `|a − a_ref| / |a_ref|` against direct `f64`
 //!   summation; RMS, 99th percentile and maximum over bodies.
 
@@ -134,5 +139,56 @@ pub fn force_error(test: &[Vec<f64>; 3], reference: &[Vec<f64>; 3]) -> ForceErro
         rms,
         p99,
         max: e[e.len() - 1],
+    }
+}
+
+/// Mass fractions of the Lagrangian radii.
+pub const LAGRANGIAN_FRACTIONS: [f64; 3] = [0.1, 0.5, 0.9];
+
+/// Radii about the centre of mass enclosing 10, 50 and 90 % of the mass (zeros without mass).
+pub fn lagrangian_radii(pos: [&[f64]; 3], mass: &[f64]) -> [f64; 3] {
+    let total: f64 = mass.iter().sum();
+    if total <= 0.0 {
+        return [0.0; 3];
+    }
+    let com: [f64; 3] =
+        std::array::from_fn(|a| pos[a].iter().zip(mass).map(|(x, m)| x * m).sum::<f64>() / total);
+    let mut r: Vec<(f64, f64)> = (0..mass.len())
+        .map(|i| {
+            let d2: f64 = (0..3).map(|a| (pos[a][i] - com[a]).powi(2)).sum();
+            (d2.sqrt(), mass[i])
+        })
+        .collect();
+    r.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let mut out = [0.0; 3];
+    let mut acc = 0.0;
+    let mut k = 0;
+    for &(ri, mi) in &r {
+        acc += mi;
+        while k < 3 && acc >= LAGRANGIAN_FRACTIONS[k] * total {
+            out[k] = ri;
+            k += 1;
+        }
+    }
+    out
+}
+
+/// Mean relative difference of Lagrangian radii, `mean |r / r_ref − 1|` (radii of zero in the
+/// reference are skipped).
+pub fn lagrangian_error(reference: [f64; 3], test: [f64; 3]) -> f64 {
+    let terms: Vec<f64> = (0..3)
+        .filter(|&k| reference[k] > 0.0)
+        .map(|k| (test[k] / reference[k] - 1.0).abs())
+        .collect();
+    terms.iter().sum::<f64>() / terms.len().max(1) as f64
+}
+
+/// Momentum drift `|p1 − p0| / scale`, with `scale` = Σ m|v| at the start.
+pub fn momentum_drift(p0: [f64; 3], p1: [f64; 3], scale: f64) -> f64 {
+    let d: f64 = (0..3).map(|a| (p1[a] - p0[a]).powi(2)).sum::<f64>().sqrt();
+    if scale > 0.0 {
+        d / scale
+    } else {
+        d
     }
 }

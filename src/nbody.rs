@@ -117,6 +117,12 @@ pub trait NbodySim {
     fn interactions(&self) -> u64;
     /// Absolute states of every particle, in store order.
     fn states(&self, out: &mut ParticleStates);
+    /// Absolute positions of every particle in `f32`, in store order (what a renderer reads).
+    fn extract_positions(&self, out: &mut [Vec<f32>; 3]);
+    /// The cluster of every particle, in store order (`None` without SLOD).
+    fn owners(&self) -> Option<&[u32]> {
+        None
+    }
 }
 
 fn check_dt(dt: f64) -> Result<()> {
@@ -183,6 +189,11 @@ impl NbodyBaseline {
         Ok(s)
     }
 
+    /// Accelerations of the last force evaluation, per particle.
+    pub fn accelerations(&self) -> &[Vec<f64>; 3] {
+        &self.acc
+    }
+
     fn forces(&mut self) -> Result<()> {
         let b = Bodies::new([&self.pos[0], &self.pos[1], &self.pos[2]], &self.mass);
         let f = self.gravity.accelerations(b, &mut self.acc)?;
@@ -230,6 +241,15 @@ impl NbodySim for NbodyBaseline {
 
     fn interactions(&self) -> u64 {
         self.interactions
+    }
+
+    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
+        for (o, p) in out.iter_mut().zip(&self.pos) {
+            o.resize(p.len(), 0.0);
+            o.par_chunks_mut(crate::dynamics::CHUNK)
+                .zip(p.par_chunks(crate::dynamics::CHUNK))
+                .for_each(|(o, p)| o.iter_mut().zip(p).for_each(|(o, &p)| *o = p as f32));
+        }
     }
 
     fn states(&self, out: &mut ParticleStates) {
@@ -419,6 +439,14 @@ impl NbodySim for SlodNbody {
 
     fn interactions(&self) -> u64 {
         self.interactions
+    }
+
+    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
+        crate::sim::extract_into(&self.store, &self.clusters, 0, out);
+    }
+
+    fn owners(&self) -> Option<&[u32]> {
+        Some(&self.store.owner)
     }
 
     fn states(&self, out: &mut ParticleStates) {

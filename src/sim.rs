@@ -225,31 +225,7 @@ impl SlodSim {
     }
 
     fn extract(&self, out: &mut [Vec<f32>; 3], base: usize) {
-        let n = self.store.len();
-        // One f32 frame per cluster first (O(clusters)), then one streaming pass over the
-        // particles: a gather of the frame and an add, in parallel chunks.
-        let frames: Vec<[f32; 3]> = (0..self.clusters.slots() as u32)
-            .map(|c| {
-                let f = self.clusters.frame(c);
-                [f[base] as f32, f[base + 1] as f32, f[base + 2] as f32]
-            })
-            .collect();
-        let src = if base == 0 {
-            &self.store.pos
-        } else {
-            &self.store.vel
-        };
-        for (a, o) in out.iter_mut().enumerate() {
-            o.resize(n, 0.0);
-            o.par_chunks_mut(CHUNK).enumerate().for_each(|(k, chunk)| {
-                let start = k * CHUNK;
-                let owner = &self.store.owner[start..start + chunk.len()];
-                let off = &src[a][start..start + chunk.len()];
-                for ((x, &c), &d) in chunk.iter_mut().zip(owner).zip(off) {
-                    *x = frames[c as usize][a] + d;
-                }
-            });
-        }
+        extract_into(&self.store, &self.clusters, base, out);
     }
 
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
@@ -379,5 +355,36 @@ impl FieldSim for SlodSim {
 
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
         self.extract(out, 0);
+    }
+}
+
+/// Absolute positions (`base` 0) or velocities (`base` 3) of every particle of `store`, in
+/// store order, from the clusters' frames and the stored offsets.
+pub(crate) fn extract_into(
+    store: &ParticleStore,
+    clusters: &Clusters,
+    base: usize,
+    out: &mut [Vec<f32>; 3],
+) {
+    let n = store.len();
+    // One f32 frame per cluster first (O(clusters)), then one streaming pass over the
+    // particles: a gather of the frame and an add, in parallel chunks.
+    let frames: Vec<[f32; 3]> = (0..clusters.slots() as u32)
+        .map(|c| {
+            let f = clusters.frame(c);
+            [f[base] as f32, f[base + 1] as f32, f[base + 2] as f32]
+        })
+        .collect();
+    let src = if base == 0 { &store.pos } else { &store.vel };
+    for (a, o) in out.iter_mut().enumerate() {
+        o.resize(n, 0.0);
+        o.par_chunks_mut(CHUNK).enumerate().for_each(|(k, chunk)| {
+            let start = k * CHUNK;
+            let owner = &store.owner[start..start + chunk.len()];
+            let off = &src[a][start..start + chunk.len()];
+            for ((x, &c), &d) in chunk.iter_mut().zip(owner).zip(off) {
+                *x = frames[c as usize][a] + d;
+            }
+        });
     }
 }

@@ -1,5 +1,6 @@
 //! The `slod` program: run a scene with or without SLOD, or sweep cluster sizes side by side.
 
+mod compare;
 mod nbody;
 
 use clap::{Parser, Subcommand};
@@ -119,6 +120,36 @@ enum Command {
         /// Write the table rows here as JSON.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
+    },
+    /// Run the reference and every setting side by side (one seed, steps interleaved) and
+    /// write speed against error: report.json, report.csv and PNG pictures.
+    Compare {
+        /// The scene.
+        scene: SceneName,
+        /// Maximum cluster sizes (also the subsampling factors).
+        #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
+        sizes: Vec<u32>,
+        /// Simulated seconds (time units for N-body scenes).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// Fountain: paper or large. Galaxy: paper 10,000 stars, default 100,000, large 1M.
+        #[arg(long)]
+        scale: Option<Scale>,
+        /// Seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[command(flatten)]
+        nbody: NbodyOpts,
+        /// Output folder (default out/compare-<scene>).
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
+    /// The demo: `compare` for the fountain and a 10,000-star galaxy, about two minutes on
+    /// two cores; prints a table per scene and says where the pictures are.
+    Demo {
+        /// Output folder.
+        #[arg(long, default_value = "out/demo")]
+        out: std::path::PathBuf,
     },
     /// Measure memory bandwidth with a parallel triad.
     Bandwidth,
@@ -291,6 +322,52 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             seed,
             json.as_deref(),
         )?,
+        Command::Compare {
+            scene,
+            sizes,
+            seconds,
+            scale,
+            seed,
+            nbody: o,
+            out,
+        } => {
+            let name = match scene {
+                SceneName::Fountain => "fountain",
+                SceneName::Galaxy => "galaxy",
+                SceneName::Plummer => "plummer",
+            };
+            let dir = out.unwrap_or_else(|| format!("out/compare-{name}").into());
+            let report = if let SceneName::Fountain = scene {
+                compare::fountain(
+                    &sizes,
+                    seconds.unwrap_or(15.0),
+                    scale.unwrap_or(Scale::Paper),
+                    seed,
+                    &dir,
+                )?
+            } else {
+                let a = nbody_args(scene, &o, scale, seed, 1);
+                compare::nbody(&a, &sizes, seconds.unwrap_or(1.0), &dir)?
+            };
+            compare::print(&report, &dir);
+        }
+        Command::Demo { out } => {
+            let sizes = [8, 16, 32, 64];
+            let t = Instant::now();
+            println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (2 time units), every setting side by side");
+            let dir = out.join("fountain");
+            let f = compare::fountain(&sizes, 15.0, Scale::Paper, 1, &dir)?;
+            compare::print(&f, &dir);
+            let dir = out.join("galaxy");
+            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 2.0, &dir)?;
+            compare::print(&g, &dir);
+            println!(
+                "\ndemo finished in {:.0} s; pictures in {}/fountain and {}/galaxy",
+                t.elapsed().as_secs_f64(),
+                out.display(),
+                out.display()
+            );
+        }
         Command::Bandwidth => {
             println!(
                 "{:.1} GB/s (parallel triad, best of 5, 3 x 128 MiB)",

@@ -1,0 +1,515 @@
+//! `slod compare <scene>` and `slod demo`: every setting run side by side from one seed, speed
+//! against error, written as report.json, report.csv and PNG pictures.
+
+use crate::nbody::{gravity, scene as nbody_scene, Kind, SceneArgs};
+use indicatif::{ProgressBar, ProgressStyle};
+use slod::baseline::BaselineSim;
+use slod::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
+use slod::metrics::{
+    density_error, force_error, lagrangian_error, lagrangian_radii, momentum_drift, position_error,
+    Snapshot,
+};
+use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
+use slod::prelude::*;
+use slod::report::plot::{self, Panel};
+use slod::report::{FrameSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY};
+use std::path::Path;
+use std::time::Instant;
+
+type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
+
+/// Largest N for which direct summation runs the whole comparison.
+const DIRECT_MAX: usize = 20_000;
+/// Largest N for which the force error is measured against direct summation (once, at the
+/// start); above it against Barnes-Hut at θ = 0.2.
+const DIRECT_FORCE_MAX: usize = 50_000;
+
+fn bar(steps: usize, prefix: &str) -> ProgressBar {
+    let pb = ProgressBar::new(steps as u64);
+    pb.set_style(
+        ProgressStyle::with_template(
+            "{prefix:>10} [{bar:40}] {pos}/{len} steps, {elapsed} ({eta} left)",
+        )
+        .expect("the template is valid")
+        .progress_chars("=> "),
+    );
+    pb.set_prefix(prefix.to_string());
+    pb
+}
+
+/// Step and extraction times of one setting.
+#[derive(Default, Clone)]
+struct Times {
+    time: Vec<f64>,
+    step: Vec<f64>,
+    extract: Vec<f64>,
+    size: Vec<f64>,
+}
+
+fn med(v: &[f64]) -> f64 {
+    crate::median(&mut v.to_vec())
+}
+
+fn min_max(v: &[f64]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        })
+}
+
+fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
+    let (lo, hi) = min_max(&t.step);
+    Row {
+        method: method.into(),
+        max_cluster: k,
+        theta,
+        mean_cluster_size: t.size.iter().sum::<f64>() / t.size.len().max(1) as f64,
+        step_ms_median: med(&t.step),
+        step_ms_min: lo,
+        step_ms_max: hi,
+        speedup: None,
+        extract_ms_median: med(&t.extract),
+        speedup_with_extraction: None,
+        position_error: None,
+        density_error: None,
+        energy_drift: None,
+        momentum_drift: None,
+        lagrangian_error: None,
+        force_error_rms: None,
+        paper_speedup: None,
+    }
+}
+
+fn set_speedups(rows: &mut [Row], reference: usize) {
+    let (s, e) = (
+        rows[reference].step_ms_median,
+        rows[reference].extract_ms_median,
+    );
+    for r in rows.iter_mut() {
+        r.speedup = Some(s / r.step_ms_median);
+        r.speedup_with_extraction = Some((s + e) / (r.step_ms_median + r.extract_ms_median));
+    }
+}
+
+fn paper(table: &[(u32, f64)], r: &Row) -> Option<f64> {
+    (r.method == "slod")
+        .then(|| {
+            r.max_cluster
+                .and_then(|k| table.iter().find(|p| p.0 == k).map(|p| p.1))
+        })
+        .flatten()
+}
+
+fn write_all(report: &Report, dir: &Path, paper_table: &[(u32, f64)]) -> Res<()> {
+    std::fs::create_dir_all(dir)?;
+    report.write_json(dir)?;
+    report.write_csv(dir)?;
+    plot::speedup_chart(&dir.join("speedup.png"), report, paper_table)?;
+    plot::pareto_chart(&dir.join("pareto.png"), report)?;
+    Ok(())
+}
+
+/// The middle requested size: the one shown in the snapshot pictures.
+fn shown(sizes: &[u32]) -> Option<usize> {
+    (!sizes.is_empty()).then(|| (sizes.len() - 1) / 2)
+}
+
+/// `slod compare fountain`.
+pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path) -> Res<Report> {
+    let cfg = |k: u32| FountainConfig {
+        scale,
+        seed,
+        max_cluster: k,
+        ..FountainConfig::default()
+    };
+    let base = slod::scene::fountain::fountain(&cfg(1))?;
+    let mut sims: Vec<(Row, Box<dyn FieldSim>)> = Vec::new();
+    let blank = |m: &str, k| row(m, k, None, &Times::default());
+    sims.push((blank("no-slod", None), Box::new(BaselineSim::new(&base)?)));
+    for &k in sizes {
+        let scene = slod::scene::fountain::fountain(&cfg(k))?;
+        sims.push((blank("slod", Some(k)), Box::new(SlodSim::new(&scene)?)));
+    }
+    for &k in sizes {
+        // Every k-th particle with k times the mass: the emitters run at 1/k of the rate.
+        let mut scene = base.clone();
+        for e in &mut scene.emitters {
+            e.rate /= k as f32;
+            e.mass *= k as f32;
+        }
+        sims.push((
+            blank("subsample", Some(k)),
+            Box::new(BaselineSim::new(&scene)?),
+        ));
+    }
+    let steps = (seconds / f64::from(base.dt)).round().max(1.0) as usize;
+    let n = sims.len();
+    let mut times = vec![Times::default(); n];
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    let pb = bar(steps, "fountain");
+    for s in 0..steps {
+        for j in (0..n).map(|k| (s + k) % n) {
+            let sim = &mut sims[j].1;
+            sim.step();
+            let t = Instant::now();
+            sim.extract_positions(&mut out);
+            std::hint::black_box(&out);
+            let tj = &mut times[j];
+            tj.extract.push(t.elapsed().as_secs_f64() * 1e3);
+            tj.step.push(sim.timings().total());
+            tj.time.push(sim.time());
+            tj.size
+                .push(sim.store().len() as f64 / sim.bodies().max(1) as f64);
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let mut ref_pos = [Vec::new(), Vec::new(), Vec::new()];
+    sims[0].1.extract_positions(&mut ref_pos);
+    let rs = sims[0].1.store();
+    let reference = Snapshot {
+        pos: [&ref_pos[0], &ref_pos[1], &ref_pos[2]],
+        mass: &rs.mass,
+        id: &rs.id,
+    };
+    let mut rows = Vec::with_capacity(n);
+    let mut finals = Vec::with_capacity(n);
+    for (j, (r, sim)) in sims.iter().enumerate() {
+        let mut r = row(&r.method, r.max_cluster, None, &times[j]);
+        let mut p = [Vec::new(), Vec::new(), Vec::new()];
+        sim.extract_positions(&mut p);
+        let st = sim.store();
+        let test = Snapshot {
+            pos: [&p[0], &p[1], &p[2]],
+            mass: &st.mass,
+            id: &st.id,
+        };
+        // Subsampled runs hold other particles (other ids): no position error.
+        if r.method != "subsample" {
+            r.position_error = position_error(reference, test);
+        }
+        r.density_error = Some(density_error(reference, test, &base.view));
+        r.paper_speedup = paper(&PAPER_FOUNTAIN, &r);
+        rows.push(r);
+        finals.push(p);
+    }
+    set_speedups(&mut rows, 0);
+    let frames = (0..=sizes.len())
+        .map(|j| FrameSeries {
+            label: rows[j].label(),
+            time: times[j].time.clone(),
+            step_ms: times[j].step.clone(),
+        })
+        .collect();
+    let report = Report {
+        scene: "fountain".into(),
+        particles: rs.len(),
+        reference: "no-slod".into(),
+        speed_reference: "no-slod".into(),
+        seconds,
+        steps,
+        rows,
+        frames,
+    };
+    write_all(&report, dir, &PAPER_FOUNTAIN)?;
+    plot::frame_time_chart(
+        &dir.join("frame_time.png"),
+        "fountain: step time over simulated time, with and without SLOD (as Fig. 8)",
+        &report.frames,
+    )?;
+    let mut panels = vec![Panel {
+        title: format!("reference: no SLOD, {} particles", finals[0][0].len()),
+        x: &finals[0][0],
+        y: &finals[0][1],
+        cluster: None,
+    }];
+    if let Some(i) = shown(sizes) {
+        let j = 1 + i;
+        panels.push(Panel {
+            title: format!(
+                "SLOD, max cluster {} ({} clusters), tinted by cluster",
+                sizes[i],
+                sims[j].1.bodies()
+            ),
+            x: &finals[j][0],
+            y: &finals[j][1],
+            cluster: Some(&sims[j].1.store().owner),
+        });
+        let j = 1 + sizes.len() + i;
+        panels.push(Panel {
+            title: format!("subsample, every {}th particle", sizes[i]),
+            x: &finals[j][0],
+            y: &finals[j][1],
+            cluster: None,
+        });
+    }
+    plot::snapshots(&dir.join("snapshots.png"), &base.view, "m", &panels)?;
+    Ok(report)
+}
+
+/// Every k-th body with k times the mass.
+fn subsample(scene: &slod::scene::NbodyScene, k: usize) -> slod::scene::NbodyScene {
+    let mut s = scene.clone();
+    s.bodies = scene
+        .bodies
+        .iter()
+        .step_by(k.max(1))
+        .map(|b| ParticleInit {
+            mass: b.mass * k as f32,
+            ..*b
+        })
+        .collect();
+    s
+}
+
+struct NbodyRun {
+    row: Row,
+    sim: Box<dyn NbodySim>,
+    e0: f64,
+    p0: [f64; 3],
+    scale: f64,
+}
+
+/// `slod compare galaxy|plummer`.
+pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Report> {
+    let base = nbody_scene(a, 1)?;
+    let eps = base.softening;
+    let n_all = base.bodies.len();
+    let direct_runs = n_all <= DIRECT_MAX;
+    // Initial forces on every particle: the force-error reference.
+    let force_reference = if n_all <= DIRECT_FORCE_MAX {
+        Gravity::Direct(DirectSum::new(eps)?)
+    } else {
+        Gravity::BarnesHut(BarnesHut::new(0.2, eps)?)
+    };
+    let init = NbodyBaseline::new(&base, force_reference)?;
+    let exact = init.accelerations().clone();
+    let mut runs: Vec<NbodyRun> = Vec::new();
+    let blank = |m: &str, k, th| row(m, k, th, &Times::default());
+    let mut add = |row: Row, sim: Box<dyn NbodySim>, force_rms: Option<f64>| -> Res<()> {
+        let mut st = ParticleStates::default();
+        sim.states(&mut st);
+        let e0 = st.total_energy(eps)?;
+        let (p0, scale) = st.momentum();
+        let mut row = row;
+        row.force_error_rms = force_rms;
+        runs.push(NbodyRun {
+            row,
+            sim,
+            e0,
+            p0,
+            scale,
+        });
+        Ok(())
+    };
+    if direct_runs {
+        let sim = NbodyBaseline::new(&base, gravity(true, 0.0, eps)?)?;
+        let e = force_error(sim.accelerations(), &exact).rms;
+        add(blank("direct", None, None), Box::new(sim), Some(e))?;
+    }
+    for theta in [0.3, 0.5, 0.7, 1.0] {
+        let sim = NbodyBaseline::new(&base, gravity(false, theta, eps)?)?;
+        let e = force_error(sim.accelerations(), &exact).rms;
+        add(
+            blank("barnes-hut", None, Some(theta)),
+            Box::new(sim),
+            Some(e),
+        )?;
+    }
+    for &k in sizes {
+        let sim = SlodNbody::new(&nbody_scene(a, k)?, gravity(false, 0.5, eps)?)?;
+        // Each particle feels its cluster's acceleration.
+        let acc = sim.cluster_accelerations();
+        let per: [Vec<f64>; 3] = std::array::from_fn(|ax| {
+            sim.store
+                .owner
+                .iter()
+                .map(|&c| acc[ax][c as usize])
+                .collect()
+        });
+        let e = force_error(&per, &exact).rms;
+        add(blank("slod", Some(k), Some(0.5)), Box::new(sim), Some(e))?;
+    }
+    for &k in sizes {
+        let sim = NbodyBaseline::new(&subsample(&base, k as usize), gravity(false, 0.5, eps)?)?;
+        let kept: [Vec<f64>; 3] =
+            std::array::from_fn(|ax| exact[ax].iter().step_by(k as usize).copied().collect());
+        let e = force_error(sim.accelerations(), &kept).rms;
+        add(
+            blank("subsample", Some(k), Some(0.5)),
+            Box::new(sim),
+            Some(e),
+        )?;
+    }
+    let steps = (seconds / base.dt).round().max(1.0) as usize;
+    let n = runs.len();
+    let mut times = vec![Times::default(); n];
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    let pb = bar(steps, &base.name);
+    for s in 0..steps {
+        for j in (0..n).map(|k| (s + k) % n) {
+            let sim = &mut runs[j].sim;
+            sim.step()?;
+            let t = Instant::now();
+            sim.extract_positions(&mut out);
+            std::hint::black_box(&out);
+            let tj = &mut times[j];
+            tj.extract.push(t.elapsed().as_secs_f64() * 1e3);
+            tj.step.push(sim.timings().total());
+            tj.time.push(sim.time());
+            tj.size
+                .push(sim.particles() as f64 / sim.bodies().max(1) as f64);
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    // The most accurate run N allows is the error reference; Barnes-Hut θ = 0.5 the speed one.
+    let reference = 0;
+    let speed_ref = if direct_runs { 2 } else { 1 };
+    let mut finals: Vec<ParticleStates> = Vec::with_capacity(n);
+    for r in &runs {
+        let mut st = ParticleStates::default();
+        r.sim.states(&mut st);
+        finals.push(st);
+    }
+    let ref_radii = {
+        let f = &finals[reference];
+        lagrangian_radii([&f.pos[0], &f.pos[1], &f.pos[2]], &f.mass)
+    };
+    let f32s = |st: &ParticleStates| -> ([Vec<f32>; 3], Vec<f32>) {
+        (
+            std::array::from_fn(|a| st.pos[a].iter().map(|&v| v as f32).collect()),
+            st.mass.iter().map(|&m| m as f32).collect(),
+        )
+    };
+    let (rp, rm) = f32s(&finals[reference]);
+    let ids: Vec<u64> = (0..rm.len() as u64).collect();
+    let ref_snap = Snapshot {
+        pos: [&rp[0], &rp[1], &rp[2]],
+        mass: &rm,
+        id: &ids,
+    };
+    let mut rows = Vec::with_capacity(n);
+    let mut pictures = Vec::with_capacity(n);
+    for (j, r) in runs.iter().enumerate() {
+        let mut row = row(&r.row.method, r.row.max_cluster, r.row.theta, &times[j]);
+        row.force_error_rms = r.row.force_error_rms;
+        let st = &finals[j];
+        let e1 = st.total_energy(eps)?;
+        row.energy_drift = Some(((e1 - r.e0) / r.e0).abs());
+        row.momentum_drift = Some(momentum_drift(r.p0, st.momentum().0, r.scale));
+        row.lagrangian_error = Some(lagrangian_error(
+            ref_radii,
+            lagrangian_radii([&st.pos[0], &st.pos[1], &st.pos[2]], &st.mass),
+        ));
+        let (p, m) = f32s(st);
+        let tid: Vec<u64> = (0..m.len() as u64).collect();
+        let snap = Snapshot {
+            pos: [&p[0], &p[1], &p[2]],
+            mass: &m,
+            id: &tid,
+        };
+        row.density_error = Some(density_error(ref_snap, snap, &base.view));
+        row.paper_speedup = paper(&PAPER_NBODY, &row);
+        rows.push(row);
+        pictures.push(p);
+    }
+    set_speedups(&mut rows, speed_ref);
+    let reference_name = if direct_runs {
+        "direct".to_string()
+    } else {
+        "barnes-hut θ=0.3".to_string()
+    };
+    let frames = runs
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.row.method != "subsample")
+        .map(|(j, _)| FrameSeries {
+            label: rows[j].label(),
+            time: times[j].time.clone(),
+            step_ms: times[j].step.clone(),
+        })
+        .collect();
+    let report = Report {
+        scene: base.name.clone(),
+        particles: n_all,
+        reference: reference_name.clone(),
+        speed_reference: "barnes-hut θ=0.5".into(),
+        seconds,
+        steps,
+        rows,
+        frames,
+    };
+    write_all(&report, dir, &PAPER_NBODY)?;
+    let mut panels = vec![Panel {
+        title: format!("reference: {reference_name}, {n_all} stars"),
+        x: &pictures[reference][0],
+        y: &pictures[reference][1],
+        cluster: None,
+    }];
+    let first_slod = runs.iter().position(|r| r.row.method == "slod");
+    if let (Some(i), Some(f)) = (shown(sizes), first_slod) {
+        let j = f + i;
+        panels.push(Panel {
+            title: format!(
+                "SLOD, max cluster {} ({} clusters), tinted by cluster",
+                sizes[i],
+                runs[j].sim.bodies()
+            ),
+            x: &pictures[j][0],
+            y: &pictures[j][1],
+            cluster: runs[j].sim.owners(),
+        });
+        let j = f + sizes.len() + i;
+        panels.push(Panel {
+            title: format!("subsample, every {}th star", sizes[i]),
+            x: &pictures[j][0],
+            y: &pictures[j][1],
+            cluster: None,
+        });
+    }
+    plot::snapshots(
+        &dir.join("snapshots.png"),
+        &base.view,
+        "length units",
+        &panels,
+    )?;
+    plot::frame_time_chart(
+        &dir.join("frame_time.png"),
+        &format!("{}: step time over simulated time", base.name),
+        &report.frames,
+    )?;
+    Ok(report)
+}
+
+/// Prints a report and where its files are.
+pub fn print(report: &Report, dir: &Path) {
+    println!(
+        "\n{}: {} particles, {} steps ({} simulated), errors against {}, speed-ups against {}",
+        report.scene,
+        report.particles,
+        report.steps,
+        report.seconds,
+        report.reference,
+        report.speed_reference
+    );
+    print!("{}", report.markdown());
+    println!(
+        "wrote {0}/report.json, {0}/report.csv and {0}/{{speedup,pareto,frame_time,snapshots}}.png",
+        dir.display()
+    );
+}
+
+/// The scene knobs of `slod demo`'s galaxy.
+pub fn demo_galaxy(seed: u64) -> SceneArgs {
+    SceneArgs {
+        kind: Kind::Galaxy,
+        stars: 10_000,
+        seed,
+        max_cluster: 1,
+        heavy_max_cluster: None,
+        softening: None,
+        breadth: None,
+        bypass: true,
+    }
+}

@@ -1,0 +1,171 @@
+//! Speed against error, reported: the rows of a `slod compare` run, written as `report.json`
+//! and `report.csv`, and the pictures of [`plot`].
+//!
+//! One row per setting (method and parameter). Speed-ups are given twice: for the step alone
+//! and for the step plus the extraction of every particle's position (what a renderer pays).
+//! Errors are measured against the run named in [`Report::reference`] with the metrics of
+//! [`crate::metrics`]; a field that does not apply to a row or scene is `null`.
+
+pub mod plot;
+
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::Path;
+
+/// The paper's Fig. 5 speed-ups at maximum cluster sizes 8, 16, 32, 64: fountain.
+pub const PAPER_FOUNTAIN: [(u32, f64); 4] = [(8, 1.79), (16, 3.07), (32, 6.33), (64, 10.53)];
+/// The paper's Fig. 5 speed-ups: N-body.
+pub const PAPER_NBODY: [(u32, f64); 4] = [(8, 14.28), (16, 45.94), (32, 122.78), (64, 295.67)];
+
+/// One setting's measurements.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// "no-slod", "slod", "barnes-hut", "direct" or "subsample".
+    pub method: String,
+    /// Maximum cluster size (SLOD) or subsampling factor k (subsample).
+    pub max_cluster: Option<u32>,
+    /// Barnes-Hut opening angle.
+    pub theta: Option<f64>,
+    /// Particles per simulated body, averaged over the run.
+    pub mean_cluster_size: f64,
+    /// Step time, median over the run, ms.
+    pub step_ms_median: f64,
+    /// Step time, fastest step, ms.
+    pub step_ms_min: f64,
+    /// Step time, slowest step, ms.
+    pub step_ms_max: f64,
+    /// Median step time of the speed reference over this row's.
+    pub speedup: Option<f64>,
+    /// Extraction of every particle's position, median, ms.
+    pub extract_ms_median: f64,
+    /// As `speedup`, with extraction added to both.
+    pub speedup_with_extraction: Option<f64>,
+    /// Position error at the end (field systems).
+    pub position_error: Option<f64>,
+    /// Density error at the end.
+    pub density_error: Option<f64>,
+    /// Relative energy drift over the run (N-body).
+    pub energy_drift: Option<f64>,
+    /// Momentum drift over the run (N-body).
+    pub momentum_drift: Option<f64>,
+    /// Lagrangian radii error at the end against the reference (N-body).
+    pub lagrangian_error: Option<f64>,
+    /// RMS relative force error at the start against direct summation (N-body).
+    pub force_error_rms: Option<f64>,
+    /// The paper's Fig. 5 speed-up at this maximum cluster size (SLOD rows).
+    pub paper_speedup: Option<f64>,
+}
+
+/// Step times of one setting over simulated time (Fig. 8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrameSeries {
+    /// The setting, e.g. "slod 16".
+    pub label: String,
+    /// Simulated time of each step.
+    pub time: Vec<f64>,
+    /// Step time, ms.
+    pub step_ms: Vec<f64>,
+}
+
+/// A whole comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    /// Scene name.
+    pub scene: String,
+    /// Particles at the end of the reference run.
+    pub particles: usize,
+    /// Which run the errors are measured against.
+    pub reference: String,
+    /// Which run the speed-ups are measured against.
+    pub speed_reference: String,
+    /// Simulated time.
+    pub seconds: f64,
+    /// Steps each setting ran.
+    pub steps: usize,
+    /// One row per setting.
+    pub rows: Vec<Row>,
+    /// Step times over simulated time, per setting.
+    pub frames: Vec<FrameSeries>,
+}
+
+impl Row {
+    /// A short label: "slod 16", "barnes-hut θ=0.5", "subsample 8", "no-slod".
+    pub fn label(&self) -> String {
+        match (self.method.as_str(), self.max_cluster, self.theta) {
+            ("slod", Some(k), _) => format!("slod {k}"),
+            ("subsample", Some(k), _) => format!("subsample {k}"),
+            ("barnes-hut", _, Some(t)) => format!("barnes-hut θ={t}"),
+            (m, _, _) => m.to_string(),
+        }
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| format!("{x:.6e}"))
+}
+
+impl Report {
+    /// Writes `report.json` into `dir`.
+    pub fn write_json(&self, dir: &Path) -> std::io::Result<()> {
+        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        std::fs::write(dir.join("report.json"), text)
+    }
+
+    /// Writes `report.csv` into `dir` (the rows; empty cells where a field does not apply).
+    pub fn write_csv(&self, dir: &Path) -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("report.csv"))?);
+        writeln!(f, "scene,method,max_cluster,theta,mean_cluster_size,step_ms_median,step_ms_min,step_ms_max,speedup,extract_ms_median,speedup_with_extraction,position_error,density_error,energy_drift,momentum_drift,lagrangian_error,force_error_rms,paper_speedup")?;
+        for r in &self.rows {
+            writeln!(
+                f,
+                "{},{},{},{},{:.3},{:.6},{:.6},{:.6},{},{:.6},{},{},{},{},{},{},{},{}",
+                self.scene,
+                r.method,
+                r.max_cluster.map_or(String::new(), |k| k.to_string()),
+                r.theta.map_or(String::new(), |t| t.to_string()),
+                r.mean_cluster_size,
+                r.step_ms_median,
+                r.step_ms_min,
+                r.step_ms_max,
+                opt(r.speedup),
+                r.extract_ms_median,
+                opt(r.speedup_with_extraction),
+                opt(r.position_error),
+                opt(r.density_error),
+                opt(r.energy_drift),
+                opt(r.momentum_drift),
+                opt(r.lagrangian_error),
+                opt(r.force_error_rms),
+                opt(r.paper_speedup),
+            )?;
+        }
+        f.flush()
+    }
+
+    /// The rows as a markdown table.
+    pub fn markdown(&self) -> String {
+        let f = |v: Option<f64>, p: usize| v.map_or("-".to_string(), |x| format!("{x:.p$}"));
+        let e = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.2e}"));
+        let mut s = String::from("| setting | mean cluster size | step ms median (min–max) | speed-up | speed-up incl. extraction | paper Fig. 5 | position error | density error | energy drift | momentum drift | Lagrangian radii error | force error (RMS) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+        for r in &self.rows {
+            s += &format!(
+                "| {} | {:.1} | {:.3} ({:.3}–{:.3}) | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                r.label(),
+                r.mean_cluster_size,
+                r.step_ms_median,
+                r.step_ms_min,
+                r.step_ms_max,
+                f(r.speedup, 2),
+                f(r.speedup_with_extraction, 2),
+                f(r.paper_speedup, 2),
+                e(r.position_error),
+                f(r.density_error, 3),
+                e(r.energy_drift),
+                e(r.momentum_drift),
+                e(r.lagrangian_error),
+                e(r.force_error_rms),
+            );
+        }
+        s
+    }
+}

@@ -1,0 +1,342 @@
+//! The pictures of a comparison, as PNG files: drawn headless with `plotters` into an RGB
+//! buffer and encoded with `png` (no system fonts: DejaVu Sans is bundled in `assets/` and
+//! registered once per process).
+//!
+//! * [`speedup_chart`]: speed-up against maximum cluster size, ours beside the paper's Fig. 5;
+//! * [`pareto_chart`]: step time against density error for every setting (the Pareto view);
+//! * [`frame_time_chart`]: step time over simulated time (as Fig. 8);
+//! * [`snapshots`]: particles seen side by side, clusters tinted (as Figs. 4 and 9).
+
+use super::{FrameSeries, Report};
+use crate::roi::Aabb;
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+type Res = std::result::Result<(), Box<dyn std::error::Error>>;
+
+const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+static REGISTER: Once = Once::new();
+
+/// Registers the bundled font as "sans-serif" (once; plotters panics on text without a font).
+pub fn register_font() {
+    REGISTER.call_once(|| {
+        plotters::style::register_font("sans-serif", FontStyle::Normal, FONT)
+            .unwrap_or_else(|_| panic!("the bundled DejaVu Sans font is valid"));
+    });
+}
+
+fn save_png(path: &Path, buf: &[u8], w: u32, h: u32) -> Res {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut enc = png::Encoder::new(file, w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header()?.write_image_data(buf)?;
+    Ok(())
+}
+
+/// Draws with `f` into a `w × h` white canvas and writes it to `path`.
+fn canvas(
+    path: &Path,
+    w: u32,
+    h: u32,
+    f: impl FnOnce(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> Res,
+) -> Res {
+    register_font();
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        f(&root)?;
+        root.present()?;
+    }
+    save_png(path, &buf, w, h)
+}
+
+fn colour(k: usize) -> RGBColor {
+    const P: [RGBColor; 8] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(23, 190, 207),
+    ];
+    P[k % P.len()]
+}
+
+fn range_log(vals: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
+    let (lo, hi) = vals
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    if lo > hi {
+        return 0.1..10.0;
+    }
+    lo / 2.0..hi * 2.0
+}
+
+/// Speed-up (step alone, and step plus extraction) against maximum cluster size for SLOD and
+/// subsampling, beside the paper's Fig. 5 values.
+pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res {
+    let series = |method: &str, with_extraction: bool| -> Vec<(f64, f64)> {
+        report
+            .rows
+            .iter()
+            .filter(|r| r.method == method)
+            .filter_map(|r| {
+                let s = if with_extraction {
+                    r.speedup_with_extraction
+                } else {
+                    r.speedup
+                };
+                Some((f64::from(r.max_cluster?), s?))
+            })
+            .collect()
+    };
+    let lines = [
+        ("SLOD, step", series("slod", false)),
+        ("SLOD, step + extraction", series("slod", true)),
+        ("subsample, step", series("subsample", false)),
+        (
+            "paper Fig. 5",
+            paper.iter().map(|&(k, s)| (f64::from(k), s)).collect(),
+        ),
+    ];
+    let ys = range_log(
+        lines
+            .iter()
+            .flat_map(|l| l.1.iter().map(|p| p.1))
+            .chain([1.0]),
+    );
+    let xs = range_log(lines.iter().flat_map(|l| l.1.iter().map(|p| p.0)));
+    canvas(path, 900, 600, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                format!(
+                    "{}: speed-up over {} against maximum cluster size",
+                    report.scene, report.speed_reference
+                ),
+                ("sans-serif", 22),
+            )
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(70)
+            .build_cartesian_2d(xs.clone().log_scale(), ys.log_scale())?;
+        chart
+            .configure_mesh()
+            .x_desc("maximum cluster size (SLOD) / subsampling factor k (log scale)")
+            .y_desc("speed-up (×, log scale)")
+            .x_labels(8)
+            .x_label_formatter(&|v| format!("{v:.0}"))
+            .y_label_formatter(&|v| format!("{v}"))
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        for (i, (name, pts)) in lines.iter().enumerate() {
+            let c = colour(i);
+            chart
+                .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))?
+                .label(*name)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+            chart.draw_series(pts.iter().map(|&p| Circle::new(p, 4, c.filled())))?;
+        }
+        chart
+            .draw_series(LineSeries::new(
+                [(xs.start, 1.0), (xs.end, 1.0)],
+                BLACK.mix(0.4),
+            ))?
+            .label("break-even (1×)")
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.4)));
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// Step time against density error for every setting: which option buys the most speed for a
+/// given loss of appearance.
+pub fn pareto_chart(path: &Path, report: &Report) -> Res {
+    let pts: Vec<(String, String, f64, f64)> = report
+        .rows
+        .iter()
+        .filter_map(|r| {
+            Some((
+                r.method.clone(),
+                r.label(),
+                r.step_ms_median,
+                r.density_error?,
+            ))
+        })
+        .collect();
+    let xs = range_log(pts.iter().map(|p| p.2));
+    let ymax = pts.iter().map(|p| p.3).fold(0.0f64, f64::max).max(1e-3) * 1.25;
+    let methods: Vec<String> = {
+        let mut m: Vec<String> = pts.iter().map(|p| p.0.clone()).collect();
+        m.dedup();
+        m
+    };
+    canvas(path, 900, 600, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(
+                format!(
+                    "{}: step time against density error (reference: {})",
+                    report.scene, report.reference
+                ),
+                ("sans-serif", 22),
+            )
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(70)
+            .build_cartesian_2d(xs.log_scale(), 0.0..ymax)?;
+        chart
+            .configure_mesh()
+            .x_desc("step time, ms (median, log scale)")
+            .y_desc("density error (0 = same picture, 1 = disjoint)")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        for (i, m) in methods.iter().enumerate() {
+            let c = colour(i);
+            let mine: Vec<&(String, String, f64, f64)> = pts.iter().filter(|p| &p.0 == m).collect();
+            chart
+                .draw_series(mine.iter().map(|p| Circle::new((p.2, p.3), 5, c.filled())))?
+                .label(m.as_str())
+                .legend(move |(x, y)| Circle::new((x + 10, y), 5, c.filled()));
+            chart.draw_series(mine.iter().map(|p| {
+                Text::new(
+                    p.1.clone(),
+                    (p.2 * 1.04, p.3 + ymax * 0.012),
+                    ("sans-serif", 13),
+                )
+            }))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperRight)
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// Step time over simulated time for each series (as the paper's Fig. 8).
+pub fn frame_time_chart(path: &Path, title: &str, series: &[FrameSeries]) -> Res {
+    let tmax = series
+        .iter()
+        .flat_map(|s| s.time.last().copied())
+        .fold(0.0f64, f64::max)
+        .max(1e-3);
+    let ys = range_log(series.iter().flat_map(|s| s.step_ms.iter().copied()));
+    canvas(path, 900, 600, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 22))
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..tmax, ys.log_scale())?;
+        chart
+            .configure_mesh()
+            .x_desc("simulated time, s")
+            .y_desc("step time, ms (log scale)")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        for (i, s) in series.iter().enumerate() {
+            let c = colour(i);
+            chart
+                .draw_series(LineSeries::new(
+                    s.time.iter().copied().zip(s.step_ms.iter().copied()),
+                    c.stroke_width(1),
+                ))?
+                .label(s.label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
+    })
+}
+
+/// One panel of [`snapshots`]: positions seen along z (x right, y up), optionally tinted by
+/// cluster.
+pub struct Panel<'a> {
+    /// Title above the panel.
+    pub title: String,
+    /// x coordinates.
+    pub x: &'a [f32],
+    /// y coordinates.
+    pub y: &'a [f32],
+    /// Cluster of each particle; `None` draws every particle in one colour.
+    pub cluster: Option<&'a [u32]>,
+}
+
+/// The panels side by side over the view rectangle, one pixel a particle.
+pub fn snapshots(path: &Path, view: &Aabb, unit: &str, panels: &[Panel]) -> Res {
+    let w = 560 * panels.len().max(1) as u32;
+    canvas(path, w, 600, |root| {
+        for (area, p) in root
+            .split_evenly((1, panels.len().max(1)))
+            .iter()
+            .zip(panels)
+        {
+            let mut chart = ChartBuilder::on(area)
+                .caption(p.title.as_str(), ("sans-serif", 20))
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(55)
+                .build_cartesian_2d(
+                    f64::from(view.min.x)..f64::from(view.max.x),
+                    f64::from(view.min.y)..f64::from(view.max.y),
+                )?;
+            chart
+                .configure_mesh()
+                .disable_mesh()
+                .x_desc(format!("x, {unit}"))
+                .y_desc(format!("y, {unit}"))
+                .label_style(("sans-serif", 14))
+                .axis_desc_style(("sans-serif", 16))
+                .draw()?;
+            // One pixel a particle for large counts, a 3-pixel dot below 50,000 so that sparse
+            // scenes stay visible.
+            let dot = p.x.len() < 50_000;
+            chart.draw_series((0..p.x.len()).map(|i| {
+                let c = match p.cluster {
+                    // A fixed scramble of the cluster slot picks a hue: neighbours differ.
+                    Some(cl) => {
+                        let h =
+                            (cl[i].wrapping_mul(2_654_435_761) >> 8) as f64 / f64::from(1u32 << 24);
+                        HSLColor(h, 0.75, 0.45).to_rgba()
+                    }
+                    None => RGBColor(20, 60, 140).to_rgba(),
+                };
+                let at = (f64::from(p.x[i]), f64::from(p.y[i]));
+                if dot {
+                    EmptyElement::at(at) + Circle::new((0, 0), 1, c.filled())
+                } else {
+                    EmptyElement::at(at) + Circle::new((0, 0), 0, c.filled())
+                }
+            }))?;
+        }
+        Ok(())
+    })
+}

@@ -1,0 +1,123 @@
+//! `slod compare` on tiny scenes: the report has the documented schema and the pictures are
+//! real PNG files (structure only; no timing is checked).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn run_compare(args: &[&str], dir: &Path) {
+    let out = Command::new(env!("CARGO_BIN_EXE_slod"))
+        .arg("compare")
+        .args(args)
+        .arg("--out")
+        .arg(dir)
+        .output()
+        .expect("the slod program runs");
+    assert!(
+        out.status.success(),
+        "slod compare failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+fn temp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("slod-compare-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+const ROW_FIELDS: [&str; 14] = [
+    "method",
+    "max_cluster",
+    "theta",
+    "mean_cluster_size",
+    "step_ms_median",
+    "step_ms_min",
+    "step_ms_max",
+    "speedup",
+    "extract_ms_median",
+    "speedup_with_extraction",
+    "position_error",
+    "density_error",
+    "energy_drift",
+    "paper_speedup",
+];
+
+fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("report.json")).expect("report.json written");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("report.json parses");
+    assert_eq!(v["scene"], scene);
+    assert!(v["particles"].as_u64().unwrap() > 0);
+    assert!(v["reference"].is_string());
+    let rows = v["rows"].as_array().expect("rows is an array");
+    for r in rows {
+        for f in ROW_FIELDS {
+            assert!(r.get(f).is_some(), "row lacks {f}: {r}");
+        }
+        assert!(r["step_ms_median"].as_f64().unwrap() >= 0.0);
+        assert!(r["speedup"].as_f64().unwrap() > 0.0);
+        let m = r["method"].as_str().unwrap();
+        assert!(
+            ["no-slod", "slod", "barnes-hut", "direct", "subsample"].contains(&m),
+            "{m}"
+        );
+        if m == "slod" || m == "subsample" {
+            assert!(r["max_cluster"].as_u64().is_some());
+        }
+    }
+    for m in methods {
+        assert!(rows.iter().any(|r| r["method"] == *m), "no {m} row");
+    }
+    let csv = std::fs::read_to_string(dir.join("report.csv")).expect("report.csv written");
+    assert_eq!(csv.lines().count(), rows.len() + 1);
+    for png_name in [
+        "speedup.png",
+        "pareto.png",
+        "frame_time.png",
+        "snapshots.png",
+    ] {
+        let file = std::fs::File::open(dir.join(png_name)).expect("picture written");
+        let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+            .read_info()
+            .expect("a PNG header");
+        let (w, h) = reader.info().size();
+        assert!(w > 100 && h > 100, "{png_name} is {w}x{h}");
+        let mut buf = vec![0; reader.output_buffer_size().expect("a size")];
+        reader.next_frame(&mut buf).expect("the image decodes");
+        assert!(buf.iter().any(|&b| b < 128), "{png_name} is blank");
+    }
+    v
+}
+
+#[test]
+fn compare_fountain_writes_the_report_schema_and_pictures() {
+    let dir = temp("fountain");
+    run_compare(&["fountain", "--seconds", "0.3", "--sizes", "8,16"], &dir);
+    let v = check_report(&dir, "fountain", &["no-slod", "slod", "subsample"]);
+    assert_eq!(v["rows"].as_array().unwrap().len(), 5);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn compare_plummer_writes_the_report_schema_and_pictures() {
+    let dir = temp("plummer");
+    run_compare(
+        &[
+            "plummer",
+            "--stars",
+            "400",
+            "--seconds",
+            "0.01",
+            "--sizes",
+            "8",
+        ],
+        &dir,
+    );
+    let v = check_report(
+        &dir,
+        "plummer",
+        &["direct", "barnes-hut", "slod", "subsample"],
+    );
+    let rows = v["rows"].as_array().unwrap();
+    assert!(rows.iter().all(|r| r["energy_drift"].as_f64().is_some()));
+    let _ = std::fs::remove_dir_all(&dir);
+}
