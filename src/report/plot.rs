@@ -54,7 +54,7 @@ fn canvas(
 }
 
 fn colour(k: usize) -> RGBColor {
-    const P: [RGBColor; 8] = [
+    const P: [RGBColor; 12] = [
         RGBColor(31, 119, 180),
         RGBColor(255, 127, 14),
         RGBColor(44, 160, 44),
@@ -63,6 +63,10 @@ fn colour(k: usize) -> RGBColor {
         RGBColor(140, 86, 75),
         RGBColor(227, 119, 194),
         RGBColor(23, 190, 207),
+        RGBColor(188, 189, 34),
+        RGBColor(0, 0, 0),
+        RGBColor(127, 127, 127),
+        RGBColor(255, 187, 120),
     ];
     P[k % P.len()]
 }
@@ -213,13 +217,17 @@ pub fn pareto_chart(path: &Path, report: &Report) -> Res {
                 .draw_series(mine.iter().map(|p| Circle::new((p.2, p.3), 5, c.filled())))?
                 .label(m.as_str())
                 .legend(move |(x, y)| Circle::new((x + 10, y), 5, c.filled()));
-            chart.draw_series(mine.iter().map(|p| {
-                Text::new(
-                    p.1.clone(),
-                    (p.2 * 1.04, p.3 + ymax * 0.012),
-                    ("sans-serif", 13),
-                )
+            // Settings of one method often sit close together: stagger their labels upward
+            // and join each to its point.
+            let place = |k: usize| ymax * (0.03 + 0.05 * (k % 4) as f64);
+            chart.draw_series(mine.iter().enumerate().map(|(k, p)| {
+                PathElement::new(vec![(p.2, p.3), (p.2, p.3 + place(k))], c.mix(0.6))
             }))?;
+            chart.draw_series(
+                mine.iter().enumerate().map(|(k, p)| {
+                    Text::new(p.1.clone(), (p.2, p.3 + place(k)), ("sans-serif", 13))
+                }),
+            )?;
         }
         chart
             .configure_series_labels()
@@ -233,7 +241,7 @@ pub fn pareto_chart(path: &Path, report: &Report) -> Res {
 }
 
 /// Step time over simulated time for each series (as the paper's Fig. 8).
-pub fn frame_time_chart(path: &Path, title: &str, series: &[FrameSeries]) -> Res {
+pub fn frame_time_chart(path: &Path, title: &str, time_unit: &str, series: &[FrameSeries]) -> Res {
     let tmax = series
         .iter()
         .flat_map(|s| s.time.last().copied())
@@ -249,7 +257,7 @@ pub fn frame_time_chart(path: &Path, title: &str, series: &[FrameSeries]) -> Res
             .build_cartesian_2d(0.0..tmax, ys.log_scale())?;
         chart
             .configure_mesh()
-            .x_desc("simulated time, s")
+            .x_desc(format!("simulated time, {time_unit}"))
             .y_desc("step time, ms (log scale)")
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 17))

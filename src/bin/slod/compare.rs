@@ -215,6 +215,7 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
     plot::frame_time_chart(
         &dir.join("frame_time.png"),
         "fountain: step time over simulated time, with and without SLOD (as Fig. 8)",
+        "s",
         &report.frames,
     )?;
     let mut panels = vec![Panel {
@@ -477,6 +478,7 @@ pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Repo
     plot::frame_time_chart(
         &dir.join("frame_time.png"),
         &format!("{}: step time over simulated time", base.name),
+        "N-body time units",
         &report.frames,
     )?;
     Ok(report)

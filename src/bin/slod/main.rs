@@ -354,12 +354,12 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         Command::Demo { out } => {
             let sizes = [8, 16, 32, 64];
             let t = Instant::now();
-            println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (2 time units), every setting side by side");
+            println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (4 time units), every setting side by side");
             let dir = out.join("fountain");
             let f = compare::fountain(&sizes, 15.0, Scale::Paper, 1, &dir)?;
             compare::print(&f, &dir);
             let dir = out.join("galaxy");
-            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 2.0, &dir)?;
+            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, &dir)?;
             compare::print(&g, &dir);
             println!(
                 "\ndemo finished in {:.0} s; pictures in {}/fountain and {}/galaxy",
