@@ -116,9 +116,16 @@ pub struct ForceError {
 }
 
 /// Relative force error of `test` against `reference` (accelerations per axis, same order).
-/// Bodies whose reference acceleration is zero are skipped.
+/// Bodies whose reference acceleration is zero are skipped; with arrays of unequal length the
+/// shortest sets how many bodies are compared.
 pub fn force_error(test: &[Vec<f64>; 3], reference: &[Vec<f64>; 3]) -> ForceError {
-    let mut e: Vec<f64> = (0..reference[0].len())
+    let n = test
+        .iter()
+        .chain(reference)
+        .map(Vec::len)
+        .min()
+        .unwrap_or(0);
+    let mut e: Vec<f64> = (0..n)
         .filter_map(|i| {
             let r2: f64 = (0..3).map(|a| reference[a][i].powi(2)).sum();
             let d2: f64 = (0..3).map(|a| (test[a][i] - reference[a][i]).powi(2)).sum();

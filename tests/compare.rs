@@ -118,6 +118,18 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
         &["direct", "barnes-hut", "slod", "subsample"],
     );
     let rows = v["rows"].as_array().unwrap();
-    assert!(rows.iter().all(|r| r["energy_drift"].as_f64().is_some()));
+    for f in [
+        "energy_drift",
+        "momentum_drift",
+        "lagrangian_error",
+        "force_error_rms",
+        "density_error",
+    ] {
+        assert!(
+            rows.iter()
+                .all(|r| r[f].as_f64().is_some_and(f64::is_finite)),
+            "an N-body row lacks a number for {f}"
+        );
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }

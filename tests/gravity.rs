@@ -60,6 +60,62 @@ fn barnes_hut_force_error_is_small_and_falls_with_theta() {
 }
 
 #[test]
+fn quadrupoles_cut_the_force_error_at_every_theta() {
+    let s = sphere(10_000, 9);
+    let mut exact = acc();
+    DirectSum::new(0.01)
+        .unwrap()
+        .accelerations(s.bodies(), &mut exact)
+        .unwrap();
+    for theta in [0.5, 0.9] {
+        let err = |quad: bool| {
+            let mut a = acc();
+            BarnesHut::new(theta, 0.01)
+                .unwrap()
+                .with_quadrupoles(quad)
+                .accelerations(s.bodies(), &mut a)
+                .unwrap();
+            force_error(&a, &exact).rms
+        };
+        let (mono, quad) = (err(false), err(true));
+        println!("theta {theta}: monopole rms {mono:.2e}, quadrupole rms {quad:.2e}");
+        // The truncation error drops by about s/d < θ: by more than 1.5× at θ ≤ 0.9.
+        assert!(quad * 1.5 < mono, "{quad} {mono}");
+    }
+}
+
+#[test]
+fn the_parallel_build_at_theta_zero_equals_direct_sum() {
+    // 20,000 bodies: above the serial-build limit, so the 64 subtrees are built in parallel
+    // and stitched under the top two levels.
+    let s = sphere(20_000, 11);
+    let mut exact = acc();
+    DirectSum::new(0.01)
+        .unwrap()
+        .accelerations(s.bodies(), &mut exact)
+        .unwrap();
+    let mut bh = BarnesHut::new(0.0, 0.01).unwrap();
+    let mut a = acc();
+    let st = bh.accelerations(s.bodies(), &mut a).unwrap();
+    let e = force_error(&a, &exact);
+    println!(
+        "theta 0, 20k (parallel build): rms {:.2e}, max {:.2e}",
+        e.rms, e.max
+    );
+    assert!(e.max < 1e-4 && e.rms < 1e-5, "{e:?}");
+    assert_eq!(st.interactions, 20_000 * 20_000);
+    let total: f64 = s.mass.iter().sum();
+    assert!((bh.last_build.root_mass - total).abs() < 1e-6 * total);
+    // And at θ = 0.5 its error is that of the serial build's regime.
+    let mut b = acc();
+    BarnesHut::new(0.5, 0.01)
+        .unwrap()
+        .accelerations(s.bodies(), &mut b)
+        .unwrap();
+    assert!(force_error(&b, &exact).rms < 1e-2);
+}
+
+#[test]
 fn theta_zero_equals_direct_sum_and_keeps_every_body() {
     let s = sphere(3_000, 3);
     let mut exact = acc();
@@ -80,18 +136,29 @@ fn theta_zero_equals_direct_sum_and_keeps_every_body() {
 
 fn two_body_orbit_error(gravity: Gravity) -> f64 {
     // Equal masses 0.5 at ±0.5 on the x axis: separation 1, total mass 1, circular speed of
-    // each about the centre v = sqrt(G M / r) / 2 = 0.5, period 2π.
+    // each about the centre v = sqrt(G M / r) / 2 = 0.5, period 2π. 200 zero-mass tracers
+    // around them make the tree deeper than one leaf, so the pair meets through the tree.
+    let mut bodies: Vec<slod::store::ParticleInit> = [-0.5f32, 0.5]
+        .iter()
+        .map(|&x| slod::store::ParticleInit {
+            pos: glam::Vec3::new(x, 0.0, 0.0),
+            vel: glam::Vec3::new(0.0, -x, 0.0),
+            mass: 0.5,
+            death_time: f32::INFINITY,
+        })
+        .collect();
+    for k in 0..200 {
+        let f = k as f32;
+        bodies.push(slod::store::ParticleInit {
+            pos: glam::Vec3::new((f * 0.37).sin(), (f * 0.73).cos(), (f * 0.11).sin()) * 3.0,
+            vel: glam::Vec3::ZERO,
+            mass: 0.0,
+            death_time: f32::INFINITY,
+        });
+    }
     let scene = slod::scene::NbodyScene {
         name: "two-body".into(),
-        bodies: [-0.5f32, 0.5]
-            .iter()
-            .map(|&x| slod::store::ParticleInit {
-                pos: glam::Vec3::new(x, 0.0, 0.0),
-                vel: glam::Vec3::new(0.0, -x, 0.0),
-                mass: 0.5,
-                death_time: f32::INFINITY,
-            })
-            .collect(),
+        bodies,
         rois: Vec::new(),
         heavy_rois: 0,
         bypass: false,
@@ -154,29 +221,22 @@ fn plummer_sphere_conserves_energy_and_momentum_with_barnes_hut() {
 #[test]
 fn one_and_two_threads_give_identical_forces() {
     let s = sphere(20_000, 5);
-    let run = |threads: usize, direct: bool| {
+    let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap();
         pool.install(|| {
             let mut a = acc();
-            if direct {
-                DirectSum::new(0.01)
-                    .unwrap()
-                    .accelerations(s.bodies(), &mut a)
-                    .unwrap();
-            } else {
-                BarnesHut::new(0.5, 0.01)
-                    .unwrap()
-                    .accelerations(s.bodies(), &mut a)
-                    .unwrap();
-            }
+            BarnesHut::new(0.5, 0.01)
+                .unwrap()
+                .accelerations(s.bodies(), &mut a)
+                .unwrap();
             a
         })
     };
-    assert_eq!(run(1, false), run(2, false));
-    assert_eq!(run(1, false), run(3, false));
+    assert_eq!(run(1), run(2));
+    assert_eq!(run(1), run(3));
     let small = Set {
         pos: std::array::from_fn(|a| s.pos[a][..2_000].to_vec()),
         mass: s.mass[..2_000].to_vec(),
@@ -196,20 +256,24 @@ fn one_and_two_threads_give_identical_forces() {
             })
     };
     assert_eq!(run_small(1), run_small(2));
-    let _ = run(1, true).len();
 }
 
 fn check_hard(name: &str, s: &Set) {
     let n = s.mass.len();
     for theta in [0.0, 0.5] {
-        for eps in [0.0, 0.01] {
-            let mut bh = BarnesHut::new(theta, eps).unwrap();
+        for (eps, quad) in [(0.0, false), (0.01, false), (0.0, true), (0.01, true)] {
+            let mut bh = BarnesHut::new(theta, eps).unwrap().with_quadrupoles(quad);
             let mut a = acc();
-            bh.accelerations(s.bodies(), &mut a).unwrap();
+            let st = bh.accelerations(s.bodies(), &mut a).unwrap();
             assert!(
                 a.iter().flatten().all(|v| v.is_finite()),
                 "{name}: NaN or inf at theta {theta}, eps {eps}"
             );
+            if theta == 0.0 && s.mass.iter().all(|&m| m > 0.0) {
+                // Every target met every body: nothing skipped, nothing dropped. (Zero-mass
+                // nodes pull nothing and are skipped, so sets with tracers meet fewer.)
+                assert_eq!(st.interactions, (n * n) as u64, "{name}");
+            }
             assert_eq!(bh.last_build.bodies_in_leaves, n, "{name}: bodies lost");
             let pe = bh.potential_energy(s.bodies()).unwrap();
             assert!(pe.is_finite(), "{name}: potential {pe}");

@@ -42,7 +42,7 @@ fn with_every_cluster_one_particle_slod_equals_the_no_slod_galaxy() {
         }
     }
     println!("max cluster 1 against no-SLOD after 100 steps: worst state difference {worst:.1e}");
-    assert!(worst <= 1e-12, "{worst}");
+    assert_eq!(worst, 0.0, "bit for bit");
     slod.check_invariants().unwrap();
 }
 

@@ -50,7 +50,8 @@ pub struct Row {
     pub momentum_drift: Option<f64>,
     /// Lagrangian radii error at the end against the reference (N-body).
     pub lagrangian_error: Option<f64>,
-    /// RMS relative force error at the start against direct summation (N-body).
+    /// RMS relative force error at the start against direct summation (N-body; against
+    /// Barnes-Hut at θ = 0.2 above 50,000 particles).
     pub force_error_rms: Option<f64>,
     /// The paper's Fig. 5 speed-up at this maximum cluster size (SLOD rows).
     pub paper_speedup: Option<f64>,

@@ -73,7 +73,7 @@ impl Default for GalaxyConfig {
             softening: 0.05,
             dt: 0.01,
             max_cluster: 16,
-            heavy_max_cluster: 2,
+            heavy_max_cluster: 1,
             breadth: None,
             merge_theta: 0.3,
             merge_lambda: 1.3,
@@ -87,8 +87,8 @@ impl GalaxyConfig {
     /// Mass of a light star and the heavy/light threshold.
     pub fn masses(&self) -> (f64, f64) {
         let n = self.stars as f64;
-        let light = 1.0
-            / (n * (1.0 - self.heavy_fraction) + n * self.heavy_fraction * self.heavy_mass_ratio);
+        let heavy = self.bulge_fraction + (1.0 - self.bulge_fraction) * self.heavy_fraction;
+        let light = 1.0 / (n * (1.0 - heavy) + n * heavy * self.heavy_mass_ratio);
         (light, light * self.heavy_mass_ratio.sqrt())
     }
 
@@ -113,12 +113,13 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     if cfg.stars == 0 {
         return bad("stars", 0.0, "a galaxy needs at least one star");
     }
-    if !(0.0..=1.0).contains(&cfg.heavy_fraction) || !(0.0..=1.0).contains(&cfg.bulge_fraction) {
-        return bad(
-            "fraction",
-            cfg.heavy_fraction,
-            "fractions must lie in [0, 1]",
-        );
+    for (name, v) in [
+        ("heavy_fraction", cfg.heavy_fraction),
+        ("bulge_fraction", cfg.bulge_fraction),
+    ] {
+        if !(0.0..=1.0).contains(&v) {
+            return bad(name, v, "fractions must lie in [0, 1]");
+        }
     }
     if !(cfg.heavy_mass_ratio >= 1.0 && cfg.heavy_mass_ratio.is_finite()) {
         return bad(
@@ -129,6 +130,16 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     }
     if !(cfg.dt > 0.0 && cfg.dt.is_finite()) {
         return bad("dt", cfg.dt, "the time step must be finite and > 0");
+    }
+    for (name, v) in [
+        ("softening", cfg.softening),
+        ("bulge_scale", cfg.bulge_scale),
+        ("disk_height", cfg.disk_height),
+        ("dispersion", cfg.dispersion),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return bad(name, v, "must be finite and >= 0");
+        }
     }
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
     let n = cfg.stars;
@@ -203,6 +214,10 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
             vel.push([s * gauss(), s * gauss(), s * gauss()]);
         }
     }
+    // The sampled counts fluctuate: scale the masses to a total of exactly 1 (a fraction of a
+    // per cent, far inside the factor sqrt(ratio) between each band and the threshold).
+    let total: f64 = mass.iter().sum();
+    mass.iter_mut().for_each(|m| *m /= total);
     recentre(&mut pos, &mut vel, &mass);
     let bodies = (0..n)
         .map(|i| ParticleInit {

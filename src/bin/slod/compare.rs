@@ -18,8 +18,9 @@ use std::time::Instant;
 
 type Res<T> = std::result::Result<T, Box<dyn std::error::Error>>;
 
-/// Largest N for which direct summation runs the whole comparison.
-const DIRECT_MAX: usize = 20_000;
+/// Largest N for which direct summation runs the whole comparison (the limit up to which
+/// energies are computed by direct summation too).
+const DIRECT_MAX: usize = slod::nbody::DIRECT_ENERGY_MAX;
 /// Largest N for which the force error is measured against direct summation (once, at the
 /// start); above it against Barnes-Hut at θ = 0.2.
 const DIRECT_FORCE_MAX: usize = 50_000;
@@ -55,6 +56,39 @@ fn min_max(v: &[f64]) -> (f64, f64) {
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
             (a.min(x), b.max(x))
         })
+}
+
+/// Steps every setting `steps` times in lock-step: one step of each in turn, the order rotated
+/// every step, so machine noise hits all settings alike. `step` advances one setting once and
+/// records into its [`Times`]; a setting for which `active(j, s)` is false sits out step `s`.
+fn lockstep<T>(
+    items: &mut [T],
+    steps: usize,
+    label: &str,
+    active: impl Fn(usize, usize) -> bool,
+    mut step: impl FnMut(&mut T, &mut Times) -> Res<()>,
+) -> Res<Vec<Times>> {
+    let n = items.len();
+    let mut times = vec![Times::default(); n];
+    let pb = bar(steps, label);
+    for s in 0..steps {
+        for j in (0..n).map(|k| (s + k) % n) {
+            if active(j, s) {
+                step(&mut items[j], &mut times[j])?;
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(times)
+}
+
+/// Times one extraction of every particle's position (what a renderer pays each frame).
+fn time_extraction(extract: impl FnOnce(&mut [Vec<f32>; 3]), out: &mut [Vec<f32>; 3]) -> f64 {
+    let t = Instant::now();
+    extract(out);
+    std::hint::black_box(&*out);
+    t.elapsed().as_secs_f64() * 1e3
 }
 
 fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
@@ -144,26 +178,23 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
     }
     let steps = (seconds / f64::from(base.dt)).round().max(1.0) as usize;
     let n = sims.len();
-    let mut times = vec![Times::default(); n];
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
-    let pb = bar(steps, "fountain");
-    for s in 0..steps {
-        for j in (0..n).map(|k| (s + k) % n) {
-            let sim = &mut sims[j].1;
+    let times = lockstep(
+        &mut sims,
+        steps,
+        "fountain",
+        |_, _| true,
+        |(_, sim), t| {
             sim.step();
-            let t = Instant::now();
-            sim.extract_positions(&mut out);
-            std::hint::black_box(&out);
-            let tj = &mut times[j];
-            tj.extract.push(t.elapsed().as_secs_f64() * 1e3);
-            tj.step.push(sim.timings().total());
-            tj.time.push(sim.time());
-            tj.size
+            t.extract
+                .push(time_extraction(|o| sim.extract_positions(o), &mut out));
+            t.step.push(sim.timings().total());
+            t.time.push(sim.time());
+            t.size
                 .push(sim.store().len() as f64 / sim.bodies().max(1) as f64);
-        }
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
+            Ok(())
+        },
+    )?;
     let mut ref_pos = [Vec::new(), Vec::new(), Vec::new()];
     sims[0].1.extract_positions(&mut ref_pos);
     let rs = sims[0].1.store();
@@ -266,13 +297,24 @@ fn subsample(scene: &slod::scene::NbodyScene, k: usize) -> slod::scene::NbodySce
 struct NbodyRun {
     row: Row,
     sim: Box<dyn NbodySim>,
+    /// Timed on its first steps only (direct summation at large N): no errors at the end.
+    timing_only: bool,
     e0: f64,
     p0: [f64; 3],
     scale: f64,
 }
 
 /// `slod compare galaxy|plummer`.
-pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Report> {
+///
+/// Direct summation runs throughout up to [`DIRECT_MAX`] bodies; above, and up to 200,000, it
+/// is timed on its first `direct_steps` steps only (its errors are then `null`).
+pub fn nbody(
+    a: &SceneArgs,
+    sizes: &[u32],
+    seconds: f64,
+    direct_steps: usize,
+    dir: &Path,
+) -> Res<Report> {
     let base = nbody_scene(a, 1)?;
     let eps = base.softening;
     let n_all = base.bodies.len();
@@ -283,30 +325,43 @@ pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Repo
     } else {
         Gravity::BarnesHut(BarnesHut::new(0.2, eps)?)
     };
-    let init = NbodyBaseline::new(&base, force_reference)?;
-    let exact = init.accelerations().clone();
+    // The direct run's own start-up forces are the reference when it runs.
+    let reference_run = NbodyBaseline::new(&base, force_reference)?;
+    let exact = reference_run.accelerations().clone();
     let mut runs: Vec<NbodyRun> = Vec::new();
     let blank = |m: &str, k, th| row(m, k, th, &Times::default());
-    let mut add = |row: Row, sim: Box<dyn NbodySim>, force_rms: Option<f64>| -> Res<()> {
-        let mut st = ParticleStates::default();
-        sim.states(&mut st);
-        let e0 = st.total_energy(eps)?;
-        let (p0, scale) = st.momentum();
-        let mut row = row;
-        row.force_error_rms = force_rms;
-        runs.push(NbodyRun {
-            row,
-            sim,
-            e0,
-            p0,
-            scale,
-        });
-        Ok(())
-    };
-    if direct_runs {
-        let sim = NbodyBaseline::new(&base, gravity(true, 0.0, eps)?)?;
+    let mut add =
+        |row: Row, sim: Box<dyn NbodySim>, force_rms: Option<f64>, timing_only| -> Res<()> {
+            let mut st = ParticleStates::default();
+            sim.states(&mut st);
+            let e0 = st.total_energy(eps)?;
+            let (p0, scale) = st.momentum();
+            let mut row = row;
+            row.force_error_rms = force_rms;
+            runs.push(NbodyRun {
+                row,
+                sim,
+                timing_only,
+                e0,
+                p0,
+                scale,
+            });
+            Ok(())
+        };
+    let direct_timed = !direct_runs && direct_steps > 0 && n_all <= 200_000;
+    if direct_runs || direct_timed {
+        let sim = if n_all <= DIRECT_FORCE_MAX {
+            reference_run
+        } else {
+            NbodyBaseline::new(&base, gravity(true, 0.0, eps)?)?
+        };
         let e = force_error(sim.accelerations(), &exact).rms;
-        add(blank("direct", None, None), Box::new(sim), Some(e))?;
+        add(
+            blank("direct", None, None),
+            Box::new(sim),
+            Some(e),
+            direct_timed,
+        )?;
     }
     for theta in [0.3, 0.5, 0.7, 1.0] {
         let sim = NbodyBaseline::new(&base, gravity(false, theta, eps)?)?;
@@ -315,6 +370,7 @@ pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Repo
             blank("barnes-hut", None, Some(theta)),
             Box::new(sim),
             Some(e),
+            false,
         )?;
     }
     for &k in sizes {
@@ -329,7 +385,12 @@ pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Repo
                 .collect()
         });
         let e = force_error(&per, &exact).rms;
-        add(blank("slod", Some(k), Some(0.5)), Box::new(sim), Some(e))?;
+        add(
+            blank("slod", Some(k), Some(0.5)),
+            Box::new(sim),
+            Some(e),
+            false,
+        )?;
     }
     for &k in sizes {
         let sim = NbodyBaseline::new(&subsample(&base, k as usize), gravity(false, 0.5, eps)?)?;
@@ -340,33 +401,33 @@ pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Repo
             blank("subsample", Some(k), Some(0.5)),
             Box::new(sim),
             Some(e),
+            false,
         )?;
     }
     let steps = (seconds / base.dt).round().max(1.0) as usize;
     let n = runs.len();
-    let mut times = vec![Times::default(); n];
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
-    let pb = bar(steps, &base.name);
-    for s in 0..steps {
-        for j in (0..n).map(|k| (s + k) % n) {
-            let sim = &mut runs[j].sim;
-            sim.step()?;
-            let t = Instant::now();
-            sim.extract_positions(&mut out);
-            std::hint::black_box(&out);
-            let tj = &mut times[j];
-            tj.extract.push(t.elapsed().as_secs_f64() * 1e3);
-            tj.step.push(sim.timings().total());
-            tj.time.push(sim.time());
-            tj.size
-                .push(sim.particles() as f64 / sim.bodies().max(1) as f64);
-        }
-        pb.inc(1);
-    }
-    pb.finish_and_clear();
+    let timing_only: Vec<bool> = runs.iter().map(|r| r.timing_only).collect();
+    let active = |j: usize, s: usize| !timing_only[j] || s < direct_steps;
+    let times = lockstep(&mut runs, steps, &base.name, active, |r, t| {
+        let sim = &mut r.sim;
+        sim.step()?;
+        t.extract
+            .push(time_extraction(|o| sim.extract_positions(o), &mut out));
+        t.step.push(sim.timings().total());
+        t.time.push(sim.time());
+        t.size
+            .push(sim.particles() as f64 / sim.bodies().max(1) as f64);
+        Ok(())
+    })?;
     // The most accurate run N allows is the error reference; Barnes-Hut θ = 0.5 the speed one.
-    let reference = 0;
-    let speed_ref = if direct_runs { 2 } else { 1 };
+    let theta_run = |th: f64| {
+        runs.iter()
+            .position(|r| r.row.method == "barnes-hut" && r.row.theta == Some(th))
+            .expect("every θ runs")
+    };
+    let reference = if direct_runs { 0 } else { theta_run(0.3) };
+    let speed_ref = theta_run(0.5);
     let mut finals: Vec<ParticleStates> = Vec::with_capacity(n);
     for r in &runs {
         let mut st = ParticleStates::default();
@@ -395,9 +456,14 @@ pub fn nbody(a: &SceneArgs, sizes: &[u32], seconds: f64, dir: &Path) -> Res<Repo
     for (j, r) in runs.iter().enumerate() {
         let mut row = row(&r.row.method, r.row.max_cluster, r.row.theta, &times[j]);
         row.force_error_rms = r.row.force_error_rms;
+        if r.timing_only {
+            rows.push(row);
+            pictures.push([Vec::new(), Vec::new(), Vec::new()]);
+            continue;
+        }
         let st = &finals[j];
         let e1 = st.total_energy(eps)?;
-        row.energy_drift = Some(((e1 - r.e0) / r.e0).abs());
+        row.energy_drift = crate::nbody::relative_drift(e1, r.e0);
         row.momentum_drift = Some(momentum_drift(r.p0, st.momentum().0, r.scale));
         row.lagrangian_error = Some(lagrangian_error(
             ref_radii,

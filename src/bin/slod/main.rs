@@ -6,7 +6,6 @@ mod nbody;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 use slod::baseline::{BaselineSim, BYTES_PER_PARTICLE};
-use slod::metrics::{density_error, position_error, Snapshot};
 use slod::prelude::*;
 use std::time::Instant;
 
@@ -67,8 +66,12 @@ enum Command {
         /// N-body: Barnes-Hut opening angle.
         #[arg(long, default_value_t = 0.5)]
         theta: f64,
-        /// N-body: compute the energy every this many time units (0: start and end only).
+        /// N-body: Barnes-Hut with quadrupole moments (more accurate at a given θ, costlier a
+        /// node).
         #[arg(long)]
+        quadrupole: bool,
+        /// N-body: compute the energy every this many time units (0: start and end only).
+        #[arg(long, value_parser = non_negative_finite)]
         energy_every: Option<f64>,
         #[command(flatten)]
         nbody: NbodyOpts,
@@ -76,7 +79,7 @@ enum Command {
         #[arg(long, default_value_t = 16)]
         max_cluster: u32,
         /// Simulated seconds (time units for N-body scenes).
-        #[arg(long, default_value_t = 15.0)]
+        #[arg(long, default_value_t = 15.0, value_parser = positive_finite)]
         seconds: f64,
         /// Fountain: paper (about 2,000 particles a stream, the default) or large (about
         /// 1,000,000 live). Galaxy: paper 10,000 stars, default 100,000, large 1,000,000.
@@ -95,32 +98,6 @@ enum Command {
         #[arg(long)]
         flamegraph: Option<std::path::PathBuf>,
     },
-    /// Run the baseline and SLOD at several maximum cluster sizes side by side in one process
-    /// (steps interleaved, order rotated) and print the speed-up and error table.
-    Sweep {
-        /// The scene.
-        scene: SceneName,
-        /// Maximum cluster sizes.
-        #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
-        sizes: Vec<u32>,
-        /// Simulated seconds (time units for N-body scenes).
-        #[arg(long, default_value_t = 15.0)]
-        seconds: f64,
-        /// paper or large (see `run`).
-        #[arg(long)]
-        scale: Option<Scale>,
-        #[command(flatten)]
-        nbody: NbodyOpts,
-        /// N-body: steps of direct summation timed when N is too large to run it throughout.
-        #[arg(long, default_value_t = 2)]
-        direct_steps: usize,
-        /// Seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Write the table rows here as JSON.
-        #[arg(long)]
-        json: Option<std::path::PathBuf>,
-    },
     /// Run the reference and every setting side by side (one seed, steps interleaved) and
     /// write speed against error: report.json, report.csv and PNG pictures.
     Compare {
@@ -130,7 +107,7 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
         sizes: Vec<u32>,
         /// Simulated seconds (time units for N-body scenes).
-        #[arg(long)]
+        #[arg(long, value_parser = positive_finite)]
         seconds: Option<f64>,
         /// Fountain: paper or large. Galaxy: paper 10,000 stars, default 100,000, large 1M.
         #[arg(long)]
@@ -143,9 +120,13 @@ enum Command {
         /// Output folder (default out/compare-<scene>).
         #[arg(long)]
         out: Option<std::path::PathBuf>,
+        /// N-body above 20,000 bodies: steps of direct summation to time (its errors are not
+        /// computed); 0 leaves it out.
+        #[arg(long, default_value_t = 2)]
+        direct_steps: usize,
     },
-    /// The demo: `compare` for the fountain and a 10,000-star galaxy, about two minutes on
-    /// two cores; prints a table per scene and says where the pictures are.
+    /// The demo: `compare` for the fountain and a 10,000-star galaxy, about 90 s on two
+    /// cores; prints a table per scene and says where the pictures are.
     Demo {
         /// Output folder.
         #[arg(long, default_value = "out/demo")]
@@ -182,6 +163,22 @@ fn scene_for(scale: Scale, seed: u64, max_cluster: u32, fpv: bool) -> slod::Resu
         first_particle_velocity: fpv,
         ..FountainConfig::default()
     })
+}
+
+/// A finite number > 0 (simulated times: an infinite one would never end).
+fn positive_finite(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{s:?} is not a finite number > 0")),
+    }
+}
+
+/// A finite number >= 0.
+fn non_negative_finite(s: &str) -> std::result::Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!("{s:?} is not a finite number >= 0")),
+    }
 }
 
 fn nbody_args(
@@ -226,6 +223,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             no_slod,
             direct,
             theta,
+            quadrupole,
             energy_every,
             nbody: o,
             max_cluster,
@@ -243,24 +241,12 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 no_slod,
                 direct,
                 theta,
+                quadrupole,
                 seconds,
                 energy_every,
                 json.as_deref(),
             )?;
             finish_profile(guard, flamegraph.as_deref())?;
-        }
-        Command::Sweep {
-            scene: sn @ (SceneName::Galaxy | SceneName::Plummer),
-            sizes,
-            seconds,
-            scale,
-            seed,
-            json,
-            nbody: o,
-            direct_steps,
-        } => {
-            let a = nbody_args(sn, &o, scale, seed, 1);
-            nbody::sweep(&a, &sizes, seconds, direct_steps, json.as_deref())?;
         }
         Command::Run {
             scene: SceneName::Fountain,
@@ -307,21 +293,6 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 println!("wrote {} frames to {}", frames.len(), path.display());
             }
         }
-        Command::Sweep {
-            scene: SceneName::Fountain,
-            sizes,
-            seconds,
-            scale,
-            seed,
-            json,
-            ..
-        } => sweep(
-            &sizes,
-            seconds,
-            scale.unwrap_or(Scale::Paper),
-            seed,
-            json.as_deref(),
-        )?,
         Command::Compare {
             scene,
             sizes,
@@ -330,6 +301,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             seed,
             nbody: o,
             out,
+            direct_steps,
         } => {
             let name = match scene {
                 SceneName::Fountain => "fountain",
@@ -347,7 +319,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 )?
             } else {
                 let a = nbody_args(scene, &o, scale, seed, 1);
-                compare::nbody(&a, &sizes, seconds.unwrap_or(1.0), &dir)?
+                compare::nbody(&a, &sizes, seconds.unwrap_or(1.0), direct_steps, &dir)?
             };
             compare::print(&report, &dir);
         }
@@ -359,7 +331,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let f = compare::fountain(&sizes, 15.0, Scale::Paper, 1, &dir)?;
             compare::print(&f, &dir);
             let dir = out.join("galaxy");
-            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, &dir)?;
+            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, 0, &dir)?;
             compare::print(&g, &dir);
             println!(
                 "\ndemo finished in {:.0} s; pictures in {}/fountain and {}/galaxy",
@@ -385,7 +357,7 @@ fn run<S: FieldSim>(
     counters: impl Fn(&S) -> (u64, u64, u64, u64, u64),
     bandwidth: Option<f64>,
 ) -> Vec<Frame> {
-    let steps = (seconds / f64::from(scene.dt)).round() as usize;
+    let steps = ((seconds / f64::from(scene.dt)).round() as usize).max(1);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let mut frames = Vec::with_capacity(steps);
     let mut next_print = 1.0;
@@ -443,142 +415,14 @@ fn run<S: FieldSim>(
     frames
 }
 
-#[derive(Serialize)]
-struct SweepRow {
-    method: String,
-    max_cluster: Option<u32>,
-    mean_cluster_size: f64,
-    step_ms_mean: f64,
-    step_ms_median_steady: f64,
-    extract_ms_mean: f64,
-    speedup_mean: f64,
-    speedup_steady: f64,
-    speedup_with_extraction: f64,
-    paper_speedup: Option<f64>,
-    position_error: Option<f64>,
-    density_error: Option<f64>,
-}
-
-fn median(v: &mut [f64]) -> f64 {
+/// Median (upper middle) of `v`, sorted in place; NaN for no values.
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     if v.is_empty() {
         f64::NAN
     } else {
         v[v.len() / 2]
     }
-}
-
-fn sweep(
-    sizes: &[u32],
-    seconds: f64,
-    scale: Scale,
-    seed: u64,
-    json: Option<&std::path::Path>,
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
-    let base_scene = scene_for(scale, seed, 1, false)?;
-    let mut sims: Vec<Box<dyn FieldSim>> = vec![Box::new(BaselineSim::new(&base_scene)?)];
-    for &k in sizes {
-        sims.push(Box::new(SlodSim::new(&scene_for(scale, seed, k, false)?)?));
-    }
-    let steps = (seconds / f64::from(base_scene.dt)).round() as usize;
-    let n = sims.len();
-    let mut step_ms = vec![Vec::with_capacity(steps); n];
-    let mut extract_ms = vec![Vec::with_capacity(steps); n];
-    let mut sizes_seen = vec![Vec::with_capacity(steps); n];
-    let mut out = [Vec::new(), Vec::new(), Vec::new()];
-    println!(
-        "sweep: {} settings, {steps} steps each, interleaved step by step (order rotated)",
-        n
-    );
-    for s in 0..steps {
-        for k in 0..n {
-            let j = (s + k) % n;
-            sims[j].step();
-            step_ms[j].push(sims[j].timings().total());
-            let t = Instant::now();
-            sims[j].extract_positions(&mut out);
-            std::hint::black_box(&out);
-            extract_ms[j].push(t.elapsed().as_secs_f64() * 1e3);
-            sizes_seen[j].push(sims[j].store().len() as f64 / sims[j].bodies().max(1) as f64);
-        }
-        if (s + 1) % (steps / 10).max(1) == 0 {
-            println!(
-                "  {:3.0}% t={:.1}s particles={}",
-                100.0 * (s + 1) as f64 / steps as f64,
-                sims[0].time(),
-                sims[0].store().len()
-            );
-        }
-    }
-    let steady = steps * 4 / 5;
-    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
-    let mut ref_pos = [Vec::new(), Vec::new(), Vec::new()];
-    sims[0].extract_positions(&mut ref_pos);
-    let rs = sims[0].store();
-    let reference = Snapshot {
-        pos: [&ref_pos[0], &ref_pos[1], &ref_pos[2]],
-        mass: &rs.mass,
-        id: &rs.id,
-    };
-    let base_mean = mean(&step_ms[0]);
-    let base_steady = median(&mut step_ms[0][steady..].to_vec());
-    let base_with = base_mean + mean(&extract_ms[0]);
-    let paper = [(8, 1.79), (16, 3.07), (32, 6.33), (64, 10.53)];
-    let mut rows = Vec::new();
-    for j in 0..n {
-        let (method, k) = if j == 0 {
-            ("no-slod".to_string(), None)
-        } else {
-            ("slod".to_string(), Some(sizes[j - 1]))
-        };
-        let mut p = [Vec::new(), Vec::new(), Vec::new()];
-        sims[j].extract_positions(&mut p);
-        let st = sims[j].store();
-        let test = Snapshot {
-            pos: [&p[0], &p[1], &p[2]],
-            mass: &st.mass,
-            id: &st.id,
-        };
-        let m = mean(&step_ms[j]);
-        let steady_med = median(&mut step_ms[j][steady..].to_vec());
-        rows.push(SweepRow {
-            method,
-            max_cluster: k,
-            mean_cluster_size: mean(&sizes_seen[j][steady..]),
-            step_ms_mean: m,
-            step_ms_median_steady: steady_med,
-            extract_ms_mean: mean(&extract_ms[j]),
-            speedup_mean: base_mean / m,
-            speedup_steady: base_steady / steady_med,
-            speedup_with_extraction: base_with / (m + mean(&extract_ms[j])),
-            paper_speedup: k.and_then(|k| paper.iter().find(|p| p.0 == k).map(|p| p.1)),
-            position_error: position_error(reference, test),
-            density_error: Some(density_error(reference, test, &base_scene.view)),
-        });
-    }
-    println!("\nfountain, scale {scale:?}, {seconds} s simulated, {} live particles at the end (no-SLOD)", sims[0].store().len());
-    println!("| method | max cluster | mean cluster size | step ms (mean) | step ms (steady median) | speed-up (mean) | speed-up (steady) | speed-up incl. extraction | paper Fig. 5 | position error | density error |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
-    for r in &rows {
-        println!(
-            "| {} | {} | {:.1} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
-            r.method,
-            r.max_cluster.map_or("-".into(), |k| k.to_string()),
-            r.mean_cluster_size,
-            r.step_ms_mean,
-            r.step_ms_median_steady,
-            r.speedup_mean,
-            r.speedup_steady,
-            r.speedup_with_extraction,
-            r.paper_speedup.map_or("-".into(), |p| format!("{p:.2}")),
-            r.position_error.map_or("-".into(), |e| format!("{e:.2e}")),
-            r.density_error.map_or("-".into(), |e| format!("{e:.3}")),
-        );
-    }
-    if let Some(path) = json {
-        std::fs::write(path, serde_json::to_string_pretty(&rows)?)?;
-    }
-    Ok(())
 }
 
 #[cfg(feature = "profile")]

@@ -61,13 +61,21 @@ pub fn scene(a: &SceneArgs, k: u32) -> slod::Result<NbodyScene> {
     }
 }
 
-/// Direct summation or Barnes-Hut at `theta`.
+/// Direct summation or Barnes-Hut (monopoles) at `theta`.
 pub fn gravity(direct: bool, theta: f64, softening: f64) -> slod::Result<Gravity> {
     Ok(if direct {
         Gravity::Direct(DirectSum::new(softening)?)
     } else {
         Gravity::BarnesHut(BarnesHut::new(theta, softening)?)
     })
+}
+
+/// Turns on quadrupole moments when the solver is Barnes-Hut.
+fn with_quadrupoles(g: Gravity, on: bool) -> Gravity {
+    match g {
+        Gravity::BarnesHut(b) => Gravity::BarnesHut(b.with_quadrupoles(on)),
+        d => d,
+    }
 }
 
 #[derive(Serialize)]
@@ -89,6 +97,11 @@ fn energy(sim: &dyn NbodySim, softening: f64, st: &mut ParticleStates) -> slod::
     st.total_energy(softening)
 }
 
+/// `|e − e0| / |e0|`, or `None` for a system without energy (one body at rest).
+pub fn relative_drift(e: f64, e0: f64) -> Option<f64> {
+    (e0 != 0.0).then(|| ((e - e0) / e0).abs())
+}
+
 /// `slod run galaxy|plummer`.
 #[allow(clippy::too_many_arguments)]
 pub fn run(
@@ -96,12 +109,13 @@ pub fn run(
     no_slod: bool,
     direct: bool,
     theta: f64,
+    quadrupole: bool,
     seconds: f64,
     energy_every: Option<f64>,
     json: Option<&Path>,
 ) -> Res<()> {
     let sc = scene(a, a.max_cluster)?;
-    let g = gravity(direct, theta, sc.softening)?;
+    let g = with_quadrupoles(gravity(direct, theta, sc.softening)?, quadrupole);
     let mut sim: Box<dyn NbodySim> = if no_slod {
         Box::new(NbodyBaseline::new(&sc, g)?)
     } else {
@@ -122,7 +136,7 @@ pub fn run(
         sc.softening,
         sc.dt
     );
-    let steps = (seconds / sc.dt).round() as usize;
+    let steps = ((seconds / sc.dt).round() as usize).max(1);
     let per_unit = (1.0 / sc.dt).round().max(1.0) as usize;
     let energy_steps = if every > 0.0 {
         ((every / sc.dt).round() as usize).max(1)
@@ -134,7 +148,7 @@ pub fn run(
         sim.step()?;
         let tm = sim.timings();
         let drift = if s % energy_steps == 0 || s == steps {
-            Some(((energy(sim.as_ref(), sc.softening, &mut st)? - e0) / e0).abs())
+            relative_drift(energy(sim.as_ref(), sc.softening, &mut st)?, e0)
         } else {
             None
         };
@@ -168,138 +182,6 @@ pub fn run(
     if let Some(path) = json {
         std::fs::write(path, serde_json::to_string_pretty(&frames)?)?;
         println!("wrote {} frames to {}", frames.len(), path.display());
-    }
-    Ok(())
-}
-
-#[derive(Serialize)]
-struct SweepRow {
-    method: String,
-    max_cluster: Option<u32>,
-    theta: Option<f64>,
-    mean_cluster_size: f64,
-    steps: usize,
-    step_ms_median: f64,
-    speedup_vs_barnes_hut: f64,
-    speedup_vs_direct: Option<f64>,
-    paper_speedup: Option<f64>,
-    energy_drift: Option<f64>,
-}
-
-/// `slod sweep galaxy|plummer`: direct sum, no-SLOD Barnes-Hut (θ = 0.5) and SLOD at each
-/// size, stepped in lock-step with the order rotated each step, from one seed.
-pub fn sweep(
-    a: &SceneArgs,
-    sizes: &[u32],
-    seconds: f64,
-    direct_steps: usize,
-    json: Option<&Path>,
-) -> Res<()> {
-    let base = scene(a, 1)?;
-    let eps = base.softening;
-    let steps = (seconds / base.dt).round().max(1.0) as usize;
-    // Direct sum runs the whole sweep only while it is affordable; above that it is timed for
-    // `direct_steps` steps and its drift is not reported.
-    let direct_full = base.bodies.len() <= 20_000;
-    let mut names: Vec<(String, Option<u32>, Option<f64>)> = Vec::new();
-    let mut sims: Vec<Box<dyn NbodySim>> = Vec::new();
-    sims.push(Box::new(NbodyBaseline::new(
-        &base,
-        gravity(true, 0.0, eps)?,
-    )?));
-    names.push(("direct".into(), None, None));
-    sims.push(Box::new(NbodyBaseline::new(
-        &base,
-        gravity(false, 0.5, eps)?,
-    )?));
-    names.push(("barnes-hut".into(), None, Some(0.5)));
-    for &k in sizes {
-        sims.push(Box::new(SlodNbody::new(
-            &scene(a, k)?,
-            gravity(false, 0.5, eps)?,
-        )?));
-        names.push(("slod".into(), Some(k), Some(0.5)));
-    }
-    let mut st = ParticleStates::default();
-    let e0 = energy(sims[1].as_ref(), eps, &mut st)?;
-    let n = sims.len();
-    let mut step_ms = vec![Vec::new(); n];
-    let mut sizes_seen = vec![Vec::new(); n];
-    println!(
-        "sweep {}: {} stars, {n} settings, {steps} steps, interleaved step by step (order rotated){}",
-        base.name,
-        base.bodies.len(),
-        if direct_full { "" } else { "; direct sum timed on its first steps only" }
-    );
-    for s in 0..steps {
-        for k in 0..n {
-            let j = (s + k) % n;
-            if j == 0 && !direct_full && s >= direct_steps {
-                continue;
-            }
-            sims[j].step()?;
-            step_ms[j].push(sims[j].timings().total());
-            sizes_seen[j].push(sims[j].particles() as f64 / sims[j].bodies().max(1) as f64);
-        }
-        if (s + 1) % (steps / 10).max(1) == 0 {
-            println!(
-                "  {:3.0}% t={:.2}",
-                100.0 * (s + 1) as f64 / steps as f64,
-                sims[1].time()
-            );
-        }
-    }
-    let paper = [(8, 14.28), (16, 45.94), (32, 122.78), (64, 295.67)];
-    let med: Vec<f64> = step_ms
-        .iter()
-        .map(|v| crate::median(&mut v.clone()))
-        .collect();
-    let mut rows = Vec::new();
-    for j in 0..n {
-        let ran_full = j != 0 || direct_full;
-        let drift = if ran_full {
-            Some(((energy(sims[j].as_ref(), eps, &mut st)? - e0) / e0).abs())
-        } else {
-            None
-        };
-        let (method, k, theta) = names[j].clone();
-        let mean = sizes_seen[j].iter().sum::<f64>() / sizes_seen[j].len().max(1) as f64;
-        rows.push(SweepRow {
-            method,
-            max_cluster: k,
-            theta,
-            mean_cluster_size: mean,
-            steps: step_ms[j].len(),
-            step_ms_median: med[j],
-            speedup_vs_barnes_hut: med[1] / med[j],
-            speedup_vs_direct: Some(med[0] / med[j]),
-            paper_speedup: k.and_then(|k| paper.iter().find(|p| p.0 == k).map(|p| p.1)),
-            energy_drift: drift,
-        });
-    }
-    println!(
-        "\n{}, {} stars, {seconds} time units ({steps} steps of {}), softening {eps}",
-        base.name,
-        base.bodies.len(),
-        base.dt
-    );
-    println!("| method | max cluster | mean cluster size | step ms (median) | speed-up vs no-SLOD Barnes-Hut | speed-up vs direct | paper Fig. 5 | energy drift |");
-    println!("|---|---|---|---|---|---|---|---|");
-    for r in &rows {
-        println!(
-            "| {} | {} | {:.1} | {:.3} | {:.2} | {:.1} | {} | {} |",
-            r.method,
-            r.max_cluster.map_or("-".into(), |k| k.to_string()),
-            r.mean_cluster_size,
-            r.step_ms_median,
-            r.speedup_vs_barnes_hut,
-            r.speedup_vs_direct.unwrap_or(f64::NAN),
-            r.paper_speedup.map_or("-".into(), |p| format!("{p:.2}")),
-            r.energy_drift.map_or("-".into(), |e| format!("{e:.2e}")),
-        );
-    }
-    if let Some(path) = json {
-        std::fs::write(path, serde_json::to_string_pretty(&rows)?)?;
     }
     Ok(())
 }

@@ -14,8 +14,8 @@
 //!   node steps to `i + 1`, accepting or finishing it jumps to `skip`. Every node read is a
 //!   forward read of 48 bytes.
 //! * **One `bumpalo` arena per step.** Keys, sorted copies, nodes and groups are allocated from
-//!   arenas owned by the solver and reset at the start of each evaluation: no allocator calls
-//!   in the steady state. The build is parallel: the 64 depth-2 subtrees are built at once, each
+//!   arenas owned by the solver and reset at the start of each evaluation (the few per-call
+//!   `Vec`s left are O(N) output staging: sorted accelerations, ranks, group slices). The build is parallel: the 64 depth-2 subtrees are built at once, each
 //!   into its own arena, and then stitched below the two top levels into the main arena.
 //! * **Group traversal.** Targets are walked in groups (the topmost nodes of at most [`GROUP`]
 //!   bodies, or slices of that size of a larger leaf). A group walks the tree once, building one list of point
@@ -37,7 +37,7 @@
 //! bodies) is a leaf of any size, so the build always terminates and no body is ever dropped.
 //! Zero-mass bodies are targets like any other and pull nothing; zero-mass nodes are skipped.
 
-use super::kernel::{accel, potential, SourceList};
+use super::kernel::{accel, accel_quad, potential, QuadList, SourceList};
 use super::{check_bodies, check_softening, Bodies};
 use crate::error::{Result, SlodError};
 use bumpalo::collections::Vec as BVec;
@@ -60,7 +60,7 @@ const PARALLEL_BUILD: usize = 16_384;
 /// Elements per parallel work item in the build's streaming passes.
 const MIN_LEN: usize = 4_096;
 
-/// One octree node (48 bytes).
+/// One octree node (72 bytes).
 #[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
 struct Node {
@@ -72,6 +72,8 @@ struct Node {
     half: f32,
     /// Squared opening radius `(s/θ + δ)²` (infinite for θ = 0).
     open2: f32,
+    /// Traceless quadrupole about the centre of mass: xx, yy, zz, xy, xz, yz.
+    quad: [f32; 6],
     /// First sorted body and count.
     start: u32,
     count: u32,
@@ -128,6 +130,7 @@ struct Tree<'b> {
 pub struct BarnesHut {
     theta: f64,
     softening: f64,
+    quadrupole: bool,
     main: Bump,
     pools: Vec<Bump>,
     /// What the last build made.
@@ -136,11 +139,16 @@ pub struct BarnesHut {
 
 impl Clone for BarnesHut {
     fn clone(&self) -> Self {
-        Self::new(self.theta, self.softening).expect("parameters were checked")
+        Self::new(self.theta, self.softening)
+            .expect("parameters were checked")
+            .with_quadrupoles(self.quadrupole)
     }
 }
 
 struct Sorted<'b> {
+    /// Second moments are taken about this point (the root centre), not the origin, so that
+    /// their cancellation in `f64` stays small for small nodes far from the origin.
+    origin: [f64; 3],
     keys: &'b [(u64, u32)],
     x64: &'b [f64],
     y64: &'b [f64],
@@ -174,10 +182,17 @@ impl BarnesHut {
         Ok(Self {
             theta,
             softening,
+            quadrupole: false,
             main: Bump::new(),
             pools: (0..1 << (3 * SPLIT_DEPTH)).map(|_| Bump::new()).collect(),
             last_build: BuildStats::default(),
         })
+    }
+
+    /// Accepted nodes pull with their quadrupole moments as well as their monopoles.
+    pub fn with_quadrupoles(mut self, on: bool) -> Self {
+        self.quadrupole = on;
+        self
     }
 
     /// The opening angle θ.
@@ -201,7 +216,8 @@ impl BarnesHut {
         let build_ms = ms(t0);
         let t1 = Instant::now();
         let eps2 = (self.softening * self.softening) as f32;
-        let interactions = evaluate(&tree, &[&tree], eps2, Kind::Accel, acc);
+        let kind = Kind::Accel(self.quadrupole);
+        let interactions = evaluate(&tree, &[&tree], eps2, kind, acc);
         Ok(ForceStats {
             interactions,
             build_ms,
@@ -241,8 +257,9 @@ impl BarnesHut {
         let t1 = Instant::now();
         let eps2 = (self.softening * self.softening) as f32;
         let heavy_sources: &[&Tree] = if bypass { &[&th] } else { &[&th, &tl] };
-        let mut interactions = evaluate(&th, heavy_sources, eps2, Kind::Accel, acc_heavy);
-        interactions += evaluate(&tl, &[&th, &tl], eps2, Kind::Accel, acc_light);
+        let kind = Kind::Accel(self.quadrupole);
+        let mut interactions = evaluate(&th, heavy_sources, eps2, kind, acc_heavy);
+        interactions += evaluate(&tl, &[&th, &tl], eps2, kind, acc_light);
         Ok(ForceStats {
             interactions,
             build_ms,
@@ -259,18 +276,15 @@ impl BarnesHut {
         let eps2 = (self.softening * self.softening) as f32;
         let mut pot = [Vec::new(), Vec::new(), Vec::new()];
         evaluate(&tree, &[&tree], eps2, Kind::Potential, &mut pot);
-        // Every body meets itself in its own leaf (r = 0, so −m/ε when ε > 0): remove it, in
-        // the kernel's own precision.
-        let self_term = if eps2 > 0.0 {
-            f64::from(1.0 / eps2.sqrt())
-        } else {
-            0.0
-        };
+        // Every body meets itself in its own leaf (r = 0, so −m/ε when ε > 0): remove it as
+        // the kernel computed it, one f32 product. (Its presence in the f32 lane sum costs a
+        // few bits when m/ε is large against the potential: about 1e-6 of the energy.)
+        let inv_eps = if eps2 > 0.0 { 1.0 / eps2.sqrt() } else { 0.0 };
         Ok(0.5
             * pot[0]
                 .iter()
                 .zip(bodies.mass)
-                .map(|(&p, &m)| m * (p + f64::from(m as f32) * self_term))
+                .map(|(&p, &m)| m * (p + f64::from(m as f32 * inv_eps)))
                 .sum::<f64>())
     }
 
@@ -389,6 +403,7 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
         v.into_bump_slice()
     };
     let s = Sorted {
+        origin: centre,
         keys,
         x64: gather(b.pos[0]),
         y64: gather(b.pos[1]),
@@ -405,7 +420,12 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
     };
 
     // Depth-2 subtrees in parallel, each into its own arena.
-    let buckets = 1usize << (3 * SPLIT_DEPTH);
+    let parallel = n >= PARALLEL_BUILD;
+    let buckets = if parallel {
+        1usize << (3 * SPLIT_DEPTH)
+    } else {
+        0
+    };
     let shift = 3 * (KEY_LEVELS - SPLIT_DEPTH);
     let bounds: Vec<(usize, usize)> = (0..buckets)
         .map(|k| {
@@ -414,23 +434,22 @@ fn build<'b>(main: &'b Bump, pools: &mut [Bump], b: &Bodies, theta: f64) -> Tree
             (a, z)
         })
         .collect();
-    let parallel = n >= PARALLEL_BUILD;
-    let sub: Vec<&[Node]> = pools
+    let sub: Vec<(&[Node], Moments)> = pools
         .par_iter_mut()
         .zip(bounds.par_iter())
         .enumerate()
         .map(|(k, (pool, &(a, z)))| {
             let pool: &Bump = pool;
-            if a == z || !parallel {
-                return &[][..];
+            if a == z {
+                return (&[][..], Moments::default());
             }
             let (c, h) = cell_of_bucket(k as u64, centre, half);
             let mut out = BVec::new_in(pool);
-            build_range(&mut out, &s, a, z, SPLIT_DEPTH, c, h, inv_theta, None);
-            out.into_bump_slice()
+            let mo = build_range(&mut out, &s, a, z, SPLIT_DEPTH, c, h, inv_theta, None);
+            (out.into_bump_slice(), mo)
         })
         .collect();
-    let mut nodes = BVec::with_capacity_in(sub.iter().map(|t| t.len()).sum::<usize>() + 80, main);
+    let mut nodes = BVec::with_capacity_in(sub.iter().map(|t| t.0.len()).sum::<usize>() + 80, main);
     if n > 0 {
         let sub = parallel.then_some(&sub[..]);
         build_range(&mut nodes, &s, 0, n, 0, centre, half, inv_theta, sub);
@@ -491,28 +510,25 @@ fn build_range(
     centre: [f64; 3],
     half: f64,
     inv_theta: f64,
-    sub: Option<&[&[Node]]>,
-) -> (f64, [f64; 3]) {
+    sub: Option<&[(&[Node], Moments)]>,
+) -> Moments {
     let leaf = z - a <= LEAF_SIZE || depth == KEY_LEVELS;
     if let (Some(sub), false, true) = (sub, leaf, depth == SPLIT_DEPTH) {
         // Copy the subtree built in parallel, shifting its skip links.
         let k = (s.keys[a].0 >> (3 * (KEY_LEVELS - SPLIT_DEPTH))) as usize;
         let base = out.len() as u32;
-        out.extend(sub[k].iter().map(|nd| Node {
+        out.extend(sub[k].0.iter().map(|nd| Node {
             skip: nd.skip + base,
             ..*nd
         }));
-        let r = &sub[k][0];
-        let m = f64::from(r.mass);
-        return moments_of(s, a, z).unwrap_or((m, r.com.map(|c| f64::from(c) * m)));
+        return sub[k].1;
     }
     let me = out.len();
     out.push(Node::default());
-    let (mass, mx) = if leaf {
-        moments_of(s, a, z).expect("a leaf's moments are computed")
+    let mo = if leaf {
+        moments_of(s, a, z)
     } else {
-        let mut mass = 0.0;
-        let mut mx = [0.0; 3];
+        let mut mo = Moments::default();
         let shift = 3 * (KEY_LEVELS - 1 - depth);
         let mut st = a;
         for o in 0..8u64 {
@@ -522,21 +538,23 @@ fn build_range(
                 let c: [f64; 3] = std::array::from_fn(|ax| {
                     centre[ax] + if (o >> (2 - ax)) & 1 == 1 { h } else { -h }
                 });
-                let (m, x) = build_range(out, s, st, end, depth + 1, c, h, inv_theta, sub);
-                mass += m;
-                for ax in 0..3 {
-                    mx[ax] += x[ax];
-                }
+                mo.add(&build_range(
+                    out,
+                    s,
+                    st,
+                    end,
+                    depth + 1,
+                    c,
+                    h,
+                    inv_theta,
+                    sub,
+                ));
             }
             st = end;
         }
-        (mass, mx)
+        mo
     };
-    let com = if mass > 0.0 {
-        mx.map(|v| v / mass)
-    } else {
-        centre
-    };
+    let com = mo.com(centre);
     let delta = ((com[0] - centre[0]).powi(2)
         + (com[1] - centre[1]).powi(2)
         + (com[2] - centre[2]).powi(2))
@@ -544,39 +562,89 @@ fn build_range(
     let open = 2.0 * half * inv_theta + delta;
     out[me] = Node {
         com: com.map(|v| v as f32),
-        mass: mass as f32,
+        mass: mo.m as f32,
         centre: centre.map(|v| v as f32),
         half: half as f32,
         open2: (open * open) as f32,
+        quad: mo.quadrupole(com, s.origin).map(|v| v as f32),
         start: a as u32,
         count: (z - a) as u32,
         skip: out.len() as u32,
         leaf,
     };
-    (mass, mx)
+    mo
 }
 
-/// Moments of a leaf's bodies, summed in `f64`; `None` above [`LEAF_SIZE`] bodies when the
-/// caller already has them from the node.
-fn moments_of(s: &Sorted, a: usize, z: usize) -> Option<(f64, [f64; 3])> {
-    if z - a > LEAF_SIZE && s.keys[a].0 != s.keys[z - 1].0 {
-        return None;
+/// Mass moments of a set of bodies in `f64`: mass, first moments (about the origin) and
+/// second moments xx, yy, zz, xy, xz, yz (about [`Sorted::origin`]).
+#[derive(Debug, Clone, Copy, Default)]
+struct Moments {
+    m: f64,
+    x: [f64; 3],
+    xx: [f64; 6],
+}
+
+impl Moments {
+    fn add(&mut self, o: &Moments) {
+        self.m += o.m;
+        for k in 0..3 {
+            self.x[k] += o.x[k];
+        }
+        for k in 0..6 {
+            self.xx[k] += o.xx[k];
+        }
     }
-    let mut mass = 0.0;
-    let mut mx = [0.0; 3];
+
+    /// Centre of mass, or `fallback` without mass.
+    fn com(&self, fallback: [f64; 3]) -> [f64; 3] {
+        if self.m > 0.0 {
+            self.x.map(|v| v / self.m)
+        } else {
+            fallback
+        }
+    }
+
+    /// Traceless quadrupole `Σ m (3 d dᵀ − |d|² I)` about `com`, from the second moments:
+    /// with `c = com − origin`, `Σ m d_i d_j = S_ij − M c_i c_j`.
+    fn quadrupole(&self, com: [f64; 3], origin: [f64; 3]) -> [f64; 6] {
+        let c = [com[0] - origin[0], com[1] - origin[1], com[2] - origin[2]];
+        let pairs = [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)];
+        let central: [f64; 6] = std::array::from_fn(|k| {
+            let (i, j) = pairs[k];
+            self.xx[k] - self.m * c[i] * c[j]
+        });
+        let trace = central[0] + central[1] + central[2];
+        std::array::from_fn(|k| 3.0 * central[k] - if k < 3 { trace } else { 0.0 })
+    }
+}
+
+/// Moments of bodies `a..z`, summed in `f64`.
+fn moments_of(s: &Sorted, a: usize, z: usize) -> Moments {
+    let mut mo = Moments::default();
+    let o = s.origin;
     for i in a..z {
         let m = s.m64[i];
-        mass += m;
-        mx[0] += m * s.x64[i];
-        mx[1] += m * s.y64[i];
-        mx[2] += m * s.z64[i];
+        let (x, y, zz) = (s.x64[i], s.y64[i], s.z64[i]);
+        mo.m += m;
+        mo.x[0] += m * x;
+        mo.x[1] += m * y;
+        mo.x[2] += m * zz;
+        let d = [x - o[0], y - o[1], zz - o[2]];
+        mo.xx[0] += m * d[0] * d[0];
+        mo.xx[1] += m * d[1] * d[1];
+        mo.xx[2] += m * d[2] * d[2];
+        mo.xx[3] += m * d[0] * d[1];
+        mo.xx[4] += m * d[0] * d[2];
+        mo.xx[5] += m * d[1] * d[2];
     }
-    Some((mass, mx))
+    mo
 }
 
 #[derive(Clone, Copy, PartialEq)]
 enum Kind {
-    Accel,
+    /// Accelerations; with quadrupoles when `true`.
+    Accel(bool),
+    /// Potentials (monopoles only).
     Potential,
 }
 
@@ -603,36 +671,46 @@ fn evaluate(
     let interactions: u64 = slices
         .into_par_iter()
         .zip(targets.groups.par_iter())
-        .map_init(SourceList::default, |list, (dst, &(st, c))| {
-            let (st, c) = (st as usize, c as usize);
-            let (tx, ty, tz) = (
-                &targets.x[st..st + c],
-                &targets.y[st..st + c],
-                &targets.z[st..st + c],
-            );
-            let lo = [min(tx), min(ty), min(tz)];
-            let hi = [max(tx), max(ty), max(tz)];
-            list.clear();
-            for src in sources {
-                gather(src, lo, hi, list);
-            }
-            let used = list.len() as u64;
-            list.pad();
-            for (k, d) in dst.iter_mut().enumerate() {
-                let t = [tx[k], ty[k], tz[k]];
-                *d = match kind {
-                    Kind::Accel => accel(t, list, eps2),
-                    Kind::Potential => [potential(t, list, eps2), 0.0, 0.0],
-                };
-            }
-            used * c as u64
-        })
+        .map_init(
+            || (SourceList::default(), QuadList::default()),
+            |(list, quads), (dst, &(st, c))| {
+                let (st, c) = (st as usize, c as usize);
+                let (tx, ty, tz) = (
+                    &targets.x[st..st + c],
+                    &targets.y[st..st + c],
+                    &targets.z[st..st + c],
+                );
+                let lo = [min(tx), min(ty), min(tz)];
+                let hi = [max(tx), max(ty), max(tz)];
+                list.clear();
+                quads.clear();
+                let quads_on = kind == Kind::Accel(true);
+                for src in sources {
+                    gather(src, lo, hi, list, quads_on.then_some(&mut *quads));
+                }
+                let used = (list.len() + quads.len()) as u64;
+                list.pad();
+                quads.pad();
+                for (k, d) in dst.iter_mut().enumerate() {
+                    let t = [tx[k], ty[k], tz[k]];
+                    *d = match kind {
+                        Kind::Accel(false) => accel(t, list, eps2),
+                        Kind::Accel(true) => {
+                            let (a, b) = (accel(t, list, eps2), accel_quad(t, quads, eps2));
+                            [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+                        }
+                        Kind::Potential => [potential(t, list, eps2), 0.0, 0.0],
+                    };
+                }
+                used * c as u64
+            },
+        )
         .sum();
     let mut rank = vec![0u32; n];
     for (s, &i) in targets.order.iter().enumerate() {
         rank[i as usize] = s as u32;
     }
-    let axes = if kind == Kind::Accel { 3 } else { 1 };
+    let axes = if kind == Kind::Potential { 1 } else { 3 };
     for (a, o) in out.iter_mut().enumerate().take(axes) {
         o.resize(n, 0.0);
         o.par_iter_mut()
@@ -650,9 +728,16 @@ fn max(v: &[f32]) -> f32 {
     v.iter().copied().fold(f32::NEG_INFINITY, f32::max)
 }
 
-/// Appends to `list` what a group with bounding box `lo..hi` feels of `tree`: accepted nodes'
-/// monopoles and opened leaves' bodies.
-fn gather(tree: &Tree, lo: [f32; 3], hi: [f32; 3], list: &mut SourceList) {
+/// Appends what a group with bounding box `lo..hi` feels of `tree`: opened leaves' bodies to
+/// `list`, accepted nodes to `quads` (with their quadrupoles) or, without it, as monopoles to
+/// `list`.
+fn gather(
+    tree: &Tree,
+    lo: [f32; 3],
+    hi: [f32; 3],
+    list: &mut SourceList,
+    mut quads: Option<&mut QuadList>,
+) {
     let nodes = tree.nodes;
     let mut i = 0;
     while i < nodes.len() {
@@ -669,7 +754,10 @@ fn gather(tree: &Tree, lo: [f32; 3], hi: [f32; 3], list: &mut SourceList) {
             touches &= lo[a] <= nd.centre[a] + nd.half && hi[a] >= nd.centre[a] - nd.half;
         }
         if !touches && d2 > nd.open2 {
-            list.push(nd.com[0], nd.com[1], nd.com[2], nd.mass);
+            match quads.as_deref_mut() {
+                Some(q) => q.push(nd.com, nd.mass, nd.quad),
+                None => list.push(nd.com[0], nd.com[1], nd.com[2], nd.mass),
+            }
             i = nd.skip as usize;
         } else if nd.leaf {
             let (a, z) = (nd.start as usize, (nd.start + nd.count) as usize);

@@ -17,11 +17,18 @@
 //! about 1e-6 relative (tested), and on one machine it is deterministic whatever the thread
 //! count.
 //!
-//! Lists are padded to a multiple of [`LANES`] with zero-mass entries; a zero separation (a
-//! body's pull on itself, coincident bodies with ε = 0) contributes zero instead of NaN.
+//! Lists are padded to a multiple of [`LANES`] with zero-mass entries far away; a zero
+//! separation (a body's pull on itself, coincident bodies with ε = 0) contributes zero instead
+//! of NaN.
 
 /// Sources per lane chunk: 8 f32 lanes fill one AVX2 register.
 pub const LANES: usize = 8;
+
+/// Where padding entries sit: zero mass, and far enough that `1/r³` underflows to zero, so a
+/// target at a padding entry's position (with ε = 0) cannot make `0 · ∞ = NaN`.
+const PAD_AT: f32 = 1e18;
+/// [`PAD_AT`] for the `f64` lists.
+const PAD_AT64: f64 = 1e150;
 
 /// Point masses in structure of arrays, `f32`, padded to a multiple of [`LANES`].
 #[derive(Debug, Clone, Default)]
@@ -80,7 +87,7 @@ impl SourceList {
     #[inline]
     pub fn pad(&mut self) {
         while !self.m.len().is_multiple_of(LANES) {
-            self.push(0.0, 0.0, 0.0, 0.0);
+            self.push(PAD_AT, PAD_AT, PAD_AT, 0.0);
         }
     }
 }
@@ -260,6 +267,168 @@ pub fn potential(t: [f32; 3], s: &SourceList, eps2: f32) -> f32 {
     hsum(&p)
 }
 
+/// Accepted tree nodes with quadrupole moments (traceless, about each node's centre of mass),
+/// structure of arrays, padded to a multiple of [`LANES`] with zero-mass, zero-moment entries.
+#[derive(Debug, Clone, Default)]
+pub struct QuadList {
+    /// Centres of mass and masses.
+    pub mono: SourceList,
+    /// Quadrupole components xx, yy, zz, xy, xz, yz.
+    pub q: [Vec<f32>; 6],
+}
+
+impl QuadList {
+    /// Empties the list, keeping its storage.
+    #[inline]
+    pub fn clear(&mut self) {
+        self.mono.clear();
+        self.q.iter_mut().for_each(Vec::clear);
+    }
+
+    /// Entries.
+    #[inline]
+    pub fn len(&self) -> usize {
+        self.mono.len()
+    }
+
+    /// No entries.
+    #[inline]
+    pub fn is_empty(&self) -> bool {
+        self.mono.is_empty()
+    }
+
+    /// Appends one node.
+    #[inline]
+    pub fn push(&mut self, com: [f32; 3], m: f32, q: [f32; 6]) {
+        self.mono.push(com[0], com[1], com[2], m);
+        for (v, x) in self.q.iter_mut().zip(q) {
+            v.push(x);
+        }
+    }
+
+    /// Pads to a multiple of [`LANES`].
+    #[inline]
+    pub fn pad(&mut self) {
+        while !self.len().is_multiple_of(LANES) {
+            self.push([PAD_AT; 3], 0.0, [0.0; 6]);
+        }
+    }
+}
+
+/// Scalar reference of [`accel_quad`]: monopole plus quadrupole pull of every node, with
+/// `d = x_node − x_target`, `r² = |d|² + ε²`:
+/// `a = (m/r³ + 5/2 · dᵀQd / r⁷) d − Q d / r⁵`.
+// Ten parallel arrays indexed by one `j` are the clearest form of a reference kernel.
+#[allow(clippy::needless_range_loop)]
+pub fn accel_quad_scalar(t: [f32; 3], s: &QuadList, eps2: f32) -> [f32; 3] {
+    let mut a = [0.0f32; 3];
+    let (l, q) = (&s.mono, &s.q);
+    for j in 0..s.len() {
+        let d = [l.x[j] - t[0], l.y[j] - t[1], l.z[j] - t[2]];
+        let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2;
+        if r2 <= 0.0 {
+            continue;
+        }
+        let inv = 1.0 / r2.sqrt();
+        let inv2 = inv * inv;
+        let inv3 = inv * inv2;
+        let inv5 = inv3 * inv2;
+        let qd = [
+            q[0][j] * d[0] + q[3][j] * d[1] + q[4][j] * d[2],
+            q[3][j] * d[0] + q[1][j] * d[1] + q[5][j] * d[2],
+            q[4][j] * d[0] + q[5][j] * d[1] + q[2][j] * d[2],
+        ];
+        let dqd = d[0] * qd[0] + d[1] * qd[1] + d[2] * qd[2];
+        let k = l.m[j] * inv3 + 2.5 * dqd * inv5 * inv2;
+        for ax in 0..3 {
+            a[ax] += k * d[ax] - inv5 * qd[ax];
+        }
+    }
+    a
+}
+
+/// [`accel_quad_scalar`] in AVX2 + FMA intrinsics (8 nodes a step; reciprocal square root and
+/// one Newton step, as [`accel`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn accel_quad_avx2(t: [f32; 3], s: &QuadList, eps2: f32) -> [f32; 3] {
+    use std::arch::x86_64::*;
+    let (l, q) = (&s.mono, &s.q);
+    let (tx, ty, tz) = (
+        _mm256_set1_ps(t[0]),
+        _mm256_set1_ps(t[1]),
+        _mm256_set1_ps(t[2]),
+    );
+    let (e2, zero) = (_mm256_set1_ps(eps2), _mm256_setzero_ps());
+    let (half, three_halves, five_halves) = (
+        _mm256_set1_ps(0.5),
+        _mm256_set1_ps(1.5),
+        _mm256_set1_ps(2.5),
+    );
+    let (mut ax, mut ay, mut az) = (zero, zero, zero);
+    let n = q.iter().map(Vec::len).fold(s.len(), usize::min);
+    let n = n.min(l.x.len()).min(l.y.len()).min(l.z.len());
+    let mut j = 0;
+    while j + LANES <= n {
+        // SAFETY: j + 8 <= n <= the length of every list array.
+        let ld = |v: &Vec<f32>| unsafe { _mm256_loadu_ps(v.as_ptr().add(j)) };
+        let (dx, dy, dz) = (
+            _mm256_sub_ps(ld(&l.x), tx),
+            _mm256_sub_ps(ld(&l.y), ty),
+            _mm256_sub_ps(ld(&l.z), tz),
+        );
+        let r2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
+        let y = _mm256_rsqrt_ps(r2);
+        let y = _mm256_mul_ps(
+            y,
+            _mm256_fnmadd_ps(_mm256_mul_ps(half, r2), _mm256_mul_ps(y, y), three_halves),
+        );
+        let y = _mm256_and_ps(y, _mm256_cmp_ps::<_CMP_GT_OQ>(r2, zero));
+        let inv2 = _mm256_mul_ps(y, y);
+        let inv3 = _mm256_mul_ps(y, inv2);
+        let inv5 = _mm256_mul_ps(inv3, inv2);
+        let (qxx, qyy, qzz, qxy, qxz, qyz) = (
+            ld(&q[0]),
+            ld(&q[1]),
+            ld(&q[2]),
+            ld(&q[3]),
+            ld(&q[4]),
+            ld(&q[5]),
+        );
+        let qdx = _mm256_fmadd_ps(qxz, dz, _mm256_fmadd_ps(qxy, dy, _mm256_mul_ps(qxx, dx)));
+        let qdy = _mm256_fmadd_ps(qyz, dz, _mm256_fmadd_ps(qyy, dy, _mm256_mul_ps(qxy, dx)));
+        let qdz = _mm256_fmadd_ps(qzz, dz, _mm256_fmadd_ps(qyz, dy, _mm256_mul_ps(qxz, dx)));
+        let dqd = _mm256_fmadd_ps(dz, qdz, _mm256_fmadd_ps(dy, qdy, _mm256_mul_ps(dx, qdx)));
+        let k = _mm256_fmadd_ps(
+            _mm256_mul_ps(five_halves, dqd),
+            _mm256_mul_ps(inv5, inv2),
+            _mm256_mul_ps(ld(&l.m), inv3),
+        );
+        ax = _mm256_fnmadd_ps(inv5, qdx, _mm256_fmadd_ps(k, dx, ax));
+        ay = _mm256_fnmadd_ps(inv5, qdy, _mm256_fmadd_ps(k, dy, ay));
+        az = _mm256_fnmadd_ps(inv5, qdz, _mm256_fmadd_ps(k, dz, az));
+        j += LANES;
+    }
+    let lanes = |v: __m256| {
+        let mut o = [0.0f32; LANES];
+        // SAFETY: `o` holds exactly 8 f32.
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
+        o
+    };
+    [hsum(&lanes(ax)), hsum(&lanes(ay)), hsum(&lanes(az))]
+}
+
+/// Monopole-plus-quadrupole acceleration of a target at `t` from every node of `s`.
+#[inline]
+pub fn accel_quad(t: [f32; 3], s: &QuadList, eps2: f32) -> [f32; 3] {
+    #[cfg(target_arch = "x86_64")]
+    if has_avx2() {
+        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+        return unsafe { accel_quad_avx2(t, s, eps2) };
+    }
+    accel_quad_scalar(t, s, eps2)
+}
+
 /// `f64` lanes of the direct-sum kernel: 4 fill one AVX2 register.
 pub const LANES64: usize = 4;
 
@@ -286,9 +455,9 @@ impl SourceList64 {
             m: mass.to_vec(),
         };
         while !s.m.len().is_multiple_of(LANES64) {
-            s.x.push(0.0);
-            s.y.push(0.0);
-            s.z.push(0.0);
+            s.x.push(PAD_AT64);
+            s.y.push(PAD_AT64);
+            s.z.push(PAD_AT64);
             s.m.push(0.0);
         }
         s
@@ -453,6 +622,46 @@ mod tests {
             }
             let (p, q) = (potential(t, &s, eps2), potential_scalar(t, &s, eps2));
             assert!((p - q).abs() <= 1e-5 * q.abs());
+        }
+    }
+
+    #[test]
+    fn quadrupole_kernel_agrees_with_its_scalar_reference_and_with_the_bodies() {
+        // Two unit masses at ±0.1 on x, seen from 3 units away: as one node with its
+        // quadrupole the pull must match the two bodies far better than the monopole alone.
+        let (p, q) = ([0.1f32, 0.0, 0.0], [-0.1f32, 0.0, 0.0]);
+        let mut bodies = SourceList::default();
+        bodies.push(p[0], p[1], p[2], 1.0);
+        bodies.push(q[0], q[1], q[2], 1.0);
+        bodies.pad();
+        // Q = Σ m (3 d dᵀ − |d|² I) about the centre: xx = 2·(3·0.01 − 0.01), yy = zz = −0.02.
+        let mut node = QuadList::default();
+        node.push([0.0; 3], 2.0, [0.04, -0.02, -0.02, 0.0, 0.0, 0.0]);
+        node.pad();
+        let mut mono = SourceList::default();
+        mono.push(0.0, 0.0, 0.0, 2.0);
+        mono.pad();
+        for t in [[3.0f32, 0.0, 0.0], [0.0, 3.0, 0.0], [2.0, 2.0, 1.0]] {
+            let exact = accel_scalar(t, &bodies, 0.0);
+            let (aq, aqs, am) = (
+                accel_quad(t, &node, 0.0),
+                accel_quad_scalar(t, &node, 0.0),
+                accel_scalar(t, &mono, 0.0),
+            );
+            let err = |a: [f32; 3]| {
+                ((0..3).map(|k| (a[k] - exact[k]).powi(2)).sum::<f32>()).sqrt()
+                    / ((0..3).map(|k| exact[k].powi(2)).sum::<f32>()).sqrt()
+            };
+            assert!(
+                err(aq) < 0.1 * err(am),
+                "{t:?}: quad {} mono {}",
+                err(aq),
+                err(am)
+            );
+            assert!(err(aq) < 1e-3);
+            for k in 0..3 {
+                assert!((aq[k] - aqs[k]).abs() <= 1e-5 * exact[k].abs().max(1e-3));
+            }
         }
     }
 
