@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Every command whose output the README quotes, in one go (about 15 minutes on 2 cores).
+# Outputs land in out/readme/ (git ignores out/). Run on an otherwise idle machine.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+cargo build --release
+slod=target/release/slod
+o=out/readme
+mkdir -p "$o"
+
+# The demo: paper parity table, every-setting tables, docs/demo pictures.
+$slod demo --out "$o/demo" | tee "$o/demo.txt"
+
+# The galaxy side by side at 10,000 and 100,000 stars.
+$slod compare galaxy --stars 10000 --seconds 2 --out "$o/galaxy-10k" | tee "$o/galaxy-10k.txt"
+$slod compare galaxy --stars 100000 --seconds 1 --out "$o/galaxy-100k" | tee "$o/galaxy-100k.txt"
+
+# The fountain at large scale.
+$slod compare fountain --scale large --seconds 15 --out "$o/fountain-large" | tee "$o/fountain-large.txt"
+
+# Where the SLOD galaxy's error comes from (one run each).
+for args in "--no-slod" "--max-cluster 1 --no-bypass" "--max-cluster 1" "--max-cluster 16 --no-bypass" \
+    "--max-cluster 16" "--max-cluster 16 --breadth 0.4" "--max-cluster 16 --heavy-max-cluster 2"; do
+    echo "== slod run galaxy --stars 10000 --seconds 2 --energy-every 2 $args"
+    # shellcheck disable=SC2086
+    $slod run galaxy --stars 10000 --seconds 2 --energy-every 2 $args | grep -E "^t=  2.00|^median"
+done | tee "$o/galaxy-ablation.txt"
+
+# The 1,000,000-star galaxy.
+for args in "--max-cluster 64" "--max-cluster 256 --heavy-max-cluster 64 --breadth 0.25"; do
+    echo "== slod run galaxy --scale large --seconds 0.3 --energy-every 0 $args"
+    # shellcheck disable=SC2086
+    $slod run galaxy --scale large --seconds 0.3 --energy-every 0 $args | tail -2
+done | tee "$o/galaxy-1m.txt"
+
+# Barnes-Hut: opening angle and quadrupoles; the crates.io peers; 1 against 2 threads.
+cargo run --release --example opening_angle | tee "$o/opening-angle.txt"
+cargo bench --bench gravity 2>&1 | tee "$o/bench-gravity.txt" | grep -E "^N =|^  |time:|^gravity"
