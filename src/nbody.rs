@@ -137,6 +137,16 @@ fn check_dt(dt: f64) -> Result<()> {
     }
 }
 
+/// The timings with one force evaluation's build and force times, and its interactions.
+fn record(last: NbodyTimings, f: ForceStats) -> (NbodyTimings, u64) {
+    let t = NbodyTimings {
+        build_ms: f.build_ms,
+        force_ms: f.force_ms,
+        ..last
+    };
+    (t, f.interactions)
+}
+
 fn zeros3() -> [Vec<f64>; 3] {
     [Vec::new(), Vec::new(), Vec::new()]
 }
@@ -197,14 +207,8 @@ impl NbodyBaseline {
     fn forces(&mut self) -> Result<()> {
         let b = Bodies::new([&self.pos[0], &self.pos[1], &self.pos[2]], &self.mass);
         let f = self.gravity.accelerations(b, &mut self.acc)?;
-        self.record(f);
+        (self.last, self.interactions) = record(self.last, f);
         Ok(())
-    }
-
-    fn record(&mut self, f: ForceStats) {
-        self.last.build_ms = f.build_ms;
-        self.last.force_ms = f.force_ms;
-        self.interactions = f.interactions;
     }
 }
 
@@ -385,9 +389,7 @@ impl SlodNbody {
         if h > 0 {
             self.heavy.scatter(&mut self.acc);
         }
-        self.last.build_ms = f.build_ms;
-        self.last.force_ms = f.force_ms;
-        self.interactions = f.interactions;
+        (self.last, self.interactions) = record(self.last, f);
         Ok(())
     }
 

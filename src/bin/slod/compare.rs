@@ -25,7 +25,8 @@ const DIRECT_MAX: usize = slod::nbody::DIRECT_ENERGY_MAX;
 /// start); above it against Barnes-Hut at θ = 0.2.
 const DIRECT_FORCE_MAX: usize = 50_000;
 
-fn bar(steps: usize, prefix: &str) -> ProgressBar {
+/// A progress bar over `steps` steps (drawn on stderr, hidden when it is not a terminal).
+pub(crate) fn bar(steps: usize, prefix: &str) -> ProgressBar {
     let pb = ProgressBar::new(steps as u64);
     pb.set_style(
         ProgressStyle::with_template(

@@ -361,8 +361,10 @@ fn run<S: FieldSim>(
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let mut frames = Vec::with_capacity(steps);
     let mut next_print = 1.0;
+    let pb = compare::bar(steps, &scene.name);
     for _ in 0..steps {
         sim.step();
+        pb.inc(1);
         let t = Instant::now();
         sim.extract_positions(&mut out);
         std::hint::black_box(&out);
@@ -390,28 +392,31 @@ fn run<S: FieldSim>(
         };
         if f.time + 1e-9 >= next_print {
             next_print += 1.0;
-            print!(
+            let mut line = format!(
                 "t={:5.2}s particles={:8} clusters={:8} mean size={:6.2}  step {:7.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}) extraction {:.3} ms",
                 f.time, f.particles, f.clusters, f.mean_cluster_size, f.step_ms, f.spawn_ms, f.dynamics_ms, f.cull_ms, f.relocation_ms, f.extraction_ms
             );
             if let Some(gbs) = bandwidth {
                 let bytes = (particles * BYTES_PER_PARTICLE) as f64;
-                print!(
+                line += &format!(
                     "  dynamics moves {:.1} MB at {:.1} GB/s ({:.0}% of triad)",
                     bytes / 1e6,
                     bytes / (f.dynamics_ms * 1e6),
                     100.0 * bytes / (f.dynamics_ms * 1e6) / gbs
                 );
             } else {
-                print!(
+                line += &format!(
                     "  relocations {} (bottom-up hops {}, top-down {})",
                     f.relocations, f.bottom_up_hops, f.top_down_searches
                 );
             }
-            println!();
+            // `suspend`, not `ProgressBar::println`: the latter prints nothing when the bar is
+            // hidden (output piped to a file).
+            pb.suspend(|| println!("{line}"));
         }
         frames.push(f);
     }
+    pb.finish_and_clear();
     frames
 }
 

@@ -144,8 +144,10 @@ pub fn run(
         usize::MAX
     };
     let mut frames = Vec::with_capacity(steps);
+    let pb = crate::compare::bar(steps, &sc.name);
     for s in 1..=steps {
         sim.step()?;
+        pb.inc(1);
         let tm = sim.timings();
         let drift = if s % energy_steps == 0 || s == steps {
             relative_drift(energy(sim.as_ref(), sc.softening, &mut st)?, e0)
@@ -165,14 +167,16 @@ pub fn run(
             energy_drift: drift,
         };
         if s % per_unit == 0 || s == steps {
-            println!(
+            let line = format!(
                 "t={:6.2} bodies={} clusters={:8} interactions/step={:.3e}  step {:8.3} ms (build {:.3}, force {:.3}, integrate {:.3}, relocate {:.3})  energy drift {}",
                 f.time, f.bodies, f.clusters, f.interactions as f64, f.step_ms, f.build_ms, f.force_ms, f.integrate_ms, f.relocate_ms,
                 f.energy_drift.map_or("-".into(), |e| format!("{e:.2e}"))
             );
+            pb.suspend(|| println!("{line}"));
         }
         frames.push(f);
     }
+    pb.finish_and_clear();
     let mut v: Vec<f64> = frames.iter().map(|f| f.step_ms).collect();
     println!(
         "median step {:.3} ms over {} steps",
