@@ -149,6 +149,25 @@ fn hsum(v: &[f32; LANES]) -> f32 {
     ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]))
 }
 
+/// `1/sqrt(r2)` per lane from the hardware reciprocal square root (12 bits) and one Newton step
+/// (about 23 bits), zero where `r2 <= 0`: a quarter of the cost of sqrt + div, and far below
+/// Barnes-Hut's own error.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn rsqrt_newton(r2: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let y = _mm256_rsqrt_ps(r2);
+    let y = _mm256_mul_ps(
+        y,
+        _mm256_fnmadd_ps(
+            _mm256_mul_ps(_mm256_set1_ps(0.5), r2),
+            _mm256_mul_ps(y, y),
+            _mm256_set1_ps(1.5),
+        ),
+    );
+    _mm256_and_ps(y, _mm256_cmp_ps::<_CMP_GT_OQ>(r2, _mm256_setzero_ps()))
+}
+
 /// The lane kernel written with AVX2 intrinsics: LLVM's SLP vectoriser packs the portable
 /// version across x/y/z instead of across sources (measured: 4 ns an interaction), so the one
 /// loop that matters is spelled out. It differs from [`accel_lanes`] only in how 1/r³ is
@@ -165,7 +184,6 @@ fn accel_avx2(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
         _mm256_set1_ps(t[2]),
     );
     let (e2, zero) = (_mm256_set1_ps(eps2), _mm256_setzero_ps());
-    let (half, three_halves) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.5));
     let (mut ax, mut ay, mut az) = (zero, zero, zero);
     let n = s.len().min(s.x.len()).min(s.y.len()).min(s.z.len());
     let mut j = 0;
@@ -185,15 +203,8 @@ fn accel_avx2(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
             _mm256_sub_ps(z, tz),
         );
         let r2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
-        // 1/r³ from the hardware reciprocal square root (12 bits) and one Newton step (about
-        // 23 bits): a quarter of the cost of sqrt + div, and far below Barnes-Hut's own error.
-        let y = _mm256_rsqrt_ps(r2);
-        let y = _mm256_mul_ps(
-            y,
-            _mm256_fnmadd_ps(_mm256_mul_ps(half, r2), _mm256_mul_ps(y, y), three_halves),
-        );
+        let y = rsqrt_newton(r2);
         let inv = _mm256_mul_ps(_mm256_mul_ps(y, y), y);
-        let inv = _mm256_and_ps(inv, _mm256_cmp_ps::<_CMP_GT_OQ>(r2, zero));
         let k = _mm256_mul_ps(m, inv);
         ax = _mm256_fmadd_ps(k, dx, ax);
         ay = _mm256_fmadd_ps(k, dy, ay);
@@ -360,11 +371,7 @@ fn accel_quad_avx2(t: [f32; 3], s: &QuadList, eps2: f32) -> [f32; 3] {
         _mm256_set1_ps(t[2]),
     );
     let (e2, zero) = (_mm256_set1_ps(eps2), _mm256_setzero_ps());
-    let (half, three_halves, five_halves) = (
-        _mm256_set1_ps(0.5),
-        _mm256_set1_ps(1.5),
-        _mm256_set1_ps(2.5),
-    );
+    let five_halves = _mm256_set1_ps(2.5);
     let (mut ax, mut ay, mut az) = (zero, zero, zero);
     let n = q.iter().map(Vec::len).fold(s.len(), usize::min);
     let n = n.min(l.x.len()).min(l.y.len()).min(l.z.len());
@@ -378,12 +385,7 @@ fn accel_quad_avx2(t: [f32; 3], s: &QuadList, eps2: f32) -> [f32; 3] {
             _mm256_sub_ps(ld(&l.z), tz),
         );
         let r2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
-        let y = _mm256_rsqrt_ps(r2);
-        let y = _mm256_mul_ps(
-            y,
-            _mm256_fnmadd_ps(_mm256_mul_ps(half, r2), _mm256_mul_ps(y, y), three_halves),
-        );
-        let y = _mm256_and_ps(y, _mm256_cmp_ps::<_CMP_GT_OQ>(r2, zero));
+        let y = rsqrt_newton(r2);
         let inv2 = _mm256_mul_ps(y, y);
         let inv3 = _mm256_mul_ps(y, inv2);
         let inv5 = _mm256_mul_ps(inv3, inv2);
