@@ -117,7 +117,7 @@ enum Command {
         seed: u64,
         #[command(flatten)]
         nbody: NbodyOpts,
-        /// Output folder (default out/compare-<scene>).
+        /// Output folder (default out/compare-SCENE).
         #[arg(long)]
         out: Option<std::path::PathBuf>,
         /// N-body above 20,000 bodies: steps of direct summation to time (its errors are not

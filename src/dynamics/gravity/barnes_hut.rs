@@ -1,4 +1,4 @@
-//! Barnes-Hut gravity (the paper's reference [1], §3: the N-body force model of the galaxy):
+//! Barnes-Hut gravity (the paper's reference \[1\], §3: the N-body force model of the galaxy):
 //! an octree over the bodies, rebuilt every step, monopole moments, opening angle θ, Plummer
 //! softening ε.
 //!

@@ -2,7 +2,7 @@
 //! `a_i = Σ_j m_j (x_j − x_i) / (|x_j − x_i|² + ε²)^{3/2}`.
 //!
 //! Two solvers behind one interface, [`Gravity`]: [`DirectSum`] (`f64`, exact, O(N²)) and
-//! [`BarnesHut`] (octree, O(N log N), the paper's reference [1]). Both take bodies as
+//! [`BarnesHut`] (octree, O(N log N), the paper's reference \[1\]). Both take bodies as
 //! [`Bodies`] (`f64` structure of arrays: particles in the no-SLOD run, cluster centres under
 //! SLOD) and both support the mass partition of §6.1: heavy bodies may bypass the light ones.
 
