@@ -133,3 +133,52 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn run_plummer_json_has_the_per_frame_fields() {
+    let path = temp("run.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_slod"))
+        .args([
+            "run",
+            "plummer",
+            "--stars",
+            "300",
+            "--seconds",
+            "0.005",
+            "--json",
+        ])
+        .arg(&path)
+        .output()
+        .expect("the slod program runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).expect("JSON parses");
+    let frames = v.as_array().expect("an array of frames");
+    assert_eq!(frames.len(), 5);
+    for f in frames {
+        for k in [
+            "time",
+            "bodies",
+            "clusters",
+            "interactions",
+            "step_ms",
+            "build_ms",
+            "force_ms",
+            "integrate_ms",
+            "relocate_ms",
+        ] {
+            assert!(f[k].is_number(), "{k} missing in {f}");
+        }
+        assert!(f.get("energy_drift").is_some());
+    }
+    // Computed at the last frame, null before (energy every time unit by default).
+    assert!(frames[0]["energy_drift"].is_null());
+    assert!(frames[4]["energy_drift"]
+        .as_f64()
+        .is_some_and(f64::is_finite));
+    let _ = std::fs::remove_file(&path);
+}
