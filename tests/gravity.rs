@@ -84,11 +84,10 @@ fn quadrupoles_cut_the_force_error_at_every_theta() {
     }
 }
 
-#[test]
-fn the_parallel_build_at_theta_zero_equals_direct_sum() {
-    // 20,000 bodies: above the serial-build limit, so the 64 subtrees are built in parallel
-    // and stitched under the top two levels.
-    let s = sphere(20_000, 11);
+/// Barnes-Hut at θ = 0 against direct summation on `s`: checks that they agree to `f32`
+/// rounding and that every target met every body; returns the tree and the exact forces.
+fn theta_zero_matches_direct(s: &Set, what: &str) -> (BarnesHut, [Vec<f64>; 3]) {
+    let n = s.mass.len();
     let mut exact = acc();
     DirectSum::new(0.01)
         .unwrap()
@@ -99,11 +98,22 @@ fn the_parallel_build_at_theta_zero_equals_direct_sum() {
     let st = bh.accelerations(s.bodies(), &mut a).unwrap();
     let e = force_error(&a, &exact);
     println!(
-        "theta 0, 20k (parallel build): rms {:.2e}, max {:.2e}",
+        "theta 0, {what}: rms {:.2e}, max {:.2e} (f32 kernel)",
         e.rms, e.max
     );
-    assert!(e.max < 1e-4 && e.rms < 1e-5, "{e:?}");
-    assert_eq!(st.interactions, 20_000 * 20_000);
+    // The tree's kernel runs in f32: "to rounding" means f32 rounding of an N-term sum.
+    assert!(e.max < 1e-4 && e.rms < 1e-5, "{what}: {e:?}");
+    assert_eq!(st.interactions, (n * n) as u64, "{what}");
+    assert_eq!(bh.last_build.bodies_in_leaves, n, "{what}");
+    (bh, exact)
+}
+
+#[test]
+fn the_parallel_build_at_theta_zero_equals_direct_sum() {
+    // 20,000 bodies: above the serial-build limit, so the 64 subtrees are built in parallel
+    // and stitched under the top two levels.
+    let s = sphere(20_000, 11);
+    let (bh, exact) = theta_zero_matches_direct(&s, "20k (parallel build)");
     let total: f64 = s.mass.iter().sum();
     assert!((bh.last_build.root_mass - total).abs() < 1e-6 * total);
     // And at θ = 0.5 its error is that of the serial build's regime.
@@ -117,21 +127,7 @@ fn the_parallel_build_at_theta_zero_equals_direct_sum() {
 
 #[test]
 fn theta_zero_equals_direct_sum_and_keeps_every_body() {
-    let s = sphere(3_000, 3);
-    let mut exact = acc();
-    DirectSum::new(0.01)
-        .unwrap()
-        .accelerations(s.bodies(), &mut exact)
-        .unwrap();
-    let mut bh = BarnesHut::new(0.0, 0.01).unwrap();
-    let mut a = acc();
-    let st = bh.accelerations(s.bodies(), &mut a).unwrap();
-    let e = force_error(&a, &exact);
-    println!("theta 0: rms {:.2e}, max {:.2e} (f32 kernel)", e.rms, e.max);
-    // The tree's kernel runs in f32: "to rounding" means f32 rounding of an N-term sum.
-    assert!(e.max < 1e-4 && e.rms < 1e-5, "{e:?}");
-    assert_eq!(st.interactions, 3_000 * 3_000);
-    assert_eq!(bh.last_build.bodies_in_leaves, 3_000);
+    theta_zero_matches_direct(&sphere(3_000, 3), "3k (serial build)");
 }
 
 fn two_body_orbit_error(gravity: Gravity) -> f64 {

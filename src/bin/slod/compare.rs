@@ -250,34 +250,59 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         "s",
         &report.frames,
     )?;
-    let mut panels = vec![Panel {
-        title: format!("reference: no SLOD, {} particles", finals[0][0].len()),
-        x: &finals[0][0],
-        y: &finals[0][1],
-        cluster: None,
-    }];
-    if let Some(i) = shown(sizes) {
-        let j = 1 + i;
-        panels.push(Panel {
-            title: format!(
-                "SLOD, max cluster {} ({} clusters), tinted by cluster",
-                sizes[i],
-                sims[j].1.bodies()
-            ),
-            x: &finals[j][0],
-            y: &finals[j][1],
-            cluster: Some(&sims[j].1.store().owner),
-        });
-        let j = 1 + sizes.len() + i;
-        panels.push(Panel {
-            title: format!("subsample, every {}th particle", sizes[i]),
-            x: &finals[j][0],
-            y: &finals[j][1],
-            cluster: None,
-        });
-    }
+    let reference_panel = (
+        format!("reference: no SLOD, {} particles", finals[0][0].len()),
+        &finals[0],
+    );
+    let shown_runs = shown(sizes).map(|i| {
+        let (j, sub) = (1 + i, 1 + sizes.len() + i);
+        let owners = &sims[j].1.store().owner[..];
+        (
+            sizes[i],
+            sims[j].1.bodies(),
+            &finals[j],
+            Some(owners),
+            &finals[sub],
+        )
+    });
+    let panels = snapshot_panels(reference_panel, shown_runs, "particle");
     plot::snapshots(&dir.join("snapshots.png"), &base.view, "m", &panels)?;
     Ok(report)
+}
+
+/// One SLOD run and the subsampled run of the same size k, as the snapshots show them:
+/// (k, clusters, SLOD positions, SLOD particles' clusters, subsampled positions).
+type ShownRuns<'a> = (
+    u32,
+    usize,
+    &'a [Vec<f32>; 3],
+    Option<&'a [u32]>,
+    &'a [Vec<f32>; 3],
+);
+
+/// The snapshot panels of every scene: the reference, then SLOD tinted by cluster and
+/// subsampling at the shown size. `noun` names a particle of the scene ("star").
+fn snapshot_panels<'a>(
+    reference: (String, &'a [Vec<f32>; 3]),
+    shown: Option<ShownRuns<'a>>,
+    noun: &str,
+) -> Vec<Panel<'a>> {
+    let panel = |title, p: &'a [Vec<f32>; 3], cluster| Panel {
+        title,
+        x: &p[0],
+        y: &p[1],
+        cluster,
+    };
+    let mut panels = vec![panel(reference.0, reference.1, None)];
+    if let Some((k, clusters, slod, owners, sub)) = shown {
+        panels.push(panel(
+            format!("SLOD, max cluster {k} ({clusters} clusters), tinted by cluster"),
+            slod,
+            owners,
+        ));
+        panels.push(panel(format!("subsample, every {k}th {noun}"), sub, None));
+    }
+    panels
 }
 
 /// Every k-th body with k times the mass.
@@ -509,33 +534,26 @@ pub fn nbody(
         frames,
     };
     write_all(&report, dir, &PAPER_NBODY)?;
-    let mut panels = vec![Panel {
-        title: format!("reference: {reference_name}, {n_all} stars"),
-        x: &pictures[reference][0],
-        y: &pictures[reference][1],
-        cluster: None,
-    }];
     let first_slod = runs.iter().position(|r| r.row.method == "slod");
-    if let (Some(i), Some(f)) = (shown(sizes), first_slod) {
-        let j = f + i;
-        panels.push(Panel {
-            title: format!(
-                "SLOD, max cluster {} ({} clusters), tinted by cluster",
-                sizes[i],
-                runs[j].sim.bodies()
-            ),
-            x: &pictures[j][0],
-            y: &pictures[j][1],
-            cluster: runs[j].sim.owners(),
-        });
-        let j = f + sizes.len() + i;
-        panels.push(Panel {
-            title: format!("subsample, every {}th star", sizes[i]),
-            x: &pictures[j][0],
-            y: &pictures[j][1],
-            cluster: None,
-        });
-    }
+    let shown_runs = shown(sizes).zip(first_slod).map(|(i, f)| {
+        let (j, sub) = (f + i, f + sizes.len() + i);
+        let sim = &runs[j].sim;
+        (
+            sizes[i],
+            sim.bodies(),
+            &pictures[j],
+            sim.owners(),
+            &pictures[sub],
+        )
+    });
+    let panels = snapshot_panels(
+        (
+            format!("reference: {reference_name}, {n_all} stars"),
+            &pictures[reference],
+        ),
+        shown_runs,
+        "star",
+    );
     plot::snapshots(
         &dir.join("snapshots.png"),
         &base.view,

@@ -40,6 +40,7 @@
 use super::kernel::{accel, accel_quad, potential, QuadList, SourceList};
 use super::{check_bodies, check_softening, Bodies};
 use crate::error::{Result, SlodError};
+use crate::sim::ms;
 use bumpalo::collections::Vec as BVec;
 use bumpalo::Bump;
 use rayon::prelude::*;
@@ -294,10 +295,6 @@ impl BarnesHut {
             p.reset();
         }
     }
-}
-
-fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
 }
 
 impl Tree<'_> {

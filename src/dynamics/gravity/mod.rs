@@ -14,6 +14,7 @@ pub use barnes_hut::{BarnesHut, BuildStats, ForceStats};
 pub use direct::DirectSum;
 
 use crate::error::{Result, SlodError};
+use crate::sim::ms;
 use std::time::Instant;
 
 /// Point masses: positions per axis and masses, all of one length.
@@ -89,6 +90,17 @@ pub(crate) fn check_bodies(b: &Bodies) -> Result<()> {
     Ok(())
 }
 
+/// The stats of a direct-sum evaluation `f` (no tree to build): its interactions and time.
+fn timed(f: impl FnOnce() -> Result<u64>) -> Result<ForceStats> {
+    let t = Instant::now();
+    let interactions = f()?;
+    Ok(ForceStats {
+        interactions,
+        build_ms: 0.0,
+        force_ms: ms(t),
+    })
+}
+
 /// Either solver, for code that lets the user choose.
 #[derive(Debug, Clone)]
 pub enum Gravity {
@@ -102,15 +114,7 @@ impl Gravity {
     /// Accelerations of every body from every body, into `acc` (resized).
     pub fn accelerations(&mut self, bodies: Bodies, acc: &mut [Vec<f64>; 3]) -> Result<ForceStats> {
         match self {
-            Self::Direct(d) => {
-                let t = Instant::now();
-                let interactions = d.accelerations(bodies, acc)?;
-                Ok(ForceStats {
-                    interactions,
-                    build_ms: 0.0,
-                    force_ms: t.elapsed().as_secs_f64() * 1e3,
-                })
-            }
+            Self::Direct(d) => timed(|| d.accelerations(bodies, acc)),
             Self::BarnesHut(b) => b.accelerations(bodies, acc),
         }
     }
@@ -126,25 +130,19 @@ impl Gravity {
         acc_light: &mut [Vec<f64>; 3],
     ) -> Result<ForceStats> {
         match self {
-            Self::Direct(d) => {
-                let t = Instant::now();
+            Self::Direct(d) => timed(|| {
                 // Direct sum over the union, built once: heavy bodies first.
                 let all: [Vec<f64>; 3] =
                     std::array::from_fn(|a| [heavy.pos[a], light.pos[a]].concat());
                 let all_m = [heavy.mass, light.mass].concat();
                 let all_b = Bodies::new([&all[0], &all[1], &all[2]], &all_m);
-                let mut interactions = if bypass {
+                let heavy_interactions = if bypass {
                     d.accelerations(heavy, acc_heavy)?
                 } else {
                     d.accelerations_from(heavy.pos, all_b, acc_heavy)?
                 };
-                interactions += d.accelerations_from(light.pos, all_b, acc_light)?;
-                Ok(ForceStats {
-                    interactions,
-                    build_ms: 0.0,
-                    force_ms: t.elapsed().as_secs_f64() * 1e3,
-                })
-            }
+                Ok(heavy_interactions + d.accelerations_from(light.pos, all_b, acc_light)?)
+            }),
             Self::BarnesHut(b) => {
                 b.accelerations_partitioned(heavy, light, bypass, acc_heavy, acc_light)
             }
