@@ -6,13 +6,12 @@
 //! only the dead. Bytes moved per particle per step: read position, velocity and death time
 //! (28 B), write position and velocity (24 B): [`BYTES_PER_PARTICLE`].
 
-use crate::dynamics::{field::FieldForces, CHUNK};
+use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
 use crate::emitter::Emitter;
 use crate::error::Result;
 use crate::scene::Scene;
-use crate::sim::{ms, FieldSim, StepTimings};
-use crate::store::{ParticleInit, ParticleStore};
-use rayon::prelude::*;
+use crate::sim::{ms, FieldSim, Particles, StepCounts, StepTimings};
+use crate::store::{ParticleBatch, ParticleInit, ParticleStore};
 use std::time::Instant;
 
 /// Memory traffic of one particle's step.
@@ -35,7 +34,9 @@ pub struct BaselineSim {
     pub dt: f32,
     /// The last step's timings.
     pub last: StepTimings,
-    batch: Vec<ParticleInit>,
+    /// The last step's counts.
+    pub last_counts: StepCounts,
+    batch: ParticleBatch,
     dead: Vec<u32>,
 }
 
@@ -51,7 +52,8 @@ impl BaselineSim {
             time: 0.0,
             dt: scene.dt,
             last: StepTimings::default(),
-            batch: Vec::new(),
+            last_counts: StepCounts::default(),
+            batch: ParticleBatch::default(),
             dead: Vec::new(),
         })
     }
@@ -73,20 +75,12 @@ impl BaselineSim {
         let [px, py, pz] = &mut s.pos;
         let [vx, vy, vz] = &mut s.vel;
         let death = &s.death;
-        (
-            px.par_chunks_mut(CHUNK),
-            py.par_chunks_mut(CHUNK),
-            pz.par_chunks_mut(CHUNK),
-            vx.par_chunks_mut(CHUNK),
-            vy.par_chunks_mut(CHUNK),
-            vz.par_chunks_mut(CHUNK),
-        )
-            .into_par_iter()
-            .enumerate()
-            .map(|(k, (px, py, pz, vx, vy, vz))| {
+        par_chunks6(
+            [px, py, pz, vx, vy, vz],
+            CHUNK,
+            |start, [px, py, pz, vx, vy, vz]| {
                 kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
                 // The chunk is still in L1: find its dead now (rare, so a branchy scan).
-                let start = k * CHUNK;
                 let d = &death[start..start + py.len()];
                 py.iter()
                     .zip(d)
@@ -94,23 +88,19 @@ impl BaselineSim {
                     .filter(|(_, (&y, &dt))| y < floor || dt <= t)
                     .map(|(i, _)| (start + i) as u32)
                     .collect()
-            })
-            .collect()
+            },
+        )
     }
 }
 
 impl FieldSim for BaselineSim {
     fn step(&mut self) {
         let t0 = Instant::now();
-        let mut batch = std::mem::take(&mut self.batch);
-        batch.clear();
+        self.batch.clear();
         for e in &mut self.emitters {
-            e.emit(self.time, self.dt, &mut batch);
+            e.emit(self.time, self.dt, &mut self.batch);
         }
-        for p in &batch {
-            self.store.push_unchecked(p);
-        }
-        self.batch = batch;
+        self.store.append(&self.batch);
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
         let dead = self.advance();
@@ -127,14 +117,24 @@ impl FieldSim for BaselineSim {
         }
         self.last.cull_ms = ms(t2);
         self.last.relocation_ms = 0.0;
+        self.last_counts = StepCounts {
+            births: self.batch.len() as u64,
+            deaths: self.dead.len() as u64,
+            relocations: 0,
+            bodies: self.store.len() as u64,
+        };
     }
 
     fn time(&self) -> f64 {
         self.time
     }
 
-    fn store(&self) -> &ParticleStore {
-        &self.store
+    fn particles(&self) -> usize {
+        self.store.len()
+    }
+
+    fn next_id(&self) -> u64 {
+        self.store.next_id()
     }
 
     fn bodies(&self) -> usize {
@@ -143,6 +143,17 @@ impl FieldSim for BaselineSim {
 
     fn timings(&self) -> StepTimings {
         self.last
+    }
+
+    fn counts(&self) -> StepCounts {
+        self.last_counts
+    }
+
+    fn snapshot(&self, out: &mut Particles) {
+        self.extract_positions(&mut out.pos);
+        out.mass.clone_from(&self.store.mass);
+        out.id.clone_from(&self.store.id);
+        out.owner.clear();
     }
 
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {

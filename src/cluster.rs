@@ -6,6 +6,15 @@
 //! `centre + bias + offset`. A step moves only the centre, so it costs O(clusters) and equals
 //! the paper's "apply Δp and Δv to every member" exactly (lazy deltas).
 //!
+//! **Contiguous members.** A cluster's members are one range of the store: the head of a block
+//! of `2^class` slots that the cluster owns. Blocks come from per-class free lists, or from the
+//! end of the store. Joining appends to the block (moving the members to a block of the next
+//! class when it is full); absorbing rewrites the smaller cluster's members into the larger
+//! one's block; a death moves the block's last member into the hole. No member has a
+//! back-reference to patch, so each of these is O(1) per member moved, and every pass over a
+//! cluster's members streams. When spare slots outnumber live particles the store is compacted
+//! ([`Clusters::compact`]).
+//!
 //! Every change of membership keeps the frame fixed and moves the centre: joining, removing and
 //! absorbing set the new mass-weighted centre and put the difference into `bias`, so the members
 //! already there are never rewritten. Absorbing rewrites only the absorbed cluster's members
@@ -14,6 +23,7 @@
 //! Weights are masses; a cluster whose members all have zero mass (tracers) uses equal weights.
 
 use crate::store::{ParticleStore, NONE};
+use std::ops::Range;
 
 /// One merge, as seen by the cluster that was merged into and the one absorbed, for checking
 /// the error bounds of §6.2.
@@ -31,13 +41,26 @@ pub struct MergeRecord {
     pub vel_merged: [f64; 3],
 }
 
-/// A member's absolute state in `f64`, used while re-forming clusters.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct MemberState {
-    pub particle: u32,
+/// A member's absolute state in `f64` with its data, used while inserting and re-forming
+/// clusters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MemberState {
+    /// Stable id.
+    pub id: u64,
+    /// Position.
     pub pos: [f64; 3],
+    /// Velocity.
     pub vel: [f64; 3],
-    pub weight: f64,
+    /// Mass.
+    pub mass: f32,
+    /// Death time.
+    pub death: f32,
+}
+
+/// Smallest class whose block holds `n` members.
+#[inline]
+fn class_for(n: usize) -> u8 {
+    n.max(1).next_power_of_two().trailing_zeros() as u8
 }
 
 /// All clusters, structure of arrays.
@@ -51,15 +74,18 @@ pub struct Clusters {
     pub bias: Vec<[f64; 6]>,
     /// Total mass.
     pub mass: Vec<f64>,
-    /// Member particle indices.
-    pub members: Vec<Vec<u32>>,
-    /// Member count (`members[c].len()`, kept in a compact array: merge searches read it for
-    /// every candidate, and 4 bytes a cluster stay in cache where 24-byte `Vec` headers do not).
+    /// First store slot of the cluster's block (its members are `start..start + count`).
+    pub start: Vec<u32>,
+    /// Member count (a compact array: merge searches read it for every candidate).
     pub count: Vec<u32>,
+    /// Block class: the block holds `2^class` slots.
+    pub class: Vec<u8>,
     /// Live flag per slot.
     pub alive: Vec<bool>,
     /// The k-D leaf holding the cluster.
     pub node: Vec<u32>,
+    /// The cluster's index in its leaf's list (so leaving a leaf is O(1)).
+    pub leaf_slot: Vec<u32>,
     /// The ROI (index in precedence order) holding the cluster.
     pub roi: Vec<u32>,
     /// Lower corner of the members' position offsets (frame coordinates); may be loose.
@@ -68,7 +94,13 @@ pub struct Clusters {
     pub off_hi: Vec<[f32; 3]>,
     /// A lower bound on the members' death times.
     pub min_death: Vec<f32>,
+    /// Lower corner of the grid cell the cluster was placed in, per axis (`-inf` for free
+    /// slots): the relocation test is `cell_lo <= centre < cell_hi`, one vectorised pass.
+    pub cell_lo: [Vec<f32>; 3],
+    /// Upper corner of the cluster's grid cell, per axis (`+inf` for free slots).
+    pub cell_hi: [Vec<f32>; 3],
     free: Vec<u32>,
+    free_blocks: Vec<Vec<u32>>,
     live: usize,
     /// When `Some`, every merge is recorded here (tests of §6.2's bounds).
     pub merge_log: Option<Vec<MergeRecord>>,
@@ -103,6 +135,13 @@ impl Clusters {
     #[inline]
     pub fn size(&self, c: u32) -> usize {
         self.count[c as usize] as usize
+    }
+
+    /// The store slots of `c`'s members.
+    #[inline]
+    pub fn members(&self, c: u32) -> Range<usize> {
+        let s = self.start[c as usize] as usize;
+        s..s + self.count[c as usize] as usize
     }
 
     /// Centre of `c` as `f64` triple.
@@ -144,14 +183,34 @@ impl Clusters {
         ]
     }
 
-    /// Absolute state of member particle `p` of cluster `c`.
+    /// Absolute state of the member of cluster `c` at store slot `s`.
     #[inline]
-    pub fn member_state(&self, store: &ParticleStore, c: u32, p: u32) -> ([f64; 3], [f64; 3]) {
+    pub fn member_state(&self, store: &ParticleStore, c: u32, s: usize) -> ([f64; 3], [f64; 3]) {
         let f = self.frame(c);
-        let p = p as usize;
-        let pos = std::array::from_fn(|a| f[a] + f64::from(store.pos[a][p]));
-        let vel = std::array::from_fn(|a| f[3 + a] + f64::from(store.vel[a][p]));
+        let pos = std::array::from_fn(|a| f[a] + f64::from(store.pos[a][s]));
+        let vel = std::array::from_fn(|a| f[3 + a] + f64::from(store.vel[a][s]));
         (pos, vel)
+    }
+
+    /// The member at store slot `s` of `c`, whole.
+    fn member(&self, store: &ParticleStore, c: u32, s: usize) -> MemberState {
+        let (pos, vel) = self.member_state(store, c, s);
+        MemberState {
+            id: store.id[s],
+            pos,
+            vel,
+            mass: store.mass[s],
+            death: store.death[s],
+        }
+    }
+
+    /// Sets the grid-cell box that `c`'s relocation test compares its centre with.
+    #[inline]
+    pub(crate) fn set_cell(&mut self, c: u32, lo: [f32; 3], hi: [f32; 3]) {
+        for a in 0..3 {
+            self.cell_lo[a][c as usize] = lo[a];
+            self.cell_hi[a][c as usize] = hi[a];
+        }
     }
 
     fn alloc(&mut self) -> u32 {
@@ -164,13 +223,17 @@ impl Clusters {
         for a in 0..3 {
             self.centre[a].push(0.0);
             self.velocity[a].push(0.0);
+            self.cell_lo[a].push(f32::NEG_INFINITY);
+            self.cell_hi[a].push(f32::INFINITY);
         }
         self.bias.push([0.0; 6]);
         self.mass.push(0.0);
-        self.members.push(Vec::new());
+        self.start.push(NONE);
         self.count.push(0);
+        self.class.push(0);
         self.alive.push(true);
         self.node.push(NONE);
+        self.leaf_slot.push(NONE);
         self.roi.push(0);
         self.off_lo.push([0.0; 3]);
         self.off_hi.push([0.0; 3]);
@@ -178,15 +241,53 @@ impl Clusters {
         c
     }
 
-    /// Frees an empty cluster's slot.
+    /// A block of `2^class` store slots: a freed one of that class, or new slots at the end.
+    fn block_alloc(&mut self, store: &mut ParticleStore, class: u8) -> u32 {
+        let k = class as usize;
+        if k >= self.free_blocks.len() {
+            self.free_blocks.resize(k + 1, Vec::new());
+        }
+        match self.free_blocks[k].pop() {
+            Some(s) => s,
+            None => store.grow(1 << class) as u32,
+        }
+    }
+
+    /// Gives `c` a block, or a larger one, that holds `n` members (members move, in order).
+    fn reserve(&mut self, store: &mut ParticleStore, c: u32, n: usize) {
+        let i = c as usize;
+        if self.start[i] != NONE && n <= 1 << self.class[i] {
+            return;
+        }
+        let class = class_for(n);
+        let start = self.block_alloc(store, class);
+        if self.start[i] != NONE {
+            store.copy_range(
+                self.start[i] as usize,
+                start as usize,
+                self.count[i] as usize,
+            );
+            self.free_blocks[self.class[i] as usize].push(self.start[i]);
+        }
+        self.start[i] = start;
+        self.class[i] = class;
+    }
+
+    /// Frees an empty cluster's slot and its block.
     pub(crate) fn release(&mut self, c: u32) {
         let i = c as usize;
-        debug_assert!(self.members[i].is_empty());
+        debug_assert_eq!(self.count[i], 0);
         debug_assert!(self.alive[i]);
+        if self.start[i] != NONE {
+            self.free_blocks[self.class[i] as usize].push(self.start[i]);
+            self.start[i] = NONE;
+        }
         self.alive[i] = false;
         for a in 0..3 {
             self.centre[a][i] = 0.0;
             self.velocity[a][i] = 0.0;
+            self.cell_lo[a][i] = f32::NEG_INFINITY;
+            self.cell_hi[a][i] = f32::INFINITY;
         }
         self.bias[i] = [0.0; 6];
         self.mass[i] = 0.0;
@@ -195,63 +296,54 @@ impl Clusters {
         self.free.push(c);
     }
 
-    /// A new cluster of one unowned particle `p` (its stored state is absolute).
-    pub(crate) fn create(&mut self, store: &mut ParticleStore, p: u32) -> u32 {
-        let c = self.alloc();
-        let (i, pi) = (c as usize, p as usize);
-        for a in 0..3 {
-            self.centre[a][i] = f64::from(store.pos[a][pi]);
-            self.velocity[a][i] = f64::from(store.vel[a][pi]);
-            store.pos[a][pi] = 0.0;
-            store.vel[a][pi] = 0.0;
-        }
-        self.bias[i] = [0.0; 6];
-        self.mass[i] = f64::from(store.mass[pi]);
-        self.off_lo[i] = [0.0; 3];
-        self.off_hi[i] = [0.0; 3];
-        self.min_death[i] = store.death[pi];
-        self.members[i].push(p);
-        self.count[i] = 1;
-        store.owner[pi] = c;
-        store.slot[pi] = 0;
-        c
+    /// A new cluster of one particle.
+    pub(crate) fn create(&mut self, store: &mut ParticleStore, m: &MemberState) -> u32 {
+        self.form(store, std::slice::from_ref(m), false)
     }
 
-    /// Adds unowned particle `p` (absolute stored state) to `c`. With `adopt_velocity` (the
-    /// emitter rule of §5.1) the particle takes the cluster's velocity instead of averaging its
-    /// own in.
-    pub(crate) fn join(&mut self, store: &mut ParticleStore, c: u32, p: u32, adopt_velocity: bool) {
-        let (i, pi) = (c as usize, p as usize);
-        let n = self.members[i].len();
-        let (wc, wp) = weights(self.mass[i], f64::from(store.mass[pi]), n, 1);
+    /// Adds particle `m` to `c`. With `adopt_velocity` (the emitter rule of §5.1) the particle
+    /// takes the cluster's velocity instead of averaging its own in.
+    pub(crate) fn join(
+        &mut self,
+        store: &mut ParticleStore,
+        c: u32,
+        m: &MemberState,
+        adopt_velocity: bool,
+    ) {
+        let i = c as usize;
+        let n = self.count[i] as usize;
+        self.reserve(store, c, n + 1);
+        let s = self.start[i] as usize + n;
+        let (wc, wp) = weights(self.mass[i], f64::from(m.mass), n, 1);
         let f = self.frame(c);
         for a in 0..3 {
-            let x = f64::from(store.pos[a][pi]);
+            let x = m.pos[a];
             let old = self.centre[a][i];
             let new = (wc * old + wp * x) / (wc + wp);
             self.centre[a][i] = new;
             self.bias[i][a] += old - new;
             let off = (x - f[a]) as f32;
-            store.pos[a][pi] = off;
+            store.pos[a][s] = off;
             self.off_lo[i][a] = self.off_lo[i][a].min(off);
             self.off_hi[i][a] = self.off_hi[i][a].max(off);
-            let v = f64::from(store.vel[a][pi]);
+            let v = m.vel[a];
             if adopt_velocity {
                 // The particle moves with the centre: offset cancels the bias.
-                store.vel[a][pi] = -self.bias[i][3 + a] as f32;
+                store.vel[a][s] = -self.bias[i][3 + a] as f32;
             } else {
                 let old = self.velocity[a][i];
                 let new = (wc * old + wp * v) / (wc + wp);
                 self.velocity[a][i] = new;
                 self.bias[i][3 + a] += old - new;
-                store.vel[a][pi] = (v - f[3 + a]) as f32;
+                store.vel[a][s] = (v - f[3 + a]) as f32;
             }
         }
-        self.mass[i] += f64::from(store.mass[pi]);
-        self.min_death[i] = self.min_death[i].min(store.death[pi]);
-        store.owner[pi] = c;
-        store.slot[pi] = n as u32;
-        self.members[i].push(p);
+        store.mass[s] = m.mass;
+        store.death[s] = m.death;
+        store.id[s] = m.id;
+        store.add_live(1);
+        self.mass[i] += f64::from(m.mass);
+        self.min_death[i] = self.min_death[i].min(m.death);
         self.count[i] += 1;
     }
 
@@ -280,70 +372,65 @@ impl Clusters {
             self.velocity[ax][k] = new;
             self.bias[k][3 + ax] += old - new;
         }
-        // The kept frame did not move; rewrite the absorbed members into it.
+        // The kept frame did not move; rewrite the absorbed members into it, at the end of
+        // the kept block: two streams, one per column.
+        let (nk, ng) = (self.size(keep), self.size(gone));
+        self.reserve(store, keep, nk + ng);
         let d: [f64; 6] = std::array::from_fn(|j| fg[j] - fk[j]);
-        let moved = std::mem::take(&mut self.members[g]);
-        let base = self.members[k].len() as u32;
-        for (n, &p) in moved.iter().enumerate() {
-            let pi = p as usize;
-            for ax in 0..3 {
-                store.pos[ax][pi] = (f64::from(store.pos[ax][pi]) + d[ax]) as f32;
-                store.vel[ax][pi] = (f64::from(store.vel[ax][pi]) + d[3 + ax]) as f32;
+        let (src, dst) = (self.start[g] as usize, self.start[k] as usize + nk);
+        for ax in 0..3 {
+            let (dp, dv) = (d[ax], d[3 + ax]);
+            for j in 0..ng {
+                store.pos[ax][dst + j] = (f64::from(store.pos[ax][src + j]) + dp) as f32;
+                store.vel[ax][dst + j] = (f64::from(store.vel[ax][src + j]) + dv) as f32;
             }
-            store.owner[pi] = keep;
-            store.slot[pi] = base + n as u32;
         }
+        store.mass.copy_within(src..src + ng, dst);
+        store.death.copy_within(src..src + ng, dst);
+        store.id.copy_within(src..src + ng, dst);
         let (glo, ghi) = (self.off_lo[g], self.off_hi[g]);
         for (ax, shift) in d.iter().take(3).enumerate() {
             self.off_lo[k][ax] = self.off_lo[k][ax].min((f64::from(glo[ax]) + shift) as f32);
             self.off_hi[k][ax] = self.off_hi[k][ax].max((f64::from(ghi[ax]) + shift) as f32);
         }
-        self.members[k].extend_from_slice(&moved);
-        self.count[k] = self.members[k].len() as u32;
+        self.count[k] += ng as u32;
         self.count[g] = 0;
-        let mut recycled = moved;
-        recycled.clear();
-        self.members[g] = recycled;
-        let record = MergeRecord {
-            mass_a: if keep == a {
-                self.mass[k]
-            } else {
-                self.mass[g]
-            },
-            mass_b: if keep == a {
-                self.mass[g]
-            } else {
-                self.mass[k]
-            },
-            vel_a,
-            vel_b,
-            vel_merged: self.velocity_of(keep),
-        };
+        let (mk, mg) = (self.mass[k], self.mass[g]);
         if let Some(log) = self.merge_log.as_mut() {
-            log.push(record);
+            let (mass_a, mass_b) = if keep == a { (mk, mg) } else { (mg, mk) };
+            log.push(MergeRecord {
+                mass_a,
+                mass_b,
+                vel_a,
+                vel_b,
+                vel_merged: [
+                    self.velocity[0][k],
+                    self.velocity[1][k],
+                    self.velocity[2][k],
+                ],
+            });
         }
-        self.mass[k] += self.mass[g];
+        self.mass[k] += mg;
         self.min_death[k] = self.min_death[k].min(self.min_death[g]);
         self.release(gone);
         keep
     }
 
-    /// Takes member at `slot` out of `c`, leaving the particle with its *absolute* state stored
-    /// and no owner. The centre moves to the remaining members' centre; the frame stays.
-    /// Returns true when `c` is left empty (the caller releases it).
-    pub(crate) fn take_member(&mut self, store: &mut ParticleStore, c: u32, slot: usize) -> bool {
+    /// Removes the member at store slot `s` of `c` (it dies): the block's last member moves
+    /// into its slot, and the centre moves to the remaining members' centre while the frame
+    /// stays. Returns true when `c` is left empty (the caller releases it).
+    pub(crate) fn remove_member(&mut self, store: &mut ParticleStore, c: u32, s: usize) -> bool {
         let i = c as usize;
-        let p = self.members[i][slot];
-        let pi = p as usize;
-        let (pos, vel) = self.member_state(store, c, p);
-        let mp = f64::from(store.mass[pi]);
-        let n = self.members[i].len();
+        let (pos, vel) = self.member_state(store, c, s);
+        let mp = f64::from(store.mass[s]);
+        let n = self.count[i] as usize;
         let rest = self.mass[i] - mp;
-        self.members[i].swap_remove(slot);
-        self.count[i] -= 1;
-        if let Some(&moved) = self.members[i].get(slot) {
-            store.slot[moved as usize] = slot as u32;
+        let last = self.start[i] as usize + n - 1;
+        if s != last {
+            store.copy_range(last, s, 1);
         }
+        self.count[i] -= 1;
+        store.remove_live(1);
         if n == 1 {
             self.mass[i] = 0.0;
         } else if rest > 1e-9 * self.mass[i] || self.mass[i] == 0.0 {
@@ -368,43 +455,34 @@ impl Clusters {
             // Only zero-mass members remain: their equal-weight centre, from scratch.
             self.recentre(store, c);
         }
-        for a in 0..3 {
-            store.pos[a][pi] = pos[a] as f32;
-            store.vel[a][pi] = vel[a] as f32;
-        }
-        store.owner[pi] = NONE;
-        self.members[i].is_empty()
+        n == 1
     }
 
     /// Recomputes `c`'s centre from its members, keeping the frame (so no offset is rewritten),
-    /// and tightens its offset box and death bound.
+    /// and tightens its offset box and death bound. One streaming pass over the block.
     pub(crate) fn recentre(&mut self, store: &ParticleStore, c: u32) {
         let i = c as usize;
+        let r = self.members(c);
         let f = self.frame(c);
-        let (mut w, mut sp, mut sv) = (0.0f64, [0.0f64; 3], [0.0f64; 3]);
-        let mut total_mass = 0.0;
-        for &p in &self.members[i] {
-            total_mass += f64::from(store.mass[p as usize]);
-        }
+        let total_mass: f64 = store.mass[r.clone()].iter().map(|&m| f64::from(m)).sum();
         let use_mass = total_mass > 0.0;
+        let (mut w, mut sp, mut sv) = (0.0f64, [0.0f64; 3], [0.0f64; 3]);
         let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-        let mut min_death = f32::INFINITY;
-        for &p in &self.members[i] {
-            let pi = p as usize;
+        for s in r.clone() {
             let wi = if use_mass {
-                f64::from(store.mass[pi])
+                f64::from(store.mass[s])
             } else {
                 1.0
             };
             w += wi;
             for a in 0..3 {
-                sp[a] += wi * f64::from(store.pos[a][pi]);
-                sv[a] += wi * f64::from(store.vel[a][pi]);
-                lo[a] = lo[a].min(store.pos[a][pi]);
-                hi[a] = hi[a].max(store.pos[a][pi]);
+                sp[a] += wi * f64::from(store.pos[a][s]);
+                sv[a] += wi * f64::from(store.vel[a][s]);
+                lo[a] = lo[a].min(store.pos[a][s]);
+                hi[a] = hi[a].max(store.pos[a][s]);
             }
-            min_death = min_death.min(store.death[pi]);
         }
+        let min_death = store.death[r].iter().copied().fold(f32::INFINITY, f32::min);
         if w > 0.0 {
             for a in 0..3 {
                 self.centre[a][i] = f[a] + sp[a] / w;
@@ -419,75 +497,84 @@ impl Clusters {
         self.min_death[i] = min_death;
     }
 
-    /// Dissolves `c`: returns its members' absolute states (f64) and releases the slot. The
-    /// particles are left unowned; their stored offsets are stale until re-formed.
-    pub(crate) fn dissolve(&mut self, store: &ParticleStore, c: u32, out: &mut Vec<MemberState>) {
-        let i = c as usize;
-        let use_mass = self.mass[i] > 0.0;
-        let members = std::mem::take(&mut self.members[i]);
-        for &p in &members {
-            let (pos, vel) = self.member_state(store, c, p);
-            let m = f64::from(store.mass[p as usize]);
-            out.push(MemberState {
-                particle: p,
-                pos,
-                vel,
-                weight: if use_mass { m } else { 1.0 },
-            });
+    /// Dissolves `c`: appends its members' absolute states (f64) to `out` and releases the
+    /// slot and its block.
+    pub(crate) fn dissolve(
+        &mut self,
+        store: &mut ParticleStore,
+        c: u32,
+        out: &mut Vec<MemberState>,
+    ) {
+        for s in self.members(c) {
+            out.push(self.member(store, c, s));
         }
-        let mut recycled = members;
-        recycled.clear();
-        self.members[i] = recycled;
-        self.count[i] = 0;
+        store.remove_live(self.size(c));
+        self.count[c as usize] = 0;
         self.release(c);
     }
 
-    /// A new cluster from member states (absolute, f64): centre is their weighted mean, offsets
-    /// are rewritten relative to it.
-    pub(crate) fn form(&mut self, store: &mut ParticleStore, states: &[MemberState]) -> u32 {
+    /// A new cluster from member states (absolute, f64): the centre is their weighted mean,
+    /// offsets are written relative to it into a fresh block. With `adopt_first` (the emitter
+    /// rule of §5.1) every member takes the first one's velocity.
+    pub(crate) fn form(
+        &mut self,
+        store: &mut ParticleStore,
+        states: &[MemberState],
+        adopt_first: bool,
+    ) -> u32 {
         debug_assert!(!states.is_empty());
         let c = self.alloc();
         let i = c as usize;
-        let mut w: f64 = states.iter().map(|s| s.weight).sum();
-        let equal = w <= 0.0;
-        if equal {
-            w = states.len() as f64;
-        }
+        let n = states.len();
+        self.start[i] = NONE;
+        self.count[i] = 0;
+        self.reserve(store, c, n);
+        let mass: f64 = states.iter().map(|s| f64::from(s.mass)).sum();
+        let equal = mass <= 0.0;
+        let w = if equal { n as f64 } else { mass };
         let mut cp = [0.0f64; 3];
         let mut cv = [0.0f64; 3];
         for s in states {
-            let wi = if equal { 1.0 } else { s.weight };
+            let wi = if equal { 1.0 } else { f64::from(s.mass) };
             for a in 0..3 {
                 cp[a] += wi * s.pos[a];
                 cv[a] += wi * s.vel[a];
             }
         }
-        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-        let mut mass = 0.0;
-        let mut min_death = f32::INFINITY;
         for a in 0..3 {
             cp[a] /= w;
-            cv[a] /= w;
+            cv[a] = if adopt_first {
+                states[0].vel[a]
+            } else {
+                cv[a] / w
+            };
             self.centre[a][i] = cp[a];
             self.velocity[a][i] = cv[a];
         }
         self.bias[i] = [0.0; 6];
-        for (n, s) in states.iter().enumerate() {
-            let pi = s.particle as usize;
+        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        let mut min_death = f32::INFINITY;
+        let base = self.start[i] as usize;
+        for (k, s) in states.iter().enumerate() {
+            let j = base + k;
             for a in 0..3 {
                 let off = (s.pos[a] - cp[a]) as f32;
-                store.pos[a][pi] = off;
-                store.vel[a][pi] = (s.vel[a] - cv[a]) as f32;
+                store.pos[a][j] = off;
+                store.vel[a][j] = if adopt_first {
+                    0.0
+                } else {
+                    (s.vel[a] - cv[a]) as f32
+                };
                 lo[a] = lo[a].min(off);
                 hi[a] = hi[a].max(off);
             }
-            mass += f64::from(store.mass[pi]);
-            min_death = min_death.min(store.death[pi]);
-            store.owner[pi] = c;
-            store.slot[pi] = n as u32;
-            self.members[i].push(s.particle);
+            store.mass[j] = s.mass;
+            store.death[j] = s.death;
+            store.id[j] = s.id;
+            min_death = min_death.min(s.death);
         }
-        self.count[i] = states.len() as u32;
+        store.add_live(n);
+        self.count[i] = n as u32;
         self.mass[i] = mass;
         self.off_lo[i] = lo;
         self.off_hi[i] = hi;
@@ -506,6 +593,51 @@ impl Clusters {
             self.centre[a][i] = centre[a];
             self.velocity[a][i] = velocity[a];
         }
+    }
+
+    /// Store slots in use by blocks (live members plus spare slots).
+    pub fn block_slots(&self) -> usize {
+        (0..self.slots())
+            .filter(|&c| self.alive[c])
+            .map(|c| 1usize << self.class[c])
+            .sum()
+    }
+
+    /// Compacts the store when the layout has decayed: once the store holds more than twice
+    /// as many slots as live particles (and at least 4096), every live cluster's members are
+    /// copied, in cluster order, into a fresh store with blocks just large enough. Amortised
+    /// O(1) a particle: it runs only after the store has doubled past the live count.
+    pub(crate) fn compact(&mut self, store: &mut ParticleStore) -> bool {
+        if store.slots() <= 4096 || store.slots() <= 2 * store.len() {
+            return false;
+        }
+        let mut fresh = ParticleStore::new();
+        let next_id = store.next_id();
+        for c in 0..self.slots() {
+            if !self.alive[c] {
+                continue;
+            }
+            let n = self.count[c] as usize;
+            let class = class_for(n);
+            let start = fresh.grow(1 << class);
+            let src = self.start[c] as usize;
+            for a in 0..3 {
+                fresh.pos[a][start..start + n].copy_from_slice(&store.pos[a][src..src + n]);
+                fresh.vel[a][start..start + n].copy_from_slice(&store.vel[a][src..src + n]);
+            }
+            fresh.mass[start..start + n].copy_from_slice(&store.mass[src..src + n]);
+            fresh.death[start..start + n].copy_from_slice(&store.death[src..src + n]);
+            fresh.id[start..start + n].copy_from_slice(&store.id[src..src + n]);
+            self.start[c] = start as u32;
+            self.class[c] = class;
+        }
+        fresh.add_live(store.len());
+        fresh.take_ids(next_id as usize);
+        *store = fresh;
+        for list in &mut self.free_blocks {
+            list.clear();
+        }
+        true
     }
 
     /// Total momentum (Σ M·V) and mass of the live clusters, in f64.

@@ -1,11 +1,19 @@
 //! Emitters (§5.1, §6.1): seeded, deterministic particle sources with a rate, a cone of
 //! directions, speed and lifetime jitter, and an active time window.
+//!
+//! **Emission is a vectorised loop**, the same for the baseline and SLOD: no emitter clusters
+//! away the cost of drawing its particles, so at a few ns a particle it caps every speed-up.
+//! The random numbers are counter-based ([`uniform`]: a 32-bit integer hash of the seed, the
+//! particle's serial number and the draw), so particle `n`'s draws do not depend on any other
+//! particle's, and the loop body has no sequential state: LLVM packs it into SIMD lanes. The
+//! cone's azimuth uses polynomial sine and cosine ([`sin_cos_turns`]) instead of libm calls,
+//! which do not vectorise. Birth moments within a step are stratified (particle `i` of `n` is
+//! born in the `i`-th `n`-th of the step, at a random point of it), so a step's particles come
+//! out ordered along the stream: SLOD cuts them into clusters without sorting.
 
 use crate::error::{finite, finite3, Result, SlodError};
-use crate::store::ParticleInit;
+use crate::store::ParticleBatch;
 use glam::Vec3;
-use rand::{RngExt, SeedableRng};
-use rand_pcg::Pcg64Mcg;
 
 /// A particle source.
 #[derive(Debug, Clone)]
@@ -30,7 +38,8 @@ pub struct Emitter {
     pub mass: f32,
     /// Emission starts at this simulated time.
     pub start: f64,
-    rng: Pcg64Mcg,
+    seed: u32,
+    serial: u32,
     carry: f64,
 }
 
@@ -80,7 +89,7 @@ impl Emitter {
     /// let spec = EmitterSpec { position: Vec3::ZERO, direction: Vec3::Y, spread: 0.1, speed: 5.0,
     ///     speed_jitter: 0.05, rate: 600.0, lifetime: 3.0, lifetime_jitter: 0.1, mass: 1e-3, start: 0.0 };
     /// let mut e = Emitter::new(spec, 7).unwrap();
-    /// let mut out = Vec::new();
+    /// let mut out = slod::store::ParticleBatch::default();
     /// e.emit(0.0, 0.1, &mut out);
     /// assert_eq!(out.len(), 60);
     /// ```
@@ -144,14 +153,16 @@ impl Emitter {
             lifetime_jitter: spec.lifetime_jitter,
             mass: spec.mass,
             start: spec.start,
-            rng: Pcg64Mcg::seed_from_u64(seed),
+            seed: (seed ^ (seed >> 32)) as u32,
+            serial: 0,
             carry: 0.0,
         })
     }
 
     /// Appends the particles emitted during the step `[t, t + dt)` to `out`. Each is placed as
-    /// if born at a uniformly random moment in the step (so a stream has no visible banding).
-    pub fn emit(&mut self, t: f64, dt: f32, out: &mut Vec<ParticleInit>) {
+    /// if born at a random moment of its stratum of the step (so a stream has no visible
+    /// banding), in birth order: the latest-born (nearest the nozzle) last.
+    pub fn emit(&mut self, t: f64, dt: f32, out: &mut ParticleBatch) {
         if t + f64::from(dt) <= self.start {
             return;
         }
@@ -159,26 +170,96 @@ impl Emitter {
         self.carry += f64::from(self.rate) * active;
         let n = self.carry.floor();
         self.carry -= n;
+        let n = n as usize;
+        if n == 0 {
+            return;
+        }
+        let at = out.grow(n);
         let (u, w) = self.direction.any_orthonormal_pair();
         let cos_max = self.spread.cos();
-        for _ in 0..n as usize {
+        let (seed, serial) = (self.seed, self.serial);
+        self.serial = self.serial.wrapping_add(n as u32);
+        let d = self.direction;
+        let (p0, speed, sj, life, lj) = (
+            self.position,
+            self.speed,
+            self.speed_jitter,
+            self.lifetime,
+            self.lifetime_jitter,
+        );
+        let end = t + f64::from(dt);
+        let m = self.mass;
+        let inv_n = 1.0 / n as f32;
+        let [px, py, pz] = &mut out.pos;
+        let [vx, vy, vz] = &mut out.vel;
+        let (px, py, pz) = (&mut px[at..], &mut py[at..], &mut pz[at..]);
+        let (vx, vy, vz) = (&mut vx[at..], &mut vy[at..], &mut vz[at..]);
+        let (mass, death) = (&mut out.mass[at..], &mut out.death[at..]);
+        // One particle per iteration, no loop-carried state: this body vectorises.
+        for i in 0..n {
+            let k = serial.wrapping_add(i as u32);
             // Uniform on the spherical cap: cos of the polar angle uniform in [cos_max, 1].
-            let cos_a = 1.0 - self.rng.random::<f32>() * (1.0 - cos_max);
+            let cos_a = 1.0 - uniform(seed, k, 0) * (1.0 - cos_max);
             let sin_a = (1.0 - cos_a * cos_a).max(0.0).sqrt();
-            let phi = self.rng.random::<f32>() * std::f32::consts::TAU;
-            let dir = self.direction * cos_a + (u * phi.cos() + w * phi.sin()) * sin_a;
-            let speed =
-                self.speed * (1.0 + self.speed_jitter * (2.0 * self.rng.random::<f32>() - 1.0));
-            let life = self.lifetime
-                * (1.0 + self.lifetime_jitter * (2.0 * self.rng.random::<f32>() - 1.0));
-            let age = self.rng.random::<f32>() * dt;
-            let vel = dir * speed;
-            out.push(ParticleInit {
-                pos: self.position + vel * age,
-                vel,
-                mass: self.mass,
-                death_time: (t + f64::from(dt - age) + f64::from(life)) as f32,
-            });
+            let (s_phi, c_phi) = sin_cos_turns(uniform(seed, k, 1));
+            let v = speed * (1.0 + sj * (2.0 * uniform(seed, k, 2) - 1.0));
+            let l = life * (1.0 + lj * (2.0 * uniform(seed, k, 3) - 1.0));
+            // Stratified age: the first particle is the oldest.
+            let age = dt * (1.0 - (i as f32 + uniform(seed, k, 4)) * inv_n);
+            let dir = d * cos_a + (u * c_phi + w * s_phi) * sin_a;
+            let vel = dir * v;
+            let pos = p0 + vel * age;
+            px[i] = pos.x;
+            py[i] = pos.y;
+            pz[i] = pos.z;
+            vx[i] = vel.x;
+            vy[i] = vel.y;
+            vz[i] = vel.z;
+            mass[i] = m;
+            death[i] = (end - f64::from(age) + f64::from(l)) as f32;
         }
     }
+}
+
+/// A uniform draw in `[0, 1)`: draw `d` of particle `k` of the stream `seed`. A counter-based
+/// generator: two rounds of a 32-bit multiply–xorshift hash (the `lowbias32` constants), so
+/// every particle's draws are independent of the others' and the loop over particles
+/// vectorises. Deterministic across machines and thread counts.
+#[inline(always)]
+pub fn uniform(seed: u32, k: u32, d: u32) -> f32 {
+    let mut x = seed ^ k.wrapping_mul(0x9E37_79B9) ^ d.wrapping_mul(0x85EB_CA6B);
+    for _ in 0..2 {
+        x ^= x >> 16;
+        x = x.wrapping_mul(0x7FEB_352D);
+        x ^= x >> 15;
+        x = x.wrapping_mul(0x846C_A68B);
+        x ^= x >> 16;
+    }
+    (x >> 8) as f32 * (1.0 / 16_777_216.0)
+}
+
+/// `(sin, cos)` of `2π·u` for `u` in `[0, 1)`: branch-free polynomials (Taylor to degree 11 and
+/// 12 on `[-π/2, π/2]`, error below 1e-7), so a loop over particles vectorises.
+#[inline(always)]
+pub fn sin_cos_turns(u: f32) -> (f32, f32) {
+    use std::f32::consts::{PI, TAU};
+    // x in [-π, π), folded into [-π/2, π/2] with the cosine's sign flipped.
+    let x = TAU * u - PI;
+    let half = PI * 0.5;
+    let folded = x.abs() > half;
+    let y = if folded { x.signum() * PI - x } else { x };
+    let y2 = y * y;
+    let s = y
+        * (1.0
+            + y2 * (-1.0 / 6.0
+                + y2 * (1.0 / 120.0
+                    + y2 * (-1.0 / 5040.0 + y2 * (1.0 / 362_880.0 - y2 / 39_916_800.0)))));
+    let c = 1.0
+        + y2 * (-0.5
+            + y2 * (1.0 / 24.0
+                + y2 * (-1.0 / 720.0
+                    + y2 * (1.0 / 40_320.0 + y2 * (-1.0 / 3_628_800.0 + y2 / 479_001_600.0)))));
+    let c = if folded { -c } else { c };
+    // sin(2πu) = -sin(x), cos(2πu) = -cos(x), since x = 2πu - π.
+    (-s, -c)
 }

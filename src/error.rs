@@ -65,6 +65,9 @@ pub enum SlodError {
         /// What it must be.
         why: &'static str,
     },
+    /// A particle id that is not alive (never spawned, or dead).
+    #[error("no live particle with id {0}")]
+    NoSuchParticle(u64),
     /// An ROI index that does not exist.
     #[error("no region of interest with index {0}")]
     NoSuchRoi(usize),

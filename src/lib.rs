@@ -53,7 +53,7 @@ pub mod prelude {
     pub use crate::roi::{Aabb, PhysicalAxis, Quantity, Region, Roi, RoiParams};
     pub use crate::scene::fountain::{fountain, FountainConfig, Scale};
     pub use crate::scene::Scene;
-    pub use crate::sim::{FieldSim, SlodSim, StepTimings};
-    pub use crate::store::{ParticleInit, ParticleStore};
+    pub use crate::sim::{FieldSim, Particles, SlodSim, StepCounts, StepTimings};
+    pub use crate::store::{ParticleBatch, ParticleInit, ParticleStore};
     pub use crate::{Result, SlodError};
 }

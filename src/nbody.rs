@@ -12,13 +12,13 @@
 //! splits happen here, between the drift and the force evaluation, so every cluster the next
 //! kick reads has an acceleration of its own), forces, kick (½ dt).
 
-use crate::cluster::Clusters;
+use crate::cluster::{Clusters, MemberState};
 use crate::dynamics::gravity::{BarnesHut, Bodies, DirectSum, ForceStats, Gravity};
 use crate::dynamics::leapfrog::{drift, kick};
 use crate::error::{Result, SlodError};
 use crate::scene::NbodyScene;
 use crate::sim::ms;
-use crate::store::{ParticleInit, ParticleStore};
+use crate::store::{ParticleStore, NONE};
 use crate::tree::SlodTree;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -119,8 +119,8 @@ pub trait NbodySim {
     fn states(&self, out: &mut ParticleStates);
     /// Absolute positions of every particle in `f32`, in store order (what a renderer reads).
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]);
-    /// The cluster of every particle, in store order (`None` without SLOD).
-    fn owners(&self) -> Option<&[u32]> {
+    /// The cluster of every particle, in id order (`None` without SLOD).
+    fn owners(&self) -> Option<Vec<u32>> {
         None
     }
 }
@@ -346,13 +346,15 @@ impl SlodNbody {
             interactions: 0,
         };
         for p in &scene.bodies {
-            let p = ParticleInit {
-                death_time: f32::INFINITY,
-                ..*p
+            p.validate()?;
+            let m = MemberState {
+                id: s.store.take_ids(1),
+                pos: p.pos.as_dvec3().to_array(),
+                vel: p.vel.as_dvec3().to_array(),
+                mass: p.mass,
+                death: f32::INFINITY,
             };
-            let i = s.store.spawn(&p)?;
-            s.tree
-                .insert_particle(&mut s.clusters, &mut s.store, i as u32);
+            s.tree.insert_particle(&mut s.clusters, &mut s.store, &m);
         }
         s.forces()?;
         Ok(s)
@@ -396,6 +398,19 @@ impl SlodNbody {
     /// Checks the bookkeeping (see [`crate::sim::check_bookkeeping`]).
     pub fn check_invariants(&self) -> std::result::Result<(), String> {
         crate::sim::check_bookkeeping(&self.store, &self.clusters, &self.tree)
+    }
+
+    /// (cluster, store slot) of every body, indexed by id: N-body bodies never die, so their
+    /// ids are `0..n`, and results come out in the baseline's order.
+    fn slots_by_id(&self) -> Vec<(u32, u32)> {
+        let cl = &self.clusters;
+        let mut by_id = vec![(NONE, NONE); self.store.len()];
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            for s in cl.members(c) {
+                by_id[self.store.id[s] as usize] = (c, s as u32);
+            }
+        }
+        by_id
     }
 
     /// Accelerations of the live clusters, by slot (for tests of the mass partition).
@@ -444,18 +459,26 @@ impl NbodySim for SlodNbody {
     }
 
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
-        crate::sim::extract_into(&self.store, &self.clusters, 0, out);
+        let by_id = self.slots_by_id();
+        for (a, o) in out.iter_mut().enumerate() {
+            o.clear();
+            o.extend(by_id.iter().map(|&(c, s)| {
+                let f = self.clusters.frame(c)[a];
+                (f + f64::from(self.store.pos[a][s as usize])) as f32
+            }));
+        }
     }
 
-    fn owners(&self) -> Option<&[u32]> {
-        Some(&self.store.owner)
+    fn owners(&self) -> Option<Vec<u32>> {
+        Some(self.slots_by_id().iter().map(|&(c, _)| c).collect())
     }
 
     fn states(&self, out: &mut ParticleStates) {
         let (cl, store) = (&self.clusters, &self.store);
-        let st: Vec<([f64; 3], [f64; 3])> = (0..store.len())
-            .into_par_iter()
-            .map(|i| cl.member_state(store, store.owner[i], i as u32))
+        let by_id = self.slots_by_id();
+        let st: Vec<([f64; 3], [f64; 3])> = by_id
+            .par_iter()
+            .map(|&(c, s)| cl.member_state(store, c, s as usize))
             .collect();
         for a in 0..3 {
             out.pos[a].clear();
@@ -464,7 +487,10 @@ impl NbodySim for SlodNbody {
             out.vel[a].extend(st.iter().map(|s| s.1[a]));
         }
         out.mass.clear();
-        out.mass
-            .extend(self.store.mass.iter().map(|&m| f64::from(m)));
+        out.mass.extend(
+            by_id
+                .iter()
+                .map(|&(_, s)| f64::from(self.store.mass[s as usize])),
+        );
     }
 }

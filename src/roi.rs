@@ -41,8 +41,14 @@ impl Aabb {
 pub struct RoiParams {
     /// Maximum particles per cluster: a goal, not a hard cap (§4.1).
     pub max_cluster: u32,
-    /// Maximum cluster breadth, metres: the grid's cell edge is no larger.
+    /// Maximum cluster breadth, metres: the merge rules keep a cluster's box of member
+    /// offsets within twice this (§4.1).
     pub max_breadth: f32,
+    /// Edge of the ROI grid's cells, metres. Set apart from the breadth: the merge rules
+    /// enforce the breadth, the cells only bucket clusters, and a cluster relocates when it
+    /// crosses a cell boundary, so larger cells mean rarer relocations (see `tree::grid`).
+    /// [`RoiParams::new`] sets [`CELL_BREADTHS`] breadths.
+    pub cell_size: f32,
     /// Velocity-angle limit θ for merges, radians, in (0, π].
     pub theta: f32,
     /// Speed-ratio limit λ for merges, >= 1.
@@ -51,6 +57,10 @@ pub struct RoiParams {
     /// averaging in the velocities of particles that join it.
     pub first_particle_velocity: bool,
 }
+
+/// The default cell edge in breadths. Measured on the large fountain (`slod run fountain
+/// --scale large --cell-breadths B`): see the README's "where a step's time goes".
+pub const CELL_BREADTHS: f32 = 8.0;
 
 impl RoiParams {
     /// Checked parameters.
@@ -65,6 +75,7 @@ impl RoiParams {
         let p = Self {
             max_cluster,
             max_breadth,
+            cell_size: CELL_BREADTHS * max_breadth,
             theta,
             lambda,
             first_particle_velocity: false,
@@ -80,6 +91,13 @@ impl RoiParams {
         }
         if !(self.max_breadth.is_finite() && self.max_breadth > 0.0) {
             return Err(SlodError::BadBreadth(self.max_breadth));
+        }
+        if !(self.cell_size.is_finite() && self.cell_size > 0.0) {
+            return Err(SlodError::BadParameter {
+                name: "cell_size",
+                value: f64::from(self.cell_size),
+                why: "must be finite and > 0",
+            });
         }
         if !(self.theta > 0.0 && self.theta <= std::f32::consts::PI) {
             return Err(SlodError::ThetaOutOfRange(self.theta));

@@ -1,17 +1,27 @@
 //! The SLOD engine for field systems: store, clusters and SLOD-tree stepped together.
 //!
-//! One step (DESIGN "one step, as data flows"): spawn (emitters → master node), dynamics (one
-//! kernel call per cluster centre, parallel), cull (deaths by lifetime or floor, found per
-//! cluster from its death bound and offset box, so untouched clusters cost two compares),
-//! relocate (§4.3). Extraction of absolute positions is on demand.
+//! One step (DESIGN "one step, as data flows"):
+//!
+//! 1. **Spawn.** Each emitter writes its step's particles into a SoA batch, in birth order;
+//!    runs of consecutive particles that obey the limits of the ROI they are born in (size,
+//!    breadth, θ, λ) become ready-made clusters, and the tree sees one insertion per cluster
+//!    (§4.3, Fig. 3), not one per particle.
+//! 2. **Dynamics.** One kernel call per cluster centre (§4.4), over SoA lanes.
+//! 3. **Cull.** A vectorised pass over the clusters finds those that may hold a dead member
+//!    (their death bound has passed, or their offset box reaches below the floor); only they
+//!    are scanned, and each death moves one member inside the cluster's block.
+//! 4. **Relocate** (§4.3): see [`crate::tree::relocate`].
+//!
+//! Extraction of absolute positions is on demand: one streaming pass over the clusters'
+//! contiguous members.
 
-use crate::cluster::Clusters;
-use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
+use crate::cluster::{Clusters, MemberState};
+use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK, PAR_MIN};
 use crate::emitter::Emitter;
-use crate::error::Result;
+use crate::error::{Result, SlodError};
 use crate::scene::Scene;
-use crate::store::{ParticleInit, ParticleStore, NONE};
-use crate::tree::SlodTree;
+use crate::store::{ParticleBatch, ParticleInit, ParticleStore, NONE};
+use crate::tree::{rules, SlodTree};
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -37,20 +47,98 @@ impl StepTimings {
     }
 }
 
+/// What one step did, counted: the denominators of its cost per item.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct StepCounts {
+    /// Particles born.
+    pub births: u64,
+    /// Particles that died.
+    pub deaths: u64,
+    /// Clusters placed again after crossing a cell boundary (0 without SLOD).
+    pub relocations: u64,
+    /// Bodies integrated: clusters, or particles without SLOD.
+    pub bodies: u64,
+}
+
+impl StepCounts {
+    /// Nanoseconds per item of each phase: (per body of dynamics, per birth of spawn, per
+    /// death of cull, per relocation of relocation); `None` where the count is zero.
+    pub fn ns_per_item(&self, t: &StepTimings) -> [Option<f64>; 4] {
+        let per = |ms: f64, n: u64| (n > 0).then(|| ms * 1e6 / n as f64);
+        [
+            per(t.dynamics_ms, self.bodies),
+            per(t.spawn_ms, self.births),
+            per(t.cull_ms, self.deaths),
+            per(t.relocation_ms, self.relocations),
+        ]
+    }
+}
+
+/// Live particles, extracted: absolute positions with masses, ids and clusters, all in one
+/// order (cluster order under SLOD, store order without).
+#[derive(Debug, Clone, Default)]
+pub struct Particles {
+    /// Positions per axis.
+    pub pos: [Vec<f32>; 3],
+    /// Masses.
+    pub mass: Vec<f32>,
+    /// Stable ids.
+    pub id: Vec<u64>,
+    /// Cluster slot of each particle (empty without SLOD).
+    pub owner: Vec<u32>,
+}
+
+impl Particles {
+    /// Live particles held.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// True when none is held.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    /// The view the metrics read.
+    pub fn snapshot(&self) -> crate::metrics::Snapshot<'_> {
+        crate::metrics::Snapshot {
+            pos: [&self.pos[0], &self.pos[1], &self.pos[2]],
+            mass: &self.mass,
+            id: &self.id,
+        }
+    }
+
+    /// Positions keyed by id, sorted by id.
+    pub fn by_id(&self) -> Vec<(u64, [f32; 3])> {
+        let mut v: Vec<(u64, [f32; 3])> = (0..self.len())
+            .map(|i| (self.id[i], [self.pos[0][i], self.pos[1][i], self.pos[2][i]]))
+            .collect();
+        v.sort_by_key(|e| e.0);
+        v
+    }
+}
+
 /// What every field simulation offers the program, the benchmarks and the metrics.
 pub trait FieldSim {
     /// Advances one fixed step.
     fn step(&mut self);
     /// Simulated time.
     fn time(&self) -> f64;
-    /// The particle store (for ids and masses).
-    fn store(&self) -> &ParticleStore;
+    /// Live particles.
+    fn particles(&self) -> usize;
+    /// Particles ever spawned (the next id).
+    fn next_id(&self) -> u64;
     /// Simulated bodies: clusters, or particles without SLOD.
     fn bodies(&self) -> usize;
     /// The last step's phase timings.
     fn timings(&self) -> StepTimings;
-    /// Absolute positions of all live particles, in store order, into `out` (resized).
+    /// The last step's counts.
+    fn counts(&self) -> StepCounts;
+    /// Absolute positions of all live particles into `out` (resized), in the order of
+    /// [`FieldSim::snapshot`]: what a renderer reads each frame.
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]);
+    /// Positions, masses, ids (and clusters) of all live particles.
+    fn snapshot(&self, out: &mut Particles);
 }
 
 pub(crate) fn ms(t: Instant) -> f64 {
@@ -60,7 +148,7 @@ pub(crate) fn ms(t: Instant) -> f64 {
 /// The SLOD engine.
 #[derive(Debug, Clone)]
 pub struct SlodSim {
-    /// Particles (offsets from their clusters' frames).
+    /// Particles (offsets from their clusters' frames, in the clusters' blocks).
     pub store: ParticleStore,
     /// Clusters.
     pub clusters: Clusters,
@@ -82,10 +170,14 @@ pub struct SlodSim {
     pub topdown_every: u32,
     /// The last step's timings.
     pub last: StepTimings,
+    /// The last step's counts.
+    pub last_counts: StepCounts,
     /// When `Some`, the paper's eager scheme runs alongside: Δp and Δv of every cluster applied
     /// to every member each step, keyed by particle id (tests compare it with lazy deltas).
     pub eager: Option<BTreeMap<u64, [f64; 6]>>,
-    batch: Vec<ParticleInit>,
+    batch: ParticleBatch,
+    group: Vec<MemberState>,
+    candidates: Vec<u32>,
 }
 
 impl SlodSim {
@@ -104,75 +196,151 @@ impl SlodSim {
             steps: 0,
             topdown_every: scene.topdown_every.max(1),
             last: StepTimings::default(),
+            last_counts: StepCounts::default(),
             eager: None,
-            batch: Vec::new(),
+            batch: ParticleBatch::default(),
+            group: Vec::new(),
+            candidates: Vec::new(),
         })
     }
 
-    /// Spawns one checked particle; returns its id.
+    /// Spawns one checked particle through the master node; returns its id.
     pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
-        let i = self.store.spawn(p)?;
-        Ok(self.insert(i))
-    }
-
-    fn insert(&mut self, i: usize) -> u64 {
-        let id = self.store.id[i];
-        if let Some(e) = self.eager.as_mut() {
-            let (p, v) = (self.store.stored_pos(i), self.store.stored_vel(i));
-            e.insert(id, [p.x, p.y, p.z, v.x, v.y, v.z].map(f64::from));
-        }
+        p.validate()?;
+        let id = self.store.take_ids(1);
+        let m = self.member_of(p, id);
         self.tree
-            .insert_particle(&mut self.clusters, &mut self.store, i as u32);
-        id
+            .insert_particle(&mut self.clusters, &mut self.store, &m);
+        Ok(m.id)
     }
 
-    /// Kills the particle at store index `i` (bookkeeping as for deaths in a step).
-    pub fn kill(&mut self, i: usize) {
-        let c = self.store.owner[i];
-        let slot = self.store.slot[i] as usize;
-        let empty = self.clusters.take_member(&mut self.store, c, slot);
-        self.remove_unowned(i);
-        if empty {
+    /// A new member from a particle and its id (recorded by the eager scheme when it runs).
+    fn member_of(&mut self, p: &ParticleInit, id: u64) -> MemberState {
+        let m = MemberState {
+            id,
+            pos: p.pos.as_dvec3().to_array(),
+            vel: p.vel.as_dvec3().to_array(),
+            mass: p.mass,
+            death: p.death_time,
+        };
+        if let Some(e) = self.eager.as_mut() {
+            e.insert(id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
+        m
+    }
+
+    /// Kills the particle with id `id` (as a death in a step would). O(particles): it searches
+    /// the clusters' blocks.
+    pub fn kill(&mut self, id: u64) -> Result<()> {
+        let cl = &self.clusters;
+        let found = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize])
+            .find_map(|c| {
+                cl.members(c)
+                    .find(|&s| self.store.id[s] == id)
+                    .map(|s| (c, s))
+            });
+        let (c, s) = found.ok_or(SlodError::NoSuchParticle(id))?;
+        if let Some(e) = self.eager.as_mut() {
+            e.remove(&id);
+        }
+        if self.clusters.remove_member(&mut self.store, c, s) {
             self.tree.remove_empty(&mut self.clusters, c);
         }
+        Ok(())
     }
 
-    /// Swap-removes an unowned particle from the store and patches the one it moved.
-    fn remove_unowned(&mut self, i: usize) {
-        if let Some(e) = self.eager.as_mut() {
-            e.remove(&self.store.id[i]);
-        }
-        if self.store.swap_remove(i).is_some() {
-            let (o, s) = (self.store.owner[i], self.store.slot[i]);
-            if o != NONE {
-                self.clusters.members[o as usize][s as usize] = i as u32;
+    /// Births in batches: each emitter's particles of this step, in birth order, are cut into
+    /// runs that obey the limits of the ROI the run's first particle is born in; each run
+    /// becomes one cluster, inserted once. Returns the particles born.
+    fn spawn_batches(&mut self) -> usize {
+        let mut batch = std::mem::take(&mut self.batch);
+        let mut group = std::mem::take(&mut self.group);
+        let mut born = 0;
+        for e in 0..self.emitters.len() {
+            batch.clear();
+            self.emitters[e].emit(self.time, self.dt, &mut batch);
+            let n = batch.len();
+            born += n;
+            let first_id = self.store.take_ids(n);
+            let mut i = 0;
+            while i < n {
+                let p0 = batch.get(i);
+                let r = self.tree.master_find(p0.pos, p0.mass);
+                let roi = &self.tree.rois()[r as usize].roi;
+                let params = roi.params;
+                let (reach, cos_theta) = (2.0 * params.max_breadth, f64::from(params.theta).cos());
+                let v0 = p0.vel.as_dvec3().to_array();
+                let (mut lo, mut hi) = (p0.pos, p0.pos);
+                let mut j = i + 1;
+                while j < n && j - i < params.max_cluster as usize {
+                    let p = batch.get(j);
+                    let (l, h) = (lo.min(p.pos), hi.max(p.pos));
+                    let fits = (h - l).max_element() <= reach;
+                    let v = p.vel.as_dvec3().to_array();
+                    if !fits
+                        || !rules::velocities_compatible(v0, v, cos_theta, f64::from(params.lambda))
+                    {
+                        break;
+                    }
+                    (lo, hi) = (l, h);
+                    j += 1;
+                }
+                group.clear();
+                for k in i..j {
+                    let m = self.member_of(&batch.get(k), first_id + k as u64);
+                    group.push(m);
+                }
+                let c = self
+                    .clusters
+                    .form(&mut self.store, &group, params.first_particle_velocity);
+                self.tree
+                    .insert_cluster(&mut self.clusters, &mut self.store, c);
+                i = j;
             }
         }
+        self.batch = batch;
+        self.group = group;
+        born
     }
 
-    fn cull(&mut self) {
+    /// Deaths by lifetime or floor. The candidate test is one vectorised pass over the clusters
+    /// (death bound passed, or offset box below the floor); only candidates are scanned, from
+    /// the end of the block, so the member that fills a hole has been tested already. Returns
+    /// the deaths.
+    fn cull(&mut self) -> usize {
         let t = self.time as f32;
-        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
-        for c in 0..self.clusters.slots() as u32 {
+        let floor = f64::from(self.floor.unwrap_or(f32::NEG_INFINITY));
+        let cl = &self.clusters;
+        let mut cand = std::mem::take(&mut self.candidates);
+        cand.clear();
+        let n = cl.slots();
+        let (cy, by, lo, md) = (
+            &cl.centre[1][..n],
+            &cl.bias[..n],
+            &cl.off_lo[..n],
+            &cl.min_death[..n],
+        );
+        cand.extend((0..n as u32).filter(|&c| {
+            let c = c as usize;
+            md[c] <= t || cy[c] + by[c][1] + f64::from(lo[c][1]) < floor
+        }));
+        let mut deaths = 0;
+        for &c in &cand {
             let ci = c as usize;
             if !self.clusters.alive[ci] {
                 continue;
             }
             let fy = self.clusters.frame(c)[1];
-            // Two compares decide for the whole cluster; only clusters that may hold a dead
-            // member are scanned.
-            if self.clusters.min_death[ci] > t
-                && (fy + f64::from(self.clusters.off_lo[ci][1])) >= f64::from(floor)
-            {
-                continue;
-            }
             let mut empty = false;
-            for k in (0..self.clusters.members[ci].len()).rev() {
-                let p = self.clusters.members[ci][k] as usize;
-                let y = fy + f64::from(self.store.pos[1][p]);
-                if self.store.death[p] <= t || y < f64::from(floor) {
-                    empty = self.clusters.take_member(&mut self.store, c, k);
-                    self.remove_unowned(p);
+            for s in self.clusters.members(c).rev() {
+                let y = fy + f64::from(self.store.pos[1][s]);
+                if self.store.death[s] <= t || y < floor {
+                    if let Some(e) = self.eager.as_mut() {
+                        e.remove(&self.store.id[s]);
+                    }
+                    empty = self.clusters.remove_member(&mut self.store, c, s);
+                    deaths += 1;
                 }
             }
             if empty {
@@ -181,6 +349,8 @@ impl SlodSim {
                 self.clusters.recentre(&self.store, c);
             }
         }
+        self.candidates = cand;
+        deaths
     }
 
     fn dynamics(&mut self) {
@@ -207,9 +377,9 @@ impl SlodSim {
                         self.clusters.velocity[a - 3][c] - old.velocity[a - 3][c]
                     }
                 });
-                for &p in &old.members[c] {
+                for p in old.members(c as u32) {
                     let s = eager
-                        .get_mut(&self.store.id[p as usize])
+                        .get_mut(&self.store.id[p])
                         .expect("every member has an eager state");
                     for a in 0..6 {
                         s[a] += d[a];
@@ -219,13 +389,9 @@ impl SlodSim {
         }
     }
 
-    /// Absolute velocities of all live particles, in store order.
+    /// Absolute velocities of all live particles, in the order of [`FieldSim::snapshot`].
     pub fn extract_velocities(&self, out: &mut [Vec<f32>; 3]) {
-        self.extract(out, 3);
-    }
-
-    fn extract(&self, out: &mut [Vec<f32>; 3], base: usize) {
-        extract_into(&self.store, &self.clusters, base, out);
+        extract_into(&self.store, &self.clusters, 3, out);
     }
 
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
@@ -234,93 +400,100 @@ impl SlodSim {
     }
 }
 
-/// Checks the bookkeeping: every live particle in exactly one live cluster at the slot it
-/// records, every live cluster in exactly one leaf, which is a leaf of its ROI, and cluster
-/// masses equal their members' sums.
+/// Checks the bookkeeping: every live cluster owns a block of the store that no other block
+/// overlaps and that holds its members; member counts add up to the live particles, no id is
+/// held twice, cluster masses equal their members' sums, and every live cluster sits in
+/// exactly one leaf, which is a leaf of its ROI.
 pub fn check_bookkeeping(
     store: &ParticleStore,
     cl: &Clusters,
     tree: &SlodTree,
 ) -> std::result::Result<(), String> {
-    {
-        let mut seen = vec![0u32; store.len()];
-        let mut live = 0;
-        for c in 0..cl.slots() {
-            if !cl.alive[c] {
-                if !cl.members[c].is_empty() {
-                    return Err(format!("free cluster {c} has members"));
-                }
-                continue;
+    let mut used = vec![false; store.slots()];
+    let mut ids = Vec::with_capacity(store.len());
+    let mut live = 0;
+    for c in 0..cl.slots() {
+        if !cl.alive[c] {
+            if cl.count[c] != 0 || cl.start[c] != NONE {
+                return Err(format!("free cluster {c} holds a block"));
             }
-            live += 1;
-            if cl.members[c].is_empty() {
-                return Err(format!("live cluster {c} is empty"));
-            }
-            let mut m = 0.0;
-            for (k, &p) in cl.members[c].iter().enumerate() {
-                let p = p as usize;
-                if p >= store.len() {
-                    return Err(format!("cluster {c} names particle {p} past the store"));
-                }
-                seen[p] += 1;
-                if store.owner[p] as usize != c || store.slot[p] as usize != k {
-                    return Err(format!(
-                        "particle {p} records owner {} slot {}, is in {c} at {k}",
-                        store.owner[p], store.slot[p]
-                    ));
-                }
-                m += f64::from(store.mass[p]);
-            }
-            if (m - cl.mass[c]).abs() > 1e-9 * m.max(1e-30) + 1e-30 {
-                return Err(format!("cluster {c} mass {} != members' {m}", cl.mass[c]));
-            }
-            let leaf = cl.node[c];
-            let node = tree
-                .arena
-                .nodes
-                .get(leaf as usize)
-                .ok_or(format!("cluster {c} has no leaf"))?;
-            if !node.is_leaf() || node.roi != cl.roi[c] {
-                return Err(format!(
-                    "cluster {c} sits in node {leaf}, not a leaf of ROI {}",
-                    cl.roi[c]
-                ));
-            }
-            let holders = tree.arena.clusters[leaf as usize]
-                .iter()
-                .filter(|&&x| x as usize == c)
-                .count();
-            if holders != 1 {
-                return Err(format!("cluster {c} is listed {holders} times in its leaf"));
-            }
+            continue;
         }
-        if live != cl.live() {
-            return Err(format!("{live} live clusters, counter says {}", cl.live()));
+        live += 1;
+        let n = cl.count[c] as usize;
+        if n == 0 {
+            return Err(format!("live cluster {c} is empty"));
         }
-        let listed: usize = tree.arena.clusters.iter().map(Vec::len).sum();
-        if listed != live {
-            return Err(format!("leaves list {listed} clusters, {live} are live"));
+        let cap = 1usize << cl.class[c];
+        let start = cl.start[c] as usize;
+        if n > cap || start + cap > store.slots() {
+            return Err(format!(
+                "cluster {c}: {n} members in a block of {cap} at {start}, store has {}",
+                store.slots()
+            ));
         }
-        if let Some(p) = seen.iter().position(|&k| k != 1) {
-            return Err(format!("particle {p} is in {} clusters", seen[p]));
+        if let Some(k) = (start..start + cap).find(|&s| used[s]) {
+            return Err(format!("cluster {c}'s block overlaps another at slot {k}"));
         }
-        Ok(())
+        used[start..start + cap].iter_mut().for_each(|u| *u = true);
+        let mut m = 0.0;
+        for s in cl.members(c as u32) {
+            ids.push(store.id[s]);
+            m += f64::from(store.mass[s]);
+        }
+        if (m - cl.mass[c]).abs() > 1e-9 * m.max(1e-30) + 1e-30 {
+            return Err(format!("cluster {c} mass {} != members' {m}", cl.mass[c]));
+        }
+        let leaf = cl.node[c];
+        let node = tree
+            .arena
+            .nodes
+            .get(leaf as usize)
+            .ok_or(format!("cluster {c} has no leaf"))?;
+        if !node.is_leaf() || node.roi != cl.roi[c] {
+            return Err(format!(
+                "cluster {c} sits in node {leaf}, not a leaf of ROI {}",
+                cl.roi[c]
+            ));
+        }
+        let holders = tree.arena.clusters[leaf as usize]
+            .iter()
+            .filter(|&&x| x as usize == c)
+            .count();
+        if holders != 1 {
+            return Err(format!("cluster {c} is listed {holders} times in its leaf"));
+        }
     }
+    if live != cl.live() {
+        return Err(format!("{live} live clusters, counter says {}", cl.live()));
+    }
+    let listed: usize = tree.arena.clusters.iter().map(Vec::len).sum();
+    if listed != live {
+        return Err(format!("leaves list {listed} clusters, {live} are live"));
+    }
+    if ids.len() != store.len() {
+        return Err(format!(
+            "clusters hold {} particles, the store counts {}",
+            ids.len(),
+            store.len()
+        ));
+    }
+    ids.sort_unstable();
+    if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
+        return Err(format!("particle {} is held twice", w[0]));
+    }
+    if let Some(&id) = ids.last() {
+        if id >= store.next_id() {
+            return Err(format!("id {id} was never handed out"));
+        }
+    }
+    Ok(())
 }
 
 impl FieldSim for SlodSim {
     fn step(&mut self) {
         let t0 = Instant::now();
-        let mut batch = std::mem::take(&mut self.batch);
-        batch.clear();
-        for e in &mut self.emitters {
-            e.emit(self.time, self.dt, &mut batch);
-        }
-        for p in &batch {
-            let i = self.store.push_unchecked(p);
-            self.insert(i);
-        }
-        self.batch = batch;
+        let births = self.spawn_batches();
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
         self.dynamics();
@@ -328,21 +501,33 @@ impl FieldSim for SlodSim {
         self.steps += 1;
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
-        self.cull();
+        let deaths = self.cull();
         self.last.cull_ms = ms(t2);
         let t3 = Instant::now();
         let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
-        self.tree
+        let relocations = self
+            .tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
+        self.clusters.compact(&mut self.store);
         self.last.relocation_ms = ms(t3);
+        self.last_counts = StepCounts {
+            births: births as u64,
+            deaths: deaths as u64,
+            relocations: relocations as u64,
+            bodies: self.clusters.live() as u64,
+        };
     }
 
     fn time(&self) -> f64 {
         self.time
     }
 
-    fn store(&self) -> &ParticleStore {
-        &self.store
+    fn particles(&self) -> usize {
+        self.store.len()
+    }
+
+    fn next_id(&self) -> u64 {
+        self.store.next_id()
     }
 
     fn bodies(&self) -> usize {
@@ -353,13 +538,35 @@ impl FieldSim for SlodSim {
         self.last
     }
 
+    fn counts(&self) -> StepCounts {
+        self.last_counts
+    }
+
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
-        self.extract(out, 0);
+        extract_into(&self.store, &self.clusters, 0, out);
+    }
+
+    fn snapshot(&self, out: &mut Particles) {
+        extract_into(&self.store, &self.clusters, 0, &mut out.pos);
+        snapshot_data(&self.store, &self.clusters, out);
     }
 }
 
-/// Absolute positions (`base` 0) or velocities (`base` 3) of every particle of `store`, in
-/// store order, from the clusters' frames and the stored offsets.
+/// Masses, ids and owners of every live particle, in extraction order.
+pub(crate) fn snapshot_data(store: &ParticleStore, cl: &Clusters, out: &mut Particles) {
+    out.mass.clear();
+    out.id.clear();
+    out.owner.clear();
+    for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+        let r = cl.members(c);
+        out.mass.extend_from_slice(&store.mass[r.clone()]);
+        out.id.extend_from_slice(&store.id[r.clone()]);
+        out.owner.extend(std::iter::repeat_n(c, r.len()));
+    }
+}
+
+/// Absolute positions (`base` 0) or velocities (`base` 3) of every live particle, cluster by
+/// cluster in slot order, from the clusters' frames and the stored offsets.
 pub(crate) fn extract_into(
     store: &ParticleStore,
     clusters: &Clusters,
@@ -367,24 +574,53 @@ pub(crate) fn extract_into(
     out: &mut [Vec<f32>; 3],
 ) {
     let n = store.len();
-    // One f32 frame per cluster first (O(clusters)), then one streaming pass over the
-    // particles: a gather of the frame and an add, in parallel chunks.
-    let frames: Vec<[f32; 3]> = (0..clusters.slots() as u32)
-        .map(|c| {
-            let f = clusters.frame(c);
-            [f[base] as f32, f[base + 1] as f32, f[base + 2] as f32]
-        })
-        .collect();
     let src = if base == 0 { &store.pos } else { &store.vel };
-    for (a, o) in out.iter_mut().enumerate() {
+    // Work items: runs of clusters holding about CHUNK particles, each with its own slice of
+    // the output (prefix sums of member counts), so the pass is parallel and each item
+    // streams: per cluster one f32 frame, then a contiguous add over its block.
+    let mut items: Vec<(u32, u32, usize)> = Vec::new();
+    let (mut first, mut held) = (0u32, 0usize);
+    let slots = clusters.slots() as u32;
+    for c in 0..slots {
+        if clusters.alive[c as usize] {
+            held += clusters.size(c);
+        }
+        if held >= CHUNK || c + 1 == slots {
+            items.push((first, c + 1, held));
+            (first, held) = (c + 1, 0);
+        }
+    }
+    for o in out.iter_mut() {
         o.resize(n, 0.0);
-        o.par_chunks_mut(CHUNK).enumerate().for_each(|(k, chunk)| {
-            let start = k * CHUNK;
-            let owner = &store.owner[start..start + chunk.len()];
-            let off = &src[a][start..start + chunk.len()];
-            for ((x, &c), &d) in chunk.iter_mut().zip(owner).zip(off) {
-                *x = frames[c as usize][a] + d;
+    }
+    let [ox, oy, oz] = out;
+    let (mut rx, mut ry, mut rz) = (&mut ox[..], &mut oy[..], &mut oz[..]);
+    let mut work = Vec::with_capacity(items.len());
+    for &(a, b, len) in &items {
+        let (hx, tx) = std::mem::take(&mut rx).split_at_mut(len);
+        let (hy, ty) = std::mem::take(&mut ry).split_at_mut(len);
+        let (hz, tz) = std::mem::take(&mut rz).split_at_mut(len);
+        (rx, ry, rz) = (tx, ty, tz);
+        work.push((a, b, [hx, hy, hz]));
+    }
+    let run = |(a, b, mut o): (u32, u32, [&mut [f32]; 3])| {
+        let mut k = 0;
+        for c in (a..b).filter(|&c| clusters.alive[c as usize]) {
+            let f = clusters.frame(c);
+            let r = clusters.members(c);
+            let len = r.len();
+            for (ax, oa) in o.iter_mut().enumerate() {
+                let fa = f[base + ax] as f32;
+                for (x, &d) in oa[k..k + len].iter_mut().zip(&src[ax][r.clone()]) {
+                    *x = fa + d;
+                }
             }
-        });
+            k += len;
+        }
+    };
+    if n < PAR_MIN {
+        work.into_iter().for_each(run);
+    } else {
+        work.into_par_iter().for_each(run);
     }
 }

@@ -1,11 +1,13 @@
-//! The particle store: one `Vec` per field (structure of arrays), stable ids, spawn and removal
-//! that never lose or duplicate a particle.
+//! The particle store: one `Vec` per field (structure of arrays) and stable ids.
 //!
-//! The same store serves both paths. In the no-SLOD baseline `pos`/`vel` are absolute states.
-//! Under SLOD (§4.4) they are the particle's *offset* from its cluster's frame, so a cluster step
-//! never touches them (lazy deltas); `owner`/`slot` say which cluster holds the particle and where
-//! in that cluster's member list it sits, so that a swap-remove can patch the one back-reference
-//! it moves in O(1).
+//! Two users, one layout. The no-SLOD baseline keeps it compact: absolute states, births
+//! pushed at the end, deaths swap-removed. Under SLOD (§4.4) the columns are a *block arena*:
+//! each cluster owns one contiguous block of slots (see [`crate::cluster`]), its members'
+//! offsets from the cluster frame sit at the head of the block, and slots past a block's
+//! member count are spare. A cluster step never touches the store (lazy deltas); merges move
+//! the smaller cluster's range, deaths move one member inside a block, extraction streams.
+//! [`ParticleStore::len`] is the number of live particles in both uses, and
+//! [`ParticleStore::slots`] the length of the columns.
 
 use crate::error::{finite, finite3, Result, SlodError};
 use glam::Vec3;
@@ -55,6 +57,64 @@ impl ParticleInit {
     }
 }
 
+/// A batch of new particles in structure-of-arrays form, as emitters write it: the baseline
+/// appends the columns as they are, SLOD cuts them into ready-made clusters.
+#[derive(Debug, Clone, Default)]
+pub struct ParticleBatch {
+    /// Positions per axis.
+    pub pos: [Vec<f32>; 3],
+    /// Velocities per axis.
+    pub vel: [Vec<f32>; 3],
+    /// Masses.
+    pub mass: Vec<f32>,
+    /// Death times.
+    pub death: Vec<f32>,
+}
+
+impl ParticleBatch {
+    /// Particles in the batch.
+    pub fn len(&self) -> usize {
+        self.mass.len()
+    }
+
+    /// True when the batch holds none.
+    pub fn is_empty(&self) -> bool {
+        self.mass.is_empty()
+    }
+
+    /// Empties the batch, keeping its capacity.
+    pub fn clear(&mut self) {
+        for a in 0..3 {
+            self.pos[a].clear();
+            self.vel[a].clear();
+        }
+        self.mass.clear();
+        self.death.clear();
+    }
+
+    /// Grows every column by `n` zeroed slots and returns the first new index.
+    pub fn grow(&mut self, n: usize) -> usize {
+        let at = self.len();
+        for a in 0..3 {
+            self.pos[a].resize(at + n, 0.0);
+            self.vel[a].resize(at + n, 0.0);
+        }
+        self.mass.resize(at + n, 0.0);
+        self.death.resize(at + n, 0.0);
+        at
+    }
+
+    /// Particle `i` as a [`ParticleInit`].
+    pub fn get(&self, i: usize) -> ParticleInit {
+        ParticleInit {
+            pos: Vec3::new(self.pos[0][i], self.pos[1][i], self.pos[2][i]),
+            vel: Vec3::new(self.vel[0][i], self.vel[1][i], self.vel[2][i]),
+            mass: self.mass[i],
+            death_time: self.death[i],
+        }
+    }
+}
+
 /// Structure-of-arrays particle storage.
 #[derive(Debug, Clone, Default)]
 pub struct ParticleStore {
@@ -68,10 +128,7 @@ pub struct ParticleStore {
     pub death: Vec<f32>,
     /// Stable id, unique over the store's life, assigned in spawn order.
     pub id: Vec<u64>,
-    /// Owning cluster, or [`NONE`].
-    pub owner: Vec<u32>,
-    /// Index in the owning cluster's member list.
-    pub slot: Vec<u32>,
+    live: usize,
     next_id: u64,
 }
 
@@ -88,12 +145,17 @@ impl ParticleStore {
 
     /// Live particles.
     pub fn len(&self) -> usize {
-        self.mass.len()
+        self.live
     }
 
     /// True when no particle is alive.
     pub fn is_empty(&self) -> bool {
-        self.mass.is_empty()
+        self.live == 0
+    }
+
+    /// Length of the columns: live particles plus, under SLOD, spare block slots.
+    pub fn slots(&self) -> usize {
+        self.mass.len()
     }
 
     /// The id the next spawned particle will get (= particles ever spawned).
@@ -101,32 +163,44 @@ impl ParticleStore {
         self.next_id
     }
 
-    /// Appends a checked particle, unowned, and returns its index.
-    pub fn spawn(&mut self, p: &ParticleInit) -> Result<usize> {
-        p.validate()?;
-        Ok(self.push_unchecked(p))
+    /// Hands out `n` consecutive ids and returns the first.
+    pub(crate) fn take_ids(&mut self, n: usize) -> u64 {
+        let first = self.next_id;
+        self.next_id += n as u64;
+        first
     }
 
-    /// Appends a particle already known to be valid (emitters make only valid ones).
-    pub(crate) fn push_unchecked(&mut self, p: &ParticleInit) -> usize {
-        let i = self.len();
+    /// Appends a checked particle (compact use) and returns its index.
+    pub fn spawn(&mut self, p: &ParticleInit) -> Result<usize> {
+        p.validate()?;
+        let i = self.slots();
         for a in 0..3 {
             self.pos[a].push(p.pos[a]);
             self.vel[a].push(p.vel[a]);
         }
         self.mass.push(p.mass);
         self.death.push(p.death_time);
-        self.id.push(self.next_id);
-        self.owner.push(NONE);
-        self.slot.push(0);
-        self.next_id += 1;
-        i
+        let id = self.take_ids(1);
+        self.id.push(id);
+        self.live += 1;
+        Ok(i)
     }
 
-    /// Removes particle `i` by moving the last particle into its place. Returns the index the
-    /// moved particle had (`None` if `i` was last), so the caller can patch its back-references.
-    pub fn swap_remove(&mut self, i: usize) -> Option<usize> {
-        let last = self.len() - 1;
+    /// Appends a batch as it is (compact use): the columns are copied, ids handed out in order.
+    pub fn append(&mut self, b: &ParticleBatch) {
+        for a in 0..3 {
+            self.pos[a].extend_from_slice(&b.pos[a]);
+            self.vel[a].extend_from_slice(&b.vel[a]);
+        }
+        self.mass.extend_from_slice(&b.mass);
+        self.death.extend_from_slice(&b.death);
+        let first = self.take_ids(b.len());
+        self.id.extend(first..first + b.len() as u64);
+        self.live += b.len();
+    }
+
+    /// Removes particle `i` by moving the last particle into its place (compact use).
+    pub fn swap_remove(&mut self, i: usize) {
         for a in 0..3 {
             self.pos[a].swap_remove(i);
             self.vel[a].swap_remove(i);
@@ -134,17 +208,52 @@ impl ParticleStore {
         self.mass.swap_remove(i);
         self.death.swap_remove(i);
         self.id.swap_remove(i);
-        self.owner.swap_remove(i);
-        self.slot.swap_remove(i);
-        (i != last).then_some(last)
+        self.live -= 1;
     }
 
-    /// Position of particle `i` as stored (absolute only for unowned particles).
+    /// Grows the columns by `n` spare slots (block use) and returns the first.
+    pub(crate) fn grow(&mut self, n: usize) -> usize {
+        let at = self.slots();
+        for a in 0..3 {
+            self.pos[a].resize(at + n, 0.0);
+            self.vel[a].resize(at + n, 0.0);
+        }
+        self.mass.resize(at + n, 0.0);
+        self.death.resize(at + n, 0.0);
+        self.id.resize(at + n, u64::MAX);
+        at
+    }
+
+    /// Copies `len` slots from `src` to `dst` in every column (ranges may overlap).
+    #[inline]
+    pub(crate) fn copy_range(&mut self, src: usize, dst: usize, len: usize) {
+        for a in 0..3 {
+            self.pos[a].copy_within(src..src + len, dst);
+            self.vel[a].copy_within(src..src + len, dst);
+        }
+        self.mass.copy_within(src..src + len, dst);
+        self.death.copy_within(src..src + len, dst);
+        self.id.copy_within(src..src + len, dst);
+    }
+
+    /// Counts `n` particles as born (block use: their slots were written by the caller).
+    #[inline]
+    pub(crate) fn add_live(&mut self, n: usize) {
+        self.live += n;
+    }
+
+    /// Counts `n` particles as dead (block use).
+    #[inline]
+    pub(crate) fn remove_live(&mut self, n: usize) {
+        self.live -= n;
+    }
+
+    /// Position of slot `i` as stored (absolute only in compact use).
     pub fn stored_pos(&self, i: usize) -> Vec3 {
         Vec3::new(self.pos[0][i], self.pos[1][i], self.pos[2][i])
     }
 
-    /// Velocity of particle `i` as stored.
+    /// Velocity of slot `i` as stored.
     pub fn stored_vel(&self, i: usize) -> Vec3 {
         Vec3::new(self.vel[0][i], self.vel[1][i], self.vel[2][i])
     }

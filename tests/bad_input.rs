@@ -266,5 +266,5 @@ fn hard_cases_stay_finite() {
     assert_eq!(s.store.len(), 251);
     assert!((0..s.clusters.slots())
         .filter(|&c| s.clusters.alive[c])
-        .all(|c| s.clusters.members[c].len() <= 3));
+        .all(|c| s.clusters.size(c as u32) <= 3));
 }

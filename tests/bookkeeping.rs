@@ -2,6 +2,9 @@
 //! (proptest), checked against an independent set of expected live ids, plus the tree's own
 //! invariant check after every operation.
 
+mod common;
+
+use common::snapshot;
 use glam::Vec3;
 use proptest::prelude::*;
 use slod::dynamics::field::FieldForces;
@@ -80,11 +83,14 @@ proptest! {
                 }
                 Op::Step(n) => (0..n).for_each(|_| sim.step()),
                 Op::Kill(k) => {
-                    if !sim.store.is_empty() {
-                        let i = k % sim.store.len();
-                        prop_assert!(expected.remove(&sim.store.id[i]));
-                        sim.kill(i);
+                    // Kill a live particle (chosen among the live ids) and, as often, an id
+                    // that is not alive: that must be refused and change nothing.
+                    if let Some(&id) = expected.iter().nth(k % expected.len().max(1)) {
+                        sim.kill(id).unwrap();
+                        expected.remove(&id);
                     }
+                    let dead = sim.store.next_id() + k as u64 % 3;
+                    prop_assert!(sim.kill(dead).is_err());
                 }
                 Op::MoveRoi(c, h) => {
                     let region = Region::Box(Aabb::around(c.into(), h));
@@ -98,8 +104,10 @@ proptest! {
             if let Err(e) = sim.check_invariants() {
                 return Err(TestCaseError::fail(format!("after {op:?}: {e}")));
             }
-            let live: BTreeSet<u64> = sim.store.id.iter().copied().collect();
-            prop_assert_eq!(live.len(), sim.store.len(), "duplicate ids in the store");
+            let ids = snapshot(&sim).id;
+            let live: BTreeSet<u64> = ids.iter().copied().collect();
+            prop_assert_eq!(live.len(), ids.len(), "duplicate ids in the store");
+            prop_assert_eq!(ids.len(), sim.store.len());
             prop_assert_eq!(&live, &expected);
         }
     }
@@ -122,7 +130,9 @@ fn fountain_deaths_keep_every_particle_in_exactly_one_cluster() {
         }
     }
     sim.check_invariants().unwrap();
-    let ids: BTreeSet<u64> = sim.store.id.iter().copied().collect();
+    let held = snapshot(&sim).id;
+    let ids: BTreeSet<u64> = held.iter().copied().collect();
+    assert_eq!(ids.len(), held.len());
     assert_eq!(ids.len(), sim.store.len());
     // Both runs saw the same births; deaths differ only where clustering moved a particle.
     assert_eq!(sim.store.next_id(), base.store.next_id());
@@ -163,10 +173,11 @@ fn a_speed_axis_keeps_slow_and_fast_particles_apart() {
     // θ = π and λ = 100 would merge everything; only the speed dimension separates them.
     assert_eq!(sim.bodies(), 2);
     for c in (0..sim.clusters.slots()).filter(|&c| sim.clusters.alive[c]) {
-        let speeds: BTreeSet<u32> = sim.clusters.members[c]
-            .iter()
-            .map(|&p| {
-                (sim.clusters.member_state(&sim.store, c as u32, p).1[0] * 10.0).round() as u32
+        let speeds: BTreeSet<u32> = sim
+            .clusters
+            .members(c as u32)
+            .map(|s| {
+                (sim.clusters.member_state(&sim.store, c as u32, s).1[0] * 10.0).round() as u32
             })
             .collect();
         assert_eq!(speeds.len(), 1, "a cluster mixes speed bands");

@@ -69,7 +69,7 @@ fn splitting_conserves_count_mass_and_momentum() {
     assert!(sim.bodies() > before_clusters);
     assert!((0..sim.clusters.slots())
         .filter(|&c| sim.clusters.alive[c])
-        .all(|c| sim.clusters.members[c].len() <= 4));
+        .all(|c| sim.clusters.size(c as u32) <= 4));
     assert_eq!(sim.store.len(), 300);
     let (p1, m1) = totals(&sim);
     assert!((m1 - m0).abs() <= 1e-12 * m0, "mass {m0} -> {m1}");

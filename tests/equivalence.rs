@@ -3,8 +3,8 @@
 
 mod common;
 
-use common::{fountain_at, positions_by_id};
-use slod::metrics::{position_error, Snapshot};
+use common::{fountain_at, positions_by_id, snapshot};
+use slod::metrics::position_error;
 use slod::prelude::*;
 
 #[test]
@@ -27,23 +27,8 @@ fn max_cluster_one_matches_the_baseline_after_300_steps() {
         a.iter().map(|e| e.0).eq(b.iter().map(|e| e.0)),
         "same ids alive"
     );
-    let mut pa = [Vec::new(), Vec::new(), Vec::new()];
-    let mut pb = [Vec::new(), Vec::new(), Vec::new()];
-    slod.extract_positions(&mut pa);
-    base.extract_positions(&mut pb);
-    let err = position_error(
-        Snapshot {
-            pos: [&pb[0], &pb[1], &pb[2]],
-            mass: &base.store.mass,
-            id: &base.store.id,
-        },
-        Snapshot {
-            pos: [&pa[0], &pa[1], &pa[2]],
-            mass: &slod.store.mass,
-            id: &slod.store.id,
-        },
-    )
-    .unwrap();
+    let (pa, pb) = (snapshot(&slod), snapshot(&base));
+    let err = position_error(pb.snapshot(), pa.snapshot()).unwrap();
     // Not bitwise: SLOD integrates cluster centres in f64, the baseline integrates f32 lanes
     // with the same kernel, so the two differ by f32 rounding accumulated over 300 steps.
     println!("max-cluster-1 relative position error after 300 steps: {err:.3e}");

@@ -53,11 +53,7 @@ fn heavy_accelerations(sim: &SlodNbody) -> Vec<(u64, [f64; 3])> {
     let mut out: Vec<(u64, [f64; 3])> = (0..cl.slots())
         .filter(|&c| cl.alive[c] && (cl.roi[c] as usize) < sim.heavy_rois)
         .map(|c| {
-            let id = cl.members[c]
-                .iter()
-                .map(|&p| sim.store.id[p as usize])
-                .min()
-                .unwrap();
+            let id = cl.members(c as u32).map(|s| sim.store.id[s]).min().unwrap();
             (id, [acc[0][c], acc[1][c], acc[2][c]])
         })
         .collect();

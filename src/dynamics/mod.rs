@@ -11,13 +11,19 @@ use rayon::prelude::*;
 /// work), small enough that both cores stay busy on a 10k-element array.
 pub const CHUNK: usize = 4096;
 
-/// Runs `f(first_index, chunks)` in parallel over aligned chunks of six equally long slices.
-/// Each chunk is independent, so the result does not depend on the thread count.
-pub fn par_chunks6<T: Send>(
+/// Below this many elements a pass runs on the calling thread. A rayon call from outside the
+/// pool queues a job and parks the caller (several µs), which is the whole step at the paper's
+/// scale (~5,000 particles, ~10 µs a step).
+pub const PAR_MIN: usize = 16_384;
+
+/// Runs `f(first_index, chunks)` in parallel over aligned chunks of six equally long slices
+/// and returns its results in chunk order. Each chunk is independent, so the result does not
+/// depend on the thread count; below [`PAR_MIN`] elements it runs on the calling thread.
+pub fn par_chunks6<T: Send, R: Send>(
     arrays: [&mut [T]; 6],
     chunk: usize,
-    f: impl Fn(usize, [&mut [T]; 6]) + Sync + Send,
-) {
+    f: impl Fn(usize, [&mut [T]; 6]) -> R + Sync + Send,
+) -> Vec<R> {
     let len = arrays[0].len();
     debug_assert!(arrays.iter().all(|a| a.len() == len));
     let mut rest = arrays;
@@ -34,5 +40,10 @@ pub fn par_chunks6<T: Send>(
         work.push((start, heads));
         start += n;
     }
-    work.into_par_iter().for_each(|(i, c)| f(i, c));
+    // Same chunks either way, so results do not depend on the path taken.
+    if len < PAR_MIN {
+        work.into_iter().map(|(i, c)| f(i, c)).collect()
+    } else {
+        work.into_par_iter().map(|(i, c)| f(i, c)).collect()
+    }
 }

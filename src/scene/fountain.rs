@@ -49,6 +49,8 @@ pub struct FountainConfig {
     pub lambda: f32,
     /// Maximum cluster breadth of the background, m.
     pub breadth: f32,
+    /// Grid cell edge of every ROI, in breadths (see `RoiParams::cell_size`).
+    pub cell_breadths: f32,
     /// Time step, s.
     pub dt: f32,
 }
@@ -64,6 +66,7 @@ impl Default for FountainConfig {
             theta: 0.15,
             lambda: 1.15,
             breadth: 0.5,
+            cell_breadths: crate::roi::CELL_BREADTHS,
             dt: 1.0 / 60.0,
         }
     }
@@ -72,6 +75,9 @@ impl Default for FountainConfig {
 /// Seconds a droplet is in flight, about (launch at 9.5 m/s, 1 m up, to the floor): sets the
 /// emission rate for a live-particle target.
 const FLIGHT_TIME: f32 = 2.0;
+
+/// Maximum cluster breadth in the emitters' ROIs, m.
+const EMITTER_BREADTH: f32 = 0.1;
 
 /// Builds the fountain.
 ///
@@ -103,13 +109,15 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
     let mut rois = Vec::new();
     let emitter_params = RoiParams {
         first_particle_velocity: cfg.first_particle_velocity,
+        cell_size: cfg.cell_breadths * EMITTER_BREADTH,
         ..RoiParams::new(
             cfg.emitter_max_cluster.min(cfg.max_cluster),
-            0.1,
+            EMITTER_BREADTH,
             cfg.theta,
             cfg.lambda,
         )?
     };
+    emitter_params.validate()?;
     for (k, &(position, direction, start)) in nozzles.iter().enumerate() {
         let spec = EmitterSpec {
             position,
@@ -136,7 +144,11 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
         )?);
     }
     let grid = Aabb::new(Vec3::new(-8.0, 0.0, -6.0), Vec3::new(8.0, 8.0, 6.0));
-    let params = RoiParams::new(cfg.max_cluster, cfg.breadth, cfg.theta, cfg.lambda)?;
+    let params = RoiParams {
+        cell_size: cfg.cell_breadths * cfg.breadth,
+        ..RoiParams::new(cfg.max_cluster, cfg.breadth, cfg.theta, cfg.lambda)?
+    };
+    params.validate()?;
     rois.push(Roi::new("background", Region::Everywhere { grid }, params)?);
     let forces = FieldForces::new(
         Vec3::new(0.0, -9.81, 0.0),

@@ -1,8 +1,10 @@
 //! The flat-array uniform grid at the top of each ROI subtree (§4.2, Fig. 2).
 //!
 //! Cells are indexed `ix + nx*(iy + ny*iz)` plus, for each physical axis (§3.3), a mixed-radix
-//! bin digit above the spatial index, so extra dimensions cost one multiply. Each cell edge is
-//! no larger than the ROI's maximum cluster breadth. A cell roots a k-D tree only once a cluster
+//! bin digit above the spatial index, so extra dimensions cost one multiply. The cell edge is
+//! the ROI's own parameter (`RoiParams::cell_size`), not the breadth: a cluster relocates when
+//! its centre crosses a cell boundary, and a cell edge equal to the breadth made 44 % of the
+//! large fountain's clusters relocate every step. A cell roots a k-D tree only once a cluster
 //! lands in it (`roots[cell] == NONE` otherwise), so empty space costs 4 bytes a cell.
 
 use crate::error::{Result, SlodError};
@@ -18,7 +20,7 @@ pub const MAX_CELLS: u64 = 1 << 24;
 pub struct UniformGrid {
     /// Lower corner of the grid.
     pub origin: Vec3,
-    /// Cell edge per axis (<= the ROI's maximum breadth).
+    /// Cell edge per axis (at most the ROI's `cell_size`).
     pub cell: Vec3,
     /// Cells per spatial axis.
     pub dims: [u32; 3],
@@ -35,8 +37,8 @@ impl UniformGrid {
         roi.validate()?;
         let b = roi.region.grid_box();
         let extent = b.max - b.min;
-        let breadth = roi.params.max_breadth;
-        let dims_f = (extent / breadth).ceil().max(Vec3::ONE);
+        let cell = roi.params.cell_size;
+        let dims_f = (extent / cell).ceil().max(Vec3::ONE);
         let spatial = dims_f.x as u64 * dims_f.y as u64 * dims_f.z as u64;
         let bins: u64 = roi.axes.iter().map(|a| a.bins() as u64).product();
         let cells = spatial.saturating_mul(bins);

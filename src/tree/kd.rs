@@ -97,8 +97,11 @@ impl KdArena {
             ..parent
         };
         let mut right = left;
-        left.hi[axis] = split;
-        right.lo[axis] = split;
+        // Routing is by the plane; the boxes are nominal, clamped so that they stay boxes
+        // when the plane (the median of drifted clusters) lies outside the parent's.
+        let edge = split.clamp(parent.lo[axis], parent.hi[axis]);
+        left.hi[axis] = edge;
+        right.lo[axis] = edge;
         let l = self.alloc(left);
         let r = self.alloc(right);
         let node = &mut self.nodes[n as usize];

@@ -20,6 +20,17 @@ use serde::Serialize;
 /// Deepest a k-D tree under one cell may grow.
 pub const MAX_DEPTH: u8 = 40;
 
+/// Merge partners a placement tries at most (the leaf's most recent arrivals): the merge
+/// search is bounded, whatever the leaf holds.
+pub const MERGE_CANDIDATES: usize = 8;
+
+/// A crowded leaf this deep no longer splits: a cell's k-D tree has at most `2^SPLIT_DEPTH`
+/// leaves. With the bounded merge search ([`MERGE_CANDIDATES`]) and O(1) removal a long leaf
+/// costs nothing per operation, while every level costs a descent step (a cache miss) on each
+/// relocation. Measured on the large fountain (cell edge 8 breadths, median step over the last
+/// 3 s): depth 0 2.9 ms, 4 2.7 ms, 10 (with rebalancing) 6–19 ms; see the README.
+pub const SPLIT_DEPTH: u8 = 4;
+
 /// A leaf holding more clusters than this splits at the median of their centres (the k-D
 /// tree's adaptivity to density, §4.2). It keeps merge searches and relocation short where
 /// many clusters that may not merge (θ, λ) crowd one grid cell.
@@ -64,6 +75,8 @@ pub struct TreeStats {
     pub splits: u64,
     /// k-D sibling pairs pruned back into their parent.
     pub prunes: u64,
+    /// Cells whose k-D tree was rebuilt.
+    pub rebuilds: u64,
 }
 
 /// The master node and everything under it.
@@ -76,6 +89,7 @@ pub struct SlodTree {
     pub stats: TreeStats,
     scratch: Vec<MemberState>,
     formed: Vec<u32>,
+    movers: Vec<u32>,
     /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass).
     physical: bool,
 }
@@ -111,6 +125,7 @@ impl SlodTree {
             stats: TreeStats::default(),
             scratch: Vec::new(),
             formed: Vec::new(),
+            movers: Vec::new(),
         })
     }
 
@@ -170,23 +185,21 @@ impl SlodTree {
         self.arena.leaf_for(root, p)
     }
 
-    /// Inserts unowned particle `p` (absolute stored state) through the master node: it joins
-    /// a compatible cluster of its leaf or starts a new one.
+    /// Inserts particle `m` through the master node: it joins a compatible cluster of its
+    /// leaf or starts a new one.
     pub(crate) fn insert_particle(
         &mut self,
         clusters: &mut Clusters,
         store: &mut ParticleStore,
-        p: u32,
+        m: &MemberState,
     ) {
         self.stats.inserts += 1;
-        let pos = store.stored_pos(p as usize);
-        let vel = store.stored_vel(p as usize);
-        let mass = store.mass[p as usize];
-        let r = self.master_find(pos, mass);
-        let leaf = self.leaf_in(r, pos, vel.length(), mass);
+        let pos = Vec3::from(m.pos.map(|x| x as f32));
+        let speed = Vec3::from(m.vel.map(|x| x as f32)).length();
+        let r = self.master_find(pos, m.mass);
+        let leaf = self.leaf_in(r, pos, speed, m.mass);
         let t = &self.rois[r as usize];
         let params = t.roi.params;
-        let v = vel.as_dvec3().to_array();
         let reach = 2.0 * params.max_breadth;
         for &c in &self.arena.clusters[leaf as usize] {
             if clusters.size(c) >= params.max_cluster as usize {
@@ -194,7 +207,7 @@ impl SlodTree {
             }
             if !rules::velocities_compatible(
                 clusters.velocity_of(c),
-                v,
+                m.vel,
                 t.cos_theta,
                 f64::from(params.lambda),
             ) {
@@ -203,45 +216,72 @@ impl SlodTree {
             let f = clusters.frame(c);
             let (lo, hi) = (clusters.off_lo[c as usize], clusters.off_hi[c as usize]);
             let fits = (0..3).all(|a| {
-                let off = (f64::from(pos[a]) - f[a]) as f32;
+                let off = (m.pos[a] - f[a]) as f32;
                 off.max(hi[a]) - off.min(lo[a]) <= reach
             });
             if fits {
-                clusters.join(store, c, p, params.first_particle_velocity);
+                clusters.join(store, c, m, params.first_particle_velocity);
                 return;
             }
         }
-        let c = clusters.create(store, p);
+        let c = clusters.create(store, m);
+        self.settle(clusters, c, r, leaf);
+        self.leaf_push(clusters, leaf, c);
+        self.split_crowded(clusters, leaf);
+    }
+
+    /// Appends `c` to `leaf`'s list.
+    #[inline]
+    fn leaf_push(&mut self, clusters: &mut Clusters, leaf: u32, c: u32) {
+        let list = &mut self.arena.clusters[leaf as usize];
+        clusters.node[c as usize] = leaf;
+        clusters.leaf_slot[c as usize] = list.len() as u32;
+        list.push(c);
+    }
+
+    /// Points every cluster of `leaf`'s list (rewritten wholesale) back at it.
+    fn adopt_list(&self, clusters: &mut Clusters, leaf: u32) {
+        for (k, &c) in self.arena.clusters[leaf as usize].iter().enumerate() {
+            clusters.node[c as usize] = leaf;
+            clusters.leaf_slot[c as usize] = k as u32;
+        }
+    }
+
+    /// Records that `c` sits in `leaf` of ROI `r`: its node, its ROI and the box of the grid
+    /// cell that its relocation test compares the centre with.
+    #[inline]
+    fn settle(&self, clusters: &mut Clusters, c: u32, r: u32, leaf: u32) {
         clusters.node[c as usize] = leaf;
         clusters.roi[c as usize] = r;
-        self.arena.clusters[leaf as usize].push(c);
-        self.split_crowded(clusters, leaf);
+        let cell = self.arena.nodes[leaf as usize].cell;
+        let (lo, hi) = self.rois[r as usize].grid.cell_bounds(cell);
+        clusters.set_cell(c, lo.to_array(), hi.to_array());
     }
 
     /// Keeps leaves short where clusters crowd (the k-D tree's adaptivity to density, §4.2):
     /// when a leaf passes [`LEAF_CLUSTERS`] (and again at each further multiple, so a leaf that
     /// cannot split costs one attempt per `LEAF_CLUSTERS` arrivals) it splits at the median of
-    /// its clusters' centres. Clusters drift within their cell without relocating (see
-    /// [`relocate`]), so a leaf's box can be stale; if the median falls outside it, the whole
-    /// cell's k-D tree is rebuilt from the current centres.
+    /// its clusters' current centres. Clusters drift within their cell without relocating (see
+    /// [`relocate`]), so the plane is taken from where they are now, not from the leaf's
+    /// nominal box: routing is by split planes, and a box is only a hint. (Rebuilding the
+    /// cell's whole k-D tree when the median fell outside a stale box cost 40 % of the large
+    /// fountain's step once cells grew to several breadths.) Leaves at [`SPLIT_DEPTH`] stay
+    /// whole.
     fn split_crowded(&mut self, clusters: &mut Clusters, leaf: u32) {
-        let len = self.arena.clusters[leaf as usize].len();
+        let list = &self.arena.clusters[leaf as usize];
+        let len = list.len();
         if len % LEAF_CLUSTERS != 1 || len < LEAF_CLUSTERS {
             return;
         }
-        if !self.split_leaf(clusters, leaf, false) {
-            self.rebuild_cell(clusters, leaf);
+        if self.arena.nodes[leaf as usize].depth < SPLIT_DEPTH {
+            self.split_at_median(clusters, leaf);
         }
     }
 
-    /// Splits one leaf at its clusters' median (recursively with `deep`). Returns false when
-    /// the median lies outside the leaf's box (stale box).
-    fn split_leaf(&mut self, clusters: &mut Clusters, leaf: u32, deep: bool) -> bool {
+    /// Splits `leaf` at the median of its clusters' centres on their widest axis; returns the
+    /// children, or `None` when they all lie on one plane.
+    fn split_at_median(&mut self, clusters: &mut Clusters, leaf: u32) -> Option<[u32; 2]> {
         let list = &self.arena.clusters[leaf as usize];
-        let node = self.arena.nodes[leaf as usize];
-        if list.len() <= LEAF_CLUSTERS || node.depth >= MAX_DEPTH {
-            return true;
-        }
         let centres: Vec<Vec3> = list
             .iter()
             .map(|&c| Vec3::from(clusters.centre_of(c).map(|x| x as f32)))
@@ -256,18 +296,9 @@ impl SlodTree {
         let mid = keys.len() / 2;
         let split = *keys.select_nth_unstable_by(mid, f32::total_cmp).1;
         if keys.iter().all(|&k| k >= split) {
-            return true; // all on one plane: nothing a split could separate
+            return None; // all on one plane: nothing a split could separate
         }
-        if split <= node.lo[axis] || split >= node.hi[axis] {
-            return false;
-        }
-        let kids = self.split_node(clusters, leaf, axis, split);
-        if deep {
-            for k in kids {
-                self.split_leaf(clusters, k, true);
-            }
-        }
-        true
+        Some(self.split_node(clusters, leaf, axis, split))
     }
 
     /// Splits leaf `leaf` at `split` on `axis` and hands its clusters to the child on their
@@ -285,38 +316,13 @@ impl SlodTree {
             let p = clusters.centre_of(c)[axis] as f32;
             let child = kids[usize::from(p >= split)];
             self.arena.clusters[child as usize].push(c);
-            clusters.node[c as usize] = child;
         }
         held.clear();
         self.arena.clusters[leaf as usize] = held;
+        for k in kids {
+            self.adopt_list(clusters, k);
+        }
         kids
-    }
-
-    /// Collapses the k-D tree of `leaf`'s cell into its root and splits it again from the
-    /// clusters' current centres.
-    fn rebuild_cell(&mut self, clusters: &mut Clusters, leaf: u32) {
-        let mut root = leaf;
-        while self.arena.nodes[root as usize].parent != NONE {
-            root = self.arena.nodes[root as usize].parent;
-        }
-        let mut all = Vec::new();
-        let mut stack = vec![root];
-        while let Some(n) = stack.pop() {
-            all.append(&mut self.arena.clusters[n as usize]);
-            let kids = self.arena.nodes[n as usize].children;
-            if kids[0] != NONE {
-                stack.extend(kids);
-            }
-            if n != root {
-                self.arena.release(n);
-            }
-        }
-        self.arena.nodes[root as usize].children = [NONE, NONE];
-        for &c in &all {
-            clusters.node[c as usize] = root;
-        }
-        self.arena.clusters[root as usize] = all;
-        self.split_leaf(clusters, root, true);
     }
 
     /// Can `a` and `b` merge under ROI `r`'s limits?
@@ -363,22 +369,28 @@ impl SlodTree {
         }
         let n = self.arena.clusters[leaf as usize].len();
         let room = self.rois[r as usize].roi.params.max_cluster as usize - clusters.size(c);
-        // A full cluster cannot merge: skip the search.
-        let candidates = if room == 0 { 0 } else { n };
-        for k in 0..candidates {
+        // A full cluster cannot merge: skip the search. Otherwise the search is bounded: the
+        // last MERGE_CANDIDATES of the leaf, the most recent arrivals, which in a stream are
+        // the nearest.
+        let first = if room == 0 {
+            n
+        } else {
+            n.saturating_sub(MERGE_CANDIDATES)
+        };
+        for k in (first..n).rev() {
             let o = self.arena.clusters[leaf as usize][k];
-            // The size test first: it reads one compact array; full clusters are the common case.
+            // The size test first: it reads one compact array.
             if clusters.size(o) <= room && self.can_merge(clusters, r, o, c) {
                 let s = clusters.absorb(store, o, c);
                 self.stats.merges += 1;
                 self.arena.clusters[leaf as usize][k] = s;
-                clusters.node[s as usize] = leaf;
-                clusters.roi[s as usize] = r;
+                clusters.leaf_slot[s as usize] = k as u32;
+                self.settle(clusters, s, r, leaf);
                 return;
             }
         }
-        self.arena.clusters[leaf as usize].push(c);
-        clusters.node[c as usize] = leaf;
+        self.settle(clusters, c, r, leaf);
+        self.leaf_push(clusters, leaf, c);
         self.split_crowded(clusters, leaf);
     }
 
@@ -411,10 +423,9 @@ impl SlodTree {
             // An earlier piece may have split this leaf: go down to where this piece's centre is.
             let leaf = self.arena.leaf_for(leaf, weighted_centre(part));
             if part.len() <= max {
-                let k = clusters.form(store, part);
-                clusters.node[k as usize] = leaf;
-                clusters.roi[k as usize] = r;
-                self.arena.clusters[leaf as usize].push(k);
+                let k = clusters.form(store, part, false);
+                self.settle(clusters, k, r, leaf);
+                self.leaf_push(clusters, leaf, k);
                 self.formed.push(k);
                 continue;
             }
@@ -430,11 +441,7 @@ impl SlodTree {
             let axis = (0..3)
                 .max_by(|&a, &b| spread[a].total_cmp(&spread[b]))
                 .unwrap_or(0);
-            part.sort_unstable_by(|x, y| {
-                x.pos[axis]
-                    .total_cmp(&y.pos[axis])
-                    .then(x.particle.cmp(&y.particle))
-            });
+            part.sort_unstable_by(|x, y| x.pos[axis].total_cmp(&y.pos[axis]).then(x.id.cmp(&y.id)));
             let mid = part.len() / 2;
             let split = part[mid].pos[axis] as f32;
             let cut = part.partition_point(|m| (m.pos[axis] as f32) < split);
@@ -481,11 +488,15 @@ impl SlodTree {
     /// that now covers the old leaf's space, or `NONE` if the cell root itself was freed.
     pub(crate) fn detach(&mut self, clusters: &mut Clusters, c: u32) -> u32 {
         let leaf = clusters.node[c as usize];
+        let k = clusters.leaf_slot[c as usize] as usize;
         let list = &mut self.arena.clusters[leaf as usize];
-        if let Some(k) = list.iter().position(|&x| x == c) {
-            list.swap_remove(k);
+        debug_assert_eq!(list[k], c);
+        list.swap_remove(k);
+        if let Some(&moved) = list.get(k) {
+            clusters.leaf_slot[moved as usize] = k as u32;
         }
         clusters.node[c as usize] = NONE;
+        clusters.leaf_slot[c as usize] = NONE;
         self.prune(clusters, leaf)
     }
 
@@ -516,10 +527,8 @@ impl SlodTree {
             }
             let mut merged = std::mem::take(&mut self.arena.clusters[n as usize]);
             merged.append(&mut self.arena.clusters[sib as usize]);
-            for &c in &merged {
-                clusters.node[c as usize] = parent;
-            }
             self.arena.clusters[parent as usize] = merged;
+            self.adopt_list(clusters, parent);
             self.arena.release(n);
             self.arena.release(sib);
             self.arena.nodes[parent as usize].children = [NONE, NONE];
@@ -529,7 +538,7 @@ impl SlodTree {
     }
 
     /// Changes ROI `r`'s parameters. Clusters adapt as they are next placed (§5.2); a new
-    /// breadth relays the grid and reinserts the ROI's clusters.
+    /// cell size relays the grid and reinserts the ROI's clusters.
     pub fn set_params(
         &mut self,
         clusters: &mut Clusters,
@@ -540,7 +549,7 @@ impl SlodTree {
         params.validate()?;
         let t = self.rois.get(r).ok_or(SlodError::NoSuchRoi(r))?;
         let mut roi = t.roi.clone();
-        let relay = roi.params.max_breadth != params.max_breadth;
+        let relay = roi.params.cell_size != params.cell_size;
         roi.params = params;
         if relay {
             self.replace_roi(clusters, store, r, roi)
@@ -599,6 +608,17 @@ impl SlodTree {
     /// Places a detached cluster from the master node down.
     pub(crate) fn reinsert(&mut self, clusters: &mut Clusters, store: &mut ParticleStore, c: u32) {
         self.stats.top_down_searches += 1;
+        self.insert_cluster(clusters, store, c);
+    }
+
+    /// Places a cluster that is in no leaf (new, or detached) from the master node down: the
+    /// one insertion a batch of births costs (§4.3, Fig. 3).
+    pub(crate) fn insert_cluster(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        c: u32,
+    ) {
         let p = Vec3::from(clusters.centre_of(c).map(|x| x as f32));
         let speed = Vec3::from(clusters.velocity_of(c).map(|x| x as f32)).length();
         let mm = clusters.mean_mass(c);
@@ -616,12 +636,12 @@ impl SlodTree {
 
 /// Mass-weighted centre of member states (equal weights if all are massless), as `f32`.
 fn weighted_centre(part: &[MemberState]) -> Vec3 {
-    let w: f64 = part.iter().map(|m| m.weight).sum();
+    let w: f64 = part.iter().map(|m| f64::from(m.mass)).sum();
     let equal = w <= 0.0;
     let total = if equal { part.len() as f64 } else { w };
     let mut c = [0.0f64; 3];
     for m in part {
-        let wi = if equal { 1.0 } else { m.weight };
+        let wi = if equal { 1.0 } else { f64::from(m.mass) };
         for (a, ca) in c.iter_mut().enumerate() {
             *ca += wi * m.pos[a];
         }

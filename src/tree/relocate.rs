@@ -16,23 +16,79 @@
 //! `topdown_every` steps a pass sends clusters that moved into such an ROI through the master
 //! node.
 
+//!
+//! **The cell test is its own vectorised pass.** Each cluster carries its cell's box
+//! (`Clusters::cell_lo`/`cell_hi`, set when it is placed), so the test is six compares over
+//! SoA lanes, branch-free, and only the clusters that fail it are visited (measured against
+//! the test fused into the dynamics loop: a branch and a push per cluster stopped that loop
+//! vectorising). ROIs with physical axes need the speed bin as well, and the periodic
+//! top-down pass needs the master node, so those take the general per-cluster path.
+
 use super::SlodTree;
 use crate::cluster::Clusters;
+use crate::roi::{Aabb, Region};
 use crate::store::ParticleStore;
 use glam::Vec3;
+use rayon::prelude::*;
 
 impl SlodTree {
-    /// Relocates every cluster that has left its leaf (and, with `top_down`, every cluster now
-    /// inside a higher-precedence ROI than its own). Sequential in cluster-slot order, so the
-    /// result does not depend on the thread count.
+    /// Relocates every cluster that has left its grid cell (and, with `top_down`, every cluster
+    /// now inside a higher-precedence ROI than its own). Sequential in cluster-slot order, so the
+    /// result does not depend on the thread count. Returns the relocations made.
     pub fn relocate_all(
         &mut self,
         clusters: &mut Clusters,
         store: &mut ParticleStore,
         top_down: bool,
+    ) -> usize {
+        let before = self.stats.relocations;
+        if self.physical {
+            self.relocate_general(clusters, store, top_down);
+        } else {
+            // The top-down pass (§4.3) asks of each cluster whether a bounded ROI of higher
+            // precedence now contains it: box tests in the same vectorised pass.
+            let boxes: Vec<(u32, Aabb)> = if top_down {
+                self.rois
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(k, t)| match t.roi.region {
+                        Region::Box(b) => Some((k as u32, b)),
+                        Region::Everywhere { .. } => None,
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            let mut movers = std::mem::take(&mut self.movers);
+            find_movers(clusters, &boxes, &mut movers);
+            // Slots freed by merges during the pass are skipped; slots made by splits (or
+            // reused by them) are already in the right cell and pass the tests again.
+            for &c in &movers {
+                if !clusters.alive[c as usize] {
+                    continue;
+                }
+                let p = Vec3::from(clusters.centre_of(c).map(|x| x as f32));
+                let r = clusters.roi[c as usize];
+                if top_down && r > 0 && self.master_find(p, 0.0) < r {
+                    self.stats.relocations += 1;
+                    self.detach(clusters, c);
+                    self.reinsert(clusters, store, c);
+                } else if !in_cell(clusters, c) {
+                    self.relocate(clusters, store, c, p, 0.0, 0.0);
+                }
+            }
+            self.movers = movers;
+        }
+        (self.stats.relocations - before) as usize
+    }
+
+    /// The per-cluster path: speed bins, mass bands and precedence.
+    fn relocate_general(
+        &mut self,
+        clusters: &mut Clusters,
+        store: &mut ParticleStore,
+        top_down: bool,
     ) {
-        // Slots freed by merges during the pass are skipped; slots made by splits are already
-        // in the right leaf and pass the check.
         for c in 0..clusters.slots() as u32 {
             if !clusters.alive[c as usize] {
                 continue;
@@ -91,4 +147,70 @@ impl SlodTree {
             self.reinsert(clusters, store, c);
         }
     }
+}
+
+/// Is `c`'s centre (rounded to `f32`, as the grid reads it) inside its cell's box?
+#[inline]
+fn in_cell(cl: &Clusters, c: u32) -> bool {
+    let i = c as usize;
+    (0..3).all(|a| {
+        let x = cl.centre[a][i] as f32;
+        cl.cell_lo[a][i] <= x && x < cl.cell_hi[a][i]
+    })
+}
+
+/// Clusters below this count are tested on the calling thread (rayon's hand-off costs more).
+const PAR_MOVERS: usize = 32_768;
+
+/// Appends to `out` every cluster slot whose centre is outside its cell box, or inside one of
+/// `boxes` (ROI index, region) of higher precedence than its own ROI. Free slots have an
+/// infinite cell box but may fall in a box: callers skip slots that are not alive.
+/// The tests run over chunks of SoA lanes with no branch (they vectorise); the rare movers
+/// are then collected from a byte mask.
+fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], out: &mut Vec<u32>) {
+    out.clear();
+    const LANES: usize = 1024;
+    let chunk = |k: usize, mask: &mut [u8]| {
+        let s = k * LANES;
+        let e = s + mask.len();
+        mask.fill(0);
+        for a in 0..3 {
+            let (x, lo, hi) = (
+                &cl.centre[a][s..e],
+                &cl.cell_lo[a][s..e],
+                &cl.cell_hi[a][s..e],
+            );
+            for j in 0..mask.len() {
+                let v = x[j] as f32;
+                mask[j] |= u8::from(!(lo[j] <= v && v < hi[j]));
+            }
+        }
+        let roi = &cl.roi[s..e];
+        for &(k, b) in boxes {
+            for j in 0..mask.len() {
+                let inside = (0..3).all(|a| {
+                    let v = cl.centre[a][s + j] as f32;
+                    b.min[a] <= v && v < b.max[a]
+                });
+                mask[j] |= u8::from(roi[j] > k && inside);
+            }
+        }
+    };
+    let n = cl.slots();
+    let mut mask = vec![0u8; n];
+    if n < PAR_MOVERS {
+        mask.chunks_mut(LANES)
+            .enumerate()
+            .for_each(|(k, m)| chunk(k, m));
+    } else {
+        mask.par_chunks_mut(LANES)
+            .enumerate()
+            .for_each(|(k, m)| chunk(k, m));
+    }
+    out.extend(
+        mask.iter()
+            .enumerate()
+            .filter(|(_, &m)| m != 0)
+            .map(|(c, _)| c as u32),
+    );
 }

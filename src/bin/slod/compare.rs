@@ -192,30 +192,21 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
             t.step.push(sim.timings().total());
             t.time.push(sim.time());
             t.size
-                .push(sim.store().len() as f64 / sim.bodies().max(1) as f64);
+                .push(sim.particles() as f64 / sim.bodies().max(1) as f64);
             Ok(())
         },
     )?;
-    let mut ref_pos = [Vec::new(), Vec::new(), Vec::new()];
-    sims[0].1.extract_positions(&mut ref_pos);
-    let rs = sims[0].1.store();
-    let reference = Snapshot {
-        pos: [&ref_pos[0], &ref_pos[1], &ref_pos[2]],
-        mass: &rs.mass,
-        id: &rs.id,
-    };
     let mut rows = Vec::with_capacity(n);
-    let mut finals = Vec::with_capacity(n);
-    for (j, (r, sim)) in sims.iter().enumerate() {
+    let mut finals: Vec<Particles> = Vec::with_capacity(n);
+    for (_, sim) in &sims {
+        let mut p = Particles::default();
+        sim.snapshot(&mut p);
+        finals.push(p);
+    }
+    let reference = finals[0].snapshot();
+    for (j, (r, _)) in sims.iter().enumerate() {
         let mut r = row(&r.method, r.max_cluster, None, &times[j]);
-        let mut p = [Vec::new(), Vec::new(), Vec::new()];
-        sim.extract_positions(&mut p);
-        let st = sim.store();
-        let test = Snapshot {
-            pos: [&p[0], &p[1], &p[2]],
-            mass: &st.mass,
-            id: &st.id,
-        };
+        let test = finals[j].snapshot();
         // Subsampled runs hold other particles (other ids): no position error.
         if r.method != "subsample" {
             r.position_error = position_error(reference, test);
@@ -223,7 +214,6 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         r.density_error = Some(density_error(reference, test, &base.view));
         r.paper_speedup = paper(&PAPER_FOUNTAIN, &r);
         rows.push(r);
-        finals.push(p);
     }
     set_speedups(&mut rows, 0);
     let frames = (0..=sizes.len())
@@ -235,7 +225,7 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         .collect();
     let report = Report {
         scene: "fountain".into(),
-        particles: rs.len(),
+        particles: finals[0].len(),
         reference: "no-slod".into(),
         speed_reference: "no-slod".into(),
         seconds,
@@ -251,18 +241,17 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         &report.frames,
     )?;
     let reference_panel = (
-        format!("reference: no SLOD, {} particles", finals[0][0].len()),
-        &finals[0],
+        format!("reference: no SLOD, {} particles", finals[0].len()),
+        &finals[0].pos,
     );
     let shown_runs = shown(sizes).map(|i| {
         let (j, sub) = (1 + i, 1 + sizes.len() + i);
-        let owners = &sims[j].1.store().owner[..];
         (
             sizes[i],
             sims[j].1.bodies(),
-            &finals[j],
-            Some(owners),
-            &finals[sub],
+            &finals[j].pos,
+            Some(&finals[j].owner[..]),
+            &finals[sub].pos,
         )
     });
     let panels = snapshot_panels(reference_panel, shown_runs, "particle");
@@ -403,13 +392,9 @@ pub fn nbody(
         let sim = SlodNbody::new(&nbody_scene(a, k)?, gravity(false, 0.5, eps)?)?;
         // Each particle feels its cluster's acceleration.
         let acc = sim.cluster_accelerations();
-        let per: [Vec<f64>; 3] = std::array::from_fn(|ax| {
-            sim.store
-                .owner
-                .iter()
-                .map(|&c| acc[ax][c as usize])
-                .collect()
-        });
+        let owners = sim.owners().unwrap_or_default();
+        let per: [Vec<f64>; 3] =
+            std::array::from_fn(|ax| owners.iter().map(|&c| acc[ax][c as usize]).collect());
         let e = force_error(&per, &exact).rms;
         add(
             blank("slod", Some(k), Some(0.5)),
@@ -535,6 +520,7 @@ pub fn nbody(
     };
     write_all(&report, dir, &PAPER_NBODY)?;
     let first_slod = runs.iter().position(|r| r.row.method == "slod");
+    let owners: Vec<Option<Vec<u32>>> = runs.iter().map(|r| r.sim.owners()).collect();
     let shown_runs = shown(sizes).zip(first_slod).map(|(i, f)| {
         let (j, sub) = (f + i, f + sizes.len() + i);
         let sim = &runs[j].sim;
@@ -542,7 +528,7 @@ pub fn nbody(
             sizes[i],
             sim.bodies(),
             &pictures[j],
-            sim.owners(),
+            owners[j].as_deref(),
             &pictures[sub],
         )
     });

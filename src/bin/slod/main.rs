@@ -91,6 +91,9 @@ enum Command {
         /// Emitter clusters keep their first particle's velocity (§5.1).
         #[arg(long)]
         first_particle_velocity: bool,
+        /// Fountain: grid cell edge in breadths (default: `slod::roi::CELL_BREADTHS`).
+        #[arg(long)]
+        cell_breadths: Option<f32>,
         /// Write the per-frame records here as a JSON array.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
@@ -148,20 +151,38 @@ struct Frame {
     cull_ms: f64,
     relocation_ms: f64,
     extraction_ms: f64,
+    /// This step's births, deaths and relocations.
+    births: u64,
+    deaths: u64,
     relocations: u64,
+    /// Each phase's time over its count (dynamics per body, spawn per birth, cull per death,
+    /// relocation per relocation); `null` where the count is zero.
+    ns_per_cluster: Option<f64>,
+    ns_per_birth: Option<f64>,
+    ns_per_death: Option<f64>,
+    ns_per_relocation: Option<f64>,
+    /// Cumulative since the start.
     bottom_up_hops: u64,
     top_down_searches: u64,
     merges: u64,
     splits: u64,
 }
 
-fn scene_for(scale: Scale, seed: u64, max_cluster: u32, fpv: bool) -> slod::Result<Scene> {
+fn scene_for(
+    scale: Scale,
+    seed: u64,
+    max_cluster: u32,
+    fpv: bool,
+    cell_breadths: Option<f32>,
+) -> slod::Result<Scene> {
+    let d = FountainConfig::default();
     fountain(&FountainConfig {
         scale,
         seed,
         max_cluster,
         first_particle_velocity: fpv,
-        ..FountainConfig::default()
+        cell_breadths: cell_breadths.unwrap_or(d.cell_breadths),
+        ..d
     })
 }
 
@@ -256,18 +277,25 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             scale,
             seed,
             first_particle_velocity,
+            cell_breadths,
             json,
             flamegraph,
             ..
         } => {
             let scale = scale.unwrap_or(Scale::Paper);
-            let scene = scene_for(scale, seed, max_cluster, first_particle_velocity)?;
+            let scene = scene_for(
+                scale,
+                seed,
+                max_cluster,
+                first_particle_velocity,
+                cell_breadths,
+            )?;
             let guard = start_profile(flamegraph.is_some())?;
             let frames = if no_slod {
                 let gbs = slod::bandwidth::triad_gbs(1 << 25, 5);
                 println!("memory bandwidth (parallel triad): {gbs:.1} GB/s");
                 let mut sim = BaselineSim::new(&scene)?;
-                run(&mut sim, &scene, seconds, |_| (0, 0, 0, 0, 0), Some(gbs))
+                run(&mut sim, &scene, seconds, |_| (0, 0, 0, 0), Some(gbs))
             } else {
                 let mut sim = SlodSim::new(&scene)?;
                 run(
@@ -277,7 +305,6 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     |s: &SlodSim| {
                         let st = s.tree.stats;
                         (
-                            st.relocations,
                             st.bottom_up_hops,
                             st.top_down_searches,
                             st.merges,
@@ -354,7 +381,7 @@ fn run<S: FieldSim>(
     sim: &mut S,
     scene: &Scene,
     seconds: f64,
-    counters: impl Fn(&S) -> (u64, u64, u64, u64, u64),
+    counters: impl Fn(&S) -> (u64, u64, u64, u64),
     bandwidth: Option<f64>,
 ) -> Vec<Frame> {
     let steps = ((seconds / f64::from(scene.dt)).round() as usize).max(1);
@@ -370,9 +397,11 @@ fn run<S: FieldSim>(
         std::hint::black_box(&out);
         let extraction_ms = t.elapsed().as_secs_f64() * 1e3;
         let tm = sim.timings();
-        let (relocations, bottom_up_hops, top_down_searches, merges, splits) = counters(sim);
-        let particles = sim.store().len();
+        let (bottom_up_hops, top_down_searches, merges, splits) = counters(sim);
+        let particles = sim.particles();
         let clusters = sim.bodies();
+        let n = sim.counts();
+        let [ns_per_cluster, ns_per_birth, ns_per_death, ns_per_relocation] = n.ns_per_item(&tm);
         let f = Frame {
             time: sim.time(),
             particles,
@@ -384,7 +413,13 @@ fn run<S: FieldSim>(
             cull_ms: tm.cull_ms,
             relocation_ms: tm.relocation_ms,
             extraction_ms,
-            relocations,
+            births: n.births,
+            deaths: n.deaths,
+            relocations: n.relocations,
+            ns_per_cluster,
+            ns_per_birth,
+            ns_per_death,
+            ns_per_relocation,
             bottom_up_hops,
             top_down_searches,
             merges,
@@ -396,6 +431,17 @@ fn run<S: FieldSim>(
                 "t={:5.2}s particles={:8} clusters={:8} mean size={:6.2}  step {:7.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}) extraction {:.3} ms",
                 f.time, f.particles, f.clusters, f.mean_cluster_size, f.step_ms, f.spawn_ms, f.dynamics_ms, f.cull_ms, f.relocation_ms, f.extraction_ms
             );
+            let ns = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.0}"));
+            line += &format!(
+                "  births {} ({} ns each), deaths {} ({} ns), relocations {} ({} ns), {} ns a body",
+                f.births,
+                ns(f.ns_per_birth),
+                f.deaths,
+                ns(f.ns_per_death),
+                f.relocations,
+                ns(f.ns_per_relocation),
+                ns(f.ns_per_cluster)
+            );
             if let Some(gbs) = bandwidth {
                 let bytes = (particles * BYTES_PER_PARTICLE) as f64;
                 line += &format!(
@@ -403,11 +449,6 @@ fn run<S: FieldSim>(
                     bytes / 1e6,
                     bytes / (f.dynamics_ms * 1e6),
                     100.0 * bytes / (f.dynamics_ms * 1e6) / gbs
-                );
-            } else {
-                line += &format!(
-                    "  relocations {} (bottom-up hops {}, top-down {})",
-                    f.relocations, f.bottom_up_hops, f.top_down_searches
                 );
             }
             // `suspend`, not `ProgressBar::println`: the latter prints nothing when the bar is
