@@ -458,6 +458,40 @@ impl Clusters {
         n == 1
     }
 
+    /// Removes every member of `c` that is dead at time `t` (death time passed, or below the
+    /// `floor` plane) in one pass over its block: survivors move down, in order, over the
+    /// dead. Returns the deaths (their ids go to `dead` when given). The centre is left
+    /// stale: the caller recentres (or releases an emptied cluster).
+    pub(crate) fn cull_members(
+        &mut self,
+        store: &mut ParticleStore,
+        c: u32,
+        t: f32,
+        floor: f64,
+        mut dead: Option<&mut Vec<u64>>,
+    ) -> usize {
+        let r = self.members(c);
+        let fy = self.frame(c)[1];
+        let mut kept = r.start;
+        for s in r.clone() {
+            let y = fy + f64::from(store.pos[1][s]);
+            if store.death[s] <= t || y < floor {
+                if let Some(d) = dead.as_deref_mut() {
+                    d.push(store.id[s]);
+                }
+            } else {
+                if kept != s {
+                    store.copy_range(s, kept, 1);
+                }
+                kept += 1;
+            }
+        }
+        let deaths = r.end - kept;
+        store.remove_live(deaths);
+        self.count[c as usize] -= deaths as u32;
+        deaths
+    }
+
     /// Recomputes `c`'s centre from its members, keeping the frame (so no offset is rewritten),
     /// and tightens its offset box and death bound. One streaming pass over the block.
     pub(crate) fn recentre(&mut self, store: &ParticleStore, c: u32) {

@@ -16,7 +16,7 @@
 //! contiguous members.
 
 use crate::cluster::{Clusters, MemberState};
-use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK, PAR_MIN};
+use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK, PAR_MIN};
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::scene::Scene;
@@ -178,6 +178,7 @@ pub struct SlodSim {
     batch: ParticleBatch,
     group: Vec<MemberState>,
     candidates: Vec<u32>,
+    cull_mask: Vec<u8>,
 }
 
 impl SlodSim {
@@ -201,6 +202,7 @@ impl SlodSim {
             batch: ParticleBatch::default(),
             group: Vec::new(),
             candidates: Vec::new(),
+            cull_mask: Vec::new(),
         })
     }
 
@@ -315,38 +317,54 @@ impl SlodSim {
         let mut cand = std::mem::take(&mut self.candidates);
         cand.clear();
         let n = cl.slots();
+        // Branch-free over SoA lanes (`|` and `&`, not `||`), into a byte mask; the rare
+        // candidates are then collected.
+        let mask = &mut self.cull_mask;
+        mask.resize(n, 0);
         let (cy, by, lo, md) = (
             &cl.centre[1][..n],
             &cl.bias[..n],
             &cl.off_lo[..n],
             &cl.min_death[..n],
         );
-        cand.extend((0..n as u32).filter(|&c| {
-            let c = c as usize;
-            md[c] <= t || cy[c] + by[c][1] + f64::from(lo[c][1]) < floor
-        }));
+        vectorised(|| {
+            for (c, m) in mask.iter_mut().enumerate() {
+                let low = cy[c] + by[c][1] + f64::from(lo[c][1]);
+                *m = u8::from((md[c] <= t) | (low < floor));
+            }
+        });
+        cand.extend(
+            mask.iter()
+                .enumerate()
+                .filter(|(_, &m)| m != 0)
+                .map(|(c, _)| c as u32),
+        );
         let mut deaths = 0;
+        let mut dead = Vec::new();
         for &c in &cand {
-            let ci = c as usize;
-            if !self.clusters.alive[ci] {
+            if !self.clusters.alive[c as usize] {
                 continue;
             }
-            let fy = self.clusters.frame(c)[1];
-            let mut empty = false;
-            for s in self.clusters.members(c).rev() {
-                let y = fy + f64::from(self.store.pos[1][s]);
-                if self.store.death[s] <= t || y < floor {
-                    if let Some(e) = self.eager.as_mut() {
-                        e.remove(&self.store.id[s]);
-                    }
-                    empty = self.clusters.remove_member(&mut self.store, c, s);
-                    deaths += 1;
-                }
+            let ids = self.eager.as_ref().map(|_| &mut dead);
+            let n = self
+                .clusters
+                .cull_members(&mut self.store, c, t, floor, ids);
+            if n == 0 {
+                // A loose bound: tighten it, so the cluster stops being a candidate.
+                self.clusters.recentre(&self.store, c);
+                continue;
             }
-            if empty {
+            deaths += n;
+            if self.clusters.size(c) == 0 {
+                self.clusters.mass[c as usize] = 0.0;
                 self.tree.remove_empty(&mut self.clusters, c);
             } else {
                 self.clusters.recentre(&self.store, c);
+            }
+        }
+        if let Some(e) = self.eager.as_mut() {
+            for id in &dead {
+                e.remove(id);
             }
         }
         self.candidates = cand;

@@ -179,7 +179,7 @@ impl<T: Real> Kernel<T> {
 
     /// Advances SoA lanes in place (the baseline's and the clusters' hot loop). The loop body
     /// is the branch-free kernel over six parallel slices, which LLVM turns into packed SIMD.
-    #[inline]
+    #[inline(always)]
     pub fn advance_lanes<const DRAG: bool, const WIND: bool>(&self, s: [&mut [T]; 6], dt: T) {
         let [px, py, pz, vx, vy, vz] = s;
         let n = px.len();
@@ -203,8 +203,16 @@ impl<T: Real> Kernel<T> {
         }
     }
 
-    /// Advances SoA lanes, dispatching once on which forces are present.
+    /// Advances SoA lanes, dispatching once on which forces are present and on the CPU's
+    /// vector width ([`crate::dynamics::vectorised`]: AVX2 gives 8 `f32` or 4 `f64` lanes
+    /// where SSE2 gives 4 or 2, with the same bits).
     pub fn advance_all(&self, shape: (bool, bool), s: [&mut [T]; 6], dt: T) {
+        crate::dynamics::vectorised(|| self.advance_all_portable(shape, s, dt));
+    }
+
+    /// [`Kernel::advance_all`] for the build's baseline instruction set.
+    #[inline(always)]
+    pub fn advance_all_portable(&self, shape: (bool, bool), s: [&mut [T]; 6], dt: T) {
         match shape {
             (true, true) => self.advance_lanes::<true, true>(s, dt),
             (true, false) => self.advance_lanes::<true, false>(s, dt),

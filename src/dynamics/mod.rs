@@ -16,6 +16,27 @@ pub const CHUNK: usize = 4096;
 /// scale (~5,000 particles, ~10 µs a step).
 pub const PAR_MIN: usize = 16_384;
 
+/// Runs `f` compiled for AVX2 where the CPU has it (checked at run time), else for the
+/// build's baseline (SSE2 on x86-64). For loops that LLVM vectorises by itself (the field
+/// kernel, the relocation and cull tests): `f` is inlined into a function with the feature
+/// enabled, so the same elementwise code gets 256-bit lanes. IEEE operations give the same
+/// bits either way; nothing here fuses a multiply and an add.
+#[inline(always)]
+pub fn vectorised<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(target_arch = "x86_64")]
+    if gravity::kernel::has_avx2() {
+        // SAFETY: the CPU has AVX2 (checked above).
+        return unsafe { with_avx2(f) };
+    }
+    f()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn with_avx2<R>(f: impl FnOnce() -> R) -> R {
+    f()
+}
+
 /// Runs `f(first_index, chunks)` in parallel over aligned chunks of six equally long slices
 /// and returns its results in chunk order. Each chunk is independent, so the result does not
 /// depend on the thread count; below [`PAR_MIN`] elements it runs on the calling thread.

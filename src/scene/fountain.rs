@@ -39,8 +39,10 @@ pub struct FountainConfig {
     pub seed: u64,
     /// Maximum cluster size of the background ROI.
     pub max_cluster: u32,
-    /// Maximum cluster size near the emitters (capped at `max_cluster`).
-    pub emitter_max_cluster: u32,
+    /// Maximum cluster size near the emitters (capped at `max_cluster`). `None`: what a
+    /// nozzle emits in a quarter of a step ([`emitter_cluster_for`]): 4 at the paper's scale,
+    /// as in §5.1, and the same stretch of stream at any other density.
+    pub emitter_max_cluster: Option<u32>,
     /// Use the first particle's velocity for emitter clusters (§5.1).
     pub first_particle_velocity: bool,
     /// Velocity-angle limit θ, radians.
@@ -61,7 +63,7 @@ impl Default for FountainConfig {
             scale: Scale::Paper,
             seed: 1,
             max_cluster: 16,
-            emitter_max_cluster: 4,
+            emitter_max_cluster: None,
             first_particle_velocity: false,
             theta: 0.15,
             lambda: 1.15,
@@ -75,6 +77,22 @@ impl Default for FountainConfig {
 /// Seconds a droplet is in flight, about (launch at 9.5 m/s, 1 m up, to the floor): sets the
 /// emission rate for a live-particle target.
 const FLIGHT_TIME: f32 = 2.0;
+
+/// The default maximum cluster size near a nozzle that emits `rate` particles a second at
+/// step `dt`: a quarter of a step's particles, at least 1. The emitter ROI (§5.1) is there to
+/// keep clusters short where the stream is born; what "short" means is a stretch of stream,
+/// not a particle count. At the paper's scale (1,000 a second, 60 steps a second) this is 4;
+/// at the large scale, where a nozzle emits 166 times as densely, a count of 4 made clusters
+/// 166 times shorter, and their births, exits and merges cost more than the baseline spends
+/// on the particles (measured in the README).
+///
+/// ```
+/// use slod::scene::fountain::emitter_cluster_for;
+/// assert_eq!(emitter_cluster_for(1_000.0, 1.0 / 60.0), 4);
+/// ```
+pub fn emitter_cluster_for(rate: f32, dt: f32) -> u32 {
+    ((rate * dt / 4.0).round() as u32).max(1)
+}
 
 /// Maximum cluster breadth in the emitters' ROIs, m.
 const EMITTER_BREADTH: f32 = 0.1;
@@ -111,7 +129,9 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
         first_particle_velocity: cfg.first_particle_velocity,
         cell_size: cfg.cell_breadths * EMITTER_BREADTH,
         ..RoiParams::new(
-            cfg.emitter_max_cluster.min(cfg.max_cluster),
+            cfg.emitter_max_cluster
+                .unwrap_or_else(|| emitter_cluster_for(rate, cfg.dt))
+                .min(cfg.max_cluster),
             EMITTER_BREADTH,
             cfg.theta,
             cfg.lambda,

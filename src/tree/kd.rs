@@ -9,9 +9,9 @@ use glam::Vec3;
 /// One k-D node.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct KdNode {
-    /// Lower corner (may be -inf on an unbounded grid's border).
+    /// Lower corner of the node's grid cell (may be -inf on an unbounded grid's border).
     pub lo: Vec3,
-    /// Upper corner (may be +inf).
+    /// Upper corner of the node's grid cell (may be +inf).
     pub hi: Vec3,
     /// Parent node, `NONE` for a cell root.
     pub parent: u32,
@@ -90,20 +90,16 @@ impl KdArena {
     /// Splits leaf `n` at `split` on `axis`, returning the two new leaves.
     pub fn split(&mut self, n: u32, axis: usize, split: f32) -> [u32; 2] {
         let parent = self.nodes[n as usize];
-        let mut left = KdNode {
+        // Children keep the cell's box: routing is by the plane, and the box is what a
+        // cluster placed in the leaf compares its centre with to know it left the cell.
+        let left = KdNode {
             parent: n,
             children: [NONE, NONE],
             depth: parent.depth.saturating_add(1),
             ..parent
         };
-        let mut right = left;
-        // Routing is by the plane; the boxes are nominal, clamped so that they stay boxes
-        // when the plane (the median of drifted clusters) lies outside the parent's.
-        let edge = split.clamp(parent.lo[axis], parent.hi[axis]);
-        left.hi[axis] = edge;
-        right.lo[axis] = edge;
         let l = self.alloc(left);
-        let r = self.alloc(right);
+        let r = self.alloc(left);
         let node = &mut self.nodes[n as usize];
         node.children = [l, r];
         node.axis = axis as u8;

@@ -90,6 +90,7 @@ pub struct SlodTree {
     scratch: Vec<MemberState>,
     formed: Vec<u32>,
     movers: Vec<u32>,
+    mask: Vec<u8>,
     /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass).
     physical: bool,
 }
@@ -126,6 +127,7 @@ impl SlodTree {
             scratch: Vec::new(),
             formed: Vec::new(),
             movers: Vec::new(),
+            mask: Vec::new(),
         })
     }
 
@@ -253,17 +255,16 @@ impl SlodTree {
     fn settle(&self, clusters: &mut Clusters, c: u32, r: u32, leaf: u32) {
         clusters.node[c as usize] = leaf;
         clusters.roi[c as usize] = r;
-        let cell = self.arena.nodes[leaf as usize].cell;
-        let (lo, hi) = self.rois[r as usize].grid.cell_bounds(cell);
-        clusters.set_cell(c, lo.to_array(), hi.to_array());
+        let node = &self.arena.nodes[leaf as usize];
+        clusters.set_cell(c, node.lo.to_array(), node.hi.to_array());
     }
 
     /// Keeps leaves short where clusters crowd (the k-D tree's adaptivity to density, §4.2):
     /// when a leaf passes [`LEAF_CLUSTERS`] (and again at each further multiple, so a leaf that
     /// cannot split costs one attempt per `LEAF_CLUSTERS` arrivals) it splits at the median of
     /// its clusters' current centres. Clusters drift within their cell without relocating (see
-    /// [`relocate`]), so the plane is taken from where they are now, not from the leaf's
-    /// nominal box: routing is by split planes, and a box is only a hint. (Rebuilding the
+    /// [`relocate`]), so the plane is taken from where they are now: routing is by split
+    /// planes, and every node keeps its cell's box. (Rebuilding the
     /// cell's whole k-D tree when the median fell outside a stale box cost 40 % of the large
     /// fountain's step once cells grew to several breadths.) Leaves at [`SPLIT_DEPTH`] stay
     /// whole.

@@ -26,6 +26,7 @@
 
 use super::SlodTree;
 use crate::cluster::Clusters;
+use crate::dynamics::vectorised;
 use crate::roi::{Aabb, Region};
 use crate::store::ParticleStore;
 use glam::Vec3;
@@ -60,7 +61,7 @@ impl SlodTree {
                 Vec::new()
             };
             let mut movers = std::mem::take(&mut self.movers);
-            find_movers(clusters, &boxes, &mut movers);
+            find_movers(clusters, &boxes, &mut self.mask, &mut movers);
             // Slots freed by merges during the pass are skipped; slots made by splits (or
             // reused by them) are already in the right cell and pass the tests again.
             for &c in &movers {
@@ -167,9 +168,11 @@ const PAR_MOVERS: usize = 32_768;
 /// infinite cell box but may fall in a box: callers skip slots that are not alive.
 /// The tests run over chunks of SoA lanes with no branch (they vectorise); the rare movers
 /// are then collected from a byte mask.
-fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], out: &mut Vec<u32>) {
+fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], mask: &mut Vec<u8>, out: &mut Vec<u32>) {
     out.clear();
     const LANES: usize = 1024;
+    // `&`, not `&&`: both compares are evaluated, so the loop has no branch and packs into
+    // SIMD lanes.
     let chunk = |k: usize, mask: &mut [u8]| {
         let s = k * LANES;
         let e = s + mask.len();
@@ -180,24 +183,30 @@ fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], out: &mut Vec<u32>) {
                 &cl.cell_lo[a][s..e],
                 &cl.cell_hi[a][s..e],
             );
-            for j in 0..mask.len() {
-                let v = x[j] as f32;
-                mask[j] |= u8::from(!(lo[j] <= v && v < hi[j]));
+            for (m, ((&x, &lo), &hi)) in mask.iter_mut().zip(x.iter().zip(lo).zip(hi)) {
+                let v = x as f32;
+                *m |= u8::from(!((lo <= v) & (v < hi)));
             }
         }
         let roi = &cl.roi[s..e];
         for &(k, b) in boxes {
-            for j in 0..mask.len() {
-                let inside = (0..3).all(|a| {
-                    let v = cl.centre[a][s + j] as f32;
-                    b.min[a] <= v && v < b.max[a]
-                });
-                mask[j] |= u8::from(roi[j] > k && inside);
+            let mut inside = [true; LANES];
+            let inside = &mut inside[..mask.len()];
+            for a in 0..3 {
+                let (lo, hi) = (b.min[a], b.max[a]);
+                for (i, &x) in inside.iter_mut().zip(&cl.centre[a][s..e]) {
+                    let v = x as f32;
+                    *i &= (lo <= v) & (v < hi);
+                }
+            }
+            for ((m, &r), &i) in mask.iter_mut().zip(roi).zip(inside.iter()) {
+                *m |= u8::from((r > k) & i);
             }
         }
     };
+    let chunk = |k: usize, m: &mut [u8]| vectorised(|| chunk(k, m));
     let n = cl.slots();
-    let mut mask = vec![0u8; n];
+    mask.resize(n, 0);
     if n < PAR_MOVERS {
         mask.chunks_mut(LANES)
             .enumerate()

@@ -94,6 +94,10 @@ enum Command {
         /// Fountain: grid cell edge in breadths (default: `slod::roi::CELL_BREADTHS`).
         #[arg(long)]
         cell_breadths: Option<f32>,
+        /// Fountain: maximum cluster size in the emitters' ROIs (default: a quarter of a step's
+        /// particles a nozzle, 4 at paper scale; capped at --max-cluster).
+        #[arg(long)]
+        emitter_max_cluster: Option<u32>,
         /// Write the per-frame records here as a JSON array.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
@@ -168,20 +172,22 @@ struct Frame {
     splits: u64,
 }
 
-fn scene_for(
-    scale: Scale,
-    seed: u64,
-    max_cluster: u32,
-    fpv: bool,
+/// The fountain options of `slod run` that are not the scale, seed or cluster size.
+struct FountainOpts {
+    first_particle_velocity: bool,
     cell_breadths: Option<f32>,
-) -> slod::Result<Scene> {
+    emitter_max_cluster: Option<u32>,
+}
+
+fn scene_for(scale: Scale, seed: u64, max_cluster: u32, o: &FountainOpts) -> slod::Result<Scene> {
     let d = FountainConfig::default();
     fountain(&FountainConfig {
         scale,
         seed,
         max_cluster,
-        first_particle_velocity: fpv,
-        cell_breadths: cell_breadths.unwrap_or(d.cell_breadths),
+        first_particle_velocity: o.first_particle_velocity,
+        cell_breadths: o.cell_breadths.unwrap_or(d.cell_breadths),
+        emitter_max_cluster: o.emitter_max_cluster,
         ..d
     })
 }
@@ -278,18 +284,18 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             seed,
             first_particle_velocity,
             cell_breadths,
+            emitter_max_cluster,
             json,
             flamegraph,
             ..
         } => {
             let scale = scale.unwrap_or(Scale::Paper);
-            let scene = scene_for(
-                scale,
-                seed,
-                max_cluster,
+            let opts = FountainOpts {
                 first_particle_velocity,
                 cell_breadths,
-            )?;
+                emitter_max_cluster,
+            };
+            let scene = scene_for(scale, seed, max_cluster, &opts)?;
             let guard = start_profile(flamegraph.is_some())?;
             let frames = if no_slod {
                 let gbs = slod::bandwidth::triad_gbs(1 << 25, 5);
