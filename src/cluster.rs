@@ -22,6 +22,7 @@
 //!
 //! Weights are masses; a cluster whose members all have zero mass (tracers) uses equal weights.
 
+use crate::motion::{Phi, PhiShape, PhiStore};
 use crate::store::{ParticleStore, NONE};
 use std::ops::Range;
 
@@ -88,10 +89,17 @@ pub struct Clusters {
     pub leaf_slot: Vec<u32>,
     /// The ROI (index in precedence order) holding the cluster.
     pub roi: Vec<u32>,
-    /// Lower corner of the members' position offsets (frame coordinates); may be loose.
-    pub off_lo: Vec<[f32; 3]>,
-    /// Upper corner of the members' position offsets (frame coordinates); may be loose.
-    pub off_hi: Vec<[f32; 3]>,
+    /// Lower corner of the members' offsets (frame coordinates: position xyz, velocity xyz);
+    /// may be loose.
+    pub off_lo: Vec<[f32; 6]>,
+    /// Upper corner of the members' offsets; may be loose.
+    pub off_hi: Vec<[f32; 6]>,
+    /// Which parts of Φ the motion model stores and advances ([`crate::motion`]).
+    pub shape: PhiShape,
+    /// Φ per slot (only the parts `shape` stores).
+    pub phi: PhiStore,
+    /// Time since each cluster's last rebase (Φ = identity then).
+    pub age: Vec<f64>,
     /// A lower bound on the members' death times.
     pub min_death: Vec<f32>,
     /// Lower corner of the grid cell the cluster was placed in, per axis (`-inf` for free
@@ -116,9 +124,23 @@ fn weights(wa: f64, wb: f64, na: usize, nb: usize) -> (f64, f64) {
 }
 
 impl Clusters {
-    /// No clusters.
+    /// No clusters, rigid (the paper's motion model).
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// No clusters, moving by Φ of `shape` ([`crate::motion`]).
+    pub fn with_shape(shape: PhiShape) -> Self {
+        Self {
+            shape,
+            ..Self::default()
+        }
+    }
+
+    /// Φ of `c` now.
+    #[inline]
+    pub fn phi_of(&self, c: u32) -> Phi {
+        self.phi.get(self.shape, c as usize, self.age[c as usize])
     }
 
     /// Live clusters.
@@ -183,13 +205,84 @@ impl Clusters {
         ]
     }
 
-    /// Absolute state of the member of cluster `c` at store slot `s`.
+    /// Absolute state of the member of cluster `c` at store slot `s`: the centre's state plus
+    /// Φ applied to the member's deviation at the rebase (bias plus offset).
     #[inline]
     pub fn member_state(&self, store: &ParticleStore, c: u32, s: usize) -> ([f64; 3], [f64; 3]) {
-        let f = self.frame(c);
-        let pos = std::array::from_fn(|a| f[a] + f64::from(store.pos[a][s]));
-        let vel = std::array::from_fn(|a| f[3 + a] + f64::from(store.vel[a][s]));
+        let i = c as usize;
+        let b = self.bias[i];
+        let d0: [f64; 6] = std::array::from_fn(|j| {
+            let o = if j < 3 {
+                store.pos[j][s]
+            } else {
+                store.vel[j - 3][s]
+            };
+            b[j] + f64::from(o)
+        });
+        let d = if self.shape == PhiShape::Identity {
+            d0
+        } else {
+            self.phi_of(c).apply(d0)
+        };
+        let pos = std::array::from_fn(|a| self.centre[a][i] + d[a]);
+        let vel = std::array::from_fn(|a| self.velocity[a][i] + d[3 + a]);
         (pos, vel)
+    }
+
+    /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
+    pub fn position_bounds(&self, c: u32) -> ([f64; 3], [f64; 3]) {
+        let i = c as usize;
+        let b = self.bias[i];
+        let lo: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j]));
+        let hi: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j]));
+        let (lo, hi) = if self.shape == PhiShape::Identity {
+            (lo, hi)
+        } else {
+            self.phi_of(c).bound(lo, hi)
+        };
+        let c3 = self.centre_of(c);
+        (
+            std::array::from_fn(|a| c3[a] + lo[a]),
+            std::array::from_fn(|a| c3[a] + hi[a]),
+        )
+    }
+
+    /// Rebases `c` (linear model): writes each member's current deviation from the centre
+    /// into its offset, with no bias, and restarts Φ at the identity. O(members); a no-op for
+    /// rigid clusters and for clusters rebased this step. Every membership change rebases
+    /// first, so joins, merges and deaths work on plain offsets.
+    pub(crate) fn rebase(&mut self, store: &mut ParticleStore, c: u32) {
+        let i = c as usize;
+        if self.shape == PhiShape::Identity || self.age[i] == 0.0 {
+            return;
+        }
+        let phi = self.phi_of(c);
+        let b = self.bias[i];
+        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
+        for s in self.members(c) {
+            let d0: [f64; 6] = std::array::from_fn(|j| {
+                let o = if j < 3 {
+                    store.pos[j][s]
+                } else {
+                    store.vel[j - 3][s]
+                };
+                b[j] + f64::from(o)
+            });
+            let d = phi.apply(d0).map(|x| x as f32);
+            for a in 0..3 {
+                store.pos[a][s] = d[a];
+                store.vel[a][s] = d[3 + a];
+            }
+            for j in 0..6 {
+                lo[j] = lo[j].min(d[j]);
+                hi[j] = hi[j].max(d[j]);
+            }
+        }
+        self.bias[i] = [0.0; 6];
+        self.off_lo[i] = lo;
+        self.off_hi[i] = hi;
+        self.phi.reset(self.shape, i);
+        self.age[i] = 0.0;
     }
 
     /// The member at store slot `s` of `c`, whole.
@@ -235,8 +328,10 @@ impl Clusters {
         self.node.push(NONE);
         self.leaf_slot.push(NONE);
         self.roi.push(0);
-        self.off_lo.push([0.0; 3]);
-        self.off_hi.push([0.0; 3]);
+        self.off_lo.push([0.0; 6]);
+        self.off_hi.push([0.0; 6]);
+        self.phi.push(self.shape, c as usize);
+        self.age.push(0.0);
         self.min_death.push(f32::INFINITY);
         c
     }
@@ -311,6 +406,7 @@ impl Clusters {
         adopt_velocity: bool,
     ) {
         let i = c as usize;
+        self.rebase(store, c);
         let n = self.count[i] as usize;
         self.reserve(store, c, n + 1);
         let s = self.start[i] as usize + n;
@@ -327,16 +423,19 @@ impl Clusters {
             self.off_lo[i][a] = self.off_lo[i][a].min(off);
             self.off_hi[i][a] = self.off_hi[i][a].max(off);
             let v = m.vel[a];
-            if adopt_velocity {
+            let voff = if adopt_velocity {
                 // The particle moves with the centre: offset cancels the bias.
-                store.vel[a][s] = -self.bias[i][3 + a] as f32;
+                -self.bias[i][3 + a] as f32
             } else {
                 let old = self.velocity[a][i];
                 let new = (wc * old + wp * v) / (wc + wp);
                 self.velocity[a][i] = new;
                 self.bias[i][3 + a] += old - new;
-                store.vel[a][s] = (v - f[3 + a]) as f32;
-            }
+                (v - f[3 + a]) as f32
+            };
+            store.vel[a][s] = voff;
+            self.off_lo[i][3 + a] = self.off_lo[i][3 + a].min(voff);
+            self.off_hi[i][3 + a] = self.off_hi[i][3 + a].max(voff);
         }
         store.mass[s] = m.mass;
         store.death[s] = m.death;
@@ -357,6 +456,8 @@ impl Clusters {
             (b, a)
         };
         let (k, g) = (keep as usize, gone as usize);
+        self.rebase(store, keep);
+        self.rebase(store, gone);
         let (wk, wg) = weights(self.mass[k], self.mass[g], self.size(keep), self.size(gone));
         let fk = self.frame(keep);
         let fg = self.frame(gone);
@@ -389,7 +490,7 @@ impl Clusters {
         store.death.copy_within(src..src + ng, dst);
         store.id.copy_within(src..src + ng, dst);
         let (glo, ghi) = (self.off_lo[g], self.off_hi[g]);
-        for (ax, shift) in d.iter().take(3).enumerate() {
+        for (ax, shift) in d.iter().enumerate() {
             self.off_lo[k][ax] = self.off_lo[k][ax].min((f64::from(glo[ax]) + shift) as f32);
             self.off_hi[k][ax] = self.off_hi[k][ax].max((f64::from(ghi[ax]) + shift) as f32);
         }
@@ -421,35 +522,38 @@ impl Clusters {
     /// stays. Returns true when `c` is left empty (the caller releases it).
     pub(crate) fn remove_member(&mut self, store: &mut ParticleStore, c: u32, s: usize) -> bool {
         let i = c as usize;
-        let (pos, vel) = self.member_state(store, c, s);
+        // The member's deviation at the rebase (bias + offset): the centre moves by Φ of the
+        // reference-space shift, the bias by the shift, so no other member is rewritten.
+        let b = self.bias[i];
+        let d0: [f64; 6] = std::array::from_fn(|j| {
+            let o = if j < 3 {
+                store.pos[j][s]
+            } else {
+                store.vel[j - 3][s]
+            };
+            b[j] + f64::from(o)
+        });
         let mp = f64::from(store.mass[s]);
         let n = self.count[i] as usize;
         let rest = self.mass[i] - mp;
         let last = self.start[i] as usize + n - 1;
         if s != last {
-            store.copy_range(last, s, 1);
+            store.copy_slot(last, s);
         }
         self.count[i] -= 1;
         store.remove_live(1);
         if n == 1 {
             self.mass[i] = 0.0;
         } else if rest > 1e-9 * self.mass[i] || self.mass[i] == 0.0 {
-            // Subtract the member from the weighted centre: O(1), no member rewritten.
+            // Subtract the member from the weighted mean: O(1), no member rewritten. The
+            // remaining members' mean deviation is μ = −w·d0/(W − w).
             let (wc, wp) = if self.mass[i] > 0.0 {
                 (self.mass[i], mp)
             } else {
                 (n as f64, 1.0)
             };
-            for a in 0..3 {
-                let old = self.centre[a][i];
-                let new = (wc * old - wp * pos[a]) / (wc - wp);
-                self.centre[a][i] = new;
-                self.bias[i][a] += old - new;
-                let old = self.velocity[a][i];
-                let new = (wc * old - wp * vel[a]) / (wc - wp);
-                self.velocity[a][i] = new;
-                self.bias[i][3 + a] += old - new;
-            }
+            let mu = d0.map(|x| -wp * x / (wc - wp));
+            self.shift_mean(c, mu);
             self.mass[i] = rest.max(0.0);
         } else {
             // Only zero-mass members remain: their equal-weight centre, from scratch.
@@ -462,6 +566,9 @@ impl Clusters {
     /// `floor` plane) in one pass over its block: survivors move down, in order, over the
     /// dead. Returns the deaths (their ids go to `dead` when given). The centre is left
     /// stale: the caller recentres (or releases an emptied cluster).
+    ///
+    /// A linear cluster is not rebased: removing members leaves the others' reference
+    /// offsets and Φ valid, and the caller's recentre moves the centre by Φ of the mean shift.
     pub(crate) fn cull_members(
         &mut self,
         store: &mut ParticleStore,
@@ -470,18 +577,30 @@ impl Clusters {
         floor: f64,
         mut dead: Option<&mut Vec<u64>>,
     ) -> usize {
+        // Each member's height through Φ's height row (for rigid clusters, the frame's
+        // height plus the offset's).
+        let i = c as usize;
+        let row = self.phi_of(c).row(1);
+        let b = self.bias[i];
+        let base = self.centre[1][i] + (0..6).map(|j| row[j] * b[j]).sum::<f64>();
+        let rf = row.map(|x| x as f32);
+        let lowest = (floor - base) as f32;
         let r = self.members(c);
-        let fy = self.frame(c)[1];
         let mut kept = r.start;
         for s in r.clone() {
-            let y = fy + f64::from(store.pos[1][s]);
-            if store.death[s] <= t || y < floor {
+            let dy = rf[0] * store.pos[0][s]
+                + rf[1] * store.pos[1][s]
+                + rf[2] * store.pos[2][s]
+                + rf[3] * store.vel[0][s]
+                + rf[4] * store.vel[1][s]
+                + rf[5] * store.vel[2][s];
+            if store.death[s] <= t || dy < lowest {
                 if let Some(d) = dead.as_deref_mut() {
                     d.push(store.id[s]);
                 }
             } else {
                 if kept != s {
-                    store.copy_range(s, kept, 1);
+                    store.copy_slot(s, kept);
                 }
                 kept += 1;
             }
@@ -493,15 +612,15 @@ impl Clusters {
     }
 
     /// Recomputes `c`'s centre from its members, keeping the frame (so no offset is rewritten),
-    /// and tightens its offset box and death bound. One streaming pass over the block.
-    pub(crate) fn recentre(&mut self, store: &ParticleStore, c: u32) {
+    /// and tightens its offset box and death bound. One streaming pass over the block; under
+    /// the linear model the centre moves by Φ of the mean shift ([`Clusters::shift_mean`]).
+    pub(crate) fn recentre(&mut self, store: &mut ParticleStore, c: u32) {
         let i = c as usize;
         let r = self.members(c);
-        let f = self.frame(c);
         let total_mass: f64 = store.mass[r.clone()].iter().map(|&m| f64::from(m)).sum();
         let use_mass = total_mass > 0.0;
         let (mut w, mut sp, mut sv) = (0.0f64, [0.0f64; 3], [0.0f64; 3]);
-        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
         for s in r.clone() {
             let wi = if use_mass {
                 f64::from(store.mass[s])
@@ -510,25 +629,47 @@ impl Clusters {
             };
             w += wi;
             for a in 0..3 {
-                sp[a] += wi * f64::from(store.pos[a][s]);
-                sv[a] += wi * f64::from(store.vel[a][s]);
-                lo[a] = lo[a].min(store.pos[a][s]);
-                hi[a] = hi[a].max(store.pos[a][s]);
+                let (x, v) = (store.pos[a][s], store.vel[a][s]);
+                sp[a] += wi * f64::from(x);
+                sv[a] += wi * f64::from(v);
+                lo[a] = lo[a].min(x);
+                hi[a] = hi[a].max(x);
+                lo[3 + a] = lo[3 + a].min(v);
+                hi[3 + a] = hi[3 + a].max(v);
             }
         }
         let min_death = store.death[r].iter().copied().fold(f32::INFINITY, f32::min);
         if w > 0.0 {
-            for a in 0..3 {
-                self.centre[a][i] = f[a] + sp[a] / w;
-                self.velocity[a][i] = f[3 + a] + sv[a] / w;
-                self.bias[i][a] = f[a] - self.centre[a][i];
-                self.bias[i][3 + a] = f[3 + a] - self.velocity[a][i];
-            }
+            // The members' mean deviation at the rebase is μ = bias + mean offset; the
+            // centre moves by Φ·μ and the bias becomes −(mean offset).
+            let b = self.bias[i];
+            let mu: [f64; 6] =
+                std::array::from_fn(|j| b[j] + if j < 3 { sp[j] / w } else { sv[j - 3] / w });
+            self.shift_mean(c, mu);
             self.off_lo[i] = lo;
             self.off_hi[i] = hi;
         }
         self.mass[i] = total_mass;
         self.min_death[i] = min_death;
+    }
+
+    /// Moves `c`'s centre to where its members' mean now is, when that mean deviates by `mu`
+    /// at the rebase (reference coordinates): the centre moves by Φ·μ and the bias by −μ,
+    /// so every member's state is unchanged. (Rigid: Φ = I, the frame stays put.)
+    fn shift_mean(&mut self, c: u32, mu: [f64; 6]) {
+        let i = c as usize;
+        let d = if self.shape == PhiShape::Identity {
+            mu
+        } else {
+            self.phi_of(c).apply(mu)
+        };
+        for a in 0..3 {
+            self.centre[a][i] += d[a];
+            self.velocity[a][i] += d[3 + a];
+        }
+        for (b, m) in self.bias[i].iter_mut().zip(mu) {
+            *b -= m;
+        }
     }
 
     /// Dissolves `c`: appends its members' absolute states (f64) to `out` and releases the
@@ -586,21 +727,26 @@ impl Clusters {
             self.velocity[a][i] = cv[a];
         }
         self.bias[i] = [0.0; 6];
-        let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+        self.phi.reset(self.shape, i);
+        self.age[i] = 0.0;
+        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
         let mut min_death = f32::INFINITY;
         let base = self.start[i] as usize;
         for (k, s) in states.iter().enumerate() {
             let j = base + k;
             for a in 0..3 {
                 let off = (s.pos[a] - cp[a]) as f32;
-                store.pos[a][j] = off;
-                store.vel[a][j] = if adopt_first {
+                let voff = if adopt_first {
                     0.0
                 } else {
                     (s.vel[a] - cv[a]) as f32
                 };
+                store.pos[a][j] = off;
+                store.vel[a][j] = voff;
                 lo[a] = lo[a].min(off);
                 hi[a] = hi[a].max(off);
+                lo[3 + a] = lo[3 + a].min(voff);
+                hi[3 + a] = hi[3 + a].max(voff);
             }
             store.mass[j] = s.mass;
             store.death[j] = s.death;

@@ -65,6 +65,16 @@ pub enum SlodError {
         /// What it must be.
         why: &'static str,
     },
+    /// A named option got a value outside its choices.
+    #[error("{name} must be one of {choices}, not {value:?}")]
+    BadChoice {
+        /// The option.
+        name: &'static str,
+        /// What was given.
+        value: String,
+        /// What is accepted.
+        choices: &'static str,
+    },
     /// A particle id that is not alive (never spawned, or dead).
     #[error("no live particle with id {0}")]
     NoSuchParticle(u64),

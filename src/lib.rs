@@ -37,6 +37,7 @@ pub mod dynamics;
 pub mod emitter;
 pub mod error;
 pub mod metrics;
+pub mod motion;
 pub mod nbody;
 pub mod report;
 pub mod roi;

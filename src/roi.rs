@@ -49,6 +49,10 @@ pub struct RoiParams {
     /// crosses a cell boundary, so larger cells mean rarer relocations (see `tree::grid`).
     /// [`RoiParams::new`] sets [`CELL_BREADTHS`] breadths.
     pub cell_size: f32,
+    /// Linear motion model: a cluster splits when its estimated second-order position error
+    /// passes this, metres (`tree::rules::linear_error`). [`RoiParams::new`] sets
+    /// [`TOLERANCE_BREADTHS`] breadths.
+    pub tolerance: f32,
     /// Velocity-angle limit θ for merges, radians, in (0, π].
     pub theta: f32,
     /// Speed-ratio limit λ for merges, >= 1.
@@ -61,6 +65,9 @@ pub struct RoiParams {
 /// The default cell edge in breadths. Measured on the large fountain (`slod run fountain
 /// --scale large --cell-breadths B`): see the README's "where a step's time goes".
 pub const CELL_BREADTHS: f32 = 8.0;
+
+/// The default linear-model tolerance in breadths.
+pub const TOLERANCE_BREADTHS: f32 = 0.05;
 
 impl RoiParams {
     /// Checked parameters.
@@ -76,6 +83,7 @@ impl RoiParams {
             max_cluster,
             max_breadth,
             cell_size: CELL_BREADTHS * max_breadth,
+            tolerance: TOLERANCE_BREADTHS * max_breadth,
             theta,
             lambda,
             first_particle_velocity: false,
@@ -96,6 +104,13 @@ impl RoiParams {
             return Err(SlodError::BadParameter {
                 name: "cell_size",
                 value: f64::from(self.cell_size),
+                why: "must be finite and > 0",
+            });
+        }
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
+            return Err(SlodError::BadParameter {
+                name: "tolerance",
+                value: f64::from(self.tolerance),
                 why: "must be finite and > 0",
             });
         }

@@ -19,6 +19,7 @@ use crate::cluster::{Clusters, MemberState};
 use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK, PAR_MIN};
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
+use crate::motion::{PhiShape, SplitRule, LANES};
 use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleInit, ParticleStore, NONE};
 use crate::tree::{rules, SlodTree};
@@ -168,6 +169,8 @@ pub struct SlodSim {
     pub steps: u64,
     /// Steps between top-down passes.
     pub topdown_every: u32,
+    /// When linear clusters split.
+    pub split_rule: SplitRule,
     /// The last step's timings.
     pub last: StepTimings,
     /// The last step's counts.
@@ -187,7 +190,7 @@ impl SlodSim {
         scene.forces.validate()?;
         Ok(Self {
             store: ParticleStore::new(),
-            clusters: Clusters::new(),
+            clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),
             tree: SlodTree::new(scene.rois.clone())?,
             forces: scene.forces,
             emitters: scene.emitters.clone(),
@@ -196,6 +199,7 @@ impl SlodSim {
             dt: scene.dt,
             steps: 0,
             topdown_every: scene.topdown_every.max(1),
+            split_rule: scene.split_rule,
             last: StepTimings::default(),
             last_counts: StepCounts::default(),
             eager: None,
@@ -321,18 +325,54 @@ impl SlodSim {
         // candidates are then collected.
         let mask = &mut self.cull_mask;
         mask.resize(n, 0);
-        let (cy, by, lo, md) = (
-            &cl.centre[1][..n],
-            &cl.bias[..n],
-            &cl.off_lo[..n],
-            &cl.min_death[..n],
-        );
-        vectorised(|| {
-            for (c, m) in mask.iter_mut().enumerate() {
-                let low = cy[c] + by[c][1] + f64::from(lo[c][1]);
-                *m = u8::from((md[c] <= t) | (low < floor));
+        let (cy, by, md) = (&cl.centre[1][..n], &cl.bias[..n], &cl.min_death[..n]);
+        let (lo, hi, age) = (&cl.off_lo[..n], &cl.off_hi[..n], &cl.age[..n]);
+        // The lowest member's height: centre + the smallest of Φ's height row over the
+        // offset box (interval arithmetic; per shape, so rigid clusters pay nothing extra).
+        let phi = &cl.phi;
+        // `if a < b` rather than `f64::min` (whose NaN rule costs a blend): a plain vector
+        // minimum. Offsets and bias are finite.
+        let low_dev = |c: usize, k: usize, coef: f64| {
+            let a = coef * (by[c][k] + f64::from(lo[c][k]));
+            let b = coef * (by[c][k] + f64::from(hi[c][k]));
+            if a < b {
+                a
+            } else {
+                b
             }
-        });
+        };
+        vectorised(
+            #[inline(always)]
+            || match cl.shape {
+                PhiShape::Identity => {
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let low = cy[c] + by[c][1] + f64::from(lo[c][1]);
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::Drift => {
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let low = cy[c] + by[c][1] + f64::from(lo[c][1]) + low_dev(c, 4, age[c]);
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::Drag | PhiShape::DragShear => {
+                    // Φ's height row: 1 + x_y on the height offset, P[y,:] on the velocity
+                    // offsets, read lane by lane from Φ's blocks.
+                    let shear = cl.shape == PhiShape::DragShear;
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
+                        let xy = if shear { f64::from(blk.x[1][l]) } else { 0.0 };
+                        let low = cy[c]
+                            + low_dev(c, 1, 1.0 + xy)
+                            + low_dev(c, 3, f64::from(blk.p[3][l]))
+                            + low_dev(c, 4, f64::from(blk.p[4][l]))
+                            + low_dev(c, 5, f64::from(blk.p[5][l]));
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+            },
+        );
         cand.extend(
             mask.iter()
                 .enumerate()
@@ -350,8 +390,11 @@ impl SlodSim {
                 .clusters
                 .cull_members(&mut self.store, c, t, floor, ids);
             if n == 0 {
-                // A loose bound: tighten it, so the cluster stops being a candidate.
-                self.clusters.recentre(&self.store, c);
+                // A loose bound. A rigid cluster's box is tightened, so it stops being a
+                // candidate; a linear one keeps its Φ (rebasing costs more than the next test).
+                if self.clusters.shape == PhiShape::Identity {
+                    self.clusters.recentre(&mut self.store, c);
+                }
                 continue;
             }
             deaths += n;
@@ -359,7 +402,7 @@ impl SlodSim {
                 self.clusters.mass[c as usize] = 0.0;
                 self.tree.remove_empty(&mut self.clusters, c);
             } else {
-                self.clusters.recentre(&self.store, c);
+                self.clusters.recentre(&mut self.store, c);
             }
         }
         if let Some(e) = self.eager.as_mut() {
@@ -376,6 +419,18 @@ impl SlodSim {
         let shape = self.forces.shape();
         let dt = f64::from(self.dt);
         let old = self.eager.as_ref().map(|_| self.clusters.clone());
+        // Φ first: its Jacobian is taken at the state before the step.
+        let cl = &mut self.clusters;
+        cl.phi.advance(
+            cl.shape,
+            &self.forces.kernel::<f32>(),
+            &cl.centre,
+            &cl.velocity,
+            dt,
+        );
+        for age in &mut cl.age {
+            *age += dt;
+        }
         let [cx, cy, cz] = &mut self.clusters.centre;
         let [vx, vy, vz] = &mut self.clusters.velocity;
         // Free slots are advanced too: no branch in the loop, and a free slot is reset when
@@ -405,6 +460,58 @@ impl SlodSim {
                 }
             }
         }
+    }
+
+    /// The linear model's error control, run with the top-down pass (the estimate only grows
+    /// between passes): every linear cluster whose split rule fires is halved
+    /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
+    fn split_linear(&mut self) -> usize {
+        let cl = &self.clusters;
+        if cl.shape == PhiShape::Identity {
+            return 0;
+        }
+        let k = f64::from(self.forces.drag.unwrap_or(0.0));
+        let shear = self
+            .forces
+            .wind
+            .map_or(0.0, |w| f64::from(w.shear.length()));
+        let mut split = std::mem::take(&mut self.candidates);
+        split.clear();
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
+            let i = c as usize;
+            let params = &self.tree.rois()[cl.roi[i] as usize].roi.params;
+            let fires = match self.split_rule {
+                SplitRule::Error => {
+                    if k == 0.0 {
+                        continue;
+                    }
+                    let (b, lo, hi) = (cl.bias[i], cl.off_lo[i], cl.off_hi[i]);
+                    let dev = |j: usize| {
+                        let (a, z) = (b[j] + f64::from(lo[j]), b[j] + f64::from(hi[j]));
+                        a.abs().max(z.abs())
+                    };
+                    let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
+                    let err = rules::linear_error(k, shear, dv, dev(1), cl.age[i]);
+                    err > f64::from(params.tolerance)
+                }
+                SplitRule::Extent => {
+                    let (lo, hi) = cl.position_bounds(c);
+                    let reach = 2.0 * f64::from(params.max_breadth);
+                    (0..3).any(|a| hi[a] - lo[a] > reach)
+                }
+            };
+            if fires {
+                split.push(c);
+            }
+        }
+        for &c in &split {
+            if self.clusters.alive[c as usize] {
+                self.tree.halve(&mut self.clusters, &mut self.store, c);
+            }
+        }
+        let n = split.len();
+        self.candidates = split;
+        n
     }
 
     /// Absolute velocities of all live particles, in the order of [`FieldSim::snapshot`].
@@ -526,6 +633,9 @@ impl FieldSim for SlodSim {
         let relocations = self
             .tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
+        if top_down {
+            self.split_linear();
+        }
         self.clusters.compact(&mut self.store);
         self.last.relocation_ms = ms(t3);
         self.last_counts = StepCounts {
@@ -621,16 +731,60 @@ pub(crate) fn extract_into(
         (rx, ry, rz) = (tx, ty, tz);
         work.push((a, b, [hx, hy, hz]));
     }
+    let rigid = clusters.shape == PhiShape::Identity;
     let run = |(a, b, mut o): (u32, u32, [&mut [f32]; 3])| {
         let mut k = 0;
         for c in (a..b).filter(|&c| clusters.alive[c as usize]) {
-            let f = clusters.frame(c);
             let r = clusters.members(c);
             let len = r.len();
-            for (ax, oa) in o.iter_mut().enumerate() {
-                let fa = f[base + ax] as f32;
-                for (x, &d) in oa[k..k + len].iter_mut().zip(&src[ax][r.clone()]) {
-                    *x = fa + d;
+            if rigid {
+                // Rigid: the frame plus the stored offset.
+                let f = clusters.frame(c);
+                for (ax, oa) in o.iter_mut().enumerate() {
+                    let fa = f[base + ax] as f32;
+                    for (x, &d) in oa[k..k + len].iter_mut().zip(&src[ax][r.clone()]) {
+                        *x = fa + d;
+                    }
+                }
+            } else {
+                // Linear: row `base + ax` of Φ applied to (bias + offset), i.e. a per-cluster
+                // constant plus that row over the member's six offsets.
+                let phi = clusters.phi_of(c);
+                let i = c as usize;
+                let bias = clusters.bias[i];
+                let dev = phi.apply(bias);
+                let centre = if base == 0 {
+                    clusters.centre_of(c)
+                } else {
+                    clusters.velocity_of(c)
+                };
+                let st = &store;
+                let (ox, oy, oz) = (
+                    &st.pos[0][r.clone()],
+                    &st.pos[1][r.clone()],
+                    &st.pos[2][r.clone()],
+                );
+                let (vx, vy, vz) = (
+                    &st.vel[0][r.clone()],
+                    &st.vel[1][r.clone()],
+                    &st.vel[2][r.clone()],
+                );
+                for (ax, oa) in o.iter_mut().enumerate() {
+                    let row = phi.row(base + ax).map(|x| x as f32);
+                    let fa = (centre[ax] + dev[base + ax]) as f32;
+                    // Zipped slices of one length: no bounds checks, so the loop vectorises.
+                    let offsets = ox.iter().zip(oy).zip(oz).zip(vx).zip(vy).zip(vz);
+                    for (x, (((((&px, &py), &pz), &ux), &uy), &uz)) in
+                        oa[k..k + len].iter_mut().zip(offsets)
+                    {
+                        *x = fa
+                            + row[0] * px
+                            + row[1] * py
+                            + row[2] * pz
+                            + row[3] * ux
+                            + row[4] * uy
+                            + row[5] * uz;
+                    }
                 }
             }
             k += len;

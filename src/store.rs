@@ -224,6 +224,19 @@ impl ParticleStore {
         at
     }
 
+    /// Copies slot `src` to slot `dst` in every column (one member moving inside its block:
+    /// plain assignments, not seven `memmove` calls).
+    #[inline]
+    pub(crate) fn copy_slot(&mut self, src: usize, dst: usize) {
+        for a in 0..3 {
+            self.pos[a][dst] = self.pos[a][src];
+            self.vel[a][dst] = self.vel[a][src];
+        }
+        self.mass[dst] = self.mass[src];
+        self.death[dst] = self.death[src];
+        self.id[dst] = self.id[src];
+    }
+
     /// Copies `len` slots from `src` to `dst` in every column (ranges may overlap).
     #[inline]
     pub(crate) fn copy_range(&mut self, src: usize, dst: usize, len: usize) {

@@ -2,6 +2,7 @@
 
 use glam::Vec3;
 use slod::dynamics::field::FieldForces;
+use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
 
 fn params() -> RoiParams {
@@ -19,6 +20,8 @@ fn sim() -> SlodSim {
         dt: 0.01,
         view: grid,
         topdown_every: 1,
+        model: MotionModel::Linear,
+        split_rule: SplitRule::Error,
     };
     SlodSim::new(&scene).unwrap()
 }

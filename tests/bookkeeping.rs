@@ -8,6 +8,8 @@ use common::snapshot;
 use glam::Vec3;
 use proptest::prelude::*;
 use slod::dynamics::field::FieldForces;
+use slod::emitter::{Emitter, EmitterSpec};
+use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
 use std::collections::BTreeSet;
 
@@ -33,6 +35,35 @@ fn op() -> impl Strategy<Value = Op> {
         1 => (prop::array::uniform3(-2.0f32..2.0), 0.2f32..2.0).prop_map(|(c, h)| Op::MoveRoi(c, h)),
         1 => (1u32..40).prop_map(Op::SetMax),
     ]
+}
+
+/// A small emitter inside the fine ROI, so steps also bring batched births and deaths by
+/// lifetime.
+fn emitter() -> Emitter {
+    Emitter::new(
+        EmitterSpec {
+            position: Vec3::new(0.2, 0.0, 0.0),
+            direction: Vec3::Y,
+            spread: 0.5,
+            speed: 1.0,
+            speed_jitter: 0.2,
+            rate: 60.0,
+            lifetime: 0.6,
+            lifetime_jitter: 0.5,
+            mass: 0.5,
+            start: 0.0,
+        },
+        3,
+    )
+    .unwrap()
+}
+
+fn scene_with(model: MotionModel) -> Scene {
+    Scene {
+        model,
+        emitters: vec![emitter()],
+        ..scene()
+    }
 }
 
 fn scene() -> Scene {
@@ -65,6 +96,8 @@ fn scene() -> Scene {
         dt: 0.05,
         view: grid,
         topdown_every: 3,
+        model: MotionModel::Rigid,
+        split_rule: SplitRule::default(),
     }
 }
 
@@ -72,22 +105,38 @@ proptest! {
     #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
 
     #[test]
-    fn no_particle_is_lost_or_duplicated(ops in prop::collection::vec(op(), 1..120)) {
-        let mut sim = SlodSim::new(&scene()).unwrap();
+    fn no_particle_is_lost_or_duplicated(ops in prop::collection::vec(op(), 1..120), linear in any::<bool>()) {
+        let model = if linear { MotionModel::Linear } else { MotionModel::Rigid };
+        let mut sim = SlodSim::new(&scene_with(model)).unwrap();
         let mut expected = BTreeSet::new();
+        let mut immortal = BTreeSet::new();
         for op in &ops {
             match *op {
                 Op::Spawn { pos, vel, mass } => {
                     let id = sim.spawn(&ParticleInit { pos: pos.into(), vel: vel.into(), mass, death_time: f32::INFINITY }).unwrap();
                     prop_assert!(expected.insert(id), "id {id} given twice");
+                    immortal.insert(id);
                 }
-                Op::Step(n) => (0..n).for_each(|_| sim.step()),
+                Op::Step(n) => {
+                    for _ in 0..n {
+                        let before = sim.next_id();
+                        sim.step();
+                        // Births get fresh ids; deaths remove them from the expected set.
+                        expected.extend(before..sim.next_id());
+                        let alive: BTreeSet<u64> = snapshot(&sim).id.into_iter().collect();
+                        // Only emitted particles have a lifetime: a spawned one (immortal,
+                        // no floor in this scene) must survive every step.
+                        prop_assert!(immortal.is_subset(&alive), "a particle that cannot die died");
+                        expected.retain(|id| alive.contains(id));
+                    }
+                }
                 Op::Kill(k) => {
                     // Kill a live particle (chosen among the live ids) and, as often, an id
                     // that is not alive: that must be refused and change nothing.
                     if let Some(&id) = expected.iter().nth(k % expected.len().max(1)) {
                         sim.kill(id).unwrap();
                         expected.remove(&id);
+                        immortal.remove(&id);
                     }
                     let dead = sim.store.next_id() + k as u64 % 3;
                     prop_assert!(sim.kill(dead).is_err());

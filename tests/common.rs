@@ -1,13 +1,20 @@
 //! Shared helpers for the integration tests (included with `mod common;`).
 #![allow(dead_code)]
 
+use slod::motion::MotionModel;
 use slod::prelude::*;
 
-/// The paper-scale fountain at a maximum cluster size.
+/// The paper-scale fountain at a maximum cluster size (the default motion model).
 pub fn fountain_at(max_cluster: u32, seed: u64) -> Scene {
+    fountain_with(max_cluster, seed, MotionModel::default())
+}
+
+/// The paper-scale fountain at a maximum cluster size, under a motion model.
+pub fn fountain_with(max_cluster: u32, seed: u64, model: MotionModel) -> Scene {
     fountain(&FountainConfig {
         max_cluster,
         seed,
+        model,
         ..FountainConfig::default()
     })
     .expect("valid fountain")

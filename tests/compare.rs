@@ -93,7 +93,15 @@ fn compare_fountain_writes_the_report_schema_and_pictures() {
     let dir = temp("fountain");
     run_compare(&["fountain", "--seconds", "0.3", "--sizes", "8,16"], &dir);
     let v = check_report(&dir, "fountain", &["no-slod", "slod", "subsample"]);
-    assert_eq!(v["rows"].as_array().unwrap().len(), 5);
+    let rows = v["rows"].as_array().unwrap();
+    // no-slod, SLOD at 2 sizes under each motion model, subsampling at 2 sizes.
+    assert_eq!(rows.len(), 7);
+    let models: Vec<&str> = rows
+        .iter()
+        .filter(|r| r["method"] == "slod")
+        .map(|r| r["model"].as_str().expect("every SLOD row names its model"))
+        .collect();
+    assert_eq!(models, ["rigid", "rigid", "linear", "linear"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

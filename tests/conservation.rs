@@ -4,6 +4,7 @@
 use glam::Vec3;
 use slod::dynamics::field::FieldForces;
 use slod::emitter::{Emitter, EmitterSpec};
+use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
 use slod::tree::rules::{exact_bounds, measured_change, paper_bounds};
 
@@ -27,6 +28,8 @@ fn scene(rois: Vec<Roi>, emitters: Vec<Emitter>, gravity: Vec3) -> Scene {
         dt: 1.0 / 60.0,
         view: Aabb::new(Vec3::splat(-20.0), Vec3::splat(20.0)),
         topdown_every: 5,
+        model: MotionModel::Linear,
+        split_rule: SplitRule::Error,
     }
 }
 

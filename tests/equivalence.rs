@@ -3,8 +3,9 @@
 
 mod common;
 
-use common::{fountain_at, positions_by_id, snapshot};
+use common::{fountain_at, fountain_with, positions_by_id, snapshot};
 use slod::metrics::position_error;
+use slod::motion::MotionModel;
 use slod::prelude::*;
 
 #[test]
@@ -38,7 +39,8 @@ fn max_cluster_one_matches_the_baseline_after_300_steps() {
 
 #[test]
 fn lazy_deltas_equal_applying_deltas_to_every_member() {
-    let scene = fountain_at(16, 5);
+    // The paper's (rigid) model is the one that applies Δp and Δv to every member.
+    let scene = fountain_with(16, 5, MotionModel::Rigid);
     let mut sim = SlodSim::new(&scene).unwrap();
     sim.eager = Some(Default::default());
     let mut worst = 0.0f64;

@@ -140,10 +140,10 @@ impl FieldForces {
 /// Loop-invariant constants of the field kernel.
 #[derive(Debug, Clone, Copy)]
 pub struct Kernel<T> {
-    g: [T; 3],
-    k: T,
-    wind_base: [T; 3],
-    wind_shear: [T; 3],
+    pub(crate) g: [T; 3],
+    pub(crate) k: T,
+    pub(crate) wind_base: [T; 3],
+    pub(crate) wind_shear: [T; 3],
 }
 
 impl<T: Real> Kernel<T> {
@@ -177,6 +177,51 @@ impl<T: Real> Kernel<T> {
         }
     }
 
+    /// The Jacobian of one [`Kernel::advance`] step at `(p, v)` (drag present): `A = ∂v'/∂v`
+    /// and, with `SHEAR`, the vector `c` with `∂v'/∂p = c ⊗ e_y` (the wind varies with height
+    /// only). Then `∂p'/∂v = dt·A` and `∂p'/∂p = I + dt·c ⊗ e_y`, since `p' = p + dt·v'`.
+    ///
+    /// With `u = v − w(p)`, `s = |u|`, `q = u + g·dt` and `inv = 1/(1 + k·s·dt)`:
+    /// `v' = w + q·inv`, so `A = inv·(I − inv·k·dt·q⊗u/s)` and `∂v'/∂p = (I − A)·∂w/∂p`,
+    /// i.e. `c = (I − A)·shear`. At `s = 0` the `q⊗u/s` term is dropped (its limit depends on
+    /// the direction of approach; it multiplies `k·dt`, and `u = 0` is a measure-zero state).
+    #[inline(always)]
+    pub fn jacobian<const SHEAR: bool>(&self, p: [T; 3], v: [T; 3], dt: T) -> ([[T; 3]; 3], [T; 3])
+    where
+        T: PartialOrd,
+    {
+        let zero = T::of(0.0);
+        let w: [T; 3] = std::array::from_fn(|a| self.wind_base[a] + self.wind_shear[a] * p[1]);
+        let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
+        let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        let inv = T::of(1.0) / (T::of(1.0) + self.k * s * dt);
+        // inv·k·dt/s, or 0 at rest: a select, not a branch, so the caller's loop vectorises.
+        let f = if s > zero {
+            inv * self.k * dt / s
+        } else {
+            zero
+        };
+        let q: [T; 3] = std::array::from_fn(|a| u[a] + self.g[a] * dt);
+        let a: [[T; 3]; 3] = std::array::from_fn(|r| {
+            std::array::from_fn(|k| {
+                let id = if r == k { T::of(1.0) } else { zero };
+                inv * (id - f * q[r] * u[k])
+            })
+        });
+        let c: [T; 3] = if SHEAR {
+            std::array::from_fn(|r| {
+                let mut s = self.wind_shear[r];
+                for (&ark, &wk) in a[r].iter().zip(&self.wind_shear) {
+                    s = s - ark * wk;
+                }
+                s
+            })
+        } else {
+            [zero; 3]
+        };
+        (a, c)
+    }
+
     /// Advances SoA lanes in place (the baseline's and the clusters' hot loop). The loop body
     /// is the branch-free kernel over six parallel slices, which LLVM turns into packed SIMD.
     #[inline(always)]
@@ -207,7 +252,10 @@ impl<T: Real> Kernel<T> {
     /// vector width ([`crate::dynamics::vectorised`]: AVX2 gives 8 `f32` or 4 `f64` lanes
     /// where SSE2 gives 4 or 2, with the same bits).
     pub fn advance_all(&self, shape: (bool, bool), s: [&mut [T]; 6], dt: T) {
-        crate::dynamics::vectorised(|| self.advance_all_portable(shape, s, dt));
+        crate::dynamics::vectorised(
+            #[inline(always)]
+            || self.advance_all_portable(shape, s, dt),
+        );
     }
 
     /// [`Kernel::advance_all`] for the build's baseline instruction set.

@@ -22,6 +22,9 @@ pub const PAPER_NBODY: [(u32, f64); 4] = [(8, 14.28), (16, 45.94), (32, 122.78),
 pub struct Row {
     /// "no-slod", "slod", "barnes-hut", "direct" or "subsample".
     pub method: String,
+    /// SLOD's motion model: "rigid" (the paper's) or "linear" (first order); `None` for
+    /// other methods.
+    pub model: Option<String>,
     /// Maximum cluster size (SLOD) or subsampling factor k (subsample).
     pub max_cluster: Option<u32>,
     /// Barnes-Hut opening angle.
@@ -93,7 +96,10 @@ impl Row {
     /// A short label: "slod 16", "barnes-hut θ=0.5", "subsample 8", "no-slod".
     pub fn label(&self) -> String {
         match (self.method.as_str(), self.max_cluster, self.theta) {
-            ("slod", Some(k), _) => format!("slod {k}"),
+            ("slod", Some(k), _) => match &self.model {
+                Some(m) => format!("slod {m} {k}"),
+                None => format!("slod {k}"),
+            },
             ("subsample", Some(k), _) => format!("subsample {k}"),
             ("barnes-hut", _, Some(t)) => format!("barnes-hut θ={t}"),
             (m, _, _) => m.to_string(),

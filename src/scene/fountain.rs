@@ -7,6 +7,7 @@ use super::Scene;
 use crate::dynamics::field::{FieldForces, Wind};
 use crate::emitter::{Emitter, EmitterSpec};
 use crate::error::{Result, SlodError};
+use crate::motion::{MotionModel, SplitRule};
 use crate::roi::{Aabb, Region, Roi, RoiParams};
 use glam::Vec3;
 
@@ -55,6 +56,10 @@ pub struct FountainConfig {
     pub cell_breadths: f32,
     /// Time step, s.
     pub dt: f32,
+    /// How clusters' members move.
+    pub model: MotionModel,
+    /// When linear clusters split.
+    pub split_rule: SplitRule,
 }
 
 impl Default for FountainConfig {
@@ -70,6 +75,8 @@ impl Default for FountainConfig {
             breadth: 0.5,
             cell_breadths: crate::roi::CELL_BREADTHS,
             dt: 1.0 / 60.0,
+            model: MotionModel::default(),
+            split_rule: SplitRule::default(),
         }
     }
 }
@@ -187,5 +194,7 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
         dt: cfg.dt,
         view: Aabb::new(Vec3::new(-7.0, 0.0, -6.0), Vec3::new(7.0, 6.5, 6.0)),
         topdown_every: 10,
+        model: cfg.model,
+        split_rule: cfg.split_rule,
     })
 }

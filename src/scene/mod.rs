@@ -7,6 +7,7 @@ pub mod plummer;
 
 use crate::dynamics::field::FieldForces;
 use crate::emitter::Emitter;
+use crate::motion::{MotionModel, SplitRule};
 use crate::roi::{Aabb, Roi};
 use crate::store::ParticleInit;
 
@@ -29,6 +30,10 @@ pub struct Scene {
     pub view: Aabb,
     /// Steps between top-down relocation passes (§4.3).
     pub topdown_every: u32,
+    /// How clusters' members move (SLOD only).
+    pub model: MotionModel,
+    /// When linear clusters split (SLOD with the linear model only).
+    pub split_rule: SplitRule,
 }
 
 /// An N-body scene: initial bodies and the SLOD-tree that clusters them.

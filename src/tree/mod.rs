@@ -215,12 +215,9 @@ impl SlodTree {
             ) {
                 continue;
             }
-            let f = clusters.frame(c);
-            let (lo, hi) = (clusters.off_lo[c as usize], clusters.off_hi[c as usize]);
-            let fits = (0..3).all(|a| {
-                let off = (m.pos[a] - f[a]) as f32;
-                off.max(hi[a]) - off.min(lo[a]) <= reach
-            });
+            let (lo, hi) = clusters.position_bounds(c);
+            let fits =
+                (0..3).all(|a| m.pos[a].max(hi[a]) - m.pos[a].min(lo[a]) <= f64::from(reach));
             if fits {
                 clusters.join(store, c, m, params.first_particle_velocity);
                 return;
@@ -341,16 +338,9 @@ impl SlodTree {
         ) {
             return false;
         }
-        let (fa, fb) = (clusters.frame(a), clusters.frame(b));
-        let (ia, ib) = (a as usize, b as usize);
+        let ((la, ha), (lb, hb)) = (clusters.position_bounds(a), clusters.position_bounds(b));
         let reach = 2.0 * f64::from(params.max_breadth);
-        (0..3).all(|ax| {
-            let lo = (fa[ax] + f64::from(clusters.off_lo[ia][ax]))
-                .min(fb[ax] + f64::from(clusters.off_lo[ib][ax]));
-            let hi = (fa[ax] + f64::from(clusters.off_hi[ia][ax]))
-                .max(fb[ax] + f64::from(clusters.off_hi[ib][ax]));
-            hi - lo <= reach
-        })
+        (0..3).all(|ax| ha[ax].max(hb[ax]) - la[ax].min(lb[ax]) <= reach)
     }
 
     /// Places cluster `c` into `leaf` of ROI `r`: splits it if it exceeds the ROI's maximum
@@ -365,7 +355,8 @@ impl SlodTree {
     ) {
         clusters.roi[c as usize] = r;
         if clusters.size(c) > self.rois[r as usize].roi.params.max_cluster as usize {
-            self.split_cluster(clusters, store, c, r, leaf);
+            let max = self.rois[r as usize].roi.params.max_cluster as usize;
+            self.split_cluster(clusters, store, c, r, leaf, max);
             return;
         }
         let n = self.arena.clusters[leaf as usize].len();
@@ -406,9 +397,9 @@ impl SlodTree {
         c: u32,
         r: u32,
         leaf: u32,
+        max: usize,
     ) {
         self.stats.splits += 1;
-        let max = self.rois[r as usize].roi.params.max_cluster as usize;
         let (m_total, c_total, v_total) = (
             clusters.mass[c as usize],
             clusters.centre_of(c),
@@ -483,6 +474,24 @@ impl SlodTree {
             }
         }
         self.scratch = states;
+    }
+
+    /// Splits `c` in two by the k-D rule (§4.1), where it is: the motion model's error
+    /// control ([`crate::tree::rules::linear_error`]) asks for it. The halves are formed from
+    /// their members' current states, so each restarts its Φ.
+    pub(crate) fn halve(&mut self, clusters: &mut Clusters, store: &mut ParticleStore, c: u32) {
+        let n = clusters.size(c);
+        if n < 2 {
+            return;
+        }
+        self.detach(clusters, c);
+        let p = Vec3::from(clusters.centre_of(c).map(|x| x as f32));
+        let speed = Vec3::from(clusters.velocity_of(c).map(|x| x as f32)).length();
+        let mm = clusters.mean_mass(c);
+        let r = self.master_find(p, mm);
+        let leaf = self.leaf_in(r, p, speed, mm);
+        clusters.roi[c as usize] = r;
+        self.split_cluster(clusters, store, c, r, leaf, n.div_ceil(2));
     }
 
     /// Takes `c` out of its leaf and prunes what that leaves empty or small. Returns the node

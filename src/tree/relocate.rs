@@ -160,6 +160,44 @@ fn in_cell(cl: &Clusters, c: u32) -> bool {
     })
 }
 
+/// Slots per work item of [`find_movers`].
+const LANES: usize = 1024;
+
+/// The movers test over the `k`-th chunk of [`LANES`] slots, into `mask`. `&`, not `&&`:
+/// both compares are evaluated, so the loop has no branch and packs into SIMD lanes.
+#[inline(always)]
+fn mover_lanes(cl: &Clusters, boxes: &[(u32, Aabb)], k: usize, mask: &mut [u8]) {
+    let s = k * LANES;
+    let e = s + mask.len();
+    mask.fill(0);
+    for a in 0..3 {
+        let (x, lo, hi) = (
+            &cl.centre[a][s..e],
+            &cl.cell_lo[a][s..e],
+            &cl.cell_hi[a][s..e],
+        );
+        for (m, ((&x, &lo), &hi)) in mask.iter_mut().zip(x.iter().zip(lo).zip(hi)) {
+            let v = x as f32;
+            *m |= u8::from(!((lo <= v) & (v < hi)));
+        }
+    }
+    let roi = &cl.roi[s..e];
+    for &(r, b) in boxes {
+        let mut inside = [true; LANES];
+        let inside = &mut inside[..mask.len()];
+        for a in 0..3 {
+            let (lo, hi) = (b.min[a], b.max[a]);
+            for (i, &x) in inside.iter_mut().zip(&cl.centre[a][s..e]) {
+                let v = x as f32;
+                *i &= (lo <= v) & (v < hi);
+            }
+        }
+        for ((m, &cr), &i) in mask.iter_mut().zip(roi).zip(inside.iter()) {
+            *m |= u8::from((cr > r) & i);
+        }
+    }
+}
+
 /// Clusters below this count are tested on the calling thread (rayon's hand-off costs more).
 const PAR_MOVERS: usize = 32_768;
 
@@ -170,41 +208,12 @@ const PAR_MOVERS: usize = 32_768;
 /// are then collected from a byte mask.
 fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], mask: &mut Vec<u8>, out: &mut Vec<u32>) {
     out.clear();
-    const LANES: usize = 1024;
-    // `&`, not `&&`: both compares are evaluated, so the loop has no branch and packs into
-    // SIMD lanes.
-    let chunk = |k: usize, mask: &mut [u8]| {
-        let s = k * LANES;
-        let e = s + mask.len();
-        mask.fill(0);
-        for a in 0..3 {
-            let (x, lo, hi) = (
-                &cl.centre[a][s..e],
-                &cl.cell_lo[a][s..e],
-                &cl.cell_hi[a][s..e],
-            );
-            for (m, ((&x, &lo), &hi)) in mask.iter_mut().zip(x.iter().zip(lo).zip(hi)) {
-                let v = x as f32;
-                *m |= u8::from(!((lo <= v) & (v < hi)));
-            }
-        }
-        let roi = &cl.roi[s..e];
-        for &(k, b) in boxes {
-            let mut inside = [true; LANES];
-            let inside = &mut inside[..mask.len()];
-            for a in 0..3 {
-                let (lo, hi) = (b.min[a], b.max[a]);
-                for (i, &x) in inside.iter_mut().zip(&cl.centre[a][s..e]) {
-                    let v = x as f32;
-                    *i &= (lo <= v) & (v < hi);
-                }
-            }
-            for ((m, &r), &i) in mask.iter_mut().zip(roi).zip(inside.iter()) {
-                *m |= u8::from((r > k) & i);
-            }
-        }
+    let chunk = |k: usize, m: &mut [u8]| {
+        vectorised(
+            #[inline(always)]
+            || mover_lanes(cl, boxes, k, m),
+        )
     };
-    let chunk = |k: usize, m: &mut [u8]| vectorised(|| chunk(k, m));
     let n = cl.slots();
     mask.resize(n, 0);
     if n < PAR_MOVERS {

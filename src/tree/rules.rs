@@ -17,6 +17,27 @@
 //!   `cos φ = −wλ/(1−w)` when that is below θ. This exceeds `w·θ` whenever `w > 1/2` or `λ > 1`.
 //!
 //! [`exact_bounds`] computes these; the tests check every merge of a long run against them.
+//!
+//! **Error control of the linear motion model** ([`linear_error`]). A linear cluster's members
+//! follow `x_c + Φ·δ`, exact to first order in the deviation δ. What it neglects is the force's
+//! second-order term. For quadratic drag `a = −k|u|u` with `u = v − w(p)`, the second
+//! derivatives in `u` are bounded by `k` per component pair (`∂²(|u|u)/∂u²` has entries
+//! `(u_i δ_jk + u_j δ_ik + u_k δ_ij)/|u| − u_i u_j u_k/|u|³`, each of magnitude at most 3, and
+//! a quadratic form of it over δu is at most `|δu|²` times a constant close to 1 along the
+//! stream), so the neglected acceleration of a member is about `k·|δu|²`. Its relative air
+//! velocity deviates by `δu = δv − shear·δy`, bounded by `Δv + |shear|·(Δy + τ·Δv)` where
+//! `Δv`, `Δy` bound the members' velocity and height deviations at the rebase and τ is the
+//! time since. A constant acceleration error gives a position error `½·e·τ²`, so
+//!
+//! `error ≈ ½·k·(Δv + |shear|·(Δy + τ·Δv))²·τ²`.
+//!
+//! Uniform gravity has no second derivative (the estimate is 0: a ballistic cluster never
+//! splits, and it is exact). A cluster whose estimate passes its ROI's tolerance is split in
+//! two by the k-D rule; each half restarts Φ with about half the spread.
+//!
+//! The alternative rule ([`crate::motion::SplitRule::Extent`]) splits on extent alone: when
+//! the members' current box is wider than twice the breadth (the merge reach), as a rigid
+//! cluster's can never be.
 
 /// Speeds below this (m/s) count as "at rest": the angle is undefined, only rest merges rest.
 pub const REST_SPEED: f64 = 1e-6;
@@ -82,4 +103,13 @@ pub fn measured_change(v_a: [f64; 3], v: [f64; 3]) -> (f64, f64) {
     ];
     let cn = (cross[0] * cross[0] + cross[1] * cross[1] + cross[2] * cross[2]).sqrt();
     ((n - na).abs(), cn.atan2(dot))
+}
+
+/// The linear model's estimate of the position error its neglected second-order term has
+/// made (see the module docs): drag `k`, wind shear magnitude `shear`, the members' velocity
+/// and height deviation bounds `dv`, `dy` at the rebase, `tau` since.
+#[inline]
+pub fn linear_error(k: f64, shear: f64, dv: f64, dy: f64, tau: f64) -> f64 {
+    let du = dv + shear * (dy + tau * dv);
+    0.5 * k * du * du * tau * tau
 }

@@ -9,6 +9,7 @@ use slod::metrics::{
     density_error, force_error, lagrangian_error, lagrangian_radii, momentum_drift, position_error,
     Snapshot,
 };
+use slod::motion::{MotionModel, SplitRule};
 use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::prelude::*;
 use slod::report::plot::{self, Panel};
@@ -92,10 +93,14 @@ fn time_extraction(extract: impl FnOnce(&mut [Vec<f32>; 3]), out: &mut [Vec<f32>
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// The motion models every fountain comparison runs, in report order.
+const MODELS: [MotionModel; 2] = [MotionModel::Rigid, MotionModel::Linear];
+
 fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
     let (lo, hi) = min_max(&t.step);
     Row {
         method: method.into(),
+        model: None,
         max_cluster: k,
         theta,
         mean_cluster_size: t.size.iter().sum::<f64>() / t.size.len().max(1) as f64,
@@ -150,20 +155,33 @@ fn shown(sizes: &[u32]) -> Option<usize> {
 }
 
 /// `slod compare fountain`.
-pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path) -> Res<Report> {
-    let cfg = |k: u32| FountainConfig {
+pub fn fountain(
+    sizes: &[u32],
+    seconds: f64,
+    scale: Scale,
+    seed: u64,
+    split_rule: SplitRule,
+    dir: &Path,
+) -> Res<Report> {
+    let cfg = |k: u32, model: MotionModel| FountainConfig {
         scale,
         seed,
         max_cluster: k,
+        model,
+        split_rule,
         ..FountainConfig::default()
     };
-    let base = slod::scene::fountain::fountain(&cfg(1))?;
+    let base = slod::scene::fountain::fountain(&cfg(1, MotionModel::Rigid))?;
     let mut sims: Vec<(Row, Box<dyn FieldSim>)> = Vec::new();
     let blank = |m: &str, k| row(m, k, None, &Times::default());
     sims.push((blank("no-slod", None), Box::new(BaselineSim::new(&base)?)));
-    for &k in sizes {
-        let scene = slod::scene::fountain::fountain(&cfg(k))?;
-        sims.push((blank("slod", Some(k)), Box::new(SlodSim::new(&scene)?)));
+    for model in MODELS {
+        for &k in sizes {
+            let scene = slod::scene::fountain::fountain(&cfg(k, model))?;
+            let mut r = blank("slod", Some(k));
+            r.model = Some(model.to_string());
+            sims.push((r, Box::new(SlodSim::new(&scene)?)));
+        }
     }
     for &k in sizes {
         // Every k-th particle with k times the mass: the emitters run at 1/k of the rate.
@@ -204,8 +222,9 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         finals.push(p);
     }
     let reference = finals[0].snapshot();
-    for (j, (r, _)) in sims.iter().enumerate() {
-        let mut r = row(&r.method, r.max_cluster, None, &times[j]);
+    for (j, (r0, _)) in sims.iter().enumerate() {
+        let mut r = row(&r0.method, r0.max_cluster, None, &times[j]);
+        r.model.clone_from(&r0.model);
         let test = finals[j].snapshot();
         // Subsampled runs hold other particles (other ids): no position error.
         if r.method != "subsample" {
@@ -216,7 +235,7 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         rows.push(r);
     }
     set_speedups(&mut rows, 0);
-    let frames = (0..=sizes.len())
+    let frames = (0..=MODELS.len() * sizes.len())
         .map(|j| FrameSeries {
             label: rows[j].label(),
             time: times[j].time.clone(),
@@ -245,13 +264,24 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
         &finals[0].pos,
     );
     let shown_runs = shown(sizes).map(|i| {
-        let (j, sub) = (1 + i, 1 + sizes.len() + i);
+        let runs = MODELS
+            .iter()
+            .enumerate()
+            .map(|(m, model)| {
+                let j = 1 + m * sizes.len() + i;
+                let owners = Some(&finals[j].owner[..]);
+                (
+                    model.to_string(),
+                    sims[j].1.bodies(),
+                    &finals[j].pos,
+                    owners,
+                )
+            })
+            .collect();
         (
             sizes[i],
-            sims[j].1.bodies(),
-            &finals[j].pos,
-            Some(&finals[j].owner[..]),
-            &finals[sub].pos,
+            runs,
+            &finals[1 + MODELS.len() * sizes.len() + i].pos,
         )
     });
     let panels = snapshot_panels(reference_panel, shown_runs, "particle");
@@ -259,15 +289,13 @@ pub fn fountain(sizes: &[u32], seconds: f64, scale: Scale, seed: u64, dir: &Path
     Ok(report)
 }
 
-/// One SLOD run and the subsampled run of the same size k, as the snapshots show them:
-/// (k, clusters, SLOD positions, SLOD particles' clusters, subsampled positions).
-type ShownRuns<'a> = (
-    u32,
-    usize,
-    &'a [Vec<f32>; 3],
-    Option<&'a [u32]>,
-    &'a [Vec<f32>; 3],
-);
+/// One SLOD run as a snapshot shows it: (what it is, e.g. "rigid", its clusters, positions,
+/// the particles' clusters).
+type ShownSlod<'a> = (String, usize, &'a [Vec<f32>; 3], Option<&'a [u32]>);
+
+/// The SLOD runs (one per motion model) and the subsampled run of the same size k, as the
+/// snapshots show them: (k, SLOD runs, subsampled positions).
+type ShownRuns<'a> = (u32, Vec<ShownSlod<'a>>, &'a [Vec<f32>; 3]);
 
 /// The snapshot panels of every scene: the reference, then SLOD tinted by cluster and
 /// subsampling at the shown size. `noun` names a particle of the scene ("star").
@@ -283,12 +311,14 @@ fn snapshot_panels<'a>(
         cluster,
     };
     let mut panels = vec![panel(reference.0, reference.1, None)];
-    if let Some((k, clusters, slod, owners, sub)) = shown {
-        panels.push(panel(
-            format!("SLOD, max cluster {k} ({clusters} clusters), tinted by cluster"),
-            slod,
-            owners,
-        ));
+    if let Some((k, runs, sub)) = shown {
+        for (what, clusters, slod, owners) in runs {
+            panels.push(panel(
+                format!("SLOD {what}, max cluster {k} ({clusters} clusters), tinted by cluster"),
+                slod,
+                owners,
+            ));
+        }
         panels.push(panel(format!("subsample, every {k}th {noun}"), sub, None));
     }
     panels
@@ -524,13 +554,13 @@ pub fn nbody(
     let shown_runs = shown(sizes).zip(first_slod).map(|(i, f)| {
         let (j, sub) = (f + i, f + sizes.len() + i);
         let sim = &runs[j].sim;
-        (
-            sizes[i],
+        let slod = (
+            "rigid".to_string(),
             sim.bodies(),
             &pictures[j],
             owners[j].as_deref(),
-            &pictures[sub],
-        )
+        );
+        (sizes[i], vec![slod], &pictures[sub])
     });
     let panels = snapshot_panels(
         (

@@ -6,6 +6,7 @@ mod nbody;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 use slod::baseline::{BaselineSim, BYTES_PER_PARTICLE};
+use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
 use std::time::Instant;
 
@@ -91,6 +92,12 @@ enum Command {
         /// Emitter clusters keep their first particle's velocity (§5.1).
         #[arg(long)]
         first_particle_velocity: bool,
+        /// Fountain: how clusters' members move: rigid (the paper's) or linear (first order).
+        #[arg(long, default_value = "linear")]
+        model: MotionModel,
+        /// Fountain, linear model: split clusters on their error estimate or on extent.
+        #[arg(long, default_value = "error")]
+        split_rule: SplitRule,
         /// Fountain: grid cell edge in breadths (default: `slod::roi::CELL_BREADTHS`).
         #[arg(long)]
         cell_breadths: Option<f32>,
@@ -131,6 +138,9 @@ enum Command {
         /// computed); 0 leaves it out.
         #[arg(long, default_value_t = 2)]
         direct_steps: usize,
+        /// Fountain, linear model: split clusters on their error estimate or on extent.
+        #[arg(long, default_value = "error")]
+        split_rule: SplitRule,
     },
     /// The demo: `compare` for the fountain and a 10,000-star galaxy, about 90 s on two
     /// cores; prints a table per scene and says where the pictures are.
@@ -174,6 +184,8 @@ struct Frame {
 
 /// The fountain options of `slod run` that are not the scale, seed or cluster size.
 struct FountainOpts {
+    model: MotionModel,
+    split_rule: SplitRule,
     first_particle_velocity: bool,
     cell_breadths: Option<f32>,
     emitter_max_cluster: Option<u32>,
@@ -186,6 +198,8 @@ fn scene_for(scale: Scale, seed: u64, max_cluster: u32, o: &FountainOpts) -> slo
         seed,
         max_cluster,
         first_particle_velocity: o.first_particle_velocity,
+        model: o.model,
+        split_rule: o.split_rule,
         cell_breadths: o.cell_breadths.unwrap_or(d.cell_breadths),
         emitter_max_cluster: o.emitter_max_cluster,
         ..d
@@ -285,12 +299,16 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             first_particle_velocity,
             cell_breadths,
             emitter_max_cluster,
+            model,
+            split_rule,
             json,
             flamegraph,
             ..
         } => {
             let scale = scale.unwrap_or(Scale::Paper);
             let opts = FountainOpts {
+                model,
+                split_rule,
                 first_particle_velocity,
                 cell_breadths,
                 emitter_max_cluster,
@@ -335,6 +353,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             nbody: o,
             out,
             direct_steps,
+            split_rule,
         } => {
             let name = match scene {
                 SceneName::Fountain => "fountain",
@@ -348,6 +367,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     seconds.unwrap_or(15.0),
                     scale.unwrap_or(Scale::Paper),
                     seed,
+                    split_rule,
                     &dir,
                 )?
             } else {
@@ -361,7 +381,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let t = Instant::now();
             println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (4 time units), every setting side by side");
             let dir = out.join("fountain");
-            let f = compare::fountain(&sizes, 15.0, Scale::Paper, 1, &dir)?;
+            let f = compare::fountain(&sizes, 15.0, Scale::Paper, 1, SplitRule::default(), &dir)?;
             compare::print(&f, &dir);
             let dir = out.join("galaxy");
             let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, 0, &dir)?;

@@ -1,0 +1,466 @@
+//! How a cluster's members move (DESIGN "two motion models"; beyond the paper).
+//!
+//! * [`MotionModel::Rigid`] is the paper's (§4.4): Δp and Δv of the centre applied to every
+//!   member, so each member keeps its offset from the centre and moves with the centre's
+//!   velocity. A stream of clustered droplets stops spreading.
+//! * [`MotionModel::Linear`] is exact to first order: each cluster carries the state-transition
+//!   matrix Φ of its dynamics, linearised about its centre's trajectory since it was last
+//!   rebased (the variational equations, as REBOUND's variational particles). A member's state
+//!   is the centre's plus Φ applied to its offset at the rebase. Φ advances by the Jacobian of
+//!   the *discrete* integrator step at the centre (so it is the derivative of what the
+//!   baseline computes, not of the continuous flow), and membership changes rebase: the
+//!   current deviations are written into the offsets and Φ restarts at the identity.
+//!
+//! **Φ's shape follows the forces present** ("model only what a scene needs"). With the
+//! field kernel's forces, `J = [[I + dt·C, dt·A], [C, A]]` where `A = ∂v'/∂v` (drag) and
+//! `C = ∂v'/∂p = (I − A)·W`, `W = ∂w/∂p = shear ⊗ e_y` (the wind varies with height only). By
+//! induction `Φ = [[I + x⊗e_y, P], [y⊗e_y, V]]`: the position columns are the identity except
+//! the height column, so Φ has 24 free numbers, not 36. The update is
+//! `y' = (1 + x_y)·c + A·y`, `V' = c⊗P[y,:] + A·V`, `x' = x + dt·y'`, `P' = P + dt·V'`
+//! with `c = (I − A)·shear`. Three specialisations ([`PhiShape`]):
+//!
+//! * `Drift` (gravity only, or no forces): `A = I`, `c = 0`, so `Φ = [[I, τI], [0, I]]` with τ
+//!   the time since the rebase: no matrix is stored or advanced, and a ballistic spray is
+//!   clustered exactly (members fly apart at their own relative velocity).
+//! * `Drag` (drag, no wind shear): `c = 0`, so `x = y = 0`; `P` and `V` (18 numbers).
+//! * `DragShear`: all 24.
+//!
+//! Φ is stored in `f32` (its entries are O(1); a member's deviation is metres at most, so
+//! `f32`'s 6e-8 is far below every other error), in blocks of eight slots with each entry a
+//! lane array ([`PhiBlock`]): the update is whole-lane vector operations on one contiguous
+//! block at a time, and blocks go to threads independently.
+
+use crate::dynamics::field::{FieldForces, Kernel};
+use crate::dynamics::{vectorised, PAR_MIN};
+use crate::error::SlodError;
+use rayon::prelude::*;
+
+/// Which motion model clusters use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum MotionModel {
+    /// The paper's: members keep their offsets from the centre (lazy Δp/Δv).
+    Rigid,
+    /// First order: members follow the centre's linearised flow Φ.
+    #[default]
+    Linear,
+}
+
+impl std::str::FromStr for MotionModel {
+    type Err = SlodError;
+    fn from_str(s: &str) -> Result<Self, SlodError> {
+        match s {
+            "rigid" => Ok(MotionModel::Rigid),
+            "linear" => Ok(MotionModel::Linear),
+            _ => Err(SlodError::BadChoice {
+                name: "model",
+                value: s.to_string(),
+                choices: "rigid, linear",
+            }),
+        }
+    }
+}
+
+impl std::fmt::Display for MotionModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            MotionModel::Rigid => "rigid",
+            MotionModel::Linear => "linear",
+        })
+    }
+}
+
+/// When a linear cluster splits (see [`crate::tree::rules`]'s module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SplitRule {
+    /// When the estimated second-order position error passes the ROI's tolerance.
+    #[default]
+    Error,
+    /// When the members' current extent passes twice the ROI's breadth.
+    Extent,
+}
+
+impl std::str::FromStr for SplitRule {
+    type Err = SlodError;
+    fn from_str(s: &str) -> Result<Self, SlodError> {
+        match s {
+            "error" => Ok(SplitRule::Error),
+            "extent" => Ok(SplitRule::Extent),
+            _ => Err(SlodError::BadChoice {
+                name: "split rule",
+                value: s.to_string(),
+                choices: "error, extent",
+            }),
+        }
+    }
+}
+
+/// Which parts of Φ vary under the forces present (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PhiShape {
+    /// Rigid clusters: Φ is the identity (offsets never change).
+    #[default]
+    Identity,
+    /// Uniform acceleration: `Φ = [[I, τI], [0, I]]`, nothing stored.
+    Drift,
+    /// Drag without wind shear: `P` and `V` stored.
+    Drag,
+    /// Drag with a height-dependent wind: `x`, `y`, `P` and `V` stored.
+    DragShear,
+}
+
+impl PhiShape {
+    /// The shape for a model under some field forces.
+    pub fn of(model: MotionModel, forces: &FieldForces) -> Self {
+        match (model, forces.drag) {
+            (MotionModel::Rigid, _) => PhiShape::Identity,
+            (MotionModel::Linear, None) => PhiShape::Drift,
+            (MotionModel::Linear, Some(_)) => match forces.wind {
+                Some(w) if w.shear != glam::Vec3::ZERO => PhiShape::DragShear,
+                _ => PhiShape::Drag,
+            },
+        }
+    }
+
+    /// True when Φ is stored and advanced per cluster.
+    pub fn stored(self) -> bool {
+        matches!(self, PhiShape::Drag | PhiShape::DragShear)
+    }
+}
+
+/// One cluster's Φ in `f64`: `[[I + x⊗e_y, P], [y⊗e_y, V]]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Phi {
+    /// Height column of the position–position block, less the identity.
+    pub x: [f64; 3],
+    /// Height column of the velocity–position block.
+    pub y: [f64; 3],
+    /// Position–velocity block.
+    pub p: [[f64; 3]; 3],
+    /// Velocity–velocity block.
+    pub v: [[f64; 3]; 3],
+}
+
+const I3: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+impl Phi {
+    /// The identity: rigid motion.
+    pub const IDENTITY: Phi = Phi {
+        x: [0.0; 3],
+        y: [0.0; 3],
+        p: [[0.0; 3]; 3],
+        v: I3,
+    };
+
+    /// Free flight for time τ: `[[I, τI], [0, I]]`.
+    pub fn drift(tau: f64) -> Phi {
+        Phi {
+            p: [[tau, 0.0, 0.0], [0.0, tau, 0.0], [0.0, 0.0, tau]],
+            ..Phi::IDENTITY
+        }
+    }
+
+    /// `Φ·δ` for a deviation `δ = (position, velocity)`.
+    #[inline]
+    pub fn apply(&self, d: [f64; 6]) -> [f64; 6] {
+        let mut out = [0.0; 6];
+        for a in 0..3 {
+            let (p, v) = (self.p[a], self.v[a]);
+            out[a] = d[a] + self.x[a] * d[1] + p[0] * d[3] + p[1] * d[4] + p[2] * d[5];
+            out[3 + a] = self.y[a] * d[1] + v[0] * d[3] + v[1] * d[4] + v[2] * d[5];
+        }
+        out
+    }
+
+    /// Row `r` of Φ as a dense 6-vector.
+    #[inline]
+    pub fn row(&self, r: usize) -> [f64; 6] {
+        let (a, pos) = (r % 3, r < 3);
+        let mut row = [0.0; 6];
+        if pos {
+            row[a] = 1.0;
+            row[1] += self.x[a];
+            row[3..].copy_from_slice(&self.p[a]);
+        } else {
+            row[1] = self.y[a];
+            row[3..].copy_from_slice(&self.v[a]);
+        }
+        row
+    }
+
+    /// The smallest and largest of `Φ·δ` over the box `lo ≤ δ ≤ hi` (interval arithmetic,
+    /// exact for a box: each row is linear, so its extremes are at corners chosen per term).
+    pub fn bound(&self, lo: [f64; 6], hi: [f64; 6]) -> ([f64; 6], [f64; 6]) {
+        let mut out_lo = [0.0; 6];
+        let mut out_hi = [0.0; 6];
+        for r in 0..6 {
+            let row = self.row(r);
+            for j in 0..6 {
+                let (a, b) = (row[j] * lo[j], row[j] * hi[j]);
+                out_lo[r] += a.min(b);
+                out_hi[r] += a.max(b);
+            }
+        }
+        (out_lo, out_hi)
+    }
+}
+
+/// Φ of [`LANES`] consecutive cluster slots, each entry a lane array: one contiguous block,
+/// so the update streams (one memory stream instead of 24 columns) and splits across
+/// threads by blocks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PhiBlock {
+    /// Height column of the position–position block, less the identity.
+    pub x: [Lanes; 3],
+    /// Height column of the velocity–position block.
+    pub y: [Lanes; 3],
+    /// Position–velocity block, row-major.
+    pub p: [Lanes; 9],
+    /// Velocity–velocity block, row-major.
+    pub v: [Lanes; 9],
+}
+
+impl PhiBlock {
+    const IDENTITY: PhiBlock = PhiBlock {
+        x: [[0.0; LANES]; 3],
+        y: [[0.0; LANES]; 3],
+        p: [[0.0; LANES]; 9],
+        v: [
+            [1.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [1.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [1.0; LANES],
+        ],
+    };
+}
+
+/// Φ of every cluster slot, in `f32` blocks of [`LANES`] slots (see the module docs); empty
+/// unless the shape stores Φ.
+#[derive(Debug, Clone, Default)]
+pub struct PhiStore {
+    /// Slot `c` is lane `c % LANES` of block `c / LANES`.
+    pub blocks: Vec<PhiBlock>,
+}
+
+impl PhiStore {
+    /// Adds a slot (slot number `slot`) holding the identity.
+    pub(crate) fn push(&mut self, shape: PhiShape, slot: usize) {
+        if shape.stored() && slot.is_multiple_of(LANES) {
+            self.blocks.push(PhiBlock::IDENTITY);
+        }
+    }
+
+    /// Resets slot `c` to the identity.
+    #[inline]
+    pub(crate) fn reset(&mut self, shape: PhiShape, c: usize) {
+        if !shape.stored() {
+            return;
+        }
+        let (b, l) = (&mut self.blocks[c / LANES], c % LANES);
+        for k in 0..9 {
+            b.p[k][l] = 0.0;
+            b.v[k][l] = if k % 4 == 0 { 1.0 } else { 0.0 };
+        }
+        for a in 0..3 {
+            b.x[a][l] = 0.0;
+            b.y[a][l] = 0.0;
+        }
+    }
+
+    /// Φ of slot `c`, `tau` after its rebase.
+    #[inline]
+    pub fn get(&self, shape: PhiShape, c: usize, tau: f64) -> Phi {
+        match shape {
+            PhiShape::Identity => Phi::IDENTITY,
+            PhiShape::Drift => Phi::drift(tau),
+            PhiShape::Drag | PhiShape::DragShear => {
+                let (b, l) = (&self.blocks[c / LANES], c % LANES);
+                let mut phi = Phi {
+                    p: std::array::from_fn(|r| {
+                        std::array::from_fn(|k| f64::from(b.p[3 * r + k][l]))
+                    }),
+                    v: std::array::from_fn(|r| {
+                        std::array::from_fn(|k| f64::from(b.v[3 * r + k][l]))
+                    }),
+                    ..Phi::IDENTITY
+                };
+                if shape == PhiShape::DragShear {
+                    phi.x = std::array::from_fn(|a| f64::from(b.x[a][l]));
+                    phi.y = std::array::from_fn(|a| f64::from(b.y[a][l]));
+                }
+                phi
+            }
+        }
+    }
+
+    /// Advances every slot's Φ by the Jacobian of one integrator step at its centre's state
+    /// *before* the step (`centre`, `velocity`). Blocks are independent: in parallel above
+    /// [`PAR_MIN`] slots, each block's update a handful of whole-lane vector operations.
+    pub(crate) fn advance(
+        &mut self,
+        shape: PhiShape,
+        kernel: &Kernel<f32>,
+        centre: &[Vec<f64>; 3],
+        velocity: &[Vec<f64>; 3],
+        dt: f64,
+    ) {
+        let dt = dt as f32;
+        let n = centre[0].len();
+        let run = |(k, b): (usize, &mut PhiBlock)| {
+            let start = k * LANES;
+            let m = LANES.min(n - start);
+            match shape {
+                PhiShape::Drag => vectorised(
+                    #[inline(always)]
+                    || advance_block::<false>(b, kernel, centre, velocity, start, m, dt),
+                ),
+                PhiShape::DragShear => vectorised(
+                    #[inline(always)]
+                    || advance_block::<true>(b, kernel, centre, velocity, start, m, dt),
+                ),
+                PhiShape::Identity | PhiShape::Drift => {}
+            }
+        };
+        if !shape.stored() {
+            return;
+        }
+        if n < PAR_MIN {
+            self.blocks.iter_mut().enumerate().for_each(run);
+        } else {
+            self.blocks.par_iter_mut().enumerate().for_each(run);
+        }
+    }
+}
+
+/// Advances one block of Φ: lanes `0..m` are slots `start..start + m` (the tail lanes of the
+/// last block advance too, from a state at rest: harmless, and no branch).
+#[inline(always)]
+fn advance_block<const SHEAR: bool>(
+    b: &mut PhiBlock,
+    kernel: &Kernel<f32>,
+    centre: &[Vec<f64>; 3],
+    velocity: &[Vec<f64>; 3],
+    start: usize,
+    m: usize,
+    dt: f32,
+) {
+    let mut pos = [[0.0f32; LANES]; 3];
+    let mut vel = [[0.0f32; LANES]; 3];
+    for a in 0..3 {
+        let (c, v) = (&centre[a][start..start + m], &velocity[a][start..start + m]);
+        for l in 0..m {
+            pos[a][l] = c[l] as f32;
+            vel[a][l] = v[l] as f32;
+        }
+    }
+    let (a, c) = jacobian_lanes::<SHEAR>(kernel, &pos, &vel, dt);
+    // V' = c ⊗ P[y,:] + A·V, P' = P + dt·V'; y' = (1 + x_y)·c + A·y, x' = x + dt·y'.
+    // Every operation is on whole lane arrays: one vector instruction each.
+    let (pm, vm) = (b.p, b.v);
+    for row in 0..3 {
+        for k in 0..3 {
+            let mut s = add(
+                add(mul(a[row][0], vm[k]), mul(a[row][1], vm[3 + k])),
+                mul(a[row][2], vm[6 + k]),
+            );
+            if SHEAR {
+                s = add(s, mul(c[row], pm[3 + k]));
+            }
+            b.v[3 * row + k] = s;
+            b.p[3 * row + k] = add(pm[3 * row + k], scale(dt, s));
+        }
+    }
+    if SHEAR {
+        let (xs, ys) = (b.x, b.y);
+        let one_x = add(splat(1.0), xs[1]);
+        for row in 0..3 {
+            let y = add(
+                mul(one_x, c[row]),
+                add(
+                    add(mul(a[row][0], ys[0]), mul(a[row][1], ys[1])),
+                    mul(a[row][2], ys[2]),
+                ),
+            );
+            b.y[row] = y;
+            b.x[row] = add(xs[row], scale(dt, y));
+        }
+    }
+}
+
+/// Slots advanced together by [`PhiStore`]'s update: eight `f32` lanes (one AVX2 register).
+pub const LANES: usize = 8;
+
+type Lanes = [f32; LANES];
+
+#[inline(always)]
+fn splat(x: f32) -> Lanes {
+    [x; LANES]
+}
+
+#[inline(always)]
+fn add(a: Lanes, b: Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] + b[l])
+}
+
+#[inline(always)]
+fn sub(a: Lanes, b: Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] - b[l])
+}
+
+#[inline(always)]
+fn mul(a: Lanes, b: Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] * b[l])
+}
+
+#[inline(always)]
+fn scale(x: f32, a: Lanes) -> Lanes {
+    std::array::from_fn(|l| x * a[l])
+}
+
+/// [`Kernel::jacobian`] on [`LANES`] states at once, as whole-lane operations (the scalar
+/// version is the reference; `tests/motion.rs` checks that they agree).
+#[inline(always)]
+fn jacobian_lanes<const SHEAR: bool>(
+    kernel: &Kernel<f32>,
+    pos: &[Lanes; 3],
+    vel: &[Lanes; 3],
+    dt: f32,
+) -> ([[Lanes; 3]; 3], [Lanes; 3]) {
+    let w: [Lanes; 3] = std::array::from_fn(|a| {
+        add(
+            splat(kernel.wind_base[a]),
+            scale(kernel.wind_shear[a], pos[1]),
+        )
+    });
+    let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
+    let s: Lanes =
+        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
+    let kdt = kernel.k * dt;
+    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
+    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
+    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
+    let a: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
+        std::array::from_fn(|k| {
+            let id = if r == k { 1.0 } else { 0.0 };
+            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
+        })
+    });
+    let c: [Lanes; 3] = if SHEAR {
+        std::array::from_fn(|r| {
+            let mut s = splat(kernel.wind_shear[r]);
+            for (&wk, &ark) in kernel.wind_shear.iter().zip(&a[r]) {
+                s = sub(s, scale(wk, ark));
+            }
+            s
+        })
+    } else {
+        [splat(0.0); 3]
+    };
+    (a, c)
+}
