@@ -13,7 +13,7 @@
 //! one's block; a death moves the block's last member into the hole. No member has a
 //! back-reference to patch, so each of these is O(1) per member moved, and every pass over a
 //! cluster's members streams. When spare slots outnumber live particles the store is compacted
-//! ([`Clusters::compact`]).
+//! (`Clusters::compact`).
 //!
 //! Every change of membership keeps the frame fixed and moves the centre: joining, removing and
 //! absorbing set the new mass-weighted centre and put the difference into `bias`, so the members
