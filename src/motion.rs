@@ -464,3 +464,40 @@ fn jacobian_lanes<const SHEAR: bool>(
     };
     (a, c)
 }
+
+/// Φ of a cluster whose centre starts at `(p, v)` and takes `steps` steps of `dt` under
+/// `forces`: the same update the clusters' blocks get, for one cluster (tests compare it with
+/// finite differences of the integrator; a user can inspect how a spray spreads).
+///
+/// ```
+/// use slod::dynamics::field::FieldForces;
+/// use slod::motion::flow;
+/// use glam::Vec3;
+/// let gravity = FieldForces::new(Vec3::new(0.0, -9.81, 0.0), None, None).unwrap();
+/// let phi = flow(&gravity, [0.0; 3], [1.0, 5.0, 0.0], 0.01, 100);
+/// // Free flight: a velocity deviation becomes a position deviation 1 s later.
+/// assert!((phi.p[0][0] - 1.0).abs() < 1e-9);
+/// ```
+pub fn flow(forces: &FieldForces, p: [f64; 3], v: [f64; 3], dt: f64, steps: usize) -> Phi {
+    let shape = PhiShape::of(MotionModel::Linear, forces);
+    let mut store = PhiStore::default();
+    store.push(shape, 0);
+    let (k32, k64) = (forces.kernel::<f32>(), forces.kernel::<f64>());
+    let (mut centre, mut velocity) = (p.map(|x| vec![x]), v.map(|x| vec![x]));
+    let drag = forces.shape();
+    for _ in 0..steps {
+        store.advance(shape, &k32, &centre, &velocity, dt);
+        let mut pos = [centre[0][0], centre[1][0], centre[2][0]];
+        let mut vel = [velocity[0][0], velocity[1][0], velocity[2][0]];
+        match drag {
+            (true, true) => k64.advance::<true, true>(&mut pos, &mut vel, dt),
+            (true, false) => k64.advance::<true, false>(&mut pos, &mut vel, dt),
+            _ => k64.advance::<false, false>(&mut pos, &mut vel, dt),
+        }
+        for a in 0..3 {
+            centre[a][0] = pos[a];
+            velocity[a][0] = vel[a];
+        }
+    }
+    store.get(shape, 0, dt * steps as f64)
+}
