@@ -563,12 +563,15 @@ impl Clusters {
     }
 
     /// Removes every member of `c` that is dead at time `t` (death time passed, or below the
-    /// `floor` plane) in one pass over its block: survivors move down, in order, over the
-    /// dead. Returns the deaths (their ids go to `dead` when given). The centre is left
-    /// stale: the caller recentres (or releases an emptied cluster).
+    /// `floor` plane) and recentres what is left, in one pass over its block: from the end,
+    /// a dead member's slot takes the block's last member (already visited), so only deaths
+    /// move data, and the survivors' weighted sums, offset box and death bound are gathered on
+    /// the way. Returns the deaths (their ids go to `dead` when given); an emptied cluster is
+    /// left for the caller to release.
     ///
-    /// A linear cluster is not rebased: removing members leaves the others' reference
-    /// offsets and Φ valid, and the caller's recentre moves the centre by Φ of the mean shift.
+    /// Heights go through Φ's height row (for rigid clusters the frame's height plus the
+    /// offset's). A linear cluster is not rebased: removing members leaves the others'
+    /// reference offsets and Φ valid, and the centre moves by Φ of the mean shift.
     pub(crate) fn cull_members(
         &mut self,
         store: &mut ParticleStore,
@@ -577,8 +580,6 @@ impl Clusters {
         floor: f64,
         mut dead: Option<&mut Vec<u64>>,
     ) -> usize {
-        // Each member's height through Φ's height row (for rigid clusters, the frame's
-        // height plus the offset's).
         let i = c as usize;
         let row = self.phi_of(c).row(1);
         let b = self.bias[i];
@@ -586,28 +587,63 @@ impl Clusters {
         let rf = row.map(|x| x as f32);
         let lowest = (floor - base) as f32;
         let r = self.members(c);
-        let mut kept = r.start;
-        for s in r.clone() {
-            let dy = rf[0] * store.pos[0][s]
-                + rf[1] * store.pos[1][s]
-                + rf[2] * store.pos[2][s]
-                + rf[3] * store.vel[0][s]
-                + rf[4] * store.vel[1][s]
-                + rf[5] * store.vel[2][s];
+        let mut end = r.end;
+        // Survivors' sums: mass-weighted and equal-weighted (tracers), offset box, deaths.
+        let (mut wm, mut sm, mut su) = (0.0f64, [0.0f64; 6], [0.0f64; 6]);
+        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
+        let mut min_death = f32::INFINITY;
+        for s in r.clone().rev() {
+            let o = [
+                store.pos[0][s],
+                store.pos[1][s],
+                store.pos[2][s],
+                store.vel[0][s],
+                store.vel[1][s],
+                store.vel[2][s],
+            ];
+            let dy = (0..6).map(|j| rf[j] * o[j]).sum::<f32>();
             if store.death[s] <= t || dy < lowest {
                 if let Some(d) = dead.as_deref_mut() {
                     d.push(store.id[s]);
                 }
-            } else {
-                if kept != s {
-                    store.copy_slot(s, kept);
+                end -= 1;
+                if s != end {
+                    store.copy_slot(end, s);
                 }
-                kept += 1;
+                continue;
             }
+            let m = f64::from(store.mass[s]);
+            wm += m;
+            for j in 0..6 {
+                let x = f64::from(o[j]);
+                sm[j] += m * x;
+                su[j] += x;
+                lo[j] = lo[j].min(o[j]);
+                hi[j] = hi[j].max(o[j]);
+            }
+            min_death = min_death.min(store.death[s]);
         }
-        let deaths = r.end - kept;
+        let deaths = r.end - end;
+        let left = end - r.start;
         store.remove_live(deaths);
-        self.count[c as usize] -= deaths as u32;
+        self.count[i] = left as u32;
+        if left > 0 {
+            let (w, sums) = if wm > 0.0 {
+                (wm, sm)
+            } else {
+                (left as f64, su)
+            };
+            if deaths > 0 {
+                let mu: [f64; 6] = std::array::from_fn(|j| b[j] + sums[j] / w);
+                self.shift_mean(c, mu);
+                self.mass[i] = wm;
+            }
+            self.off_lo[i] = lo;
+            self.off_hi[i] = hi;
+            self.min_death[i] = min_death;
+        } else {
+            self.mass[i] = 0.0;
+        }
         deaths
     }
 

@@ -386,23 +386,11 @@ impl SlodSim {
                 continue;
             }
             let ids = self.eager.as_ref().map(|_| &mut dead);
-            let n = self
+            deaths += self
                 .clusters
                 .cull_members(&mut self.store, c, t, floor, ids);
-            if n == 0 {
-                // A loose bound. A rigid cluster's box is tightened, so it stops being a
-                // candidate; a linear one keeps its Φ (rebasing costs more than the next test).
-                if self.clusters.shape == PhiShape::Identity {
-                    self.clusters.recentre(&mut self.store, c);
-                }
-                continue;
-            }
-            deaths += n;
             if self.clusters.size(c) == 0 {
-                self.clusters.mass[c as usize] = 0.0;
                 self.tree.remove_empty(&mut self.clusters, c);
-            } else {
-                self.clusters.recentre(&mut self.store, c);
             }
         }
         if let Some(e) = self.eager.as_mut() {
@@ -693,6 +681,45 @@ pub(crate) fn snapshot_data(store: &ParticleStore, cl: &Clusters, out: &mut Part
     }
 }
 
+/// `out_a[j] = base[a] + rows[a] · (offsets of member j)` for the three axes: one pass over the
+/// six offset streams. Separate slice parameters (each `noalias` to LLVM) and one length, so
+/// the loop has no bounds checks and no reloads, and packs into SIMD lanes.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn apply_rows(
+    o0: &mut [f32],
+    o1: &mut [f32],
+    o2: &mut [f32],
+    px: &[f32],
+    py: &[f32],
+    pz: &[f32],
+    vx: &[f32],
+    vy: &[f32],
+    vz: &[f32],
+    rows: &[[f32; 6]; 3],
+    base: &[f32; 3],
+) {
+    let n = o0.len();
+    let (o1, o2) = (&mut o1[..n], &mut o2[..n]);
+    let (px, py, pz, vx, vy, vz) = (&px[..n], &py[..n], &pz[..n], &vx[..n], &vy[..n], &vz[..n]);
+    for j in 0..n {
+        let d = [px[j], py[j], pz[j], vx[j], vy[j], vz[j]];
+        let v: [f32; 3] = std::array::from_fn(|a| {
+            let r = rows[a];
+            base[a]
+                + r[0] * d[0]
+                + r[1] * d[1]
+                + r[2] * d[2]
+                + r[3] * d[3]
+                + r[4] * d[4]
+                + r[5] * d[5]
+        });
+        o0[j] = v[0];
+        o1[j] = v[1];
+        o2[j] = v[2];
+    }
+}
+
 /// Absolute positions (`base` 0) or velocities (`base` 3) of every live particle, cluster by
 /// cluster in slot order, from the clusters' frames and the stored offsets.
 pub(crate) fn extract_into(
@@ -769,23 +796,19 @@ pub(crate) fn extract_into(
                     &st.vel[1][r.clone()],
                     &st.vel[2][r.clone()],
                 );
-                for (ax, oa) in o.iter_mut().enumerate() {
-                    let row = phi.row(base + ax).map(|x| x as f32);
-                    let fa = (centre[ax] + dev[base + ax]) as f32;
-                    // Zipped slices of one length: no bounds checks, so the loop vectorises.
-                    let offsets = ox.iter().zip(oy).zip(oz).zip(vx).zip(vy).zip(vz);
-                    for (x, (((((&px, &py), &pz), &ux), &uy), &uz)) in
-                        oa[k..k + len].iter_mut().zip(offsets)
-                    {
-                        *x = fa
-                            + row[0] * px
-                            + row[1] * py
-                            + row[2] * pz
-                            + row[3] * ux
-                            + row[4] * uy
-                            + row[5] * uz;
-                    }
-                }
+                let rows: [[f32; 6]; 3] =
+                    std::array::from_fn(|ax| phi.row(base + ax).map(|x| x as f32));
+                let fr: [f32; 3] = std::array::from_fn(|ax| (centre[ax] + dev[base + ax]) as f32);
+                let [o0, o1, o2] = &mut o;
+                let (o0, o1, o2) = (
+                    &mut o0[k..k + len],
+                    &mut o1[k..k + len],
+                    &mut o2[k..k + len],
+                );
+                vectorised(
+                    #[inline(always)]
+                    || apply_rows(o0, o1, o2, ox, oy, oz, vx, vy, vz, &rows, &fr),
+                );
             }
             k += len;
         }

@@ -484,7 +484,47 @@ fn run<S: FieldSim>(
         frames.push(f);
     }
     pb.finish_and_clear();
+    print_steady_state(&frames);
     frames
+}
+
+/// Medians over the last 3 simulated seconds (the whole run if shorter): where a step's time
+/// goes once the scene is steady, per phase and per item.
+fn print_steady_state(frames: &[Frame]) {
+    let Some(end) = frames.last().map(|f| f.time) else {
+        return;
+    };
+    let last: Vec<&Frame> = frames.iter().filter(|f| f.time > end - 3.0).collect();
+    let med = |g: &dyn Fn(&Frame) -> f64| {
+        let mut v: Vec<f64> = last.iter().map(|f| g(f)).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let ns = |g: &dyn Fn(&Frame) -> Option<f64>| {
+        let mut v: Vec<f64> = last.iter().filter_map(|f| g(f)).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2)
+            .map_or("-".to_string(), |x| format!("{x:.0}"))
+    };
+    println!(
+        "median of the last {} steps: step {:.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}), extraction {:.3} ms; {:.0} particles in {:.0} bodies; births {:.0} ({} ns each), deaths {:.0} ({} ns), relocations {:.0} ({} ns), {} ns a body",
+        last.len(),
+        med(&|f| f.step_ms),
+        med(&|f| f.spawn_ms),
+        med(&|f| f.dynamics_ms),
+        med(&|f| f.cull_ms),
+        med(&|f| f.relocation_ms),
+        med(&|f| f.extraction_ms),
+        med(&|f| f.particles as f64),
+        med(&|f| f.clusters as f64),
+        med(&|f| f.births as f64),
+        ns(&|f| f.ns_per_birth),
+        med(&|f| f.deaths as f64),
+        ns(&|f| f.ns_per_death),
+        med(&|f| f.relocations as f64),
+        ns(&|f| f.ns_per_relocation),
+        ns(&|f| f.ns_per_cluster),
+    );
 }
 
 /// Median (upper middle) of `v`, sorted in place; NaN for no values.
