@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Every command whose output the README quotes, in one go (about 15 minutes on 2 cores).
+# Every command whose output the README quotes, in one go (about 20 minutes on 2 cores).
 # Outputs land in out/readme/ (git ignores out/). Run on an otherwise idle machine.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -17,6 +17,29 @@ $slod compare galaxy --stars 100000 --seconds 1 --out "$o/galaxy-100k" | tee "$o
 
 # The fountain at large scale.
 $slod compare fountain --scale large --seconds 15 --out "$o/fountain-large" | tee "$o/fountain-large.txt"
+
+# Where a fountain step's time goes: steady-state medians (last 3 s), per phase and per item,
+# both motion models, both scales, against the baseline.
+for scale in paper large; do
+    for args in "--no-slod" "--model rigid --max-cluster 8" "--model rigid --max-cluster 32" \
+        "--model linear --max-cluster 8" "--model linear --max-cluster 32"; do
+        echo "== slod run fountain --scale $scale --seconds 15 $args"
+        # shellcheck disable=SC2086
+        $slod run fountain --scale $scale --seconds 15 $args | tail -1
+    done
+done | tee "$o/fountain-phases.txt"
+
+# The fountain's layout choices, measured (large scale, rigid, max cluster 32): the grid cell
+# edge in breadths, and the emitter ROI's cluster size (4 as at paper scale, or the default).
+for args in "--cell-breadths 1" "--cell-breadths 2" "--cell-breadths 4" "--cell-breadths 8" \
+    "--cell-breadths 16" "--emitter-max-cluster 4"; do
+    echo "== slod run fountain --scale large --seconds 15 --model rigid --max-cluster 32 $args"
+    # shellcheck disable=SC2086
+    $slod run fountain --scale large --seconds 15 --model rigid --max-cluster 32 $args | tail -1
+done | tee "$o/fountain-layout.txt"
+
+# The linear model's split rules (paper scale).
+$slod compare fountain --split-rule extent --out "$o/fountain-extent" | tee "$o/fountain-extent.txt"
 
 # Where the SLOD galaxy's error comes from (one run each).
 for args in "--no-slod" "--max-cluster 1 --no-bypass" "--max-cluster 1" "--max-cluster 16 --no-bypass" \

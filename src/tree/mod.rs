@@ -27,8 +27,9 @@ pub const MERGE_CANDIDATES: usize = 8;
 /// A crowded leaf this deep no longer splits: a cell's k-D tree has at most `2^SPLIT_DEPTH`
 /// leaves. With the bounded merge search ([`MERGE_CANDIDATES`]) and O(1) removal a long leaf
 /// costs nothing per operation, while every level costs a descent step (a cache miss) on each
-/// relocation. Measured on the large fountain (cell edge 8 breadths, median step over the last
-/// 3 s): depth 0 2.9 ms, 4 2.7 ms, 10 (with rebalancing) 6–19 ms; see the README.
+/// relocation. Measured during development on the large fountain (rigid, max cluster 32, cell
+/// edge 8 breadths, median step over the last 3 s, with a switch since removed): depth 0
+/// 2.9 ms, 4 2.7 ms, 10 with rebalancing 6–19 ms.
 pub const SPLIT_DEPTH: u8 = 4;
 
 /// A leaf holding more clusters than this splits at the median of their centres (the k-D
