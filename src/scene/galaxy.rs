@@ -46,6 +46,8 @@ pub struct GalaxyConfig {
     pub max_cluster: u32,
     /// Maximum cluster size of the heavy band.
     pub heavy_max_cluster: u32,
+    /// Grid cell edge in breadths (see `RoiParams::cell_size`).
+    pub cell_breadths: f32,
     /// Maximum cluster breadth (both bands); `None` picks one that keeps about the same number
     /// of stars per grid cell at any star count.
     pub breadth: Option<f32>,
@@ -58,6 +60,12 @@ pub struct GalaxyConfig {
     /// Heavy clusters ignore the light ones (§6.1); light clusters always feel both.
     pub bypass: bool,
 }
+
+/// The N-body scenes' default cell edge, in breadths: one, as before cells and breadths were
+/// set apart. Stars move a fraction of a cell a step, so cells are no relocation hot spot here,
+/// and larger cells measurably worsened the energy drift (the merge search then looks among the
+/// last arrivals of a cell several breadths wide): see the README's galaxy section.
+pub const NBODY_CELL_BREADTHS: f32 = 1.0;
 
 impl Default for GalaxyConfig {
     fn default() -> Self {
@@ -74,6 +82,7 @@ impl Default for GalaxyConfig {
             dt: 0.01,
             max_cluster: 16,
             heavy_max_cluster: 1,
+            cell_breadths: NBODY_CELL_BREADTHS,
             breadth: None,
             merge_theta: 0.3,
             merge_lambda: 1.3,
@@ -229,7 +238,14 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         .collect();
     let breadth = cfg.breadth();
     let grid = Aabb::new(Vec3::new(-8.0, -8.0, -2.0), Vec3::new(8.0, 8.0, 2.0));
-    let params = |k| RoiParams::new(k, breadth, cfg.merge_theta, cfg.merge_lambda);
+    let params = |k| -> Result<RoiParams> {
+        let p = RoiParams {
+            cell_size: cfg.cell_breadths * breadth,
+            ..RoiParams::new(k, breadth, cfg.merge_theta, cfg.merge_lambda)?
+        };
+        p.validate()?;
+        Ok(p)
+    };
     let light_roi = Roi::new(
         "light",
         Region::Everywhere { grid },

@@ -127,7 +127,10 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
         })
         .collect();
     let breadth = (0.6 * (1e4 / cfg.bodies as f64).cbrt()).clamp(0.05, 2.0) as f32;
-    let params = RoiParams::new(cfg.max_cluster, breadth, 0.5, 1.5)?;
+    let params = RoiParams {
+        cell_size: super::galaxy::NBODY_CELL_BREADTHS * breadth,
+        ..RoiParams::new(cfg.max_cluster, breadth, 0.5, 1.5)?
+    };
     let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
     let rois = vec![Roi::new("background", Region::Everywhere { grid }, params)?];
     Ok(NbodyScene {

@@ -613,6 +613,7 @@ pub fn demo_galaxy(seed: u64) -> SceneArgs {
         heavy_max_cluster: None,
         softening: None,
         breadth: None,
+        cell_breadths: None,
         bypass: true,
     }
 }

@@ -47,6 +47,9 @@ struct NbodyOpts {
     /// Maximum cluster breadth (default: scaled with the star count).
     #[arg(long)]
     breadth: Option<f32>,
+    /// Galaxy: grid cell edge in breadths (default 1).
+    #[arg(long = "galaxy-cell-breadths")]
+    galaxy_cell_breadths: Option<f32>,
     /// Heavy clusters feel the light ones too (no bypass of the lighter subtree).
     #[arg(long)]
     no_bypass: bool,
@@ -246,6 +249,7 @@ fn nbody_args(
         heavy_max_cluster: o.heavy_max_cluster,
         softening: o.softening,
         breadth: o.breadth,
+        cell_breadths: o.galaxy_cell_breadths,
         bypass: !o.no_bypass,
     }
 }

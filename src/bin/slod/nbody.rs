@@ -29,6 +29,7 @@ pub struct SceneArgs {
     pub heavy_max_cluster: Option<u32>,
     pub softening: Option<f64>,
     pub breadth: Option<f32>,
+    pub cell_breadths: Option<f32>,
     pub bypass: bool,
 }
 
@@ -44,6 +45,7 @@ pub fn scene(a: &SceneArgs, k: u32) -> slod::Result<NbodyScene> {
                 heavy_max_cluster: a.heavy_max_cluster.unwrap_or(1),
                 softening: a.softening.unwrap_or(d.softening),
                 breadth: a.breadth,
+                cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
                 bypass: a.bypass,
                 ..d
             })
