@@ -43,7 +43,8 @@ $slod compare fountain --split-rule extent --out "$o/fountain-extent" | tee "$o/
 
 # Where the SLOD galaxy's error comes from (one run each).
 for args in "--no-slod" "--max-cluster 1 --no-bypass" "--max-cluster 1" "--max-cluster 16 --no-bypass" \
-    "--max-cluster 16" "--max-cluster 16 --breadth 0.4" "--max-cluster 16 --heavy-max-cluster 2"; do
+    "--max-cluster 16" "--max-cluster 16 --breadth 0.4" "--max-cluster 16 --heavy-max-cluster 2" \
+    "--max-cluster 16 --galaxy-cell-breadths 8"; do
     echo "== slod run galaxy --stars 10000 --seconds 2 --energy-every 2 $args"
     # shellcheck disable=SC2086
     $slod run galaxy --stars 10000 --seconds 2 --energy-every 2 $args | grep -E "^t=  2.00|^median"
