@@ -4,6 +4,10 @@
 //!   cluster sizes 8/16/32/64 and for the no-SLOD baseline.
 //! * `relocation`: one `SlodTree::relocate_all` pass after one step's worth of cluster motion.
 //! * `extraction`: absolute positions of every live particle (`FieldSim::extract_positions`).
+//! * `phase`: each phase of a SLOD step on its own (`SlodSim::spawn_phase`, `dynamics_phase`,
+//!   `cull_phase`, `relocation_phase`), both motion models at maximum cluster size 32, and the
+//!   emission that both paths share (`Emitter::emit`): each iteration runs the phases before
+//!   the timed one untimed, so the timed phase sees a real step's input.
 //!
 //! Every benchmark is warmed to steady state first, outside the timed loop: 12 simulated
 //! seconds (720 steps at 1/60 s), by which time all three streams (started at 0, 5 and 10 s)
@@ -19,6 +23,7 @@
 use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion, Throughput};
 use pprof::criterion::{Output, PProfProfiler};
 use slod::dynamics::{par_chunks6, CHUNK};
+use slod::motion::MotionModel;
 use slod::prelude::*;
 use std::hint::black_box;
 use std::time::Duration;
@@ -77,11 +82,11 @@ fn field_step(c: &mut Criterion) {
     // which the scene stays stationary.
     for k in SIZES {
         let mut sim = warmed_slod(k);
-        g.throughput(Throughput::Elements(sim.store.len() as u64));
+        g.throughput(Throughput::Elements(sim.particles() as u64));
         g.bench_function(BenchmarkId::new("slod", k), |b| b.iter(|| sim.step()));
     }
     let mut sim = warmed_baseline();
-    g.throughput(Throughput::Elements(sim.store.len() as u64));
+    g.throughput(Throughput::Elements(sim.particles() as u64));
     g.bench_function(BenchmarkId::new("no-slod", "all"), |b| {
         b.iter(|| sim.step())
     });
@@ -96,7 +101,7 @@ fn relocation(c: &mut Criterion) {
         // pass does the work of one real step's relocation phase (cell crossings, merges,
         // splits) on the same state. The clone and the motion are outside the timing.
         let base = warmed_slod(k);
-        g.throughput(Throughput::Elements(base.store.len() as u64));
+        g.throughput(Throughput::Elements(base.particles() as u64));
         g.bench_function(BenchmarkId::new("slod", k), |b| {
             b.iter_batched(
                 || {
@@ -119,7 +124,7 @@ fn extraction(c: &mut Criterion) {
     let mut g = c.benchmark_group("extraction");
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let sim = warmed_slod(16);
-    g.throughput(Throughput::Elements(sim.store.len() as u64));
+    g.throughput(Throughput::Elements(sim.particles() as u64));
     g.bench_function(BenchmarkId::new("slod", 16), |b| {
         b.iter(|| {
             sim.extract_positions(&mut out);
@@ -127,11 +132,70 @@ fn extraction(c: &mut Criterion) {
         })
     });
     let sim = warmed_baseline();
-    g.throughput(Throughput::Elements(sim.store.len() as u64));
+    g.throughput(Throughput::Elements(sim.particles() as u64));
     g.bench_function(BenchmarkId::new("no-slod", "all"), |b| {
         b.iter(|| {
             sim.extract_positions(&mut out);
             black_box(&out);
+        })
+    });
+    g.finish();
+}
+
+fn phases(c: &mut Criterion) {
+    let mut g = c.benchmark_group("phase");
+    for model in [MotionModel::Rigid, MotionModel::Linear] {
+        let scene = fountain(&FountainConfig {
+            scale: Scale::Paper,
+            max_cluster: 32,
+            model,
+            ..Default::default()
+        })
+        .expect("the fountain scene builds");
+        let mut sim = warmed(SlodSim::new(&scene).expect("SLOD sim builds"));
+        g.throughput(Throughput::Elements(sim.particles() as u64));
+        // Phase k is timed after phases 0..k of the same step have run untimed; the step is
+        // then finished, so the next iteration starts from a whole step.
+        for (k, name) in ["spawn", "dynamics", "cull", "relocation"]
+            .iter()
+            .enumerate()
+        {
+            g.bench_function(BenchmarkId::new(format!("{model}/{name}"), 32), |b| {
+                b.iter_custom(|iters| {
+                    let mut total = Duration::ZERO;
+                    for _ in 0..iters {
+                        let run = |p: usize, s: &mut SlodSim| match p {
+                            0 => drop(s.spawn_phase()),
+                            1 => s.dynamics_phase(),
+                            2 => drop(s.cull_phase()),
+                            _ => drop(s.relocation_phase()),
+                        };
+                        for p in 0..k {
+                            run(p, &mut sim);
+                        }
+                        let t = std::time::Instant::now();
+                        run(k, &mut sim);
+                        total += t.elapsed();
+                        for p in k + 1..4 {
+                            run(p, &mut sim);
+                        }
+                    }
+                    total
+                })
+            });
+        }
+    }
+    let mut emitters = scene(16).emitters;
+    let mut batch = ParticleBatch::default();
+    let mut t = 12.0;
+    g.bench_function(BenchmarkId::new("emission", "paper"), |b| {
+        b.iter(|| {
+            batch.clear();
+            for e in &mut emitters {
+                e.emit(t, 1.0 / 60.0, &mut batch);
+            }
+            t += 1.0 / 60.0;
+            black_box(&batch);
         })
     });
     g.finish();
@@ -152,6 +216,6 @@ fn config() -> Criterion {
 criterion_group! {
     name = benches;
     config = config();
-    targets = field_step, relocation, extraction
+    targets = field_step, relocation, extraction, phases
 }
 criterion_main!(benches);

@@ -210,15 +210,7 @@ impl Clusters {
     #[inline]
     pub fn member_state(&self, store: &ParticleStore, c: u32, s: usize) -> ([f64; 3], [f64; 3]) {
         let i = c as usize;
-        let b = self.bias[i];
-        let d0: [f64; 6] = std::array::from_fn(|j| {
-            let o = if j < 3 {
-                store.pos[j][s]
-            } else {
-                store.vel[j - 3][s]
-            };
-            b[j] + f64::from(o)
-        });
+        let d0 = self.reference_deviation(store, c, s);
         let d = if self.shape == PhiShape::Identity {
             d0
         } else {
@@ -227,6 +219,21 @@ impl Clusters {
         let pos = std::array::from_fn(|a| self.centre[a][i] + d[a]);
         let vel = std::array::from_fn(|a| self.velocity[a][i] + d[3 + a]);
         (pos, vel)
+    }
+
+    /// The deviation from the centre, at the last rebase, of the member of `c` at store slot
+    /// `s`: bias plus offset (position xyz, velocity xyz). Φ maps it to the deviation now.
+    #[inline]
+    fn reference_deviation(&self, store: &ParticleStore, c: u32, s: usize) -> [f64; 6] {
+        let b = self.bias[c as usize];
+        std::array::from_fn(|j| {
+            let o = if j < 3 {
+                store.pos[j][s]
+            } else {
+                store.vel[j - 3][s]
+            };
+            b[j] + f64::from(o)
+        })
     }
 
     /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
@@ -257,18 +264,11 @@ impl Clusters {
             return;
         }
         let phi = self.phi_of(c);
-        let b = self.bias[i];
         let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
         for s in self.members(c) {
-            let d0: [f64; 6] = std::array::from_fn(|j| {
-                let o = if j < 3 {
-                    store.pos[j][s]
-                } else {
-                    store.vel[j - 3][s]
-                };
-                b[j] + f64::from(o)
-            });
-            let d = phi.apply(d0).map(|x| x as f32);
+            let d = phi
+                .apply(self.reference_deviation(store, c, s))
+                .map(|x| x as f32);
             for a in 0..3 {
                 store.pos[a][s] = d[a];
                 store.vel[a][s] = d[3 + a];
@@ -524,15 +524,7 @@ impl Clusters {
         let i = c as usize;
         // The member's deviation at the rebase (bias + offset): the centre moves by Φ of the
         // reference-space shift, the bias by the shift, so no other member is rewritten.
-        let b = self.bias[i];
-        let d0: [f64; 6] = std::array::from_fn(|j| {
-            let o = if j < 3 {
-                store.pos[j][s]
-            } else {
-                store.vel[j - 3][s]
-            };
-            b[j] + f64::from(o)
-        });
+        let d0 = self.reference_deviation(store, c, s);
         let mp = f64::from(store.mass[s]);
         let n = self.count[i] as usize;
         let rest = self.mass[i] - mp;

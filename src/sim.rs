@@ -450,6 +450,40 @@ impl SlodSim {
         }
     }
 
+    /// Phase 1 of [`FieldSim::step`]: this step's births, in batches. Returns them. The phases
+    /// are public so that benchmarks can time each (`benches/field_step.rs`); `step` runs the
+    /// four in order, and so must anyone who calls them.
+    pub fn spawn_phase(&mut self) -> usize {
+        self.spawn_batches()
+    }
+
+    /// Phase 2: Φ and the centres advance one step; the clock moves on.
+    pub fn dynamics_phase(&mut self) {
+        self.dynamics();
+        self.time += f64::from(self.dt);
+        self.steps += 1;
+    }
+
+    /// Phase 3: deaths by lifetime and floor. Returns them.
+    pub fn cull_phase(&mut self) -> usize {
+        self.cull()
+    }
+
+    /// Phase 4: relocation (§4.3), with the top-down pass and the linear model's error
+    /// control every `topdown_every` steps, and compaction when the store has decayed.
+    /// Returns the relocations.
+    pub fn relocation_phase(&mut self) -> usize {
+        let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
+        let relocations = self
+            .tree
+            .relocate_all(&mut self.clusters, &mut self.store, top_down);
+        if top_down {
+            self.split_linear();
+        }
+        self.clusters.compact(&mut self.store);
+        relocations
+    }
+
     /// The linear model's error control, run with the top-down pass (the estimate only grows
     /// between passes): every linear cluster whose split rule fires is halved
     /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
@@ -606,25 +640,16 @@ pub fn check_bookkeeping(
 impl FieldSim for SlodSim {
     fn step(&mut self) {
         let t0 = Instant::now();
-        let births = self.spawn_batches();
+        let births = self.spawn_phase();
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
-        self.dynamics();
-        self.time += f64::from(self.dt);
-        self.steps += 1;
+        self.dynamics_phase();
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
-        let deaths = self.cull();
+        let deaths = self.cull_phase();
         self.last.cull_ms = ms(t2);
         let t3 = Instant::now();
-        let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
-        let relocations = self
-            .tree
-            .relocate_all(&mut self.clusters, &mut self.store, top_down);
-        if top_down {
-            self.split_linear();
-        }
-        self.clusters.compact(&mut self.store);
+        let relocations = self.relocation_phase();
         self.last.relocation_ms = ms(t3);
         self.last_counts = StepCounts {
             births: births as u64,
