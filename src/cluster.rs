@@ -22,7 +22,7 @@
 //!
 //! Weights are masses; a cluster whose members all have zero mass (tracers) uses equal weights.
 
-use crate::motion::{Phi, PhiShape, PhiStore};
+use crate::motion::{invert6, matmul6, mul6, Phi, PhiShape, PhiStore};
 use crate::store::{ParticleStore, NONE};
 use std::ops::Range;
 
@@ -243,7 +243,7 @@ impl Clusters {
         let lo: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j]));
         let hi: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j]));
         let (lo, hi) = if self.shape == PhiShape::Identity {
-            (lo, hi)
+            ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
         } else {
             self.phi_of(c).bound(lo, hi)
         };
@@ -456,13 +456,19 @@ impl Clusters {
             (b, a)
         };
         let (k, g) = (keep as usize, gone as usize);
-        self.rebase(store, keep);
-        self.rebase(store, gone);
+        if self.shape != PhiShape::Identity {
+            if let Some(inv) = invert6(&self.phi_of(keep).dense()) {
+                self.absorb_linear(store, keep, gone, &inv);
+                return keep;
+            }
+            // Φ numerically singular (never seen): rebase both, then merge as rigid.
+            self.rebase(store, keep);
+            self.rebase(store, gone);
+        }
         let (wk, wg) = weights(self.mass[k], self.mass[g], self.size(keep), self.size(gone));
         let fk = self.frame(keep);
         let fg = self.frame(gone);
-        let vel_a = self.velocity_of(a);
-        let vel_b = self.velocity_of(b);
+        let (vel_keep, vel_gone) = (self.velocity_of(keep), self.velocity_of(gone));
         for ax in 0..3 {
             let old = self.centre[ax][k];
             let new = (wk * old + wg * self.centre[ax][g]) / (wk + wg);
@@ -486,22 +492,40 @@ impl Clusters {
                 store.vel[ax][dst + j] = (f64::from(store.vel[ax][src + j]) + dv) as f32;
             }
         }
-        store.mass.copy_within(src..src + ng, dst);
-        store.death.copy_within(src..src + ng, dst);
-        store.id.copy_within(src..src + ng, dst);
         let (glo, ghi) = (self.off_lo[g], self.off_hi[g]);
         for (ax, shift) in d.iter().enumerate() {
             self.off_lo[k][ax] = self.off_lo[k][ax].min((f64::from(glo[ax]) + shift) as f32);
             self.off_hi[k][ax] = self.off_hi[k][ax].max((f64::from(ghi[ax]) + shift) as f32);
         }
+        self.finish_absorb(store, keep, gone, vel_keep, vel_gone);
+        keep
+    }
+
+    /// What every merge ends with: the absorbed members' ids, masses and deaths follow their
+    /// offsets into the kept block, the counts, mass and death bound add up, the merge is
+    /// logged (α the kept cluster, β the absorbed one, with their centre velocities before
+    /// the merge), and the absorbed slot is released.
+    fn finish_absorb(
+        &mut self,
+        store: &mut ParticleStore,
+        keep: u32,
+        gone: u32,
+        vel_a: [f64; 3],
+        vel_b: [f64; 3],
+    ) {
+        let (k, g) = (keep as usize, gone as usize);
+        let (nk, ng) = (self.size(keep), self.size(gone));
+        let (src, dst) = (self.start[g] as usize, self.start[k] as usize + nk);
+        store.mass.copy_within(src..src + ng, dst);
+        store.death.copy_within(src..src + ng, dst);
+        store.id.copy_within(src..src + ng, dst);
         self.count[k] += ng as u32;
         self.count[g] = 0;
         let (mk, mg) = (self.mass[k], self.mass[g]);
         if let Some(log) = self.merge_log.as_mut() {
-            let (mass_a, mass_b) = if keep == a { (mk, mg) } else { (mg, mk) };
             log.push(MergeRecord {
-                mass_a,
-                mass_b,
+                mass_a: mk,
+                mass_b: mg,
                 vel_a,
                 vel_b,
                 vel_merged: [
@@ -514,7 +538,62 @@ impl Clusters {
         self.mass[k] += mg;
         self.min_death[k] = self.min_death[k].min(self.min_death[g]);
         self.release(gone);
-        keep
+    }
+
+    /// [`Clusters::absorb`] under the linear model, without rebasing the kept cluster: its
+    /// members keep their offsets and Φ, the centre moves to the merged mean by Δ and the
+    /// bias by `−Φ⁻¹·Δ` (so their states are unchanged), and each absorbed member's current
+    /// deviation from the new centre is mapped back to the kept cluster's reference:
+    /// `o' = Φ_k⁻¹·(Φ_g·(b_g + o) + c_g − c') − b'`. O(absorbed members), like the rigid merge.
+    fn absorb_linear(
+        &mut self,
+        store: &mut ParticleStore,
+        keep: u32,
+        gone: u32,
+        inv: &[[f64; 6]; 6],
+    ) {
+        let (k, g) = (keep as usize, gone as usize);
+        let (wk, wg) = weights(self.mass[k], self.mass[g], self.size(keep), self.size(gone));
+        let state = |cl: &Self, c: u32| -> [f64; 6] {
+            let (p, v) = (cl.centre_of(c), cl.velocity_of(c));
+            [p[0], p[1], p[2], v[0], v[1], v[2]]
+        };
+        let (ck, cg) = (state(self, keep), state(self, gone));
+        let merged: [f64; 6] = std::array::from_fn(|j| (wk * ck[j] + wg * cg[j]) / (wk + wg));
+        let delta: [f64; 6] = std::array::from_fn(|j| merged[j] - ck[j]);
+        let shift = mul6(inv, delta);
+        for j in 0..6 {
+            self.bias[k][j] -= shift[j];
+        }
+        for a in 0..3 {
+            self.centre[a][k] = merged[a];
+            self.velocity[a][k] = merged[3 + a];
+        }
+        // o' = M·(reference deviation in g) + t, with M = Φ_k⁻¹·Φ_g and t = Φ_k⁻¹·(c_g − c') − b'.
+        let m = matmul6(inv, &self.phi_of(gone).dense());
+        let gap = mul6(inv, std::array::from_fn(|j| cg[j] - merged[j]));
+        let t: [f64; 6] = std::array::from_fn(|j| gap[j] - self.bias[k][j]);
+        let (nk, ng) = (self.size(keep), self.size(gone));
+        self.reserve(store, keep, nk + ng);
+        let (src, dst) = (self.start[g] as usize, self.start[k] as usize + nk);
+        let (mut lo, mut hi) = (self.off_lo[k], self.off_hi[k]);
+        for j in 0..ng {
+            let d = self.reference_deviation(store, gone, src + j);
+            let o = mul6(&m, d);
+            for a in 0..3 {
+                let (x, v) = ((o[a] + t[a]) as f32, (o[3 + a] + t[3 + a]) as f32);
+                store.pos[a][dst + j] = x;
+                store.vel[a][dst + j] = v;
+                lo[a] = lo[a].min(x);
+                hi[a] = hi[a].max(x);
+                lo[3 + a] = lo[3 + a].min(v);
+                hi[3 + a] = hi[3 + a].max(v);
+            }
+        }
+        self.off_lo[k] = lo;
+        self.off_hi[k] = hi;
+        let (vk, vg) = ([ck[3], ck[4], ck[5]], [cg[3], cg[4], cg[5]]);
+        self.finish_absorb(store, keep, gone, vk, vg);
     }
 
     /// Removes the member at store slot `s` of `c` (it dies): the block's last member moves
@@ -861,5 +940,127 @@ impl Clusters {
             }
         }
         (p, m)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dynamics::field::{FieldForces, Wind};
+    use crate::motion::MotionModel;
+    use glam::Vec3;
+
+    fn member(id: u64, x: f64, v: f64) -> MemberState {
+        MemberState {
+            id,
+            pos: [x, 1.0 + 0.3 * x, -0.2 * x],
+            vel: [v, 5.0 - v, 0.5 * v],
+            mass: 1.0 + (id % 3) as f32,
+            death: f32::INFINITY,
+        }
+    }
+
+    fn states(cl: &Clusters, store: &ParticleStore) -> Vec<(u64, [f64; 3], [f64; 3])> {
+        let mut out = Vec::new();
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            for s in cl.members(c) {
+                let (p, v) = cl.member_state(store, c, s);
+                out.push((store.id[s], p, v));
+            }
+        }
+        out.sort_by_key(|e| e.0);
+        out
+    }
+
+    /// Two clusters advanced apart for a while (so their Φ differ from the identity and from
+    /// each other), then merged: every member's state must be what it was.
+    fn merge_keeps_member_states(model: MotionModel) -> f64 {
+        let forces = FieldForces::new(
+            Vec3::new(0.0, -9.81, 0.0),
+            Some(0.05),
+            Some(Wind {
+                base: Vec3::new(0.4, 0.0, 0.1),
+                shear: Vec3::new(0.2, 0.0, 0.0),
+            }),
+        )
+        .unwrap();
+        let shape = PhiShape::of(model, &forces);
+        let mut cl = Clusters::with_shape(shape);
+        let mut store = ParticleStore::new();
+        let a: Vec<MemberState> = (0..7)
+            .map(|i| member(i, 0.1 * i as f64, 0.3 * i as f64))
+            .collect();
+        let b: Vec<MemberState> = (7..10)
+            .map(|i| member(i, 0.5 + 0.1 * i as f64, -0.2 * i as f64))
+            .collect();
+        let ca = cl.form(&mut store, &a, false);
+        let cb = cl.form(&mut store, &b, false);
+        let (k32, k64) = (forces.kernel::<f32>(), forces.kernel::<f64>());
+        let dt = 1.0 / 60.0;
+        for step in 0..90 {
+            cl.phi.advance(cl.shape, &k32, &cl.centre, &cl.velocity, dt);
+            for age in &mut cl.age {
+                *age += dt;
+            }
+            for c in 0..cl.slots() {
+                let mut p = [cl.centre[0][c], cl.centre[1][c], cl.centre[2][c]];
+                let mut v = [cl.velocity[0][c], cl.velocity[1][c], cl.velocity[2][c]];
+                k64.advance::<true, true>(&mut p, &mut v, dt);
+                for x in 0..3 {
+                    cl.centre[x][c] = p[x];
+                    cl.velocity[x][c] = v[x];
+                }
+            }
+            if step == 40 {
+                // One member dies half way: a's Φ and offsets stay, its bias moves.
+                let s = cl.members(ca).start + 2;
+                cl.remove_member(&mut store, ca, s);
+            }
+        }
+        let before = states(&cl, &store);
+        cl.absorb(&mut store, ca, cb);
+        let after = states(&cl, &store);
+        assert_eq!(cl.live(), 1);
+        assert_eq!(before.len(), after.len());
+        let mut worst = 0.0f64;
+        for (x, y) in before.iter().zip(&after) {
+            assert_eq!(x.0, y.0);
+            for a in 0..3 {
+                worst = worst
+                    .max((x.1[a] - y.1[a]).abs())
+                    .max((x.2[a] - y.2[a]).abs());
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn merging_keeps_every_members_state_under_both_models() {
+        for model in [MotionModel::Rigid, MotionModel::Linear] {
+            let worst = merge_keeps_member_states(model);
+            // Offsets are f32 of deviations of a few metres.
+            assert!(worst < 2e-6, "{model}: {worst:e}");
+        }
+    }
+
+    #[test]
+    fn invert6_inverts() {
+        let m: [[f64; 6]; 6] = std::array::from_fn(|r| {
+            std::array::from_fn(|c| {
+                if r == c {
+                    2.0
+                } else {
+                    ((r * 7 + c * 3) % 5) as f64 * 0.1
+                }
+            })
+        });
+        let inv = invert6(&m).unwrap();
+        let id = matmul6(&m, &inv);
+        for (r, row) in id.iter().enumerate() {
+            for (c, &x) in row.iter().enumerate() {
+                assert!((x - f64::from(u8::from(r == c))).abs() < 1e-12);
+            }
+        }
+        assert!(invert6(&[[0.0; 6]; 6]).is_none());
     }
 }

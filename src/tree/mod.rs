@@ -325,7 +325,16 @@ impl SlodTree {
     }
 
     /// Can `a` and `b` merge under ROI `r`'s limits?
-    fn can_merge(&self, clusters: &Clusters, r: u32, a: u32, b: u32) -> bool {
+    /// `bounds_b` is `b`'s position bounds, computed once by the caller for all candidates
+    /// (through Φ under the linear model, they are the costly part of the test).
+    fn can_merge(
+        &self,
+        clusters: &Clusters,
+        r: u32,
+        a: u32,
+        b: u32,
+        bounds_b: &([f64; 3], [f64; 3]),
+    ) -> bool {
         let t = &self.rois[r as usize];
         let params = &t.roi.params;
         if clusters.size(a) + clusters.size(b) > params.max_cluster as usize {
@@ -339,7 +348,7 @@ impl SlodTree {
         ) {
             return false;
         }
-        let ((la, ha), (lb, hb)) = (clusters.position_bounds(a), clusters.position_bounds(b));
+        let ((la, ha), (lb, hb)) = (clusters.position_bounds(a), bounds_b);
         let reach = 2.0 * f64::from(params.max_breadth);
         (0..3).all(|ax| ha[ax].max(hb[ax]) - la[ax].min(lb[ax]) <= reach)
     }
@@ -370,10 +379,15 @@ impl SlodTree {
         } else {
             n.saturating_sub(MERGE_CANDIDATES)
         };
+        let bounds_c = if first < n {
+            clusters.position_bounds(c)
+        } else {
+            ([0.0; 3], [0.0; 3])
+        };
         for k in (first..n).rev() {
             let o = self.arena.clusters[leaf as usize][k];
             // The size test first: it reads one compact array.
-            if clusters.size(o) <= room && self.can_merge(clusters, r, o, c) {
+            if clusters.size(o) <= room && self.can_merge(clusters, r, o, c, &bounds_c) {
                 let s = clusters.absorb(store, o, c);
                 self.stats.merges += 1;
                 self.arena.clusters[leaf as usize][k] = s;
