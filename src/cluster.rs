@@ -562,8 +562,8 @@ impl Clusters {
         let merged: [f64; 6] = std::array::from_fn(|j| (wk * ck[j] + wg * cg[j]) / (wk + wg));
         let delta: [f64; 6] = std::array::from_fn(|j| merged[j] - ck[j]);
         let shift = mul6(inv, delta);
-        for j in 0..6 {
-            self.bias[k][j] -= shift[j];
+        for (b, s) in self.bias[k].iter_mut().zip(shift) {
+            *b -= s;
         }
         for a in 0..3 {
             self.centre[a][k] = merged[a];
