@@ -22,7 +22,7 @@
 //!
 //! Weights are masses; a cluster whose members all have zero mass (tracers) uses equal weights.
 
-use crate::motion::{invert6, matmul6, mul6, Phi, PhiShape, PhiStore};
+use crate::motion::{Phi, PhiShape, PhiStore};
 use crate::store::{ParticleStore, NONE};
 use std::ops::Range;
 
@@ -456,15 +456,12 @@ impl Clusters {
             (b, a)
         };
         let (k, g) = (keep as usize, gone as usize);
-        if self.shape != PhiShape::Identity {
-            if let Some(inv) = invert6(&self.phi_of(keep).dense()) {
-                self.absorb_linear(store, keep, gone, &inv);
-                return keep;
-            }
-            // Φ numerically singular (never seen): rebase both, then merge as rigid.
-            self.rebase(store, keep);
-            self.rebase(store, gone);
-        }
+        // Linear clusters are rebased first, then merged as rigid ones. (Keeping the larger
+        // one's Φ and mapping the absorbed members through Φ_k⁻¹·Φ_g was measured slower on
+        // the large fountain: un-rebased clusters keep old Φs whose bounds through the offset
+        // box grow loose, and the cull and merge tests then visit many more clusters.)
+        self.rebase(store, keep);
+        self.rebase(store, gone);
         let (wk, wg) = weights(self.mass[k], self.mass[g], self.size(keep), self.size(gone));
         let fk = self.frame(keep);
         let fg = self.frame(gone);
@@ -538,62 +535,6 @@ impl Clusters {
         self.mass[k] += mg;
         self.min_death[k] = self.min_death[k].min(self.min_death[g]);
         self.release(gone);
-    }
-
-    /// [`Clusters::absorb`] under the linear model, without rebasing the kept cluster: its
-    /// members keep their offsets and Φ, the centre moves to the merged mean by Δ and the
-    /// bias by `−Φ⁻¹·Δ` (so their states are unchanged), and each absorbed member's current
-    /// deviation from the new centre is mapped back to the kept cluster's reference:
-    /// `o' = Φ_k⁻¹·(Φ_g·(b_g + o) + c_g − c') − b'`. O(absorbed members), like the rigid merge.
-    fn absorb_linear(
-        &mut self,
-        store: &mut ParticleStore,
-        keep: u32,
-        gone: u32,
-        inv: &[[f64; 6]; 6],
-    ) {
-        let (k, g) = (keep as usize, gone as usize);
-        let (wk, wg) = weights(self.mass[k], self.mass[g], self.size(keep), self.size(gone));
-        let state = |cl: &Self, c: u32| -> [f64; 6] {
-            let (p, v) = (cl.centre_of(c), cl.velocity_of(c));
-            [p[0], p[1], p[2], v[0], v[1], v[2]]
-        };
-        let (ck, cg) = (state(self, keep), state(self, gone));
-        let merged: [f64; 6] = std::array::from_fn(|j| (wk * ck[j] + wg * cg[j]) / (wk + wg));
-        let delta: [f64; 6] = std::array::from_fn(|j| merged[j] - ck[j]);
-        let shift = mul6(inv, delta);
-        for (b, s) in self.bias[k].iter_mut().zip(shift) {
-            *b -= s;
-        }
-        for a in 0..3 {
-            self.centre[a][k] = merged[a];
-            self.velocity[a][k] = merged[3 + a];
-        }
-        // o' = M·(reference deviation in g) + t, with M = Φ_k⁻¹·Φ_g and t = Φ_k⁻¹·(c_g − c') − b'.
-        let m = matmul6(inv, &self.phi_of(gone).dense());
-        let gap = mul6(inv, std::array::from_fn(|j| cg[j] - merged[j]));
-        let t: [f64; 6] = std::array::from_fn(|j| gap[j] - self.bias[k][j]);
-        let (nk, ng) = (self.size(keep), self.size(gone));
-        self.reserve(store, keep, nk + ng);
-        let (src, dst) = (self.start[g] as usize, self.start[k] as usize + nk);
-        let (mut lo, mut hi) = (self.off_lo[k], self.off_hi[k]);
-        for j in 0..ng {
-            let d = self.reference_deviation(store, gone, src + j);
-            let o = mul6(&m, d);
-            for a in 0..3 {
-                let (x, v) = ((o[a] + t[a]) as f32, (o[3 + a] + t[3 + a]) as f32);
-                store.pos[a][dst + j] = x;
-                store.vel[a][dst + j] = v;
-                lo[a] = lo[a].min(x);
-                hi[a] = hi[a].max(x);
-                lo[3 + a] = lo[3 + a].min(v);
-                hi[3 + a] = hi[3 + a].max(v);
-            }
-        }
-        self.off_lo[k] = lo;
-        self.off_hi[k] = hi;
-        let (vk, vg) = ([ck[3], ck[4], ck[5]], [cg[3], cg[4], cg[5]]);
-        self.finish_absorb(store, keep, gone, vk, vg);
     }
 
     /// Removes the member at store slot `s` of `c` (it dies): the block's last member moves
@@ -1041,26 +982,5 @@ mod tests {
             // Offsets are f32 of deviations of a few metres.
             assert!(worst < 2e-6, "{model}: {worst:e}");
         }
-    }
-
-    #[test]
-    fn invert6_inverts() {
-        let m: [[f64; 6]; 6] = std::array::from_fn(|r| {
-            std::array::from_fn(|c| {
-                if r == c {
-                    2.0
-                } else {
-                    ((r * 7 + c * 3) % 5) as f64 * 0.1
-                }
-            })
-        });
-        let inv = invert6(&m).unwrap();
-        let id = matmul6(&m, &inv);
-        for (r, row) in id.iter().enumerate() {
-            for (c, &x) in row.iter().enumerate() {
-                assert!((x - f64::from(u8::from(r == c))).abs() < 1e-12);
-            }
-        }
-        assert!(invert6(&[[0.0; 6]; 6]).is_none());
     }
 }

@@ -189,11 +189,6 @@ impl Phi {
         row
     }
 
-    /// Φ as a dense 6×6 matrix (rows: position xyz, velocity xyz).
-    pub fn dense(&self) -> [[f64; 6]; 6] {
-        std::array::from_fn(|r| self.row(r))
-    }
-
     /// The smallest and largest of the position rows of `Φ·δ` over the box `lo ≤ δ ≤ hi`
     /// (interval arithmetic, exact for a box: each row is linear, so its extremes are at
     /// corners chosen per term).
@@ -506,54 +501,4 @@ pub fn flow(forces: &FieldForces, p: [f64; 3], v: [f64; 3], dt: f64, steps: usiz
         }
     }
     store.get(shape, 0, dt * steps as f64)
-}
-
-/// `m·v` for a dense 6×6 matrix.
-#[inline]
-pub fn mul6(m: &[[f64; 6]; 6], v: [f64; 6]) -> [f64; 6] {
-    std::array::from_fn(|r| (0..6).map(|j| m[r][j] * v[j]).sum())
-}
-
-/// `a·b` for dense 6×6 matrices.
-pub fn matmul6(a: &[[f64; 6]; 6], b: &[[f64; 6]; 6]) -> [[f64; 6]; 6] {
-    std::array::from_fn(|r| std::array::from_fn(|c| (0..6).map(|j| a[r][j] * b[j][c]).sum()))
-}
-
-/// The inverse of a 6×6 matrix by Gauss–Jordan elimination with partial pivoting; `None`
-/// when a pivot is below `1e-12` of the largest entry (numerically singular). Φ is a product
-/// of the integrator's step Jacobians, each invertible for any finite step (drag only scales
-/// and shears velocities), so this is the merge path's escape hatch, not its rule.
-pub fn invert6(m: &[[f64; 6]; 6]) -> Option<[[f64; 6]; 6]> {
-    let scale = m.iter().flatten().fold(0.0f64, |a, &x| a.max(x.abs()));
-    if !(scale.is_finite() && scale > 0.0) {
-        return None;
-    }
-    let mut a = *m;
-    let mut inv: [[f64; 6]; 6] =
-        std::array::from_fn(|r| std::array::from_fn(|c| f64::from(u8::from(r == c))));
-    for col in 0..6 {
-        let pivot = (col..6).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))?;
-        if a[pivot][col].abs() < 1e-12 * scale {
-            return None;
-        }
-        a.swap(col, pivot);
-        inv.swap(col, pivot);
-        let p = a[col][col];
-        for j in 0..6 {
-            a[col][j] /= p;
-            inv[col][j] /= p;
-        }
-        for r in 0..6 {
-            if r != col {
-                let f = a[r][col];
-                if f != 0.0 {
-                    for j in 0..6 {
-                        a[r][j] -= f * a[col][j];
-                        inv[r][j] -= f * inv[col][j];
-                    }
-                }
-            }
-        }
-    }
-    Some(inv)
 }
