@@ -823,14 +823,6 @@ impl Clusters {
         }
     }
 
-    /// Store slots in use by blocks (live members plus spare slots).
-    pub fn block_slots(&self) -> usize {
-        (0..self.slots())
-            .filter(|&c| self.alive[c])
-            .map(|c| 1usize << self.class[c])
-            .sum()
-    }
-
     /// Compacts the store when the layout has decayed: once the store holds more than twice
     /// as many slots as live particles (and at least 4096), every live cluster's members are
     /// copied, in cluster order, into a fresh store with blocks just large enough. Amortised

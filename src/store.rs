@@ -260,14 +260,4 @@ impl ParticleStore {
     pub(crate) fn remove_live(&mut self, n: usize) {
         self.live -= n;
     }
-
-    /// Position of slot `i` as stored (absolute only in compact use).
-    pub fn stored_pos(&self, i: usize) -> Vec3 {
-        Vec3::new(self.pos[0][i], self.pos[1][i], self.pos[2][i])
-    }
-
-    /// Velocity of slot `i` as stored.
-    pub fn stored_vel(&self, i: usize) -> Vec3 {
-        Vec3::new(self.vel[0][i], self.vel[1][i], self.vel[2][i])
-    }
 }
