@@ -256,10 +256,12 @@ impl SlodSim {
         Ok(())
     }
 
-    /// Births in batches: each emitter's particles of this step, in birth order, are cut into
-    /// runs that obey the limits of the ROI the run's first particle is born in; each run
-    /// becomes one cluster, inserted once. Returns the particles born.
-    fn spawn_batches(&mut self) -> usize {
+    /// Phase 1 of [`FieldSim::step`], births in batches: each emitter's particles of this
+    /// step, in birth order, are cut into runs that obey the limits of the ROI the run's first
+    /// particle is born in; each run becomes one cluster, inserted once. Returns the particles
+    /// born. The four phases are public so that benchmarks can time each
+    /// (`benches/field_step.rs`); `step` runs them in order, and so must anyone who calls them.
+    pub fn spawn_phase(&mut self) -> usize {
         let mut batch = std::mem::take(&mut self.batch);
         let mut group = std::mem::take(&mut self.group);
         let mut born = 0;
@@ -310,11 +312,11 @@ impl SlodSim {
         born
     }
 
-    /// Deaths by lifetime or floor. The candidate test is one vectorised pass over the clusters
+    /// Phase 3, deaths by lifetime or floor. The candidate test is one vectorised pass over the clusters
     /// (death bound passed, or offset box below the floor); only candidates are scanned, from
     /// the end of the block, so the member that fills a hole has been tested already. Returns
     /// the deaths.
-    fn cull(&mut self) -> usize {
+    pub fn cull_phase(&mut self) -> usize {
         let t = self.time as f32;
         let floor = f64::from(self.floor.unwrap_or(f32::NEG_INFINITY));
         let cl = &self.clusters;
@@ -450,23 +452,11 @@ impl SlodSim {
         }
     }
 
-    /// Phase 1 of [`FieldSim::step`]: this step's births, in batches. Returns them. The phases
-    /// are public so that benchmarks can time each (`benches/field_step.rs`); `step` runs the
-    /// four in order, and so must anyone who calls them.
-    pub fn spawn_phase(&mut self) -> usize {
-        self.spawn_batches()
-    }
-
     /// Phase 2: Φ and the centres advance one step; the clock moves on.
     pub fn dynamics_phase(&mut self) {
         self.dynamics();
         self.time += f64::from(self.dt);
         self.steps += 1;
-    }
-
-    /// Phase 3: deaths by lifetime and floor. Returns them.
-    pub fn cull_phase(&mut self) -> usize {
-        self.cull()
     }
 
     /// Phase 4: relocation (§4.3), with the top-down pass and the linear model's error
