@@ -190,3 +190,61 @@ fn run_plummer_json_has_the_per_frame_fields() {
         .is_some_and(f64::is_finite));
     let _ = std::fs::remove_file(&path);
 }
+
+#[test]
+fn run_fountain_json_has_the_cost_accounting_fields() {
+    for model in ["rigid", "linear"] {
+        let path = temp(&format!("fountain-{model}.json"));
+        let out = Command::new(env!("CARGO_BIN_EXE_slod"))
+            .args([
+                "run",
+                "fountain",
+                "--seconds",
+                "1",
+                "--model",
+                model,
+                "--json",
+            ])
+            .arg(&path)
+            .output()
+            .expect("the slod program runs");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(stdout.contains("median of the last"), "{stdout}");
+        let v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).expect("JSON parses");
+        let frames = v.as_array().expect("an array of frames");
+        assert_eq!(frames.len(), 60);
+        for f in frames {
+            for k in [
+                "births",
+                "deaths",
+                "relocations",
+                "particles",
+                "clusters",
+                "step_ms",
+            ] {
+                assert!(f[k].is_number(), "{k} missing in {f}");
+            }
+            // Per-item costs are numbers where their count is not zero, null where it is.
+            for (ns, count) in [
+                ("ns_per_birth", "births"),
+                ("ns_per_death", "deaths"),
+                ("ns_per_relocation", "relocations"),
+                ("ns_per_cluster", "clusters"),
+            ] {
+                let zero = f[count].as_u64() == Some(0);
+                assert_eq!(f[ns].is_null(), zero, "{ns} against {count} in {f}");
+            }
+        }
+        // The first stream emits from the first step on; by 1 s, particles have been born
+        // every step and clusters relocate.
+        assert!(frames.iter().all(|f| f["births"].as_u64() > Some(0)));
+        assert!(frames.iter().any(|f| f["relocations"].as_u64() > Some(0)));
+        let _ = std::fs::remove_file(&path);
+    }
+}
