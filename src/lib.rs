@@ -4,12 +4,16 @@
 //! Dynamics*: particles are grouped into clusters by a SLOD-tree, and each cluster is simulated
 //! as one particle at its mass-weighted centre (§4.4).
 //!
-//! * [`store`]: structure-of-arrays particles with stable ids.
+//! * [`store`]: structure-of-arrays particles with stable ids; under SLOD a block arena in
+//!   which each cluster's members are one contiguous range.
 //! * [`cluster`]: clusters with lazy deltas (a step is O(clusters), not O(particles)).
+//! * [`motion`]: how members move: `rigid` (the paper's) or `linear` (each cluster carries the
+//!   Jacobian flow Φ of its centre's dynamics, so members spread as real particles do).
 //! * [`tree`]: the SLOD-tree: master node, ROI grids, arena k-D trees, merge/split rules,
 //!   incremental relocation (§4.2–4.3).
 //! * [`roi`]: regions of interest and their partitioning parameters (§4.1, §5.1).
-//! * [`dynamics`]: field forces with an unconditionally stable integrator.
+//! * [`dynamics`]: field forces with an unconditionally stable integrator and its Jacobian,
+//!   gravity (direct sum, Barnes-Hut), run-time SIMD dispatch.
 //! * [`emitter`], [`scene`]: seeded sources and the fountain of §6.1.
 //! * [`sim`] (SLOD) and [`baseline`] (no-SLOD, vectorised and parallel) run the same scene.
 //! * [`metrics`]: position and density error against a reference run.
