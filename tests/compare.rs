@@ -19,6 +19,28 @@ fn run_compare(args: &[&str], dir: &Path) {
     );
 }
 
+/// Runs `slod run <args> --json FILE`; returns its standard output and the frames it wrote.
+fn run_json(args: &[&str], name: &str) -> (String, Vec<serde_json::Value>) {
+    let path = temp(name);
+    let out = Command::new(env!("CARGO_BIN_EXE_slod"))
+        .arg("run")
+        .args(args)
+        .arg("--json")
+        .arg(&path)
+        .output()
+        .expect("the slod program runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).expect("JSON parses");
+    let _ = std::fs::remove_file(&path);
+    let frames = v.as_array().expect("an array of frames").clone();
+    (String::from_utf8_lossy(&out.stdout).into_owned(), frames)
+}
+
 fn temp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("slod-compare-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -144,30 +166,12 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
 
 #[test]
 fn run_plummer_json_has_the_per_frame_fields() {
-    let path = temp("run.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_slod"))
-        .args([
-            "run",
-            "plummer",
-            "--stars",
-            "300",
-            "--seconds",
-            "0.005",
-            "--json",
-        ])
-        .arg(&path)
-        .output()
-        .expect("the slod program runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (_, frames) = run_json(
+        &["plummer", "--stars", "300", "--seconds", "0.005"],
+        "run.json",
     );
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).expect("JSON parses");
-    let frames = v.as_array().expect("an array of frames");
     assert_eq!(frames.len(), 5);
-    for f in frames {
+    for f in &frames {
         for k in [
             "time",
             "bodies",
@@ -188,38 +192,18 @@ fn run_plummer_json_has_the_per_frame_fields() {
     assert!(frames[4]["energy_drift"]
         .as_f64()
         .is_some_and(f64::is_finite));
-    let _ = std::fs::remove_file(&path);
 }
 
 #[test]
 fn run_fountain_json_has_the_cost_accounting_fields() {
     for model in ["rigid", "linear"] {
-        let path = temp(&format!("fountain-{model}.json"));
-        let out = Command::new(env!("CARGO_BIN_EXE_slod"))
-            .args([
-                "run",
-                "fountain",
-                "--seconds",
-                "1",
-                "--model",
-                model,
-                "--json",
-            ])
-            .arg(&path)
-            .output()
-            .expect("the slod program runs");
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+        let (stdout, frames) = run_json(
+            &["fountain", "--seconds", "1", "--model", model],
+            &format!("fountain-{model}.json"),
         );
-        let stdout = String::from_utf8_lossy(&out.stdout);
         assert!(stdout.contains("median of the last"), "{stdout}");
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).expect("JSON parses");
-        let frames = v.as_array().expect("an array of frames");
         assert_eq!(frames.len(), 60);
-        for f in frames {
+        for f in &frames {
             for k in [
                 "births",
                 "deaths",
@@ -245,6 +229,5 @@ fn run_fountain_json_has_the_cost_accounting_fields() {
         // every step and clusters relocate.
         assert!(frames.iter().all(|f| f["births"].as_u64() > Some(0)));
         assert!(frames.iter().any(|f| f["relocations"].as_u64() > Some(0)));
-        let _ = std::fs::remove_file(&path);
     }
 }
