@@ -76,8 +76,6 @@ pub struct TreeStats {
     pub splits: u64,
     /// k-D sibling pairs pruned back into their parent.
     pub prunes: u64,
-    /// Cells whose k-D tree was rebuilt.
-    pub rebuilds: u64,
 }
 
 /// The master node and everything under it.
@@ -277,9 +275,9 @@ impl SlodTree {
         }
     }
 
-    /// Splits `leaf` at the median of its clusters' centres on their widest axis; returns the
-    /// children, or `None` when they all lie on one plane.
-    fn split_at_median(&mut self, clusters: &mut Clusters, leaf: u32) -> Option<[u32; 2]> {
+    /// Splits `leaf` at the median of its clusters' centres on their widest axis (not when
+    /// they all lie on one plane).
+    fn split_at_median(&mut self, clusters: &mut Clusters, leaf: u32) {
         let list = &self.arena.clusters[leaf as usize];
         let centres: Vec<Vec3> = list
             .iter()
@@ -295,9 +293,9 @@ impl SlodTree {
         let mid = keys.len() / 2;
         let split = *keys.select_nth_unstable_by(mid, f32::total_cmp).1;
         if keys.iter().all(|&k| k >= split) {
-            return None; // all on one plane: nothing a split could separate
+            return; // all on one plane: nothing a split could separate
         }
-        Some(self.split_node(clusters, leaf, axis, split))
+        self.split_node(clusters, leaf, axis, split);
     }
 
     /// Splits leaf `leaf` at `split` on `axis` and hands its clusters to the child on their
