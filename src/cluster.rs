@@ -565,7 +565,8 @@ impl Clusters {
                 (n as f64, 1.0)
             };
             let mu = d0.map(|x| -wp * x / (wc - wp));
-            self.shift_mean(c, mu);
+            let phi = self.phi_of(c);
+            self.shift_mean(c, &phi, mu);
             self.mass[i] = rest.max(0.0);
         } else {
             // Only zero-mass members remain: their equal-weight centre, from scratch.
@@ -593,7 +594,8 @@ impl Clusters {
         mut dead: Option<&mut Vec<u64>>,
     ) -> usize {
         let i = c as usize;
-        let row = self.phi_of(c).row(1);
+        let phi = self.phi_of(c);
+        let row = phi.row(1);
         let b = self.bias[i];
         let base = self.centre[1][i] + (0..6).map(|j| row[j] * b[j]).sum::<f64>();
         let rf = row.map(|x| x as f32);
@@ -647,7 +649,7 @@ impl Clusters {
             };
             if deaths > 0 {
                 let mu: [f64; 6] = std::array::from_fn(|j| b[j] + sums[j] / w);
-                self.shift_mean(c, mu);
+                self.shift_mean(c, &phi, mu);
                 self.mass[i] = wm;
             }
             self.off_lo[i] = lo;
@@ -693,7 +695,8 @@ impl Clusters {
             let b = self.bias[i];
             let mu: [f64; 6] =
                 std::array::from_fn(|j| b[j] + if j < 3 { sp[j] / w } else { sv[j - 3] / w });
-            self.shift_mean(c, mu);
+            let phi = self.phi_of(c);
+            self.shift_mean(c, &phi, mu);
             self.off_lo[i] = lo;
             self.off_hi[i] = hi;
         }
@@ -703,13 +706,14 @@ impl Clusters {
 
     /// Moves `c`'s centre to where its members' mean now is, when that mean deviates by `mu`
     /// at the rebase (reference coordinates): the centre moves by Φ·μ and the bias by −μ,
-    /// so every member's state is unchanged. (Rigid: Φ = I, the frame stays put.)
-    fn shift_mean(&mut self, c: u32, mu: [f64; 6]) {
+    /// so every member's state is unchanged. (Rigid: Φ = I, the frame stays put.) `phi` is
+    /// `c`'s Φ, which the caller has at hand.
+    fn shift_mean(&mut self, c: u32, phi: &Phi, mu: [f64; 6]) {
         let i = c as usize;
         let d = if self.shape == PhiShape::Identity {
             mu
         } else {
-            self.phi_of(c).apply(mu)
+            phi.apply(mu)
         };
         for a in 0..3 {
             self.centre[a][i] += d[a];
