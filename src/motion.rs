@@ -24,6 +24,10 @@
 //!   clustered exactly (members fly apart at their own relative velocity).
 //! * `Drag` (drag, no wind shear): `c = 0`, so `x = y = 0`; `P` and `V` (18 numbers).
 //! * `DragShear`: all 24.
+//! * `Tidal` (self-gravity, [`crate::nbody`]): the Jacobian is the tidal tensor `T = ∂a/∂x`
+//!   from the Barnes-Hut walk, different at every cluster and with no velocity dependence, so
+//!   all 36 numbers vary. Φ takes the variational leapfrog beside the centre:
+//!   `Y += ½dt·T·(I + X)`, `V += ½dt·T·P` per kick, `X += dt·Y`, `P += dt·V` per drift.
 //!
 //! Φ is stored in `f32` (its entries are O(1); a member's deviation is metres at most, so
 //! `f32`'s 6e-8 is far below every other error), in blocks of eight slots with each entry a
@@ -106,8 +110,12 @@ pub enum PhiShape {
     Drift,
     /// Drag without wind shear: `P` and `V` stored.
     Drag,
-    /// Drag with a height-dependent wind: `x`, `y`, `P` and `V` stored.
+    /// Drag with a height-dependent wind: the height columns of `X` and `Y`, `P` and `V`
+    /// stored.
     DragShear,
+    /// Self-gravity (N-body): all of Φ (36 numbers), advanced by the variational
+    /// kick-drift-kick with each centre's tidal tensor (see [`crate::nbody`]).
+    Tidal,
 }
 
 impl PhiShape {
@@ -123,19 +131,28 @@ impl PhiShape {
         }
     }
 
+    /// The shape for a model under self-gravity.
+    pub fn of_gravity(model: MotionModel) -> Self {
+        match model {
+            MotionModel::Rigid => PhiShape::Identity,
+            MotionModel::Linear => PhiShape::Tidal,
+        }
+    }
+
     /// True when Φ is stored and advanced per cluster.
     pub fn stored(self) -> bool {
-        matches!(self, PhiShape::Drag | PhiShape::DragShear)
+        matches!(self, PhiShape::Drag | PhiShape::DragShear | PhiShape::Tidal)
     }
 }
 
-/// One cluster's Φ in `f64`: `[[I + x⊗e_y, P], [y⊗e_y, V]]`.
+/// One cluster's Φ in `f64`: `[[I + X, P], [Y, V]]` (under the field forces only the height
+/// columns of `X` and `Y` are non-zero; under gravity all of it).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Phi {
-    /// Height column of the position–position block, less the identity.
-    pub x: [f64; 3],
-    /// Height column of the velocity–position block.
-    pub y: [f64; 3],
+    /// Position–position block less the identity, row-major.
+    pub x: [[f64; 3]; 3],
+    /// Velocity–position block.
+    pub y: [[f64; 3]; 3],
     /// Position–velocity block.
     pub p: [[f64; 3]; 3],
     /// Velocity–velocity block.
@@ -147,8 +164,8 @@ const I3: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 impl Phi {
     /// The identity: rigid motion.
     pub const IDENTITY: Phi = Phi {
-        x: [0.0; 3],
-        y: [0.0; 3],
+        x: [[0.0; 3]; 3],
+        y: [[0.0; 3]; 3],
         p: [[0.0; 3]; 3],
         v: I3,
     };
@@ -166,9 +183,16 @@ impl Phi {
     pub fn apply(&self, d: [f64; 6]) -> [f64; 6] {
         let mut out = [0.0; 6];
         for a in 0..3 {
-            let (p, v) = (self.p[a], self.v[a]);
-            out[a] = d[a] + self.x[a] * d[1] + p[0] * d[3] + p[1] * d[4] + p[2] * d[5];
-            out[3 + a] = self.y[a] * d[1] + v[0] * d[3] + v[1] * d[4] + v[2] * d[5];
+            let (x, y, p, v) = (self.x[a], self.y[a], self.p[a], self.v[a]);
+            out[a] = d[a]
+                + x[0] * d[0]
+                + x[1] * d[1]
+                + x[2] * d[2]
+                + p[0] * d[3]
+                + p[1] * d[4]
+                + p[2] * d[5];
+            out[3 + a] =
+                y[0] * d[0] + y[1] * d[1] + y[2] * d[2] + v[0] * d[3] + v[1] * d[4] + v[2] * d[5];
         }
         out
     }
@@ -179,11 +203,11 @@ impl Phi {
         let (a, pos) = (r % 3, r < 3);
         let mut row = [0.0; 6];
         if pos {
-            row[a] = 1.0;
-            row[1] += self.x[a];
+            row[..3].copy_from_slice(&self.x[a]);
+            row[a] += 1.0;
             row[3..].copy_from_slice(&self.p[a]);
         } else {
-            row[1] = self.y[a];
+            row[..3].copy_from_slice(&self.y[a]);
             row[3..].copy_from_slice(&self.v[a]);
         }
         row
@@ -212,10 +236,11 @@ impl Phi {
 /// threads by blocks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PhiBlock {
-    /// Height column of the position–position block, less the identity.
-    pub x: [Lanes; 3],
-    /// Height column of the velocity–position block.
-    pub y: [Lanes; 3],
+    /// Position–position block less the identity, row-major (only the height column,
+    /// entries 1, 4 and 7, under the field forces).
+    pub x: [Lanes; 9],
+    /// Velocity–position block, row-major (likewise).
+    pub y: [Lanes; 9],
     /// Position–velocity block, row-major.
     pub p: [Lanes; 9],
     /// Velocity–velocity block, row-major.
@@ -224,8 +249,8 @@ pub struct PhiBlock {
 
 impl PhiBlock {
     const IDENTITY: PhiBlock = PhiBlock {
-        x: [[0.0; LANES]; 3],
-        y: [[0.0; LANES]; 3],
+        x: [[0.0; LANES]; 9],
+        y: [[0.0; LANES]; 9],
         p: [[0.0; LANES]; 9],
         v: [
             [1.0; LANES],
@@ -267,10 +292,8 @@ impl PhiStore {
         for k in 0..9 {
             b.p[k][l] = 0.0;
             b.v[k][l] = if k % 4 == 0 { 1.0 } else { 0.0 };
-        }
-        for a in 0..3 {
-            b.x[a][l] = 0.0;
-            b.y[a][l] = 0.0;
+            b.x[k][l] = 0.0;
+            b.y[k][l] = 0.0;
         }
     }
 
@@ -280,20 +303,19 @@ impl PhiStore {
         match shape {
             PhiShape::Identity => Phi::IDENTITY,
             PhiShape::Drift => Phi::drift(tau),
-            PhiShape::Drag | PhiShape::DragShear => {
+            PhiShape::Drag | PhiShape::DragShear | PhiShape::Tidal => {
                 let (b, l) = (&self.blocks[c / LANES], c % LANES);
+                let m = |e: &[Lanes; 9]| -> [[f64; 3]; 3] {
+                    std::array::from_fn(|r| std::array::from_fn(|k| f64::from(e[3 * r + k][l])))
+                };
                 let mut phi = Phi {
-                    p: std::array::from_fn(|r| {
-                        std::array::from_fn(|k| f64::from(b.p[3 * r + k][l]))
-                    }),
-                    v: std::array::from_fn(|r| {
-                        std::array::from_fn(|k| f64::from(b.v[3 * r + k][l]))
-                    }),
+                    p: m(&b.p),
+                    v: m(&b.v),
                     ..Phi::IDENTITY
                 };
-                if shape == PhiShape::DragShear {
-                    phi.x = std::array::from_fn(|a| f64::from(b.x[a][l]));
-                    phi.y = std::array::from_fn(|a| f64::from(b.y[a][l]));
+                if shape != PhiShape::Drag {
+                    phi.x = m(&b.x);
+                    phi.y = m(&b.y);
                 }
                 phi
             }
@@ -325,16 +347,89 @@ impl PhiStore {
                     #[inline(always)]
                     || advance_block::<true>(b, kernel, centre, velocity, start, m, dt),
                 ),
-                PhiShape::Identity | PhiShape::Drift => {}
+                PhiShape::Identity | PhiShape::Drift | PhiShape::Tidal => {}
             }
         };
-        if !shape.stored() {
+        if !matches!(shape, PhiShape::Drag | PhiShape::DragShear) {
             return;
         }
         if n < PAR_MIN {
             self.blocks.iter_mut().enumerate().for_each(run);
         } else {
             self.blocks.par_iter_mut().enumerate().for_each(run);
+        }
+    }
+    /// The variational half-kick of [`PhiShape::Tidal`]: with each slot's tidal tensor `T`
+    /// (components xx, yy, zz, xy, xz, yz per slot, [`crate::dynamics::gravity::tidal`]),
+    /// `Y += h·T·(I + X)` and `V += h·T·P`, the derivative of `v += h·a(x)`.
+    pub(crate) fn kick(&mut self, tidal: &[Vec<f64>; 6], h: f64) {
+        let n = tidal[0].len();
+        let h = h as f32;
+        let run = |(k, b): (usize, &mut PhiBlock)| {
+            let start = k * LANES;
+            let m = LANES.min(n.saturating_sub(start));
+            vectorised(
+                #[inline(always)]
+                || kick_block(b, tidal, start, m, h),
+            )
+        };
+        if n < PAR_MIN {
+            self.blocks.iter_mut().enumerate().for_each(run);
+        } else {
+            self.blocks.par_iter_mut().enumerate().for_each(run);
+        }
+    }
+
+    /// The variational drift of [`PhiShape::Tidal`]: `X += dt·Y`, `P += dt·V`, the derivative
+    /// of `x += dt·v`.
+    pub(crate) fn drift(&mut self, dt: f64) {
+        let dt = dt as f32;
+        let run = |b: &mut PhiBlock| {
+            vectorised(
+                #[inline(always)]
+                || {
+                    for k in 0..9 {
+                        b.x[k] = add(b.x[k], scale(dt, b.y[k]));
+                        b.p[k] = add(b.p[k], scale(dt, b.v[k]));
+                    }
+                },
+            )
+        };
+        if self.blocks.len() * LANES < PAR_MIN {
+            self.blocks.iter_mut().for_each(run);
+        } else {
+            self.blocks.par_iter_mut().for_each(run);
+        }
+    }
+}
+
+/// [`PhiStore::kick`] on one block (tail lanes past `m` get `T = 0`: unchanged).
+#[inline(always)]
+fn kick_block(b: &mut PhiBlock, tidal: &[Vec<f64>; 6], start: usize, m: usize, h: f32) {
+    let mut t = [[0.0f32; LANES]; 6];
+    if m == 0 {
+        return;
+    }
+    for (c, tc) in t.iter_mut().enumerate() {
+        for (l, v) in tidal[c][start..start + m].iter().enumerate() {
+            tc[l] = h * *v as f32;
+        }
+    }
+    // h·T as a row-major 3×3 of lane arrays.
+    let ht = [t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2]];
+    let (xm, pm) = (b.x, b.p);
+    for row in 0..3 {
+        for k in 0..3 {
+            // (h·T·(I + X))[row][k] = h·T[row][k] + Σ_j h·T[row][j]·X[j][k].
+            let mut dy = splat(0.0);
+            let mut dv = splat(0.0);
+            for j in 0..3 {
+                dy = add(dy, mul(ht[3 * row + j], xm[3 * j + k]));
+                dv = add(dv, mul(ht[3 * row + j], pm[3 * j + k]));
+            }
+            dy = add(dy, ht[3 * row + k]);
+            b.y[3 * row + k] = add(b.y[3 * row + k], dy);
+            b.v[3 * row + k] = add(b.v[3 * row + k], dv);
         }
     }
 }
@@ -378,18 +473,19 @@ fn advance_block<const SHEAR: bool>(
         }
     }
     if SHEAR {
+        // The height columns: entries 1, 4, 7 of X and Y.
         let (xs, ys) = (b.x, b.y);
-        let one_x = add(splat(1.0), xs[1]);
+        let one_x = add(splat(1.0), xs[4]);
         for row in 0..3 {
             let y = add(
                 mul(one_x, c[row]),
                 add(
-                    add(mul(a[row][0], ys[0]), mul(a[row][1], ys[1])),
-                    mul(a[row][2], ys[2]),
+                    add(mul(a[row][0], ys[1]), mul(a[row][1], ys[4])),
+                    mul(a[row][2], ys[7]),
                 ),
             );
-            b.y[row] = y;
-            b.x[row] = add(xs[row], scale(dt, y));
+            b.y[3 * row + 1] = y;
+            b.x[3 * row + 1] = add(xs[3 * row + 1], scale(dt, y));
         }
     }
 }

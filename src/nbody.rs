@@ -11,14 +11,25 @@
 //! One step: kick (½ dt, the acceleration kept from the last step), drift, relocate (merges and
 //! splits happen here, between the drift and the force evaluation, so every cluster the next
 //! kick reads has an acceleration of its own), forces, kick (½ dt).
+//!
+//! Under the linear motion model ([`crate::motion`], `PhiShape::Tidal`) the walk also returns
+//! each cluster centre's tidal tensor `T = ∂a/∂x`, and Φ takes the variational leapfrog beside
+//! the centre: `Y += ½dt·T·(I + X)`, `V += ½dt·T·P` with each kick, `X += dt·Y`, `P += dt·V`
+//! with the drift. That is the exact derivative of the discrete step the centre takes, so a
+//! member follows its own leapfrog orbit to first order in its offset. Clusters whose members
+//! spread past twice the breadth are halved after the relocation pass
+//! ([`crate::tree::rules::overstretched`]).
 
 use crate::cluster::{Clusters, MemberState};
 use crate::dynamics::gravity::{BarnesHut, Bodies, DirectSum, ForceStats, Gravity};
+use crate::dynamics::gravity::{TidalOut, TIDAL};
 use crate::dynamics::leapfrog::{drift, kick};
 use crate::error::{Result, SlodError};
+use crate::motion::PhiShape;
 use crate::scene::NbodyScene;
 use crate::sim::ms;
 use crate::store::{ParticleStore, NONE};
+use crate::tree::rules;
 use crate::tree::SlodTree;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -270,10 +281,14 @@ struct Band {
     pos: [Vec<f64>; 3],
     mass: Vec<f64>,
     acc: [Vec<f64>; 3],
+    tidal: [Vec<f64>; TIDAL],
+    /// Squared radius of each cluster's members' box (the tidal smoothing; linear model).
+    radius2: Vec<f64>,
+    concentration: Vec<f64>,
 }
 
 impl Band {
-    fn gather(&mut self, cl: &Clusters, keep: impl Fn(u32) -> bool) {
+    fn gather(&mut self, cl: &Clusters, linear: bool, keep: impl Fn(u32) -> bool) {
         self.slots.clear();
         self.slots
             .extend((0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && keep(c)));
@@ -284,13 +299,57 @@ impl Band {
         self.mass.clear();
         self.mass
             .extend(self.slots.iter().map(|&c| cl.mass[c as usize]));
+        self.radius2.clear();
+        if linear {
+            self.radius2.extend(self.slots.iter().map(|&c| {
+                if cl.size(c) < 2 {
+                    return 0.0;
+                }
+                let (lo, hi) = cl.position_bounds(c);
+                (0..3).map(|a| (0.5 * (hi[a] - lo[a])).powi(2)).sum()
+            }));
+        }
     }
 
-    fn scatter(&self, acc: &mut [Vec<f64>; 3]) {
-        for (a, dst) in acc.iter_mut().enumerate() {
+    /// The solver's view of the band: its bodies and where accelerations go, and where tidal
+    /// tensors go when they are wanted.
+    fn split(&mut self, linear: bool) -> ((Bodies<'_>, &mut [Vec<f64>; 3]), Option<TidalOut<'_>>) {
+        let Band {
+            pos,
+            mass,
+            acc,
+            tidal,
+            radius2,
+            concentration,
+            ..
+        } = self;
+        let bodies = Bodies::new([&pos[0], &pos[1], &pos[2]], mass);
+        let t = linear.then_some(TidalOut {
+            out: tidal,
+            concentration,
+            smoothing2: radius2,
+        });
+        ((bodies, acc), t)
+    }
+
+    fn scatter(
+        &self,
+        acc: &mut [Vec<f64>; 3],
+        tidal: Option<(&mut [Vec<f64>; TIDAL], &mut Vec<f64>)>,
+    ) {
+        let put = |dst: &mut Vec<f64>, src: &[f64]| {
             for (k, &c) in self.slots.iter().enumerate() {
-                dst[c as usize] = self.acc[a][k];
+                dst[c as usize] = src[k];
             }
+        };
+        for (dst, src) in acc.iter_mut().zip(&self.acc) {
+            put(dst, src);
+        }
+        if let Some((tidal, conc)) = tidal {
+            for (dst, src) in tidal.iter_mut().zip(&self.tidal) {
+                put(dst, src);
+            }
+            put(conc, &self.concentration);
         }
     }
 }
@@ -316,6 +375,12 @@ pub struct SlodNbody {
     pub time: f64,
     /// Acceleration per cluster slot (zero in free slots).
     acc: [Vec<f64>; 3],
+    /// Tidal tensor per cluster slot (linear model only; zero in free slots).
+    tidal: [Vec<f64>; TIDAL],
+    /// Tidal concentration per cluster slot (linear model only).
+    concentration: Vec<f64>,
+    /// Clusters halved by the extent rule in the last step.
+    splits: usize,
     heavy: Band,
     light: Band,
     last: NbodyTimings,
@@ -332,7 +397,7 @@ impl SlodNbody {
         }
         let mut s = Self {
             store: ParticleStore::new(),
-            clusters: Clusters::new(),
+            clusters: Clusters::with_shape(PhiShape::of_gravity(scene.model)),
             tree: SlodTree::new(scene.rois.clone())?,
             gravity,
             heavy_rois: scene.heavy_rois,
@@ -340,6 +405,9 @@ impl SlodNbody {
             dt: scene.dt,
             time: 0.0,
             acc: zeros3(),
+            tidal: Default::default(),
+            concentration: Vec::new(),
+            splits: 0,
             heavy: Band::default(),
             light: Band::default(),
             last: NbodyTimings::default(),
@@ -360,39 +428,92 @@ impl SlodNbody {
         Ok(s)
     }
 
+    fn linear(&self) -> bool {
+        self.clusters.shape == PhiShape::Tidal
+    }
+
     fn forces(&mut self) -> Result<()> {
+        let linear = self.linear();
         let cl = &self.clusters;
         let h = self.heavy_rois as u32;
         let f = if h == 0 {
-            self.light.gather(cl, |_| true);
-            let lb = &mut self.light;
-            self.gravity.accelerations(
-                Bodies::new([&lb.pos[0], &lb.pos[1], &lb.pos[2]], &lb.mass),
-                &mut lb.acc,
-            )?
+            self.light.gather(cl, linear, |_| true);
+            let (lb, lt) = self.light.split(linear);
+            self.gravity.accelerations_tidal(lb.0, lb.1, lt)?
         } else {
-            self.heavy.gather(cl, |c| cl.roi[c as usize] < h);
-            self.light.gather(cl, |c| cl.roi[c as usize] >= h);
-            let (hb, lb) = (&mut self.heavy, &mut self.light);
-            self.gravity.accelerations_partitioned(
-                Bodies::new([&hb.pos[0], &hb.pos[1], &hb.pos[2]], &hb.mass),
-                Bodies::new([&lb.pos[0], &lb.pos[1], &lb.pos[2]], &lb.mass),
+            self.heavy.gather(cl, linear, |c| cl.roi[c as usize] < h);
+            self.light.gather(cl, linear, |c| cl.roi[c as usize] >= h);
+            let (hb, ht) = self.heavy.split(linear);
+            let (lb, lt) = self.light.split(linear);
+            self.gravity.accelerations_partitioned_tidal(
+                hb.0,
+                lb.0,
                 self.bypass,
-                &mut hb.acc,
-                &mut lb.acc,
+                hb.1,
+                lb.1,
+                ht.zip(lt),
             )?
         };
         let slots = self.clusters.slots();
+        let tidal_slots = if linear { slots } else { 0 };
         for a in &mut self.acc {
             a.clear();
             a.resize(slots, 0.0);
         }
-        self.light.scatter(&mut self.acc);
+        for t in &mut self.tidal {
+            t.clear();
+            t.resize(tidal_slots, 0.0);
+        }
+        self.concentration.clear();
+        self.concentration.resize(tidal_slots, 1.0);
+        let (tidal, conc) = (&mut self.tidal, &mut self.concentration);
+        self.light
+            .scatter(&mut self.acc, linear.then_some((&mut *tidal, &mut *conc)));
         if h > 0 {
-            self.heavy.scatter(&mut self.acc);
+            self.heavy
+                .scatter(&mut self.acc, linear.then_some((tidal, conc)));
         }
         (self.last, self.interactions) = record(self.last, f);
         Ok(())
+    }
+
+    /// The linear model's split rules: halves every cluster whose members now span more than
+    /// twice its ROI's breadth, or whose last tidal concentration passed
+    /// [`rules::CONCENTRATION_MAX`] (a source inside it). Returns the splits.
+    fn split_overstretched(&mut self) -> usize {
+        let cl = &self.clusters;
+        let rois = self.tree.rois();
+        let conc = &self.concentration;
+        let split: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize] && cl.size(c) > 1)
+            .filter(|&c| {
+                if conc
+                    .get(c as usize)
+                    .is_some_and(|&k| k > rules::CONCENTRATION_MAX)
+                {
+                    return true;
+                }
+                let (lo, hi) = cl.position_bounds(c);
+                let params = &rois[cl.roi[c as usize] as usize].roi.params;
+                rules::overstretched(lo, hi, params.max_breadth)
+            })
+            .collect();
+        for &c in &split {
+            if self.clusters.alive[c as usize] {
+                self.tree.halve(&mut self.clusters, &mut self.store, c);
+            }
+        }
+        split.len()
+    }
+
+    /// Clusters halved by the extent rule in the last step (linear model).
+    pub fn splits(&self) -> usize {
+        self.splits
+    }
+
+    /// Tidal tensors of the live clusters, by slot (linear model; empty under the rigid one).
+    pub fn cluster_tidal_tensors(&self) -> &[Vec<f64>; TIDAL] {
+        &self.tidal
     }
 
     /// Checks the bookkeeping (see [`crate::sim::check_bookkeeping`]).
@@ -421,17 +542,33 @@ impl SlodNbody {
 
 impl NbodySim for SlodNbody {
     fn step(&mut self) -> Result<()> {
+        let (dt, linear) = (self.dt, self.linear());
         let t0 = Instant::now();
-        kick(&mut self.clusters.velocity, &self.acc, 0.5 * self.dt);
-        drift(&mut self.clusters.centre, &self.clusters.velocity, self.dt);
+        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
+        drift(&mut self.clusters.centre, &self.clusters.velocity, dt);
+        if linear {
+            let cl = &mut self.clusters;
+            cl.phi.kick(&self.tidal, 0.5 * dt);
+            cl.phi.drift(dt);
+            cl.age.iter_mut().for_each(|a| *a += dt);
+        }
         let mut integrate = ms(t0);
         let t1 = Instant::now();
         self.tree
             .relocate_all(&mut self.clusters, &mut self.store, false);
+        self.splits = if linear {
+            self.split_overstretched()
+        } else {
+            0
+        };
+        self.clusters.compact(&mut self.store);
         self.last.relocate_ms = ms(t1);
         self.forces()?;
         let t2 = Instant::now();
-        kick(&mut self.clusters.velocity, &self.acc, 0.5 * self.dt);
+        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
+        if linear {
+            self.clusters.phi.kick(&self.tidal, 0.5 * dt);
+        }
         integrate += ms(t2);
         self.last.integrate_ms = integrate;
         self.time += self.dt;

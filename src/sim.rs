@@ -364,12 +364,20 @@ impl SlodSim {
                     let shear = cl.shape == PhiShape::DragShear;
                     for (c, m) in mask.iter_mut().enumerate() {
                         let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
-                        let xy = if shear { f64::from(blk.x[1][l]) } else { 0.0 };
+                        let xy = if shear { f64::from(blk.x[4][l]) } else { 0.0 };
                         let low = cy[c]
                             + low_dev(c, 1, 1.0 + xy)
                             + low_dev(c, 3, f64::from(blk.p[3][l]))
                             + low_dev(c, 4, f64::from(blk.p[4][l]))
                             + low_dev(c, 5, f64::from(blk.p[5][l]));
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::Tidal => {
+                    // Self-gravity has no floor or deaths in the field kernel's sense; the
+                    // general bound keeps the test right should a scene mix them.
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let low = cl.position_bounds(c as u32).0[1];
                         *m = u8::from((md[c] <= t) | (low < floor));
                     }
                 }
@@ -508,8 +516,7 @@ impl SlodSim {
                 }
                 SplitRule::Extent => {
                     let (lo, hi) = cl.position_bounds(c);
-                    let reach = 2.0 * f64::from(params.max_breadth);
-                    (0..3).any(|a| hi[a] - lo[a] > reach)
+                    rules::overstretched(lo, hi, params.max_breadth)
                 }
             };
             if fires {

@@ -2,6 +2,7 @@
 //! determinism and bookkeeping.
 
 use slod::dynamics::gravity::{BarnesHut, Gravity};
+use slod::motion::MotionModel;
 use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::scene::galaxy::{galaxy, GalaxyConfig};
 
@@ -114,54 +115,75 @@ fn heavy_clusters_do_not_feel_the_light_stars() {
 
 #[test]
 fn one_and_two_threads_give_identical_slod_galaxies() {
-    let scene = galaxy(&GalaxyConfig {
-        stars: 5_000,
-        max_cluster: 32,
-        heavy_max_cluster: 4,
-        ..Default::default()
-    })
-    .unwrap();
-    let run = |threads: usize| {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap()
-            .install(|| {
-                let mut sim = SlodNbody::new(&scene, bh()).unwrap();
-                for _ in 0..40 {
-                    sim.step().unwrap();
-                }
-                sim.check_invariants().unwrap();
-                let s = states(&sim);
-                (s.pos, s.vel, sim.bodies())
-            })
-    };
-    let one = run(1);
-    assert!(one.2 < 5_000, "clusters formed");
-    assert_eq!(one, run(2));
+    for model in [MotionModel::Rigid, MotionModel::Linear] {
+        let scene = galaxy(&GalaxyConfig {
+            stars: 5_000,
+            max_cluster: 32,
+            heavy_max_cluster: 4,
+            model,
+            ..Default::default()
+        })
+        .unwrap();
+        let run = |threads: usize| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap()
+                .install(|| {
+                    let mut sim = SlodNbody::new(&scene, bh()).unwrap();
+                    for _ in 0..40 {
+                        sim.step().unwrap();
+                    }
+                    sim.check_invariants().unwrap();
+                    let s = states(&sim);
+                    (s.pos, s.vel, sim.bodies())
+                })
+        };
+        let one = run(1);
+        assert!(one.2 < 5_000, "{model}: clusters formed");
+        assert!(one == run(2), "{model}: one and two threads differ");
+    }
 }
 
 #[test]
 fn slod_galaxy_keeps_every_star_and_its_mass_through_relocation() {
-    let scene = galaxy(&GalaxyConfig {
-        stars: 6_000,
-        max_cluster: 64,
-        heavy_max_cluster: 8,
-        ..Default::default()
-    })
-    .unwrap();
-    let m0: f64 = scene.bodies.iter().map(|b| f64::from(b.mass)).sum();
-    let mut sim = SlodNbody::new(&scene, bh()).unwrap();
-    for _ in 0..100 {
-        sim.step().unwrap();
+    for model in [MotionModel::Rigid, MotionModel::Linear] {
+        let scene = galaxy(&GalaxyConfig {
+            stars: 6_000,
+            max_cluster: 64,
+            heavy_max_cluster: 8,
+            // Narrow clusters, so that shear stretches some past twice the breadth in a
+            // time unit.
+            breadth: Some(0.3),
+            model,
+            ..Default::default()
+        })
+        .unwrap();
+        let m0: f64 = scene.bodies.iter().map(|b| f64::from(b.mass)).sum();
+        let mut sim = SlodNbody::new(&scene, bh()).unwrap();
+        let mut splits = 0;
+        for _ in 0..100 {
+            sim.step().unwrap();
+            splits += sim.splits();
+        }
+        sim.check_invariants().unwrap();
+        let m1: f64 = (0..sim.clusters.slots())
+            .filter(|&c| sim.clusters.alive[c])
+            .map(|c| sim.clusters.mass[c])
+            .sum();
+        assert!((m1 - m0).abs() <= 1e-9 * m0, "{model}");
+        assert!(
+            sim.tree.stats.relocations > 0,
+            "{model}: clusters crossed cells"
+        );
+        // Linear clusters shear apart along their orbits and the extent rule halves them.
+        assert_eq!(
+            splits > 0,
+            model == MotionModel::Linear,
+            "{model}: {splits} splits"
+        );
+        let s = states(&sim);
+        assert!(s.pos.iter().flatten().all(|v| v.is_finite()), "{model}");
+        assert_eq!(s.mass.len(), 6_000);
     }
-    sim.check_invariants().unwrap();
-    let m1: f64 = (0..sim.clusters.slots())
-        .filter(|&c| sim.clusters.alive[c])
-        .map(|c| sim.clusters.mass[c])
-        .sum();
-    assert!((m1 - m0).abs() <= 1e-9 * m0);
-    assert!(sim.tree.stats.relocations > 0, "clusters crossed cells");
-    let s = states(&sim);
-    assert!(s.pos.iter().flatten().all(|v| v.is_finite()));
 }

@@ -11,6 +11,7 @@
 use super::plummer::recentre;
 use super::NbodyScene;
 use crate::error::{Result, SlodError};
+use crate::motion::MotionModel;
 use crate::roi::{Aabb, Region, Roi, RoiParams};
 use crate::store::ParticleInit;
 use glam::Vec3;
@@ -59,6 +60,11 @@ pub struct GalaxyConfig {
     pub partition: bool,
     /// Heavy clusters ignore the light ones (§6.1); light clusters always feel both.
     pub bypass: bool,
+    /// How clusters' members move. Rigid by default: on this galaxy the linear model measured
+    /// the same density error (0.274 at every k, 10,000 stars, 4 time units: the heavy stars,
+    /// which are unclustered, set it), 2–4× the energy drift and 1.6× the step time (README,
+    /// "Galaxy: the two motion models").
+    pub model: MotionModel,
 }
 
 /// The N-body scenes' default cell edge, in breadths: one, as before cells and breadths were
@@ -88,6 +94,7 @@ impl Default for GalaxyConfig {
             merge_lambda: 1.3,
             partition: true,
             bypass: true,
+            model: MotionModel::Rigid,
         }
     }
 }
@@ -274,5 +281,6 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         dt: cfg.dt,
         softening: cfg.softening,
         view: Aabb::new(Vec3::new(-6.0, -6.0, -1.0), Vec3::new(6.0, 6.0, 1.0)),
+        model: cfg.model,
     })
 }

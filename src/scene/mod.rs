@@ -55,4 +55,7 @@ pub struct NbodyScene {
     pub softening: f64,
     /// The view box for pictures and the density error (its x–y plane).
     pub view: Aabb,
+    /// How clusters' members move (SLOD only; linear clusters split when their members
+    /// spread past twice the breadth).
+    pub model: MotionModel,
 }

@@ -4,6 +4,7 @@
 
 use super::NbodyScene;
 use crate::error::{Result, SlodError};
+use crate::motion::MotionModel;
 use crate::roi::{Aabb, Region, Roi, RoiParams};
 use crate::store::ParticleInit;
 use glam::Vec3;
@@ -23,6 +24,8 @@ pub struct PlummerConfig {
     pub dt: f64,
     /// Maximum cluster size under SLOD.
     pub max_cluster: u32,
+    /// How clusters' members move.
+    pub model: MotionModel,
 }
 
 impl Default for PlummerConfig {
@@ -33,6 +36,7 @@ impl Default for PlummerConfig {
             softening: 0.01,
             dt: 1e-3,
             max_cluster: 1,
+            model: MotionModel::default(),
         }
     }
 }
@@ -142,5 +146,6 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
         dt: cfg.dt,
         softening: cfg.softening,
         view: Aabb::new(Vec3::new(-2.0, -2.0, -2.0), Vec3::new(2.0, 2.0, 2.0)),
+        model: cfg.model,
     })
 }

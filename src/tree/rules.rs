@@ -35,9 +35,21 @@
 //! splits, and it is exact). A cluster whose estimate passes its ROI's tolerance is split in
 //! two by the k-D rule; each half restarts Φ with about half the spread.
 //!
-//! The alternative rule ([`crate::motion::SplitRule::Extent`]) splits on extent alone: when
-//! the members' current box is wider than twice the breadth (the merge reach), as a rigid
-//! cluster's can never be.
+//! The alternative rule ([`crate::motion::SplitRule::Extent`], [`overstretched`]) splits on
+//! extent alone: when the members' current box is wider than twice the breadth (the merge
+//! reach), as a rigid cluster's can never be.
+//!
+//! **Under self-gravity** linear clusters always split on extent. The neglected term is
+//! `½·∇T : δx δx`, the tidal tensor's gradient over the members' spread; the Barnes-Hut walk
+//! gives `T` at the centre but not `∇T`, which near a star of mass `m` at distance `r` is
+//! about `9m/r⁴` and changes by orders of magnitude between neighbouring clusters. And an
+//! N-body cluster is also a *source*: the others feel it as one point mass, whose error grows
+//! with (extent / distance)², so its extent must stay bounded whatever its own motion's error.
+//! The breadth bounds both. And where a source sits *inside* a cluster's radius the field is
+//! not linear across it at all: the walk's concentration ([`crate::dynamics::gravity::tidal`])
+//! measures that, and a cluster whose concentration passes [`CONCENTRATION_MAX`] is halved,
+//! step after step while it stays concentrated, so a star passing through a swarm meets its
+//! members one by one.
 
 /// Speeds below this (m/s) count as "at rest": the angle is undefined, only rest merges rest.
 pub const REST_SPEED: f64 = 1e-6;
@@ -112,4 +124,17 @@ pub fn measured_change(v_a: [f64; 3], v: [f64; 3]) -> (f64, f64) {
 pub fn linear_error(k: f64, shear: f64, dv: f64, dy: f64, tau: f64) -> f64 {
     let du = dv + shear * (dy + tau * dv);
     0.5 * k * du * du * tau * tau
+}
+
+/// Largest tidal concentration (unsmoothed over smoothed tidal weight) a linear N-body
+/// cluster keeps: above it, over half the tidal weight comes from sources within about the
+/// cluster's radius.
+pub const CONCENTRATION_MAX: f64 = 2.0;
+
+/// The extent rule: a cluster whose members' current positions span `lo..hi` is split when
+/// any side is wider than twice the ROI's maximum breadth.
+#[inline]
+pub fn overstretched(lo: [f64; 3], hi: [f64; 3], max_breadth: f32) -> bool {
+    let reach = 2.0 * f64::from(max_breadth);
+    (0..3).any(|a| hi[a] - lo[a] > reach)
 }

@@ -93,7 +93,7 @@ fn time_extraction(extract: impl FnOnce(&mut [Vec<f32>; 3]), out: &mut [Vec<f32>
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// The motion models every fountain comparison runs, in report order.
+/// The motion models every comparison runs, in report order.
 const MODELS: [MotionModel; 2] = [MotionModel::Rigid, MotionModel::Linear];
 
 fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
@@ -418,20 +418,20 @@ pub fn nbody(
             false,
         )?;
     }
-    for &k in sizes {
-        let sim = SlodNbody::new(&nbody_scene(a, k)?, gravity(false, 0.5, eps)?)?;
-        // Each particle feels its cluster's acceleration.
-        let acc = sim.cluster_accelerations();
-        let owners = sim.owners().unwrap_or_default();
-        let per: [Vec<f64>; 3] =
-            std::array::from_fn(|ax| owners.iter().map(|&c| acc[ax][c as usize]).collect());
-        let e = force_error(&per, &exact).rms;
-        add(
-            blank("slod", Some(k), Some(0.5)),
-            Box::new(sim),
-            Some(e),
-            false,
-        )?;
+    for model in MODELS {
+        for &k in sizes {
+            let sc = nbody_scene(&SceneArgs { model, ..*a }, k)?;
+            let sim = SlodNbody::new(&sc, gravity(false, 0.5, eps)?)?;
+            // Each particle feels its cluster's acceleration.
+            let acc = sim.cluster_accelerations();
+            let owners = sim.owners().unwrap_or_default();
+            let per: [Vec<f64>; 3] =
+                std::array::from_fn(|ax| owners.iter().map(|&c| acc[ax][c as usize]).collect());
+            let e = force_error(&per, &exact).rms;
+            let mut r = blank("slod", Some(k), Some(0.5));
+            r.model = Some(model.to_string());
+            add(r, Box::new(sim), Some(e), false)?;
+        }
     }
     for &k in sizes {
         let sim = NbodyBaseline::new(&subsample(&base, k as usize), gravity(false, 0.5, eps)?)?;
@@ -497,6 +497,7 @@ pub fn nbody(
     for (j, r) in runs.iter().enumerate() {
         let mut row = row(&r.row.method, r.row.max_cluster, r.row.theta, &times[j]);
         row.force_error_rms = r.row.force_error_rms;
+        row.model.clone_from(&r.row.model);
         if r.timing_only {
             rows.push(row);
             pictures.push([Vec::new(), Vec::new(), Vec::new()]);
@@ -552,15 +553,24 @@ pub fn nbody(
     let first_slod = runs.iter().position(|r| r.row.method == "slod");
     let owners: Vec<Option<Vec<u32>>> = runs.iter().map(|r| r.sim.owners()).collect();
     let shown_runs = shown(sizes).zip(first_slod).map(|(i, f)| {
-        let (j, sub) = (f + i, f + sizes.len() + i);
-        let sim = &runs[j].sim;
-        let slod = (
-            "rigid".to_string(),
-            sim.bodies(),
-            &pictures[j],
-            owners[j].as_deref(),
-        );
-        (sizes[i], vec![slod], &pictures[sub])
+        let slods = MODELS
+            .iter()
+            .enumerate()
+            .map(|(m, model)| {
+                let j = f + m * sizes.len() + i;
+                (
+                    model.to_string(),
+                    runs[j].sim.bodies(),
+                    &pictures[j],
+                    owners[j].as_deref(),
+                )
+            })
+            .collect();
+        (
+            sizes[i],
+            slods,
+            &pictures[f + MODELS.len() * sizes.len() + i],
+        )
     });
     let panels = snapshot_panels(
         (
@@ -615,5 +625,6 @@ pub fn demo_galaxy(seed: u64) -> SceneArgs {
         breadth: None,
         cell_breadths: None,
         bypass: true,
+        model: MotionModel::Rigid,
     }
 }

@@ -95,9 +95,10 @@ enum Command {
         /// Emitter clusters keep their first particle's velocity (§5.1).
         #[arg(long)]
         first_particle_velocity: bool,
-        /// Fountain: how clusters' members move: rigid (the paper's) or linear (first order).
-        #[arg(long, default_value = "linear")]
-        model: MotionModel,
+        /// How clusters' members move: rigid (the paper's) or linear (first order). Default:
+        /// linear for the fountain, rigid for the N-body scenes.
+        #[arg(long)]
+        model: Option<MotionModel>,
         /// Fountain, linear model: split clusters on their error estimate or on extent.
         #[arg(long, default_value = "error")]
         split_rule: SplitRule,
@@ -231,6 +232,7 @@ fn nbody_args(
     scale: Option<Scale>,
     seed: u64,
     max_cluster: u32,
+    model: MotionModel,
 ) -> nbody::SceneArgs {
     let stars = o.stars.unwrap_or(match scale {
         Some(Scale::Paper) => 10_000,
@@ -251,6 +253,7 @@ fn nbody_args(
         breadth: o.breadth,
         cell_breadths: o.galaxy_cell_breadths,
         bypass: !o.no_bypass,
+        model,
     }
 }
 
@@ -277,9 +280,17 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             seed,
             json,
             flamegraph,
+            model,
             ..
         } => {
-            let a = nbody_args(sn, &o, scale, seed, max_cluster);
+            let a = nbody_args(
+                sn,
+                &o,
+                scale,
+                seed,
+                max_cluster,
+                model.unwrap_or(MotionModel::Rigid),
+            );
             let guard = start_profile(flamegraph.is_some())?;
             nbody::run(
                 &a,
@@ -311,7 +322,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         } => {
             let scale = scale.unwrap_or(Scale::Paper);
             let opts = FountainOpts {
-                model,
+                model: model.unwrap_or_default(),
                 split_rule,
                 first_particle_velocity,
                 cell_breadths,
@@ -375,7 +386,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     &dir,
                 )?
             } else {
-                let a = nbody_args(scene, &o, scale, seed, 1);
+                let a = nbody_args(scene, &o, scale, seed, 1, MotionModel::Rigid);
                 compare::nbody(&a, &sizes, seconds.unwrap_or(1.0), direct_steps, &dir)?
             };
             compare::print(&report, &dir);

@@ -2,6 +2,7 @@
 
 use serde::Serialize;
 use slod::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
+use slod::motion::MotionModel;
 use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::scene::galaxy::{galaxy, GalaxyConfig};
 use slod::scene::plummer::{plummer, PlummerConfig};
@@ -31,6 +32,7 @@ pub struct SceneArgs {
     pub breadth: Option<f32>,
     pub cell_breadths: Option<f32>,
     pub bypass: bool,
+    pub model: MotionModel,
 }
 
 /// The scene for `a` at maximum cluster size `k`.
@@ -47,6 +49,7 @@ pub fn scene(a: &SceneArgs, k: u32) -> slod::Result<NbodyScene> {
                 breadth: a.breadth,
                 cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
                 bypass: a.bypass,
+                model: a.model,
                 ..d
             })
         }
@@ -57,6 +60,7 @@ pub fn scene(a: &SceneArgs, k: u32) -> slod::Result<NbodyScene> {
                 seed: a.seed,
                 max_cluster: k,
                 softening: a.softening.unwrap_or(d.softening),
+                model: a.model,
                 ..d
             })
         }

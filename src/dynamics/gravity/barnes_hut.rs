@@ -38,7 +38,8 @@
 //! Zero-mass bodies are targets like any other and pull nothing; zero-mass nodes are skipped.
 
 use super::kernel::{accel, accel_quad, potential, QuadList, SourceList};
-use super::{check_bodies, check_softening, Bodies};
+use super::tidal::{accel_tidal, TidalOut, TIDAL};
+use super::{check_bodies, check_smoothing, check_softening, Bodies};
 use crate::error::{Result, SlodError};
 use crate::sim::ms;
 use bumpalo::collections::Vec as BVec;
@@ -208,7 +209,19 @@ impl BarnesHut {
 
     /// Accelerations of every body from every body, into `acc` (resized).
     pub fn accelerations(&mut self, bodies: Bodies, acc: &mut [Vec<f64>; 3]) -> Result<ForceStats> {
+        self.accelerations_tidal(bodies, acc, None)
+    }
+
+    /// [`Self::accelerations`], and the tidal tensors ([`super::tidal`]) into `tidal` when
+    /// given, from the same walk.
+    pub fn accelerations_tidal(
+        &mut self,
+        bodies: Bodies,
+        acc: &mut [Vec<f64>; 3],
+        tidal: Option<TidalOut>,
+    ) -> Result<ForceStats> {
         check_bodies(&bodies)?;
+        check_smoothing(tidal.as_ref().map(|t| t.smoothing2), bodies.len())?;
         self.reset();
         let t0 = Instant::now();
         let (theta, pools) = (self.theta, &mut self.pools);
@@ -217,13 +230,21 @@ impl BarnesHut {
         let build_ms = ms(t0);
         let t1 = Instant::now();
         let eps2 = (self.softening * self.softening) as f32;
-        let kind = Kind::Accel(self.quadrupole);
-        let interactions = evaluate(&tree, &[&tree], eps2, kind, acc);
+        let kind = self.kind(tidal.is_some());
+        let interactions = evaluate(&tree, &[&tree], eps2, kind, acc, tidal);
         Ok(ForceStats {
             interactions,
             build_ms,
             force_ms: ms(t1),
         })
+    }
+
+    fn kind(&self, tidal: bool) -> Kind {
+        if tidal {
+            Kind::Tidal(self.quadrupole)
+        } else {
+            Kind::Accel(self.quadrupole)
+        }
     }
 
     /// Mass-partitioned evaluation (§6.1): one tree over the heavy bodies and one over the
@@ -237,8 +258,27 @@ impl BarnesHut {
         acc_heavy: &mut [Vec<f64>; 3],
         acc_light: &mut [Vec<f64>; 3],
     ) -> Result<ForceStats> {
+        self.accelerations_partitioned_tidal(heavy, light, bypass, acc_heavy, acc_light, None)
+    }
+
+    /// [`Self::accelerations_partitioned`], and the tidal tensors of the heavy and the light
+    /// bodies when given.
+    #[allow(clippy::too_many_arguments)]
+    pub fn accelerations_partitioned_tidal(
+        &mut self,
+        heavy: Bodies,
+        light: Bodies,
+        bypass: bool,
+        acc_heavy: &mut [Vec<f64>; 3],
+        acc_light: &mut [Vec<f64>; 3],
+        tidal: Option<(TidalOut, TidalOut)>,
+    ) -> Result<ForceStats> {
         check_bodies(&heavy)?;
         check_bodies(&light)?;
+        if let Some((h, l)) = &tidal {
+            check_smoothing(Some(h.smoothing2), heavy.len())?;
+            check_smoothing(Some(l.smoothing2), light.len())?;
+        }
         self.reset();
         let t0 = Instant::now();
         let (theta, pools) = (self.theta, &mut self.pools);
@@ -258,9 +298,13 @@ impl BarnesHut {
         let t1 = Instant::now();
         let eps2 = (self.softening * self.softening) as f32;
         let heavy_sources: &[&Tree] = if bypass { &[&th] } else { &[&th, &tl] };
-        let kind = Kind::Accel(self.quadrupole);
-        let mut interactions = evaluate(&th, heavy_sources, eps2, kind, acc_heavy);
-        interactions += evaluate(&tl, &[&th, &tl], eps2, kind, acc_light);
+        let kind = self.kind(tidal.is_some());
+        let (tidal_heavy, tidal_light) = match tidal {
+            Some((h, l)) => (Some(h), Some(l)),
+            None => (None, None),
+        };
+        let mut interactions = evaluate(&th, heavy_sources, eps2, kind, acc_heavy, tidal_heavy);
+        interactions += evaluate(&tl, &[&th, &tl], eps2, kind, acc_light, tidal_light);
         Ok(ForceStats {
             interactions,
             build_ms,
@@ -276,7 +320,7 @@ impl BarnesHut {
         let tree = build(&self.main, pools, &bodies, theta);
         let eps2 = (self.softening * self.softening) as f32;
         let mut pot = [Vec::new(), Vec::new(), Vec::new()];
-        evaluate(&tree, &[&tree], eps2, Kind::Potential, &mut pot);
+        evaluate(&tree, &[&tree], eps2, Kind::Potential, &mut pot, None);
         // Every body meets itself in its own leaf (r = 0, so −m/ε when ε > 0): remove it as
         // the kernel computed it, one f32 product. (Its presence in the f32 lane sum costs a
         // few bits when m/ε is large against the potential: about 1e-6 of the energy.)
@@ -641,22 +685,27 @@ fn moments_of(s: &Sorted, a: usize, z: usize) -> Moments {
 enum Kind {
     /// Accelerations; with quadrupoles when `true`.
     Accel(bool),
+    /// Accelerations (with quadrupoles when `true`) and monopole tidal tensors.
+    Tidal(bool),
     /// Potentials (monopoles only).
     Potential,
 }
 
 /// Walks `sources` once per group of `targets` and runs the kernel for each target; writes
 /// accelerations (or, for [`Kind::Potential`], potentials into `out[0]`) in the targets' input
-/// order. Returns the interactions.
+/// order, and for [`Kind::Tidal`] the tidal tensors into `tidal`. Returns the interactions.
 fn evaluate(
     targets: &Tree,
     sources: &[&Tree],
     eps2: f32,
     kind: Kind,
     out: &mut [Vec<f64>; 3],
+    tidal: Option<TidalOut>,
 ) -> u64 {
     let n = targets.order.len();
-    let mut sorted = vec![[0.0f32; 3]; n];
+    let smoothing = tidal.as_ref().map(|t| t.smoothing2);
+    // Per sorted target: acceleration (or potential) then the tidal components.
+    let mut sorted = vec![[0.0f32; 4 + TIDAL]; n];
     // Groups partition the sorted targets in order, so each gets its own output slice.
     let mut slices = Vec::with_capacity(targets.groups.len());
     let mut rest = &mut sorted[..];
@@ -665,6 +714,7 @@ fn evaluate(
         slices.push(h);
         rest = t;
     }
+    let quads_on = matches!(kind, Kind::Accel(true) | Kind::Tidal(true));
     let interactions: u64 = slices
         .into_par_iter()
         .zip(targets.groups.par_iter())
@@ -681,23 +731,41 @@ fn evaluate(
                 let hi = [max(tx), max(ty), max(tz)];
                 list.clear();
                 quads.clear();
-                let quads_on = kind == Kind::Accel(true);
                 for src in sources {
                     gather(src, lo, hi, list, quads_on.then_some(&mut *quads));
                 }
                 let used = (list.len() + quads.len()) as u64;
                 list.pad();
                 quads.pad();
+                let add = |a: [f32; 3], b: [f32; 3]| [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
                 for (k, d) in dst.iter_mut().enumerate() {
                     let t = [tx[k], ty[k], tz[k]];
-                    *d = match kind {
-                        Kind::Accel(false) => accel(t, list, eps2),
-                        Kind::Accel(true) => {
-                            let (a, b) = (accel(t, list, eps2), accel_quad(t, quads, eps2));
-                            [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+                    let h2 = smoothing.map_or(0.0, |h| h[targets.order[st + k] as usize] as f32);
+                    let (a, tt, conc) = match kind {
+                        Kind::Accel(false) => (accel(t, list, eps2), [0.0; TIDAL], 1.0),
+                        Kind::Accel(true) => (
+                            add(accel(t, list, eps2), accel_quad(t, quads, eps2)),
+                            [0.0; TIDAL],
+                            1.0,
+                        ),
+                        Kind::Tidal(false) => accel_tidal(t, list, eps2, h2),
+                        Kind::Tidal(true) => {
+                            // The concentration of the opened part (accepted nodes are far).
+                            let (a, t1, c) = accel_tidal(t, list, eps2, h2);
+                            let (_, t2, _) = accel_tidal(t, &quads.mono, eps2, h2);
+                            (
+                                add(a, accel_quad(t, quads, eps2)),
+                                std::array::from_fn(|j| t1[j] + t2[j]),
+                                c,
+                            )
                         }
-                        Kind::Potential => [potential(t, list, eps2), 0.0, 0.0],
+                        Kind::Potential => {
+                            ([potential(t, list, eps2), 0.0, 0.0], [0.0; TIDAL], 1.0)
+                        }
                     };
+                    d[..3].copy_from_slice(&a);
+                    d[3..3 + TIDAL].copy_from_slice(&tt);
+                    d[3 + TIDAL] = conc;
                 }
                 used * c as u64
             },
@@ -708,11 +776,20 @@ fn evaluate(
         rank[i as usize] = s as u32;
     }
     let axes = if kind == Kind::Potential { 1 } else { 3 };
-    for (a, o) in out.iter_mut().enumerate().take(axes) {
+    let unsort = |o: &mut Vec<f64>, j: usize| {
         o.resize(n, 0.0);
         o.par_iter_mut()
             .zip(rank.par_iter())
-            .for_each(|(v, &r)| *v = f64::from(sorted[r as usize][a]));
+            .for_each(|(v, &r)| *v = f64::from(sorted[r as usize][j]));
+    };
+    for (a, o) in out.iter_mut().enumerate().take(axes) {
+        unsort(o, a);
+    }
+    if let Some(tidal) = tidal {
+        for (j, o) in tidal.out.iter_mut().enumerate() {
+            unsort(o, 3 + j);
+        }
+        unsort(tidal.concentration, 3 + TIDAL);
     }
     interactions
 }

@@ -5,6 +5,7 @@
 //! source list, so results do not depend on the thread count).
 
 use super::kernel::{accel_pot64, SourceList64};
+use super::tidal::{tidal64, TidalOut};
 use super::{check_bodies, Bodies};
 use crate::error::Result;
 use rayon::prelude::*;
@@ -38,10 +39,17 @@ impl DirectSum {
     /// Accelerations of every body from every body, into `acc` (resized). Returns the number
     /// of pair interactions.
     pub fn accelerations(&mut self, bodies: Bodies, acc: &mut [Vec<f64>; 3]) -> Result<u64> {
-        check_bodies(&bodies)?;
-        let sources = SourceList64::new(bodies.pos, bodies.mass);
-        self.sum(bodies.pos, &sources, acc, None);
-        Ok((bodies.len() * bodies.len()) as u64)
+        self.accelerations_tidal(bodies, acc, None)
+    }
+
+    /// [`Self::accelerations`], and the tidal tensors into `tidal` when given.
+    pub fn accelerations_tidal(
+        &mut self,
+        bodies: Bodies,
+        acc: &mut [Vec<f64>; 3],
+        tidal: Option<TidalOut>,
+    ) -> Result<u64> {
+        self.accelerations_from_tidal(bodies.pos, bodies, acc, tidal)
     }
 
     /// Accelerations of `targets` from `sources` (separate sets), into `acc` (resized).
@@ -51,10 +59,41 @@ impl DirectSum {
         sources: Bodies,
         acc: &mut [Vec<f64>; 3],
     ) -> Result<u64> {
+        self.accelerations_from_tidal(targets, sources, acc, None)
+    }
+
+    /// [`Self::accelerations_from`], and the tidal tensors into `tidal` when given.
+    pub fn accelerations_from_tidal(
+        &mut self,
+        targets: [&[f64]; 3],
+        sources: Bodies,
+        acc: &mut [Vec<f64>; 3],
+        tidal: Option<TidalOut>,
+    ) -> Result<u64> {
         check_bodies(&sources)?;
         super::check_positions(targets)?;
+        super::check_smoothing(tidal.as_ref().map(|t| t.smoothing2), targets[0].len())?;
         let list = SourceList64::new(sources.pos, sources.mass);
         self.sum(targets, &list, acc, None);
+        if let Some(tidal) = tidal {
+            let eps2 = self.softening * self.softening;
+            let n = targets[0].len();
+            let h2 = tidal.smoothing2;
+            let tt: Vec<([f64; 6], f64)> = (0..n)
+                .into_par_iter()
+                .with_min_len(TARGET_CHUNK)
+                .map(|j| {
+                    let t = [targets[0][j], targets[1][j], targets[2][j]];
+                    tidal64(t, &list, eps2, h2[j])
+                })
+                .collect();
+            for (c, o) in tidal.out.iter_mut().enumerate() {
+                o.clear();
+                o.extend(tt.iter().map(|t| t.0[c]));
+            }
+            tidal.concentration.clear();
+            tidal.concentration.extend(tt.iter().map(|t| t.1));
+        }
         Ok((targets[0].len() * sources.len()) as u64)
     }
 

@@ -94,7 +94,7 @@ impl SourceList {
 
 /// One source's pull per unit target mass: `m / r³` with the zero-separation guard.
 #[inline(always)]
-fn pull(dx: f32, dy: f32, dz: f32, m: f32, eps2: f32) -> f32 {
+pub(super) fn pull(dx: f32, dy: f32, dz: f32, m: f32, eps2: f32) -> f32 {
     let r2 = dx * dx + dy * dy + dz * dz + eps2;
     let inv = if r2 > 0.0 {
         1.0 / (r2 * r2.sqrt())
@@ -118,7 +118,7 @@ pub fn accel_scalar(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
 }
 
 #[inline(always)]
-fn accel_lanes(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
+pub(super) fn accel_lanes(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
     debug_assert!(s.len().is_multiple_of(LANES));
     let mut ax = [0.0f32; LANES];
     let mut ay = [0.0f32; LANES];
@@ -145,7 +145,7 @@ fn accel_lanes(t: [f32; 3], s: &SourceList, eps2: f32) -> [f32; 3] {
 
 /// Lane sums added pairwise in a fixed order.
 #[inline(always)]
-fn hsum(v: &[f32; LANES]) -> f32 {
+pub(super) fn hsum(v: &[f32; LANES]) -> f32 {
     ((v[0] + v[4]) + (v[2] + v[6])) + ((v[1] + v[5]) + (v[3] + v[7]))
 }
 
@@ -154,7 +154,7 @@ fn hsum(v: &[f32; LANES]) -> f32 {
 /// Barnes-Hut's own error.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn rsqrt_newton(r2: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+pub(super) fn rsqrt_newton(r2: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     use std::arch::x86_64::*;
     let y = _mm256_rsqrt_ps(r2);
     let y = _mm256_mul_ps(

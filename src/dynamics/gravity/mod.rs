@@ -9,9 +9,11 @@
 pub mod barnes_hut;
 pub mod direct;
 pub mod kernel;
+pub mod tidal;
 
 pub use barnes_hut::{BarnesHut, BuildStats, ForceStats};
 pub use direct::DirectSum;
+pub use tidal::{TidalOut, TIDAL};
 
 use crate::error::{Result, SlodError};
 use crate::sim::ms;
@@ -75,6 +77,26 @@ pub(crate) fn check_positions(pos: [&[f64]; 3]) -> Result<()> {
     Ok(())
 }
 
+/// Tidal smoothing: one finite `h² >= 0` per target.
+pub(crate) fn check_smoothing(s: Option<&[f64]>, n: usize) -> Result<()> {
+    let Some(s) = s else { return Ok(()) };
+    if s.len() != n {
+        return Err(SlodError::BadParameter {
+            name: "tidal smoothing",
+            value: s.len() as f64,
+            why: "there must be one smoothing length per target",
+        });
+    }
+    match s.iter().find(|h| !(h.is_finite() && **h >= 0.0)) {
+        Some(&h) => Err(SlodError::BadParameter {
+            name: "tidal smoothing",
+            value: h,
+            why: "smoothing lengths² must be finite and >= 0",
+        }),
+        None => Ok(()),
+    }
+}
+
 pub(crate) fn check_bodies(b: &Bodies) -> Result<()> {
     check_positions(b.pos)?;
     if b.pos[0].len() != b.mass.len() {
@@ -113,9 +135,19 @@ pub enum Gravity {
 impl Gravity {
     /// Accelerations of every body from every body, into `acc` (resized).
     pub fn accelerations(&mut self, bodies: Bodies, acc: &mut [Vec<f64>; 3]) -> Result<ForceStats> {
+        self.accelerations_tidal(bodies, acc, None)
+    }
+
+    /// [`Self::accelerations`], and the tidal tensors ([`tidal`]) into `tidal` when given.
+    pub fn accelerations_tidal(
+        &mut self,
+        bodies: Bodies,
+        acc: &mut [Vec<f64>; 3],
+        tidal: Option<TidalOut>,
+    ) -> Result<ForceStats> {
         match self {
-            Self::Direct(d) => timed(|| d.accelerations(bodies, acc)),
-            Self::BarnesHut(b) => b.accelerations(bodies, acc),
+            Self::Direct(d) => timed(|| d.accelerations_tidal(bodies, acc, tidal)),
+            Self::BarnesHut(b) => b.accelerations_tidal(bodies, acc, tidal),
         }
     }
 
@@ -129,6 +161,21 @@ impl Gravity {
         acc_heavy: &mut [Vec<f64>; 3],
         acc_light: &mut [Vec<f64>; 3],
     ) -> Result<ForceStats> {
+        self.accelerations_partitioned_tidal(heavy, light, bypass, acc_heavy, acc_light, None)
+    }
+
+    /// [`Self::accelerations_partitioned`], and the heavy and light bodies' tidal tensors
+    /// when given.
+    #[allow(clippy::too_many_arguments)]
+    pub fn accelerations_partitioned_tidal(
+        &mut self,
+        heavy: Bodies,
+        light: Bodies,
+        bypass: bool,
+        acc_heavy: &mut [Vec<f64>; 3],
+        acc_light: &mut [Vec<f64>; 3],
+        tidal: Option<(TidalOut, TidalOut)>,
+    ) -> Result<ForceStats> {
         match self {
             Self::Direct(d) => timed(|| {
                 // Direct sum over the union, built once: heavy bodies first.
@@ -136,15 +183,16 @@ impl Gravity {
                     std::array::from_fn(|a| [heavy.pos[a], light.pos[a]].concat());
                 let all_m = [heavy.mass, light.mass].concat();
                 let all_b = Bodies::new([&all[0], &all[1], &all[2]], &all_m);
-                let heavy_interactions = if bypass {
-                    d.accelerations(heavy, acc_heavy)?
-                } else {
-                    d.accelerations_from(heavy.pos, all_b, acc_heavy)?
+                let (th, tl) = match tidal {
+                    Some((h, l)) => (Some(h), Some(l)),
+                    None => (None, None),
                 };
-                Ok(heavy_interactions + d.accelerations_from(light.pos, all_b, acc_light)?)
+                let heavy_sources = if bypass { heavy } else { all_b };
+                let n = d.accelerations_from_tidal(heavy.pos, heavy_sources, acc_heavy, th)?;
+                Ok(n + d.accelerations_from_tidal(light.pos, all_b, acc_light, tl)?)
             }),
             Self::BarnesHut(b) => {
-                b.accelerations_partitioned(heavy, light, bypass, acc_heavy, acc_light)
+                b.accelerations_partitioned_tidal(heavy, light, bypass, acc_heavy, acc_light, tidal)
             }
         }
     }

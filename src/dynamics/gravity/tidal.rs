@@ -1,0 +1,340 @@
+//! Tidal tensors: the Jacobian `T = ∂a/∂x` of the softened acceleration at a target, what the
+//! linear motion model ([`crate::motion`], `PhiShape::Tidal`) needs to carry a cluster's
+//! members along its centre's orbit (issue 9: "the tidal tensor at each cluster centre comes
+//! from the same Barnes-Hut walk that gives its acceleration").
+//!
+//! With `d = x_j − x`, `s = |d|² + ε²`, one source pulls `a = m d / s^{3/2}`, and
+//!
+//! `T = Σ m (3 d dᵀ / s^{5/2} − I / s^{3/2})`,
+//!
+//! symmetric, stored as xx, yy, zz, xy, xz, yz. Its trace is `−3 Σ m ε² / s^{5/2}` (Poisson's
+//! equation for the softened density; zero without softening).
+//!
+//! **Smoothing over the cluster.** A cluster's members sit up to its radius `h` from the
+//! centre, and the field is linear over that spread only when every source is farther than
+//! `h`. A star passing through a cluster makes `T` at the centre as large as `m/ε³`, and
+//! applying that to members `h` away gives them pulls far larger than the star's real one (a
+//! test showed a linear galaxy's energy drift 10× the rigid one's until this was added). So
+//! the tensor is taken with the softening `s_T = |d|² + ε² + h²` per target: unchanged for
+//! sources farther than `h`, and for nearer ones the mean tidal field over a region of size
+//! `h`, which is the linear map that fits the force across the members. The acceleration
+//! keeps `ε` (it is exact at the centre).
+//!
+//! **Concentration.** Beside `T` the kernel returns `Σ m/s^{3/2} / Σ m/s_T^{3/2}` (the first
+//! sum is the acceleration's own weights, so this is free): 1 when every source is far
+//! against `h`, large when a source sits inside the cluster. There the field is not linear
+//! across the members at all, and the linear model splits the cluster
+//! ([`crate::tree::rules::CONCENTRATION_MAX`]). Only monopoles contribute: an
+//! accepted node's tidal field is its point mass's, also when its quadrupole moves the
+//! acceleration (the quadrupole's tidal term is one order smaller again in `size/distance`).
+//!
+//! Per source the kernel shares the acceleration's `1/sqrt(s)` and adds one product for
+//! `3 m / s^{5/2}` and six multiply-adds; the `−I/s^{3/2}` term is the sum of the
+//! acceleration's own weights, subtracted from the diagonal once at the end. As in
+//! [`super::kernel`], there is a scalar reference, a portable lane kernel and an AVX2 build,
+//! and tests check that they agree; the acceleration comes out bit-identical to
+//! [`super::kernel::accel`]'s, so switching tidal tensors on does not change the orbits.
+
+use super::kernel::{hsum, pull, SourceList, SourceList64, LANES};
+
+/// Tidal tensor components in storage order.
+pub const TIDAL: usize = 6;
+
+/// The symmetric 3×3 matrix of components xx, yy, zz, xy, xz, yz.
+#[inline]
+pub fn matrix(t: [f64; TIDAL]) -> [[f64; 3]; 3] {
+    [[t[0], t[3], t[4]], [t[3], t[1], t[5]], [t[4], t[5], t[2]]]
+}
+
+/// Scalar reference of [`accel_tidal`].
+pub fn accel_tidal_scalar(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTidal {
+    let (mut a, mut tt, mut w, mut w0) = ([0.0f32; 3], [0.0f32; TIDAL], 0.0f32, 0.0f32);
+    for j in 0..s.len() {
+        let d = [s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]];
+        let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2;
+        if r2 <= 0.0 {
+            continue;
+        }
+        let y = 1.0 / r2.sqrt();
+        let k = s.m[j] * y * y * y;
+        for ax in 0..3 {
+            a[ax] += k * d[ax];
+        }
+        w0 += k;
+        let yt = 1.0 / (r2 + h2).sqrt();
+        let kt = s.m[j] * yt * yt * yt;
+        let q = 3.0 * kt * yt * yt;
+        w += kt;
+        tt[0] += q * d[0] * d[0];
+        tt[1] += q * d[1] * d[1];
+        tt[2] += q * d[2] * d[2];
+        tt[3] += q * d[0] * d[1];
+        tt[4] += q * d[0] * d[2];
+        tt[5] += q * d[1] * d[2];
+    }
+    for c in &mut tt[..3] {
+        *c -= w;
+    }
+    (a, tt, concentration(w0, w))
+}
+
+/// `w0 / wt`, 1 where there is no weight.
+#[inline(always)]
+fn concentration(w0: f32, wt: f32) -> f32 {
+    if wt > 0.0 {
+        w0 / wt
+    } else {
+        1.0
+    }
+}
+
+/// What a tidal kernel returns: acceleration, tensor, concentration.
+pub type AccelTidal = ([f32; 3], [f32; TIDAL], f32);
+
+#[inline(always)]
+fn accel_tidal_lanes(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTidal {
+    debug_assert!(s.len().is_multiple_of(LANES));
+    let mut acc = [[0.0f32; LANES]; 3];
+    let mut tt = [[0.0f32; LANES]; TIDAL];
+    let mut w = [0.0f32; LANES];
+    let mut w0 = [0.0f32; LANES];
+    let (x, _) = s.x.as_chunks::<LANES>();
+    let (y, _) = s.y.as_chunks::<LANES>();
+    let (z, _) = s.z.as_chunks::<LANES>();
+    let (m, _) = s.m.as_chunks::<LANES>();
+    for j in 0..m.len() {
+        let (x, y, z, m) = (&x[j], &y[j], &z[j], &m[j]);
+        for l in 0..LANES {
+            let d = [x[l] - t[0], y[l] - t[1], z[l] - t[2]];
+            // The plain kernel's pull (so the acceleration has its bits); the tensor's weights
+            // with the cluster's smoothing.
+            let k = pull(d[0], d[1], d[2], m[l], eps2);
+            for ax in 0..3 {
+                acc[ax][l] += k * d[ax];
+            }
+            w0[l] += k;
+            let kt = pull(d[0], d[1], d[2], m[l], eps2 + h2);
+            let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2 + h2;
+            let q = if r2 > 0.0 { 3.0 * kt / r2 } else { 0.0 };
+            w[l] += kt;
+            tt[0][l] += q * d[0] * d[0];
+            tt[1][l] += q * d[1] * d[1];
+            tt[2][l] += q * d[2] * d[2];
+            tt[3][l] += q * d[0] * d[1];
+            tt[4][l] += q * d[0] * d[2];
+            tt[5][l] += q * d[1] * d[2];
+        }
+    }
+    let w = hsum(&w);
+    let mut out = tt.map(|v| hsum(&v));
+    for c in &mut out[..3] {
+        *c -= w;
+    }
+    (acc.map(|v| hsum(&v)), out, concentration(hsum(&w0), w))
+}
+
+/// [`accel_tidal_lanes`] in AVX2 intrinsics, the acceleration's operations exactly as in
+/// [`super::kernel`]'s AVX2 kernel (so its bits are the same) and the tensor's after them.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn accel_tidal_avx2(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTidal {
+    use super::kernel::rsqrt_newton;
+    use std::arch::x86_64::*;
+    debug_assert!(s.len().is_multiple_of(LANES));
+    let (tx, ty, tz) = (
+        _mm256_set1_ps(t[0]),
+        _mm256_set1_ps(t[1]),
+        _mm256_set1_ps(t[2]),
+    );
+    let (e2, zero, three, hh) = (
+        _mm256_set1_ps(eps2),
+        _mm256_setzero_ps(),
+        _mm256_set1_ps(3.0),
+        _mm256_set1_ps(h2),
+    );
+    let (mut ax, mut ay, mut az, mut w, mut w0) = (zero, zero, zero, zero, zero);
+    let mut tt = [zero; TIDAL];
+    let n = s.len().min(s.x.len()).min(s.y.len()).min(s.z.len());
+    let mut j = 0;
+    while j + LANES <= n {
+        // SAFETY: j + 8 <= n <= the length of every list array.
+        let (x, y, z, m) = unsafe {
+            (
+                _mm256_loadu_ps(s.x.as_ptr().add(j)),
+                _mm256_loadu_ps(s.y.as_ptr().add(j)),
+                _mm256_loadu_ps(s.z.as_ptr().add(j)),
+                _mm256_loadu_ps(s.m.as_ptr().add(j)),
+            )
+        };
+        let (dx, dy, dz) = (
+            _mm256_sub_ps(x, tx),
+            _mm256_sub_ps(y, ty),
+            _mm256_sub_ps(z, tz),
+        );
+        let r2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
+        let inv = rsqrt_newton(r2);
+        let inv2 = _mm256_mul_ps(inv, inv);
+        let k = _mm256_mul_ps(m, _mm256_mul_ps(inv2, inv));
+        ax = _mm256_fmadd_ps(k, dx, ax);
+        ay = _mm256_fmadd_ps(k, dy, ay);
+        az = _mm256_fmadd_ps(k, dz, az);
+        w0 = _mm256_add_ps(w0, k);
+        let it = rsqrt_newton(_mm256_add_ps(r2, hh));
+        let it2 = _mm256_mul_ps(it, it);
+        let kt = _mm256_mul_ps(m, _mm256_mul_ps(it2, it));
+        w = _mm256_add_ps(w, kt);
+        let q = _mm256_mul_ps(_mm256_mul_ps(three, kt), it2);
+        let (qx, qy) = (_mm256_mul_ps(q, dx), _mm256_mul_ps(q, dy));
+        tt[0] = _mm256_fmadd_ps(qx, dx, tt[0]);
+        tt[1] = _mm256_fmadd_ps(qy, dy, tt[1]);
+        tt[2] = _mm256_fmadd_ps(_mm256_mul_ps(q, dz), dz, tt[2]);
+        tt[3] = _mm256_fmadd_ps(qx, dy, tt[3]);
+        tt[4] = _mm256_fmadd_ps(qx, dz, tt[4]);
+        tt[5] = _mm256_fmadd_ps(qy, dz, tt[5]);
+        j += LANES;
+    }
+    let lanes = |v: __m256| {
+        let mut o = [0.0f32; LANES];
+        // SAFETY: `o` holds exactly 8 f32.
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
+        hsum(&o)
+    };
+    let wsum = lanes(w);
+    let mut out = tt.map(lanes);
+    for c in &mut out[..3] {
+        *c -= wsum;
+    }
+    (
+        [lanes(ax), lanes(ay), lanes(az)],
+        out,
+        concentration(lanes(w0), wsum),
+    )
+}
+
+/// Acceleration (softening² `eps2`) and tidal tensor (smoothed by `h2` more) of a target at
+/// `t` from every entry of the padded list `s`.
+#[inline]
+pub fn accel_tidal(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTidal {
+    #[cfg(target_arch = "x86_64")]
+    if super::kernel::has_avx2() {
+        // SAFETY: the CPU supports AVX2 and FMA (checked just above).
+        return unsafe { accel_tidal_avx2(t, s, eps2, h2) };
+    }
+    accel_tidal_lanes(t, s, eps2, h2)
+}
+
+/// Where tidal tensors go, and each target's smoothing `h²` (the square of its cluster's
+/// radius; zero for a single body), in the targets' order.
+#[derive(Debug)]
+pub struct TidalOut<'a> {
+    /// Components per target, resized.
+    pub out: &'a mut [Vec<f64>; TIDAL],
+    /// Concentration per target (see the module docs), resized.
+    pub concentration: &'a mut Vec<f64>,
+    /// `h²` per target.
+    pub smoothing2: &'a [f64],
+}
+
+/// `f64` tidal tensor at `t` from every entry of `s` with softening² `eps2` and smoothing
+/// `h2`, and the concentration (direct summation; zero separations contribute nothing).
+/// Scalar: direct summation serves small systems and tests.
+pub fn tidal64(t: [f64; 3], s: &SourceList64, eps2: f64, h2: f64) -> ([f64; TIDAL], f64) {
+    let (mut tt, mut w, mut w0) = ([0.0f64; TIDAL], 0.0f64, 0.0f64);
+    for j in 0..s.m.len() {
+        let d = [s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]];
+        let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2;
+        if r2 <= 0.0 || s.m[j] == 0.0 {
+            continue;
+        }
+        w0 += s.m[j] / (r2 * r2.sqrt());
+        let y = 1.0 / (r2 + h2).sqrt();
+        let k = s.m[j] * y * y * y;
+        let q = 3.0 * k * y * y;
+        w += k;
+        tt[0] += q * d[0] * d[0];
+        tt[1] += q * d[1] * d[1];
+        tt[2] += q * d[2] * d[2];
+        tt[3] += q * d[0] * d[1];
+        tt[4] += q * d[0] * d[2];
+        tt[5] += q * d[1] * d[2];
+    }
+    for c in &mut tt[..3] {
+        *c -= w;
+    }
+    (tt, if w > 0.0 { w0 / w } else { 1.0 })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::kernel::accel;
+    use super::*;
+
+    fn list(n: usize) -> SourceList {
+        let mut s = SourceList::default();
+        for j in 0..n {
+            let f = j as f32;
+            s.push(
+                (f * 0.37).sin() * 3.0,
+                (f * 0.91).cos() * 2.0,
+                (f * 0.13).sin(),
+                0.5 + (j % 5) as f32 * 0.1,
+            );
+        }
+        s.pad();
+        s
+    }
+
+    #[test]
+    fn lane_and_simd_kernels_agree_with_the_scalar_reference() {
+        let s = list(203);
+        for t in [[0.1f32, 0.2, 0.3], [2.0, -1.0, 0.5], [-3.0, 2.5, -0.2]] {
+            let (a0, t0, c0) = accel_tidal_scalar(t, &s, 1e-4, 0.01);
+            let (a1, t1, c1) = accel_tidal_lanes(t, &s, 1e-4, 0.01);
+            let (a2, t2, c2) = accel_tidal(t, &s, 1e-4, 0.01);
+            assert!(c0 > 1.0 && (c0 - c1).abs() < 1e-4 * c0 && (c0 - c2).abs() < 1e-4 * c0);
+            // With no smoothing the tensor is the derivative's (checked below in f64), and
+            // the concentration is 1.
+            let (_, t3, c3) = accel_tidal(t, &s, 1e-4, 0.0);
+            assert_ne!(t2, t3);
+            assert!((c3 - 1.0).abs() < 1e-5, "{c3}");
+            let scale = t0.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            for c in 0..TIDAL {
+                assert!((t0[c] - t1[c]).abs() <= 1e-4 * scale, "{c}: {t0:?} {t1:?}");
+                assert!((t0[c] - t2[c]).abs() <= 1e-4 * scale, "{c}: {t0:?} {t2:?}");
+            }
+            for ax in 0..3 {
+                assert!((a0[ax] - a1[ax]).abs() <= 1e-4 * a0[ax].abs().max(1e-3));
+            }
+            // The acceleration is the plain kernel's, bit for bit, in both builds.
+            assert_eq!(a2, accel(t, &s, 1e-4));
+            assert_eq!(a1, super::super::kernel::accel_lanes(t, &s, 1e-4));
+        }
+    }
+
+    #[test]
+    fn the_tensor_is_the_derivative_of_the_acceleration() {
+        // Central differences of the f64 direct acceleration against the f64 tensor.
+        let (x, y, z, m) = (
+            vec![1.0, -0.5, 0.3, 2.0],
+            vec![0.2, 0.8, -1.1, 0.1],
+            vec![-0.3, 0.4, 0.9, -0.7],
+            vec![1.0, 0.5, 2.0, 0.25],
+        );
+        let s = SourceList64::new([&x, &y, &z], &m);
+        let eps2 = 0.01;
+        let at = [0.1, -0.2, 0.05];
+        let tt = matrix(tidal64(at, &s, eps2, 0.0).0);
+        let h = 1e-5;
+        for j in 0..3 {
+            let (mut p, mut q) = (at, at);
+            p[j] += h;
+            q[j] -= h;
+            let (ap, _) = super::super::kernel::accel_pot64_scalar(p, &s, eps2);
+            let (aq, _) = super::super::kernel::accel_pot64_scalar(q, &s, eps2);
+            for i in 0..3 {
+                let fd = (ap[i] - aq[i]) / (2.0 * h);
+                assert!((fd - tt[i][j]).abs() < 1e-5 * (1.0 + fd.abs()), "{i}{j}");
+            }
+        }
+    }
+}
