@@ -50,6 +50,17 @@ for args in "--no-slod" "--max-cluster 1 --no-bypass" "--max-cluster 1" "--max-c
     $slod run galaxy --stars 10000 --seconds 2 --energy-every 2 $args | grep -E "^t=  2.00|^median"
 done | tee "$o/galaxy-ablation.txt"
 
+# Issue 9's galaxy: both motion models side by side (10,000 stars, 4 time units), energy and
+# Lagrangian radii once a time unit; then the heavy band's cluster size, both models, k = 32.
+$slod compare galaxy --stars 10000 --seconds 4 --out "$o/galaxy-models" | tee "$o/galaxy-models.txt"
+for h in 1 2 4 8; do
+    echo "== slod compare galaxy --stars 10000 --seconds 4 --sizes 32 --heavy-max-cluster $h"
+    $slod compare galaxy --stars 10000 --seconds 4 --sizes 32 --heavy-max-cluster "$h" \
+        --out "$o/galaxy-heavy-$h" | grep -E "^\| slod|^\| subsample|θ=1 "
+done | tee "$o/galaxy-heavy.txt"
+# What tidal tensors cost a Barnes-Hut interaction.
+cargo run --release --example tidal_cost | tee "$o/tidal-cost.txt"
+
 # The 1,000,000-star galaxy.
 for args in "--max-cluster 64" "--max-cluster 256 --heavy-max-cluster 64 --breadth 0.25"; do
     echo "== slod run galaxy --scale large --seconds 0.3 --energy-every 0 $args"

@@ -90,6 +90,22 @@ pub struct Report {
     pub rows: Vec<Row>,
     /// Step times over simulated time, per setting.
     pub frames: Vec<FrameSeries>,
+    /// N-body scenes: energy drift and Lagrangian radii once a time unit, per setting.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub evolution: Vec<Evolution>,
+}
+
+/// How an N-body run's energy and mass profile evolve (sampled once a time unit).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Evolution {
+    /// The setting, e.g. "slod rigid 16".
+    pub label: String,
+    /// Simulated time of each sample.
+    pub time: Vec<f64>,
+    /// `|E − E₀| / |E₀|` at each sample.
+    pub energy_drift: Vec<Option<f64>>,
+    /// Radii enclosing 10, 50 and 90 % of the mass at each sample.
+    pub lagrangian_radii: Vec<[f64; 3]>,
 }
 
 impl Row {

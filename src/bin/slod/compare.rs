@@ -13,7 +13,7 @@ use slod::motion::{MotionModel, SplitRule};
 use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::prelude::*;
 use slod::report::plot::{self, Panel};
-use slod::report::{FrameSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY};
+use slod::report::{Evolution, FrameSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY};
 use std::path::Path;
 use std::time::Instant;
 
@@ -251,6 +251,7 @@ pub fn fountain(
         steps,
         rows,
         frames,
+        evolution: Vec::new(),
     };
     write_all(&report, dir, &PAPER_FOUNTAIN)?;
     plot::frame_time_chart(
@@ -347,6 +348,7 @@ struct NbodyRun {
     e0: f64,
     p0: [f64; 3],
     scale: f64,
+    evolution: Evolution,
 }
 
 /// `slod compare galaxy|plummer`.
@@ -390,6 +392,7 @@ pub fn nbody(
                 e0,
                 p0,
                 scale,
+                evolution: Evolution::default(),
             });
             Ok(())
         };
@@ -450,9 +453,21 @@ pub fn nbody(
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let timing_only: Vec<bool> = runs.iter().map(|r| r.timing_only).collect();
     let active = |j: usize, s: usize| !timing_only[j] || s < direct_steps;
+    let per_unit = (1.0 / base.dt).round().max(1.0) as usize;
+    let mut st = ParticleStates::default();
     let times = lockstep(&mut runs, steps, &base.name, active, |r, t| {
         let sim = &mut r.sim;
         sim.step()?;
+        // Once a time unit (outside the step's own timings): energy and Lagrangian radii.
+        if !r.timing_only && (t.time.len() + 1).is_multiple_of(per_unit) {
+            sim.states(&mut st);
+            let e = &mut r.evolution;
+            e.time.push(sim.time());
+            e.energy_drift
+                .push(crate::nbody::relative_drift(st.total_energy(eps)?, r.e0));
+            e.lagrangian_radii
+                .push(lagrangian_radii([&st.pos[0], &st.pos[1], &st.pos[2]], &st.mass));
+        }
         t.extract
             .push(time_extraction(|o| sim.extract_positions(o), &mut out));
         t.step.push(sim.timings().total());
@@ -546,8 +561,17 @@ pub fn nbody(
         speed_reference: "barnes-hut θ=0.5".into(),
         seconds,
         steps,
-        rows,
         frames,
+        evolution: runs
+            .iter()
+            .enumerate()
+            .filter(|(_, r)| !r.timing_only)
+            .map(|(j, r)| Evolution {
+                label: rows[j].label(),
+                ..r.evolution.clone()
+            })
+            .collect(),
+        rows,
     };
     write_all(&report, dir, &PAPER_NBODY)?;
     let first_slod = runs.iter().position(|r| r.row.method == "slod");
@@ -607,6 +631,27 @@ pub fn print(report: &Report, dir: &Path) {
         report.speed_reference
     );
     print!("{}", report.markdown());
+    if !report.evolution.is_empty() {
+        println!("\nenergy drift and half-mass radius once a time unit:");
+        for e in &report.evolution {
+            let drift: Vec<String> = e
+                .energy_drift
+                .iter()
+                .map(|d| d.map_or("-".into(), |d| format!("{d:.1e}")))
+                .collect();
+            let r50: Vec<String> = e
+                .lagrangian_radii
+                .iter()
+                .map(|r| format!("{:.3}", r[1]))
+                .collect();
+            println!(
+                "  {:<20} drift {}  r50 {}",
+                e.label,
+                drift.join(" "),
+                r50.join(" ")
+            );
+        }
+    }
     println!(
         "wrote {0}/report.json, {0}/report.csv and {0}/{{speedup,pareto,frame_time,snapshots}}.png",
         dir.display()
