@@ -465,8 +465,10 @@ pub fn nbody(
             e.time.push(sim.time());
             e.energy_drift
                 .push(crate::nbody::relative_drift(st.total_energy(eps)?, r.e0));
-            e.lagrangian_radii
-                .push(lagrangian_radii([&st.pos[0], &st.pos[1], &st.pos[2]], &st.mass));
+            e.lagrangian_radii.push(lagrangian_radii(
+                [&st.pos[0], &st.pos[1], &st.pos[2]],
+                &st.mass,
+            ));
         }
         t.extract
             .push(time_extraction(|o| sim.extract_positions(o), &mut out));
