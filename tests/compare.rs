@@ -134,9 +134,9 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
         &[
             "plummer",
             "--stars",
-            "400",
+            "300",
             "--seconds",
-            "0.01",
+            "1",
             "--sizes",
             "8",
         ],
@@ -148,6 +148,23 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
         &["direct", "barnes-hut", "slod", "subsample"],
     );
     let rows = v["rows"].as_array().unwrap();
+    let models: Vec<&str> = rows
+        .iter()
+        .filter(|r| r["method"] == "slod")
+        .map(|r| r["model"].as_str().expect("every SLOD row names its model"))
+        .collect();
+    assert_eq!(models, ["rigid", "linear"]);
+    // One time unit: one sample of energy and Lagrangian radii for every run.
+    let evolution = v["evolution"]
+        .as_array()
+        .expect("N-body reports carry evolution");
+    assert_eq!(evolution.len(), rows.len());
+    for e in evolution {
+        assert_eq!(e["time"].as_array().unwrap().len(), 1, "{e}");
+        let radii = e["lagrangian_radii"][0].as_array().unwrap();
+        let r: Vec<f64> = radii.iter().map(|x| x.as_f64().unwrap()).collect();
+        assert!(r[0] > 0.0 && r[0] < r[1] && r[1] < r[2], "{e}");
+    }
     for f in [
         "energy_drift",
         "momentum_drift",
