@@ -263,7 +263,7 @@ fn cold_collapse_of_a_plummer_sphere_passes_its_bounce() {
     let (_, vmax, splits, drift) = run(MotionModel::Linear);
     eprintln!("cold collapse: energy drift rigid {rigid_drift:.3e}, linear {drift:.3e} ({splits} splits), top speed {vmax:.2}");
     assert!(splits > 0, "the collapse splits clusters");
-    // Measured: rigid 1.09, linear 0.10 (clusters near the centre split as the density
+    // Measured: rigid 1.09, linear 0.15 (clusters near the centre split as the density
     // rises, so the bounce is taken star by star where it matters).
     assert!(
         drift < 0.2 && drift < 0.25 * rigid_drift,

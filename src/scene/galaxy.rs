@@ -61,9 +61,10 @@ pub struct GalaxyConfig {
     /// Heavy clusters ignore the light ones (§6.1); light clusters always feel both.
     pub bypass: bool,
     /// How clusters' members move. Rigid by default: on this galaxy the linear model measured
-    /// the same density error (0.274 at every k, 10,000 stars, 4 time units: the heavy stars,
-    /// which are unclustered, set it), 2–4× the energy drift and 1.6× the step time (README,
-    /// "Galaxy: the two motion models").
+    /// the same density error (0.27 at every k, 10,000 stars, 4 time units: the heavy stars,
+    /// which are unclustered, set it) and a 2–4× lower energy drift, but it must split light
+    /// clusters wherever a heavy star sits inside one, and runs at 0.6× Barnes-Hut's speed
+    /// against the rigid model's 3–4.5× (README, "Galaxy: the two motion models").
     pub model: MotionModel,
 }
 

@@ -20,9 +20,15 @@
 //! `h`, which is the linear map that fits the force across the members. The acceleration
 //! keeps `ε` (it is exact at the centre).
 //!
-//! **Concentration.** Beside `T` the kernel returns `Σ m/s^{3/2} / Σ m/s_T^{3/2}` (the first
-//! sum is the acceleration's own weights, so this is free): 1 when every source is far
-//! against `h`, large when a source sits inside the cluster. There the field is not linear
+//! **The cluster's own mass.** The target's own body is in the list (zero separation): it
+//! pulls nothing, but its smoothed weight adds `−m/(ε² + h²)^{3/2}·I` to `T`, the central tidal
+//! field of a Plummer sphere of the cluster's mass and radius. That is kept on purpose: it is
+//! the members' mean pull on each other, which neither model has otherwise.
+//!
+//! **Concentration.** Beside `T` the kernel returns `Σ m/s^{3/2} / Σ m/s_T^{3/2}` over the
+//! other sources (the first sum is the acceleration's own weights, so this costs two masked
+//! adds): 1 when every source is far against `h`, large when a source sits inside the
+//! cluster. There the field is not linear
 //! across the members at all, and the linear model splits the cluster
 //! ([`crate::tree::rules::CONCENTRATION_MAX`]). Only monopoles contribute: an
 //! accepted node's tidal field is its point mass's, also when its quadrupole moves the
@@ -48,7 +54,8 @@ pub fn matrix(t: [f64; TIDAL]) -> [[f64; 3]; 3] {
 
 /// Scalar reference of [`accel_tidal`].
 pub fn accel_tidal_scalar(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTidal {
-    let (mut a, mut tt, mut w, mut w0) = ([0.0f32; 3], [0.0f32; TIDAL], 0.0f32, 0.0f32);
+    let (mut a, mut tt, mut w) = ([0.0f32; 3], [0.0f32; TIDAL], 0.0f32);
+    let (mut w0, mut wc) = (0.0f32, 0.0f32);
     for j in 0..s.len() {
         let d = [s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]];
         let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2;
@@ -60,11 +67,14 @@ pub fn accel_tidal_scalar(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> Ac
         for ax in 0..3 {
             a[ax] += k * d[ax];
         }
-        w0 += k;
         let yt = 1.0 / (r2 + h2).sqrt();
         let kt = s.m[j] * yt * yt * yt;
         let q = 3.0 * kt * yt * yt;
         w += kt;
+        if r2 > eps2 {
+            w0 += k;
+            wc += kt;
+        }
         tt[0] += q * d[0] * d[0];
         tt[1] += q * d[1] * d[1];
         tt[2] += q * d[2] * d[2];
@@ -75,7 +85,7 @@ pub fn accel_tidal_scalar(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> Ac
     for c in &mut tt[..3] {
         *c -= w;
     }
-    (a, tt, concentration(w0, w))
+    (a, tt, concentration(w0, wc))
 }
 
 /// `w0 / wt`, 1 where there is no weight.
@@ -98,6 +108,7 @@ fn accel_tidal_lanes(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTi
     let mut tt = [[0.0f32; LANES]; TIDAL];
     let mut w = [0.0f32; LANES];
     let mut w0 = [0.0f32; LANES];
+    let mut wc = [0.0f32; LANES];
     let (x, _) = s.x.as_chunks::<LANES>();
     let (y, _) = s.y.as_chunks::<LANES>();
     let (z, _) = s.z.as_chunks::<LANES>();
@@ -112,11 +123,14 @@ fn accel_tidal_lanes(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTi
             for ax in 0..3 {
                 acc[ax][l] += k * d[ax];
             }
-            w0[l] += k;
             let kt = pull(d[0], d[1], d[2], m[l], eps2 + h2);
-            let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2 + h2;
+            let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            let r2 = dd + eps2 + h2;
             let q = if r2 > 0.0 { 3.0 * kt / r2 } else { 0.0 };
             w[l] += kt;
+            let other = if dd > 0.0 { 1.0 } else { 0.0 };
+            w0[l] += other * k;
+            wc[l] += other * kt;
             tt[0][l] += q * d[0] * d[0];
             tt[1][l] += q * d[1] * d[1];
             tt[2][l] += q * d[2] * d[2];
@@ -130,7 +144,11 @@ fn accel_tidal_lanes(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTi
     for c in &mut out[..3] {
         *c -= w;
     }
-    (acc.map(|v| hsum(&v)), out, concentration(hsum(&w0), w))
+    (
+        acc.map(|v| hsum(&v)),
+        out,
+        concentration(hsum(&w0), hsum(&wc)),
+    )
 }
 
 /// [`accel_tidal_lanes`] in AVX2 intrinsics, the acceleration's operations exactly as in
@@ -152,7 +170,8 @@ fn accel_tidal_avx2(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTid
         _mm256_set1_ps(3.0),
         _mm256_set1_ps(h2),
     );
-    let (mut ax, mut ay, mut az, mut w, mut w0) = (zero, zero, zero, zero, zero);
+    let (mut ax, mut ay, mut az, mut w) = (zero, zero, zero, zero);
+    let (mut w0, mut wc) = (zero, zero);
     let mut tt = [zero; TIDAL];
     let n = s.len().min(s.x.len()).min(s.y.len()).min(s.z.len());
     let mut j = 0;
@@ -178,11 +197,14 @@ fn accel_tidal_avx2(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTid
         ax = _mm256_fmadd_ps(k, dx, ax);
         ay = _mm256_fmadd_ps(k, dy, ay);
         az = _mm256_fmadd_ps(k, dz, az);
-        w0 = _mm256_add_ps(w0, k);
         let it = rsqrt_newton(_mm256_add_ps(r2, hh));
         let it2 = _mm256_mul_ps(it, it);
         let kt = _mm256_mul_ps(m, _mm256_mul_ps(it2, it));
         w = _mm256_add_ps(w, kt);
+        // The concentration leaves out the target itself (zero separation: r2 = ε² exactly).
+        let other = _mm256_cmp_ps::<_CMP_GT_OQ>(r2, e2);
+        w0 = _mm256_add_ps(w0, _mm256_and_ps(k, other));
+        wc = _mm256_add_ps(wc, _mm256_and_ps(kt, other));
         let q = _mm256_mul_ps(_mm256_mul_ps(three, kt), it2);
         let (qx, qy) = (_mm256_mul_ps(q, dx), _mm256_mul_ps(q, dy));
         tt[0] = _mm256_fmadd_ps(qx, dx, tt[0]);
@@ -207,7 +229,7 @@ fn accel_tidal_avx2(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> AccelTid
     (
         [lanes(ax), lanes(ay), lanes(az)],
         out,
-        concentration(lanes(w0), wsum),
+        concentration(lanes(w0), lanes(wc)),
     )
 }
 
@@ -239,18 +261,21 @@ pub struct TidalOut<'a> {
 /// `h2`, and the concentration (direct summation; zero separations contribute nothing).
 /// Scalar: direct summation serves small systems and tests.
 pub fn tidal64(t: [f64; 3], s: &SourceList64, eps2: f64, h2: f64) -> ([f64; TIDAL], f64) {
-    let (mut tt, mut w, mut w0) = ([0.0f64; TIDAL], 0.0f64, 0.0f64);
+    let (mut tt, mut w, mut w0, mut wc) = ([0.0f64; TIDAL], 0.0f64, 0.0f64, 0.0f64);
     for j in 0..s.m.len() {
         let d = [s.x[j] - t[0], s.y[j] - t[1], s.z[j] - t[2]];
         let r2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] + eps2;
         if r2 <= 0.0 || s.m[j] == 0.0 {
             continue;
         }
-        w0 += s.m[j] / (r2 * r2.sqrt());
         let y = 1.0 / (r2 + h2).sqrt();
         let k = s.m[j] * y * y * y;
         let q = 3.0 * k * y * y;
         w += k;
+        if r2 > eps2 {
+            w0 += s.m[j] / (r2 * r2.sqrt());
+            wc += k;
+        }
         tt[0] += q * d[0] * d[0];
         tt[1] += q * d[1] * d[1];
         tt[2] += q * d[2] * d[2];
@@ -261,7 +286,7 @@ pub fn tidal64(t: [f64; 3], s: &SourceList64, eps2: f64, h2: f64) -> ([f64; TIDA
     for c in &mut tt[..3] {
         *c -= w;
     }
-    (tt, if w > 0.0 { w0 / w } else { 1.0 })
+    (tt, if wc > 0.0 { w0 / wc } else { 1.0 })
 }
 
 #[cfg(test)]
