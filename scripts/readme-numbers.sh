@@ -38,6 +38,26 @@ for args in "--cell-breadths 1" "--cell-breadths 2" "--cell-breadths 4" "--cell-
     $slod run fountain --scale large --seconds 15 --model rigid --max-cluster 32 $args | tail -1
 done | tee "$o/fountain-layout.txt"
 
+# The governor (§5.2) on the large fountain: the budget is 40 % of the no-SLOD median step at
+# 15 s; both policies, both motion models, and a budget at 60 %.
+base=$($slod run fountain --scale large --seconds 15 --no-slod | tail -1 | sed -E 's/.*step ([0-9.]+) ms.*/\1/')
+{
+    echo "no-SLOD median step $base ms"
+    echo "| run | budget ms | frames within 1.1 B after 1 s | frames to settle after 5 s | after 10 s | background max cluster, last 3 s |"
+    echo "|---|---|---|---|---|---|"
+    for pct in 40 60; do
+        b=$(python3 -c "print(round($base * $pct / 100, 3))")
+        for model in rigid linear; do
+            for g in model paper; do
+                $slod run fountain --scale large --seconds 15 --model $model --budget-ms "$b" \
+                    --governor $g --json "$o/governor-$model-$g-$pct.json" > /dev/null
+                python3 scripts/governor-summary.py "$o/governor-$model-$g-$pct.json" \
+                    "$model, $g, $pct % of no-SLOD"
+            done
+        done
+    done
+} | tee "$o/governor.txt"
+
 # The linear model's split rules (paper scale).
 $slod compare fountain --split-rule extent --out "$o/fountain-extent" | tee "$o/fountain-extent.txt"
 

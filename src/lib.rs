@@ -40,6 +40,7 @@ pub mod cluster;
 pub mod dynamics;
 pub mod emitter;
 pub mod error;
+pub mod governor;
 pub mod metrics;
 pub mod motion;
 pub mod nbody;

@@ -20,6 +20,7 @@ use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK, PAR_MI
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::motion::{PhiShape, SplitRule, LANES};
+use crate::roi::RoiParams;
 use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleInit, ParticleStore, NONE};
 use crate::tree::{rules, SlodTree};
@@ -233,6 +234,45 @@ impl SlodSim {
             e.insert(id, [m.pos, m.vel].concat().try_into().expect("six"));
         }
         m
+    }
+
+    /// ROI `r`'s partition parameters.
+    pub fn roi_params(&self, r: usize) -> Result<RoiParams> {
+        self.tree
+            .rois()
+            .get(r)
+            .map(|t| t.roi.params)
+            .ok_or(SlodError::NoSuchRoi(r))
+    }
+
+    /// Changes ROI `r`'s partition parameters (validated; see [`SlodTree::set_params`]).
+    pub fn set_roi_params(&mut self, r: usize, params: RoiParams) -> Result<()> {
+        self.tree
+            .set_params(&mut self.clusters, &mut self.store, r, params)
+    }
+
+    /// Applies a governor's decision ([`crate::governor`]): each ROI's maximum cluster size,
+    /// and its breadth and tolerance as `breadth_scale` times those of `base` (the
+    /// parameters the governor started from; the grid is left as it is, so nothing is
+    /// reinserted).
+    pub fn apply_governor(
+        &mut self,
+        base: &[RoiParams],
+        s: &crate::governor::Settings,
+    ) -> Result<()> {
+        for (r, (b, &k)) in base.iter().zip(&s.max_cluster).enumerate() {
+            let scale = s.breadth_scale as f32;
+            let p = RoiParams {
+                max_cluster: k,
+                max_breadth: b.max_breadth * scale,
+                tolerance: b.tolerance * scale,
+                ..self.roi_params(r)?
+            };
+            if p != self.roi_params(r)? {
+                self.set_roi_params(r, p)?;
+            }
+        }
+        Ok(())
     }
 
     /// Kills the particle with id `id` (as a death in a step would). O(particles): it searches

@@ -248,3 +248,48 @@ fn run_fountain_json_has_the_cost_accounting_fields() {
         assert!(frames.iter().any(|f| f["relocations"].as_u64() > Some(0)));
     }
 }
+
+#[test]
+fn run_fountain_with_a_budget_records_the_governor_every_frame() {
+    for governor in ["model", "paper"] {
+        let (stdout, frames) = run_json(
+            &[
+                "fountain",
+                "--seconds",
+                "2",
+                "--budget-ms",
+                "0.0001",
+                "--governor",
+                governor,
+            ],
+            &format!("fountain-governed-{governor}.json"),
+        );
+        assert!(stdout.contains("governor: budget 0.000 ms"), "{stdout}");
+        for f in &frames {
+            assert_eq!(f["budget_ms"].as_f64(), Some(0.0001), "{f}");
+            assert!(f["frame_ms"].as_f64().is_some_and(|t| t >= 0.0));
+            let rois = f["roi_max_cluster"].as_array().expect("every ROI's size");
+            assert_eq!(rois.last(), Some(&f["max_cluster"]));
+        }
+        // A budget no machine meets (0.1 µs): the background's size only grows.
+        let k: Vec<u64> = frames
+            .iter()
+            .map(|f| f["max_cluster"].as_u64().unwrap())
+            .collect();
+        assert!(k.windows(2).all(|w| w[1] >= w[0]), "{governor}: {k:?}");
+        assert!(k.last() > k.first(), "{governor}: {k:?}");
+    }
+    // Without a governor the fields are null; with --no-slod a budget is an error.
+    let (_, frames) = run_json(
+        &["fountain", "--seconds", "0.1"],
+        "fountain-ungoverned.json",
+    );
+    assert!(frames
+        .iter()
+        .all(|f| f["budget_ms"].is_null() && f["max_cluster"].is_null()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_slod"))
+        .args(["run", "fountain", "--no-slod", "--budget-ms", "5"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+}

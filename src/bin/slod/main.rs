@@ -6,6 +6,7 @@ mod nbody;
 use clap::{Parser, Subcommand};
 use serde::Serialize;
 use slod::baseline::{BaselineSim, BYTES_PER_PARTICLE};
+use slod::governor::{FrameCost, Governor, Policy};
 use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
 use std::time::Instant;
@@ -109,6 +110,13 @@ enum Command {
         /// particles a nozzle, 4 at paper scale; capped at --max-cluster).
         #[arg(long)]
         emitter_max_cluster: Option<u32>,
+        /// Fountain: hold this frame budget (ms, the step's own clock) by adjusting the ROIs'
+        /// maximum cluster sizes (§5.2).
+        #[arg(long, value_parser = positive_finite)]
+        budget_ms: Option<f64>,
+        /// Fountain, with --budget-ms: the governor's policy.
+        #[arg(long, default_value = "model")]
+        governor: Policy,
         /// Write the per-frame records here as a JSON array.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
@@ -184,7 +192,18 @@ struct Frame {
     top_down_searches: u64,
     merges: u64,
     splits: u64,
+    /// The governor's budget (`null` without one).
+    budget_ms: Option<f64>,
+    /// The frame time the governor read: the step's own clock.
+    frame_ms: f64,
+    /// The background ROI's maximum cluster size now (`null` without a governor).
+    max_cluster: Option<u32>,
+    /// Every ROI's maximum cluster size now, precedence order (`null` without a governor).
+    roi_max_cluster: Option<Vec<u32>>,
 }
+
+/// What a governor decided after a frame: its budget and every ROI's size.
+type Governed = Option<(f64, Vec<u32>)>;
 
 /// The fountain options of `slod run` that are not the scale, seed or cluster size.
 struct FountainOpts {
@@ -318,8 +337,13 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             split_rule,
             json,
             flamegraph,
+            budget_ms,
+            governor,
             ..
         } => {
+            if no_slod && budget_ms.is_some() {
+                return Err("--budget-ms governs SLOD's cluster sizes; it needs SLOD".into());
+            }
             let scale = scale.unwrap_or(Scale::Paper);
             let opts = FountainOpts {
                 model: model.unwrap_or_default(),
@@ -334,9 +358,25 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 let gbs = slod::bandwidth::triad_gbs(1 << 25, 5);
                 println!("memory bandwidth (parallel triad): {gbs:.1} GB/s");
                 let mut sim = BaselineSim::new(&scene)?;
-                run(&mut sim, &scene, seconds, |_| (0, 0, 0, 0), Some(gbs))
+                run(
+                    &mut sim,
+                    &scene,
+                    seconds,
+                    |_| (0, 0, 0, 0),
+                    |_, _| Ok(None),
+                    Some(gbs),
+                )?
             } else {
                 let mut sim = SlodSim::new(&scene)?;
+                let base = (0..scene.rois.len())
+                    .map(|r| sim.roi_params(r))
+                    .collect::<slod::Result<Vec<_>>>()?;
+                let mut gov = budget_ms
+                    .map(|b| {
+                        let sizes = base.iter().map(|p| p.max_cluster).collect();
+                        Governor::new(b, governor, sizes, GOVERNOR_MAX_CLUSTER)
+                    })
+                    .transpose()?;
                 run(
                     &mut sim,
                     &scene,
@@ -350,8 +390,16 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                             st.splits,
                         )
                     },
+                    |s: &mut SlodSim, c: &FrameCost| -> slod::Result<Governed> {
+                        let Some(g) = gov.as_mut() else {
+                            return Ok(None);
+                        };
+                        let settings = g.observe(c);
+                        s.apply_governor(&base, &settings)?;
+                        Ok(Some((g.budget_ms(), settings.max_cluster)))
+                    },
                     None,
-                )
+                )?
             };
             finish_profile(guard, flamegraph.as_deref())?;
             if let Some(path) = json {
@@ -418,13 +466,17 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
+/// Largest background cluster size the governor may set.
+const GOVERNOR_MAX_CLUSTER: u32 = 512;
+
 fn run<S: FieldSim>(
     sim: &mut S,
     scene: &Scene,
     seconds: f64,
     counters: impl Fn(&S) -> (u64, u64, u64, u64),
+    mut govern: impl FnMut(&mut S, &FrameCost) -> slod::Result<Governed>,
     bandwidth: Option<f64>,
-) -> Vec<Frame> {
+) -> slod::Result<Vec<Frame>> {
     let steps = ((seconds / f64::from(scene.dt)).round() as usize).max(1);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let mut frames = Vec::with_capacity(steps);
@@ -443,6 +495,18 @@ fn run<S: FieldSim>(
         let clusters = sim.bodies();
         let n = sim.counts();
         let [ns_per_cluster, ns_per_birth, ns_per_death, ns_per_relocation] = n.ns_per_item(&tm);
+        let governed = govern(
+            sim,
+            &FrameCost {
+                frame_ms: tm.total(),
+                clusters: clusters as f64,
+                relocations: n.relocations as f64,
+                births: n.births as f64,
+                cluster_ms: tm.dynamics_ms,
+                relocation_ms: tm.relocation_ms,
+                birth_ms: tm.spawn_ms,
+            },
+        )?;
         let f = Frame {
             time: sim.time(),
             particles,
@@ -465,6 +529,10 @@ fn run<S: FieldSim>(
             top_down_searches,
             merges,
             splits,
+            budget_ms: governed.as_ref().map(|g| g.0),
+            frame_ms: tm.total(),
+            max_cluster: governed.as_ref().and_then(|g| g.1.last().copied()),
+            roi_max_cluster: governed.map(|g| g.1),
         };
         if f.time + 1e-9 >= next_print {
             next_print += 1.0;
@@ -483,6 +551,9 @@ fn run<S: FieldSim>(
                 ns(f.ns_per_relocation),
                 ns(f.ns_per_cluster)
             );
+            if let (Some(b), Some(k)) = (f.budget_ms, f.max_cluster) {
+                line += &format!("  budget {b:.3} ms, max cluster {k}");
+            }
             if let Some(gbs) = bandwidth {
                 let bytes = (particles * BYTES_PER_PARTICLE) as f64;
                 line += &format!(
@@ -500,7 +571,33 @@ fn run<S: FieldSim>(
     }
     pb.finish_and_clear();
     print_steady_state(&frames);
-    frames
+    print_governed(&frames);
+    Ok(frames)
+}
+
+/// With a governor: how well it held the budget after the first second (frames within
+/// 1.1 B), and the background size's range over the last 3 s.
+fn print_governed(frames: &[Frame]) {
+    let Some(b) = frames.iter().find_map(|f| f.budget_ms) else {
+        return;
+    };
+    let after: Vec<&Frame> = frames.iter().filter(|f| f.time > 1.0).collect();
+    let within = after.iter().filter(|f| f.frame_ms <= 1.1 * b).count();
+    let end = frames.last().map_or(0.0, |f| f.time);
+    let ks: Vec<u32> = frames
+        .iter()
+        .filter(|f| f.time > end - 3.0)
+        .filter_map(|f| f.max_cluster)
+        .collect();
+    let (lo, hi) = (
+        ks.iter().min().copied().unwrap_or(0),
+        ks.iter().max().copied().unwrap_or(0),
+    );
+    println!(
+        "governor: budget {b:.3} ms; after the first second {within} of {} frames ({:.1} %) within 1.1 B; background max cluster {lo}..{hi} over the last 3 s",
+        after.len(),
+        100.0 * within as f64 / after.len().max(1) as f64
+    );
 }
 
 /// Medians over the last 3 simulated seconds (the whole run if shorter): where a step's time
