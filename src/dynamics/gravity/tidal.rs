@@ -75,17 +75,26 @@ pub fn accel_tidal_scalar(t: [f32; 3], s: &SourceList, eps2: f32, h2: f32) -> Ac
             w0 += k;
             wc += kt;
         }
-        tt[0] += q * d[0] * d[0];
-        tt[1] += q * d[1] * d[1];
-        tt[2] += q * d[2] * d[2];
-        tt[3] += q * d[0] * d[1];
-        tt[4] += q * d[0] * d[2];
-        tt[5] += q * d[1] * d[2];
+        add_outer(&mut tt, q, d);
     }
     for c in &mut tt[..3] {
         *c -= w;
     }
     (a, tt, concentration(w0, wc))
+}
+
+/// `tt += q·d dᵀ` in storage order (xx, yy, zz, xy, xz, yz).
+#[inline(always)]
+fn add_outer<T>(tt: &mut [T; TIDAL], q: T, d: [T; 3])
+where
+    T: Copy + std::ops::Mul<Output = T> + std::ops::AddAssign,
+{
+    for (c, (i, j)) in [(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]
+        .into_iter()
+        .enumerate()
+    {
+        tt[c] += q * d[i] * d[j];
+    }
 }
 
 /// `w0 / wt`, 1 where there is no weight.
@@ -276,12 +285,7 @@ pub fn tidal64(t: [f64; 3], s: &SourceList64, eps2: f64, h2: f64) -> ([f64; TIDA
             w0 += s.m[j] / (r2 * r2.sqrt());
             wc += k;
         }
-        tt[0] += q * d[0] * d[0];
-        tt[1] += q * d[1] * d[1];
-        tt[2] += q * d[2] * d[2];
-        tt[3] += q * d[0] * d[1];
-        tt[4] += q * d[0] * d[2];
-        tt[5] += q * d[1] * d[2];
+        add_outer(&mut tt, q, d);
     }
     for c in &mut tt[..3] {
         *c -= w;
