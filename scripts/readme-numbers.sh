@@ -58,6 +58,14 @@ base=$($slod run fountain --scale large --seconds 15 --no-slod | tail -1 | sed -
     done
 } | tee "$o/governor.txt"
 
+# Fig. 8: the paper-scale fountain under a 30 fps budget (easy for this machine), and under
+# 0.015 ms, tight enough that the governors have to work; the pictures go to docs/governor/.
+mkdir -p docs/governor
+for b in 33.3 0.015; do
+    $slod compare fountain --budget-ms "$b" --out "$o/fountain-budget-$b" | tee "$o/fountain-budget-$b.txt"
+    cp "$o/fountain-budget-$b/governor.png" "docs/governor/fountain-budget-$b.png"
+done
+
 # The linear model's split rules (paper scale).
 $slod compare fountain --split-rule extent --out "$o/fountain-extent" | tee "$o/fountain-extent.txt"
 

@@ -79,7 +79,15 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
         assert!(r["speedup"].as_f64().unwrap() > 0.0);
         let m = r["method"].as_str().unwrap();
         assert!(
-            ["no-slod", "slod", "barnes-hut", "direct", "subsample"].contains(&m),
+            [
+                "no-slod",
+                "slod",
+                "slod-governed",
+                "barnes-hut",
+                "direct",
+                "subsample"
+            ]
+            .contains(&m),
             "{m}"
         );
         if m == "slod" || m == "subsample" {
@@ -97,7 +105,16 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
         "frame_time.png",
         "snapshots.png",
     ] {
-        let file = std::fs::File::open(dir.join(png_name)).expect("picture written");
+        check_png(&dir.join(png_name));
+    }
+    v
+}
+
+/// The file is a PNG of more than 100×100 pixels with some dark ones.
+fn check_png(path: &Path) {
+    let png_name = path.display();
+    {
+        let file = std::fs::File::open(path).expect("picture written");
         let mut reader = png::Decoder::new(std::io::BufReader::new(file))
             .read_info()
             .expect("a PNG header");
@@ -107,7 +124,6 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
         reader.next_frame(&mut buf).expect("the image decodes");
         assert!(buf.iter().any(|&b| b < 128), "{png_name} is blank");
     }
-    v
 }
 
 #[test]
@@ -124,6 +140,52 @@ fn compare_fountain_writes_the_report_schema_and_pictures() {
         .map(|r| r["model"].as_str().expect("every SLOD row names its model"))
         .collect();
     assert_eq!(models, ["rigid", "rigid", "linear", "linear"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn compare_fountain_with_a_budget_adds_governed_rows_and_fig_8() {
+    let dir = temp("fountain-governed");
+    run_compare(
+        &[
+            "fountain",
+            "--seconds",
+            "1.5",
+            "--sizes",
+            "8",
+            "--budget-ms",
+            "0.01",
+        ],
+        &dir,
+    );
+    let v = check_report(&dir, "fountain", &["no-slod", "slod", "slod-governed"]);
+    let governed: Vec<&serde_json::Value> = v["rows"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["method"] == "slod-governed")
+        .collect();
+    // Each motion model under each policy.
+    let names: Vec<(String, String)> = governed
+        .iter()
+        .map(|r| (r["model"].to_string(), r["governor"].to_string()))
+        .collect();
+    assert_eq!(names.len(), 4, "{names:?}");
+    for r in &governed {
+        assert_eq!(r["budget_ms"].as_f64(), Some(0.01));
+        let w = r["within_budget"].as_f64().expect("a fraction");
+        assert!((0.0..=1.0).contains(&w), "{w}");
+    }
+    let series = v["governed"]
+        .as_array()
+        .expect("the governed runs over time");
+    assert_eq!(series.len(), 4);
+    for s in series {
+        let n = s["time"].as_array().unwrap().len();
+        assert_eq!(n, 90);
+        assert_eq!(s["max_cluster"].as_array().unwrap().len(), n);
+    }
+    check_png(&dir.join("governor.png"));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -58,6 +58,30 @@ pub struct Row {
     pub force_error_rms: Option<f64>,
     /// The paper's Fig. 5 speed-up at this maximum cluster size (SLOD rows).
     pub paper_speedup: Option<f64>,
+    /// Governed SLOD rows (`slod-governed`): the governor's policy.
+    #[serde(default)]
+    pub governor: Option<String>,
+    /// Governed rows: the frame budget, ms.
+    #[serde(default)]
+    pub budget_ms: Option<f64>,
+    /// Governed rows: the fraction of frames after the first second within 1.1 of the budget.
+    #[serde(default)]
+    pub within_budget: Option<f64>,
+}
+
+/// A governed run over simulated time (Fig. 8): its frame times and background size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GovernedSeries {
+    /// The setting, e.g. "slod rigid, model governor".
+    pub label: String,
+    /// The budget, ms.
+    pub budget_ms: f64,
+    /// Simulated time of each step.
+    pub time: Vec<f64>,
+    /// Frame (step) time, ms.
+    pub frame_ms: Vec<f64>,
+    /// The background ROI's maximum cluster size after each step.
+    pub max_cluster: Vec<u32>,
 }
 
 /// Step times of one setting over simulated time (Fig. 8).
@@ -93,6 +117,9 @@ pub struct Report {
     /// N-body scenes: energy drift and Lagrangian radii once a time unit, per setting.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub evolution: Vec<Evolution>,
+    /// Fountain with `--budget-ms`: the governed runs over time.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub governed: Vec<GovernedSeries>,
 }
 
 /// How an N-body run's energy and mass profile evolve (sampled once a time unit).
@@ -116,6 +143,11 @@ impl Row {
                 Some(m) => format!("slod {m} {k}"),
                 None => format!("slod {k}"),
             },
+            ("slod-governed", _, _) => format!(
+                "slod {} governed ({})",
+                self.model.as_deref().unwrap_or("?"),
+                self.governor.as_deref().unwrap_or("?")
+            ),
             ("subsample", Some(k), _) => format!("subsample {k}"),
             ("barnes-hut", _, Some(t)) => format!("barnes-hut θ={t}"),
             (m, _, _) => m.to_string(),

@@ -7,7 +7,7 @@
 //! * [`frame_time_chart`]: step time over simulated time (as Fig. 8);
 //! * [`snapshots`]: particles seen side by side, clusters tinted (as Figs. 4 and 9).
 
-use super::{FrameSeries, Report};
+use super::{FrameSeries, GovernedSeries, Report};
 use crate::roi::Aabb;
 use plotters::prelude::*;
 use std::path::Path;
@@ -276,6 +276,112 @@ pub fn frame_time_chart(path: &Path, title: &str, time_unit: &str, series: &[Fra
                 });
         }
         legend(&mut chart, SeriesLabelPosition::UpperLeft)
+    })
+}
+
+/// Fig. 8: frame time over simulated time without SLOD and under each governor, the budget
+/// line, and each governed run's background maximum cluster size on the right-hand axis.
+pub fn governor_chart(
+    path: &Path,
+    title: &str,
+    baseline: &FrameSeries,
+    governed: &[GovernedSeries],
+) -> Res {
+    let budget = governed.first().map_or(1.0, |g| g.budget_ms);
+    let tmax = baseline.time.last().copied().unwrap_or(1.0).max(1e-3);
+    // The y range: up to the 99th percentile of every frame time (spikes above are clipped).
+    let mut all: Vec<f64> = baseline
+        .step_ms
+        .iter()
+        .chain(governed.iter().flat_map(|g| g.frame_ms.iter()))
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
+    all.sort_by(f64::total_cmp);
+    let p99 = all.get(all.len() * 99 / 100).copied().unwrap_or(1.0);
+    let ymax = p99.max(1.5 * budget);
+    let kmax = governed
+        .iter()
+        .flat_map(|g| g.max_cluster.iter().copied())
+        .max()
+        .unwrap_or(1)
+        .max(1) as f64
+        * 1.1;
+    canvas(path, 1000, 600, |root| {
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 22))
+            .margin(15)
+            .x_label_area_size(50)
+            .y_label_area_size(70)
+            .right_y_label_area_size(70)
+            .build_cartesian_2d(0.0..tmax, 0.0..ymax)?
+            .set_secondary_coord(0.0..tmax, 0.0..kmax);
+        chart
+            .configure_mesh()
+            .x_desc("simulated time, s")
+            .y_desc("frame time, ms")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        chart
+            .configure_secondary_axes()
+            .y_desc("background max cluster size (thin lines)")
+            .label_style(("sans-serif", 15))
+            .axis_desc_style(("sans-serif", 17))
+            .draw()?;
+        let clip = |v: f64| v.min(ymax);
+        let c = colour(9);
+        chart
+            .draw_series(LineSeries::new(
+                baseline
+                    .time
+                    .iter()
+                    .copied()
+                    .zip(baseline.step_ms.iter().map(|&v| clip(v))),
+                c.stroke_width(1),
+            ))?
+            .label(baseline.label.as_str())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+        let grey = colour(10);
+        chart
+            .draw_series(LineSeries::new(
+                [(0.0, budget), (tmax, budget)],
+                grey.stroke_width(3),
+            ))?
+            .label(format!("budget {budget:.3} ms"))
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], grey.stroke_width(3))
+            });
+        for (i, g) in governed.iter().enumerate() {
+            let c = colour(i);
+            chart
+                .draw_series(LineSeries::new(
+                    g.time
+                        .iter()
+                        .copied()
+                        .zip(g.frame_ms.iter().map(|&v| clip(v))),
+                    c.mix(0.8).stroke_width(1),
+                ))?
+                .label(g.label.as_str())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+            chart.draw_secondary_series(LineSeries::new(
+                g.time
+                    .iter()
+                    .copied()
+                    .zip(g.max_cluster.iter().map(|&k| f64::from(k))),
+                c.stroke_width(1),
+            ))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .label_font(("sans-serif", 15))
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .draw()?;
+        Ok(())
     })
 }
 

@@ -5,6 +5,7 @@ use crate::nbody::{gravity, scene as nbody_scene, Kind, SceneArgs};
 use indicatif::{ProgressBar, ProgressStyle};
 use slod::baseline::BaselineSim;
 use slod::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
+use slod::governor::{FrameCost, Governor, Policy};
 use slod::metrics::{
     density_error, force_error, lagrangian_error, lagrangian_radii, momentum_drift, position_error,
     Snapshot,
@@ -13,7 +14,9 @@ use slod::motion::{MotionModel, SplitRule};
 use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::prelude::*;
 use slod::report::plot::{self, Panel};
-use slod::report::{Evolution, FrameSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY};
+use slod::report::{
+    Evolution, FrameSeries, GovernedSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY,
+};
 use std::path::Path;
 use std::time::Instant;
 
@@ -117,6 +120,9 @@ fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
         lagrangian_error: None,
         force_error_rms: None,
         paper_speedup: None,
+        governor: None,
+        budget_ms: None,
+        within_budget: None,
     }
 }
 
@@ -154,13 +160,69 @@ fn shown(sizes: &[u32]) -> Option<usize> {
     (!sizes.is_empty()).then(|| (sizes.len() - 1) / 2)
 }
 
-/// `slod compare fountain`.
+/// A fountain run of a comparison: a plain sim, or a SLOD sim under a governor.
+enum FountainRun {
+    Plain(Box<dyn FieldSim>),
+    Governed(Box<GovernedRun>),
+}
+
+/// A SLOD sim, the governor holding its budget, the ROI parameters it started from, and the
+/// background size after each step.
+struct GovernedRun {
+    sim: SlodSim,
+    governor: Governor,
+    base: Vec<slod::roi::RoiParams>,
+    max_cluster: Vec<u32>,
+}
+
+impl FountainRun {
+    fn sim(&self) -> &dyn FieldSim {
+        match self {
+            FountainRun::Plain(s) => s.as_ref(),
+            FountainRun::Governed(g) => &g.sim,
+        }
+    }
+
+    fn step(&mut self) -> Res<()> {
+        match self {
+            FountainRun::Plain(s) => s.step(),
+            FountainRun::Governed(g) => {
+                g.sim.step();
+                let (tm, n) = (g.sim.timings(), g.sim.counts());
+                let settings = g.governor.observe(&FrameCost {
+                    frame_ms: tm.total(),
+                    clusters: g.sim.bodies() as f64,
+                    relocations: n.relocations as f64,
+                    births: n.births as f64,
+                    cluster_ms: tm.dynamics_ms,
+                    relocation_ms: tm.relocation_ms,
+                    birth_ms: tm.spawn_ms,
+                });
+                g.sim.apply_governor(&g.base, &settings)?;
+                g.max_cluster
+                    .push(settings.max_cluster.last().copied().unwrap_or(0));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The governor policies a `--budget-ms` comparison runs, in report order.
+const POLICIES: [Policy; 2] = [Policy::Model, Policy::Paper];
+
+/// Largest background cluster size a comparison's governors may set.
+const GOVERNED_MAX_CLUSTER: u32 = 512;
+
+/// `slod compare fountain`; with `budget_ms`, governed rows too (one per motion model and
+/// policy, starting at the first size), and Fig. 8's picture.
+#[allow(clippy::too_many_arguments)]
 pub fn fountain(
     sizes: &[u32],
     seconds: f64,
     scale: Scale,
     seed: u64,
     split_rule: SplitRule,
+    budget_ms: Option<f64>,
     dir: &Path,
 ) -> Res<Report> {
     let cfg = |k: u32, model: MotionModel| FountainConfig {
@@ -172,15 +234,19 @@ pub fn fountain(
         ..FountainConfig::default()
     };
     let base = slod::scene::fountain::fountain(&cfg(1, MotionModel::Rigid))?;
-    let mut sims: Vec<(Row, Box<dyn FieldSim>)> = Vec::new();
+    let mut sims: Vec<(Row, FountainRun)> = Vec::new();
     let blank = |m: &str, k| row(m, k, None, &Times::default());
-    sims.push((blank("no-slod", None), Box::new(BaselineSim::new(&base)?)));
+    let plain = |s: Box<dyn FieldSim>| FountainRun::Plain(s);
+    sims.push((
+        blank("no-slod", None),
+        plain(Box::new(BaselineSim::new(&base)?)),
+    ));
     for model in MODELS {
         for &k in sizes {
             let scene = slod::scene::fountain::fountain(&cfg(k, model))?;
             let mut r = blank("slod", Some(k));
             r.model = Some(model.to_string());
-            sims.push((r, Box::new(SlodSim::new(&scene)?)));
+            sims.push((r, plain(Box::new(SlodSim::new(&scene)?))));
         }
     }
     for &k in sizes {
@@ -192,8 +258,36 @@ pub fn fountain(
         }
         sims.push((
             blank("subsample", Some(k)),
-            Box::new(BaselineSim::new(&scene)?),
+            plain(Box::new(BaselineSim::new(&scene)?)),
         ));
+    }
+    let first_governed = sims.len();
+    if let Some(b) = budget_ms {
+        let k0 = sizes.first().copied().unwrap_or(8);
+        for model in MODELS {
+            for policy in POLICIES {
+                let scene = slod::scene::fountain::fountain(&cfg(k0, model))?;
+                let sim = SlodSim::new(&scene)?;
+                let base_params = (0..scene.rois.len())
+                    .map(|r| sim.roi_params(r))
+                    .collect::<slod::Result<Vec<_>>>()?;
+                let start = base_params.iter().map(|p| p.max_cluster).collect();
+                let governor = Governor::new(b, policy, start, GOVERNED_MAX_CLUSTER)?;
+                let mut r = blank("slod-governed", None);
+                r.model = Some(model.to_string());
+                r.governor = Some(policy.to_string());
+                r.budget_ms = Some(b);
+                sims.push((
+                    r,
+                    FountainRun::Governed(Box::new(GovernedRun {
+                        sim,
+                        governor,
+                        base: base_params,
+                        max_cluster: Vec::new(),
+                    })),
+                ));
+            }
+        }
     }
     let steps = (seconds / f64::from(base.dt)).round().max(1.0) as usize;
     let n = sims.len();
@@ -203,8 +297,9 @@ pub fn fountain(
         steps,
         "fountain",
         |_, _| true,
-        |(_, sim), t| {
-            sim.step();
+        |(_, run), t| {
+            run.step()?;
+            let sim = run.sim();
             t.extract
                 .push(time_extraction(|o| sim.extract_positions(o), &mut out));
             t.step.push(sim.timings().total());
@@ -216,15 +311,28 @@ pub fn fountain(
     )?;
     let mut rows = Vec::with_capacity(n);
     let mut finals: Vec<Particles> = Vec::with_capacity(n);
-    for (_, sim) in &sims {
+    for (_, run) in &sims {
         let mut p = Particles::default();
-        sim.snapshot(&mut p);
+        run.sim().snapshot(&mut p);
         finals.push(p);
     }
     let reference = finals[0].snapshot();
     for (j, (r0, _)) in sims.iter().enumerate() {
         let mut r = row(&r0.method, r0.max_cluster, None, &times[j]);
         r.model.clone_from(&r0.model);
+        r.governor.clone_from(&r0.governor);
+        r.budget_ms = r0.budget_ms;
+        if let Some(b) = r0.budget_ms {
+            let after: Vec<f64> = times[j]
+                .time
+                .iter()
+                .zip(&times[j].step)
+                .filter(|(t, _)| **t > 1.0)
+                .map(|(_, &s)| s)
+                .collect();
+            let within = after.iter().filter(|&&s| s <= 1.1 * b).count();
+            r.within_budget = Some(within as f64 / after.len().max(1) as f64);
+        }
         let test = finals[j].snapshot();
         // Subsampled runs hold other particles (other ids): no position error.
         if r.method != "subsample" {
@@ -249,11 +357,36 @@ pub fn fountain(
         speed_reference: "no-slod".into(),
         seconds,
         steps,
-        rows,
         frames,
         evolution: Vec::new(),
+        governed: sims[first_governed..]
+            .iter()
+            .enumerate()
+            .filter_map(|(i, (_, run))| match run {
+                FountainRun::Governed(g) => Some(GovernedSeries {
+                    label: rows[first_governed + i].label(),
+                    budget_ms: g.governor.budget_ms(),
+                    time: times[first_governed + i].time.clone(),
+                    frame_ms: times[first_governed + i].step.clone(),
+                    max_cluster: g.max_cluster.clone(),
+                }),
+                FountainRun::Plain(_) => None,
+            })
+            .collect(),
+        rows,
     };
     write_all(&report, dir, &PAPER_FOUNTAIN)?;
+    if !report.governed.is_empty() {
+        plot::governor_chart(
+            &dir.join("governor.png"),
+            &format!(
+                "fountain: frame time under a {:.3} ms budget, with and without SLOD (Fig. 8)",
+                report.governed[0].budget_ms
+            ),
+            &report.frames[0],
+            &report.governed,
+        )?;
+    }
     plot::frame_time_chart(
         &dir.join("frame_time.png"),
         "fountain: step time over simulated time, with and without SLOD (as Fig. 8)",
@@ -273,7 +406,7 @@ pub fn fountain(
                 let owners = Some(&finals[j].owner[..]);
                 (
                     model.to_string(),
-                    sims[j].1.bodies(),
+                    sims[j].1.sim().bodies(),
                     &finals[j].pos,
                     owners,
                 )
@@ -564,6 +697,7 @@ pub fn nbody(
         seconds,
         steps,
         frames,
+        governed: Vec::new(),
         evolution: runs
             .iter()
             .enumerate()
@@ -633,6 +767,14 @@ pub fn print(report: &Report, dir: &Path) {
         report.speed_reference
     );
     print!("{}", report.markdown());
+    for r in report.rows.iter().filter(|r| r.budget_ms.is_some()) {
+        println!(
+            "  {}: budget {:.3} ms, {:.1} % of frames after the first second within 1.1 B",
+            r.label(),
+            r.budget_ms.unwrap_or(0.0),
+            100.0 * r.within_budget.unwrap_or(0.0)
+        );
+    }
     if !report.evolution.is_empty() {
         println!("\nenergy drift and half-mass radius once a time unit:");
         for e in &report.evolution {

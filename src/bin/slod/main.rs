@@ -153,6 +153,10 @@ enum Command {
         /// Fountain, linear model: split clusters on their error estimate or on extent.
         #[arg(long, default_value = "error")]
         split_rule: SplitRule,
+        /// Fountain: also run SLOD under each governor holding this frame budget (ms), and
+        /// draw Fig. 8 (governor.png).
+        #[arg(long, value_parser = positive_finite)]
+        budget_ms: Option<f64>,
     },
     /// The demo: `compare` for the fountain and a 10,000-star galaxy, about 90 s on two
     /// cores; prints a table per scene and says where the pictures are.
@@ -417,12 +421,16 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             out,
             direct_steps,
             split_rule,
+            budget_ms,
         } => {
             let name = match scene {
                 SceneName::Fountain => "fountain",
                 SceneName::Galaxy => "galaxy",
                 SceneName::Plummer => "plummer",
             };
+            if budget_ms.is_some() && !matches!(scene, SceneName::Fountain) {
+                return Err("--budget-ms governs the fountain; the N-body scenes have none".into());
+            }
             let dir = out.unwrap_or_else(|| format!("out/compare-{name}").into());
             let report = if let SceneName::Fountain = scene {
                 compare::fountain(
@@ -431,6 +439,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     scale.unwrap_or(Scale::Paper),
                     seed,
                     split_rule,
+                    budget_ms,
                     &dir,
                 )?
             } else {
@@ -444,7 +453,15 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let t = Instant::now();
             println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (4 time units), every setting side by side");
             let dir = out.join("fountain");
-            let f = compare::fountain(&sizes, 15.0, Scale::Paper, 1, SplitRule::default(), &dir)?;
+            let f = compare::fountain(
+                &sizes,
+                15.0,
+                Scale::Paper,
+                1,
+                SplitRule::default(),
+                None,
+                &dir,
+            )?;
             compare::print(&f, &dir);
             let dir = out.join("galaxy");
             let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, 0, &dir)?;
