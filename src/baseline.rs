@@ -6,12 +6,14 @@
 //! only the dead. Bytes moved per particle per step: read position, velocity and death time
 //! (28 B), write position and velocity (24 B): [`BYTES_PER_PARTICLE`].
 
+use crate::collider::Collider;
 use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
 use crate::emitter::Emitter;
 use crate::error::Result;
 use crate::scene::Scene;
 use crate::sim::{ms, FieldSim, Particles, StepCounts, StepTimings};
 use crate::store::{ParticleBatch, ParticleInit, ParticleStore};
+use glam::Vec3;
 use std::time::Instant;
 
 /// Memory traffic of one particle's step.
@@ -36,6 +38,8 @@ pub struct BaselineSim {
     pub last: StepTimings,
     /// The last step's counts.
     pub last_counts: StepCounts,
+    /// Solids the particles bounce off, tested per particle after each move.
+    pub colliders: Vec<Collider>,
     batch: ParticleBatch,
     dead: Vec<u32>,
 }
@@ -53,6 +57,7 @@ impl BaselineSim {
             dt: scene.dt,
             last: StepTimings::default(),
             last_counts: StepCounts::default(),
+            colliders: scene.colliders.clone(),
             batch: ParticleBatch::default(),
             dead: Vec::new(),
         })
@@ -75,11 +80,23 @@ impl BaselineSim {
         let [px, py, pz] = &mut s.pos;
         let [vx, vy, vz] = &mut s.vel;
         let death = &s.death;
+        let colliders = &self.colliders;
         par_chunks6(
             [px, py, pz, vx, vy, vz],
             CHUNK,
             |start, [px, py, pz, vx, vy, vz]| {
                 kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
+                // Colliders (none in most scenes): each particle of the chunk against each.
+                for k in colliders {
+                    for i in 0..py.len() {
+                        let p = Vec3::new(px[i], py[i], pz[i]);
+                        if k.distance(p) < 0.0 {
+                            let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
+                            (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
+                            (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
+                        }
+                    }
+                }
                 // The chunk is still in L1: find its dead now (rare, so a branchy scan).
                 let d = &death[start..start + py.len()];
                 py.iter()

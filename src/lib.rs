@@ -37,6 +37,7 @@
 pub mod bandwidth;
 pub mod baseline;
 pub mod cluster;
+pub mod collider;
 pub mod dynamics;
 pub mod emitter;
 pub mod error;

@@ -16,14 +16,16 @@
 //! contiguous members.
 
 use crate::cluster::{Clusters, MemberState};
+use crate::collider::Collider;
 use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK, PAR_MIN};
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::motion::{PhiShape, SplitRule, LANES};
-use crate::roi::RoiParams;
+use crate::roi::{Aabb, RoiParams};
 use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleInit, ParticleStore, NONE};
 use crate::tree::{rules, SlodTree};
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -183,6 +185,8 @@ pub struct SlodSim {
     group: Vec<MemberState>,
     candidates: Vec<u32>,
     cull_mask: Vec<u8>,
+    colliders: Vec<Collider>,
+    collisions: usize,
 }
 
 impl SlodSim {
@@ -208,7 +212,67 @@ impl SlodSim {
             group: Vec::new(),
             candidates: Vec::new(),
             cull_mask: Vec::new(),
+            colliders: scene.colliders.clone(),
+            collisions: 0,
         })
+    }
+
+    /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
+    /// tested member by member, and one with a member inside is dissolved, its members put
+    /// back outside with the bounce applied ([`Collider::resolve`]), and reinserted one by one
+    /// (in a collider's fine ROI they stay single). No member is left inside, whatever the
+    /// cluster's size or speed. Returns the clusters dissolved.
+    pub fn collision_phase(&mut self) -> usize {
+        if self.colliders.is_empty() {
+            return 0;
+        }
+        let boxes: Vec<Aabb> = self.colliders.iter().map(Collider::bounds).collect();
+        let cl = &self.clusters;
+        let store = &self.store;
+        let colliders = &self.colliders;
+        let hit: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize])
+            .filter(|&c| {
+                let (lo, hi) = cl.position_bounds(c);
+                let meets = |b: &Aabb| {
+                    (0..3).all(|a| lo[a] <= f64::from(b.max[a]) && hi[a] >= f64::from(b.min[a]))
+                };
+                boxes.iter().any(meets)
+                    && cl.members(c).any(|s| {
+                        let p = Vec3::from(cl.member_state(store, c, s).0.map(|x| x as f32));
+                        colliders.iter().any(|k| k.distance(p) < 0.0)
+                    })
+            })
+            .collect();
+        let mut states = Vec::new();
+        for &c in &hit {
+            states.clear();
+            self.tree.detach(&mut self.clusters, c);
+            self.clusters.dissolve(&mut self.store, c, &mut states);
+            for m in &mut states {
+                let (mut p, mut v) = (
+                    Vec3::from(m.pos.map(|x| x as f32)),
+                    Vec3::from(m.vel.map(|x| x as f32)),
+                );
+                for k in colliders {
+                    (p, v) = k.resolve(p, v);
+                }
+                m.pos = p.as_dvec3().to_array();
+                m.vel = v.as_dvec3().to_array();
+                if let Some(e) = self.eager.as_mut() {
+                    e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+                }
+                self.tree
+                    .insert_particle(&mut self.clusters, &mut self.store, m);
+            }
+        }
+        self.collisions = hit.len();
+        hit.len()
+    }
+
+    /// Clusters dissolved by the last step's collision phase.
+    pub fn collisions(&self) -> usize {
+        self.collisions
     }
 
     /// Spawns one checked particle through the master node; returns its id.
@@ -681,6 +745,7 @@ impl FieldSim for SlodSim {
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
         self.dynamics_phase();
+        self.collision_phase();
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
         let deaths = self.cull_phase();

@@ -22,6 +22,7 @@ fn sim() -> SlodSim {
         topdown_every: 1,
         model: MotionModel::Linear,
         split_rule: SplitRule::Error,
+        colliders: Vec::new(),
     };
     SlodSim::new(&scene).unwrap()
 }

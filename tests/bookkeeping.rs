@@ -98,6 +98,7 @@ fn scene() -> Scene {
         topdown_every: 3,
         model: MotionModel::Rigid,
         split_rule: SplitRule::default(),
+        colliders: Vec::new(),
     }
 }
 

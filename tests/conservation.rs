@@ -30,6 +30,7 @@ fn scene(rois: Vec<Roi>, emitters: Vec<Emitter>, gravity: Vec3) -> Scene {
         topdown_every: 5,
         model: MotionModel::Linear,
         split_rule: SplitRule::Error,
+        colliders: Vec::new(),
     }
 }
 

@@ -67,6 +67,18 @@ pub struct Row {
     /// Governed rows: the fraction of frames after the first second within 1.1 of the budget.
     #[serde(default)]
     pub within_budget: Option<f64>,
+    /// Scenes with colliders: the density error of the particles near each collider.
+    #[serde(default)]
+    pub collider_error: Option<Vec<ColliderError>>,
+}
+
+/// One collider's density error: the particles within a band around it (Fig. 7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ColliderError {
+    /// The collider's name.
+    pub collider: String,
+    /// Density error of the particles within the band, against the reference's.
+    pub density_error: f64,
 }
 
 /// A governed run over simulated time (Fig. 8): its frame times and background size.

@@ -196,5 +196,6 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
         topdown_every: 10,
         model: cfg.model,
         split_rule: cfg.split_rule,
+        colliders: Vec::new(),
     })
 }

@@ -1,10 +1,12 @@
 //! Scenes: each builds only the forces, emitters and ROIs it needs ("model only what a scene
 //! needs"), as one [`Scene`] that both the SLOD engine and the no-SLOD baseline run.
 
+pub mod cones;
 pub mod fountain;
 pub mod galaxy;
 pub mod plummer;
 
+use crate::collider::Collider;
 use crate::dynamics::field::FieldForces;
 use crate::emitter::Emitter;
 use crate::motion::{MotionModel, SplitRule};
@@ -34,6 +36,8 @@ pub struct Scene {
     pub model: MotionModel,
     /// When linear clusters split (SLOD with the linear model only).
     pub split_rule: SplitRule,
+    /// Solids the particles bounce off (§5.1).
+    pub colliders: Vec<Collider>,
 }
 
 /// An N-body scene: initial bodies and the SLOD-tree that clusters them.

@@ -4,6 +4,7 @@
 use crate::nbody::{gravity, scene as nbody_scene, Kind, SceneArgs};
 use indicatif::{ProgressBar, ProgressStyle};
 use slod::baseline::BaselineSim;
+use slod::collider::Collider;
 use slod::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
 use slod::governor::{FrameCost, Governor, Policy};
 use slod::metrics::{
@@ -15,8 +16,9 @@ use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::prelude::*;
 use slod::report::plot::{self, Panel};
 use slod::report::{
-    Evolution, FrameSeries, GovernedSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY,
+    ColliderError, Evolution, FrameSeries, GovernedSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY,
 };
+use slod::scene::cones::ConesConfig;
 use std::path::Path;
 use std::time::Instant;
 
@@ -123,7 +125,35 @@ fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
         governor: None,
         budget_ms: None,
         within_budget: None,
+        collider_error: None,
     }
+}
+
+/// How wide the band around a collider is whose particles [`ColliderError`] compares, m.
+const COLLIDER_BAND: f32 = 0.3;
+
+/// Density error (as [`density_error`]) of the particles within [`COLLIDER_BAND`] of `k`'s
+/// surface, over its box grown by the band.
+fn near_collider_density_error(reference: &Particles, test: &Particles, k: &Collider) -> f64 {
+    let near = |p: &Particles| {
+        let mut out = Particles::default();
+        for i in 0..p.len() {
+            let x = glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i]);
+            if k.distance(x) < COLLIDER_BAND {
+                for a in 0..3 {
+                    out.pos[a].push(p.pos[a][i]);
+                }
+                out.mass.push(p.mass[i]);
+                out.id.push(p.id[i]);
+            }
+        }
+        out
+    };
+    let (r, t) = (near(reference), near(test));
+    let b = k.bounds();
+    let band = glam::Vec3::splat(COLLIDER_BAND);
+    let view = slod::roi::Aabb::new(b.min - band, b.max + band);
+    density_error(r.snapshot(), t.snapshot(), &view)
 }
 
 fn set_speedups(rows: &mut [Row], reference: usize) {
@@ -213,10 +243,12 @@ const POLICIES: [Policy; 2] = [Policy::Model, Policy::Paper];
 /// Largest background cluster size a comparison's governors may set.
 const GOVERNED_MAX_CLUSTER: u32 = 512;
 
-/// `slod compare fountain`; with `budget_ms`, governed rows too (one per motion model and
+/// `slod compare fountain` (or, with `cones`, `slod compare cones`, whose rows also carry each
+/// collider's density error); with `budget_ms`, governed rows too (one per motion model and
 /// policy, starting at the first size), and Fig. 8's picture.
 #[allow(clippy::too_many_arguments)]
 pub fn fountain(
+    cones: bool,
     sizes: &[u32],
     seconds: f64,
     scale: Scale,
@@ -233,7 +265,24 @@ pub fn fountain(
         split_rule,
         ..FountainConfig::default()
     };
-    let base = slod::scene::fountain::fountain(&cfg(1, MotionModel::Rigid))?;
+    let build = |k: u32, model: MotionModel| -> slod::Result<slod::scene::Scene> {
+        if cones {
+            let d = ConesConfig::default();
+            slod::scene::cones::cones(&ConesConfig {
+                seed,
+                max_cluster: k,
+                model,
+                rate: match scale {
+                    Scale::Paper => d.rate,
+                    Scale::Large => 60.0 * d.rate,
+                },
+                ..d
+            })
+        } else {
+            slod::scene::fountain::fountain(&cfg(k, model))
+        }
+    };
+    let base = build(1, MotionModel::Rigid)?;
     let mut sims: Vec<(Row, FountainRun)> = Vec::new();
     let blank = |m: &str, k| row(m, k, None, &Times::default());
     let plain = |s: Box<dyn FieldSim>| FountainRun::Plain(s);
@@ -243,7 +292,7 @@ pub fn fountain(
     ));
     for model in MODELS {
         for &k in sizes {
-            let scene = slod::scene::fountain::fountain(&cfg(k, model))?;
+            let scene = build(k, model)?;
             let mut r = blank("slod", Some(k));
             r.model = Some(model.to_string());
             sims.push((r, plain(Box::new(SlodSim::new(&scene)?))));
@@ -266,7 +315,7 @@ pub fn fountain(
         let k0 = sizes.first().copied().unwrap_or(8);
         for model in MODELS {
             for policy in POLICIES {
-                let scene = slod::scene::fountain::fountain(&cfg(k0, model))?;
+                let scene = build(k0, model)?;
                 let sim = SlodSim::new(&scene)?;
                 let base_params = (0..scene.rois.len())
                     .map(|r| sim.roi_params(r))
@@ -295,7 +344,7 @@ pub fn fountain(
     let times = lockstep(
         &mut sims,
         steps,
-        "fountain",
+        &base.name,
         |_, _| true,
         |(_, run), t| {
             run.step()?;
@@ -339,6 +388,17 @@ pub fn fountain(
             r.position_error = position_error(reference, test);
         }
         r.density_error = Some(density_error(reference, test, &base.view));
+        if !base.colliders.is_empty() {
+            r.collider_error = Some(
+                base.colliders
+                    .iter()
+                    .map(|k| ColliderError {
+                        collider: k.name.to_string(),
+                        density_error: near_collider_density_error(&finals[0], &finals[j], k),
+                    })
+                    .collect(),
+            );
+        }
         r.paper_speedup = paper(&PAPER_FOUNTAIN, &r);
         rows.push(r);
     }
@@ -351,7 +411,7 @@ pub fn fountain(
         })
         .collect();
     let report = Report {
-        scene: "fountain".into(),
+        scene: base.name.clone(),
         particles: finals[0].len(),
         reference: "no-slod".into(),
         speed_reference: "no-slod".into(),
@@ -380,8 +440,8 @@ pub fn fountain(
         plot::governor_chart(
             &dir.join("governor.png"),
             &format!(
-                "fountain: frame time under a {:.3} ms budget, with and without SLOD (Fig. 8)",
-                report.governed[0].budget_ms
+                "{}: frame time under a {:.3} ms budget, with and without SLOD (Fig. 8)",
+                base.name, report.governed[0].budget_ms
             ),
             &report.frames[0],
             &report.governed,
@@ -389,7 +449,10 @@ pub fn fountain(
     }
     plot::frame_time_chart(
         &dir.join("frame_time.png"),
-        "fountain: step time over simulated time, with and without SLOD (as Fig. 8)",
+        &format!(
+            "{}: step time over simulated time, with and without SLOD (as Fig. 8)",
+            base.name
+        ),
         "s",
         &report.frames,
     )?;
@@ -767,6 +830,15 @@ pub fn print(report: &Report, dir: &Path) {
         report.speed_reference
     );
     print!("{}", report.markdown());
+    for r in &report.rows {
+        if let Some(errors) = &r.collider_error {
+            let e: Vec<String> = errors
+                .iter()
+                .map(|e| format!("{} {:.3}", e.collider, e.density_error))
+                .collect();
+            println!("  {}: density error near {}", r.label(), e.join(", "));
+        }
+    }
     for r in report.rows.iter().filter(|r| r.budget_ms.is_some()) {
         println!(
             "  {}: budget {:.3} ms, {:.1} % of frames after the first second within 1.1 B",

@@ -9,6 +9,7 @@ use slod::baseline::{BaselineSim, BYTES_PER_PARTICLE};
 use slod::governor::{FrameCost, Governor, Policy};
 use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
+use slod::scene::cones::{cones, ConesConfig};
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -30,6 +31,8 @@ enum SceneName {
     Galaxy,
     /// An equal-mass Plummer sphere (N-body).
     Plummer,
+    /// Two streams falling on two cones, one with a fine ROI (Fig. 7; field system).
+    Cones,
 }
 
 /// N-body options shared by `run` and `sweep`.
@@ -181,6 +184,8 @@ struct Frame {
     cull_ms: f64,
     relocation_ms: f64,
     extraction_ms: f64,
+    /// Particles inside a collider after the step (must stay 0).
+    penetrations: usize,
     /// This step's births, deaths and relocations.
     births: u64,
     deaths: u64,
@@ -216,6 +221,30 @@ struct FountainOpts {
     first_particle_velocity: bool,
     cell_breadths: Option<f32>,
     emitter_max_cluster: Option<u32>,
+}
+
+/// The field scene `sn` (fountain or cones).
+fn field_scene(
+    sn: SceneName,
+    scale: Scale,
+    seed: u64,
+    max_cluster: u32,
+    o: &FountainOpts,
+) -> slod::Result<Scene> {
+    if let SceneName::Cones = sn {
+        let d = ConesConfig::default();
+        return cones(&ConesConfig {
+            seed,
+            max_cluster,
+            model: o.model,
+            rate: match scale {
+                Scale::Paper => d.rate,
+                Scale::Large => 60.0 * d.rate,
+            },
+            ..d
+        });
+    }
+    scene_for(scale, seed, max_cluster, o)
 }
 
 fn scene_for(scale: Scale, seed: u64, max_cluster: u32, o: &FountainOpts) -> slod::Result<Scene> {
@@ -328,7 +357,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             finish_profile(guard, flamegraph.as_deref())?;
         }
         Command::Run {
-            scene: SceneName::Fountain,
+            scene: sn @ (SceneName::Fountain | SceneName::Cones),
             no_slod,
             max_cluster,
             seconds,
@@ -356,7 +385,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 cell_breadths,
                 emitter_max_cluster,
             };
-            let scene = scene_for(scale, seed, max_cluster, &opts)?;
+            let scene = field_scene(sn, scale, seed, max_cluster, &opts)?;
             let guard = start_profile(flamegraph.is_some())?;
             let frames = if no_slod {
                 let gbs = slod::bandwidth::triad_gbs(1 << 25, 5);
@@ -427,13 +456,15 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 SceneName::Fountain => "fountain",
                 SceneName::Galaxy => "galaxy",
                 SceneName::Plummer => "plummer",
+                SceneName::Cones => "cones",
             };
-            if budget_ms.is_some() && !matches!(scene, SceneName::Fountain) {
+            if budget_ms.is_some() && !matches!(scene, SceneName::Fountain | SceneName::Cones) {
                 return Err("--budget-ms governs the fountain; the N-body scenes have none".into());
             }
             let dir = out.unwrap_or_else(|| format!("out/compare-{name}").into());
-            let report = if let SceneName::Fountain = scene {
+            let report = if let SceneName::Fountain | SceneName::Cones = scene {
                 compare::fountain(
+                    matches!(scene, SceneName::Cones),
                     &sizes,
                     seconds.unwrap_or(15.0),
                     scale.unwrap_or(Scale::Paper),
@@ -454,6 +485,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (4 time units), every setting side by side");
             let dir = out.join("fountain");
             let f = compare::fountain(
+                false,
                 &sizes,
                 15.0,
                 Scale::Paper,
@@ -546,6 +578,7 @@ fn run<S: FieldSim>(
             top_down_searches,
             merges,
             splits,
+            penetrations: slod::collider::penetrations(&scene.colliders, &out),
             budget_ms: governed.as_ref().map(|g| g.0),
             frame_ms: tm.total(),
             max_cluster: governed.as_ref().and_then(|g| g.1.last().copied()),
