@@ -66,6 +66,18 @@ for b in 33.3 0.015; do
     cp "$o/fountain-budget-$b/governor.png" "docs/governor/fountain-budget-$b.png"
 done
 
+# Colliders (§5.1, Fig. 7): the cones scene side by side, and 20 s at every k under both
+# models with the most particles found inside a collider in any frame (must be 0).
+$slod compare cones --seconds 20 --out "$o/cones" | tee "$o/cones.txt"
+mkdir -p docs/cones
+cp "$o/cones/snapshots.png" docs/cones/snapshots.png
+for model in rigid linear; do
+    for k in 8 16 32 64; do
+        $slod run cones --seconds 20 --model $model --max-cluster $k --json "$o/cones-run.json" > /dev/null
+        python3 -c "import json; f = json.load(open('$o/cones-run.json')); print('$model k=$k: max penetrations', max(x['penetrations'] for x in f), 'over', len(f), 'frames')"
+    done
+done | tee "$o/cones-penetrations.txt"
+
 # The linear model's split rules (paper scale).
 $slod compare fountain --split-rule extent --out "$o/fountain-extent" | tee "$o/fountain-extent.txt"
 
