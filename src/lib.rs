@@ -51,6 +51,7 @@ pub mod scene;
 pub mod sim;
 pub mod store;
 pub mod tree;
+pub mod view;
 
 pub use error::{Result, SlodError};
 

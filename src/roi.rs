@@ -135,13 +135,54 @@ pub enum Region {
         /// Where the uniform grid is laid.
         grid: Aabb,
     },
+    /// A cone of view (§4: the view ROIs, [`crate::view`]): the points `p` with
+    /// `near ≤ (p − apex)·axis ≤ far` and `(p − apex)·axis ≥ |p − apex|·cos_half`. The grid is
+    /// laid over `grid`, a box holding the part of the cone that matters.
+    Cone {
+        /// The eye.
+        apex: Vec3,
+        /// Unit view direction.
+        axis: Vec3,
+        /// Cosine of the half-angle.
+        cos_half: f32,
+        /// Nearest and farthest distance along the axis.
+        near: f32,
+        /// Farthest distance along the axis.
+        far: f32,
+        /// Where the uniform grid is laid.
+        grid: Aabb,
+    },
 }
 
 impl Region {
     /// The box the grid is laid over.
     pub fn grid_box(&self) -> Aabb {
         match *self {
-            Region::Box(b) | Region::Everywhere { grid: b } => b,
+            Region::Box(b) | Region::Everywhere { grid: b } | Region::Cone { grid: b, .. } => b,
+        }
+    }
+
+    /// The same region moved by `shift`.
+    pub fn translated(&self, shift: Vec3) -> Region {
+        let mv = |b: Aabb| Aabb::new(b.min + shift, b.max + shift);
+        match *self {
+            Region::Box(b) => Region::Box(mv(b)),
+            Region::Everywhere { grid } => Region::Everywhere { grid: mv(grid) },
+            Region::Cone {
+                apex,
+                axis,
+                cos_half,
+                near,
+                far,
+                grid,
+            } => Region::Cone {
+                apex: apex + shift,
+                axis,
+                cos_half,
+                near,
+                far,
+                grid: mv(grid),
+            },
         }
     }
 
@@ -156,6 +197,18 @@ impl Region {
         match self {
             Region::Box(b) => b.contains(p),
             Region::Everywhere { .. } => true,
+            Region::Cone {
+                apex,
+                axis,
+                cos_half,
+                near,
+                far,
+                grid,
+            } => {
+                let d = p - *apex;
+                let t = d.dot(*axis);
+                grid.contains(p) && t >= *near && t <= *far && t >= d.length() * cos_half
+            }
         }
     }
 }

@@ -315,6 +315,14 @@ impl SlodSim {
             .set_params(&mut self.clusters, &mut self.store, r, params)
     }
 
+    /// Moves or resizes ROI `r` (see [`SlodTree::set_region`]: only its own clusters are
+    /// reinserted; clusters of lower ROIs that it now covers rise to it on the next top-down
+    /// pass, §4.3).
+    pub fn set_roi_region(&mut self, r: usize, region: crate::roi::Region) -> Result<()> {
+        self.tree
+            .set_region(&mut self.clusters, &mut self.store, r, region)
+    }
+
     /// Applies a governor's decision ([`crate::governor`]): each ROI's maximum cluster size,
     /// and its breadth and tolerance as `breadth_scale` times those of `base` (the
     /// parameters the governor started from; the grid is left as it is, so nothing is

@@ -83,6 +83,7 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
                 "no-slod",
                 "slod",
                 "slod-governed",
+                "slod-view",
                 "barnes-hut",
                 "direct",
                 "subsample"
@@ -354,4 +355,41 @@ fn run_fountain_with_a_budget_records_the_governor_every_frame() {
         .output()
         .unwrap();
     assert!(!out.status.success());
+}
+
+#[test]
+fn compare_fountain_with_a_camera_adds_view_rows_and_measures_every_row_in_view() {
+    let dir = temp("fountain-camera");
+    run_compare(
+        &[
+            "fountain",
+            "--seconds",
+            "1",
+            "--sizes",
+            "8",
+            "--camera",
+            "orbit",
+        ],
+        &dir,
+    );
+    let v = check_report(
+        &dir,
+        "fountain",
+        &["no-slod", "slod", "slod-view", "subsample"],
+    );
+    let rows = v["rows"].as_array().unwrap();
+    let views: Vec<&str> = rows
+        .iter()
+        .filter(|r| r["method"] == "slod-view")
+        .map(|r| r["model"].as_str().unwrap())
+        .collect();
+    assert_eq!(views, ["rigid", "linear"]);
+    for r in rows {
+        let e = r["density_error_in_view"]
+            .as_f64()
+            .expect("every row in view");
+        assert!((0.0..=2.0).contains(&e), "{r}");
+        assert!(r["popping_px"].as_f64().is_some_and(|p| p >= 0.0), "{r}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -155,12 +155,7 @@ fn shifted(mut scene: Scene, shift: Vec3) -> Scene {
         e.position += shift;
     }
     for r in &mut scene.rois {
-        r.region = match r.region {
-            Region::Box(b) => Region::Box(Aabb::new(b.min + shift, b.max + shift)),
-            Region::Everywhere { grid } => Region::Everywhere {
-                grid: Aabb::new(grid.min + shift, grid.max + shift),
-            },
-        };
+        r.region = r.region.translated(shift);
     }
     scene.view = Aabb::new(scene.view.min + shift, scene.view.max + shift);
     scene

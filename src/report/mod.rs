@@ -70,6 +70,13 @@ pub struct Row {
     /// Scenes with colliders: the density error of the particles near each collider.
     #[serde(default)]
     pub collider_error: Option<Vec<ColliderError>>,
+    /// With a camera: the density error of what the camera sees at the end, projected.
+    #[serde(default)]
+    pub density_error_in_view: Option<f64>,
+    /// With a camera: the largest per-frame jump of a particle's image position beyond smooth
+    /// motion (second difference over three frames), pixels of a 1080-line view.
+    #[serde(default)]
+    pub popping_px: Option<f64>,
 }
 
 /// One collider's density error: the particles within a band around it (Fig. 7).
@@ -155,6 +162,9 @@ impl Row {
                 Some(m) => format!("slod {m} {k}"),
                 None => format!("slod {k}"),
             },
+            ("slod-view", Some(k), _) => {
+                format!("slod-view {} {k}", self.model.as_deref().unwrap_or("?"))
+            }
             ("slod-governed", _, _) => format!(
                 "slod {} governed ({})",
                 self.model.as_deref().unwrap_or("?"),

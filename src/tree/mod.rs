@@ -90,7 +90,9 @@ pub struct SlodTree {
     formed: Vec<u32>,
     movers: Vec<u32>,
     mask: Vec<u8>,
-    /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass).
+    /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass),
+    /// or a view cone (whose grid is laid over its box, so a cluster can leave the region
+    /// without leaving a cell): relocation tests every cluster one by one.
     physical: bool,
 }
 
@@ -117,9 +119,7 @@ impl SlodTree {
             .map(RoiTree::new)
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
-            physical: rois
-                .iter()
-                .any(|t| !t.roi.axes.is_empty() || t.roi.mass_band.is_some()),
+            physical: needs_general_path(&rois),
             rois,
             arena: KdArena::default(),
             stats: TreeStats::default(),
@@ -616,10 +616,7 @@ impl SlodTree {
             self.detach(clusters, c);
         }
         self.rois[r] = fresh;
-        self.physical = self
-            .rois
-            .iter()
-            .any(|t| !t.roi.axes.is_empty() || t.roi.mass_band.is_some());
+        self.physical = needs_general_path(&self.rois);
         for &c in &mine {
             if clusters.alive[c as usize] {
                 self.reinsert(clusters, store, c);
@@ -670,4 +667,13 @@ fn weighted_centre(part: &[MemberState]) -> Vec3 {
         }
     }
     Vec3::from(c.map(|x| (x / total) as f32))
+}
+
+/// Does relocation need the per-cluster path (see `SlodTree::physical`)?
+fn needs_general_path(rois: &[RoiTree]) -> bool {
+    rois.iter().any(|t| {
+        !t.roi.axes.is_empty()
+            || t.roi.mass_band.is_some()
+            || matches!(t.roi.region, crate::roi::Region::Cone { .. })
+    })
 }

@@ -54,7 +54,8 @@ impl SlodTree {
                     .enumerate()
                     .filter_map(|(k, t)| match t.roi.region {
                         Region::Box(b) => Some((k as u32, b)),
-                        Region::Everywhere { .. } => None,
+                        // Cones send the tree down the per-cluster path (`needs_general_path`).
+                        Region::Everywhere { .. } | Region::Cone { .. } => None,
                     })
                     .collect()
             } else {

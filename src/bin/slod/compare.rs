@@ -19,6 +19,7 @@ use slod::report::{
     ColliderError, Evolution, FrameSeries, GovernedSeries, Report, Row, PAPER_FOUNTAIN, PAPER_NBODY,
 };
 use slod::scene::cones::ConesConfig;
+use slod::view::{Camera, CameraPath};
 use std::path::Path;
 use std::time::Instant;
 
@@ -73,7 +74,7 @@ fn lockstep<T>(
     steps: usize,
     label: &str,
     active: impl Fn(usize, usize) -> bool,
-    mut step: impl FnMut(&mut T, &mut Times) -> Res<()>,
+    mut step: impl FnMut(usize, &mut T, &mut Times) -> Res<()>,
 ) -> Res<Vec<Times>> {
     let n = items.len();
     let mut times = vec![Times::default(); n];
@@ -81,7 +82,7 @@ fn lockstep<T>(
     for s in 0..steps {
         for j in (0..n).map(|k| (s + k) % n) {
             if active(j, s) {
-                step(&mut items[j], &mut times[j])?;
+                step(j, &mut items[j], &mut times[j])?;
             }
         }
         pb.inc(1);
@@ -126,7 +127,24 @@ fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
         budget_ms: None,
         within_budget: None,
         collider_error: None,
+        density_error_in_view: None,
+        popping_px: None,
     }
+}
+
+/// The view ROIs' parameters: the background's size over `div` (at least 1), with the breadth
+/// (and grid cell, and tolerance) shrunk by the same factor's square root.
+fn view_params(bg: &slod::roi::RoiParams, k: u32, div: u32) -> slod::Result<slod::roi::RoiParams> {
+    let shrink = (div as f32).sqrt();
+    let p = slod::roi::RoiParams {
+        max_cluster: (k / div).max(1),
+        max_breadth: bg.max_breadth / shrink,
+        cell_size: bg.cell_size / shrink,
+        tolerance: bg.tolerance / shrink,
+        ..*bg
+    };
+    p.validate()?;
+    Ok(p)
 }
 
 /// How wide the band around a collider is whose particles [`ColliderError`] compares, m.
@@ -194,6 +212,7 @@ fn shown(sizes: &[u32]) -> Option<usize> {
 enum FountainRun {
     Plain(Box<dyn FieldSim>),
     Governed(Box<GovernedRun>),
+    View(Box<ViewRun>),
 }
 
 /// A SLOD sim, the governor holding its budget, the ROI parameters it started from, and the
@@ -210,6 +229,7 @@ impl FountainRun {
         match self {
             FountainRun::Plain(s) => s.as_ref(),
             FountainRun::Governed(g) => &g.sim,
+            FountainRun::View(v) => &v.sim,
         }
     }
 
@@ -232,9 +252,102 @@ impl FountainRun {
                 g.max_cluster
                     .push(settings.max_cluster.last().copied().unwrap_or(0));
             }
+            FountainRun::View(v) => {
+                // The view ROIs follow the camera, then the step.
+                let cam = v.path.at(v.sim.time());
+                for (k, region) in cam.regions(v.grid).into_iter().enumerate() {
+                    v.sim.set_roi_region(v.first + k, region)?;
+                }
+                v.sim.step();
+            }
         }
         Ok(())
     }
+}
+
+/// A SLOD sim whose ROIs `first` and `first + 1` follow a camera along `path`.
+struct ViewRun {
+    sim: SlodSim,
+    path: CameraPath,
+    first: usize,
+    grid: slod::roi::Aabb,
+}
+
+/// Popping (Chenney and Forsyth's consistency): the largest second difference of a particle's
+/// position in the image over three frames, in pixels of a 1080-line view. Smooth motion
+/// (gravity, drag, the orbiting camera) gives a small one; a split or merge changes a
+/// particle's velocity at once and shows as a spike. The no-SLOD row gives the scene's own
+/// level.
+struct Popping {
+    path: CameraPath,
+    last: std::collections::HashMap<u64, ([f32; 2], Option<[f32; 2]>)>,
+    snap: Particles,
+    max_px: f64,
+}
+
+impl Popping {
+    fn new(path: CameraPath) -> Self {
+        Self {
+            path,
+            last: Default::default(),
+            snap: Particles::default(),
+            max_px: 0.0,
+        }
+    }
+
+    fn observe(&mut self, sim: &dyn FieldSim) {
+        let cam = self.path.at(sim.time());
+        sim.snapshot(&mut self.snap);
+        let px = f64::from(Camera::pixels_per_unit());
+        let mut next = std::collections::HashMap::with_capacity(self.snap.len());
+        for i in 0..self.snap.len() {
+            let p = glam::Vec3::new(
+                self.snap.pos[0][i],
+                self.snap.pos[1][i],
+                self.snap.pos[2][i],
+            );
+            let Some(s) = cam
+                .project(p)
+                .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0)
+            else {
+                continue;
+            };
+            let id = self.snap.id[i];
+            let before = self.last.get(&id).copied();
+            if let Some((s1, Some(s2))) = before {
+                let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
+                let jump = f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * px;
+                self.max_px = self.max_px.max(jump);
+            }
+            next.insert(id, (s, before.map(|b| b.0)));
+        }
+        self.last = next;
+    }
+}
+
+/// The density error (as [`density_error`]) of what `cam` sees: both sets of particles
+/// projected into the image, those inside it compared over it.
+fn density_error_in_view(reference: &Particles, test: &Particles, cam: &Camera) -> f64 {
+    let seen = |p: &Particles| {
+        let mut out = Particles::default();
+        for i in 0..p.len() {
+            let x = glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i]);
+            if let Some(s) = cam
+                .project(x)
+                .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0)
+            {
+                out.pos[0].push(s[0]);
+                out.pos[1].push(s[1]);
+                out.pos[2].push(0.0);
+                out.mass.push(p.mass[i]);
+                out.id.push(p.id[i]);
+            }
+        }
+        out
+    };
+    let (r, t) = (seen(reference), seen(test));
+    let image = slod::roi::Aabb::new(glam::Vec3::new(-1.0, -1.0, -1.0), glam::Vec3::ONE);
+    density_error(r.snapshot(), t.snapshot(), &image)
 }
 
 /// The governor policies a `--budget-ms` comparison runs, in report order.
@@ -255,6 +368,7 @@ pub fn fountain(
     seed: u64,
     split_rule: SplitRule,
     budget_ms: Option<f64>,
+    camera: Option<CameraPath>,
     dir: &Path,
 ) -> Res<Report> {
     let cfg = |k: u32, model: MotionModel| FountainConfig {
@@ -310,6 +424,32 @@ pub fn fountain(
             plain(Box::new(BaselineSim::new(&scene)?)),
         ));
     }
+    if let Some(path) = camera {
+        for model in MODELS {
+            for &k in sizes {
+                let mut scene = build(k, model)?;
+                let bg = scene.rois.last().expect("a background").params;
+                let grid = scene.rois.last().expect("a background").region.grid_box();
+                let fine = view_params(&bg, k, 8)?;
+                let medium = view_params(&bg, k, 2)?;
+                let first = scene.rois.len() - 1;
+                let [c, o] = path.at(0.0).rois(grid, fine, medium)?;
+                scene.rois.insert(first, o);
+                scene.rois.insert(first, c);
+                let mut r = blank("slod-view", Some(k));
+                r.model = Some(model.to_string());
+                sims.push((
+                    r,
+                    FountainRun::View(Box::new(ViewRun {
+                        sim: SlodSim::new(&scene)?,
+                        path,
+                        first,
+                        grid,
+                    })),
+                ));
+            }
+        }
+    }
     let first_governed = sims.len();
     if let Some(b) = budget_ms {
         let k0 = sizes.first().copied().unwrap_or(8);
@@ -340,15 +480,19 @@ pub fn fountain(
     }
     let steps = (seconds / f64::from(base.dt)).round().max(1.0) as usize;
     let n = sims.len();
+    let mut popping: Vec<Option<Popping>> = (0..n).map(|_| camera.map(Popping::new)).collect();
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let times = lockstep(
         &mut sims,
         steps,
         &base.name,
         |_, _| true,
-        |(_, run), t| {
+        |j, (_, run), t| {
             run.step()?;
             let sim = run.sim();
+            if let Some(p) = popping[j].as_mut() {
+                p.observe(sim);
+            }
             t.extract
                 .push(time_extraction(|o| sim.extract_positions(o), &mut out));
             t.step.push(sim.timings().total());
@@ -388,6 +532,11 @@ pub fn fountain(
             r.position_error = position_error(reference, test);
         }
         r.density_error = Some(density_error(reference, test, &base.view));
+        if let Some(path) = camera {
+            let cam = path.at(times[j].time.last().copied().unwrap_or(0.0));
+            r.density_error_in_view = Some(density_error_in_view(&finals[0], &finals[j], &cam));
+            r.popping_px = popping[j].as_ref().map(|p| p.max_px);
+        }
         if !base.colliders.is_empty() {
             r.collider_error = Some(
                 base.colliders
@@ -430,7 +579,7 @@ pub fn fountain(
                     frame_ms: times[first_governed + i].step.clone(),
                     max_cluster: g.max_cluster.clone(),
                 }),
-                FountainRun::Plain(_) => None,
+                FountainRun::Plain(_) | FountainRun::View(_) => None,
             })
             .collect(),
         rows,
@@ -651,7 +800,7 @@ pub fn nbody(
     let active = |j: usize, s: usize| !timing_only[j] || s < direct_steps;
     let per_unit = (1.0 / base.dt).round().max(1.0) as usize;
     let mut st = ParticleStates::default();
-    let times = lockstep(&mut runs, steps, &base.name, active, |r, t| {
+    let times = lockstep(&mut runs, steps, &base.name, active, |_, r, t| {
         let sim = &mut r.sim;
         sim.step()?;
         // Once a time unit (outside the step's own timings): energy and Lagrangian radii.
@@ -830,6 +979,23 @@ pub fn print(report: &Report, dir: &Path) {
         report.speed_reference
     );
     print!("{}", report.markdown());
+    if report
+        .rows
+        .iter()
+        .any(|r| r.density_error_in_view.is_some())
+    {
+        println!("\nwith the camera: density error in view, and popping (px of a 1080-line view):");
+        for r in &report.rows {
+            if let (Some(e), Some(p)) = (r.density_error_in_view, r.popping_px) {
+                println!(
+                    "  {:<22} step {:.3} ms  in view {e:.3}  whole scene {:.3}  popping {p:.2} px",
+                    r.label(),
+                    r.step_ms_median,
+                    r.density_error.unwrap_or(f64::NAN)
+                );
+            }
+        }
+    }
     for r in &report.rows {
         if let Some(errors) = &r.collider_error {
             let e: Vec<String> = errors

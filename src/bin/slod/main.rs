@@ -10,6 +10,7 @@ use slod::governor::{FrameCost, Governor, Policy};
 use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
 use slod::scene::cones::{cones, ConesConfig};
+use slod::view::CameraPath;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -160,6 +161,10 @@ enum Command {
         /// draw Fig. 8 (governor.png).
         #[arg(long, value_parser = positive_finite)]
         budget_ms: Option<f64>,
+        /// Fountain: add `slod-view` rows whose view ROIs follow this camera path (orbit), and
+        /// measure every row's density error in view and popping.
+        #[arg(long)]
+        camera: Option<CameraPath>,
     },
     /// The demo: `compare` for the fountain and a 10,000-star galaxy, about 90 s on two
     /// cores; prints a table per scene and says where the pictures are.
@@ -451,6 +456,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             direct_steps,
             split_rule,
             budget_ms,
+            camera,
         } => {
             let name = match scene {
                 SceneName::Fountain => "fountain",
@@ -458,7 +464,9 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 SceneName::Plummer => "plummer",
                 SceneName::Cones => "cones",
             };
-            if budget_ms.is_some() && !matches!(scene, SceneName::Fountain | SceneName::Cones) {
+            if (budget_ms.is_some() || camera.is_some())
+                && !matches!(scene, SceneName::Fountain | SceneName::Cones)
+            {
                 return Err("--budget-ms governs the fountain; the N-body scenes have none".into());
             }
             let dir = out.unwrap_or_else(|| format!("out/compare-{name}").into());
@@ -471,6 +479,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     seed,
                     split_rule,
                     budget_ms,
+                    camera,
                     &dir,
                 )?
             } else {
@@ -491,6 +500,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 Scale::Paper,
                 1,
                 SplitRule::default(),
+                None,
                 None,
                 &dir,
             )?;
