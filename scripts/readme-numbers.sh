@@ -66,6 +66,10 @@ for b in 33.3 0.015; do
     cp "$o/fountain-budget-$b/governor.png" "docs/governor/fountain-budget-$b.png"
 done
 
+# View ROIs (§4): an orbiting camera, every row measured in view; sizes down to 1 so that
+# each slod-view row's fine setting (k/8) also runs as a uniform ROI.
+$slod compare fountain --camera orbit --sizes 1,2,4,8,16,32,64 --out "$o/fountain-view" | tee "$o/fountain-view.txt"
+
 # Colliders (§5.1, Fig. 7): the cones scene side by side, and 20 s at every k under both
 # models with the most particles found inside a collider in any frame (must be 0).
 $slod compare cones --seconds 20 --out "$o/cones" | tee "$o/cones.txt"
