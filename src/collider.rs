@@ -177,11 +177,8 @@ impl Collider {
                 half_angle,
                 height,
             } => {
-                let q = p - apex;
-                let y = q.dot(axis);
-                let r = (q - y * axis).length();
-                let (s, c) = half_angle.sin_cos();
-                (r * c - y * s).max(y - height)
+                let f = ConePoint::new(p, apex, axis, half_angle);
+                f.side.max(f.y - height)
             }
         }
     }
@@ -198,18 +195,15 @@ impl Collider {
                 half_angle,
                 height,
             } => {
-                let q = p - apex;
-                let y = q.dot(axis);
-                let radial = q - y * axis;
-                let out = radial
-                    .try_normalize()
-                    .unwrap_or_else(|| axis.any_orthonormal_vector());
-                let (s, c) = half_angle.sin_cos();
-                let side = radial.length() * c - y * s;
-                if y - height > side {
+                let f = ConePoint::new(p, apex, axis, half_angle);
+                if f.y - height > f.side {
                     axis
                 } else {
-                    (out * c - axis * s).normalize()
+                    let out = f
+                        .radial
+                        .try_normalize()
+                        .unwrap_or_else(|| axis.any_orthonormal_vector());
+                    (out * f.cos - axis * f.sin).normalize()
                 }
             }
         }
@@ -276,6 +270,33 @@ impl Collider {
             )),
             params,
         )
+    }
+}
+
+/// A point in a cone's frame: its height `y` along the axis from the apex, its radial offset,
+/// the half-angle's sine and cosine, and its signed distance to the side.
+struct ConePoint {
+    y: f32,
+    radial: Vec3,
+    sin: f32,
+    cos: f32,
+    side: f32,
+}
+
+impl ConePoint {
+    #[inline]
+    fn new(p: Vec3, apex: Vec3, axis: Vec3, half_angle: f32) -> Self {
+        let q = p - apex;
+        let y = q.dot(axis);
+        let radial = q - y * axis;
+        let (sin, cos) = half_angle.sin_cos();
+        Self {
+            y,
+            radial,
+            sin,
+            cos,
+            side: radial.length() * cos - y * sin,
+        }
     }
 }
 

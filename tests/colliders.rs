@@ -68,11 +68,12 @@ proptest! {
         let sc = scene(kind, model, linear);
         let mut sim = SlodSim::new(&sc).unwrap();
         // A swarm about 2.5 m out along `from` (at a grid cell's centre, so that it starts as
-        // one cluster), all moving at `speed` straight at the origin (up to 0.67 m a step,
-        // almost the sphere's radius).
+        // one cluster), all moving at `speed` (up to 0.67 m a step, almost the sphere's radius)
+        // straight at a point inside the solid, so that fast swarms must cross its surface.
         let dir = Vec3::from(from).try_normalize().unwrap_or(Vec3::Y);
         let centre = (dir * 2.5).floor() + Vec3::splat(0.5);
-        let dir = centre.normalize();
+        let target = if kind == 0 { Vec3::new(0.0, -1.5, 0.0) } else { Vec3::ZERO };
+        let dir = (centre - target).normalize();
         for i in 0..n {
             let f = i as f32;
             let o = Vec3::new((f * 1.7).sin(), (f * 2.3).cos(), (f * 0.7).sin()) * spread;

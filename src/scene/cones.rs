@@ -103,12 +103,7 @@ pub fn cones(cfg: &ConesConfig) -> Result<Scene> {
             mass: 1e-4,
             start: 0.0,
         };
-        emitters.push(Emitter::new(
-            spec,
-            cfg.seed
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add(k as u64),
-        )?);
+        emitters.push(Emitter::new(spec, super::emitter_seed(cfg.seed, k))?);
         rois.push(Roi::new(
             &format!("emitter {k}"),
             Region::Box(Aabb::around(position, 0.4)),

@@ -158,12 +158,7 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
             mass: 1e-4,
             start,
         };
-        emitters.push(Emitter::new(
-            spec,
-            cfg.seed
-                .wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                .wrapping_add(k as u64),
-        )?);
+        emitters.push(Emitter::new(spec, super::emitter_seed(cfg.seed, k))?);
         rois.push(Roi::new(
             &format!("emitter {k}"),
             Region::Box(Aabb::around(position + Vec3::Y * 0.3, 0.4)),

@@ -63,3 +63,10 @@ pub struct NbodyScene {
     /// spread past twice the breadth).
     pub model: MotionModel,
 }
+
+/// The seed of a scene's `k`-th emitter from the scene's seed: distinct streams per emitter,
+/// the same for one seed on every run.
+pub(crate) fn emitter_seed(seed: u64, k: usize) -> u64 {
+    seed.wrapping_mul(0x9E37_79B9_7F4A_7C15)
+        .wrapping_add(k as u64)
+}
