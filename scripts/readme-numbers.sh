@@ -10,6 +10,9 @@ mkdir -p "$o"
 
 # The demo: paper parity table, every-setting tables, docs/demo pictures.
 $slod demo --out "$o/demo" | tee "$o/demo.txt"
+for scene in fountain galaxy; do
+    cp "$o/demo/$scene/"*.png "docs/demo/$scene/"
+done
 
 # The galaxy side by side at 10,000 and 100,000 stars.
 $slod compare galaxy --stars 10000 --seconds 2 --out "$o/galaxy-10k" | tee "$o/galaxy-10k.txt"
