@@ -134,6 +134,10 @@ pub trait NbodySim {
     fn owners(&self) -> Option<Vec<u32>> {
         None
     }
+    /// Moves or resizes ROI `r` (SLOD only: without SLOD there are no ROIs, an error).
+    fn set_roi_region(&mut self, r: usize, _region: crate::roi::Region) -> Result<()> {
+        Err(SlodError::NoSuchRoi(r))
+    }
 }
 
 fn check_dt(dt: f64) -> Result<()> {
@@ -608,6 +612,11 @@ impl NbodySim for SlodNbody {
 
     fn owners(&self) -> Option<Vec<u32>> {
         Some(self.slots_by_id().iter().map(|&(c, _)| c).collect())
+    }
+
+    fn set_roi_region(&mut self, r: usize, region: crate::roi::Region) -> Result<()> {
+        self.tree
+            .set_region(&mut self.clusters, &mut self.store, r, region)
     }
 
     fn states(&self, out: &mut ParticleStates) {

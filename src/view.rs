@@ -187,6 +187,16 @@ impl CameraPath {
         }
     }
 
+    /// The fly-in towards the galaxy used by `slod compare galaxy --camera fly-in`: from above
+    /// the disk's edge to 10 % of the way from the centre, over 4 time units.
+    pub fn galaxy_fly_in() -> Self {
+        CameraPath::FlyIn {
+            from: Vec3::new(3.0, -10.0, 7.0),
+            to: Vec3::ZERO,
+            seconds: 4.0,
+        }
+    }
+
     /// The camera at time `t` (vertical fov 50°, 16:9, near 0.1, far 40).
     pub fn at(&self, t: f64) -> Camera {
         let t = t as f32;
@@ -224,10 +234,11 @@ impl std::str::FromStr for CameraPath {
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "orbit" => Ok(CameraPath::fountain_orbit()),
+            "fly-in" => Ok(CameraPath::galaxy_fly_in()),
             _ => Err(SlodError::BadChoice {
                 name: "camera",
                 value: s.to_string(),
-                choices: "orbit",
+                choices: "orbit, fly-in",
             }),
         }
     }

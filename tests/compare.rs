@@ -202,21 +202,27 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
             "1",
             "--sizes",
             "8",
+            "--camera",
+            "fly-in",
         ],
         &dir,
     );
     let v = check_report(
         &dir,
         "plummer",
-        &["direct", "barnes-hut", "slod", "subsample"],
+        &["direct", "barnes-hut", "slod", "subsample", "slod-view"],
     );
+    for r in v["rows"].as_array().unwrap() {
+        assert!(r["density_error_in_view"].as_f64().is_some(), "{r}");
+        assert!(r["popping_px"].as_f64().is_some_and(|p| p >= 0.0), "{r}");
+    }
     let rows = v["rows"].as_array().unwrap();
     let models: Vec<&str> = rows
         .iter()
-        .filter(|r| r["method"] == "slod")
+        .filter(|r| r["method"] == "slod" || r["method"] == "slod-view")
         .map(|r| r["model"].as_str().expect("every SLOD row names its model"))
         .collect();
-    assert_eq!(models, ["rigid", "linear"]);
+    assert_eq!(models, ["rigid", "linear", "rigid", "linear"]);
     // One time unit: one sample of energy and Lagrangian radii for every run.
     let evolution = v["evolution"]
         .as_array()

@@ -694,6 +694,60 @@ struct NbodyRun {
     p0: [f64; 3],
     scale: f64,
     evolution: Evolution,
+    /// View rows: the first view ROI and the grid box the view regions are clipped to.
+    view: Option<(usize, slod::roi::Aabb)>,
+    /// With a camera: the largest second difference of a star's image position, px.
+    popping: Option<IdPopping>,
+}
+
+/// [`Popping`] for N-body runs, whose positions come in id order: the last two image
+/// positions of every star.
+struct IdPopping {
+    path: CameraPath,
+    last: Vec<[Option<[f32; 2]>; 2]>,
+    pos: [Vec<f32>; 3],
+    max_px: f64,
+}
+
+impl IdPopping {
+    fn new(path: CameraPath) -> Self {
+        Self {
+            path,
+            last: Vec::new(),
+            pos: [Vec::new(), Vec::new(), Vec::new()],
+            max_px: 0.0,
+        }
+    }
+
+    fn observe(&mut self, sim: &dyn NbodySim) {
+        let cam = self.path.at(sim.time());
+        sim.extract_positions(&mut self.pos);
+        let n = self.pos[0].len();
+        self.last.resize(n, [None, None]);
+        let px = f64::from(Camera::pixels_per_unit());
+        for i in 0..n {
+            let p = glam::Vec3::new(self.pos[0][i], self.pos[1][i], self.pos[2][i]);
+            let s = cam
+                .project(p)
+                .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0);
+            if let (Some(s), [Some(s1), Some(s2)]) = (s, self.last[i]) {
+                let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
+                let jump = f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * px;
+                self.max_px = self.max_px.max(jump);
+            }
+            self.last[i] = [s, self.last[i][0]];
+        }
+    }
+}
+
+/// RMS force error of a SLOD N-body sim's start-up forces: each particle feels its cluster's
+/// acceleration.
+fn slod_force_error(sim: &SlodNbody, exact: &[Vec<f64>; 3]) -> f64 {
+    let acc = sim.cluster_accelerations();
+    let owners = sim.owners().unwrap_or_default();
+    let per: [Vec<f64>; 3] =
+        std::array::from_fn(|ax| owners.iter().map(|&c| acc[ax][c as usize]).collect());
+    force_error(&per, exact).rms
 }
 
 /// `slod compare galaxy|plummer`.
@@ -705,6 +759,7 @@ pub fn nbody(
     sizes: &[u32],
     seconds: f64,
     direct_steps: usize,
+    camera: Option<CameraPath>,
     dir: &Path,
 ) -> Res<Report> {
     let base = nbody_scene(a, 1)?;
@@ -738,6 +793,8 @@ pub fn nbody(
                 p0,
                 scale,
                 evolution: Evolution::default(),
+                view: None,
+                popping: camera.map(IdPopping::new),
             });
             Ok(())
         };
@@ -770,12 +827,7 @@ pub fn nbody(
         for &k in sizes {
             let sc = nbody_scene(&SceneArgs { model, ..*a }, k)?;
             let sim = SlodNbody::new(&sc, gravity(false, 0.5, eps)?)?;
-            // Each particle feels its cluster's acceleration.
-            let acc = sim.cluster_accelerations();
-            let owners = sim.owners().unwrap_or_default();
-            let per: [Vec<f64>; 3] =
-                std::array::from_fn(|ax| owners.iter().map(|&c| acc[ax][c as usize]).collect());
-            let e = force_error(&per, &exact).rms;
+            let e = slod_force_error(&sim, &exact);
             let mut r = blank("slod", Some(k), Some(0.5));
             r.model = Some(model.to_string());
             add(r, Box::new(sim), Some(e), false)?;
@@ -793,6 +845,39 @@ pub fn nbody(
             false,
         )?;
     }
+    // View rows: the light band gets two view ROIs ahead of its background (k/8 and k/2).
+    let mut views = Vec::new();
+    if let Some(path) = camera {
+        for model in MODELS {
+            for &k in sizes {
+                let mut sc = nbody_scene(&SceneArgs { model, ..*a }, k)?;
+                let first = sc.heavy_rois;
+                let light = sc.rois[first].clone();
+                let grid = light.region.grid_box();
+                let [mut c, mut o] = path.at(0.0).rois(
+                    grid,
+                    view_params(&light.params, k, 8)?,
+                    view_params(&light.params, k, 2)?,
+                )?;
+                if let Some((lo, hi)) = light.mass_band {
+                    c = c.with_mass_band(lo, hi)?;
+                    o = o.with_mass_band(lo, hi)?;
+                }
+                sc.rois.insert(first, o);
+                sc.rois.insert(first, c);
+                let sim = SlodNbody::new(&sc, gravity(false, 0.5, eps)?)?;
+                let e = slod_force_error(&sim, &exact);
+                let mut r = blank("slod-view", Some(k), Some(0.5));
+                r.model = Some(model.to_string());
+                add(r, Box::new(sim), Some(e), false)?;
+                views.push((first, grid));
+            }
+        }
+    }
+    let first_view = runs.len() - views.len();
+    for (r, v) in runs[first_view..].iter_mut().zip(views) {
+        r.view = Some(v);
+    }
     let steps = (seconds / base.dt).round().max(1.0) as usize;
     let n = runs.len();
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
@@ -802,7 +887,16 @@ pub fn nbody(
     let mut st = ParticleStates::default();
     let times = lockstep(&mut runs, steps, &base.name, active, |_, r, t| {
         let sim = &mut r.sim;
+        if let (Some((first, grid)), Some(path)) = (r.view, camera) {
+            let cam = path.at(sim.time());
+            for (k, region) in cam.regions(grid).into_iter().enumerate() {
+                sim.set_roi_region(first + k, region)?;
+            }
+        }
         sim.step()?;
+        if let Some(p) = r.popping.as_mut() {
+            p.observe(sim.as_ref());
+        }
         // Once a time unit (outside the step's own timings): energy and Lagrangian radii.
         if !r.timing_only && (t.time.len() + 1).is_multiple_of(per_unit) {
             sim.states(&mut st);
@@ -881,6 +975,21 @@ pub fn nbody(
             id: &tid,
         };
         row.density_error = Some(density_error(ref_snap, snap, &base.view));
+        if let Some(path) = camera {
+            let cam = path.at(times[j].time.last().copied().unwrap_or(0.0));
+            let as_particles = |p: &[Vec<f32>; 3], m: &[f32]| Particles {
+                pos: p.clone(),
+                mass: m.to_vec(),
+                id: (0..m.len() as u64).collect(),
+                owner: Vec::new(),
+            };
+            row.density_error_in_view = Some(density_error_in_view(
+                &as_particles(&rp, &rm),
+                &as_particles(&p, &m),
+                &cam,
+            ));
+            row.popping_px = r.popping.as_ref().map(|p| p.max_px);
+        }
         row.paper_speedup = paper(&PAPER_NBODY, &row);
         rows.push(row);
         pictures.push(p);

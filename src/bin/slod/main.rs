@@ -161,8 +161,9 @@ enum Command {
         /// draw Fig. 8 (governor.png).
         #[arg(long, value_parser = positive_finite)]
         budget_ms: Option<f64>,
-        /// Fountain: add `slod-view` rows whose view ROIs follow this camera path (orbit), and
-        /// measure every row's density error in view and popping.
+        /// Add `slod-view` rows whose view ROIs follow this camera path (`orbit` round the
+        /// fountain, `fly-in` towards the galaxy), and measure every row's density error in
+        /// view and popping.
         #[arg(long)]
         camera: Option<CameraPath>,
     },
@@ -464,9 +465,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 SceneName::Plummer => "plummer",
                 SceneName::Cones => "cones",
             };
-            if (budget_ms.is_some() || camera.is_some())
-                && !matches!(scene, SceneName::Fountain | SceneName::Cones)
-            {
+            if budget_ms.is_some() && !matches!(scene, SceneName::Fountain | SceneName::Cones) {
                 return Err("--budget-ms governs the fountain; the N-body scenes have none".into());
             }
             let dir = out.unwrap_or_else(|| format!("out/compare-{name}").into());
@@ -484,7 +483,14 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 )?
             } else {
                 let a = nbody_args(scene, &o, scale, seed, 1, MotionModel::Rigid);
-                compare::nbody(&a, &sizes, seconds.unwrap_or(1.0), direct_steps, &dir)?
+                compare::nbody(
+                    &a,
+                    &sizes,
+                    seconds.unwrap_or(1.0),
+                    direct_steps,
+                    camera,
+                    &dir,
+                )?
             };
             compare::print(&report, &dir);
         }
@@ -506,7 +512,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             )?;
             compare::print(&f, &dir);
             let dir = out.join("galaxy");
-            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, 0, &dir)?;
+            let g = compare::nbody(&compare::demo_galaxy(1), &sizes, 4.0, 0, None, &dir)?;
             compare::print(&g, &dir);
             println!(
                 "\ndemo finished in {:.0} s; pictures in {}/fountain and {}/galaxy",
