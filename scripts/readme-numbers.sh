@@ -73,6 +73,9 @@ done
 # each slod-view row's fine setting (k/8) also runs as a uniform ROI.
 $slod compare fountain --camera orbit --sizes 1,2,4,8,16,32,64 --out "$o/fountain-view" | tee "$o/fountain-view.txt"
 
+# The galaxy under a camera flying in (10,000 stars, 4 time units).
+$slod compare galaxy --scale paper --seconds 4 --camera fly-in --out "$o/galaxy-view" | tee "$o/galaxy-view.txt"
+
 # Colliders (§5.1, Fig. 7): the cones scene side by side, and 20 s at every k under both
 # models with the most particles found inside a collider in any frame (must be 0).
 $slod compare cones --seconds 20 --out "$o/cones" | tee "$o/cones.txt"
