@@ -14,10 +14,11 @@
 //! * `paper` (§5.2): the mean of the last three frame times against the budget; one step of ±1
 //!   on the background's maximum cluster size per frame (up when over the budget, down when
 //!   under 90 % of it: the dead band keeps it from hunting), then escalation when the size is
-//!   at its cap and the frames are still over: the breadth grows by a quarter every
-//!   [`ESCALATE_AFTER`] frames, up to 4× (the paper warns that changing the partition makes
-//!   clusters reinsert; a breadth change costs nothing until clusters next merge, and the
-//!   governor spreads it over frames by growing it in steps).
+//!   at its cap and the frames are still over: the breadth and the grid cell grow by a quarter
+//!   every [`ESCALATE_AFTER`] frames, up to 4× (the paper warns that changing the partition
+//!   makes clusters reinsert: a breadth change costs nothing until clusters next merge, a cell
+//!   change relays the ROI's grid and reinserts its clusters, so `SlodSim::apply_governor`
+//!   relays one ROI a frame).
 //! * `model` (the default): an online cost model from the step's own counts and phase times:
 //!   ms per cluster (the dynamics phase over the clusters), per relocation (the relocation
 //!   phase over the relocations) and per birth, each a running mean over about ten frames, and

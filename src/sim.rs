@@ -324,23 +324,31 @@ impl SlodSim {
     }
 
     /// Applies a governor's decision ([`crate::governor`]): each ROI's maximum cluster size,
-    /// and its breadth and tolerance as `breadth_scale` times those of `base` (the
-    /// parameters the governor started from; the grid is left as it is, so nothing is
-    /// reinserted).
+    /// and its breadth, tolerance and grid cell as `breadth_scale` times those of `base` (the
+    /// parameters the governor started from). A new cell size relays the ROI's grid and
+    /// reinserts its clusters, so one call relays at most one ROI: an escalation reaches every
+    /// ROI over as many frames as there are ROIs.
     pub fn apply_governor(
         &mut self,
         base: &[RoiParams],
         s: &crate::governor::Settings,
     ) -> Result<()> {
+        let scale = s.breadth_scale as f32;
+        // A new cell size relays an ROI's grid and reinserts its clusters: at most one ROI's
+        // a call, so that the cost is spread over frames.
+        let mut relaid = false;
         for (r, (b, &k)) in base.iter().zip(&s.max_cluster).enumerate() {
-            let scale = s.breadth_scale as f32;
+            let now = self.roi_params(r)?;
+            let cell = b.cell_size * scale;
             let p = RoiParams {
                 max_cluster: k,
                 max_breadth: b.max_breadth * scale,
                 tolerance: b.tolerance * scale,
-                ..self.roi_params(r)?
+                cell_size: if relaid { now.cell_size } else { cell },
+                ..now
             };
-            if p != self.roi_params(r)? {
+            relaid |= p.cell_size != now.cell_size;
+            if p != now {
                 self.set_roi_params(r, p)?;
             }
         }

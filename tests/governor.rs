@@ -184,3 +184,32 @@ fn bad_budgets_and_sizes_are_errors_and_bad_frames_are_ignored() {
     assert!("fast".parse::<Policy>().is_err());
     assert_eq!("paper".parse::<Policy>().unwrap(), Policy::Paper);
 }
+
+#[test]
+fn an_escalation_grows_breadths_at_once_and_relays_one_grid_a_frame() {
+    use slod::governor::Settings;
+    use slod::prelude::*;
+    let scene = fountain(&FountainConfig::default()).unwrap();
+    let mut sim = SlodSim::new(&scene).unwrap();
+    let n = scene.rois.len();
+    let base: Vec<RoiParams> = (0..n).map(|r| sim.roi_params(r).unwrap()).collect();
+    let grown = Settings {
+        max_cluster: base.iter().map(|p| p.max_cluster).collect(),
+        breadth_scale: 1.25,
+    };
+    for frame in 1..=n {
+        sim.step();
+        sim.apply_governor(&base, &grown).unwrap();
+        let now: Vec<RoiParams> = (0..n).map(|r| sim.roi_params(r).unwrap()).collect();
+        for (b, p) in base.iter().zip(&now) {
+            assert_eq!(p.max_breadth, b.max_breadth * 1.25);
+        }
+        let relaid = base
+            .iter()
+            .zip(&now)
+            .filter(|(b, p)| p.cell_size == b.cell_size * 1.25)
+            .count();
+        assert_eq!(relaid, frame, "one more grid relaid each frame");
+        sim.check_invariants().unwrap();
+    }
+}
