@@ -17,6 +17,14 @@
 //! * [`emitter`], [`scene`]: seeded sources and the fountain of §6.1.
 //! * [`sim`] (SLOD) and [`baseline`] (no-SLOD, vectorised and parallel) run the same scene.
 //! * [`metrics`]: position and density error against a reference run.
+//! * [`collider`], [`governor`], [`view`]: colliders (§5.1), the frame-rate governor (§5.2),
+//!   ROIs that follow a camera (§4).
+//! * `report` (feature `report`, on by default): comparison reports and pictures.
+//!
+//! **Features.** `report` (reports: serde_json, plotters, png) and `cli` (the `slod` program:
+//! clap, indicatif) are on by default; an engine embedding the library can turn them off
+//! (`default-features = false`) and depend only on glam, rayon, bumpalo, thiserror, rand,
+//! rand_pcg and serde. `glam` is re-exported as [`glam`].
 //!
 //! ```
 //! use slod::prelude::*;
@@ -45,6 +53,7 @@ pub mod governor;
 pub mod metrics;
 pub mod motion;
 pub mod nbody;
+#[cfg(feature = "report")]
 pub mod report;
 pub mod roi;
 pub mod scene;
@@ -54,11 +63,24 @@ pub mod tree;
 pub mod view;
 
 pub use error::{Result, SlodError};
+/// The vector types of the API, re-exported so that an engine on another `glam` version can
+/// name ours.
+pub use glam;
 
 /// The types most programs need.
 pub mod prelude {
     pub use crate::baseline::BaselineSim;
+    pub use crate::collider::{Collider, Shape};
+    pub use crate::dynamics::field::{FieldForces, Wind};
+    pub use crate::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
+    pub use crate::emitter::{Emitter, EmitterSpec};
+    pub use crate::governor::{FrameCost, Governor, Policy};
+    pub use crate::motion::{MotionModel, SplitRule};
+    pub use crate::nbody::{NbodyBaseline, NbodySim, SlodNbody};
     pub use crate::roi::{Aabb, PhysicalAxis, Quantity, Region, Roi, RoiParams};
+    pub use crate::scene::NbodyScene;
+    pub use crate::view::{Camera, CameraPath};
+    pub use glam::Vec3;
     pub use crate::scene::fountain::{fountain, FountainConfig, Scale};
     pub use crate::scene::Scene;
     pub use crate::sim::{FieldSim, Particles, SlodSim, StepCounts, StepTimings};
