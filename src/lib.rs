@@ -78,12 +78,12 @@ pub mod prelude {
     pub use crate::motion::{MotionModel, SplitRule};
     pub use crate::nbody::{NbodyBaseline, NbodySim, SlodNbody};
     pub use crate::roi::{Aabb, PhysicalAxis, Quantity, Region, Roi, RoiParams};
-    pub use crate::scene::NbodyScene;
-    pub use crate::view::{Camera, CameraPath};
-    pub use glam::Vec3;
     pub use crate::scene::fountain::{fountain, FountainConfig, Scale};
+    pub use crate::scene::NbodyScene;
     pub use crate::scene::Scene;
     pub use crate::sim::{FieldSim, Particles, SlodSim, StepCounts, StepTimings};
     pub use crate::store::{ParticleBatch, ParticleInit, ParticleStore};
+    pub use crate::view::{Camera, CameraPath};
     pub use crate::{Result, SlodError};
+    pub use glam::Vec3;
 }
