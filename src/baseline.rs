@@ -48,6 +48,7 @@ impl BaselineSim {
     /// The baseline for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.forces.validate()?;
+        crate::scene::check_dt(f64::from(scene.dt))?;
         Ok(Self {
             store: ParticleStore::new(),
             forces: scene.forces,

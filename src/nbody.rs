@@ -140,18 +140,6 @@ pub trait NbodySim {
     }
 }
 
-fn check_dt(dt: f64) -> Result<()> {
-    if dt.is_finite() && dt > 0.0 {
-        Ok(())
-    } else {
-        Err(SlodError::BadParameter {
-            name: "dt",
-            value: dt,
-            why: "the time step must be finite and > 0",
-        })
-    }
-}
-
 /// The timings with one force evaluation's build and force times, and its interactions.
 fn record(last: NbodyTimings, f: ForceStats) -> (NbodyTimings, u64) {
     let t = NbodyTimings {
@@ -189,7 +177,7 @@ pub struct NbodyBaseline {
 impl NbodyBaseline {
     /// The baseline for a scene; evaluates the initial forces.
     pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
-        check_dt(scene.dt)?;
+        crate::scene::check_dt(scene.dt)?;
         let n = scene.bodies.len();
         let mut s = Self {
             pos: zeros3(),
@@ -395,7 +383,7 @@ impl SlodNbody {
     /// The SLOD engine for a scene: every body is inserted through the master node, then the
     /// initial forces are evaluated.
     pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
-        check_dt(scene.dt)?;
+        crate::scene::check_dt(scene.dt)?;
         if scene.heavy_rois >= scene.rois.len().max(1) {
             return Err(SlodError::NoSuchRoi(scene.heavy_rois));
         }

@@ -193,6 +193,7 @@ impl SlodSim {
     /// The engine for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.forces.validate()?;
+        crate::scene::check_dt(f64::from(scene.dt))?;
         Ok(Self {
             store: ParticleStore::new(),
             clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),

@@ -218,6 +218,36 @@ fn bad_forces_and_scene_settings_are_refused() {
         fountain(&cfg),
         Err(SlodError::BadParameter { name: "dt", .. })
     ));
+    // A scene built by hand with a bad step: both engines refuse it.
+    for dt in [0.0, -0.01, f32::NAN, f32::INFINITY] {
+        let mut scene = fountain(&FountainConfig::default()).unwrap();
+        scene.dt = dt;
+        assert!(matches!(
+            SlodSim::new(&scene),
+            Err(SlodError::BadParameter { name: "dt", .. })
+        ));
+        assert!(matches!(
+            BaselineSim::new(&scene),
+            Err(SlodError::BadParameter { name: "dt", .. })
+        ));
+    }
+    // Absurd body counts are refused by name before anything is allocated.
+    let huge = slod::scene::galaxy::GalaxyConfig {
+        stars: 99_999_999_999_999,
+        ..Default::default()
+    };
+    assert!(matches!(
+        slod::scene::galaxy::galaxy(&huge),
+        Err(SlodError::BadParameter { name: "stars", .. })
+    ));
+    let huge = slod::scene::plummer::PlummerConfig {
+        bodies: usize::MAX,
+        ..Default::default()
+    };
+    assert!(matches!(
+        slod::scene::plummer::plummer(&huge),
+        Err(SlodError::BadParameter { name: "bodies", .. })
+    ));
 }
 
 #[test]

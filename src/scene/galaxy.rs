@@ -130,6 +130,13 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     if cfg.stars == 0 {
         return bad("stars", 0.0, "a galaxy needs at least one star");
     }
+    if cfg.stars > super::MAX_BODIES {
+        return bad(
+            "stars",
+            cfg.stars as f64,
+            "more than MAX_BODIES (10^8): refused before allocating",
+        );
+    }
     for (name, v) in [
         ("heavy_fraction", cfg.heavy_fraction),
         ("bulge_fraction", cfg.bulge_fraction),

@@ -64,6 +64,23 @@ pub struct NbodyScene {
     pub model: MotionModel,
 }
 
+/// Most bodies an N-body scene may ask for: refused above this before anything is allocated
+/// (a request for 10¹⁴ stars would otherwise abort on a petabyte allocation).
+pub const MAX_BODIES: usize = 100_000_000;
+
+/// Checks a scene's time step: finite and > 0.
+pub(crate) fn check_dt(dt: f64) -> crate::error::Result<()> {
+    if dt.is_finite() && dt > 0.0 {
+        Ok(())
+    } else {
+        Err(crate::error::SlodError::BadParameter {
+            name: "dt",
+            value: dt,
+            why: "the time step must be finite and > 0",
+        })
+    }
+}
+
 /// The seed of a scene's `k`-th emitter from the scene's seed: distinct streams per emitter,
 /// the same for one seed on every run.
 pub(crate) fn emitter_seed(seed: u64, k: usize) -> u64 {

@@ -111,6 +111,13 @@ pub(crate) fn recentre(pos: &mut [[f64; 3]], vel: &mut [[f64; 3]], mass: &[f64])
 /// assert!(plummer(&PlummerConfig { bodies: 0, ..Default::default() }).is_err());
 /// ```
 pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
+    if cfg.bodies > super::MAX_BODIES {
+        return Err(SlodError::BadParameter {
+            name: "bodies",
+            value: cfg.bodies as f64,
+            why: "more than MAX_BODIES (10^8): refused before allocating",
+        });
+    }
     if cfg.bodies == 0 {
         return Err(SlodError::BadParameter {
             name: "bodies",
