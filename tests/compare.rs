@@ -399,3 +399,46 @@ fn compare_fountain_with_a_camera_adds_view_rows_and_measures_every_row_in_view(
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn positions_out_writes_the_live_particles_by_id_the_same_on_every_run() {
+    let run = |args: &[&str], name: &str| {
+        let path = temp(name);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_slod"))
+            .arg("run")
+            .args(args)
+            .arg("--positions-out")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let bytes = std::fs::read(&path).unwrap();
+        let _ = std::fs::remove_file(&path);
+        bytes
+    };
+    for (args, n) in [
+        (&["fountain", "--seconds", "1"][..], None),
+        (
+            &["plummer", "--stars", "200", "--seconds", "0.01"][..],
+            Some(200),
+        ),
+    ] {
+        let a = run(args, "positions-a");
+        let b = run(args, "positions-b");
+        assert!(
+            !a.is_empty() && a.len() % 12 == 0,
+            "{args:?}: {} bytes",
+            a.len()
+        );
+        if let Some(n) = n {
+            assert_eq!(a.len(), 12 * n);
+        }
+        assert!(a == b, "{args:?}: two runs differ");
+        let x = f32::from_le_bytes(a[0..4].try_into().unwrap());
+        assert!(x.is_finite());
+    }
+}

@@ -124,6 +124,10 @@ enum Command {
         /// Write the per-frame records here as a JSON array.
         #[arg(long)]
         json: Option<std::path::PathBuf>,
+        /// At the end, write the live particles sorted by id here, as little-endian f32 x, y,
+        /// z each.
+        #[arg(long)]
+        positions_out: Option<std::path::PathBuf>,
         /// Write a flamegraph of the run here (needs `--features profile`).
         #[arg(long)]
         flamegraph: Option<std::path::PathBuf>,
@@ -339,6 +343,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             json,
             flamegraph,
             model,
+            positions_out,
             ..
         } => {
             let a = nbody_args(
@@ -359,6 +364,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 seconds,
                 energy_every,
                 json.as_deref(),
+                positions_out.as_deref(),
             )?;
             finish_profile(guard, flamegraph.as_deref())?;
         }
@@ -378,6 +384,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             flamegraph,
             budget_ms,
             governor,
+            positions_out,
             ..
         } => {
             if no_slod && budget_ms.is_some() {
@@ -404,6 +411,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     |_| (0, 0, 0, 0),
                     |_, _| Ok(None),
                     Some(gbs),
+                    positions_out.as_deref(),
                 )?
             } else {
                 let mut sim = SlodSim::new(&scene)?;
@@ -438,6 +446,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                         Ok(Some((g.budget_ms(), settings.max_cluster)))
                     },
                     None,
+                    positions_out.as_deref(),
                 )?
             };
             finish_profile(guard, flamegraph.as_deref())?;
@@ -541,7 +550,8 @@ fn run<S: FieldSim>(
     counters: impl Fn(&S) -> (u64, u64, u64, u64),
     mut govern: impl FnMut(&mut S, &FrameCost) -> slod::Result<Governed>,
     bandwidth: Option<f64>,
-) -> slod::Result<Vec<Frame>> {
+    positions_out: Option<&std::path::Path>,
+) -> std::result::Result<Vec<Frame>, Box<dyn std::error::Error>> {
     let steps = ((seconds / f64::from(scene.dt)).round() as usize).max(1);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let mut frames = Vec::with_capacity(steps);
@@ -638,7 +648,33 @@ fn run<S: FieldSim>(
     pb.finish_and_clear();
     print_steady_state(&frames);
     print_governed(&frames);
+    if let Some(path) = positions_out {
+        let mut p = Particles::default();
+        sim.snapshot(&mut p);
+        let mut order: Vec<usize> = (0..p.len()).collect();
+        order.sort_unstable_by_key(|&i| p.id[i]);
+        let pos: [Vec<f32>; 3] =
+            std::array::from_fn(|a| order.iter().map(|&i| p.pos[a][i]).collect());
+        write_positions(path, &pos)?;
+    }
     Ok(frames)
+}
+
+/// Writes positions (already in id order) as little-endian `f32` x, y, z per particle.
+pub fn write_positions(path: &std::path::Path, pos: &[Vec<f32>; 3]) -> std::io::Result<()> {
+    let mut bytes = Vec::with_capacity(pos[0].len() * 12);
+    for i in 0..pos[0].len() {
+        for axis in pos {
+            bytes.extend_from_slice(&axis[i].to_le_bytes());
+        }
+    }
+    std::fs::write(path, bytes)?;
+    println!(
+        "wrote {} positions (sorted by id, f32 LE x y z) to {}",
+        pos[0].len(),
+        path.display()
+    );
+    Ok(())
 }
 
 /// With a governor: how well it held the budget after the first second (frames within

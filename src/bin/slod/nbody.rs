@@ -119,6 +119,7 @@ pub fn run(
     seconds: f64,
     energy_every: Option<f64>,
     json: Option<&Path>,
+    positions_out: Option<&Path>,
 ) -> Res<()> {
     let sc = scene(a, a.max_cluster)?;
     let g = with_quadrupoles(gravity(direct, theta, sc.softening)?, quadrupole);
@@ -192,6 +193,12 @@ pub fn run(
     if let Some(path) = json {
         std::fs::write(path, serde_json::to_string_pretty(&frames)?)?;
         println!("wrote {} frames to {}", frames.len(), path.display());
+    }
+    if let Some(path) = positions_out {
+        // N-body extraction is in id order already.
+        let mut pos = [Vec::new(), Vec::new(), Vec::new()];
+        sim.extract_positions(&mut pos);
+        crate::write_positions(path, &pos)?;
     }
     Ok(())
 }
