@@ -147,6 +147,16 @@ impl FieldSim for BaselineSim {
         self.time
     }
 
+    fn dt(&self) -> f32 {
+        self.dt
+    }
+
+    fn set_dt(&mut self, dt: f32) -> Result<()> {
+        crate::scene::check_dt(f64::from(dt))?;
+        self.dt = dt;
+        Ok(())
+    }
+
     fn particles(&self) -> usize {
         self.store.len()
     }

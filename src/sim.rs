@@ -124,8 +124,20 @@ impl Particles {
 
 /// What every field simulation offers the program, the benchmarks and the metrics.
 pub trait FieldSim {
-    /// Advances one fixed step.
+    /// Advances one step of [`FieldSim::dt`].
     fn step(&mut self);
+    /// The time step the next [`FieldSim::step`] takes, s.
+    fn dt(&self) -> f32;
+    /// Sets the time step of the following steps (finite and > 0; otherwise an error, and
+    /// nothing changes).
+    fn set_dt(&mut self, dt: f32) -> Result<()>;
+    /// One step of `dt`, for an engine whose frame time varies: [`FieldSim::set_dt`], then
+    /// [`FieldSim::step`].
+    fn step_dt(&mut self, dt: f32) -> Result<()> {
+        self.set_dt(dt)?;
+        self.step();
+        Ok(())
+    }
     /// Simulated time.
     fn time(&self) -> f64;
     /// Live particles.
@@ -143,6 +155,21 @@ pub trait FieldSim {
     fn extract_positions(&self, out: &mut [Vec<f32>; 3]);
     /// Positions, masses, ids (and clusters) of all live particles.
     fn snapshot(&self, out: &mut Particles);
+    /// Positions as `Vec3`s into `out` (resized), in the order of [`FieldSim::snapshot`].
+    fn positions_vec3(&self, out: &mut Vec<Vec3>) {
+        let mut axes = [Vec::new(), Vec::new(), Vec::new()];
+        self.extract_positions(&mut axes);
+        out.clear();
+        out.extend((0..axes[0].len()).map(|i| Vec3::new(axes[0][i], axes[1][i], axes[2][i])));
+    }
+    /// Positions interleaved as `[x, y, z]` into `out` (resized), the layout a vertex buffer
+    /// takes, in the order of [`FieldSim::snapshot`].
+    fn positions_interleaved(&self, out: &mut Vec<[f32; 3]>) {
+        let mut axes = [Vec::new(), Vec::new(), Vec::new()];
+        self.extract_positions(&mut axes);
+        out.clear();
+        out.extend((0..axes[0].len()).map(|i| [axes[0][i], axes[1][i], axes[2][i]]));
+    }
 }
 
 pub(crate) fn ms(t: Instant) -> f64 {
@@ -780,6 +807,16 @@ impl FieldSim for SlodSim {
 
     fn time(&self) -> f64 {
         self.time
+    }
+
+    fn dt(&self) -> f32 {
+        self.dt
+    }
+
+    fn set_dt(&mut self, dt: f32) -> Result<()> {
+        crate::scene::check_dt(f64::from(dt))?;
+        self.dt = dt;
+        Ok(())
     }
 
     fn particles(&self) -> usize {

@@ -117,3 +117,35 @@ fn runs_with_one_seed_are_identical_and_seeds_differ() {
         .all(|(x, y)| x.1.map(f32::to_bits) == y.1.map(f32::to_bits)));
     assert_ne!(a.0, c.0);
 }
+
+#[test]
+fn a_variable_step_keeps_max_cluster_one_on_the_baseline() {
+    // An engine's frame times: 60, 30, 144 and 90 Hz in turn.
+    let dts = [1.0 / 60.0, 1.0 / 30.0, 1.0 / 144.0, 1.0 / 90.0];
+    let scene = fountain_at(1, 4);
+    let mut slod = SlodSim::new(&scene).unwrap();
+    let mut base = BaselineSim::new(&scene).unwrap();
+    for k in 0..240 {
+        let dt = dts[k % dts.len()];
+        slod.step_dt(dt).unwrap();
+        base.step_dt(dt).unwrap();
+    }
+    assert_eq!(slod.dt(), dts[3]);
+    assert!((slod.time() - base.time()).abs() < 1e-9);
+    assert_eq!(slod.particles(), base.particles(), "same particles alive");
+    let (pa, pb) = (snapshot(&slod), snapshot(&base));
+    let err = position_error(pb.snapshot(), pa.snapshot()).unwrap();
+    assert!(err <= 1e-5, "relative position error {err:e}");
+    // A bad step is refused and changes nothing.
+    for bad in [0.0, -1.0 / 60.0, f32::NAN, f32::INFINITY] {
+        assert!(slod.step_dt(bad).is_err());
+        assert!(base.set_dt(bad).is_err());
+    }
+    assert_eq!(slod.dt(), dts[3]);
+    // The outputs agree with each other.
+    let (mut v, mut i) = (Vec::new(), Vec::new());
+    slod.positions_vec3(&mut v);
+    slod.positions_interleaved(&mut i);
+    assert_eq!(v.len(), slod.particles());
+    assert!(v.iter().zip(&i).all(|(a, b)| a.to_array() == *b));
+}
