@@ -298,6 +298,36 @@ impl SlodSim {
         hit.len()
     }
 
+    /// The GPU composition data of every live particle ([`Composition`]), in the order of
+    /// [`FieldSim::extract_positions`].
+    pub fn composition(&self, out: &mut Composition) {
+        out.frames.clear();
+        out.offsets.clear();
+        out.cluster.clear();
+        let (cl, st) = (&self.clusters, &self.store);
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            let (b, rows) = frame_rows(cl, c, 0);
+            let mut f = [0.0f32; 21];
+            f[..3].copy_from_slice(&b);
+            for (r, row) in rows.iter().enumerate() {
+                f[3 + 6 * r..9 + 6 * r].copy_from_slice(row);
+            }
+            let k = out.frames.len() as u32;
+            out.frames.push(f);
+            for s in cl.members(c) {
+                out.offsets.push([
+                    st.pos[0][s],
+                    st.pos[1][s],
+                    st.pos[2][s],
+                    st.vel[0][s],
+                    st.vel[1][s],
+                    st.vel[2][s],
+                ]);
+                out.cluster.push(k);
+            }
+        }
+    }
+
     /// Clusters dissolved by the last step's collision phase.
     pub fn collisions(&self) -> usize {
         self.collisions
@@ -901,6 +931,44 @@ fn apply_rows(
     }
 }
 
+/// Cluster `c`'s frame for positions (`base` 0) or velocities (`base` 3): a member with stored
+/// offsets `d` (position then velocity) is at `b + R·d`, with `b` the centre plus Φ applied to
+/// the frame bias and `R` rows `base..base + 3` of Φ (rigid: `b` the frame, `R` the identity
+/// on the matching three offsets).
+fn frame_rows(clusters: &Clusters, c: u32, base: usize) -> ([f32; 3], [[f32; 6]; 3]) {
+    let phi = clusters.phi_of(c);
+    let dev = phi.apply(clusters.bias[c as usize]);
+    let centre = if base == 0 {
+        clusters.centre_of(c)
+    } else {
+        clusters.velocity_of(c)
+    };
+    let rows: [[f32; 6]; 3] = std::array::from_fn(|ax| phi.row(base + ax).map(|x| x as f32));
+    let b: [f32; 3] = std::array::from_fn(|ax| (centre[ax] + dev[base + ax]) as f32);
+    (b, rows)
+}
+
+/// What a renderer needs to compose particle positions on the GPU instead of reading them
+/// back ([`SlodSim::composition`]): per cluster a frame, per member its stored offsets and its
+/// cluster. Member `i` of cluster `c = cluster[i]` is at
+///
+/// `p_i = b_c + R_c · d_i`,
+///
+/// with `b_c = frames[c][0..3]`, `R_c` the 3×6 matrix `frames[c][3..21]` (row-major) and
+/// `d_i = offsets[i]` (position offset, then velocity offset). Under the rigid model `R_c` is
+/// `[I | 0]`; under the linear one it is the position rows of the cluster's Φ. The frames
+/// change every step, the offsets only when membership changes, so a renderer uploads the
+/// small `frames` buffer each frame and the large ones when [`StepCounts`] say members moved.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Composition {
+    /// Per live cluster: `b` then `R` row-major, 21 floats.
+    pub frames: Vec<[f32; 21]>,
+    /// Per live member, in the order of [`FieldSim::extract_positions`]: its six offsets.
+    pub offsets: Vec<[f32; 6]>,
+    /// Per live member: its cluster's index into `frames`.
+    pub cluster: Vec<u32>,
+}
+
 /// Absolute positions (`base` 0) or velocities (`base` 3) of every live particle, cluster by
 /// cluster in slot order, from the clusters' frames and the stored offsets.
 pub(crate) fn extract_into(
@@ -957,15 +1025,7 @@ pub(crate) fn extract_into(
             } else {
                 // Linear: row `base + ax` of Φ applied to (bias + offset), i.e. a per-cluster
                 // constant plus that row over the member's six offsets.
-                let phi = clusters.phi_of(c);
-                let i = c as usize;
-                let bias = clusters.bias[i];
-                let dev = phi.apply(bias);
-                let centre = if base == 0 {
-                    clusters.centre_of(c)
-                } else {
-                    clusters.velocity_of(c)
-                };
+                let (fr, rows) = frame_rows(clusters, c, base);
                 let st = &store;
                 let (ox, oy, oz) = (
                     &st.pos[0][r.clone()],
@@ -977,9 +1037,6 @@ pub(crate) fn extract_into(
                     &st.vel[1][r.clone()],
                     &st.vel[2][r.clone()],
                 );
-                let rows: [[f32; 6]; 3] =
-                    std::array::from_fn(|ax| phi.row(base + ax).map(|x| x as f32));
-                let fr: [f32; 3] = std::array::from_fn(|ax| (centre[ax] + dev[base + ax]) as f32);
                 let [o0, o1, o2] = &mut o;
                 let (o0, o1, o2) = (
                     &mut o0[k..k + len],

@@ -149,3 +149,33 @@ fn a_variable_step_keeps_max_cluster_one_on_the_baseline() {
     assert_eq!(v.len(), slod.particles());
     assert!(v.iter().zip(&i).all(|(a, b)| a.to_array() == *b));
 }
+
+#[test]
+fn gpu_composition_data_reproduce_the_extracted_positions() {
+    use slod::sim::Composition;
+    for model in [MotionModel::Rigid, MotionModel::Linear] {
+        let mut sim = SlodSim::new(&fountain_with(16, 2, model)).unwrap();
+        for _ in 0..200 {
+            sim.step();
+        }
+        let mut comp = Composition::default();
+        sim.composition(&mut comp);
+        let mut pos = [Vec::new(), Vec::new(), Vec::new()];
+        sim.extract_positions(&mut pos);
+        assert_eq!(comp.offsets.len(), pos[0].len());
+        assert_eq!(comp.frames.len(), sim.bodies());
+        for (i, (d, &c)) in comp.offsets.iter().zip(&comp.cluster).enumerate() {
+            // p = b + R·d, as a vertex shader would compose it.
+            let f = &comp.frames[c as usize];
+            for a in 0..3 {
+                let row = &f[3 + 6 * a..9 + 6 * a];
+                let p = row.iter().zip(d).fold(f[a], |acc, (r, x)| acc + r * x);
+                let want = pos[a][i];
+                assert!(
+                    (p - want).abs() <= 1e-5 * want.abs().max(1.0),
+                    "{model}: member {i} axis {a}: {p} against {want}"
+                );
+            }
+        }
+    }
+}
