@@ -214,6 +214,31 @@ pub struct SlodSim {
     cull_mask: Vec<u8>,
     colliders: Vec<Collider>,
     collisions: usize,
+    events: Option<Vec<Event>>,
+}
+
+/// Something that happened to particles or clusters in a step ([`SlodSim::record_events`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// Particles with ids `first..first + count` were born.
+    Born {
+        /// The first id.
+        first: u64,
+        /// How many, with consecutive ids.
+        count: u64,
+    },
+    /// The particle `id` died (its lifetime ended, it passed the floor, or it was killed).
+    Died {
+        /// Its id.
+        id: u64,
+    },
+    /// Two clusters merged (their masses and velocities, and the merged velocity).
+    Merged(crate::cluster::MergeRecord),
+    /// Clusters split this step (by the k-D rule or the linear model's rules).
+    Split {
+        /// How many splits.
+        count: u64,
+    },
 }
 
 impl SlodSim {
@@ -242,7 +267,27 @@ impl SlodSim {
             cull_mask: Vec::new(),
             colliders: scene.colliders.clone(),
             collisions: 0,
+            events: None,
         })
+    }
+
+    /// Starts (or stops) recording [`Event`]s; recorded events wait in a queue until
+    /// [`SlodSim::drain_events`].
+    pub fn record_events(&mut self, on: bool) {
+        self.events = on.then(Vec::new);
+        self.clusters.merge_log = on.then(Vec::new);
+    }
+
+    /// The events recorded since the last call, oldest first (empty unless
+    /// [`SlodSim::record_events`] is on).
+    pub fn drain_events(&mut self) -> Vec<Event> {
+        let Some(ev) = self.events.as_mut() else {
+            return Vec::new();
+        };
+        if let Some(log) = self.clusters.merge_log.as_mut() {
+            ev.extend(log.drain(..).map(Event::Merged));
+        }
+        std::mem::take(ev)
     }
 
     /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
@@ -337,6 +382,12 @@ impl SlodSim {
     pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
         p.validate()?;
         let id = self.store.take_ids(1);
+        if let Some(ev) = self.events.as_mut() {
+            ev.push(Event::Born {
+                first: id,
+                count: 1,
+            });
+        }
         let m = self.member_of(p, id);
         self.tree
             .insert_particle(&mut self.clusters, &mut self.store, &m);
@@ -428,6 +479,9 @@ impl SlodSim {
         if let Some(e) = self.eager.as_mut() {
             e.remove(&id);
         }
+        if let Some(ev) = self.events.as_mut() {
+            ev.push(Event::Died { id });
+        }
         if self.clusters.remove_member(&mut self.store, c, s) {
             self.tree.remove_empty(&mut self.clusters, c);
         }
@@ -449,6 +503,12 @@ impl SlodSim {
             let n = batch.len();
             born += n;
             let first_id = self.store.take_ids(n);
+            if let (Some(ev), true) = (self.events.as_mut(), n > 0) {
+                ev.push(Event::Born {
+                    first: first_id,
+                    count: n as u64,
+                });
+            }
             let mut i = 0;
             while i < n {
                 let p0 = batch.get(i);
@@ -573,7 +633,7 @@ impl SlodSim {
             if !self.clusters.alive[c as usize] {
                 continue;
             }
-            let ids = self.eager.as_ref().map(|_| &mut dead);
+            let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
             deaths += self
                 .clusters
                 .cull_members(&mut self.store, c, t, floor, ids);
@@ -585,6 +645,9 @@ impl SlodSim {
             for id in &dead {
                 e.remove(id);
             }
+        }
+        if let Some(ev) = self.events.as_mut() {
+            ev.extend(dead.iter().map(|&id| Event::Died { id }));
         }
         self.candidates = cand;
         deaths
@@ -814,6 +877,7 @@ pub fn check_bookkeeping(
 
 impl FieldSim for SlodSim {
     fn step(&mut self) {
+        let splits_before = self.tree.stats.splits;
         let t0 = Instant::now();
         let births = self.spawn_phase();
         self.last.spawn_ms = ms(t0);
@@ -833,6 +897,10 @@ impl FieldSim for SlodSim {
             relocations: relocations as u64,
             bodies: self.clusters.live() as u64,
         };
+        let splits = self.tree.stats.splits - splits_before;
+        if let (Some(ev), true) = (self.events.as_mut(), splits > 0) {
+            ev.push(Event::Split { count: splits });
+        }
     }
 
     fn time(&self) -> f64 {
