@@ -26,18 +26,35 @@
 //! (`default-features = false`) and depend only on glam, rayon, bumpalo, thiserror, rand,
 //! rand_pcg and serde. `glam` is re-exported as [`glam`].
 //!
+//! A game loop (the README's "Using slod as a library"; `examples/game_loop.rs` is the long
+//! version):
+//!
 //! ```
 //! use slod::prelude::*;
-//! let scene = fountain(&FountainConfig::default()).unwrap();
-//! let mut sim = SlodSim::new(&scene).unwrap();
-//! for _ in 0..60 {
-//!     sim.step();
+//! use slod::sim::Event;
+//! let scene = fountain(&FountainConfig::default())?;
+//! let mut sim = SlodSim::new(&scene)?;
+//! sim.record_events(true);
+//! let mut vertices: Vec<[f32; 3]> = Vec::new();
+//! let mut alive = 0i64;
+//! for frame in 0..120 {
+//!     let dt = if frame % 2 == 0 { 1.0 / 60.0 } else { 1.0 / 90.0 }; // the engine's frame time
+//!     let player = Vec3::new(0.02 * frame as f32, 1.3, 0.0);
+//!     sim.set_roi_region(0, Region::Box(Aabb::around(player, 0.4)))?; // a fine ROI follows
+//!     sim.step_dt(dt)?;
+//!     sim.positions_interleaved(&mut vertices); // upload to a vertex buffer
+//!     for e in sim.drain_events() {
+//!         match e {
+//!             Event::Born { count, .. } => alive += count as i64,
+//!             Event::Died { .. } => alive -= 1,
+//!             Event::Merged(_) | Event::Split { .. } => {}
+//!         }
+//!     }
 //! }
-//! assert!(sim.store.len() > 0);
-//! assert!(sim.bodies() < sim.store.len()); // fewer clusters than particles
-//! let mut pos = [Vec::new(), Vec::new(), Vec::new()];
-//! sim.extract_positions(&mut pos);
-//! assert_eq!(pos[0].len(), sim.store.len());
+//! assert_eq!(alive as usize, sim.particles());
+//! assert_eq!(vertices.len(), sim.particles());
+//! assert!(sim.bodies() < sim.particles()); // fewer clusters than particles
+//! # Ok::<(), slod::SlodError>(())
 //! ```
 
 #![warn(missing_docs)]
