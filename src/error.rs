@@ -17,6 +17,9 @@ pub enum SlodError {
         /// The offending value.
         value: f32,
     },
+    /// The engine's own bookkeeping is broken (a bug, never bad input): what is wrong.
+    #[error("broken invariant: {0}")]
+    BrokenInvariant(String),
     /// A particle mass below zero.
     #[error("particle mass must be >= 0, got {0}")]
     NegativeMass(f32),

@@ -509,7 +509,7 @@ impl SlodNbody {
     }
 
     /// Checks the bookkeeping (see [`crate::sim::check_bookkeeping`]).
-    pub fn check_invariants(&self) -> std::result::Result<(), String> {
+    pub fn check_invariants(&self) -> Result<()> {
         crate::sim::check_bookkeeping(&self.store, &self.clusters, &self.tree)
     }
 

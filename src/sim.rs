@@ -780,7 +780,7 @@ impl SlodSim {
     }
 
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
-    pub fn check_invariants(&self) -> std::result::Result<(), String> {
+    pub fn check_invariants(&self) -> Result<()> {
         check_bookkeeping(&self.store, &self.clusters, &self.tree)
     }
 }
@@ -788,8 +788,13 @@ impl SlodSim {
 /// Checks the bookkeeping: every live cluster owns a block of the store that no other block
 /// overlaps and that holds its members; member counts add up to the live particles, no id is
 /// held twice, cluster masses equal their members' sums, and every live cluster sits in
-/// exactly one leaf, which is a leaf of its ROI.
-pub fn check_bookkeeping(
+/// exactly one leaf, which is a leaf of its ROI. A violation is
+/// [`SlodError::BrokenInvariant`], saying what is wrong.
+pub fn check_bookkeeping(store: &ParticleStore, cl: &Clusters, tree: &SlodTree) -> Result<()> {
+    bookkeeping(store, cl, tree).map_err(SlodError::BrokenInvariant)
+}
+
+fn bookkeeping(
     store: &ParticleStore,
     cl: &Clusters,
     tree: &SlodTree,

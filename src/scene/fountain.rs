@@ -21,12 +21,16 @@ pub enum Scale {
 }
 
 impl std::str::FromStr for Scale {
-    type Err = String;
-    fn from_str(s: &str) -> std::result::Result<Self, String> {
+    type Err = SlodError;
+    fn from_str(s: &str) -> Result<Self> {
         match s {
             "paper" => Ok(Scale::Paper),
             "large" => Ok(Scale::Large),
-            _ => Err(format!("unknown scale {s:?} (paper or large)")),
+            _ => Err(SlodError::BadChoice {
+                name: "scale",
+                value: s.to_string(),
+                choices: "paper, large",
+            }),
         }
     }
 }
