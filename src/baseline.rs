@@ -64,6 +64,13 @@ impl BaselineSim {
         })
     }
 
+    /// Changes the field forces (checked).
+    pub fn set_forces(&mut self, forces: FieldForces) -> Result<()> {
+        forces.validate()?;
+        self.forces = forces;
+        Ok(())
+    }
+
     /// Spawns one checked particle; returns its id.
     pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
         let i = self.store.spawn(p)?;

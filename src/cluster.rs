@@ -285,6 +285,22 @@ impl Clusters {
         self.age[i] = 0.0;
     }
 
+    /// Switches every cluster to Φ of `shape`: each live cluster is rebased first (its
+    /// members' deviations written into their offsets, Φ the identity), so no member moves.
+    pub(crate) fn set_shape(&mut self, store: &mut ParticleStore, shape: PhiShape) {
+        for c in 0..self.slots() as u32 {
+            if self.alive[c as usize] {
+                self.rebase(store, c);
+            }
+        }
+        self.shape = shape;
+        self.phi = PhiStore::default();
+        for slot in 0..self.slots() {
+            self.phi.push(shape, slot);
+        }
+        self.age.iter_mut().for_each(|a| *a = 0.0);
+    }
+
     /// The member at store slot `s` of `c`, whole.
     fn member(&self, store: &ParticleStore, c: u32, s: usize) -> MemberState {
         let (pos, vel) = self.member_state(store, c, s);

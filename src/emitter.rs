@@ -159,6 +159,36 @@ impl Emitter {
         })
     }
 
+    /// Changes the emitter's spec (checked as [`Emitter::new`] checks it; on an error nothing
+    /// changes). Its random stream goes on where it was, so a moved nozzle does not repeat
+    /// the particles it already emitted.
+    pub fn set_spec(&mut self, spec: EmitterSpec) -> Result<()> {
+        let fresh = Emitter::new(spec, 0)?;
+        *self = Emitter {
+            seed: self.seed,
+            serial: self.serial,
+            carry: self.carry,
+            ..fresh
+        };
+        Ok(())
+    }
+
+    /// The emitter's spec now.
+    pub fn spec(&self) -> EmitterSpec {
+        EmitterSpec {
+            position: self.position,
+            direction: self.direction,
+            spread: self.spread,
+            speed: self.speed,
+            speed_jitter: self.speed_jitter,
+            rate: self.rate,
+            lifetime: self.lifetime,
+            lifetime_jitter: self.lifetime_jitter,
+            mass: self.mass,
+            start: self.start,
+        }
+    }
+
     /// Appends the particles emitted during the step `[t, t + dt)` to `out`. Each is placed as
     /// if born at a random moment of its stratum of the step (so a stream has no visible
     /// banding), in birth order: the latest-born (nearest the nozzle) last.

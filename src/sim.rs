@@ -424,6 +424,57 @@ impl SlodSim {
             .set_params(&mut self.clusters, &mut self.store, r, params)
     }
 
+    /// Changes emitter `e` ([`Emitter::set_spec`]); with `follow`, ROI `follow` (its ROI,
+    /// say) moves with the nozzle. On an error nothing changes.
+    pub fn set_emitter(
+        &mut self,
+        e: usize,
+        spec: crate::emitter::EmitterSpec,
+        follow: Option<usize>,
+    ) -> Result<()> {
+        let old = self
+            .emitters
+            .get(e)
+            .ok_or(SlodError::BadParameter {
+                name: "emitter",
+                value: e as f64,
+                why: "no emitter with this index",
+            })?
+            .position;
+        let mut next = self.emitters[e].clone();
+        next.set_spec(spec)?;
+        if let Some(r) = follow {
+            let region = self
+                .tree
+                .rois()
+                .get(r)
+                .ok_or(SlodError::NoSuchRoi(r))?
+                .roi
+                .region;
+            self.set_roi_region(r, region.translated(spec.position - old))?;
+        }
+        self.emitters[e] = next;
+        Ok(())
+    }
+
+    /// Changes the field forces (checked). Under the linear model a change of Φ's shape (drag
+    /// or wind shear switched on or off) rebases every cluster first, so members keep their
+    /// states.
+    pub fn set_forces(&mut self, forces: FieldForces) -> Result<()> {
+        forces.validate()?;
+        let model = if self.clusters.shape == PhiShape::Identity {
+            crate::motion::MotionModel::Rigid
+        } else {
+            crate::motion::MotionModel::Linear
+        };
+        let shape = PhiShape::of(model, &forces);
+        if shape != self.clusters.shape {
+            self.clusters.set_shape(&mut self.store, shape);
+        }
+        self.forces = forces;
+        Ok(())
+    }
+
     /// Moves or resizes ROI `r` (see [`SlodTree::set_region`]: only its own clusters are
     /// reinserted; clusters of lower ROIs that it now covers rise to it on the next top-down
     /// pass, §4.3).

@@ -179,3 +179,70 @@ fn gpu_composition_data_reproduce_the_extracted_positions() {
         }
     }
 }
+
+#[test]
+fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
+    use slod::dynamics::field::{FieldForces, Wind};
+    let mut sim = SlodSim::new(&fountain_with(16, 8, MotionModel::Linear)).unwrap();
+    for _ in 0..120 {
+        sim.step();
+    }
+    // Drag and wind off (Φ becomes pure drift), then back on with shear (Φ stores 24 numbers):
+    // each change of Φ's shape rebases, and no member moves.
+    for forces in [
+        FieldForces::new(glam::Vec3::new(0.0, -9.81, 0.0), None, None).unwrap(),
+        FieldForces::new(
+            glam::Vec3::new(0.0, -9.81, 0.0),
+            Some(0.05),
+            Some(Wind {
+                base: glam::Vec3::X,
+                shear: glam::Vec3::new(0.2, 0.0, 0.0),
+            }),
+        )
+        .unwrap(),
+    ] {
+        let before = positions_by_id(&sim);
+        sim.set_forces(forces).unwrap();
+        let after = positions_by_id(&sim);
+        assert_eq!(after.len(), before.len());
+        // The rebase writes each deviation into an f32 offset: rounding, no more.
+        let worst = before
+            .iter()
+            .zip(&after)
+            .map(|(a, b)| {
+                assert_eq!(a.0, b.0);
+                (0..3)
+                    .map(|k| (a.1[k] - b.1[k]).abs())
+                    .fold(0.0f32, f32::max)
+            })
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "a member moved by {worst} m");
+        sim.check_invariants().unwrap();
+        for _ in 0..30 {
+            sim.step();
+        }
+    }
+    // A bad force is refused; the nozzle moves and its ROI (ROI 0) follows.
+    assert!(sim
+        .set_forces(FieldForces {
+            drag: Some(-1.0),
+            ..sim.forces
+        })
+        .is_err());
+    let roi_before = sim.tree.rois()[0].roi.region.grid_box();
+    let mut spec = sim.emitters[0].spec();
+    spec.position += glam::Vec3::new(1.0, 0.0, 0.5);
+    sim.set_emitter(0, spec, Some(0)).unwrap();
+    let roi_after = sim.tree.rois()[0].roi.region.grid_box();
+    assert_eq!(
+        roi_after.min - roi_before.min,
+        glam::Vec3::new(1.0, 0.0, 0.5)
+    );
+    spec.rate = -1.0;
+    assert!(sim.set_emitter(0, spec, Some(0)).is_err());
+    assert!(sim.set_emitter(9, spec, None).is_err());
+    for _ in 0..30 {
+        sim.step();
+    }
+    sim.check_invariants().unwrap();
+}
