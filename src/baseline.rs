@@ -71,6 +71,53 @@ impl BaselineSim {
         Ok(())
     }
 
+    fn index_of(&self, id: u64) -> Result<usize> {
+        self.store
+            .id
+            .iter()
+            .position(|&i| i == id)
+            .ok_or(crate::error::SlodError::NoSuchParticle(id))
+    }
+
+    /// The position and velocity of the live particle `id` (as [`crate::sim::SlodSim::get`]).
+    pub fn get(&self, id: u64) -> Result<(Vec3, Vec3)> {
+        let i = self.index_of(id)?;
+        let s = &self.store;
+        Ok((
+            Vec3::new(s.pos[0][i], s.pos[1][i], s.pos[2][i]),
+            Vec3::new(s.vel[0][i], s.vel[1][i], s.vel[2][i]),
+        ))
+    }
+
+    /// Puts the live particle `id` at `pos` with velocity `vel` (checked).
+    pub fn set(&mut self, id: u64, pos: Vec3, vel: Vec3) -> Result<()> {
+        if !(pos.is_finite() && vel.is_finite()) {
+            return Err(crate::error::SlodError::NonFinite {
+                what: "particle state",
+                component: if pos.is_finite() {
+                    "velocity"
+                } else {
+                    "position"
+                },
+                value: f32::NAN,
+            });
+        }
+        let i = self.index_of(id)?;
+        let s = &mut self.store;
+        for a in 0..3 {
+            s.pos[a][i] = pos[a];
+            s.vel[a][i] = vel[a];
+        }
+        Ok(())
+    }
+
+    /// Kills the particle `id`.
+    pub fn kill(&mut self, id: u64) -> Result<()> {
+        let i = self.index_of(id)?;
+        self.store.swap_remove(i);
+        Ok(())
+    }
+
     /// Spawns one checked particle; returns its id.
     pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
         let i = self.store.spawn(p)?;

@@ -518,15 +518,7 @@ impl SlodSim {
     /// Kills the particle with id `id` (as a death in a step would). O(particles): it searches
     /// the clusters' blocks.
     pub fn kill(&mut self, id: u64) -> Result<()> {
-        let cl = &self.clusters;
-        let found = (0..cl.slots() as u32)
-            .filter(|&c| cl.alive[c as usize])
-            .find_map(|c| {
-                cl.members(c)
-                    .find(|&s| self.store.id[s] == id)
-                    .map(|s| (c, s))
-            });
-        let (c, s) = found.ok_or(SlodError::NoSuchParticle(id))?;
+        let (c, s) = self.locate(id)?;
         if let Some(e) = self.eager.as_mut() {
             e.remove(&id);
         }
@@ -536,6 +528,63 @@ impl SlodSim {
         if self.clusters.remove_member(&mut self.store, c, s) {
             self.tree.remove_empty(&mut self.clusters, c);
         }
+        Ok(())
+    }
+
+    /// The cluster and store slot of the live particle `id`. O(particles).
+    fn locate(&self, id: u64) -> Result<(u32, usize)> {
+        let cl = &self.clusters;
+        (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize])
+            .find_map(|c| {
+                cl.members(c)
+                    .find(|&s| self.store.id[s] == id)
+                    .map(|s| (c, s))
+            })
+            .ok_or(SlodError::NoSuchParticle(id))
+    }
+
+    /// The position and velocity of the live particle `id`. O(particles): it searches the
+    /// clusters' blocks.
+    pub fn get(&self, id: u64) -> Result<(Vec3, Vec3)> {
+        let (c, s) = self.locate(id)?;
+        let (p, v) = self.clusters.member_state(&self.store, c, s);
+        Ok((
+            Vec3::from(p.map(|x| x as f32)),
+            Vec3::from(v.map(|x| x as f32)),
+        ))
+    }
+
+    /// Puts the live particle `id` at `pos` with velocity `vel` (checked): it leaves its
+    /// cluster and is inserted again, keeping its id, mass and death time. O(particles).
+    pub fn set(&mut self, id: u64, pos: Vec3, vel: Vec3) -> Result<()> {
+        if !(pos.is_finite() && vel.is_finite()) {
+            return Err(SlodError::NonFinite {
+                what: "particle state",
+                component: if pos.is_finite() {
+                    "velocity"
+                } else {
+                    "position"
+                },
+                value: f32::NAN,
+            });
+        }
+        let (c, s) = self.locate(id)?;
+        let m = MemberState {
+            id,
+            pos: pos.as_dvec3().to_array(),
+            vel: vel.as_dvec3().to_array(),
+            mass: self.store.mass[s],
+            death: self.store.death[s],
+        };
+        if self.clusters.remove_member(&mut self.store, c, s) {
+            self.tree.remove_empty(&mut self.clusters, c);
+        }
+        if let Some(e) = self.eager.as_mut() {
+            e.insert(id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
+        self.tree
+            .insert_particle(&mut self.clusters, &mut self.store, &m);
         Ok(())
     }
 

@@ -302,3 +302,58 @@ fn hard_cases_stay_finite() {
         .filter(|&c| s.clusters.alive[c])
         .all(|c| s.clusters.size(c as u32) <= 3));
 }
+
+#[test]
+fn particles_are_read_and_moved_by_id_and_unknown_ids_are_errors() {
+    let mut s = sim();
+    let ids: Vec<u64> = (0..20)
+        .map(|k| {
+            s.spawn(&ParticleInit {
+                pos: Vec3::new(0.01 * k as f32, 0.0, 0.0),
+                ..particle()
+            })
+            .unwrap()
+        })
+        .collect();
+    s.step();
+    let n = s.particles();
+    let (p, v) = s.get(ids[3]).unwrap();
+    assert!(p.is_finite() && v.is_finite());
+    s.set(ids[3], Vec3::new(1.5, 0.5, -0.5), Vec3::new(0.0, 2.0, 0.0))
+        .unwrap();
+    let (p, v) = s.get(ids[3]).unwrap();
+    assert!((p - Vec3::new(1.5, 0.5, -0.5)).length() < 1e-6, "{p}");
+    assert!((v - Vec3::new(0.0, 2.0, 0.0)).length() < 1e-6, "{v}");
+    assert_eq!(s.particles(), n, "moved, not added or lost");
+    s.check_invariants().unwrap();
+    assert!(matches!(
+        s.get(999_999),
+        Err(SlodError::NoSuchParticle(999_999))
+    ));
+    assert!(matches!(
+        s.set(999_999, Vec3::ZERO, Vec3::ZERO),
+        Err(SlodError::NoSuchParticle(999_999))
+    ));
+    assert!(s
+        .set(ids[4], Vec3::new(f32::NAN, 0.0, 0.0), Vec3::ZERO)
+        .is_err());
+    assert!(s
+        .set(ids[4], Vec3::ZERO, Vec3::splat(f32::INFINITY))
+        .is_err());
+    s.kill(ids[5]).unwrap();
+    assert!(s.get(ids[5]).is_err(), "a killed particle is gone");
+    s.check_invariants().unwrap();
+}
+
+#[test]
+fn the_baseline_reads_moves_and_kills_by_id_too() {
+    let scene = fountain(&FountainConfig::default()).unwrap();
+    let mut b = BaselineSim::new(&scene).unwrap();
+    let id = b.spawn(&particle()).unwrap();
+    b.set(id, Vec3::new(0.5, 1.0, 0.0), Vec3::Y).unwrap();
+    assert_eq!(b.get(id).unwrap(), (Vec3::new(0.5, 1.0, 0.0), Vec3::Y));
+    assert!(b.set(id, Vec3::splat(f32::NAN), Vec3::Y).is_err());
+    b.kill(id).unwrap();
+    assert!(matches!(b.get(id), Err(SlodError::NoSuchParticle(_))));
+    assert!(b.kill(id).is_err());
+}
