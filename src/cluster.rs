@@ -44,7 +44,7 @@ pub struct MergeRecord {
 
 /// A member's absolute state in `f64` with its data, used while inserting and re-forming
 /// clusters.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct MemberState {
     /// Stable id.
     pub id: u64,
@@ -65,7 +65,7 @@ fn class_for(n: usize) -> u8 {
 }
 
 /// All clusters, structure of arrays.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Clusters {
     /// Centre of mass, per axis.
     pub centre: [Vec<f64>; 3],
@@ -111,6 +111,7 @@ pub struct Clusters {
     free_blocks: Vec<Vec<u32>>,
     live: usize,
     /// When `Some`, every merge is recorded here (tests of §6.2's bounds).
+    #[serde(skip)]
     pub merge_log: Option<Vec<MergeRecord>>,
 }
 

@@ -17,7 +17,7 @@ use crate::roi::{Aabb, Region, Roi, RoiParams};
 use glam::Vec3;
 
 /// A collider's geometry.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Shape {
     /// The solid half-space below the plane through `point` with outward unit `normal`.
     Plane {
@@ -47,7 +47,7 @@ pub enum Shape {
 }
 
 /// A shape that particles bounce off.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Collider {
     /// Geometry.
     pub shape: Shape,
@@ -55,8 +55,13 @@ pub struct Collider {
     pub restitution: f32,
     /// Fraction of the tangential speed lost on a bounce, in [0, 1].
     pub friction: f32,
-    /// Name for reports ("collider" unless [`Collider::named`]).
+    /// Name for reports ("collider" unless [`Collider::named`]; not kept by a snapshot).
+    #[serde(skip, default = "default_name")]
     pub name: &'static str,
+}
+
+fn default_name() -> &'static str {
+    "collider"
 }
 
 /// How far outside the surface a resolved particle is put (m), so that rounding does not leave

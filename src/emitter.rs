@@ -16,7 +16,7 @@ use crate::store::ParticleBatch;
 use glam::Vec3;
 
 /// A particle source.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Emitter {
     /// Nozzle position.
     pub position: Vec3,

@@ -17,6 +17,9 @@ pub enum SlodError {
         /// The offending value.
         value: f32,
     },
+    /// A snapshot could not be written or read (I/O, or not a snapshot of this version).
+    #[error("snapshot: {0}")]
+    Snapshot(String),
     /// The engine's own bookkeeping is broken (a bug, never bad input): what is wrong.
     #[error("broken invariant: {0}")]
     BrokenInvariant(String),

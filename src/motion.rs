@@ -40,7 +40,7 @@ use crate::error::SlodError;
 use rayon::prelude::*;
 
 /// Which motion model clusters use.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum MotionModel {
     /// The paper's: members keep their offsets from the centre (lazy Δp/Δv).
@@ -75,7 +75,7 @@ impl std::fmt::Display for MotionModel {
 }
 
 /// When a linear cluster splits (see [`crate::tree::rules`]'s module docs).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum SplitRule {
     /// When the estimated second-order position error passes the ROI's tolerance.
@@ -101,7 +101,7 @@ impl std::str::FromStr for SplitRule {
 }
 
 /// Which parts of Φ vary under the forces present (see the module docs).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 pub enum PhiShape {
     /// Rigid clusters: Φ is the identity (offsets never change).
     #[default]
@@ -234,7 +234,7 @@ impl Phi {
 /// Φ of [`LANES`] consecutive cluster slots, each entry a lane array: one contiguous block,
 /// so the update streams (one memory stream instead of 24 columns) and splits across
 /// threads by blocks.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PhiBlock {
     /// Position–position block less the identity, row-major (only the height column,
     /// entries 1, 4 and 7, under the field forces).
@@ -268,7 +268,7 @@ impl PhiBlock {
 
 /// Φ of every cluster slot, in `f32` blocks of [`LANES`] slots (see the module docs); empty
 /// unless the shape stores Φ.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct PhiStore {
     /// Slot `c` is lane `c % LANES` of block `c / LANES`.
     pub blocks: Vec<PhiBlock>,

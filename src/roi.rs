@@ -5,7 +5,7 @@ use crate::error::{Result, SlodError};
 use glam::Vec3;
 
 /// An axis-aligned box.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Aabb {
     /// Lower corner.
     pub min: Vec3,
@@ -37,7 +37,7 @@ impl Aabb {
 }
 
 /// The partitioning parameters of one ROI (§4.1, §6.2).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RoiParams {
     /// Maximum particles per cluster: a goal, not a hard cap (§4.1).
     pub max_cluster: u32,
@@ -125,7 +125,7 @@ impl RoiParams {
 }
 
 /// Which space an ROI takes particles from.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub enum Region {
     /// A bounded box: particles outside go to the next ROI in precedence order.
     Box(Aabb),
@@ -214,7 +214,7 @@ impl Region {
 }
 
 /// A physical quantity used as an extra top-level partition dimension (§3.3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub enum Quantity {
     /// Speed of the cluster's centre of mass.
     Speed,
@@ -224,7 +224,7 @@ pub enum Quantity {
 
 /// Bins of one physical quantity: bin `k` holds values in `[edges[k-1], edges[k])`, with the
 /// first and last bins open-ended, so `edges.len() + 1` bins.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PhysicalAxis {
     /// Which quantity.
     pub quantity: Quantity,
@@ -263,7 +263,7 @@ impl PhysicalAxis {
 }
 
 /// One region of interest: a subtree of the master node (§4.2).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Roi {
     /// A name for reports and errors.
     pub name: String,

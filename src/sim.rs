@@ -32,7 +32,7 @@ use std::collections::BTreeMap;
 use std::time::Instant;
 
 /// Wall time of one step's phases, milliseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct StepTimings {
     /// Emission and insertion of new particles.
     pub spawn_ms: f64,
@@ -52,7 +52,7 @@ impl StepTimings {
 }
 
 /// What one step did, counted: the denominators of its cost per item.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub struct StepCounts {
     /// Particles born.
     pub births: u64,
@@ -177,7 +177,7 @@ pub(crate) fn ms(t: Instant) -> f64 {
 }
 
 /// The SLOD engine.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SlodSim {
     /// Particles (offsets from their clusters' frames, in the clusters' blocks).
     pub store: ParticleStore,
@@ -207,13 +207,19 @@ pub struct SlodSim {
     pub last_counts: StepCounts,
     /// When `Some`, the paper's eager scheme runs alongside: Δp and Δv of every cluster applied
     /// to every member each step, keyed by particle id (tests compare it with lazy deltas).
+    #[serde(skip)]
     pub eager: Option<BTreeMap<u64, [f64; 6]>>,
+    #[serde(skip)]
     batch: ParticleBatch,
+    #[serde(skip)]
     group: Vec<MemberState>,
+    #[serde(skip)]
     candidates: Vec<u32>,
+    #[serde(skip)]
     cull_mask: Vec<u8>,
     colliders: Vec<Collider>,
     collisions: usize,
+    #[serde(skip)]
     events: Option<Vec<Event>>,
 }
 
@@ -529,6 +535,24 @@ impl SlodSim {
             self.tree.remove_empty(&mut self.clusters, c);
         }
         Ok(())
+    }
+
+    /// Writes the whole simulation to `w` (bincode: particles, clusters with their Φ, the
+    /// SLOD-tree, emitters with their random streams, forces, colliders, clock), so that
+    /// [`SlodSim::load`] resumes it bit for bit. Recorded events, the eager oracle and scratch
+    /// buffers are not kept.
+    #[cfg(feature = "snapshot")]
+    pub fn save(&self, w: impl std::io::Write) -> Result<()> {
+        bincode::serialize_into(w, self).map_err(|e| SlodError::Snapshot(e.to_string()))
+    }
+
+    /// Reads a simulation written by [`SlodSim::save`] and checks its bookkeeping.
+    #[cfg(feature = "snapshot")]
+    pub fn load(r: impl std::io::Read) -> Result<Self> {
+        let sim: Self =
+            bincode::deserialize_from(r).map_err(|e| SlodError::Snapshot(e.to_string()))?;
+        sim.check_invariants()?;
+        Ok(sim)
     }
 
     /// The cluster and store slot of the live particle `id`. O(particles).

@@ -116,7 +116,7 @@ impl ParticleBatch {
 }
 
 /// Structure-of-arrays particle storage.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct ParticleStore {
     /// Position (absolute, or offset from the owning cluster's frame), per axis.
     pub pos: [Vec<f32>; 3],

@@ -442,3 +442,42 @@ fn positions_out_writes_the_live_particles_by_id_the_same_on_every_run() {
         assert!(x.is_finite());
     }
 }
+
+#[test]
+fn save_and_load_through_the_program_resume_bit_for_bit() {
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_slod"))
+            .arg("run")
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let (a, b, s) = (
+        temp("straight.bin"),
+        temp("resumed.bin"),
+        temp("saved.slod"),
+    );
+    let p = |x: &PathBuf| x.to_str().unwrap().to_string();
+    run(&["fountain", "--seconds", "2", "--positions-out", &p(&a)]);
+    run(&["fountain", "--seconds", "1", "--save", &p(&s)]);
+    run(&[
+        "fountain",
+        "--load",
+        &p(&s),
+        "--seconds",
+        "1",
+        "--positions-out",
+        &p(&b),
+    ]);
+    let (x, y) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert!(!x.is_empty());
+    assert!(x == y, "2 s straight and 1 s + save + load + 1 s differ");
+    for f in [a, b, s] {
+        let _ = std::fs::remove_file(f);
+    }
+}

@@ -246,3 +246,35 @@ fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
     }
     sim.check_invariants().unwrap();
 }
+
+#[test]
+fn a_saved_and_loaded_fountain_resumes_bit_for_bit() {
+    for model in [MotionModel::Rigid, MotionModel::Linear] {
+        let scene = fountain_with(16, 9, model);
+        let mut straight = SlodSim::new(&scene).unwrap();
+        let mut first = SlodSim::new(&scene).unwrap();
+        for _ in 0..100 {
+            straight.step();
+            first.step();
+        }
+        let mut bytes = Vec::new();
+        first.save(&mut bytes).unwrap();
+        drop(first);
+        let mut resumed = SlodSim::load(&bytes[..]).unwrap();
+        for _ in 0..100 {
+            straight.step();
+            resumed.step();
+        }
+        assert_eq!(resumed.time(), straight.time());
+        assert_eq!(resumed.bodies(), straight.bodies(), "{model}");
+        assert!(
+            positions_by_id(&resumed) == positions_by_id(&straight),
+            "{model}: 100 + save + load + 100 differs from 200"
+        );
+    }
+    // Not a snapshot: a typed error.
+    assert!(matches!(
+        SlodSim::load(&b"not a snapshot"[..]),
+        Err(SlodError::Snapshot(_))
+    ));
+}

@@ -55,7 +55,7 @@ impl Real for f64 {
 }
 
 /// A wind field `w(p) = base + shear·p.y` (stronger with height).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Wind {
     /// Wind at height 0, m/s.
     pub base: Vec3,
@@ -64,7 +64,7 @@ pub struct Wind {
 }
 
 /// The forces of a field system.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FieldForces {
     /// Gravitational acceleration, m/s².
     pub gravity: Vec3,

@@ -16,7 +16,7 @@ use glam::Vec3;
 pub const MAX_CELLS: u64 = 1 << 24;
 
 /// A uniform grid over one ROI's region.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct UniformGrid {
     /// Lower corner of the grid.
     pub origin: Vec3,

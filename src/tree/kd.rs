@@ -7,7 +7,7 @@ use crate::store::NONE;
 use glam::Vec3;
 
 /// One k-D node.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct KdNode {
     /// Lower corner of the node's grid cell (may be -inf on an unbounded grid's border).
     pub lo: Vec3,
@@ -44,7 +44,7 @@ impl KdNode {
 }
 
 /// The node arena shared by every ROI subtree.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct KdArena {
     /// Nodes, addressed by `u32`.
     pub nodes: Vec<KdNode>,

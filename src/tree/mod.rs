@@ -38,7 +38,7 @@ pub const SPLIT_DEPTH: u8 = 4;
 pub const LEAF_CLUSTERS: usize = 16;
 
 /// One ROI subtree: the ROI and its grid.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RoiTree {
     /// The region and its parameters.
     pub roi: Roi,
@@ -60,7 +60,7 @@ impl RoiTree {
 }
 
 /// Counters of tree maintenance, cumulative since the tree was built.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub struct TreeStats {
     /// Clusters that left their leaf and were placed again (§4.3).
     pub relocations: u64,
@@ -79,16 +79,20 @@ pub struct TreeStats {
 }
 
 /// The master node and everything under it.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SlodTree {
     rois: Vec<RoiTree>,
     /// Node arena shared by all subtrees.
     pub arena: KdArena,
     /// Maintenance counters.
     pub stats: TreeStats,
+    #[serde(skip)]
     scratch: Vec<MemberState>,
+    #[serde(skip)]
     formed: Vec<u32>,
+    #[serde(skip)]
     movers: Vec<u32>,
+    #[serde(skip)]
     mask: Vec<u8>,
     /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass),
     /// or a view cone (whose grid is laid over its box, so a cluster can leave the region

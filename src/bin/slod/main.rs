@@ -128,6 +128,13 @@ enum Command {
         /// z each.
         #[arg(long)]
         positions_out: Option<std::path::PathBuf>,
+        /// Fountain/cones with SLOD: at the end, save the whole simulation here.
+        #[arg(long)]
+        save: Option<std::path::PathBuf>,
+        /// Fountain/cones with SLOD: start from a simulation saved with --save (the scene
+        /// options must be the ones it was saved with), and run --seconds more.
+        #[arg(long)]
+        load: Option<std::path::PathBuf>,
         /// Write a flamegraph of the run here (needs `--features profile`).
         #[arg(long)]
         flamegraph: Option<std::path::PathBuf>,
@@ -385,10 +392,15 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             budget_ms,
             governor,
             positions_out,
+            save,
+            load,
             ..
         } => {
             if no_slod && budget_ms.is_some() {
                 return Err("--budget-ms governs SLOD's cluster sizes; it needs SLOD".into());
+            }
+            if no_slod && (save.is_some() || load.is_some()) {
+                return Err("--save and --load keep a SLOD simulation; they need SLOD".into());
             }
             let scale = scale.unwrap_or(Scale::Paper);
             let opts = FountainOpts {
@@ -414,7 +426,12 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     positions_out.as_deref(),
                 )?
             } else {
-                let mut sim = SlodSim::new(&scene)?;
+                let mut sim = match &load {
+                    Some(path) => {
+                        SlodSim::load(std::io::BufReader::new(std::fs::File::open(path)?))?
+                    }
+                    None => SlodSim::new(&scene)?,
+                };
                 let base = (0..scene.rois.len())
                     .map(|r| sim.roi_params(r))
                     .collect::<slod::Result<Vec<_>>>()?;
@@ -424,7 +441,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                         Governor::new(b, governor, sizes, GOVERNOR_MAX_CLUSTER)
                     })
                     .transpose()?;
-                run(
+                let frames = run(
                     &mut sim,
                     &scene,
                     seconds,
@@ -447,7 +464,16 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     },
                     None,
                     positions_out.as_deref(),
-                )?
+                )?;
+                if let Some(path) = &save {
+                    sim.save(std::io::BufWriter::new(std::fs::File::create(path)?))?;
+                    println!(
+                        "saved the simulation at t = {:.3} s to {}",
+                        sim.time(),
+                        path.display()
+                    );
+                }
+                frames
             };
             finish_profile(guard, flamegraph.as_deref())?;
             if let Some(path) = json {
