@@ -36,7 +36,7 @@ use serde::Serialize;
 use std::time::Instant;
 
 /// Wall time of one N-body step's phases, milliseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct NbodyTimings {
     /// Tree build (zero for direct summation).
     pub build_ms: f64,
@@ -347,7 +347,7 @@ impl Band {
 }
 
 /// SLOD: the solver's bodies are cluster centres.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct SlodNbody {
     /// Particles (offsets from their clusters' frames).
     pub store: ParticleStore,
@@ -373,7 +373,9 @@ pub struct SlodNbody {
     concentration: Vec<f64>,
     /// Clusters halved by the extent rule in the last step.
     splits: usize,
+    #[serde(skip)]
     heavy: Band,
+    #[serde(skip)]
     light: Band,
     last: NbodyTimings,
     interactions: u64,
@@ -506,6 +508,22 @@ impl SlodNbody {
     /// Tidal tensors of the live clusters, by slot (linear model; empty under the rigid one).
     pub fn cluster_tidal_tensors(&self) -> &[Vec<f64>; TIDAL] {
         &self.tidal
+    }
+
+    /// Writes the whole simulation to `w` (bincode), so that [`SlodNbody::load`] resumes it bit
+    /// for bit (the solver's arenas and the gathered bands are made afresh).
+    #[cfg(feature = "snapshot")]
+    pub fn save(&self, w: impl std::io::Write) -> Result<()> {
+        bincode::serialize_into(w, self).map_err(|e| SlodError::Snapshot(e.to_string()))
+    }
+
+    /// Reads a simulation written by [`SlodNbody::save`] and checks its bookkeeping.
+    #[cfg(feature = "snapshot")]
+    pub fn load(r: impl std::io::Read) -> Result<Self> {
+        let sim: Self =
+            bincode::deserialize_from(r).map_err(|e| SlodError::Snapshot(e.to_string()))?;
+        sim.check_invariants()?;
+        Ok(sim)
     }
 
     /// Checks the bookkeeping (see [`crate::sim::check_bookkeeping`]).

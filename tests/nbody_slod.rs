@@ -187,3 +187,34 @@ fn slod_galaxy_keeps_every_star_and_its_mass_through_relocation() {
         assert_eq!(s.mass.len(), 6_000);
     }
 }
+
+#[test]
+fn a_saved_and_loaded_galaxy_resumes_bit_for_bit() {
+    for model in [MotionModel::Rigid, MotionModel::Linear] {
+        let scene = galaxy(&GalaxyConfig {
+            stars: 3_000,
+            max_cluster: 16,
+            model,
+            ..Default::default()
+        })
+        .unwrap();
+        let mut straight = SlodNbody::new(&scene, bh()).unwrap();
+        let mut first = SlodNbody::new(&scene, bh()).unwrap();
+        for _ in 0..40 {
+            straight.step().unwrap();
+            first.step().unwrap();
+        }
+        let mut bytes = Vec::new();
+        first.save(&mut bytes).unwrap();
+        let mut resumed = SlodNbody::load(&bytes[..]).unwrap();
+        for _ in 0..40 {
+            straight.step().unwrap();
+            resumed.step().unwrap();
+        }
+        let (a, b) = (states(&straight), states(&resumed));
+        assert!(
+            a.pos == b.pos && a.vel == b.vel,
+            "{model}: 80 steps against 40 + save + load + 40"
+        );
+    }
+}

@@ -85,7 +85,7 @@ struct Node {
 }
 
 /// What the last build made (for tests and reports).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct BuildStats {
     /// Bodies given.
     pub bodies: usize,
@@ -127,16 +127,24 @@ struct Tree<'b> {
     groups: &'b [(u32, u32)],
 }
 
-/// Parallel Barnes-Hut gravity (G = 1).
-#[derive(Debug)]
+/// Parallel Barnes-Hut gravity (G = 1). A snapshot keeps its parameters; the arenas are
+/// made afresh on load.
+#[derive(Debug, Serialize, serde::Deserialize)]
 pub struct BarnesHut {
     theta: f64,
     softening: f64,
     quadrupole: bool,
+    #[serde(skip)]
     main: Bump,
+    #[serde(skip, default = "fresh_pools")]
     pools: Vec<Bump>,
     /// What the last build made.
     pub last_build: BuildStats,
+}
+
+/// One arena per subtree of the parallel build.
+fn fresh_pools() -> Vec<Bump> {
+    (0..1 << (3 * SPLIT_DEPTH)).map(|_| Bump::new()).collect()
 }
 
 impl Clone for BarnesHut {
@@ -186,7 +194,7 @@ impl BarnesHut {
             softening,
             quadrupole: false,
             main: Bump::new(),
-            pools: (0..1 << (3 * SPLIT_DEPTH)).map(|_| Bump::new()).collect(),
+            pools: fresh_pools(),
             last_build: BuildStats::default(),
         })
     }

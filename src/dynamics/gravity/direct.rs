@@ -14,7 +14,7 @@ use rayon::prelude::*;
 const TARGET_CHUNK: usize = 64;
 
 /// Direct-sum gravity (G = 1, Plummer softening ε).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DirectSum {
     /// Plummer softening length ε.
     pub softening: f64,

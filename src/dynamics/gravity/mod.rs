@@ -124,7 +124,7 @@ fn timed(f: impl FnOnce() -> Result<u64>) -> Result<ForceStats> {
 }
 
 /// Either solver, for code that lets the user choose.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub enum Gravity {
     /// Direct summation.
     Direct(DirectSum),
