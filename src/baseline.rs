@@ -91,17 +91,7 @@ impl BaselineSim {
 
     /// Puts the live particle `id` at `pos` with velocity `vel` (checked).
     pub fn set(&mut self, id: u64, pos: Vec3, vel: Vec3) -> Result<()> {
-        if !(pos.is_finite() && vel.is_finite()) {
-            return Err(crate::error::SlodError::NonFinite {
-                what: "particle state",
-                component: if pos.is_finite() {
-                    "velocity"
-                } else {
-                    "position"
-                },
-                value: f32::NAN,
-            });
-        }
+        crate::error::check_state(pos, vel)?;
         let i = self.index_of(id)?;
         let s = &mut self.store;
         for a in 0..3 {

@@ -4,6 +4,35 @@
 
 use thiserror::Error;
 
+/// Writes `value` to `w` in the snapshot format (bincode).
+#[cfg(feature = "snapshot")]
+pub(crate) fn write_snapshot<T: serde::Serialize>(w: impl std::io::Write, value: &T) -> Result<()> {
+    bincode::serialize_into(w, value).map_err(|e| SlodError::Snapshot(e.to_string()))
+}
+
+/// Reads a value written by [`write_snapshot`].
+#[cfg(feature = "snapshot")]
+pub(crate) fn read_snapshot<T: serde::de::DeserializeOwned>(r: impl std::io::Read) -> Result<T> {
+    bincode::deserialize_from(r).map_err(|e| SlodError::Snapshot(e.to_string()))
+}
+
+/// Checks a particle state handed to `set` by id: finite position and velocity.
+pub(crate) fn check_state(pos: glam::Vec3, vel: glam::Vec3) -> Result<()> {
+    if pos.is_finite() && vel.is_finite() {
+        Ok(())
+    } else {
+        Err(SlodError::NonFinite {
+            what: "particle state",
+            component: if pos.is_finite() {
+                "velocity"
+            } else {
+                "position"
+            },
+            value: f32::NAN,
+        })
+    }
+}
+
 /// Why the engine refused an input.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum SlodError {

@@ -514,14 +514,13 @@ impl SlodNbody {
     /// for bit (the solver's arenas and the gathered bands are made afresh).
     #[cfg(feature = "snapshot")]
     pub fn save(&self, w: impl std::io::Write) -> Result<()> {
-        bincode::serialize_into(w, self).map_err(|e| SlodError::Snapshot(e.to_string()))
+        crate::error::write_snapshot(w, self)
     }
 
     /// Reads a simulation written by [`SlodNbody::save`] and checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
-        let sim: Self =
-            bincode::deserialize_from(r).map_err(|e| SlodError::Snapshot(e.to_string()))?;
+        let sim: Self = crate::error::read_snapshot(r)?;
         sim.check_invariants()?;
         Ok(sim)
     }

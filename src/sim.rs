@@ -543,14 +543,13 @@ impl SlodSim {
     /// buffers are not kept.
     #[cfg(feature = "snapshot")]
     pub fn save(&self, w: impl std::io::Write) -> Result<()> {
-        bincode::serialize_into(w, self).map_err(|e| SlodError::Snapshot(e.to_string()))
+        crate::error::write_snapshot(w, self)
     }
 
     /// Reads a simulation written by [`SlodSim::save`] and checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
-        let sim: Self =
-            bincode::deserialize_from(r).map_err(|e| SlodError::Snapshot(e.to_string()))?;
+        let sim: Self = crate::error::read_snapshot(r)?;
         sim.check_invariants()?;
         Ok(sim)
     }
@@ -582,17 +581,7 @@ impl SlodSim {
     /// Puts the live particle `id` at `pos` with velocity `vel` (checked): it leaves its
     /// cluster and is inserted again, keeping its id, mass and death time. O(particles).
     pub fn set(&mut self, id: u64, pos: Vec3, vel: Vec3) -> Result<()> {
-        if !(pos.is_finite() && vel.is_finite()) {
-            return Err(SlodError::NonFinite {
-                what: "particle state",
-                component: if pos.is_finite() {
-                    "velocity"
-                } else {
-                    "position"
-                },
-                value: f32::NAN,
-            });
-        }
+        crate::error::check_state(pos, vel)?;
         let (c, s) = self.locate(id)?;
         let m = MemberState {
             id,
