@@ -138,6 +138,13 @@ pub trait NbodySim {
     fn set_roi_region(&mut self, r: usize, _region: crate::roi::Region) -> Result<()> {
         Err(SlodError::NoSuchRoi(r))
     }
+    /// Writes a snapshot to `w` (SLOD only: [`SlodNbody::save`]; without SLOD an error).
+    #[cfg(feature = "snapshot")]
+    fn save_to(&self, _w: &mut dyn std::io::Write) -> Result<()> {
+        Err(SlodError::Snapshot(
+            "only SLOD simulations are saved".into(),
+        ))
+    }
 }
 
 /// The timings with one force evaluation's build and force times, and its interactions.
@@ -622,6 +629,11 @@ impl NbodySim for SlodNbody {
     fn set_roi_region(&mut self, r: usize, region: crate::roi::Region) -> Result<()> {
         self.tree
             .set_region(&mut self.clusters, &mut self.store, r, region)
+    }
+
+    #[cfg(feature = "snapshot")]
+    fn save_to(&self, w: &mut dyn std::io::Write) -> Result<()> {
+        self.save(w)
     }
 
     fn states(&self, out: &mut ParticleStates) {

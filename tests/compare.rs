@@ -477,6 +477,25 @@ fn save_and_load_through_the_program_resume_bit_for_bit() {
     let (x, y) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
     assert!(!x.is_empty());
     assert!(x == y, "2 s straight and 1 s + save + load + 1 s differ");
+    // The N-body program too.
+    let nb = ["plummer", "--stars", "300"];
+    run(&[&nb[..], &["--seconds", "0.02", "--positions-out", &p(&a)]].concat());
+    run(&[&nb[..], &["--seconds", "0.01", "--save", &p(&s)]].concat());
+    run(&[
+        &nb[..],
+        &[
+            "--load",
+            &p(&s),
+            "--seconds",
+            "0.01",
+            "--positions-out",
+            &p(&b),
+        ],
+    ]
+    .concat());
+    let (x, y) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert_eq!(x.len(), 300 * 12);
+    assert!(x == y, "plummer: straight and saved + loaded differ");
     for f in [a, b, s] {
         let _ = std::fs::remove_file(f);
     }

@@ -128,11 +128,11 @@ enum Command {
         /// z each.
         #[arg(long)]
         positions_out: Option<std::path::PathBuf>,
-        /// Fountain/cones with SLOD: at the end, save the whole simulation here.
+        /// With SLOD: at the end, save the whole simulation here.
         #[arg(long)]
         save: Option<std::path::PathBuf>,
-        /// Fountain/cones with SLOD: start from a simulation saved with --save (the scene
-        /// options must be the ones it was saved with), and run --seconds more.
+        /// With SLOD: start from a simulation saved with --save (the scene options must be
+        /// the ones it was saved with), and run --seconds more.
         #[arg(long)]
         load: Option<std::path::PathBuf>,
         /// Write a flamegraph of the run here (needs `--features profile`).
@@ -351,6 +351,8 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             flamegraph,
             model,
             positions_out,
+            save,
+            load,
             ..
         } => {
             let a = nbody_args(
@@ -372,6 +374,8 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 energy_every,
                 json.as_deref(),
                 positions_out.as_deref(),
+                save.as_deref(),
+                load.as_deref(),
             )?;
             finish_profile(guard, flamegraph.as_deref())?;
         }

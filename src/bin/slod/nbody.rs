@@ -120,13 +120,20 @@ pub fn run(
     energy_every: Option<f64>,
     json: Option<&Path>,
     positions_out: Option<&Path>,
+    save: Option<&Path>,
+    load: Option<&Path>,
 ) -> Res<()> {
+    if no_slod && (save.is_some() || load.is_some()) {
+        return Err("--save and --load keep a SLOD simulation; they need SLOD".into());
+    }
     let sc = scene(a, a.max_cluster)?;
     let g = with_quadrupoles(gravity(direct, theta, sc.softening)?, quadrupole);
-    let mut sim: Box<dyn NbodySim> = if no_slod {
-        Box::new(NbodyBaseline::new(&sc, g)?)
-    } else {
-        Box::new(SlodNbody::new(&sc, g)?)
+    let mut sim: Box<dyn NbodySim> = match (no_slod, load) {
+        (true, _) => Box::new(NbodyBaseline::new(&sc, g)?),
+        (false, Some(path)) => Box::new(SlodNbody::load(std::io::BufReader::new(
+            std::fs::File::open(path)?,
+        ))?),
+        (false, None) => Box::new(SlodNbody::new(&sc, g)?),
     };
     let n = sim.particles();
     // Energy needs a full potential evaluation: every simulated time unit up to 200k
@@ -193,6 +200,14 @@ pub fn run(
     if let Some(path) = json {
         std::fs::write(path, serde_json::to_string_pretty(&frames)?)?;
         println!("wrote {} frames to {}", frames.len(), path.display());
+    }
+    if let Some(path) = save {
+        sim.save_to(&mut std::io::BufWriter::new(std::fs::File::create(path)?))?;
+        println!(
+            "saved the simulation at t = {:.3} to {}",
+            sim.time(),
+            path.display()
+        );
     }
     if let Some(path) = positions_out {
         // N-body extraction is in id order already.
