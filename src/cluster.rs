@@ -112,7 +112,7 @@ pub struct Clusters {
     live: usize,
     /// When `Some`, every merge is recorded here (tests of §6.2's bounds).
     #[serde(skip)]
-    pub merge_log: Option<Vec<MergeRecord>>,
+    pub(crate) merge_log: Option<Vec<MergeRecord>>,
 }
 
 #[inline]

@@ -6,6 +6,7 @@ use slod::dynamics::field::FieldForces;
 use slod::emitter::{Emitter, EmitterSpec};
 use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
+use slod::sim::Event;
 use slod::tree::rules::{exact_bounds, measured_change, paper_bounds};
 
 fn background(max_cluster: u32, theta: f32, lambda: f32) -> Roi {
@@ -88,8 +89,9 @@ fn splitting_conserves_count_mass_and_momentum() {
     }
 }
 
-/// A long randomised run with wide limits, so that merges of every weight and angle happen.
-fn randomised_run(theta: f32, lambda: f32, steps: usize) -> SlodSim {
+/// The merges of a long randomised run with wide limits (so that merges of every weight and
+/// angle happen), from the event queue.
+fn randomised_run(theta: f32, lambda: f32, steps: usize) -> Vec<slod::cluster::MergeRecord> {
     let mut emitters = Vec::new();
     for k in 0..4u64 {
         let spec = EmitterSpec {
@@ -112,20 +114,24 @@ fn randomised_run(theta: f32, lambda: f32, steps: usize) -> SlodSim {
         Vec3::new(0.0, -3.0, 0.0),
     ))
     .unwrap();
-    sim.clusters.merge_log = Some(Vec::new());
+    sim.record_events(true);
+    let mut merges = Vec::new();
     for _ in 0..steps {
         sim.step();
+        merges.extend(sim.drain_events().into_iter().filter_map(|e| match e {
+            Event::Merged(m) => Some(m),
+            _ => None,
+        }));
     }
     sim.check_invariants().unwrap();
-    sim
+    merges
 }
 
 #[test]
 fn every_merge_conserves_mass_weighted_velocity() {
-    let sim = randomised_run(0.6, 1.5, 1500);
-    let log = sim.clusters.merge_log.as_ref().unwrap();
+    let log = randomised_run(0.6, 1.5, 1500);
     assert!(log.len() > 300, "only {} merges", log.len());
-    for m in log {
+    for m in &log {
         for a in 0..3 {
             let before = m.mass_a * m.vel_a[a] + m.mass_b * m.vel_b[a];
             let after = (m.mass_a + m.mass_b) * m.vel_merged[a];
@@ -138,12 +144,11 @@ fn every_merge_conserves_mass_weighted_velocity() {
 #[test]
 fn every_merge_stays_within_the_exact_bounds_and_the_paper_bounds_are_exceeded() {
     for &(theta, lambda) in &[(0.3f32, 1.2f32), (1.0, 2.0)] {
-        let sim = randomised_run(theta, lambda, 1500);
-        let log = sim.clusters.merge_log.as_ref().unwrap();
+        let log = randomised_run(theta, lambda, 1500);
         assert!(log.len() > 300, "only {} merges", log.len());
         let (t, l) = (f64::from(theta), f64::from(lambda));
         let (mut worst_exact, mut worst_paper_sp, mut worst_paper_dir) = (0.0f64, 0.0f64, 0.0f64);
-        for m in log {
+        for m in &log {
             // Each merge seen from both clusters: α absorbing β and β absorbing α.
             for (ma, mb, va) in [(m.mass_a, m.mass_b, m.vel_a), (m.mass_b, m.mass_a, m.vel_b)] {
                 let w = mb / (ma + mb);
