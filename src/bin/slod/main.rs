@@ -1,4 +1,5 @@
-//! The `slod` program: run a scene with or without SLOD, or sweep cluster sizes side by side.
+//! The `slod` program: run a scene with or without SLOD, compare every setting side by side,
+//! or run the demo.
 
 mod compare;
 mod nbody;
@@ -36,7 +37,7 @@ enum SceneName {
     Cones,
 }
 
-/// N-body options shared by `run` and `sweep`.
+/// N-body options shared by `run` and `compare`.
 #[derive(clap::Args, Clone, Copy)]
 struct NbodyOpts {
     /// Stars (bodies); overrides --scale.

@@ -1,4 +1,5 @@
-//! `slod run galaxy|plummer` and `slod sweep galaxy|plummer`: the N-body half of the program.
+//! `slod run galaxy|plummer` and the N-body scenes of `slod compare`: the N-body half of the
+//! program.
 
 use serde::Serialize;
 use slod::dynamics::gravity::{BarnesHut, DirectSum, Gravity};

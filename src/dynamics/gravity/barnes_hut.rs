@@ -12,7 +12,7 @@
 //! * **Nodes in preorder in one flat array, with skip links.** A node's subtree is the run of
 //!   nodes after it, up to `skip`. Traversal is a single forward loop with no stack: opening a
 //!   node steps to `i + 1`, accepting or finishing it jumps to `skip`. Every node read is a
-//!   forward read of 48 bytes.
+//!   forward read of one 76-byte node.
 //! * **One `bumpalo` arena per step.** Keys, sorted copies, nodes and groups are allocated from
 //!   arenas owned by the solver and reset at the start of each evaluation (the few per-call
 //!   `Vec`s left are O(N) output staging: sorted accelerations, ranks, group slices). The build is parallel: the 64 depth-2 subtrees are built at once, each
@@ -62,7 +62,7 @@ const PARALLEL_BUILD: usize = 16_384;
 /// Elements per parallel work item in the build's streaming passes.
 const MIN_LEN: usize = 4_096;
 
-/// One octree node (72 bytes).
+/// One octree node (76 bytes: 73 of fields, padded to 4-byte alignment; a test checks it).
 #[derive(Debug, Clone, Copy, Default)]
 #[repr(C)]
 struct Node {
@@ -848,5 +848,13 @@ fn gather(
         } else {
             i += 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn a_node_is_76_bytes() {
+        assert_eq!(std::mem::size_of::<super::Node>(), 76);
     }
 }
