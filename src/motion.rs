@@ -157,6 +157,10 @@ pub struct Phi {
     pub p: [[f64; 3]; 3],
     /// Velocity–velocity block.
     pub v: [[f64; 3]; 3],
+    /// `X` and `Y` may be non-zero outside their height columns (self-gravity); when `false`
+    /// [`Phi::apply`] skips the products that are zero (the same bits, a third fewer
+    /// multiplications: members are rebased through it on every membership change).
+    pub full: bool,
 }
 
 const I3: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
@@ -168,6 +172,7 @@ impl Phi {
         y: [[0.0; 3]; 3],
         p: [[0.0; 3]; 3],
         v: I3,
+        full: false,
     };
 
     /// Free flight for time τ: `[[I, τI], [0, I]]`.
@@ -182,6 +187,14 @@ impl Phi {
     #[inline]
     pub fn apply(&self, d: [f64; 6]) -> [f64; 6] {
         let mut out = [0.0; 6];
+        if !self.full {
+            for a in 0..3 {
+                let (p, v) = (self.p[a], self.v[a]);
+                out[a] = d[a] + self.x[a][1] * d[1] + p[0] * d[3] + p[1] * d[4] + p[2] * d[5];
+                out[3 + a] = self.y[a][1] * d[1] + v[0] * d[3] + v[1] * d[4] + v[2] * d[5];
+            }
+            return out;
+        }
         for a in 0..3 {
             let (x, y, p, v) = (self.x[a], self.y[a], self.p[a], self.v[a]);
             out[a] = d[a]
@@ -313,9 +326,20 @@ impl PhiStore {
                     v: m(&b.v),
                     ..Phi::IDENTITY
                 };
-                if shape != PhiShape::Drag {
-                    phi.x = m(&b.x);
-                    phi.y = m(&b.y);
+                match shape {
+                    // Only the height column is ever non-zero: read those three entries.
+                    PhiShape::DragShear => {
+                        for r in 0..3 {
+                            phi.x[r][1] = f64::from(b.x[3 * r + 1][l]);
+                            phi.y[r][1] = f64::from(b.y[3 * r + 1][l]);
+                        }
+                    }
+                    PhiShape::Tidal => {
+                        phi.x = m(&b.x);
+                        phi.y = m(&b.y);
+                        phi.full = true;
+                    }
+                    _ => {}
                 }
                 phi
             }
