@@ -430,6 +430,20 @@ impl SlodSim {
             .set_params(&mut self.clusters, &mut self.store, r, params)
     }
 
+    /// Moves the two view ROIs `first` and `first + 1` (made by [`crate::view::Camera::rois`])
+    /// to what `camera` sees now, their grids clipped to the background's grid box.
+    pub fn set_camera(&mut self, first: usize, camera: &crate::view::Camera) -> Result<()> {
+        let rois = self.tree.rois();
+        if first + 2 >= rois.len() {
+            return Err(SlodError::NoSuchRoi(first + 1));
+        }
+        let scene = rois[rois.len() - 1].roi.region.grid_box();
+        for (k, region) in camera.regions(scene).into_iter().enumerate() {
+            self.set_roi_region(first + k, region)?;
+        }
+        Ok(())
+    }
+
     /// Changes emitter `e` ([`Emitter::set_spec`]); with `follow`, ROI `follow` (its ROI,
     /// say) moves with the nozzle. On an error nothing changes.
     pub fn set_emitter(

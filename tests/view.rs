@@ -24,16 +24,15 @@ fn view_rois_follow_an_orbiting_camera_without_losing_a_particle() {
     scene.rois.insert(first, c);
     let mut sim = SlodSim::new(&scene).unwrap();
     for step in 0..240 {
-        let cam = path.at(sim.time());
-        for (k, region) in cam.regions(grid).into_iter().enumerate() {
-            sim.set_roi_region(first + k, region).unwrap();
-        }
+        sim.set_camera(first, &path.at(sim.time())).unwrap();
         sim.step();
         if step % 40 == 0 {
             sim.check_invariants().unwrap();
         }
     }
     sim.check_invariants().unwrap();
+    // The view ROIs must be two ROIs ahead of the background.
+    assert!(sim.set_camera(first + 1, &path.at(0.0)).is_err());
     // Clusters in the centre of the view hold at most the fine size.
     let cl = &sim.clusters;
     let in_centre: Vec<usize> = (0..cl.slots() as u32)

@@ -255,9 +255,7 @@ impl FountainRun {
             FountainRun::View(v) => {
                 // The view ROIs follow the camera, then the step.
                 let cam = v.path.at(v.sim.time());
-                for (k, region) in cam.regions(v.grid).into_iter().enumerate() {
-                    v.sim.set_roi_region(v.first + k, region)?;
-                }
+                v.sim.set_camera(v.first, &cam)?;
                 v.sim.step();
             }
         }
@@ -270,7 +268,6 @@ struct ViewRun {
     sim: SlodSim,
     path: CameraPath,
     first: usize,
-    grid: slod::roi::Aabb,
 }
 
 /// Popping (Chenney and Forsyth's consistency): the largest second difference of a particle's
@@ -444,7 +441,6 @@ pub fn fountain(
                         sim: SlodSim::new(&scene)?,
                         path,
                         first,
-                        grid,
                     })),
                 ));
             }
