@@ -249,11 +249,10 @@ impl Phi {
 /// threads by blocks.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PhiBlock {
-    /// Position–position block less the identity, row-major (only the height column,
-    /// entries 1, 4 and 7, under the field forces).
-    pub x: [Lanes; 9],
-    /// Velocity–position block, row-major (likewise).
-    pub y: [Lanes; 9],
+    /// Height column of the position–position block, less the identity (field forces).
+    pub x: [Lanes; 3],
+    /// Height column of the velocity–position block (field forces).
+    pub y: [Lanes; 3],
     /// Position–velocity block, row-major.
     pub p: [Lanes; 9],
     /// Velocity–velocity block, row-major.
@@ -262,8 +261,8 @@ pub struct PhiBlock {
 
 impl PhiBlock {
     const IDENTITY: PhiBlock = PhiBlock {
-        x: [[0.0; LANES]; 9],
-        y: [[0.0; LANES]; 9],
+        x: [[0.0; LANES]; 3],
+        y: [[0.0; LANES]; 3],
         p: [[0.0; LANES]; 9],
         v: [
             [1.0; LANES],
@@ -279,12 +278,33 @@ impl PhiBlock {
     };
 }
 
+/// The full position–position and velocity–position blocks of [`LANES`] slots under
+/// self-gravity ([`PhiShape::Tidal`]), kept apart from [`PhiBlock`] so that the field shapes'
+/// blocks stay 24 lane arrays (measured: with all 36 in one block the large fountain's cull
+/// phase, which reads Φ of every cluster, was 11 % slower).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TidalBlock {
+    /// Position–position block less the identity, row-major.
+    pub x: [Lanes; 9],
+    /// Velocity–position block, row-major.
+    pub y: [Lanes; 9],
+}
+
+impl TidalBlock {
+    const ZERO: TidalBlock = TidalBlock {
+        x: [[0.0; LANES]; 9],
+        y: [[0.0; LANES]; 9],
+    };
+}
+
 /// Φ of every cluster slot, in `f32` blocks of [`LANES`] slots (see the module docs); empty
 /// unless the shape stores Φ.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct PhiStore {
     /// Slot `c` is lane `c % LANES` of block `c / LANES`.
     pub blocks: Vec<PhiBlock>,
+    /// Under [`PhiShape::Tidal`], the same slots' full `X` and `Y` (empty otherwise).
+    pub tidal: Vec<TidalBlock>,
 }
 
 impl PhiStore {
@@ -292,6 +312,9 @@ impl PhiStore {
     pub(crate) fn push(&mut self, shape: PhiShape, slot: usize) {
         if shape.stored() && slot.is_multiple_of(LANES) {
             self.blocks.push(PhiBlock::IDENTITY);
+            if shape == PhiShape::Tidal {
+                self.tidal.push(TidalBlock::ZERO);
+            }
         }
     }
 
@@ -305,8 +328,17 @@ impl PhiStore {
         for k in 0..9 {
             b.p[k][l] = 0.0;
             b.v[k][l] = if k % 4 == 0 { 1.0 } else { 0.0 };
-            b.x[k][l] = 0.0;
-            b.y[k][l] = 0.0;
+        }
+        for a in 0..3 {
+            b.x[a][l] = 0.0;
+            b.y[a][l] = 0.0;
+        }
+        if shape == PhiShape::Tidal {
+            let t = &mut self.tidal[c / LANES];
+            for k in 0..9 {
+                t.x[k][l] = 0.0;
+                t.y[k][l] = 0.0;
+            }
         }
     }
 
@@ -330,13 +362,14 @@ impl PhiStore {
                     // Only the height column is ever non-zero: read those three entries.
                     PhiShape::DragShear => {
                         for r in 0..3 {
-                            phi.x[r][1] = f64::from(b.x[3 * r + 1][l]);
-                            phi.y[r][1] = f64::from(b.y[3 * r + 1][l]);
+                            phi.x[r][1] = f64::from(b.x[r][l]);
+                            phi.y[r][1] = f64::from(b.y[r][l]);
                         }
                     }
                     PhiShape::Tidal => {
-                        phi.x = m(&b.x);
-                        phi.y = m(&b.y);
+                        let t = &self.tidal[c / LANES];
+                        phi.x = m(&t.x);
+                        phi.y = m(&t.y);
                         phi.full = true;
                     }
                     _ => {}
@@ -389,18 +422,26 @@ impl PhiStore {
     pub(crate) fn kick(&mut self, tidal: &[Vec<f64>; 6], h: f64) {
         let n = tidal[0].len();
         let h = h as f32;
-        let run = |(k, b): (usize, &mut PhiBlock)| {
+        let run = |(k, (b, t)): (usize, (&mut PhiBlock, &mut TidalBlock))| {
             let start = k * LANES;
             let m = LANES.min(n.saturating_sub(start));
             vectorised(
                 #[inline(always)]
-                || kick_block(b, tidal, start, m, h),
+                || kick_block(b, t, tidal, start, m, h),
             )
         };
         if n < PAR_MIN {
-            self.blocks.iter_mut().enumerate().for_each(run);
+            self.blocks
+                .iter_mut()
+                .zip(self.tidal.iter_mut())
+                .enumerate()
+                .for_each(run);
         } else {
-            self.blocks.par_iter_mut().enumerate().for_each(run);
+            self.blocks
+                .par_iter_mut()
+                .zip(self.tidal.par_iter_mut())
+                .enumerate()
+                .for_each(run);
         }
     }
 
@@ -408,28 +449,41 @@ impl PhiStore {
     /// of `x += dt·v`.
     pub(crate) fn drift(&mut self, dt: f64) {
         let dt = dt as f32;
-        let run = |b: &mut PhiBlock| {
+        let run = |(b, t): (&mut PhiBlock, &mut TidalBlock)| {
             vectorised(
                 #[inline(always)]
                 || {
                     for k in 0..9 {
-                        b.x[k] = add(b.x[k], scale(dt, b.y[k]));
+                        t.x[k] = add(t.x[k], scale(dt, t.y[k]));
                         b.p[k] = add(b.p[k], scale(dt, b.v[k]));
                     }
                 },
             )
         };
         if self.blocks.len() * LANES < PAR_MIN {
-            self.blocks.iter_mut().for_each(run);
+            self.blocks
+                .iter_mut()
+                .zip(self.tidal.iter_mut())
+                .for_each(run);
         } else {
-            self.blocks.par_iter_mut().for_each(run);
+            self.blocks
+                .par_iter_mut()
+                .zip(self.tidal.par_iter_mut())
+                .for_each(run);
         }
     }
 }
 
 /// [`PhiStore::kick`] on one block (tail lanes past `m` get `T = 0`: unchanged).
 #[inline(always)]
-fn kick_block(b: &mut PhiBlock, tidal: &[Vec<f64>; 6], start: usize, m: usize, h: f32) {
+fn kick_block(
+    b: &mut PhiBlock,
+    tb: &mut TidalBlock,
+    tidal: &[Vec<f64>; 6],
+    start: usize,
+    m: usize,
+    h: f32,
+) {
     let mut t = [[0.0f32; LANES]; 6];
     if m == 0 {
         return;
@@ -441,7 +495,7 @@ fn kick_block(b: &mut PhiBlock, tidal: &[Vec<f64>; 6], start: usize, m: usize, h
     }
     // h·T as a row-major 3×3 of lane arrays.
     let ht = [t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2]];
-    let (xm, pm) = (b.x, b.p);
+    let (xm, pm) = (tb.x, b.p);
     for row in 0..3 {
         for k in 0..3 {
             // (h·T·(I + X))[row][k] = h·T[row][k] + Σ_j h·T[row][j]·X[j][k].
@@ -452,7 +506,7 @@ fn kick_block(b: &mut PhiBlock, tidal: &[Vec<f64>; 6], start: usize, m: usize, h
                 dv = add(dv, mul(ht[3 * row + j], pm[3 * j + k]));
             }
             dy = add(dy, ht[3 * row + k]);
-            b.y[3 * row + k] = add(b.y[3 * row + k], dy);
+            tb.y[3 * row + k] = add(tb.y[3 * row + k], dy);
             b.v[3 * row + k] = add(b.v[3 * row + k], dv);
         }
     }
@@ -497,19 +551,18 @@ fn advance_block<const SHEAR: bool>(
         }
     }
     if SHEAR {
-        // The height columns: entries 1, 4, 7 of X and Y.
         let (xs, ys) = (b.x, b.y);
-        let one_x = add(splat(1.0), xs[4]);
+        let one_x = add(splat(1.0), xs[1]);
         for row in 0..3 {
             let y = add(
                 mul(one_x, c[row]),
                 add(
-                    add(mul(a[row][0], ys[1]), mul(a[row][1], ys[4])),
-                    mul(a[row][2], ys[7]),
+                    add(mul(a[row][0], ys[0]), mul(a[row][1], ys[1])),
+                    mul(a[row][2], ys[2]),
                 ),
             );
-            b.y[3 * row + 1] = y;
-            b.x[3 * row + 1] = add(xs[3 * row + 1], scale(dt, y));
+            b.y[row] = y;
+            b.x[row] = add(xs[row], scale(dt, y));
         }
     }
 }

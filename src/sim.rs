@@ -729,7 +729,7 @@ impl SlodSim {
                     let shear = cl.shape == PhiShape::DragShear;
                     for (c, m) in mask.iter_mut().enumerate() {
                         let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
-                        let xy = if shear { f64::from(blk.x[4][l]) } else { 0.0 };
+                        let xy = if shear { f64::from(blk.x[1][l]) } else { 0.0 };
                         let low = cy[c]
                             + low_dev(c, 1, 1.0 + xy)
                             + low_dev(c, 3, f64::from(blk.p[3][l]))
