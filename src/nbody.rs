@@ -273,6 +273,11 @@ impl NbodySim for NbodyBaseline {
     }
 }
 
+/// Half the diagonal of the box `lo..hi`, squared.
+fn radius2(lo: [f64; 3], hi: [f64; 3]) -> f64 {
+    (0..3).map(|a| (0.5 * (hi[a] - lo[a])).powi(2)).sum()
+}
+
 /// Gathered cluster bodies of one mass band.
 #[derive(Debug, Clone, Default)]
 struct Band {
@@ -287,7 +292,9 @@ struct Band {
 }
 
 impl Band {
-    fn gather(&mut self, cl: &Clusters, linear: bool, keep: impl Fn(u32) -> bool) {
+    /// The band's clusters (those `keep` takes), and with `radius2` (by slot) their tidal
+    /// smoothing.
+    fn gather(&mut self, cl: &Clusters, radius2: Option<&[f64]>, keep: impl Fn(u32) -> bool) {
         self.slots.clear();
         self.slots
             .extend((0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && keep(c)));
@@ -299,14 +306,9 @@ impl Band {
         self.mass
             .extend(self.slots.iter().map(|&c| cl.mass[c as usize]));
         self.radius2.clear();
-        if linear {
-            self.radius2.extend(self.slots.iter().map(|&c| {
-                if cl.size(c) < 2 {
-                    return 0.0;
-                }
-                let (lo, hi) = cl.position_bounds(c);
-                (0..3).map(|a| (0.5 * (hi[a] - lo[a])).powi(2)).sum()
-            }));
+        if let Some(r2) = radius2 {
+            self.radius2
+                .extend(self.slots.iter().map(|&c| r2[c as usize]));
         }
     }
 
@@ -376,6 +378,10 @@ pub struct SlodNbody {
     acc: [Vec<f64>; 3],
     /// Tidal tensor per cluster slot (linear model only; zero in free slots).
     tidal: [Vec<f64>; TIDAL],
+    /// Squared radius of each cluster slot's members' box, as of this step's extent check
+    /// (the tidal smoothing; linear model only).
+    #[serde(skip)]
+    radius2: Vec<f64>,
     /// Tidal concentration per cluster slot (linear model only).
     concentration: Vec<f64>,
     /// Clusters halved by the extent rule in the last step.
@@ -408,6 +414,7 @@ impl SlodNbody {
             acc: zeros3(),
             tidal: Default::default(),
             concentration: Vec::new(),
+            radius2: Vec::new(),
             splits: 0,
             heavy: Band::default(),
             light: Band::default(),
@@ -425,6 +432,7 @@ impl SlodNbody {
             };
             s.tree.insert_particle(&mut s.clusters, &mut s.store, &m);
         }
+        s.measure_radii(|_| true);
         s.forces()?;
         Ok(s)
     }
@@ -438,12 +446,14 @@ impl SlodNbody {
         let cl = &self.clusters;
         let h = self.heavy_rois as u32;
         let f = if h == 0 {
-            self.light.gather(cl, linear, |_| true);
+            let r2 = linear.then_some(&self.radius2[..]);
+            self.light.gather(cl, r2, |_| true);
             let (lb, lt) = self.light.split(linear);
             self.gravity.accelerations_tidal(lb.0, lb.1, lt)?
         } else {
-            self.heavy.gather(cl, linear, |c| cl.roi[c as usize] < h);
-            self.light.gather(cl, linear, |c| cl.roi[c as usize] >= h);
+            let r2 = linear.then_some(&self.radius2[..]);
+            self.heavy.gather(cl, r2, |c| cl.roi[c as usize] < h);
+            self.light.gather(cl, r2, |c| cl.roi[c as usize] >= h);
             let (hb, ht) = self.heavy.split(linear);
             let (lb, lt) = self.light.split(linear);
             self.gravity.accelerations_partitioned_tidal(
@@ -481,30 +491,56 @@ impl SlodNbody {
     /// The linear model's split rules: halves every cluster whose members now span more than
     /// twice its ROI's breadth, or whose last tidal concentration passed
     /// [`rules::CONCENTRATION_MAX`] (a source inside it). Returns the splits.
+    /// The radii are measured here once a step and kept for the forces' tidal smoothing.
     fn split_overstretched(&mut self) -> usize {
         let cl = &self.clusters;
         let rois = self.tree.rois();
         let conc = &self.concentration;
-        let split: Vec<u32> = (0..cl.slots() as u32)
-            .filter(|&c| cl.alive[c as usize] && cl.size(c) > 1)
-            .filter(|&c| {
-                if conc
-                    .get(c as usize)
-                    .is_some_and(|&k| k > rules::CONCENTRATION_MAX)
-                {
-                    return true;
-                }
-                let (lo, hi) = cl.position_bounds(c);
-                let params = &rois[cl.roi[c as usize] as usize].roi.params;
-                rules::overstretched(lo, hi, params.max_breadth)
-            })
-            .collect();
+        self.radius2.resize(cl.slots(), 0.0);
+        let mut split = Vec::new();
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            let i = c as usize;
+            self.radius2[i] = 0.0;
+            if cl.size(c) < 2 {
+                continue;
+            }
+            if conc.get(i).is_some_and(|&k| k > rules::CONCENTRATION_MAX) {
+                split.push(c);
+                continue;
+            }
+            let (lo, hi) = cl.position_bounds(c);
+            self.radius2[i] = radius2(lo, hi);
+            if rules::overstretched(lo, hi, rois[cl.roi[i] as usize].roi.params.max_breadth) {
+                split.push(c);
+            }
+        }
         for &c in &split {
             if self.clusters.alive[c as usize] {
                 self.tree.halve(&mut self.clusters, &mut self.store, c);
             }
         }
+        if !split.is_empty() {
+            // The halves are new clusters (their Φ restarted, age 0): measure them.
+            self.measure_radii(|age| age == 0.0);
+        }
         split.len()
+    }
+
+    /// Measures the squared radius of every live cluster whose age `pick` takes.
+    fn measure_radii(&mut self, pick: impl Fn(f64) -> bool) {
+        let cl = &self.clusters;
+        self.radius2.resize(cl.slots(), 0.0);
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            let i = c as usize;
+            if pick(cl.age[i]) {
+                self.radius2[i] = if cl.size(c) < 2 {
+                    0.0
+                } else {
+                    let (lo, hi) = cl.position_bounds(c);
+                    radius2(lo, hi)
+                };
+            }
+        }
     }
 
     /// Clusters halved by the extent rule in the last step (linear model).
