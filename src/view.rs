@@ -109,6 +109,13 @@ impl Camera {
         Some([d.dot(r) / (z * t * self.aspect), d.dot(u) / (z * t)])
     }
 
+    /// [`Camera::project`], for points inside the image only.
+    #[inline]
+    pub fn project_visible(&self, p: Vec3) -> Option<[f32; 2]> {
+        self.project(p)
+            .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0)
+    }
+
     /// Pixels per unit of normalised image height in a [`LINES`]-line image.
     pub fn pixels_per_unit() -> f32 {
         0.5 * LINES

@@ -154,24 +154,29 @@ const COLLIDER_BAND: f32 = 0.3;
 /// surface, over its box grown by the band.
 fn near_collider_density_error(reference: &Particles, test: &Particles, k: &Collider) -> f64 {
     let near = |p: &Particles| {
-        let mut out = Particles::default();
-        for i in 0..p.len() {
-            let x = glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i]);
-            if k.distance(x) < COLLIDER_BAND {
-                for a in 0..3 {
-                    out.pos[a].push(p.pos[a][i]);
-                }
-                out.mass.push(p.mass[i]);
-                out.id.push(p.id[i]);
-            }
-        }
-        out
+        mapped(p, |x| {
+            (k.distance(x) < COLLIDER_BAND).then_some(x.to_array())
+        })
     };
-    let (r, t) = (near(reference), near(test));
     let b = k.bounds();
     let band = glam::Vec3::splat(COLLIDER_BAND);
     let view = slod::roi::Aabb::new(b.min - band, b.max + band);
-    density_error(r.snapshot(), t.snapshot(), &view)
+    density_error(near(reference).snapshot(), near(test).snapshot(), &view)
+}
+
+/// The particles `f` keeps, at the positions it gives them (masses and ids kept).
+fn mapped(p: &Particles, f: impl Fn(glam::Vec3) -> Option<[f32; 3]>) -> Particles {
+    let mut out = Particles::default();
+    for i in 0..p.len() {
+        if let Some(q) = f(glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i])) {
+            for a in 0..3 {
+                out.pos[a].push(q[a]);
+            }
+            out.mass.push(p.mass[i]);
+            out.id.push(p.id[i]);
+        }
+    }
+    out
 }
 
 fn set_speedups(rows: &mut [Row], reference: usize) {
@@ -295,7 +300,6 @@ impl Popping {
     fn observe(&mut self, sim: &dyn FieldSim) {
         let cam = self.path.at(sim.time());
         sim.snapshot(&mut self.snap);
-        let px = f64::from(Camera::pixels_per_unit());
         let mut next = std::collections::HashMap::with_capacity(self.snap.len());
         for i in 0..self.snap.len() {
             let p = glam::Vec3::new(
@@ -303,18 +307,13 @@ impl Popping {
                 self.snap.pos[1][i],
                 self.snap.pos[2][i],
             );
-            let Some(s) = cam
-                .project(p)
-                .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0)
-            else {
+            let Some(s) = cam.project_visible(p) else {
                 continue;
             };
             let id = self.snap.id[i];
             let before = self.last.get(&id).copied();
             if let Some((s1, Some(s2))) = before {
-                let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
-                let jump = f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * px;
-                self.max_px = self.max_px.max(jump);
+                self.max_px = self.max_px.max(jump_px(s, s1, s2));
             }
             next.insert(id, (s, before.map(|b| b.0)));
         }
@@ -325,26 +324,16 @@ impl Popping {
 /// The density error (as [`density_error`]) of what `cam` sees: both sets of particles
 /// projected into the image, those inside it compared over it.
 fn density_error_in_view(reference: &Particles, test: &Particles, cam: &Camera) -> f64 {
-    let seen = |p: &Particles| {
-        let mut out = Particles::default();
-        for i in 0..p.len() {
-            let x = glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i]);
-            if let Some(s) = cam
-                .project(x)
-                .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0)
-            {
-                out.pos[0].push(s[0]);
-                out.pos[1].push(s[1]);
-                out.pos[2].push(0.0);
-                out.mass.push(p.mass[i]);
-                out.id.push(p.id[i]);
-            }
-        }
-        out
-    };
-    let (r, t) = (seen(reference), seen(test));
+    let seen = |p: &Particles| mapped(p, |x| cam.project_visible(x).map(|s| [s[0], s[1], 0.0]));
     let image = slod::roi::Aabb::new(glam::Vec3::new(-1.0, -1.0, -1.0), glam::Vec3::ONE);
-    density_error(r.snapshot(), t.snapshot(), &image)
+    density_error(seen(reference).snapshot(), seen(test).snapshot(), &image)
+}
+
+/// The second difference of an image position over three frames (`s` now, `s1` and `s2`
+/// before), in pixels of a 1080-line view.
+fn jump_px(s: [f32; 2], s1: [f32; 2], s2: [f32; 2]) -> f64 {
+    let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
+    f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * f64::from(Camera::pixels_per_unit())
 }
 
 /// The governor policies a `--budget-ms` comparison runs, in report order.
@@ -720,16 +709,11 @@ impl IdPopping {
         sim.extract_positions(&mut self.pos);
         let n = self.pos[0].len();
         self.last.resize(n, [None, None]);
-        let px = f64::from(Camera::pixels_per_unit());
         for i in 0..n {
             let p = glam::Vec3::new(self.pos[0][i], self.pos[1][i], self.pos[2][i]);
-            let s = cam
-                .project(p)
-                .filter(|s| s[0].abs() <= 1.0 && s[1].abs() <= 1.0);
+            let s = cam.project_visible(p);
             if let (Some(s), [Some(s1), Some(s2)]) = (s, self.last[i]) {
-                let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
-                let jump = f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * px;
-                self.max_px = self.max_px.max(jump);
+                self.max_px = self.max_px.max(jump_px(s, s1, s2));
             }
             self.last[i] = [s, self.last[i][0]];
         }
