@@ -169,8 +169,8 @@ fn mapped(p: &Particles, f: impl Fn(glam::Vec3) -> Option<[f32; 3]>) -> Particle
     let mut out = Particles::default();
     for i in 0..p.len() {
         if let Some(q) = f(glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i])) {
-            for a in 0..3 {
-                out.pos[a].push(q[a]);
+            for (axis, v) in out.pos.iter_mut().zip(q) {
+                axis.push(v);
             }
             out.mass.push(p.mass[i]);
             out.id.push(p.id[i]);
