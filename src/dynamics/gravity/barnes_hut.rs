@@ -712,15 +712,19 @@ fn evaluate(
 ) -> u64 {
     let n = targets.order.len();
     let smoothing = tidal.as_ref().map(|t| t.smoothing2);
-    // Per sorted target: acceleration (or potential) then the tidal components.
-    let mut sorted = vec![[0.0f32; 4 + TIDAL]; n];
-    // Groups partition the sorted targets in order, so each gets its own output slice.
+    // Per sorted target: acceleration (or potential), and with tidal tensors their components
+    // and the concentration (a second buffer, so that plain accelerations move no more bytes).
+    let mut sorted = vec![[0.0f32; 3]; n];
+    let mut extra = vec![[0.0f32; TIDAL + 1]; if tidal.is_some() { n } else { 0 }];
+    // Groups partition the sorted targets in order, so each gets its own output slices.
     let mut slices = Vec::with_capacity(targets.groups.len());
-    let mut rest = &mut sorted[..];
+    let (mut rest, mut rest_extra) = (&mut sorted[..], &mut extra[..]);
     for &(_, c) in targets.groups {
         let (h, t) = rest.split_at_mut(c as usize);
-        slices.push(h);
-        rest = t;
+        // Without tidal tensors `extra` is empty and every group's part of it too.
+        let (he, te) = rest_extra.split_at_mut((c as usize).min(rest_extra.len()));
+        slices.push((h, he));
+        (rest, rest_extra) = (t, te);
     }
     let quads_on = matches!(kind, Kind::Accel(true) | Kind::Tidal(true));
     let interactions: u64 = slices
@@ -728,7 +732,7 @@ fn evaluate(
         .zip(targets.groups.par_iter())
         .map_init(
             || (SourceList::default(), QuadList::default()),
-            |(list, quads), (dst, &(st, c))| {
+            |(list, quads), ((dst, dst_extra), &(st, c))| {
                 let (st, c) = (st as usize, c as usize);
                 let (tx, ty, tz) = (
                     &targets.x[st..st + c],
@@ -771,9 +775,11 @@ fn evaluate(
                             ([potential(t, list, eps2), 0.0, 0.0], [0.0; TIDAL], 1.0)
                         }
                     };
-                    d[..3].copy_from_slice(&a);
-                    d[3..3 + TIDAL].copy_from_slice(&tt);
-                    d[3 + TIDAL] = conc;
+                    *d = a;
+                    if let Some(e) = dst_extra.get_mut(k) {
+                        e[..TIDAL].copy_from_slice(&tt);
+                        e[TIDAL] = conc;
+                    }
                 }
                 used * c as u64
             },
@@ -784,20 +790,20 @@ fn evaluate(
         rank[i as usize] = s as u32;
     }
     let axes = if kind == Kind::Potential { 1 } else { 3 };
-    let unsort = |o: &mut Vec<f64>, j: usize| {
+    let unsort = |o: &mut Vec<f64>, value: &(dyn Fn(usize) -> f32 + Sync)| {
         o.resize(n, 0.0);
         o.par_iter_mut()
             .zip(rank.par_iter())
-            .for_each(|(v, &r)| *v = f64::from(sorted[r as usize][j]));
+            .for_each(|(v, &r)| *v = f64::from(value(r as usize)));
     };
     for (a, o) in out.iter_mut().enumerate().take(axes) {
-        unsort(o, a);
+        unsort(o, &|r| sorted[r][a]);
     }
     if let Some(tidal) = tidal {
         for (j, o) in tidal.out.iter_mut().enumerate() {
-            unsort(o, 3 + j);
+            unsort(o, &|r| extra[r][j]);
         }
-        unsort(tidal.concentration, 3 + TIDAL);
+        unsort(tidal.concentration, &|r| extra[r][TIDAL]);
     }
     interactions
 }
