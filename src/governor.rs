@@ -94,6 +94,22 @@ pub struct FrameCost {
     pub birth_ms: f64,
 }
 
+impl FrameCost {
+    /// A field step's cost as its own clock saw it: the step's time as the frame time, the
+    /// dynamics phase as the part that scales with the clusters.
+    pub fn of_step(t: &crate::sim::StepTimings, n: &crate::sim::StepCounts) -> Self {
+        Self {
+            frame_ms: t.total(),
+            clusters: n.bodies as f64,
+            relocations: n.relocations as f64,
+            births: n.births as f64,
+            cluster_ms: t.dynamics_ms,
+            relocation_ms: t.relocation_ms,
+            birth_ms: t.spawn_ms,
+        }
+    }
+}
+
 /// The governor's decision for the next frame.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {

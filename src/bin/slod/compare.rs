@@ -244,15 +244,7 @@ impl FountainRun {
             FountainRun::Governed(g) => {
                 g.sim.step();
                 let (tm, n) = (g.sim.timings(), g.sim.counts());
-                let settings = g.governor.observe(&FrameCost {
-                    frame_ms: tm.total(),
-                    clusters: g.sim.bodies() as f64,
-                    relocations: n.relocations as f64,
-                    births: n.births as f64,
-                    cluster_ms: tm.dynamics_ms,
-                    relocation_ms: tm.relocation_ms,
-                    birth_ms: tm.spawn_ms,
-                });
+                let settings = g.governor.observe(&FrameCost::of_step(&tm, &n));
                 g.sim.apply_governor(&g.base, &settings)?;
                 g.max_cluster
                     .push(settings.max_cluster.last().copied().unwrap_or(0));

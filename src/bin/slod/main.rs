@@ -601,18 +601,7 @@ fn run<S: FieldSim>(
         let clusters = sim.bodies();
         let n = sim.counts();
         let [ns_per_cluster, ns_per_birth, ns_per_death, ns_per_relocation] = n.ns_per_item(&tm);
-        let governed = govern(
-            sim,
-            &FrameCost {
-                frame_ms: tm.total(),
-                clusters: clusters as f64,
-                relocations: n.relocations as f64,
-                births: n.births as f64,
-                cluster_ms: tm.dynamics_ms,
-                relocation_ms: tm.relocation_ms,
-                birth_ms: tm.spawn_ms,
-            },
-        )?;
+        let governed = govern(sim, &FrameCost::of_step(&tm, &n))?;
         let f = Frame {
             time: sim.time(),
             particles,
