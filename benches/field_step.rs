@@ -3,7 +3,7 @@
 //! * `field_step`: one full `step()` (spawn, dynamics, cull, relocation) with SLOD at maximum
 //!   cluster sizes 8/16/32/64 and for the no-SLOD baseline.
 //! * `relocation`: one `SlodTree::relocate_all` pass after one step's worth of cluster motion.
-//! * `extraction`: absolute positions of every live particle (`FieldSim::extract_positions`).
+//! * `extraction`: absolute positions of every live particle (`Simulation::extract_positions`).
 //! * `phase`: each phase of a SLOD step on its own (`SlodSim::spawn_phase`, `dynamics_phase`,
 //!   `cull_phase`, `relocation_phase`), both motion models at maximum cluster size 32, and the
 //!   emission that both paths share (`Emitter::emit`): each iteration runs the phases before
@@ -22,9 +22,9 @@
 
 use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion, Throughput};
 use pprof::criterion::{Output, PProfProfiler};
-use slod::dynamics::{par_chunks6, CHUNK};
 use slod::motion::MotionModel;
 use slod::prelude::*;
+use slod::store::ParticleBatch;
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -43,9 +43,9 @@ fn scene(max_cluster: u32) -> Scene {
     .expect("the fountain scene builds")
 }
 
-fn warmed<S: FieldSim>(mut sim: S) -> S {
+fn warmed<S: Simulation>(mut sim: S) -> S {
     for _ in 0..WARMUP_STEPS {
-        sim.step();
+        sim.advance().unwrap();
     }
     sim
 }
@@ -59,20 +59,6 @@ fn warmed_baseline() -> BaselineSim {
     warmed(BaselineSim::new(&scene(16)).expect("baseline sim builds"))
 }
 
-/// Advances every cluster centre one step with the scene's field kernel: the dynamics phase of
-/// `SlodSim::step` (same kernel, same chunking, free slots included), without spawning or
-/// culling, so that the relocation pass timed afterwards sees one step's motion.
-fn advance_clusters(sim: &mut SlodSim) {
-    let kernel = sim.forces.kernel::<f64>();
-    let shape = sim.forces.shape();
-    let dt = f64::from(sim.dt);
-    let [cx, cy, cz] = &mut sim.clusters.centre;
-    let [vx, vy, vz] = &mut sim.clusters.velocity;
-    par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
-        kernel.advance_all(shape, s, dt)
-    });
-}
-
 fn field_step(c: &mut Criterion) {
     let mut g = c.benchmark_group("field_step");
     // `step()` mutates the simulation, so each iteration times a different step; that is fine
@@ -83,12 +69,12 @@ fn field_step(c: &mut Criterion) {
     for k in SIZES {
         let mut sim = warmed_slod(k);
         g.throughput(Throughput::Elements(sim.particles() as u64));
-        g.bench_function(BenchmarkId::new("slod", k), |b| b.iter(|| sim.step()));
+        g.bench_function(BenchmarkId::new("slod", k), |b| b.iter(|| sim.advance()));
     }
     let mut sim = warmed_baseline();
     g.throughput(Throughput::Elements(sim.particles() as u64));
     g.bench_function(BenchmarkId::new("no-slod", "all"), |b| {
-        b.iter(|| sim.step())
+        b.iter(|| sim.advance())
     });
     g.finish();
 }
@@ -97,20 +83,20 @@ fn relocation(c: &mut Criterion) {
     let mut g = c.benchmark_group("relocation");
     for k in SIZES {
         // A warmed sim, settled: its last step ended with a relocation pass. Each batch gets a
-        // fresh clone whose clusters have then moved one step (dynamics only), so every timed
-        // pass does the work of one real step's relocation phase (cell crossings, merges,
-        // splits) on the same state. The clone and the motion are outside the timing.
+        // fresh clone whose clusters have then moved one step (the dynamics phase only), so
+        // every timed pass is one real step's relocation phase (cell crossings, merges, splits,
+        // the top-down pass when it is due) on the same state. The clone and the motion are outside the timing.
         let base = warmed_slod(k);
         g.throughput(Throughput::Elements(base.particles() as u64));
         g.bench_function(BenchmarkId::new("slod", k), |b| {
             b.iter_batched(
                 || {
                     let mut s = base.clone();
-                    advance_clusters(&mut s);
+                    s.dynamics_phase();
                     s
                 },
                 |mut s| {
-                    s.tree.relocate_all(&mut s.clusters, &mut s.store, false);
+                    s.relocation_phase();
                     s
                 },
                 BatchSize::LargeInput,
@@ -127,7 +113,7 @@ fn extraction(c: &mut Criterion) {
     g.throughput(Throughput::Elements(sim.particles() as u64));
     g.bench_function(BenchmarkId::new("slod", 16), |b| {
         b.iter(|| {
-            sim.extract_positions(&mut out);
+            sim.positions_axes(&mut out);
             black_box(&out);
         })
     });
@@ -135,7 +121,7 @@ fn extraction(c: &mut Criterion) {
     g.throughput(Throughput::Elements(sim.particles() as u64));
     g.bench_function(BenchmarkId::new("no-slod", "all"), |b| {
         b.iter(|| {
-            sim.extract_positions(&mut out);
+            sim.positions_axes(&mut out);
             black_box(&out);
         })
     });

@@ -7,7 +7,7 @@
 //! ```
 
 use slod::prelude::*;
-use slod::sim::Event;
+use slod::system::Event;
 
 fn main() -> slod::Result<()> {
     // The effect: sparks from a nozzle, clustered coarsely far away and finely near the player.
@@ -65,7 +65,7 @@ fn main() -> slod::Result<()> {
         let a = frame as f32 * 0.01;
         let player = Vec3::new(3.0 * a.cos(), 1.5, 3.0 * a.sin());
         sim.set_roi_region(0, Region::Box(Aabb::around(player, 2.0)))?;
-        sim.step_dt(dt)?;
+        sim.step(dt)?;
         sim.positions_interleaved(&mut vertex_buffer); // upload this to the GPU
         for e in sim.drain_events() {
             match e {
@@ -80,7 +80,7 @@ fn main() -> slod::Result<()> {
                 "t = {:5.2} s: {:6} sparks in {:5} clusters, buffer of {} vertices",
                 sim.time(),
                 sim.particles(),
-                sim.bodies(),
+                sim.clusters(),
                 vertex_buffer.len()
             );
         }

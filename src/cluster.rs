@@ -68,45 +68,45 @@ fn class_for(n: usize) -> u8 {
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Clusters {
     /// Centre of mass, per axis.
-    pub centre: [Vec<f64>; 3],
+    pub(crate) centre: [Vec<f64>; 3],
     /// Velocity of the centre of mass, per axis.
-    pub velocity: [Vec<f64>; 3],
+    pub(crate) velocity: [Vec<f64>; 3],
     /// Frame bias: member absolute state = centre + bias + offset (position xyz, velocity xyz).
-    pub bias: Vec<[f64; 6]>,
+    pub(crate) bias: Vec<[f64; 6]>,
     /// Total mass.
-    pub mass: Vec<f64>,
+    pub(crate) mass: Vec<f64>,
     /// First store slot of the cluster's block (its members are `start..start + count`).
-    pub start: Vec<u32>,
+    pub(crate) start: Vec<u32>,
     /// Member count (a compact array: merge searches read it for every candidate).
-    pub count: Vec<u32>,
+    pub(crate) count: Vec<u32>,
     /// Block class: the block holds `2^class` slots.
-    pub class: Vec<u8>,
+    pub(crate) class: Vec<u8>,
     /// Live flag per slot.
-    pub alive: Vec<bool>,
+    pub(crate) alive: Vec<bool>,
     /// The k-D leaf holding the cluster.
-    pub node: Vec<u32>,
+    pub(crate) node: Vec<u32>,
     /// The cluster's index in its leaf's list (so leaving a leaf is O(1)).
-    pub leaf_slot: Vec<u32>,
+    pub(crate) leaf_slot: Vec<u32>,
     /// The ROI (index in precedence order) holding the cluster.
-    pub roi: Vec<u32>,
+    pub(crate) roi: Vec<u32>,
     /// Lower corner of the members' offsets (frame coordinates: position xyz, velocity xyz);
     /// may be loose.
-    pub off_lo: Vec<[f32; 6]>,
+    pub(crate) off_lo: Vec<[f32; 6]>,
     /// Upper corner of the members' offsets; may be loose.
-    pub off_hi: Vec<[f32; 6]>,
+    pub(crate) off_hi: Vec<[f32; 6]>,
     /// Which parts of Φ the motion model stores and advances ([`crate::motion`]).
-    pub shape: PhiShape,
+    pub(crate) shape: PhiShape,
     /// Φ per slot (only the parts `shape` stores).
-    pub phi: PhiStore,
+    pub(crate) phi: PhiStore,
     /// Time since each cluster's last rebase (Φ = identity then).
-    pub age: Vec<f64>,
+    pub(crate) age: Vec<f64>,
     /// A lower bound on the members' death times.
-    pub min_death: Vec<f32>,
+    pub(crate) min_death: Vec<f32>,
     /// Lower corner of the grid cell the cluster was placed in, per axis (`-inf` for free
     /// slots): the relocation test is `cell_lo <= centre < cell_hi`, one vectorised pass.
-    pub cell_lo: [Vec<f32>; 3],
+    pub(crate) cell_lo: [Vec<f32>; 3],
     /// Upper corner of the cluster's grid cell, per axis (`+inf` for free slots).
-    pub cell_hi: [Vec<f32>; 3],
+    pub(crate) cell_hi: [Vec<f32>; 3],
     free: Vec<u32>,
     free_blocks: Vec<Vec<u32>>,
     live: usize,
@@ -142,6 +142,27 @@ impl Clusters {
     #[inline]
     pub fn phi_of(&self, c: u32) -> Phi {
         self.phi.get(self.shape, c as usize, self.age[c as usize])
+    }
+
+    /// Is slot `c` a live cluster?
+    #[inline]
+    pub fn is_alive(&self, c: u32) -> bool {
+        self.alive.get(c as usize).copied().unwrap_or(false)
+    }
+
+    /// The live clusters' slots, ascending.
+    pub fn live_slots(&self) -> impl Iterator<Item = u32> + '_ {
+        (0..self.slots() as u32).filter(|&c| self.alive[c as usize])
+    }
+
+    /// The ROI (precedence index) cluster `c` belongs to.
+    pub fn roi_of(&self, c: u32) -> usize {
+        self.roi[c as usize] as usize
+    }
+
+    /// Cluster `c`'s total mass.
+    pub fn mass_of(&self, c: u32) -> f64 {
+        self.mass[c as usize]
     }
 
     /// Live clusters.
@@ -792,6 +813,10 @@ impl Clusters {
             } else {
                 cv[a] / w
             };
+            if n == 1 {
+                // The mean of one state is that state: m·x/m can be an ulp off in f64.
+                (cp[a], cv[a]) = (states[0].pos[a], states[0].vel[a]);
+            }
             self.centre[a][i] = cp[a];
             self.velocity[a][i] = cv[a];
         }
@@ -853,7 +878,7 @@ impl Clusters {
             return false;
         }
         let mut fresh = ParticleStore::new();
-        let next_id = store.next_id();
+        let next_id = store.next_raw();
         for c in 0..self.slots() {
             if !self.alive[c] {
                 continue;

@@ -10,7 +10,7 @@
 //! cluster arriving from a coarse ROI fast enough to carry members into the solid within one
 //! step, so the engine also tests every cluster whose members' box meets a collider's box, and
 //! dissolves any cluster with a member inside before resolving its members one by one
-//! ([`crate::sim::SlodSim`]'s collision phase): no collision is ever missed, whatever the ROIs.
+//! ([`crate::system::SlodSim`]'s collision phase): no collision is ever missed, whatever the ROIs.
 
 use crate::error::{Result, SlodError};
 use crate::roi::{Aabb, Region, Roi, RoiParams};

@@ -33,6 +33,16 @@ pub(crate) fn check_state(pos: glam::Vec3, vel: glam::Vec3) -> Result<()> {
     }
 }
 
+impl SlodError {
+    /// A failed file operation on `path`.
+    pub fn io(path: &std::path::Path, e: &std::io::Error) -> Self {
+        SlodError::Io {
+            path: path.display().to_string(),
+            message: e.to_string(),
+        }
+    }
+}
+
 /// Why the engine refused an input.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum SlodError {
@@ -45,6 +55,25 @@ pub enum SlodError {
         component: &'static str,
         /// The offending value.
         value: f32,
+    },
+    /// A file could not be read or written.
+    #[error("{path}: {message}")]
+    Io {
+        /// The file.
+        path: String,
+        /// What the system said.
+        message: String,
+    },
+    /// A report or picture could not be written (JSON, CSV, PNG).
+    #[error("report: {0}")]
+    Report(String),
+    /// Options that do not go together.
+    #[error("{option}: {why}")]
+    Incompatible {
+        /// The options.
+        option: &'static str,
+        /// Why not.
+        why: &'static str,
     },
     /// A snapshot could not be written or read (I/O, or not a snapshot of this version).
     #[error("snapshot: {0}")]
@@ -112,7 +141,7 @@ pub enum SlodError {
     },
     /// A particle id that is not alive (never spawned, or dead).
     #[error("no live particle with id {0}")]
-    NoSuchParticle(u64),
+    NoSuchParticle(crate::store::ParticleId),
     /// An ROI index that does not exist.
     #[error("no region of interest with index {0}")]
     NoSuchRoi(usize),

@@ -97,7 +97,7 @@ pub struct FrameCost {
 impl FrameCost {
     /// A field step's cost as its own clock saw it: the step's time as the frame time, the
     /// dynamics phase as the part that scales with the clusters.
-    pub fn of_step(t: &crate::sim::StepTimings, n: &crate::sim::StepCounts) -> Self {
+    pub fn of_step(t: &crate::system::StepTimings, n: &crate::system::StepCounts) -> Self {
         Self {
             frame_ms: t.total(),
             clusters: n.bodies as f64,

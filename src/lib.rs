@@ -15,11 +15,13 @@
 //! * [`dynamics`]: field forces with an unconditionally stable integrator and its Jacobian,
 //!   gravity (direct sum, Barnes-Hut), run-time SIMD dispatch.
 //! * [`emitter`], [`scene`]: seeded sources and the fountain of §6.1.
-//! * [`sim`] (SLOD) and [`baseline`] (no-SLOD, vectorised and parallel) run the same scene.
+//! * [`system`]: the four engines (field and N-body, SLOD and every particle, the no-SLOD
+//!   ones vectorised and parallel) behind one trait, [`system::Simulation`].
 //! * [`metrics`]: position and density error against a reference run.
 //! * [`collider`], [`governor`], [`view`]: colliders (§5.1), the frame-rate governor (§5.2),
 //!   ROIs that follow a camera (§4).
-//! * `report` (feature `report`, on by default): comparison reports and pictures.
+//! * `report` and `compare` (feature `report`, on by default): comparison reports and
+//!   pictures, and the harness of `slod compare` and `slod run`.
 //!
 //! **Features.** `report` (reports: serde_json, plotters, png) and `cli` (the `slod` program:
 //! clap, indicatif) are on by default; an engine embedding the library can turn them off
@@ -31,7 +33,7 @@
 //!
 //! ```
 //! use slod::prelude::*;
-//! use slod::sim::Event;
+//! use slod::system::Event;
 //! let scene = fountain(&FountainConfig::default())?;
 //! let mut sim = SlodSim::new(&scene)?;
 //! sim.record_events(true);
@@ -41,7 +43,7 @@
 //!     let dt = if frame % 2 == 0 { 1.0 / 60.0 } else { 1.0 / 90.0 }; // the engine's frame time
 //!     let player = Vec3::new(0.02 * frame as f32, 1.3, 0.0);
 //!     sim.set_roi_region(0, Region::Box(Aabb::around(player, 0.4)))?; // a fine ROI follows
-//!     sim.step_dt(dt)?;
+//!     sim.step(dt)?;
 //!     sim.positions_interleaved(&mut vertices); // upload to a vertex buffer
 //!     for e in sim.drain_events() {
 //!         match e {
@@ -53,29 +55,29 @@
 //! }
 //! assert_eq!(alive as usize, sim.particles());
 //! assert_eq!(vertices.len(), sim.particles());
-//! assert!(sim.bodies() < sim.particles()); // fewer clusters than particles
+//! assert!(sim.clusters() < sim.particles()); // fewer clusters than particles
 //! # Ok::<(), slod::SlodError>(())
 //! ```
 
 #![warn(missing_docs)]
 
 pub mod bandwidth;
-pub mod baseline;
 pub mod cluster;
 pub mod collider;
+#[cfg(feature = "report")]
+pub mod compare;
 pub mod dynamics;
 pub mod emitter;
 pub mod error;
 pub mod governor;
 pub mod metrics;
 pub mod motion;
-pub mod nbody;
 #[cfg(feature = "report")]
 pub mod report;
 pub mod roi;
 pub mod scene;
-pub mod sim;
 pub mod store;
+pub mod system;
 pub mod tree;
 pub mod view;
 
@@ -86,20 +88,21 @@ pub use glam;
 
 /// The types most programs need.
 pub mod prelude {
-    pub use crate::baseline::BaselineSim;
     pub use crate::collider::{Collider, Shape};
     pub use crate::dynamics::field::{FieldForces, Wind};
     pub use crate::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
     pub use crate::emitter::{Emitter, EmitterSpec};
     pub use crate::governor::{FrameCost, Governor, Policy};
     pub use crate::motion::{MotionModel, SplitRule};
-    pub use crate::nbody::{NbodyBaseline, NbodySim, SlodNbody};
     pub use crate::roi::{Aabb, PhysicalAxis, Quantity, Region, Roi, RoiParams};
     pub use crate::scene::fountain::{fountain, FountainConfig, Scale};
     pub use crate::scene::NbodyScene;
     pub use crate::scene::Scene;
-    pub use crate::sim::{FieldSim, Particles, SlodSim, StepCounts, StepTimings};
-    pub use crate::store::{ParticleBatch, ParticleInit, ParticleStore};
+    pub use crate::store::{Body, ParticleId, ParticleInit};
+    pub use crate::system::{
+        BaselineSim, Event, NbodyBaseline, NbodyTimings, ParticleStates, Particles, Simulation,
+        SlodNbody, SlodSim, StepCounts, StepTimings,
+    };
     pub use crate::view::{Camera, CameraPath};
     pub use crate::{Result, SlodError};
     pub use glam::Vec3;

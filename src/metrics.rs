@@ -7,7 +7,7 @@
 //!   mass-weighted, smoothed by a 3×3 box; half the L1 difference of the normalised maps.
 //!   0 = same picture, 1 = disjoint. This is the "visual appearance" measure.
 //! * **Energy drift** (N-body): `|E(t) − E(0)| / |E(0)|` of the particles' total energy
-//!   (kinetic plus softened potential), see [`crate::nbody::ParticleStates::total_energy`].
+//!   (kinetic plus softened potential), see [`crate::system::ParticleStates::total_energy`].
 //! * **Momentum drift** (N-body): `|P(t) − P(0)| / Σ m|v|(0)`.
 //! * **Lagrangian radii error** (N-body): the radii about the centre of mass that enclose 10,
 //!   50 and 90 % of the mass; the mean over the three of `|r / r_ref − 1|`.
@@ -24,16 +24,16 @@ pub struct Snapshot<'a> {
     /// Masses.
     pub mass: &'a [f32],
     /// Stable ids.
-    pub id: &'a [u64],
+    pub id: &'a [crate::store::ParticleId],
 }
 
 /// RMS position error relative to the reference's bounding-box diagonal, over particles alive
 /// in both; `None` when no particle is shared.
 pub fn position_error(reference: Snapshot, test: Snapshot) -> Option<f64> {
-    let max_id = reference.id.iter().chain(test.id).copied().max()? as usize;
+    let max_id = reference.id.iter().chain(test.id).copied().max()?.raw() as usize;
     let mut at = vec![u32::MAX; max_id + 1];
     for (i, &id) in reference.id.iter().enumerate() {
-        at[id as usize] = i as u32;
+        at[id.raw() as usize] = i as u32;
     }
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for i in 0..reference.id.len() {
@@ -50,7 +50,7 @@ pub fn position_error(reference: Snapshot, test: Snapshot) -> Option<f64> {
         .max(f64::MIN_POSITIVE);
     let (mut sum, mut n) = (0.0, 0usize);
     for (j, &id) in test.id.iter().enumerate() {
-        let i = at[id as usize];
+        let i = at[id.raw() as usize];
         if i == u32::MAX {
             continue;
         }

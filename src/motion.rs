@@ -24,7 +24,7 @@
 //!   clustered exactly (members fly apart at their own relative velocity).
 //! * `Drag` (drag, no wind shear): `c = 0`, so `x = y = 0`; `P` and `V` (18 numbers).
 //! * `DragShear`: all 24.
-//! * `Tidal` (self-gravity, [`crate::nbody`]): the Jacobian is the tidal tensor `T = ∂a/∂x`
+//! * `Tidal` (self-gravity, [`crate::system::nbody`]): the Jacobian is the tidal tensor `T = ∂a/∂x`
 //!   from the Barnes-Hut walk, different at every cluster and with no velocity dependence, so
 //!   all 36 numbers vary. Φ takes the variational leapfrog beside the centre:
 //!   `Y += ½dt·T·(I + X)`, `V += ½dt·T·P` per kick, `X += dt·Y`, `P += dt·V` per drift.
@@ -114,7 +114,7 @@ pub enum PhiShape {
     /// stored.
     DragShear,
     /// Self-gravity (N-body): all of Φ (36 numbers), advanced by the variational
-    /// kick-drift-kick with each centre's tidal tensor (see [`crate::nbody`]).
+    /// kick-drift-kick with each centre's tidal tensor (see [`crate::system::nbody`]).
     Tidal,
 }
 

@@ -186,6 +186,56 @@ impl Region {
         }
     }
 
+    /// Checks the region, naming ROI `name` in the error: its grid box is finite and not
+    /// empty; a cone has a finite apex, a unit axis, a cosine in [−1, 1] and
+    /// `0 ≤ near < far`.
+    pub fn validate(&self, name: &str) -> Result<()> {
+        let b = self.grid_box();
+        if !b.is_valid() {
+            return Err(SlodError::EmptyRegion {
+                name: name.to_owned(),
+                min: b.min.to_array(),
+                max: b.max.to_array(),
+            });
+        }
+        if let Region::Cone {
+            apex,
+            axis,
+            cos_half,
+            near,
+            far,
+            ..
+        } = *self
+        {
+            crate::error::finite3("cone apex", apex)?;
+            crate::error::finite3("cone axis", axis)?;
+            let bad = |name, value: f32, why| {
+                Err(SlodError::BadParameter {
+                    name,
+                    value: f64::from(value),
+                    why,
+                })
+            };
+            if (axis.length() - 1.0).abs() > 1e-3 {
+                return bad(
+                    "cone axis length",
+                    axis.length(),
+                    "the axis must be a unit vector",
+                );
+            }
+            if !(-1.0..=1.0).contains(&cos_half) {
+                return bad("cone cos_half", cos_half, "a cosine lies in [-1, 1]");
+            }
+            if !(near >= 0.0 && near.is_finite()) {
+                return bad("cone near", near, "must be finite and >= 0");
+            }
+            if !(far > near && far.is_finite()) {
+                return bad("cone far", far, "must be finite and > near");
+            }
+        }
+        Ok(())
+    }
+
     /// True for all space.
     pub fn is_everywhere(&self) -> bool {
         matches!(self, Region::Everywhere { .. })
@@ -324,15 +374,7 @@ impl Roi {
     /// Checks region and parameters.
     pub fn validate(&self) -> Result<()> {
         self.params.validate()?;
-        let b = self.region.grid_box();
-        if !b.is_valid() {
-            return Err(SlodError::EmptyRegion {
-                name: self.name.clone(),
-                min: b.min.to_array(),
-                max: b.max.to_array(),
-            });
-        }
-        Ok(())
+        self.region.validate(&self.name)
     }
 
     /// Does this ROI take a particle or cluster at `p` with mean particle mass `mass`?

@@ -15,6 +15,35 @@ use glam::Vec3;
 /// `u32::MAX`: "no cluster" / "no node".
 pub const NONE: u32 = u32::MAX;
 
+/// A particle's handle: unique over a simulation's life, handed out in birth order, never
+/// reused, and stable while the engine moves the particle between clusters and store slots (as
+/// rapier's handles are, unlike an index). Kill, get and set take it; an id that is not alive
+/// (never born, or dead) is [`SlodError::NoSuchParticle`].
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, serde::Serialize, serde::Deserialize,
+)]
+#[repr(transparent)]
+#[serde(transparent)]
+pub struct ParticleId(u64);
+
+impl ParticleId {
+    /// The id with number `raw` (ids count births from 0).
+    pub const fn from_raw(raw: u64) -> Self {
+        Self(raw)
+    }
+
+    /// Its number: the count of particles born before it.
+    pub const fn raw(self) -> u64 {
+        self.0
+    }
+}
+
+impl std::fmt::Display for ParticleId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "#{}", self.0)
+    }
+}
+
 /// A particle as the user hands it in (absolute state).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ParticleInit {
@@ -51,6 +80,44 @@ impl ParticleInit {
                 what: "particle death time",
                 component: "t",
                 value: self.death_time,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// An N-body body as the user hands it in: absolute `f64` state (the N-body engines integrate
+/// in `f64`; under SLOD a member's offset from its cluster's frame and its mass are kept in
+/// `f32`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Body {
+    /// Position.
+    pub pos: glam::DVec3,
+    /// Velocity.
+    pub vel: glam::DVec3,
+    /// Mass (>= 0, at most `f32::MAX`; 0 for a test particle).
+    pub mass: f64,
+}
+
+impl Body {
+    /// Checks the state: finite position and velocity, a mass >= 0 that `f32` holds.
+    pub fn validate(&self) -> Result<()> {
+        for (what, v) in [("body position", self.pos), ("body velocity", self.vel)] {
+            for (component, x) in ["x", "y", "z"].into_iter().zip(v.to_array()) {
+                if !x.is_finite() {
+                    return Err(SlodError::NonFinite {
+                        what,
+                        component,
+                        value: x as f32,
+                    });
+                }
+            }
+        }
+        if !(self.mass >= 0.0 && self.mass <= f64::from(f32::MAX)) {
+            return Err(SlodError::BadParameter {
+                name: "body mass",
+                value: self.mass,
+                why: "must be >= 0 and at most f32::MAX",
             });
         }
         Ok(())
@@ -119,15 +186,15 @@ impl ParticleBatch {
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct ParticleStore {
     /// Position (absolute, or offset from the owning cluster's frame), per axis.
-    pub pos: [Vec<f32>; 3],
+    pub(crate) pos: [Vec<f32>; 3],
     /// Velocity (absolute, or offset from the owning cluster's frame), per axis.
-    pub vel: [Vec<f32>; 3],
+    pub(crate) vel: [Vec<f32>; 3],
     /// Mass.
-    pub mass: Vec<f32>,
+    pub(crate) mass: Vec<f32>,
     /// Simulated time of death.
-    pub death: Vec<f32>,
+    pub(crate) death: Vec<f32>,
     /// Stable id, unique over the store's life, assigned in spawn order.
-    pub id: Vec<u64>,
+    pub(crate) id: Vec<u64>,
     live: usize,
     next_id: u64,
 }
@@ -158,8 +225,13 @@ impl ParticleStore {
         self.mass.len()
     }
 
-    /// The id the next spawned particle will get (= particles ever spawned).
-    pub fn next_id(&self) -> u64 {
+    /// The id the next spawned particle will get (its number = particles ever spawned).
+    pub fn next_id(&self) -> ParticleId {
+        ParticleId(self.next_id)
+    }
+
+    /// [`ParticleStore::next_id`]'s number.
+    pub(crate) fn next_raw(&self) -> u64 {
         self.next_id
     }
 
@@ -171,7 +243,7 @@ impl ParticleStore {
     }
 
     /// Appends a checked particle (compact use) and returns its index.
-    pub fn spawn(&mut self, p: &ParticleInit) -> Result<usize> {
+    pub(crate) fn spawn(&mut self, p: &ParticleInit) -> Result<usize> {
         p.validate()?;
         let i = self.slots();
         for a in 0..3 {
@@ -187,7 +259,7 @@ impl ParticleStore {
     }
 
     /// Appends a batch as it is (compact use): the columns are copied, ids handed out in order.
-    pub fn append(&mut self, b: &ParticleBatch) {
+    pub(crate) fn append(&mut self, b: &ParticleBatch) {
         for a in 0..3 {
             self.pos[a].extend_from_slice(&b.pos[a]);
             self.vel[a].extend_from_slice(&b.vel[a]);
@@ -200,7 +272,7 @@ impl ParticleStore {
     }
 
     /// Removes particle `i` by moving the last particle into its place (compact use).
-    pub fn swap_remove(&mut self, i: usize) {
+    pub(crate) fn swap_remove(&mut self, i: usize) {
         for a in 0..3 {
             self.pos[a].swap_remove(i);
             self.vel[a].swap_remove(i);

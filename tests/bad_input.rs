@@ -74,7 +74,7 @@ fn non_finite_positions_and_velocities_are_refused_by_name() {
             other => panic!("expected NonFinite, got {other:?}"),
         }
     }
-    assert!(s.store.is_empty(), "nothing was half-spawned");
+    assert_eq!(s.particles(), 0, "nothing was half-spawned");
 }
 
 #[test]
@@ -149,26 +149,20 @@ fn bad_changes_to_a_running_tree_are_refused_and_change_nothing() {
         ..params()
     };
     assert_eq!(
-        s.tree
-            .set_params(&mut s.clusters, &mut s.store, 0, bad)
-            .unwrap_err(),
+        s.set_roi_params(0, bad).unwrap_err(),
         SlodError::ZeroMaxCluster(0)
     );
     assert_eq!(
-        s.tree
-            .set_params(&mut s.clusters, &mut s.store, 5, params())
-            .unwrap_err(),
+        s.set_roi_params(5, params()).unwrap_err(),
         SlodError::NoSuchRoi(5)
     );
     let empty = Region::Box(Aabb::new(Vec3::ONE, Vec3::ONE));
     assert_eq!(
-        s.tree
-            .set_region(&mut s.clusters, &mut s.store, 0, empty)
-            .unwrap_err(),
+        s.set_roi_region(0, empty).unwrap_err(),
         SlodError::NoBackground
     );
     s.check_invariants().unwrap();
-    assert_eq!(s.store.len(), 1);
+    assert_eq!(s.particles(), 1);
 }
 
 #[test]
@@ -283,30 +277,26 @@ fn hard_cases_stay_finite() {
         max_cluster: 3,
         ..params()
     };
-    s.tree
-        .set_params(&mut s.clusters, &mut s.store, 0, p)
-        .unwrap();
-    let region = s.tree.rois()[0].roi.region;
-    s.tree
-        .set_region(&mut s.clusters, &mut s.store, 0, region)
-        .unwrap();
+    s.set_roi_params(0, p).unwrap();
+    let region = s.tree().rois()[0].roi.region;
+    s.set_roi_region(0, region).unwrap();
     for _ in 0..100 {
-        s.step();
+        s.advance().unwrap();
     }
     s.check_invariants().unwrap();
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
-    s.extract_positions(&mut out);
+    s.positions_axes(&mut out);
     assert!(out.iter().flatten().all(|x| x.is_finite()));
-    assert_eq!(s.store.len(), 251);
-    assert!((0..s.clusters.slots())
-        .filter(|&c| s.clusters.alive[c])
-        .all(|c| s.clusters.size(c as u32) <= 3));
+    assert_eq!(s.particles(), 251);
+    assert!((0..s.cluster_set().slots())
+        .filter(|&c| s.cluster_set().is_alive(c as u32))
+        .all(|c| s.cluster_set().size(c as u32) <= 3));
 }
 
 #[test]
 fn particles_are_read_and_moved_by_id_and_unknown_ids_are_errors() {
     let mut s = sim();
-    let ids: Vec<u64> = (0..20)
+    let ids: Vec<ParticleId> = (0..20)
         .map(|k| {
             s.spawn(&ParticleInit {
                 pos: Vec3::new(0.01 * k as f32, 0.0, 0.0),
@@ -315,7 +305,7 @@ fn particles_are_read_and_moved_by_id_and_unknown_ids_are_errors() {
             .unwrap()
         })
         .collect();
-    s.step();
+    s.advance().unwrap();
     let n = s.particles();
     let (p, v) = s.get(ids[3]).unwrap();
     assert!(p.is_finite() && v.is_finite());
@@ -326,14 +316,12 @@ fn particles_are_read_and_moved_by_id_and_unknown_ids_are_errors() {
     assert!((v - Vec3::new(0.0, 2.0, 0.0)).length() < 1e-6, "{v}");
     assert_eq!(s.particles(), n, "moved, not added or lost");
     s.check_invariants().unwrap();
-    assert!(matches!(
-        s.get(999_999),
-        Err(SlodError::NoSuchParticle(999_999))
-    ));
-    assert!(matches!(
-        s.set(999_999, Vec3::ZERO, Vec3::ZERO),
-        Err(SlodError::NoSuchParticle(999_999))
-    ));
+    let gone = ParticleId::from_raw(999_999);
+    assert_eq!(s.get(gone), Err(SlodError::NoSuchParticle(gone)));
+    assert_eq!(
+        s.set(gone, Vec3::ZERO, Vec3::ZERO),
+        Err(SlodError::NoSuchParticle(gone))
+    );
     assert!(s
         .set(ids[4], Vec3::new(f32::NAN, 0.0, 0.0), Vec3::ZERO)
         .is_err());

@@ -121,10 +121,10 @@ proptest! {
                 Op::Step(n) => {
                     for _ in 0..n {
                         let before = sim.next_id();
-                        sim.step();
+                        sim.advance().unwrap();
                         // Births get fresh ids; deaths remove them from the expected set.
-                        expected.extend(before..sim.next_id());
-                        let alive: BTreeSet<u64> = snapshot(&sim).id.into_iter().collect();
+                        expected.extend((before.raw()..sim.next_id().raw()).map(ParticleId::from_raw));
+                        let alive: BTreeSet<ParticleId> = snapshot(&sim).id.into_iter().collect();
                         // Only emitted particles have a lifetime: a spawned one (immortal,
                         // no floor in this scene) must survive every step.
                         prop_assert!(immortal.is_subset(&alive), "a particle that cannot die died");
@@ -139,25 +139,25 @@ proptest! {
                         expected.remove(&id);
                         immortal.remove(&id);
                     }
-                    let dead = sim.store.next_id() + k as u64 % 3;
+                    let dead = ParticleId::from_raw(sim.next_id().raw() + k as u64 % 3);
                     prop_assert!(sim.kill(dead).is_err());
                 }
                 Op::MoveRoi(c, h) => {
                     let region = Region::Box(Aabb::around(c.into(), h));
-                    sim.tree.set_region(&mut sim.clusters, &mut sim.store, 0, region).unwrap();
+                    sim.set_roi_region(0, region).unwrap();
                 }
                 Op::SetMax(k) => {
-                    let p = RoiParams { max_cluster: k, ..sim.tree.rois()[2].roi.params };
-                    sim.tree.set_params(&mut sim.clusters, &mut sim.store, 2, p).unwrap();
+                    let p = RoiParams { max_cluster: k, ..sim.tree().rois()[2].roi.params };
+                    sim.set_roi_params(2, p).unwrap();
                 }
             }
             if let Err(e) = sim.check_invariants() {
                 return Err(TestCaseError::fail(format!("after {op:?}: {e}")));
             }
             let ids = snapshot(&sim).id;
-            let live: BTreeSet<u64> = ids.iter().copied().collect();
+            let live: BTreeSet<ParticleId> = ids.iter().copied().collect();
             prop_assert_eq!(live.len(), ids.len(), "duplicate ids in the store");
-            prop_assert_eq!(ids.len(), sim.store.len());
+            prop_assert_eq!(ids.len(), sim.particles());
             prop_assert_eq!(&live, &expected);
         }
     }
@@ -173,26 +173,26 @@ fn fountain_deaths_keep_every_particle_in_exactly_one_cluster() {
     let mut sim = SlodSim::new(&scene).unwrap();
     let mut base = BaselineSim::new(&scene).unwrap();
     for step in 0..900 {
-        sim.step();
-        base.step();
+        sim.advance().unwrap();
+        base.advance().unwrap();
         if step % 100 == 0 {
             sim.check_invariants().unwrap();
         }
     }
     sim.check_invariants().unwrap();
     let held = snapshot(&sim).id;
-    let ids: BTreeSet<u64> = held.iter().copied().collect();
+    let ids: BTreeSet<ParticleId> = held.iter().copied().collect();
     assert_eq!(ids.len(), held.len());
-    assert_eq!(ids.len(), sim.store.len());
+    assert_eq!(ids.len(), sim.particles());
     // Both runs saw the same births; deaths differ only where clustering moved a particle.
-    assert_eq!(sim.store.next_id(), base.store.next_id());
-    assert!(ids.iter().all(|&id| id < sim.store.next_id()));
-    let ratio = sim.store.len() as f64 / base.store.len() as f64;
+    assert_eq!(sim.next_id(), base.next_id());
+    assert!(ids.iter().all(|&id| id < sim.next_id()));
+    let ratio = sim.particles() as f64 / base.particles() as f64;
     assert!(
         (0.8..1.25).contains(&ratio),
         "live counts {} vs {}",
-        sim.store.len(),
-        base.store.len()
+        sim.particles(),
+        base.particles()
     );
 }
 
@@ -221,14 +221,14 @@ fn a_speed_axis_keeps_slow_and_fast_particles_apart() {
     }
     sim.check_invariants().unwrap();
     // θ = π and λ = 100 would merge everything; only the speed dimension separates them.
-    assert_eq!(sim.bodies(), 2);
-    for c in (0..sim.clusters.slots()).filter(|&c| sim.clusters.alive[c]) {
-        let speeds: BTreeSet<u32> = sim
-            .clusters
-            .members(c as u32)
-            .map(|s| {
-                (sim.clusters.member_state(&sim.store, c as u32, s).1[0] * 10.0).round() as u32
-            })
+    assert_eq!(sim.clusters(), 2);
+    let owner = snapshot(&sim).owner;
+    let mut vel = [Vec::new(), Vec::new(), Vec::new()];
+    sim.velocities_axes(&mut vel);
+    for c in sim.cluster_set().live_slots() {
+        let speeds: BTreeSet<u32> = (0..owner.len())
+            .filter(|&i| owner[i] == c)
+            .map(|i| (vel[0][i] * 10.0).round() as u32)
             .collect();
         assert_eq!(speeds.len(), 1, "a cluster mixes speed bands");
     }

@@ -84,13 +84,13 @@ proptest! {
                 death_time: f32::INFINITY,
             }).unwrap();
         }
-        prop_assert!(sim.bodies() < n, "the swarm starts clustered");
+        prop_assert!(sim.clusters() < n, "the swarm starts clustered");
         let mut pos = [Vec::new(), Vec::new(), Vec::new()];
         let mut hits = 0;
         for step in 0..60 {
-            sim.step();
+            sim.advance().unwrap();
             hits += sim.collisions();
-            sim.extract_positions(&mut pos);
+            sim.positions_axes(&mut pos);
             prop_assert_eq!(penetrations(&sc.colliders, &pos), 0, "step {}", step);
             prop_assert_eq!(sim.particles(), n);
         }
@@ -120,13 +120,13 @@ fn clusters_dissolve_on_a_collider_and_merge_again_after_leaving() {
         })
         .unwrap();
     }
-    let start = sim.bodies();
+    let start = sim.clusters();
     let (mut dissolved, mut fewest_after) = (0, usize::MAX);
     for _ in 0..120 {
-        sim.step();
+        sim.advance().unwrap();
         dissolved += sim.collisions();
         if dissolved > 0 {
-            fewest_after = fewest_after.min(sim.bodies());
+            fewest_after = fewest_after.min(sim.clusters());
         }
     }
     assert!(start < 8, "the swarm starts clustered: {start} clusters");

@@ -21,12 +21,12 @@ pub fn fountain_with(max_cluster: u32, seed: u64, model: MotionModel) -> Scene {
 }
 
 /// Positions of a simulation keyed by particle id.
-pub fn positions_by_id<S: FieldSim>(sim: &S) -> Vec<(u64, [f32; 3])> {
+pub fn positions_by_id<S: Simulation>(sim: &S) -> Vec<(ParticleId, [f32; 3])> {
     snapshot(sim).by_id()
 }
 
 /// Everything a simulation extracts, in one order.
-pub fn snapshot<S: FieldSim>(sim: &S) -> Particles {
+pub fn snapshot<S: Simulation>(sim: &S) -> Particles {
     let mut p = Particles::default();
     sim.snapshot(&mut p);
     p

@@ -6,7 +6,7 @@ use slod::dynamics::field::FieldForces;
 use slod::emitter::{Emitter, EmitterSpec};
 use slod::motion::{MotionModel, SplitRule};
 use slod::prelude::*;
-use slod::sim::Event;
+use slod::system::Event;
 use slod::tree::rules::{exact_bounds, measured_change, paper_bounds};
 
 fn background(max_cluster: u32, theta: f32, lambda: f32) -> Roi {
@@ -36,7 +36,7 @@ fn scene(rois: Vec<Roi>, emitters: Vec<Emitter>, gravity: Vec3) -> Scene {
 }
 
 fn totals(sim: &SlodSim) -> ([f64; 3], f64) {
-    sim.clusters.momentum()
+    sim.cluster_set().momentum()
 }
 
 #[test]
@@ -56,26 +56,22 @@ fn splitting_conserves_count_mass_and_momentum() {
         };
         sim.spawn(&p).unwrap();
     }
-    let before_clusters = sim.bodies();
+    let before_clusters = sim.clusters();
     let (p0, m0) = totals(&sim);
     let params = RoiParams::new(4, 0.5, 0.5, 1.5).unwrap();
-    sim.tree
-        .set_params(&mut sim.clusters, &mut sim.store, 0, params)
-        .unwrap();
-    let region = sim.tree.rois()[0].roi.region;
-    sim.tree
-        .set_region(&mut sim.clusters, &mut sim.store, 0, region)
-        .unwrap();
+    sim.set_roi_params(0, params).unwrap();
+    let region = sim.tree().rois()[0].roi.region;
+    sim.set_roi_region(0, region).unwrap();
     sim.check_invariants().unwrap();
     assert!(
-        sim.tree.stats.splits > 0,
+        sim.tree().stats.splits > 0,
         "lowering the maximum size split clusters"
     );
-    assert!(sim.bodies() > before_clusters);
-    assert!((0..sim.clusters.slots())
-        .filter(|&c| sim.clusters.alive[c])
-        .all(|c| sim.clusters.size(c as u32) <= 4));
-    assert_eq!(sim.store.len(), 300);
+    assert!(sim.clusters() > before_clusters);
+    assert!((0..sim.cluster_set().slots())
+        .filter(|&c| sim.cluster_set().is_alive(c as u32))
+        .all(|c| sim.cluster_set().size(c as u32) <= 4));
+    assert_eq!(sim.particles(), 300);
     let (p1, m1) = totals(&sim);
     assert!((m1 - m0).abs() <= 1e-12 * m0, "mass {m0} -> {m1}");
     let scale = p0.iter().map(|x| x.abs()).sum::<f64>();
@@ -117,7 +113,7 @@ fn randomised_run(theta: f32, lambda: f32, steps: usize) -> Vec<slod::cluster::M
     sim.record_events(true);
     let mut merges = Vec::new();
     for _ in 0..steps {
-        sim.step();
+        sim.advance().unwrap();
         merges.extend(sim.drain_events().into_iter().filter_map(|e| match e {
             Event::Merged(m) => Some(m),
             _ => None,

@@ -14,13 +14,13 @@ fn max_cluster_one_matches_the_baseline_after_300_steps() {
     let mut slod = SlodSim::new(&scene).unwrap();
     let mut base = BaselineSim::new(&scene).unwrap();
     for _ in 0..300 {
-        slod.step();
-        base.step();
+        slod.advance().unwrap();
+        base.advance().unwrap();
     }
-    assert_eq!(slod.store.len(), base.store.len(), "same particles alive");
+    assert_eq!(slod.particles(), base.particles(), "same particles alive");
     assert_eq!(
-        slod.bodies(),
-        slod.store.len(),
+        slod.clusters(),
+        slod.particles(),
         "every cluster is one particle"
     );
     let (a, b) = (positions_by_id(&slod), positions_by_id(&base));
@@ -42,12 +42,12 @@ fn lazy_deltas_equal_applying_deltas_to_every_member() {
     // The paper's (rigid) model is the one that applies Δp and Δv to every member.
     let scene = fountain_with(16, 5, MotionModel::Rigid);
     let mut sim = SlodSim::new(&scene).unwrap();
-    sim.eager = Some(Default::default());
+    sim.track_eager();
     let mut worst = 0.0f64;
     for step in 0..300 {
-        sim.step();
+        sim.advance().unwrap();
         if step % 50 == 49 {
-            let eager = sim.eager.as_ref().unwrap();
+            let eager = sim.eager_states().unwrap();
             let lazy = positions_by_id(&sim);
             assert_eq!(
                 lazy.len(),
@@ -55,7 +55,7 @@ fn lazy_deltas_equal_applying_deltas_to_every_member() {
                 "eager and lazy track the same particles"
             );
             for (id, p) in &lazy {
-                let e = eager[id];
+                let e = eager[&id.raw()];
                 for a in 0..3 {
                     worst = worst.max((f64::from(p[a]) - e[a]).abs());
                 }
@@ -63,7 +63,7 @@ fn lazy_deltas_equal_applying_deltas_to_every_member() {
         }
     }
     assert!(
-        sim.bodies() * 4 < sim.store.len(),
+        sim.clusters() * 4 < sim.particles(),
         "the run really clusters"
     );
     // Lazy positions are an f64 frame rounded to f32 plus an f32 offset: f32 rounding of
@@ -72,7 +72,7 @@ fn lazy_deltas_equal_applying_deltas_to_every_member() {
     assert!(worst < 2e-5, "lazy and eager deltas differ by {worst:e} m");
 }
 
-fn run_with_threads(threads: usize, seed: u64) -> (Vec<(u64, [f32; 3])>, usize) {
+fn run_with_threads(threads: usize, seed: u64) -> (Vec<(ParticleId, [f32; 3])>, usize) {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -81,12 +81,12 @@ fn run_with_threads(threads: usize, seed: u64) -> (Vec<(u64, [f32; 3])>, usize) 
         let mut sim = SlodSim::new(&fountain_at(16, seed)).unwrap();
         let mut base = BaselineSim::new(&fountain_at(16, seed)).unwrap();
         for _ in 0..400 {
-            sim.step();
-            base.step();
+            sim.advance().unwrap();
+            base.advance().unwrap();
         }
         let mut all = positions_by_id(&sim);
         all.extend(positions_by_id(&base));
-        (all, sim.bodies())
+        (all, sim.clusters())
     })
 }
 
@@ -127,24 +127,26 @@ fn a_variable_step_keeps_max_cluster_one_on_the_baseline() {
     let mut base = BaselineSim::new(&scene).unwrap();
     for k in 0..240 {
         let dt = dts[k % dts.len()];
-        slod.step_dt(dt).unwrap();
-        base.step_dt(dt).unwrap();
+        slod.step(dt).unwrap();
+        base.step(dt).unwrap();
     }
-    assert_eq!(slod.dt(), dts[3]);
+    assert_eq!(slod.dt(), f64::from(dts[3] as f32));
     assert!((slod.time() - base.time()).abs() < 1e-9);
     assert_eq!(slod.particles(), base.particles(), "same particles alive");
     let (pa, pb) = (snapshot(&slod), snapshot(&base));
     let err = position_error(pb.snapshot(), pa.snapshot()).unwrap();
     assert!(err <= 1e-5, "relative position error {err:e}");
     // A bad step is refused and changes nothing.
-    for bad in [0.0, -1.0 / 60.0, f32::NAN, f32::INFINITY] {
-        assert!(slod.step_dt(bad).is_err());
-        assert!(base.set_dt(bad).is_err());
+    let (time, alive) = (slod.time(), slod.particles());
+    for bad in [0.0, -1.0 / 60.0, f64::NAN, f64::INFINITY, 1e-50, 1e300] {
+        assert!(slod.step(bad).is_err(), "dt {bad}");
+        assert!(base.step(bad).is_err(), "dt {bad}");
     }
-    assert_eq!(slod.dt(), dts[3]);
+    assert_eq!(slod.dt(), f64::from(dts[3] as f32));
+    assert_eq!((slod.time(), slod.particles()), (time, alive));
     // The outputs agree with each other.
     let (mut v, mut i) = (Vec::new(), Vec::new());
-    slod.positions_vec3(&mut v);
+    slod.positions(&mut v);
     slod.positions_interleaved(&mut i);
     assert_eq!(v.len(), slod.particles());
     assert!(v.iter().zip(&i).all(|(a, b)| a.to_array() == *b));
@@ -152,18 +154,18 @@ fn a_variable_step_keeps_max_cluster_one_on_the_baseline() {
 
 #[test]
 fn gpu_composition_data_reproduce_the_extracted_positions() {
-    use slod::sim::Composition;
+    use slod::system::Composition;
     for model in [MotionModel::Rigid, MotionModel::Linear] {
         let mut sim = SlodSim::new(&fountain_with(16, 2, model)).unwrap();
         for _ in 0..200 {
-            sim.step();
+            sim.advance().unwrap();
         }
         let mut comp = Composition::default();
         sim.composition(&mut comp);
         let mut pos = [Vec::new(), Vec::new(), Vec::new()];
-        sim.extract_positions(&mut pos);
+        sim.positions_axes(&mut pos);
         assert_eq!(comp.offsets.len(), pos[0].len());
-        assert_eq!(comp.frames.len(), sim.bodies());
+        assert_eq!(comp.frames.len(), sim.clusters());
         for (i, (d, &c)) in comp.offsets.iter().zip(&comp.cluster).enumerate() {
             // p = b + R·d, as a vertex shader would compose it.
             let f = &comp.frames[c as usize];
@@ -185,7 +187,7 @@ fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
     use slod::dynamics::field::{FieldForces, Wind};
     let mut sim = SlodSim::new(&fountain_with(16, 8, MotionModel::Linear)).unwrap();
     for _ in 0..120 {
-        sim.step();
+        sim.advance().unwrap();
     }
     // Drag and wind off (Φ becomes pure drift), then back on with shear (Φ stores 24 numbers):
     // each change of Φ's shape rebases, and no member moves.
@@ -219,21 +221,21 @@ fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
         assert!(worst < 1e-5, "a member moved by {worst} m");
         sim.check_invariants().unwrap();
         for _ in 0..30 {
-            sim.step();
+            sim.advance().unwrap();
         }
     }
     // A bad force is refused; the nozzle moves and its ROI (ROI 0) follows.
     assert!(sim
         .set_forces(FieldForces {
             drag: Some(-1.0),
-            ..sim.forces
+            ..sim.forces()
         })
         .is_err());
-    let roi_before = sim.tree.rois()[0].roi.region.grid_box();
-    let mut spec = sim.emitters[0].spec();
+    let roi_before = sim.tree().rois()[0].roi.region.grid_box();
+    let mut spec = sim.emitters()[0].spec();
     spec.position += glam::Vec3::new(1.0, 0.0, 0.5);
     sim.set_emitter(0, spec, Some(0)).unwrap();
-    let roi_after = sim.tree.rois()[0].roi.region.grid_box();
+    let roi_after = sim.tree().rois()[0].roi.region.grid_box();
     assert_eq!(
         roi_after.min - roi_before.min,
         glam::Vec3::new(1.0, 0.0, 0.5)
@@ -242,7 +244,7 @@ fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
     assert!(sim.set_emitter(0, spec, Some(0)).is_err());
     assert!(sim.set_emitter(9, spec, None).is_err());
     for _ in 0..30 {
-        sim.step();
+        sim.advance().unwrap();
     }
     sim.check_invariants().unwrap();
 }
@@ -254,19 +256,19 @@ fn a_saved_and_loaded_fountain_resumes_bit_for_bit() {
         let mut straight = SlodSim::new(&scene).unwrap();
         let mut first = SlodSim::new(&scene).unwrap();
         for _ in 0..100 {
-            straight.step();
-            first.step();
+            straight.advance().unwrap();
+            first.advance().unwrap();
         }
         let mut bytes = Vec::new();
         first.save(&mut bytes).unwrap();
         drop(first);
         let mut resumed = SlodSim::load(&bytes[..]).unwrap();
         for _ in 0..100 {
-            straight.step();
-            resumed.step();
+            straight.advance().unwrap();
+            resumed.advance().unwrap();
         }
         assert_eq!(resumed.time(), straight.time());
-        assert_eq!(resumed.bodies(), straight.bodies(), "{model}");
+        assert_eq!(resumed.clusters(), straight.clusters(), "{model}");
         assert!(
             positions_by_id(&resumed) == positions_by_id(&straight),
             "{model}: 100 + save + load + 100 differs from 200"

@@ -5,7 +5,7 @@ mod common;
 
 use slod::motion::MotionModel;
 use slod::prelude::*;
-use slod::sim::Event;
+use slod::system::Event;
 use std::collections::BTreeSet;
 
 #[test]
@@ -16,13 +16,13 @@ fn events_account_for_every_particle_alive() {
     let mut alive = BTreeSet::new();
     let (mut merges, mut splits, mut births) = (0, 0, 0);
     for step in 0..400 {
-        sim.step();
+        sim.advance().unwrap();
         for e in sim.drain_events() {
             match e {
                 Event::Born { first, count } => {
                     births += count;
                     assert!(alive.insert(first) || count == 0);
-                    alive.extend(first..first + count);
+                    alive.extend((first.raw()..first.raw() + count).map(ParticleId::from_raw));
                 }
                 Event::Died { id } => assert!(alive.remove(&id), "{id} died twice or unborn"),
                 Event::Merged(m) => {
@@ -38,11 +38,11 @@ fn events_account_for_every_particle_alive() {
             sim.kill(victim).unwrap();
         }
     }
-    assert_eq!(births, sim.next_id());
-    let live: BTreeSet<u64> = common::positions_by_id(&sim).iter().map(|e| e.0).collect();
+    assert_eq!(births, sim.next_id().raw());
+    let live: BTreeSet<ParticleId> = common::positions_by_id(&sim).iter().map(|e| e.0).collect();
     assert_eq!(live, alive, "born minus died is what is alive");
     assert!(merges > 0 && splits > 0, "merges {merges}, splits {splits}");
     sim.record_events(false);
-    sim.step();
+    sim.advance().unwrap();
     assert!(sim.drain_events().is_empty());
 }

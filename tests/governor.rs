@@ -198,7 +198,7 @@ fn an_escalation_grows_breadths_at_once_and_relays_one_grid_a_frame() {
         breadth_scale: 1.25,
     };
     for frame in 1..=n {
-        sim.step();
+        sim.advance().unwrap();
         sim.apply_governor(&base, &grown).unwrap();
         let now: Vec<RoiParams> = (0..n).map(|r| sim.roi_params(r).unwrap()).collect();
         for (b, p) in base.iter().zip(&now) {

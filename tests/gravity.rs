@@ -3,8 +3,8 @@
 
 use slod::dynamics::gravity::{BarnesHut, Bodies, DirectSum, Gravity};
 use slod::metrics::force_error;
-use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates};
 use slod::scene::plummer::{plummer, plummer_states, PlummerConfig};
+use slod::system::{NbodyBaseline, ParticleStates, Simulation};
 
 struct Set {
     pos: [Vec<f64>; 3],
@@ -134,22 +134,21 @@ fn two_body_orbit_error(gravity: Gravity) -> f64 {
     // Equal masses 0.5 at ±0.5 on the x axis: separation 1, total mass 1, circular speed of
     // each about the centre v = sqrt(G M / r) / 2 = 0.5, period 2π. 200 zero-mass tracers
     // around them make the tree deeper than one leaf, so the pair meets through the tree.
-    let mut bodies: Vec<slod::store::ParticleInit> = [-0.5f32, 0.5]
+    let mut bodies: Vec<slod::store::Body> = [-0.5f64, 0.5]
         .iter()
-        .map(|&x| slod::store::ParticleInit {
-            pos: glam::Vec3::new(x, 0.0, 0.0),
-            vel: glam::Vec3::new(0.0, -x, 0.0),
+        .map(|&x| slod::store::Body {
+            pos: glam::DVec3::new(x, 0.0, 0.0),
+            vel: glam::DVec3::new(0.0, -x, 0.0),
             mass: 0.5,
-            death_time: f32::INFINITY,
         })
         .collect();
     for k in 0..200 {
         let f = k as f32;
-        bodies.push(slod::store::ParticleInit {
-            pos: glam::Vec3::new((f * 0.37).sin(), (f * 0.73).cos(), (f * 0.11).sin()) * 3.0,
-            vel: glam::Vec3::ZERO,
+        bodies.push(slod::store::Body {
+            pos: glam::Vec3::new((f * 0.37).sin(), (f * 0.73).cos(), (f * 0.11).sin()).as_dvec3()
+                * 3.0,
+            vel: glam::DVec3::ZERO,
             mass: 0.0,
-            death_time: f32::INFINITY,
         });
     }
     let scene = slod::scene::NbodyScene {
@@ -165,9 +164,11 @@ fn two_body_orbit_error(gravity: Gravity) -> f64 {
     };
     let mut sim = NbodyBaseline::new(&scene, gravity).unwrap();
     for _ in 0..20_000 {
-        sim.step().unwrap();
+        sim.advance().unwrap();
     }
-    let (dx, dy) = (sim.pos[0][1] - 0.5, sim.pos[1][1]);
+    let mut st = slod::system::ParticleStates::default();
+    sim.states(&mut st);
+    let (dx, dy) = (st.pos[0][1] - 0.5, st.pos[1][1]);
     (dx * dx + dy * dy).sqrt() / 0.5
 }
 
@@ -192,7 +193,7 @@ fn plummer_run(gravity: Gravity) -> (f64, f64) {
     let e0 = st.total_energy(eps).unwrap();
     let (_, scale) = st.momentum();
     for _ in 0..1_000 {
-        sim.step().unwrap();
+        sim.advance().unwrap();
     }
     sim.states(&mut st);
     let e1 = st.total_energy(eps).unwrap();

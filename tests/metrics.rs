@@ -10,7 +10,7 @@ use slod::roi::Aabb;
 struct State {
     pos: [Vec<f32>; 3],
     mass: Vec<f32>,
-    id: Vec<u64>,
+    id: Vec<slod::store::ParticleId>,
 }
 
 impl State {
@@ -60,7 +60,7 @@ fn lattice() -> State {
         s.pos[1].push((i / 20) as f32 * 0.1 + 0.05);
         s.pos[2].push(0.0);
         s.mass.push(1.0);
-        s.id.push(i);
+        s.id.push(slod::store::ParticleId::from_raw(i));
     }
     s
 }

@@ -109,13 +109,13 @@ fn slod_against_baseline(scene: &Scene, steps: usize) -> (f64, usize, usize) {
     let mut slod = SlodSim::new(scene).unwrap();
     let mut base = BaselineSim::new(scene).unwrap();
     for _ in 0..steps {
-        slod.step();
-        base.step();
+        slod.advance().unwrap();
+        base.advance().unwrap();
     }
     slod.check_invariants().unwrap();
     let (a, b) = (snapshot(&slod), snapshot(&base));
     let err = position_error(b.snapshot(), a.snapshot()).unwrap();
-    (err, slod.bodies(), slod.particles())
+    (err, slod.clusters(), slod.particles())
 }
 
 #[test]
@@ -167,21 +167,23 @@ fn a_fountain_a_million_metres_away_moves_as_the_one_at_the_origin() {
     let far = shifted(near.clone(), Vec3::new(1e6, 0.0, 0.0));
     let (mut a, mut b) = (SlodSim::new(&near).unwrap(), SlodSim::new(&far).unwrap());
     for _ in 0..300 {
-        a.step();
-        b.step();
+        a.advance().unwrap();
+        b.advance().unwrap();
     }
     b.check_invariants().unwrap();
     // Member states in f64 (f32 extraction 10^6 m out has a 6 cm resolution): centres are
     // f64, offsets small, so far away the model keeps its accuracy.
     let states = |s: &SlodSim, dx: f64| {
-        let mut v: Vec<(u64, [f64; 3])> = Vec::new();
-        for c in (0..s.clusters.slots() as u32).filter(|&c| s.clusters.alive[c as usize]) {
-            for m in s.clusters.members(c) {
-                let (p, _) = s.clusters.member_state(&s.store, c, m);
+        let mut st = ParticleStates::default();
+        s.states(&mut st);
+        let ids = common::snapshot(s).id;
+        let mut v: Vec<(ParticleId, [f64; 3])> = (0..ids.len())
+            .map(|i| {
+                let p = [st.pos[0][i], st.pos[1][i], st.pos[2][i]];
                 assert!(p.iter().all(|x| x.is_finite()));
-                v.push((s.store.id[m], [p[0] - dx, p[1], p[2]]));
-            }
-        }
+                (ids[i], [p[0] - dx, p[1], p[2]])
+            })
+            .collect();
         v.sort_by_key(|e| e.0);
         v
     };

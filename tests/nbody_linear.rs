@@ -5,34 +5,27 @@
 use glam::Vec3;
 use slod::dynamics::gravity::{DirectSum, Gravity};
 use slod::motion::MotionModel;
-use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::roi::{Aabb, Region, Roi, RoiParams};
 use slod::scene::NbodyScene;
-use slod::store::ParticleInit;
+use slod::store::Body;
+use slod::system::{NbodyBaseline, NbodyTimings, ParticleStates, Simulation, SlodNbody};
 
-fn states(sim: &dyn NbodySim) -> ParticleStates {
+fn states(sim: &dyn Simulation<Timings = NbodyTimings>) -> ParticleStates {
     let mut s = ParticleStates::default();
     sim.states(&mut s);
     s
 }
 
-fn body(pos: [f32; 3], vel: [f32; 3], mass: f32) -> ParticleInit {
-    ParticleInit {
-        pos: Vec3::from(pos),
-        vel: Vec3::from(vel),
-        mass,
-        death_time: f32::INFINITY,
+fn body(pos: [f32; 3], vel: [f32; 3], mass: f32) -> Body {
+    Body {
+        pos: Vec3::from(pos).as_dvec3(),
+        vel: Vec3::from(vel).as_dvec3(),
+        mass: f64::from(mass),
     }
 }
 
 /// One ROI over `-4..4`, clusters of up to `k`, breadth `breadth`.
-fn scene(
-    bodies: Vec<ParticleInit>,
-    k: u32,
-    breadth: f32,
-    dt: f64,
-    model: MotionModel,
-) -> NbodyScene {
+fn scene(bodies: Vec<Body>, k: u32, breadth: f32, dt: f64, model: MotionModel) -> NbodyScene {
     let params = RoiParams {
         cell_size: breadth,
         ..RoiParams::new(k, breadth, 0.5, 1.5).unwrap()
@@ -57,7 +50,7 @@ fn direct() -> Gravity {
 
 /// A unit mass at rest at the origin and a swarm of `n` test particles (mass 1e-12) on nearly
 /// circular orbits at radius 1.25 (mid-cell), spread `spread` in position and velocity.
-fn swarm(n: usize, spread: f32) -> Vec<ParticleInit> {
+fn swarm(n: usize, spread: f32) -> Vec<Body> {
     let mut b = vec![body([0.0; 3], [0.0; 3], 1.0)];
     let vc = 1.25f32.sqrt().recip();
     for i in 0..n {
@@ -74,19 +67,14 @@ fn swarm(n: usize, spread: f32) -> Vec<ParticleInit> {
 }
 
 /// Largest position difference between the SLOD and no-SLOD runs after `steps`.
-fn worst_after(
-    bodies: Vec<ParticleInit>,
-    k: u32,
-    model: MotionModel,
-    steps: usize,
-) -> (f64, usize) {
+fn worst_after(bodies: Vec<Body>, k: u32, model: MotionModel, steps: usize) -> (f64, usize) {
     let sc = scene(bodies, k, 0.5, 1e-3, model);
     let mut slod = SlodNbody::new(&sc, direct()).unwrap();
     let mut base = NbodyBaseline::new(&sc, direct()).unwrap();
-    let clusters = slod.bodies();
+    let clusters = slod.clusters();
     for _ in 0..steps {
-        slod.step().unwrap();
-        base.step().unwrap();
+        slod.advance().unwrap();
+        base.advance().unwrap();
     }
     slod.check_invariants().unwrap();
     let (a, b) = (states(&slod), states(&base));
@@ -129,8 +117,8 @@ fn hard_case(
     let e0 = states(&slod).total_energy(sc.softening).unwrap();
     let mut splits = 0;
     for _ in 0..steps {
-        slod.step().unwrap();
-        base.step().unwrap();
+        slod.advance().unwrap();
+        base.advance().unwrap();
         splits += slod.splits();
     }
     slod.check_invariants().unwrap();
@@ -222,7 +210,7 @@ fn a_tight_binary_inside_a_cluster_stays_finite() {
 
 /// `n` test particles around (0.25, 0.25, 0.25) moving at unit speed along x, spread
 /// `spread` in position and a fifth of that in velocity.
-fn swarm_at_rest(n: usize, spread: f32) -> Vec<ParticleInit> {
+fn swarm_at_rest(n: usize, spread: f32) -> Vec<Body> {
     (0..n)
         .map(|i| {
             let f = i as f32;
@@ -254,7 +242,7 @@ fn cold_collapse_of_a_plummer_sphere_passes_its_bounce() {
         })
         .unwrap();
         for b in &mut sc.bodies {
-            b.vel = Vec3::ZERO;
+            b.vel = glam::DVec3::ZERO;
         }
         let bh = || Gravity::BarnesHut(BarnesHut::new(0.5, 0.05).unwrap());
         hard_case(&sc, bh, 1_000)

@@ -3,14 +3,16 @@
 
 use slod::dynamics::gravity::{BarnesHut, Gravity};
 use slod::motion::MotionModel;
-use slod::nbody::{NbodyBaseline, NbodySim, ParticleStates, SlodNbody};
 use slod::scene::galaxy::{galaxy, GalaxyConfig};
+use slod::system::{
+    NbodyBaseline, NbodyTimings, ParticleId, ParticleStates, Particles, Simulation, SlodNbody,
+};
 
 fn bh() -> Gravity {
     Gravity::BarnesHut(BarnesHut::new(0.5, 0.05).unwrap())
 }
 
-fn states(sim: &dyn NbodySim) -> ParticleStates {
+fn states(sim: &dyn Simulation<Timings = NbodyTimings>) -> ParticleStates {
     let mut s = ParticleStates::default();
     sim.states(&mut s);
     s
@@ -29,10 +31,10 @@ fn with_every_cluster_one_particle_slod_equals_the_no_slod_galaxy() {
     let mut slod = SlodNbody::new(&scene, bh()).unwrap();
     let mut base = NbodyBaseline::new(&scene, bh()).unwrap();
     for _ in 0..100 {
-        slod.step().unwrap();
-        base.step().unwrap();
+        slod.advance().unwrap();
+        base.advance().unwrap();
     }
-    assert_eq!(slod.bodies(), 3_000);
+    assert_eq!(slod.clusters(), 3_000);
     let (a, b) = (states(&slod), states(&base));
     let mut worst = 0.0f64;
     for ax in 0..3 {
@@ -48,14 +50,22 @@ fn with_every_cluster_one_particle_slod_equals_the_no_slod_galaxy() {
 }
 
 /// Heavy clusters' accelerations keyed by their smallest member id.
-fn heavy_accelerations(sim: &SlodNbody) -> Vec<(u64, [f64; 3])> {
+fn heavy_accelerations(sim: &SlodNbody) -> Vec<(ParticleId, [f64; 3])> {
     let acc = sim.cluster_accelerations();
-    let cl = &sim.clusters;
-    let mut out: Vec<(u64, [f64; 3])> = (0..cl.slots())
-        .filter(|&c| cl.alive[c] && (cl.roi[c] as usize) < sim.heavy_rois)
+    let cl = sim.cluster_set();
+    let mut snap = Particles::default();
+    sim.snapshot(&mut snap);
+    let mut first = std::collections::BTreeMap::new();
+    for (&c, &id) in snap.owner.iter().zip(&snap.id) {
+        let e = first.entry(c).or_insert(id);
+        *e = (*e).min(id);
+    }
+    let mut out: Vec<(ParticleId, [f64; 3])> = cl
+        .live_slots()
+        .filter(|&c| cl.roi_of(c) < sim.heavy_rois())
         .map(|c| {
-            let id = cl.members(c as u32).map(|s| sim.store.id[s]).min().unwrap();
-            (id, [acc[0][c], acc[1][c], acc[2][c]])
+            let i = c as usize;
+            (first[&c], [acc[0][i], acc[1][i], acc[2][i]])
         })
         .collect();
     out.sort_by_key(|e| e.0);
@@ -75,9 +85,9 @@ fn heavy_clusters_do_not_feel_the_light_stars() {
     let mut moved = scene.clone();
     let mut light = 0;
     for (k, b) in moved.bodies.iter_mut().enumerate() {
-        if f64::from(b.mass) < threshold {
+        if b.mass < threshold {
             // Shift every light star: a different light tree, different light clusters.
-            b.pos.x += 0.3 * ((k as f32) * 0.7).sin();
+            b.pos.x += 0.3 * ((k as f32) * 0.7).sin() as f64;
             b.pos.y -= 0.2;
             light += 1;
         }
@@ -132,11 +142,11 @@ fn one_and_two_threads_give_identical_slod_galaxies() {
                 .install(|| {
                     let mut sim = SlodNbody::new(&scene, bh()).unwrap();
                     for _ in 0..40 {
-                        sim.step().unwrap();
+                        sim.advance().unwrap();
                     }
                     sim.check_invariants().unwrap();
                     let s = states(&sim);
-                    (s.pos, s.vel, sim.bodies())
+                    (s.pos, s.vel, sim.clusters())
                 })
         };
         let one = run(1);
@@ -159,21 +169,19 @@ fn slod_galaxy_keeps_every_star_and_its_mass_through_relocation() {
             ..Default::default()
         })
         .unwrap();
-        let m0: f64 = scene.bodies.iter().map(|b| f64::from(b.mass)).sum();
+        let m0: f64 = scene.bodies.iter().map(|b| b.mass).sum();
         let mut sim = SlodNbody::new(&scene, bh()).unwrap();
         let mut splits = 0;
         for _ in 0..100 {
-            sim.step().unwrap();
+            sim.advance().unwrap();
             splits += sim.splits();
         }
         sim.check_invariants().unwrap();
-        let m1: f64 = (0..sim.clusters.slots())
-            .filter(|&c| sim.clusters.alive[c])
-            .map(|c| sim.clusters.mass[c])
-            .sum();
+        let cl = sim.cluster_set();
+        let m1: f64 = cl.live_slots().map(|c| cl.mass_of(c)).sum();
         assert!((m1 - m0).abs() <= 1e-9 * m0, "{model}");
         assert!(
-            sim.tree.stats.relocations > 0,
+            sim.tree().stats.relocations > 0,
             "{model}: clusters crossed cells"
         );
         // Linear clusters shear apart along their orbits and the extent rule halves them.
@@ -201,15 +209,15 @@ fn a_saved_and_loaded_galaxy_resumes_bit_for_bit() {
         let mut straight = SlodNbody::new(&scene, bh()).unwrap();
         let mut first = SlodNbody::new(&scene, bh()).unwrap();
         for _ in 0..40 {
-            straight.step().unwrap();
-            first.step().unwrap();
+            straight.advance().unwrap();
+            first.advance().unwrap();
         }
         let mut bytes = Vec::new();
         first.save(&mut bytes).unwrap();
         let mut resumed = SlodNbody::load(&bytes[..]).unwrap();
         for _ in 0..40 {
-            straight.step().unwrap();
-            resumed.step().unwrap();
+            straight.advance().unwrap();
+            resumed.advance().unwrap();
         }
         let (a, b) = (states(&straight), states(&resumed));
         assert!(

@@ -25,7 +25,7 @@ fn view_rois_follow_an_orbiting_camera_without_losing_a_particle() {
     let mut sim = SlodSim::new(&scene).unwrap();
     for step in 0..240 {
         sim.set_camera(first, &path.at(sim.time())).unwrap();
-        sim.step();
+        sim.advance().unwrap();
         if step % 40 == 0 {
             sim.check_invariants().unwrap();
         }
@@ -34,9 +34,10 @@ fn view_rois_follow_an_orbiting_camera_without_losing_a_particle() {
     // The view ROIs must be two ROIs ahead of the background.
     assert!(sim.set_camera(first + 1, &path.at(0.0)).is_err());
     // Clusters in the centre of the view hold at most the fine size.
-    let cl = &sim.clusters;
-    let in_centre: Vec<usize> = (0..cl.slots() as u32)
-        .filter(|&c| cl.alive[c as usize] && cl.roi[c as usize] == first as u32)
+    let cl = sim.cluster_set();
+    let in_centre: Vec<usize> = cl
+        .live_slots()
+        .filter(|&c| cl.roi_of(c) == first)
         .map(|c| cl.size(c))
         .collect();
     assert!(!in_centre.is_empty(), "the camera sees the fountain");

@@ -183,14 +183,22 @@ fn opt(v: Option<f64>) -> String {
 
 impl Report {
     /// Writes `report.json` into `dir`.
-    pub fn write_json(&self, dir: &Path) -> std::io::Result<()> {
-        let text = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
-        std::fs::write(dir.join("report.json"), text)
+    pub fn write_json(&self, dir: &Path) -> crate::Result<()> {
+        let text = serde_json::to_string_pretty(self)
+            .map_err(|e| crate::SlodError::Report(format!("JSON: {e}")))?;
+        let path = dir.join("report.json");
+        std::fs::write(&path, text).map_err(|e| crate::SlodError::io(&path, &e))
     }
 
     /// Writes `report.csv` into `dir` (the rows; empty cells where a field does not apply).
-    pub fn write_csv(&self, dir: &Path) -> std::io::Result<()> {
-        let mut f = std::io::BufWriter::new(std::fs::File::create(dir.join("report.csv"))?);
+    pub fn write_csv(&self, dir: &Path) -> crate::Result<()> {
+        let path = dir.join("report.csv");
+        self.csv_into(&path)
+            .map_err(|e| crate::SlodError::io(&path, &e))
+    }
+
+    fn csv_into(&self, path: &Path) -> std::io::Result<()> {
+        let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
         writeln!(f, "scene,method,max_cluster,theta,mean_cluster_size,step_ms_median,step_ms_min,step_ms_max,speedup,extract_ms_median,speedup_with_extraction,position_error,density_error,energy_drift,momentum_drift,lagrangian_error,force_error_rms,paper_speedup")?;
         for r in &self.rows {
             writeln!(

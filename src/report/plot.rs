@@ -13,7 +13,19 @@ use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;
 
-type Res = std::result::Result<(), Box<dyn std::error::Error>>;
+type Res = crate::Result<()>;
+
+impl<E: std::error::Error + Send + Sync> From<DrawingAreaErrorKind<E>> for crate::SlodError {
+    fn from(e: DrawingAreaErrorKind<E>) -> Self {
+        crate::SlodError::Report(format!("drawing: {e}"))
+    }
+}
+
+impl From<png::EncodingError> for crate::SlodError {
+    fn from(e: png::EncodingError) -> Self {
+        crate::SlodError::Report(format!("PNG: {e}"))
+    }
+}
 
 const FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
 static REGISTER: Once = Once::new();
@@ -27,7 +39,8 @@ pub fn register_font() {
 }
 
 fn save_png(path: &Path, buf: &[u8], w: u32, h: u32) -> Res {
-    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let file = std::fs::File::create(path).map_err(|e| crate::SlodError::io(path, &e))?;
+    let file = std::io::BufWriter::new(file);
     let mut enc = png::Encoder::new(file, w, h);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);

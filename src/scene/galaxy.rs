@@ -13,7 +13,8 @@ use super::NbodyScene;
 use crate::error::{Result, SlodError};
 use crate::motion::MotionModel;
 use crate::roi::{Aabb, Region, Roi, RoiParams};
-use crate::store::ParticleInit;
+use crate::store::Body;
+use glam::DVec3;
 use glam::Vec3;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -244,11 +245,12 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     mass.iter_mut().for_each(|m| *m /= total);
     recentre(&mut pos, &mut vel, &mass);
     let bodies = (0..n)
-        .map(|i| ParticleInit {
-            pos: Vec3::from(pos[i].map(|x| x as f32)),
-            vel: Vec3::from(vel[i].map(|x| x as f32)),
-            mass: mass[i] as f32,
-            death_time: f32::INFINITY,
+        .map(|i| Body {
+            pos: DVec3::from(pos[i]),
+            vel: DVec3::from(vel[i]),
+            // f32-exact: the SLOD store keeps masses in f32, so both engines integrate the
+            // same masses (positions and velocities keep f64).
+            mass: f64::from(mass[i] as f32),
         })
         .collect();
     let breadth = cfg.breadth();

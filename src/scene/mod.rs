@@ -11,7 +11,7 @@ use crate::dynamics::field::FieldForces;
 use crate::emitter::Emitter;
 use crate::motion::{MotionModel, SplitRule};
 use crate::roi::{Aabb, Roi};
-use crate::store::ParticleInit;
+use crate::store::Body;
 
 /// A field-system scene.
 #[derive(Debug, Clone)]
@@ -45,8 +45,8 @@ pub struct Scene {
 pub struct NbodyScene {
     /// Name for reports.
     pub name: String,
-    /// Initial states (death times are ignored: N-body bodies live forever).
-    pub bodies: Vec<ParticleInit>,
+    /// Initial states.
+    pub bodies: Vec<Body>,
     /// ROIs in precedence order, the background last (used by SLOD only).
     pub rois: Vec<Roi>,
     /// The first `heavy_rois` ROIs hold the heavy band (§6.1); 0 for no mass partition.
@@ -68,17 +68,17 @@ pub struct NbodyScene {
 /// (a request for 10¹⁴ stars would otherwise abort on a petabyte allocation).
 pub const MAX_BODIES: usize = 100_000_000;
 
-/// Checks a scene's time step: finite and > 0.
-pub(crate) fn check_dt(dt: f64) -> crate::error::Result<()> {
-    if dt.is_finite() && dt > 0.0 {
-        Ok(())
-    } else {
-        Err(crate::error::SlodError::BadParameter {
-            name: "dt",
-            value: dt,
-            why: "the time step must be finite and > 0",
-        })
+/// Refuses an N-body body count above [`MAX_BODIES`], naming it, before anything is
+/// allocated.
+pub(crate) fn check_body_count(n: usize) -> crate::error::Result<()> {
+    if n > MAX_BODIES {
+        return Err(crate::error::SlodError::BadParameter {
+            name: "bodies",
+            value: n as f64,
+            why: "more than MAX_BODIES (10^8): refused before allocating",
+        });
     }
+    Ok(())
 }
 
 /// The seed of a scene's `k`-th emitter from the scene's seed: distinct streams per emitter,

@@ -6,7 +6,8 @@ use super::NbodyScene;
 use crate::error::{Result, SlodError};
 use crate::motion::MotionModel;
 use crate::roi::{Aabb, Region, Roi, RoiParams};
-use crate::store::ParticleInit;
+use crate::store::Body;
+use glam::DVec3;
 use glam::Vec3;
 use rand::{RngExt, SeedableRng};
 use rand_pcg::Pcg64Mcg;
@@ -111,13 +112,7 @@ pub(crate) fn recentre(pos: &mut [[f64; 3]], vel: &mut [[f64; 3]], mass: &[f64])
 /// assert!(plummer(&PlummerConfig { bodies: 0, ..Default::default() }).is_err());
 /// ```
 pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
-    if cfg.bodies > super::MAX_BODIES {
-        return Err(SlodError::BadParameter {
-            name: "bodies",
-            value: cfg.bodies as f64,
-            why: "more than MAX_BODIES (10^8): refused before allocating",
-        });
-    }
+    super::check_body_count(cfg.bodies)?;
     if cfg.bodies == 0 {
         return Err(SlodError::BadParameter {
             name: "bodies",
@@ -126,15 +121,15 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
         });
     }
     let (pos, vel) = plummer_states(cfg.bodies, cfg.seed);
-    let m = 1.0 / cfg.bodies as f32;
+    // f32-exact, as the SLOD store keeps it (see the galaxy).
+    let m = f64::from(1.0 / cfg.bodies as f32);
     let bodies = pos
         .iter()
         .zip(&vel)
-        .map(|(p, v)| ParticleInit {
-            pos: Vec3::from(p.map(|x| x as f32)),
-            vel: Vec3::from(v.map(|x| x as f32)),
+        .map(|(p, v)| Body {
+            pos: DVec3::from(*p),
+            vel: DVec3::from(*v),
             mass: m,
-            death_time: f32::INFINITY,
         })
         .collect();
     let breadth = (0.6 * (1e4 / cfg.bodies as f64).cbrt()).clamp(0.05, 2.0) as f32;

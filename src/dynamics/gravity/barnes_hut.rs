@@ -41,7 +41,7 @@ use super::kernel::{accel, accel_quad, potential, QuadList, SourceList};
 use super::tidal::{accel_tidal, TidalOut, TIDAL};
 use super::{check_bodies, check_smoothing, check_softening, Bodies};
 use crate::error::{Result, SlodError};
-use crate::sim::ms;
+use crate::system::timings::ms;
 use bumpalo::collections::Vec as BVec;
 use bumpalo::Bump;
 use rayon::prelude::*;

@@ -16,7 +16,7 @@ pub use direct::DirectSum;
 pub use tidal::{TidalOut, TIDAL};
 
 use crate::error::{Result, SlodError};
-use crate::sim::ms;
+use crate::system::timings::ms;
 use std::time::Instant;
 
 /// Point masses: positions per axis and masses, all of one length.

@@ -17,198 +17,58 @@
 
 use crate::cluster::{Clusters, MemberState};
 use crate::collider::Collider;
-use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK, PAR_MIN};
+use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK};
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::motion::{PhiShape, SplitRule, LANES};
-use crate::roi::{Aabb, RoiParams};
+use crate::roi::{Aabb, Region, RoiParams};
 use crate::scene::Scene;
-use crate::store::{ParticleBatch, ParticleInit, ParticleStore, NONE};
+use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
+use crate::system::bookkeeping::check_bookkeeping;
+use crate::system::by_id;
+use crate::system::extract::{extract_into, frame_rows, snapshot_data};
+use crate::system::timings::ms;
+use crate::system::{
+    check_dt32, Composition, Event, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
+};
 use crate::tree::{rules, SlodTree};
 use glam::Vec3;
-use rayon::prelude::*;
-use serde::Serialize;
 use std::collections::BTreeMap;
 use std::time::Instant;
-
-/// Wall time of one step's phases, milliseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
-pub struct StepTimings {
-    /// Emission and insertion of new particles.
-    pub spawn_ms: f64,
-    /// Force evaluation and integration.
-    pub dynamics_ms: f64,
-    /// Removal of dead particles.
-    pub cull_ms: f64,
-    /// SLOD-tree maintenance (zero for the baseline).
-    pub relocation_ms: f64,
-}
-
-impl StepTimings {
-    /// The whole step.
-    pub fn total(&self) -> f64 {
-        self.spawn_ms + self.dynamics_ms + self.cull_ms + self.relocation_ms
-    }
-}
-
-/// What one step did, counted: the denominators of its cost per item.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
-pub struct StepCounts {
-    /// Particles born.
-    pub births: u64,
-    /// Particles that died.
-    pub deaths: u64,
-    /// Clusters placed again after crossing a cell boundary (0 without SLOD).
-    pub relocations: u64,
-    /// Bodies integrated: clusters, or particles without SLOD.
-    pub bodies: u64,
-}
-
-impl StepCounts {
-    /// Nanoseconds per item of each phase: (per body of dynamics, per birth of spawn, per
-    /// death of cull, per relocation of relocation); `None` where the count is zero.
-    pub fn ns_per_item(&self, t: &StepTimings) -> [Option<f64>; 4] {
-        let per = |ms: f64, n: u64| (n > 0).then(|| ms * 1e6 / n as f64);
-        [
-            per(t.dynamics_ms, self.bodies),
-            per(t.spawn_ms, self.births),
-            per(t.cull_ms, self.deaths),
-            per(t.relocation_ms, self.relocations),
-        ]
-    }
-}
-
-/// Live particles, extracted: absolute positions with masses, ids and clusters, all in one
-/// order (cluster order under SLOD, store order without).
-#[derive(Debug, Clone, Default)]
-pub struct Particles {
-    /// Positions per axis.
-    pub pos: [Vec<f32>; 3],
-    /// Masses.
-    pub mass: Vec<f32>,
-    /// Stable ids.
-    pub id: Vec<u64>,
-    /// Cluster slot of each particle (empty without SLOD).
-    pub owner: Vec<u32>,
-}
-
-impl Particles {
-    /// Live particles held.
-    pub fn len(&self) -> usize {
-        self.id.len()
-    }
-
-    /// True when none is held.
-    pub fn is_empty(&self) -> bool {
-        self.id.is_empty()
-    }
-
-    /// The view the metrics read.
-    pub fn snapshot(&self) -> crate::metrics::Snapshot<'_> {
-        crate::metrics::Snapshot {
-            pos: [&self.pos[0], &self.pos[1], &self.pos[2]],
-            mass: &self.mass,
-            id: &self.id,
-        }
-    }
-
-    /// Positions keyed by id, sorted by id.
-    pub fn by_id(&self) -> Vec<(u64, [f32; 3])> {
-        let mut v: Vec<(u64, [f32; 3])> = (0..self.len())
-            .map(|i| (self.id[i], [self.pos[0][i], self.pos[1][i], self.pos[2][i]]))
-            .collect();
-        v.sort_by_key(|e| e.0);
-        v
-    }
-}
-
-/// What every field simulation offers the program, the benchmarks and the metrics.
-pub trait FieldSim {
-    /// Advances one step of [`FieldSim::dt`].
-    fn step(&mut self);
-    /// The time step the next [`FieldSim::step`] takes, s.
-    fn dt(&self) -> f32;
-    /// Sets the time step of the following steps (finite and > 0; otherwise an error, and
-    /// nothing changes).
-    fn set_dt(&mut self, dt: f32) -> Result<()>;
-    /// One step of `dt`, for an engine whose frame time varies: [`FieldSim::set_dt`], then
-    /// [`FieldSim::step`].
-    fn step_dt(&mut self, dt: f32) -> Result<()> {
-        self.set_dt(dt)?;
-        self.step();
-        Ok(())
-    }
-    /// Simulated time.
-    fn time(&self) -> f64;
-    /// Live particles.
-    fn particles(&self) -> usize;
-    /// Particles ever spawned (the next id).
-    fn next_id(&self) -> u64;
-    /// Simulated bodies: clusters, or particles without SLOD.
-    fn bodies(&self) -> usize;
-    /// The last step's phase timings.
-    fn timings(&self) -> StepTimings;
-    /// The last step's counts.
-    fn counts(&self) -> StepCounts;
-    /// Absolute positions of all live particles into `out` (resized), in the order of
-    /// [`FieldSim::snapshot`]: what a renderer reads each frame.
-    fn extract_positions(&self, out: &mut [Vec<f32>; 3]);
-    /// Positions, masses, ids (and clusters) of all live particles.
-    fn snapshot(&self, out: &mut Particles);
-    /// Positions as `Vec3`s into `out` (resized), in the order of [`FieldSim::snapshot`].
-    fn positions_vec3(&self, out: &mut Vec<Vec3>) {
-        let mut axes = [Vec::new(), Vec::new(), Vec::new()];
-        self.extract_positions(&mut axes);
-        out.clear();
-        out.extend((0..axes[0].len()).map(|i| Vec3::new(axes[0][i], axes[1][i], axes[2][i])));
-    }
-    /// Positions interleaved as `[x, y, z]` into `out` (resized), the layout a vertex buffer
-    /// takes, in the order of [`FieldSim::snapshot`].
-    fn positions_interleaved(&self, out: &mut Vec<[f32; 3]>) {
-        let mut axes = [Vec::new(), Vec::new(), Vec::new()];
-        self.extract_positions(&mut axes);
-        out.clear();
-        out.extend((0..axes[0].len()).map(|i| [axes[0][i], axes[1][i], axes[2][i]]));
-    }
-}
-
-pub(crate) fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
-}
 
 /// The SLOD engine.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SlodSim {
     /// Particles (offsets from their clusters' frames, in the clusters' blocks).
-    pub store: ParticleStore,
+    store: ParticleStore,
     /// Clusters.
-    pub clusters: Clusters,
+    clusters: Clusters,
     /// The SLOD-tree.
-    pub tree: SlodTree,
+    tree: SlodTree,
     /// Field forces.
-    pub forces: FieldForces,
+    forces: FieldForces,
     /// Emitters.
-    pub emitters: Vec<Emitter>,
+    emitters: Vec<Emitter>,
     /// Kill plane.
-    pub floor: Option<f32>,
+    floor: Option<f32>,
     /// Simulated time.
-    pub time: f64,
+    time: f64,
     /// Fixed step.
-    pub dt: f32,
+    dt: f32,
     /// Steps taken.
-    pub steps: u64,
+    steps: u64,
     /// Steps between top-down passes.
-    pub topdown_every: u32,
+    topdown_every: u32,
     /// When linear clusters split.
-    pub split_rule: SplitRule,
+    split_rule: SplitRule,
     /// The last step's timings.
-    pub last: StepTimings,
+    last: StepTimings,
     /// The last step's counts.
-    pub last_counts: StepCounts,
+    last_counts: StepCounts,
     /// When `Some`, the paper's eager scheme runs alongside: Δp and Δv of every cluster applied
     /// to every member each step, keyed by particle id (tests compare it with lazy deltas).
     #[serde(skip)]
-    pub eager: Option<BTreeMap<u64, [f64; 6]>>,
+    eager: Option<BTreeMap<u64, [f64; 6]>>,
     #[serde(skip)]
     batch: ParticleBatch,
     #[serde(skip)]
@@ -223,35 +83,11 @@ pub struct SlodSim {
     events: Option<Vec<Event>>,
 }
 
-/// Something that happened to particles or clusters in a step ([`SlodSim::record_events`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Event {
-    /// Particles with ids `first..first + count` were born.
-    Born {
-        /// The first id.
-        first: u64,
-        /// How many, with consecutive ids.
-        count: u64,
-    },
-    /// The particle `id` died (its lifetime ended, it passed the floor, or it was killed).
-    Died {
-        /// Its id.
-        id: u64,
-    },
-    /// Two clusters merged (their masses and velocities, and the merged velocity).
-    Merged(crate::cluster::MergeRecord),
-    /// Clusters split this step (by the k-D rule or the linear model's rules).
-    Split {
-        /// How many splits.
-        count: u64,
-    },
-}
-
 impl SlodSim {
     /// The engine for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.forces.validate()?;
-        crate::scene::check_dt(f64::from(scene.dt))?;
+        crate::system::check_dt32(f64::from(scene.dt))?;
         Ok(Self {
             store: ParticleStore::new(),
             clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),
@@ -350,7 +186,7 @@ impl SlodSim {
     }
 
     /// The GPU composition data of every live particle ([`Composition`]), in the order of
-    /// [`FieldSim::extract_positions`].
+    /// [`Simulation::positions`].
     pub fn composition(&self, out: &mut Composition) {
         out.frames.clear();
         out.offsets.clear();
@@ -379,25 +215,50 @@ impl SlodSim {
         }
     }
 
+    /// The SLOD-tree's counters since the start (relocation hops, searches, merges, splits).
+    pub fn tree_stats(&self) -> crate::tree::TreeStats {
+        self.tree.stats
+    }
+
+    /// The SLOD-tree, read-only: its ROIs in precedence order and their grids.
+    pub fn tree(&self) -> &SlodTree {
+        &self.tree
+    }
+
+    /// The clusters, read-only (sizes, centres, members' ranges).
+    pub fn cluster_set(&self) -> &Clusters {
+        &self.clusters
+    }
+
+    /// The emitters, read-only (change one with [`SlodSim::set_emitter`]).
+    pub fn emitters(&self) -> &[Emitter] {
+        &self.emitters
+    }
+
+    /// The field forces (change them with [`SlodSim::set_forces`]).
+    pub fn forces(&self) -> FieldForces {
+        self.forces
+    }
+
     /// Clusters dissolved by the last step's collision phase.
     pub fn collisions(&self) -> usize {
         self.collisions
     }
 
     /// Spawns one checked particle through the master node; returns its id.
-    pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
+    pub fn spawn(&mut self, p: &ParticleInit) -> Result<ParticleId> {
         p.validate()?;
         let id = self.store.take_ids(1);
         if let Some(ev) = self.events.as_mut() {
             ev.push(Event::Born {
-                first: id,
+                first: ParticleId::from_raw(id),
                 count: 1,
             });
         }
         let m = self.member_of(p, id);
         self.tree
             .insert_particle(&mut self.clusters, &mut self.store, &m);
-        Ok(m.id)
+        Ok(ParticleId::from_raw(m.id))
     }
 
     /// A new member from a particle and its id (recorded by the eager scheme when it runs).
@@ -495,14 +356,6 @@ impl SlodSim {
         Ok(())
     }
 
-    /// Moves or resizes ROI `r` (see [`SlodTree::set_region`]: only its own clusters are
-    /// reinserted; clusters of lower ROIs that it now covers rise to it on the next top-down
-    /// pass, §4.3).
-    pub fn set_roi_region(&mut self, r: usize, region: crate::roi::Region) -> Result<()> {
-        self.tree
-            .set_region(&mut self.clusters, &mut self.store, r, region)
-    }
-
     /// Applies a governor's decision ([`crate::governor`]): each ROI's maximum cluster size,
     /// and its breadth, tolerance and grid cell as `breadth_scale` times those of `base` (the
     /// parameters the governor started from). A new cell size relays the ROI's grid and
@@ -535,32 +388,9 @@ impl SlodSim {
         Ok(())
     }
 
-    /// Kills the particle with id `id` (as a death in a step would). O(particles): it searches
-    /// the clusters' blocks.
-    pub fn kill(&mut self, id: u64) -> Result<()> {
-        let (c, s) = self.locate(id)?;
-        if let Some(e) = self.eager.as_mut() {
-            e.remove(&id);
-        }
-        if let Some(ev) = self.events.as_mut() {
-            ev.push(Event::Died { id });
-        }
-        if self.clusters.remove_member(&mut self.store, c, s) {
-            self.tree.remove_empty(&mut self.clusters, c);
-        }
-        Ok(())
-    }
-
-    /// Writes the whole simulation to `w` (bincode: particles, clusters with their Φ, the
-    /// SLOD-tree, emitters with their random streams, forces, colliders, clock), so that
-    /// [`SlodSim::load`] resumes it bit for bit. Recorded events, the eager oracle and scratch
-    /// buffers are not kept.
-    #[cfg(feature = "snapshot")]
-    pub fn save(&self, w: impl std::io::Write) -> Result<()> {
-        crate::error::write_snapshot(w, self)
-    }
-
-    /// Reads a simulation written by [`SlodSim::save`] and checks its bookkeeping.
+    /// Reads a simulation written by [`Simulation::save`] (which keeps particles, clusters
+    /// with their Φ, the SLOD-tree, emitters with their random streams, forces, colliders and
+    /// the clock; not recorded events, the eager oracle or scratch buffers) and checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
         let sim: Self = crate::error::read_snapshot(r)?;
@@ -568,54 +398,27 @@ impl SlodSim {
         Ok(sim)
     }
 
-    /// The cluster and store slot of the live particle `id`. O(particles).
-    fn locate(&self, id: u64) -> Result<(u32, usize)> {
+    /// Runs the paper's eager scheme alongside (a testing aid): Δp and Δv of every cluster
+    /// applied to every member each step, keyed by particle id, so that tests can compare it
+    /// with the lazy deltas. Costs O(particles) a step.
+    pub fn track_eager(&mut self) {
+        let mut e = BTreeMap::new();
         let cl = &self.clusters;
-        (0..cl.slots() as u32)
-            .filter(|&c| cl.alive[c as usize])
-            .find_map(|c| {
-                cl.members(c)
-                    .find(|&s| self.store.id[s] == id)
-                    .map(|s| (c, s))
-            })
-            .ok_or(SlodError::NoSuchParticle(id))
-    }
-
-    /// The position and velocity of the live particle `id`. O(particles): it searches the
-    /// clusters' blocks.
-    pub fn get(&self, id: u64) -> Result<(Vec3, Vec3)> {
-        let (c, s) = self.locate(id)?;
-        let (p, v) = self.clusters.member_state(&self.store, c, s);
-        Ok((
-            Vec3::from(p.map(|x| x as f32)),
-            Vec3::from(v.map(|x| x as f32)),
-        ))
-    }
-
-    /// Puts the live particle `id` at `pos` with velocity `vel` (checked): it leaves its
-    /// cluster and is inserted again, keeping its id, mass and death time. O(particles).
-    pub fn set(&mut self, id: u64, pos: Vec3, vel: Vec3) -> Result<()> {
-        crate::error::check_state(pos, vel)?;
-        let (c, s) = self.locate(id)?;
-        let m = MemberState {
-            id,
-            pos: pos.as_dvec3().to_array(),
-            vel: vel.as_dvec3().to_array(),
-            mass: self.store.mass[s],
-            death: self.store.death[s],
-        };
-        if self.clusters.remove_member(&mut self.store, c, s) {
-            self.tree.remove_empty(&mut self.clusters, c);
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            for s in cl.members(c) {
+                let (p, v) = cl.member_state(&self.store, c, s);
+                e.insert(self.store.id[s], [p, v].concat().try_into().expect("six"));
+            }
         }
-        if let Some(e) = self.eager.as_mut() {
-            e.insert(id, [m.pos, m.vel].concat().try_into().expect("six"));
-        }
-        self.tree
-            .insert_particle(&mut self.clusters, &mut self.store, &m);
-        Ok(())
+        self.eager = Some(e);
     }
 
-    /// Phase 1 of [`FieldSim::step`], births in batches: each emitter's particles of this
+    /// The eager scheme's states by particle number ([`SlodSim::track_eager`]).
+    pub fn eager_states(&self) -> Option<&BTreeMap<u64, [f64; 6]>> {
+        self.eager.as_ref()
+    }
+
+    /// Phase 1 of [`Simulation::step`], births in batches: each emitter's particles of this
     /// step, in birth order, are cut into runs that obey the limits of the ROI the run's first
     /// particle is born in; each run becomes one cluster, inserted once. Returns the particles
     /// born. The four phases are public so that benchmarks can time each
@@ -632,7 +435,7 @@ impl SlodSim {
             let first_id = self.store.take_ids(n);
             if let (Some(ev), true) = (self.events.as_mut(), n > 0) {
                 ev.push(Event::Born {
-                    first: first_id,
+                    first: ParticleId::from_raw(first_id),
                     count: n as u64,
                 });
             }
@@ -774,7 +577,9 @@ impl SlodSim {
             }
         }
         if let Some(ev) = self.events.as_mut() {
-            ev.extend(dead.iter().map(|&id| Event::Died { id }));
+            ev.extend(dead.iter().map(|&id| Event::Died {
+                id: ParticleId::from_raw(id),
+            }));
         }
         self.candidates = cand;
         deaths
@@ -901,114 +706,17 @@ impl SlodSim {
         n
     }
 
-    /// Absolute velocities of all live particles, in the order of [`FieldSim::snapshot`].
-    pub fn extract_velocities(&self, out: &mut [Vec<f32>; 3]) {
-        extract_into(&self.store, &self.clusters, 3, out);
-    }
-
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
     pub fn check_invariants(&self) -> Result<()> {
         check_bookkeeping(&self.store, &self.clusters, &self.tree)
     }
 }
 
-/// Checks the bookkeeping: every live cluster owns a block of the store that no other block
-/// overlaps and that holds its members; member counts add up to the live particles, no id is
-/// held twice, cluster masses equal their members' sums, and every live cluster sits in
-/// exactly one leaf, which is a leaf of its ROI. A violation is
-/// [`SlodError::BrokenInvariant`], saying what is wrong.
-pub fn check_bookkeeping(store: &ParticleStore, cl: &Clusters, tree: &SlodTree) -> Result<()> {
-    bookkeeping(store, cl, tree).map_err(SlodError::BrokenInvariant)
-}
+impl Simulation for SlodSim {
+    type Timings = StepTimings;
 
-fn bookkeeping(
-    store: &ParticleStore,
-    cl: &Clusters,
-    tree: &SlodTree,
-) -> std::result::Result<(), String> {
-    let mut used = vec![false; store.slots()];
-    let mut ids = Vec::with_capacity(store.len());
-    let mut live = 0;
-    for c in 0..cl.slots() {
-        if !cl.alive[c] {
-            if cl.count[c] != 0 || cl.start[c] != NONE {
-                return Err(format!("free cluster {c} holds a block"));
-            }
-            continue;
-        }
-        live += 1;
-        let n = cl.count[c] as usize;
-        if n == 0 {
-            return Err(format!("live cluster {c} is empty"));
-        }
-        let cap = 1usize << cl.class[c];
-        let start = cl.start[c] as usize;
-        if n > cap || start + cap > store.slots() {
-            return Err(format!(
-                "cluster {c}: {n} members in a block of {cap} at {start}, store has {}",
-                store.slots()
-            ));
-        }
-        if let Some(k) = (start..start + cap).find(|&s| used[s]) {
-            return Err(format!("cluster {c}'s block overlaps another at slot {k}"));
-        }
-        used[start..start + cap].iter_mut().for_each(|u| *u = true);
-        let mut m = 0.0;
-        for s in cl.members(c as u32) {
-            ids.push(store.id[s]);
-            m += f64::from(store.mass[s]);
-        }
-        if (m - cl.mass[c]).abs() > 1e-9 * m.max(1e-30) + 1e-30 {
-            return Err(format!("cluster {c} mass {} != members' {m}", cl.mass[c]));
-        }
-        let leaf = cl.node[c];
-        let node = tree
-            .arena
-            .nodes
-            .get(leaf as usize)
-            .ok_or(format!("cluster {c} has no leaf"))?;
-        if !node.is_leaf() || node.roi != cl.roi[c] {
-            return Err(format!(
-                "cluster {c} sits in node {leaf}, not a leaf of ROI {}",
-                cl.roi[c]
-            ));
-        }
-        let holders = tree.arena.clusters[leaf as usize]
-            .iter()
-            .filter(|&&x| x as usize == c)
-            .count();
-        if holders != 1 {
-            return Err(format!("cluster {c} is listed {holders} times in its leaf"));
-        }
-    }
-    if live != cl.live() {
-        return Err(format!("{live} live clusters, counter says {}", cl.live()));
-    }
-    let listed: usize = tree.arena.clusters.iter().map(Vec::len).sum();
-    if listed != live {
-        return Err(format!("leaves list {listed} clusters, {live} are live"));
-    }
-    if ids.len() != store.len() {
-        return Err(format!(
-            "clusters hold {} particles, the store counts {}",
-            ids.len(),
-            store.len()
-        ));
-    }
-    ids.sort_unstable();
-    if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
-        return Err(format!("particle {} is held twice", w[0]));
-    }
-    if let Some(&id) = ids.last() {
-        if id >= store.next_id() {
-            return Err(format!("id {id} was never handed out"));
-        }
-    }
-    Ok(())
-}
-
-impl FieldSim for SlodSim {
-    fn step(&mut self) {
+    fn step(&mut self, dt: f64) -> Result<()> {
+        self.dt = check_dt32(dt)?;
         let splits_before = self.tree.stats.splits;
         let t0 = Instant::now();
         let births = self.spawn_phase();
@@ -1028,232 +736,110 @@ impl FieldSim for SlodSim {
             deaths: deaths as u64,
             relocations: relocations as u64,
             bodies: self.clusters.live() as u64,
+            interactions: 0,
         };
         let splits = self.tree.stats.splits - splits_before;
         if let (Some(ev), true) = (self.events.as_mut(), splits > 0) {
             ev.push(Event::Split { count: splits });
         }
+        Ok(())
+    }
+
+    fn dt(&self) -> f64 {
+        f64::from(self.dt)
     }
 
     fn time(&self) -> f64 {
         self.time
     }
 
-    fn dt(&self) -> f32 {
-        self.dt
-    }
-
-    fn set_dt(&mut self, dt: f32) -> Result<()> {
-        crate::scene::check_dt(f64::from(dt))?;
-        self.dt = dt;
-        Ok(())
-    }
-
     fn particles(&self) -> usize {
         self.store.len()
     }
 
-    fn next_id(&self) -> u64 {
-        self.store.next_id()
+    fn clusters(&self) -> usize {
+        self.clusters.live()
     }
 
-    fn bodies(&self) -> usize {
-        self.clusters.live()
+    fn next_id(&self) -> ParticleId {
+        self.store.next_id()
     }
 
     fn timings(&self) -> StepTimings {
         self.last
     }
 
+    fn step_ms(&self) -> f64 {
+        self.last.total()
+    }
+
     fn counts(&self) -> StepCounts {
         self.last_counts
     }
 
-    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
+    fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
         extract_into(&self.store, &self.clusters, 0, out);
+    }
+
+    fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
+        extract_into(&self.store, &self.clusters, 3, out);
     }
 
     fn snapshot(&self, out: &mut Particles) {
         extract_into(&self.store, &self.clusters, 0, &mut out.pos);
         snapshot_data(&self.store, &self.clusters, out);
     }
-}
 
-/// Masses, ids and owners of every live particle, in extraction order.
-pub(crate) fn snapshot_data(store: &ParticleStore, cl: &Clusters, out: &mut Particles) {
-    out.mass.clear();
-    out.id.clear();
-    out.owner.clear();
-    for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
-        let r = cl.members(c);
-        out.mass.extend_from_slice(&store.mass[r.clone()]);
-        out.id.extend_from_slice(&store.id[r.clone()]);
-        out.owner.extend(std::iter::repeat_n(c, r.len()));
-    }
-}
-
-/// `out_a[j] = base[a] + rows[a] · (offsets of member j)` for the three axes: one pass over the
-/// six offset streams. Separate slice parameters (each `noalias` to LLVM) and one length, so
-/// the loop has no bounds checks and no reloads, and packs into SIMD lanes.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn apply_rows(
-    o0: &mut [f32],
-    o1: &mut [f32],
-    o2: &mut [f32],
-    px: &[f32],
-    py: &[f32],
-    pz: &[f32],
-    vx: &[f32],
-    vy: &[f32],
-    vz: &[f32],
-    rows: &[[f32; 6]; 3],
-    base: &[f32; 3],
-) {
-    let n = o0.len();
-    let (o1, o2) = (&mut o1[..n], &mut o2[..n]);
-    let (px, py, pz, vx, vy, vz) = (&px[..n], &py[..n], &pz[..n], &vx[..n], &vy[..n], &vz[..n]);
-    for j in 0..n {
-        let d = [px[j], py[j], pz[j], vx[j], vy[j], vz[j]];
-        let v: [f32; 3] = std::array::from_fn(|a| {
-            let r = rows[a];
-            base[a]
-                + r[0] * d[0]
-                + r[1] * d[1]
-                + r[2] * d[2]
-                + r[3] * d[3]
-                + r[4] * d[4]
-                + r[5] * d[5]
-        });
-        o0[j] = v[0];
-        o1[j] = v[1];
-        o2[j] = v[2];
-    }
-}
-
-/// Cluster `c`'s frame for positions (`base` 0) or velocities (`base` 3): a member with stored
-/// offsets `d` (position then velocity) is at `b + R·d`, with `b` the centre plus Φ applied to
-/// the frame bias and `R` rows `base..base + 3` of Φ (rigid: `b` the frame, `R` the identity
-/// on the matching three offsets).
-fn frame_rows(clusters: &Clusters, c: u32, base: usize) -> ([f32; 3], [[f32; 6]; 3]) {
-    let phi = clusters.phi_of(c);
-    let dev = phi.apply(clusters.bias[c as usize]);
-    let centre = if base == 0 {
-        clusters.centre_of(c)
-    } else {
-        clusters.velocity_of(c)
-    };
-    let rows: [[f32; 6]; 3] = std::array::from_fn(|ax| phi.row(base + ax).map(|x| x as f32));
-    let b: [f32; 3] = std::array::from_fn(|ax| (centre[ax] + dev[base + ax]) as f32);
-    (b, rows)
-}
-
-/// What a renderer needs to compose particle positions on the GPU instead of reading them
-/// back ([`SlodSim::composition`]): per cluster a frame, per member its stored offsets and its
-/// cluster. Member `i` of cluster `c = cluster[i]` is at
-///
-/// `p_i = b_c + R_c · d_i`,
-///
-/// with `b_c = frames[c][0..3]`, `R_c` the 3×6 matrix `frames[c][3..21]` (row-major) and
-/// `d_i = offsets[i]` (position offset, then velocity offset). Under the rigid model `R_c` is
-/// `[I | 0]`; under the linear one it is the position rows of the cluster's Φ. The frames
-/// change every step, the offsets only when membership changes, so a renderer uploads the
-/// small `frames` buffer each frame and the large ones when [`StepCounts`] say members moved.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct Composition {
-    /// Per live cluster: `b` then `R` row-major, 21 floats.
-    pub frames: Vec<[f32; 21]>,
-    /// Per live member, in the order of [`FieldSim::extract_positions`]: its six offsets.
-    pub offsets: Vec<[f32; 6]>,
-    /// Per live member: its cluster's index into `frames`.
-    pub cluster: Vec<u32>,
-}
-
-/// Absolute positions (`base` 0) or velocities (`base` 3) of every live particle, cluster by
-/// cluster in slot order, from the clusters' frames and the stored offsets.
-pub(crate) fn extract_into(
-    store: &ParticleStore,
-    clusters: &Clusters,
-    base: usize,
-    out: &mut [Vec<f32>; 3],
-) {
-    let n = store.len();
-    let src = if base == 0 { &store.pos } else { &store.vel };
-    // Work items: runs of clusters holding about CHUNK particles, each with its own slice of
-    // the output (prefix sums of member counts), so the pass is parallel and each item
-    // streams: per cluster one f32 frame, then a contiguous add over its block.
-    let mut items: Vec<(u32, u32, usize)> = Vec::new();
-    let (mut first, mut held) = (0u32, 0usize);
-    let slots = clusters.slots() as u32;
-    for c in 0..slots {
-        if clusters.alive[c as usize] {
-            held += clusters.size(c);
-        }
-        if held >= CHUNK || c + 1 == slots {
-            items.push((first, c + 1, held));
-            (first, held) = (c + 1, 0);
-        }
-    }
-    for o in out.iter_mut() {
-        o.resize(n, 0.0);
-    }
-    let [ox, oy, oz] = out;
-    let (mut rx, mut ry, mut rz) = (&mut ox[..], &mut oy[..], &mut oz[..]);
-    let mut work = Vec::with_capacity(items.len());
-    for &(a, b, len) in &items {
-        let (hx, tx) = std::mem::take(&mut rx).split_at_mut(len);
-        let (hy, ty) = std::mem::take(&mut ry).split_at_mut(len);
-        let (hz, tz) = std::mem::take(&mut rz).split_at_mut(len);
-        (rx, ry, rz) = (tx, ty, tz);
-        work.push((a, b, [hx, hy, hz]));
-    }
-    let rigid = clusters.shape == PhiShape::Identity;
-    let run = |(a, b, mut o): (u32, u32, [&mut [f32]; 3])| {
-        let mut k = 0;
-        for c in (a..b).filter(|&c| clusters.alive[c as usize]) {
-            let r = clusters.members(c);
-            let len = r.len();
-            if rigid {
-                // Rigid: the frame plus the stored offset.
-                let f = clusters.frame(c);
-                for (ax, oa) in o.iter_mut().enumerate() {
-                    let fa = f[base + ax] as f32;
-                    for (x, &d) in oa[k..k + len].iter_mut().zip(&src[ax][r.clone()]) {
-                        *x = fa + d;
-                    }
-                }
-            } else {
-                // Linear: row `base + ax` of Φ applied to (bias + offset), i.e. a per-cluster
-                // constant plus that row over the member's six offsets.
-                let (fr, rows) = frame_rows(clusters, c, base);
-                let st = &store;
-                let (ox, oy, oz) = (
-                    &st.pos[0][r.clone()],
-                    &st.pos[1][r.clone()],
-                    &st.pos[2][r.clone()],
-                );
-                let (vx, vy, vz) = (
-                    &st.vel[0][r.clone()],
-                    &st.vel[1][r.clone()],
-                    &st.vel[2][r.clone()],
-                );
-                let [o0, o1, o2] = &mut o;
-                let (o0, o1, o2) = (
-                    &mut o0[k..k + len],
-                    &mut o1[k..k + len],
-                    &mut o2[k..k + len],
-                );
-                vectorised(
-                    #[inline(always)]
-                    || apply_rows(o0, o1, o2, ox, oy, oz, vx, vy, vz, &rows, &fr),
-                );
+    fn states(&self, out: &mut ParticleStates) {
+        let (cl, store) = (&self.clusters, &self.store);
+        out.clear();
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            for s in cl.members(c) {
+                out.push(cl.member_state(store, c, s), f64::from(store.mass[s]));
             }
-            k += len;
         }
-    };
-    if n < PAR_MIN {
-        work.into_iter().for_each(run);
-    } else {
-        work.into_par_iter().for_each(run);
+    }
+
+    fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
+        let (c, s) = by_id::locate(&self.store, &self.clusters, id)?;
+        Ok(by_id::state_f32(&self.store, &self.clusters, c, s))
+    }
+
+    /// The particle leaves its cluster and is inserted again through the master node.
+    fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
+        crate::error::check_state(pos, vel)?;
+        let at = by_id::locate(&self.store, &self.clusters, id)?;
+        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)))?;
+        if let Some(e) = self.eager.as_mut() {
+            e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
+        tree.insert_particle(cl, store, &m);
+        Ok(())
+    }
+
+    fn kill(&mut self, id: ParticleId) -> Result<()> {
+        let at = by_id::locate(&self.store, &self.clusters, id)?;
+        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+        by_id::take_out(store, cl, tree, at, None)?;
+        if let Some(e) = self.eager.as_mut() {
+            e.remove(&id.raw());
+        }
+        if let Some(ev) = self.events.as_mut() {
+            ev.push(Event::Died { id });
+        }
+        Ok(())
+    }
+
+    /// See [`SlodTree::set_region`]: only ROI `r`'s own clusters are reinserted; clusters of
+    /// lower ROIs that it now covers rise to it on the next top-down pass (§4.3).
+    fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()> {
+        self.tree
+            .set_region(&mut self.clusters, &mut self.store, r, region)
+    }
+
+    #[cfg(feature = "snapshot")]
+    fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
+        crate::error::write_snapshot(w, self)
     }
 }

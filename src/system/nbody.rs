@@ -1,5 +1,5 @@
 //! N-body systems (§3, §6: the galaxy): self-gravity from a [`Gravity`] solver and
-//! kick-drift-kick leapfrog, either on every particle ([`NbodyBaseline`], no SLOD) or on the
+//! kick-drift-kick leapfrog, either on every particle ([`crate::system::NbodyBaseline`], no SLOD) or on the
 //! clusters of a SLOD-tree ([`SlodNbody`]), built on the same store, clusters, tree and
 //! relocation as the fountain.
 //!
@@ -21,134 +21,28 @@
 //! ([`crate::tree::rules::overstretched`]).
 
 use crate::cluster::{Clusters, MemberState};
-use crate::dynamics::gravity::{BarnesHut, Bodies, DirectSum, ForceStats, Gravity};
+use crate::dynamics::gravity::{Bodies, ForceStats, Gravity};
 use crate::dynamics::gravity::{TidalOut, TIDAL};
 use crate::dynamics::leapfrog::{drift, kick};
 use crate::error::{Result, SlodError};
 use crate::motion::PhiShape;
+use crate::roi::Region;
 use crate::scene::NbodyScene;
-use crate::sim::ms;
-use crate::store::{ParticleStore, NONE};
+use crate::store::{ParticleId, ParticleStore, NONE};
+use crate::system::bookkeeping::check_bookkeeping;
+use crate::system::timings::ms;
+use crate::system::{
+    by_id, check_dt, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
+};
 use crate::tree::rules;
 use crate::tree::SlodTree;
+use glam::Vec3;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
 
-/// Wall time of one N-body step's phases, milliseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
-pub struct NbodyTimings {
-    /// Tree build (zero for direct summation).
-    pub build_ms: f64,
-    /// Force evaluation.
-    pub force_ms: f64,
-    /// The two kicks and the drift.
-    pub integrate_ms: f64,
-    /// SLOD-tree maintenance (zero without SLOD).
-    pub relocate_ms: f64,
-}
-
-impl NbodyTimings {
-    /// The whole step.
-    pub fn total(&self) -> f64 {
-        self.build_ms + self.force_ms + self.integrate_ms + self.relocate_ms
-    }
-}
-
-/// Absolute `f64` states of every particle, in store order (spawn order: N-body particles
-/// never die, so store index = id).
-#[derive(Debug, Clone, Default)]
-pub struct ParticleStates {
-    /// Positions per axis.
-    pub pos: [Vec<f64>; 3],
-    /// Velocities per axis.
-    pub vel: [Vec<f64>; 3],
-    /// Masses.
-    pub mass: Vec<f64>,
-}
-
-impl ParticleStates {
-    /// The bodies view of these states.
-    pub fn bodies(&self) -> Bodies<'_> {
-        Bodies::new([&self.pos[0], &self.pos[1], &self.pos[2]], &self.mass)
-    }
-
-    /// Kinetic energy `½ Σ m v²`.
-    pub fn kinetic_energy(&self) -> f64 {
-        0.5 * (0..self.mass.len())
-            .map(|i| {
-                self.mass[i]
-                    * (self.vel[0][i].powi(2) + self.vel[1][i].powi(2) + self.vel[2][i].powi(2))
-            })
-            .sum::<f64>()
-    }
-
-    /// Total momentum and `Σ m |v|` (the scale momentum errors are measured against).
-    pub fn momentum(&self) -> ([f64; 3], f64) {
-        let mut p = [0.0; 3];
-        let mut scale = 0.0;
-        for i in 0..self.mass.len() {
-            let v = [self.vel[0][i], self.vel[1][i], self.vel[2][i]];
-            for a in 0..3 {
-                p[a] += self.mass[i] * v[a];
-            }
-            scale += self.mass[i] * (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-        }
-        (p, scale)
-    }
-
-    /// Total energy, kinetic plus potential: the potential by direct `f64` summation up to
-    /// [`DIRECT_ENERGY_MAX`] particles, by Barnes-Hut at θ = 0.25 above.
-    pub fn total_energy(&self, softening: f64) -> Result<f64> {
-        let pot = if self.mass.len() <= DIRECT_ENERGY_MAX {
-            DirectSum::new(softening)?.potential_energy(self.bodies())?
-        } else {
-            BarnesHut::new(0.25, softening)?.potential_energy(self.bodies())?
-        };
-        Ok(self.kinetic_energy() + pot)
-    }
-}
-
-/// Largest particle count whose energy is computed by direct summation.
-pub const DIRECT_ENERGY_MAX: usize = 20_000;
-
-/// What every N-body simulation offers the program, the benchmarks and the metrics.
-pub trait NbodySim {
-    /// Advances one fixed step.
-    fn step(&mut self) -> Result<()>;
-    /// Simulated time.
-    fn time(&self) -> f64;
-    /// Bodies the solver sees: clusters, or particles without SLOD.
-    fn bodies(&self) -> usize;
-    /// Particles.
-    fn particles(&self) -> usize;
-    /// The last step's phase timings.
-    fn timings(&self) -> NbodyTimings;
-    /// Interactions of the last force evaluation.
-    fn interactions(&self) -> u64;
-    /// Absolute states of every particle, in store order.
-    fn states(&self, out: &mut ParticleStates);
-    /// Absolute positions of every particle in `f32`, in store order (what a renderer reads).
-    fn extract_positions(&self, out: &mut [Vec<f32>; 3]);
-    /// The cluster of every particle, in id order (`None` without SLOD).
-    fn owners(&self) -> Option<Vec<u32>> {
-        None
-    }
-    /// Moves or resizes ROI `r` (SLOD only: without SLOD there are no ROIs, an error).
-    fn set_roi_region(&mut self, r: usize, _region: crate::roi::Region) -> Result<()> {
-        Err(SlodError::NoSuchRoi(r))
-    }
-    /// Writes a snapshot to `w` (SLOD only: [`SlodNbody::save`]; without SLOD an error).
-    #[cfg(feature = "snapshot")]
-    fn save_to(&self, _w: &mut dyn std::io::Write) -> Result<()> {
-        Err(SlodError::Snapshot(
-            "only SLOD simulations are saved".into(),
-        ))
-    }
-}
-
 /// The timings with one force evaluation's build and force times, and its interactions.
-fn record(last: NbodyTimings, f: ForceStats) -> (NbodyTimings, u64) {
+pub(crate) fn record(last: NbodyTimings, f: ForceStats) -> (NbodyTimings, u64) {
     let t = NbodyTimings {
         build_ms: f.build_ms,
         force_ms: f.force_ms,
@@ -159,118 +53,6 @@ fn record(last: NbodyTimings, f: ForceStats) -> (NbodyTimings, u64) {
 
 fn zeros3() -> [Vec<f64>; 3] {
     [Vec::new(), Vec::new(), Vec::new()]
-}
-
-/// No SLOD: every particle is a body of the solver.
-#[derive(Debug, Clone)]
-pub struct NbodyBaseline {
-    /// Positions per axis.
-    pub pos: [Vec<f64>; 3],
-    /// Velocities per axis.
-    pub vel: [Vec<f64>; 3],
-    /// Masses.
-    pub mass: Vec<f64>,
-    acc: [Vec<f64>; 3],
-    /// The solver.
-    pub gravity: Gravity,
-    /// Fixed step.
-    pub dt: f64,
-    /// Simulated time.
-    pub time: f64,
-    last: NbodyTimings,
-    interactions: u64,
-}
-
-impl NbodyBaseline {
-    /// The baseline for a scene; evaluates the initial forces.
-    pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
-        crate::scene::check_dt(scene.dt)?;
-        let n = scene.bodies.len();
-        let mut s = Self {
-            pos: zeros3(),
-            vel: zeros3(),
-            mass: Vec::with_capacity(n),
-            acc: zeros3(),
-            gravity,
-            dt: scene.dt,
-            time: 0.0,
-            last: NbodyTimings::default(),
-            interactions: 0,
-        };
-        for p in &scene.bodies {
-            p.validate()?;
-            for a in 0..3 {
-                s.pos[a].push(f64::from(p.pos[a]));
-                s.vel[a].push(f64::from(p.vel[a]));
-            }
-            s.mass.push(f64::from(p.mass));
-        }
-        s.forces()?;
-        Ok(s)
-    }
-
-    /// Accelerations of the last force evaluation, per particle.
-    pub fn accelerations(&self) -> &[Vec<f64>; 3] {
-        &self.acc
-    }
-
-    fn forces(&mut self) -> Result<()> {
-        let b = Bodies::new([&self.pos[0], &self.pos[1], &self.pos[2]], &self.mass);
-        let f = self.gravity.accelerations(b, &mut self.acc)?;
-        (self.last, self.interactions) = record(self.last, f);
-        Ok(())
-    }
-}
-
-impl NbodySim for NbodyBaseline {
-    fn step(&mut self) -> Result<()> {
-        let t0 = Instant::now();
-        kick(&mut self.vel, &self.acc, 0.5 * self.dt);
-        drift(&mut self.pos, &self.vel, self.dt);
-        let mut integrate = ms(t0);
-        self.forces()?;
-        let t1 = Instant::now();
-        kick(&mut self.vel, &self.acc, 0.5 * self.dt);
-        integrate += ms(t1);
-        self.last.integrate_ms = integrate;
-        self.time += self.dt;
-        Ok(())
-    }
-
-    fn time(&self) -> f64 {
-        self.time
-    }
-
-    fn bodies(&self) -> usize {
-        self.mass.len()
-    }
-
-    fn particles(&self) -> usize {
-        self.mass.len()
-    }
-
-    fn timings(&self) -> NbodyTimings {
-        self.last
-    }
-
-    fn interactions(&self) -> u64 {
-        self.interactions
-    }
-
-    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
-        for (o, p) in out.iter_mut().zip(&self.pos) {
-            o.resize(p.len(), 0.0);
-            o.par_chunks_mut(crate::dynamics::CHUNK)
-                .zip(p.par_chunks(crate::dynamics::CHUNK))
-                .for_each(|(o, p)| o.iter_mut().zip(p).for_each(|(o, &p)| *o = p as f32));
-        }
-    }
-
-    fn states(&self, out: &mut ParticleStates) {
-        out.pos.clone_from(&self.pos);
-        out.vel.clone_from(&self.vel);
-        out.mass.clone_from(&self.mass);
-    }
 }
 
 /// Half the diagonal of the box `lo..hi`, squared.
@@ -359,21 +141,21 @@ impl Band {
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct SlodNbody {
     /// Particles (offsets from their clusters' frames).
-    pub store: ParticleStore,
+    store: ParticleStore,
     /// Clusters.
-    pub clusters: Clusters,
+    clusters: Clusters,
     /// The SLOD-tree.
-    pub tree: SlodTree,
+    tree: SlodTree,
     /// The solver.
-    pub gravity: Gravity,
+    gravity: Gravity,
     /// The first `heavy_rois` ROIs are the heavy band.
-    pub heavy_rois: usize,
+    heavy_rois: usize,
     /// Heavy clusters bypass the light tree.
-    pub bypass: bool,
+    bypass: bool,
     /// Fixed step.
-    pub dt: f64,
+    dt: f64,
     /// Simulated time.
-    pub time: f64,
+    time: f64,
     /// Acceleration per cluster slot (zero in free slots).
     acc: [Vec<f64>; 3],
     /// Tidal tensor per cluster slot (linear model only; zero in free slots).
@@ -390,6 +172,11 @@ pub struct SlodNbody {
     heavy: Band,
     #[serde(skip)]
     light: Band,
+    /// The accelerations are not those of the clusters (a particle was set or killed): the
+    /// next step evaluates them first.
+    stale: bool,
+    /// Clusters relocated by the last step.
+    relocations: u64,
     last: NbodyTimings,
     interactions: u64,
 }
@@ -398,7 +185,8 @@ impl SlodNbody {
     /// The SLOD engine for a scene: every body is inserted through the master node, then the
     /// initial forces are evaluated.
     pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
-        crate::scene::check_dt(scene.dt)?;
+        check_dt(scene.dt)?;
+        crate::scene::check_body_count(scene.bodies.len())?;
         if scene.heavy_rois >= scene.rois.len().max(1) {
             return Err(SlodError::NoSuchRoi(scene.heavy_rois));
         }
@@ -418,16 +206,18 @@ impl SlodNbody {
             splits: 0,
             heavy: Band::default(),
             light: Band::default(),
+            stale: false,
+            relocations: 0,
             last: NbodyTimings::default(),
             interactions: 0,
         };
-        for p in &scene.bodies {
-            p.validate()?;
+        for b in &scene.bodies {
+            b.validate()?;
             let m = MemberState {
                 id: s.store.take_ids(1),
-                pos: p.pos.as_dvec3().to_array(),
-                vel: p.vel.as_dvec3().to_array(),
-                mass: p.mass,
+                pos: b.pos.to_array(),
+                vel: b.vel.to_array(),
+                mass: b.mass as f32,
                 death: f32::INFINITY,
             };
             s.tree.insert_particle(&mut s.clusters, &mut s.store, &m);
@@ -485,6 +275,7 @@ impl SlodNbody {
                 .scatter(&mut self.acc, linear.then_some((tidal, conc)));
         }
         (self.last, self.interactions) = record(self.last, f);
+        self.stale = false;
         Ok(())
     }
 
@@ -543,6 +334,21 @@ impl SlodNbody {
         }
     }
 
+    /// How many ROIs, from the first, hold the heavy band (0: no mass partition).
+    pub fn heavy_rois(&self) -> usize {
+        self.heavy_rois
+    }
+
+    /// The SLOD-tree, read-only.
+    pub fn tree(&self) -> &SlodTree {
+        &self.tree
+    }
+
+    /// The clusters, read-only.
+    pub fn cluster_set(&self) -> &Clusters {
+        &self.clusters
+    }
+
     /// Clusters halved by the extent rule in the last step (linear model).
     pub fn splits(&self) -> usize {
         self.splits
@@ -553,14 +359,8 @@ impl SlodNbody {
         &self.tidal
     }
 
-    /// Writes the whole simulation to `w` (bincode), so that [`SlodNbody::load`] resumes it bit
-    /// for bit (the solver's arenas and the gathered bands are made afresh).
-    #[cfg(feature = "snapshot")]
-    pub fn save(&self, w: impl std::io::Write) -> Result<()> {
-        crate::error::write_snapshot(w, self)
-    }
-
-    /// Reads a simulation written by [`SlodNbody::save`] and checks its bookkeeping.
+    /// Reads a simulation written by [`Simulation::save`] (which keeps everything but the
+    /// solver's arenas and the gathered bands, made afresh) and checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
         let sim: Self = crate::error::read_snapshot(r)?;
@@ -568,22 +368,59 @@ impl SlodNbody {
         Ok(sim)
     }
 
-    /// Checks the bookkeeping (see [`crate::sim::check_bookkeeping`]).
+    /// Checks the bookkeeping (see [`check_bookkeeping`]).
     pub fn check_invariants(&self) -> Result<()> {
-        crate::sim::check_bookkeeping(&self.store, &self.clusters, &self.tree)
+        check_bookkeeping(&self.store, &self.clusters, &self.tree)
     }
 
-    /// (cluster, store slot) of every body, indexed by id: N-body bodies never die, so their
-    /// ids are `0..n`, and results come out in the baseline's order.
+    /// (cluster, store slot) of every live body in id order, the baseline's order. While none
+    /// was killed the ids are `0..n` and each lands at its own index (O(n)); after a kill they
+    /// are sorted.
     fn slots_by_id(&self) -> Vec<(u32, u32)> {
-        let cl = &self.clusters;
-        let mut by_id = vec![(NONE, NONE); self.store.len()];
-        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
-            for s in cl.members(c) {
-                by_id[self.store.id[s] as usize] = (c, s as u32);
+        let (cl, store) = (&self.clusters, &self.store);
+        let live = (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]);
+        if store.len() as u64 == store.next_raw() {
+            let mut by_id = vec![(NONE, NONE); store.len()];
+            for c in live {
+                for s in cl.members(c) {
+                    by_id[store.id[s] as usize] = (c, s as u32);
+                }
             }
+            return by_id;
         }
-        by_id
+        let mut held: Vec<(u64, u32, u32)> = live
+            .flat_map(|c| cl.members(c).map(move |s| (store.id[s], c, s as u32)))
+            .collect();
+        held.sort_unstable_by_key(|h| h.0);
+        held.into_iter().map(|(_, c, s)| (c, s)).collect()
+    }
+
+    /// Absolute `f64` states of the bodies at `slots` (through Φ under the linear model).
+    fn member_states(&self, slots: &[(u32, u32)]) -> Vec<([f64; 3], [f64; 3])> {
+        let (cl, store) = (&self.clusters, &self.store);
+        slots
+            .par_iter()
+            .map(|&(c, s)| cl.member_state(store, c, s as usize))
+            .collect()
+    }
+
+    /// Positions (`half` 0) or velocities (1) of every live body in id order, in `f32`.
+    fn axes_f32(&self, half: usize, out: &mut [Vec<f32>; 3]) {
+        let st = self.member_states(&self.slots_by_id());
+        for (a, o) in out.iter_mut().enumerate() {
+            o.clear();
+            o.extend(st.iter().map(|s| [s.0, s.1][half][a] as f32));
+        }
+    }
+
+    /// The accelerations (and under the linear model the tidal tensors and radii) of every
+    /// live cluster, again after a set or kill changed clusters.
+    fn refresh(&mut self) -> Result<()> {
+        self.clusters.compact(&mut self.store);
+        if self.linear() {
+            self.measure_radii(|_| true);
+        }
+        self.forces()
     }
 
     /// Accelerations of the live clusters, by slot (for tests of the mass partition).
@@ -592,9 +429,17 @@ impl SlodNbody {
     }
 }
 
-impl NbodySim for SlodNbody {
-    fn step(&mut self) -> Result<()> {
-        let (dt, linear) = (self.dt, self.linear());
+impl Simulation for SlodNbody {
+    type Timings = NbodyTimings;
+
+    fn step(&mut self, dt: f64) -> Result<()> {
+        check_dt(dt)?;
+        if self.stale {
+            self.refresh()?;
+        }
+        self.dt = dt;
+        let linear = self.linear();
+        let relocations = self.tree.stats.relocations;
         let t0 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
         drift(&mut self.clusters.centre, &self.clusters.velocity, dt);
@@ -623,73 +468,117 @@ impl NbodySim for SlodNbody {
         }
         integrate += ms(t2);
         self.last.integrate_ms = integrate;
-        self.time += self.dt;
+        self.time += dt;
+        self.relocations = self.tree.stats.relocations - relocations;
         Ok(())
+    }
+
+    fn dt(&self) -> f64 {
+        self.dt
     }
 
     fn time(&self) -> f64 {
         self.time
     }
 
-    fn bodies(&self) -> usize {
+    fn particles(&self) -> usize {
+        self.store.len()
+    }
+
+    fn clusters(&self) -> usize {
         self.clusters.live()
     }
 
-    fn particles(&self) -> usize {
-        self.store.len()
+    fn next_id(&self) -> ParticleId {
+        self.store.next_id()
     }
 
     fn timings(&self) -> NbodyTimings {
         self.last
     }
 
-    fn interactions(&self) -> u64 {
-        self.interactions
+    fn step_ms(&self) -> f64 {
+        self.last.total()
     }
 
-    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
-        let by_id = self.slots_by_id();
-        for (a, o) in out.iter_mut().enumerate() {
-            o.clear();
-            o.extend(by_id.iter().map(|&(c, s)| {
-                let f = self.clusters.frame(c)[a];
-                (f + f64::from(self.store.pos[a][s as usize])) as f32
-            }));
+    fn counts(&self) -> StepCounts {
+        StepCounts {
+            relocations: self.relocations,
+            bodies: self.clusters.live() as u64,
+            interactions: self.interactions,
+            ..StepCounts::default()
         }
     }
 
-    fn owners(&self) -> Option<Vec<u32>> {
-        Some(self.slots_by_id().iter().map(|&(c, _)| c).collect())
+    fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
+        self.axes_f32(0, out);
     }
 
-    fn set_roi_region(&mut self, r: usize, region: crate::roi::Region) -> Result<()> {
-        self.tree
-            .set_region(&mut self.clusters, &mut self.store, r, region)
+    fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
+        self.axes_f32(1, out);
     }
 
-    #[cfg(feature = "snapshot")]
-    fn save_to(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        self.save(w)
+    fn snapshot(&self, out: &mut Particles) {
+        self.positions_axes(&mut out.pos);
+        let by_id = self.slots_by_id();
+        let store = &self.store;
+        out.mass.clear();
+        out.mass
+            .extend(by_id.iter().map(|&(_, s)| store.mass[s as usize]));
+        out.id.clear();
+        out.id.extend(
+            by_id
+                .iter()
+                .map(|&(_, s)| ParticleId::from_raw(store.id[s as usize])),
+        );
+        out.owner.clear();
+        out.owner.extend(by_id.iter().map(|&(c, _)| c));
     }
 
     fn states(&self, out: &mut ParticleStates) {
-        let (cl, store) = (&self.clusters, &self.store);
         let by_id = self.slots_by_id();
-        let st: Vec<([f64; 3], [f64; 3])> = by_id
-            .par_iter()
-            .map(|&(c, s)| cl.member_state(store, c, s as usize))
-            .collect();
-        for a in 0..3 {
-            out.pos[a].clear();
-            out.pos[a].extend(st.iter().map(|s| s.0[a]));
-            out.vel[a].clear();
-            out.vel[a].extend(st.iter().map(|s| s.1[a]));
+        let st = self.member_states(&by_id);
+        out.clear();
+        for (&(_, s), &state) in by_id.iter().zip(&st) {
+            out.push(state, f64::from(self.store.mass[s as usize]));
         }
-        out.mass.clear();
-        out.mass.extend(
-            by_id
-                .iter()
-                .map(|&(_, s)| f64::from(self.store.mass[s as usize])),
-        );
+    }
+
+    fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
+        let (c, s) = by_id::locate(&self.store, &self.clusters, id)?;
+        Ok(by_id::state_f32(&self.store, &self.clusters, c, s))
+    }
+
+    /// The body leaves its cluster and is inserted again through the master node; the next
+    /// step evaluates the forces before its first kick.
+    fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
+        crate::error::check_state(pos, vel)?;
+        let at = by_id::locate(&self.store, &self.clusters, id)?;
+        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)))?;
+        tree.insert_particle(cl, store, &m);
+        self.stale = true;
+        Ok(())
+    }
+
+    /// The next step evaluates the forces before its first kick.
+    fn kill(&mut self, id: ParticleId) -> Result<()> {
+        let at = by_id::locate(&self.store, &self.clusters, id)?;
+        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+        by_id::take_out(store, cl, tree, at, None)?;
+        self.stale = true;
+        Ok(())
+    }
+
+    fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()> {
+        self.tree
+            .set_region(&mut self.clusters, &mut self.store, r, region)?;
+        self.stale = true;
+        Ok(())
+    }
+
+    #[cfg(feature = "snapshot")]
+    fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
+        crate::error::write_snapshot(w, self)
     }
 }

@@ -9,10 +9,14 @@
 use crate::collider::Collider;
 use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
 use crate::emitter::Emitter;
-use crate::error::Result;
+use crate::error::{Result, SlodError};
+use crate::roi::Region;
 use crate::scene::Scene;
-use crate::sim::{ms, FieldSim, Particles, StepCounts, StepTimings};
-use crate::store::{ParticleBatch, ParticleInit, ParticleStore};
+use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
+use crate::system::timings::ms;
+use crate::system::{
+    check_dt32, check_region, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
+};
 use glam::Vec3;
 use std::time::Instant;
 
@@ -20,27 +24,29 @@ use std::time::Instant;
 pub const BYTES_PER_PARTICLE: usize = 52;
 
 /// Every particle simulated.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BaselineSim {
     /// Absolute particle states.
-    pub store: ParticleStore,
+    store: ParticleStore,
     /// Field forces.
-    pub forces: FieldForces,
+    forces: FieldForces,
     /// Emitters (same seeds as the SLOD run, so the same particles are born).
-    pub emitters: Vec<Emitter>,
+    emitters: Vec<Emitter>,
     /// Kill plane.
-    pub floor: Option<f32>,
+    floor: Option<f32>,
     /// Simulated time.
-    pub time: f64,
+    time: f64,
     /// Fixed step.
-    pub dt: f32,
+    dt: f32,
     /// The last step's timings.
-    pub last: StepTimings,
+    last: StepTimings,
     /// The last step's counts.
-    pub last_counts: StepCounts,
+    last_counts: StepCounts,
     /// Solids the particles bounce off, tested per particle after each move.
-    pub colliders: Vec<Collider>,
+    colliders: Vec<Collider>,
+    #[serde(skip)]
     batch: ParticleBatch,
+    #[serde(skip)]
     dead: Vec<u32>,
 }
 
@@ -48,7 +54,7 @@ impl BaselineSim {
     /// The baseline for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.forces.validate()?;
-        crate::scene::check_dt(f64::from(scene.dt))?;
+        crate::system::check_dt32(f64::from(scene.dt))?;
         Ok(Self {
             store: ParticleStore::new(),
             forces: scene.forces,
@@ -71,51 +77,36 @@ impl BaselineSim {
         Ok(())
     }
 
-    fn index_of(&self, id: u64) -> Result<usize> {
+    fn index_of(&self, id: ParticleId) -> Result<usize> {
         self.store
             .id
             .iter()
-            .position(|&i| i == id)
-            .ok_or(crate::error::SlodError::NoSuchParticle(id))
+            .position(|&i| i == id.raw())
+            .ok_or(SlodError::NoSuchParticle(id))
     }
 
-    /// The position and velocity of the live particle `id` (as [`crate::sim::SlodSim::get`]).
-    pub fn get(&self, id: u64) -> Result<(Vec3, Vec3)> {
-        let i = self.index_of(id)?;
-        let s = &self.store;
-        Ok((
-            Vec3::new(s.pos[0][i], s.pos[1][i], s.pos[2][i]),
-            Vec3::new(s.vel[0][i], s.vel[1][i], s.vel[2][i]),
-        ))
-    }
-
-    /// Puts the live particle `id` at `pos` with velocity `vel` (checked).
-    pub fn set(&mut self, id: u64, pos: Vec3, vel: Vec3) -> Result<()> {
-        crate::error::check_state(pos, vel)?;
-        let i = self.index_of(id)?;
-        let s = &mut self.store;
-        for a in 0..3 {
-            s.pos[a][i] = pos[a];
-            s.vel[a][i] = vel[a];
+    /// Reads a simulation written by [`Simulation::save`].
+    #[cfg(feature = "snapshot")]
+    pub fn load(r: impl std::io::Read) -> Result<Self> {
+        let sim: Self = crate::error::read_snapshot(r)?;
+        let s = &sim.store;
+        let n = s.slots();
+        if s.len() != n || s.pos.iter().chain(&s.vel).any(|c| c.len() != n) {
+            return Err(SlodError::BrokenInvariant(
+                "the store's columns differ in length".into(),
+            ));
         }
-        Ok(())
-    }
-
-    /// Kills the particle `id`.
-    pub fn kill(&mut self, id: u64) -> Result<()> {
-        let i = self.index_of(id)?;
-        self.store.swap_remove(i);
-        Ok(())
+        Ok(sim)
     }
 
     /// Spawns one checked particle; returns its id.
-    pub fn spawn(&mut self, p: &ParticleInit) -> Result<u64> {
+    pub fn spawn(&mut self, p: &ParticleInit) -> Result<ParticleId> {
         let i = self.store.spawn(p)?;
-        Ok(self.store.id[i])
+        Ok(ParticleId::from_raw(self.store.id[i]))
     }
 
     /// Advances and culls: one parallel pass, chunk by chunk.
-    fn advance(&mut self) -> Vec<Vec<u32>> {
+    fn advance_all(&mut self) -> Vec<Vec<u32>> {
         let kernel = self.forces.kernel::<f32>();
         let shape = self.forces.shape();
         let dt = self.dt;
@@ -155,8 +146,11 @@ impl BaselineSim {
     }
 }
 
-impl FieldSim for BaselineSim {
-    fn step(&mut self) {
+impl Simulation for BaselineSim {
+    type Timings = StepTimings;
+
+    fn step(&mut self, dt: f64) -> Result<()> {
+        self.dt = check_dt32(dt)?;
         let t0 = Instant::now();
         self.batch.clear();
         for e in &mut self.emitters {
@@ -165,7 +159,7 @@ impl FieldSim for BaselineSim {
         self.store.append(&self.batch);
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
-        let dead = self.advance();
+        let dead = self.advance_all();
         self.time += f64::from(self.dt);
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
@@ -184,54 +178,108 @@ impl FieldSim for BaselineSim {
             deaths: self.dead.len() as u64,
             relocations: 0,
             bodies: self.store.len() as u64,
+            interactions: 0,
         };
+        Ok(())
+    }
+
+    fn dt(&self) -> f64 {
+        f64::from(self.dt)
     }
 
     fn time(&self) -> f64 {
         self.time
     }
 
-    fn dt(&self) -> f32 {
-        self.dt
-    }
-
-    fn set_dt(&mut self, dt: f32) -> Result<()> {
-        crate::scene::check_dt(f64::from(dt))?;
-        self.dt = dt;
-        Ok(())
-    }
-
     fn particles(&self) -> usize {
         self.store.len()
     }
 
-    fn next_id(&self) -> u64 {
-        self.store.next_id()
+    fn clusters(&self) -> usize {
+        self.store.len()
     }
 
-    fn bodies(&self) -> usize {
-        self.store.len()
+    fn next_id(&self) -> ParticleId {
+        self.store.next_id()
     }
 
     fn timings(&self) -> StepTimings {
         self.last
     }
 
+    fn step_ms(&self) -> f64 {
+        self.last.total()
+    }
+
     fn counts(&self) -> StepCounts {
         self.last_counts
     }
 
-    fn snapshot(&self, out: &mut Particles) {
-        self.extract_positions(&mut out.pos);
-        out.mass.clone_from(&self.store.mass);
-        out.id.clone_from(&self.store.id);
-        out.owner.clear();
-    }
-
-    fn extract_positions(&self, out: &mut [Vec<f32>; 3]) {
+    fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
         for (o, p) in out.iter_mut().zip(&self.store.pos) {
             o.clear();
             o.extend_from_slice(p);
         }
+    }
+
+    fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
+        for (o, v) in out.iter_mut().zip(&self.store.vel) {
+            o.clear();
+            o.extend_from_slice(v);
+        }
+    }
+
+    fn snapshot(&self, out: &mut Particles) {
+        self.positions_axes(&mut out.pos);
+        out.mass.clone_from(&self.store.mass);
+        out.id.clear();
+        out.id
+            .extend(self.store.id.iter().map(|&i| ParticleId::from_raw(i)));
+        out.owner.clear();
+    }
+
+    fn states(&self, out: &mut ParticleStates) {
+        let s = &self.store;
+        out.clear();
+        for i in 0..s.len() {
+            let p = [s.pos[0][i], s.pos[1][i], s.pos[2][i]].map(f64::from);
+            let v = [s.vel[0][i], s.vel[1][i], s.vel[2][i]].map(f64::from);
+            out.push((p, v), f64::from(s.mass[i]));
+        }
+    }
+
+    fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
+        let i = self.index_of(id)?;
+        let s = &self.store;
+        Ok((
+            Vec3::new(s.pos[0][i], s.pos[1][i], s.pos[2][i]),
+            Vec3::new(s.vel[0][i], s.vel[1][i], s.vel[2][i]),
+        ))
+    }
+
+    fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
+        crate::error::check_state(pos, vel)?;
+        let i = self.index_of(id)?;
+        let s = &mut self.store;
+        for a in 0..3 {
+            s.pos[a][i] = pos[a];
+            s.vel[a][i] = vel[a];
+        }
+        Ok(())
+    }
+
+    fn kill(&mut self, id: ParticleId) -> Result<()> {
+        let i = self.index_of(id)?;
+        self.store.swap_remove(i);
+        Ok(())
+    }
+
+    fn set_roi_region(&mut self, _r: usize, region: Region) -> Result<()> {
+        check_region(&region)
+    }
+
+    #[cfg(feature = "snapshot")]
+    fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
+        crate::error::write_snapshot(w, self)
     }
 }

@@ -1,0 +1,383 @@
+//! The comparison harness of `slod compare` and `slod demo`: every setting run side by side
+//! from one seed, steps interleaved so that machine noise hits all alike, speed against error
+//! (DESIGN "error metrics"), written as report.json, report.csv and PNG pictures
+//! ([`crate::report`]). Also the single-scene loop of `slod run` ([`run`]) and the scenes
+//! both build from command-line knobs ([`scenes`]).
+//!
+//! * [`fountain()`]: the field scenes (fountain, cones), with governed and camera rows;
+//! * [`nbody()`]: the N-body scenes (galaxy, Plummer), both motion models, against Barnes-Hut
+//!   and direct summation.
+
+mod fountain;
+mod nbody;
+pub mod run;
+pub mod scenes;
+
+pub use fountain::fountain;
+pub use nbody::{demo_galaxy, nbody};
+
+use crate::metrics::density_error;
+use crate::motion::MotionModel;
+use crate::report::plot::{self, Panel};
+use crate::report::{Report, Row};
+use crate::system::{NbodyTimings, Particles, Simulation, StepTimings};
+use crate::view::Camera;
+use crate::Result;
+use std::path::Path;
+use std::time::Instant;
+
+/// `slod demo`: [`fountain()`] at paper scale for 15 s and [`nbody()`] on a 10,000-star galaxy
+/// for 4 time units, every setting side by side; prints a table per scene and writes the
+/// pictures under `out`.
+pub fn demo(out: &Path) -> Result<()> {
+    let sizes = [8, 16, 32, 64];
+    let t = Instant::now();
+    println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (4 time units), every setting side by side");
+    let dir = out.join("fountain");
+    let scale = crate::scene::fountain::Scale::Paper;
+    let rule = crate::motion::SplitRule::default();
+    let f = fountain(false, &sizes, 15.0, scale, 1, rule, None, None, &dir)?;
+    print(&f, &dir);
+    let dir = out.join("galaxy");
+    let g = nbody(&demo_galaxy(1), &sizes, 4.0, 0, None, &dir)?;
+    print(&g, &dir);
+    println!(
+        "\ndemo finished in {:.0} s; pictures in {}/fountain and {}/galaxy",
+        t.elapsed().as_secs_f64(),
+        out.display(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// A field engine, SLOD or not.
+pub(crate) type FieldBox = Box<dyn Simulation<Timings = StepTimings>>;
+/// An N-body engine, SLOD or not.
+pub(crate) type NbodyBox = Box<dyn Simulation<Timings = NbodyTimings>>;
+
+/// Median (upper middle) of `v`, sorted in place; NaN for no values.
+pub fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+/// Largest N for which direct summation runs the whole comparison (the limit up to which
+/// energies are computed by direct summation too).
+pub(crate) const DIRECT_MAX: usize = crate::system::DIRECT_ENERGY_MAX;
+/// Largest N for which the force error is measured against direct summation (once, at the
+/// start); above it against Barnes-Hut at θ = 0.2.
+pub(crate) const DIRECT_FORCE_MAX: usize = 50_000;
+
+/// A progress bar over a run's steps, drawn on stderr when the `cli` feature is on (and hidden
+/// when stderr is not a terminal); without it, nothing.
+pub(crate) struct Bar(#[cfg(feature = "cli")] indicatif::ProgressBar);
+
+impl Bar {
+    pub(crate) fn inc(&self, n: u64) {
+        #[cfg(feature = "cli")]
+        self.0.inc(n);
+        #[cfg(not(feature = "cli"))]
+        let _ = n;
+    }
+
+    /// Runs `f` (which prints) with the bar out of the way.
+    pub(crate) fn suspend(&self, f: impl FnOnce()) {
+        #[cfg(feature = "cli")]
+        self.0.suspend(f);
+        #[cfg(not(feature = "cli"))]
+        f();
+    }
+
+    pub(crate) fn finish_and_clear(&self) {
+        #[cfg(feature = "cli")]
+        self.0.finish_and_clear();
+    }
+}
+
+/// A progress bar over `steps` steps, labelled `prefix`.
+pub(crate) fn bar(steps: usize, prefix: &str) -> Bar {
+    #[cfg(feature = "cli")]
+    {
+        use indicatif::{ProgressBar, ProgressStyle};
+        let pb = ProgressBar::new(steps as u64);
+        pb.set_style(
+            ProgressStyle::with_template(
+                "{prefix:>10} [{bar:40}] {pos}/{len} steps, {elapsed} ({eta} left)",
+            )
+            .expect("the template is valid")
+            .progress_chars("=> "),
+        );
+        pb.set_prefix(prefix.to_string());
+        Bar(pb)
+    }
+    #[cfg(not(feature = "cli"))]
+    {
+        let _ = (steps, prefix);
+        Bar()
+    }
+}
+
+/// Step and extraction times of one setting.
+#[derive(Default, Clone)]
+pub(crate) struct Times {
+    pub(crate) time: Vec<f64>,
+    pub(crate) step: Vec<f64>,
+    pub(crate) extract: Vec<f64>,
+    pub(crate) size: Vec<f64>,
+}
+
+pub(crate) fn med(v: &[f64]) -> f64 {
+    median(&mut v.to_vec())
+}
+
+pub(crate) fn min_max(v: &[f64]) -> (f64, f64) {
+    v.iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        })
+}
+
+/// Steps every setting `steps` times in lock-step: one step of each in turn, the order rotated
+/// every step, so machine noise hits all settings alike. `step` advances one setting once and
+/// records into its [`Times`]; a setting for which `active(j, s)` is false sits out step `s`.
+pub(crate) fn lockstep<T>(
+    items: &mut [T],
+    steps: usize,
+    label: &str,
+    active: impl Fn(usize, usize) -> bool,
+    mut step: impl FnMut(usize, &mut T, &mut Times) -> Result<()>,
+) -> Result<Vec<Times>> {
+    let n = items.len();
+    let mut times = vec![Times::default(); n];
+    let pb = bar(steps, label);
+    for s in 0..steps {
+        for j in (0..n).map(|k| (s + k) % n) {
+            if active(j, s) {
+                step(j, &mut items[j], &mut times[j])?;
+            }
+        }
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    Ok(times)
+}
+
+/// Times one extraction of every particle's position (what a renderer pays each frame).
+pub(crate) fn time_extraction(
+    extract: impl FnOnce(&mut [Vec<f32>; 3]),
+    out: &mut [Vec<f32>; 3],
+) -> f64 {
+    let t = Instant::now();
+    extract(out);
+    std::hint::black_box(&*out);
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// The motion models every comparison runs, in report order.
+pub(crate) const MODELS: [MotionModel; 2] = [MotionModel::Rigid, MotionModel::Linear];
+
+pub(crate) fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
+    let (lo, hi) = min_max(&t.step);
+    Row {
+        method: method.into(),
+        model: None,
+        max_cluster: k,
+        theta,
+        mean_cluster_size: t.size.iter().sum::<f64>() / t.size.len().max(1) as f64,
+        step_ms_median: med(&t.step),
+        step_ms_min: lo,
+        step_ms_max: hi,
+        speedup: None,
+        extract_ms_median: med(&t.extract),
+        speedup_with_extraction: None,
+        position_error: None,
+        density_error: None,
+        energy_drift: None,
+        momentum_drift: None,
+        lagrangian_error: None,
+        force_error_rms: None,
+        paper_speedup: None,
+        governor: None,
+        budget_ms: None,
+        within_budget: None,
+        collider_error: None,
+        density_error_in_view: None,
+        popping_px: None,
+    }
+}
+
+/// The particles `f` keeps, at the positions it gives them (masses and ids kept).
+pub(crate) fn mapped(p: &Particles, f: impl Fn(glam::Vec3) -> Option<[f32; 3]>) -> Particles {
+    let mut out = Particles::default();
+    for i in 0..p.len() {
+        if let Some(q) = f(glam::Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i])) {
+            for (axis, v) in out.pos.iter_mut().zip(q) {
+                axis.push(v);
+            }
+            out.mass.push(p.mass[i]);
+            out.id.push(p.id[i]);
+        }
+    }
+    out
+}
+
+pub(crate) fn set_speedups(rows: &mut [Row], reference: usize) {
+    let (s, e) = (
+        rows[reference].step_ms_median,
+        rows[reference].extract_ms_median,
+    );
+    for r in rows.iter_mut() {
+        r.speedup = Some(s / r.step_ms_median);
+        r.speedup_with_extraction = Some((s + e) / (r.step_ms_median + r.extract_ms_median));
+    }
+}
+
+pub(crate) fn paper(table: &[(u32, f64)], r: &Row) -> Option<f64> {
+    (r.method == "slod")
+        .then(|| {
+            r.max_cluster
+                .and_then(|k| table.iter().find(|p| p.0 == k).map(|p| p.1))
+        })
+        .flatten()
+}
+
+pub(crate) fn write_all(report: &Report, dir: &Path, paper_table: &[(u32, f64)]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| crate::SlodError::io(dir, &e))?;
+    report.write_json(dir)?;
+    report.write_csv(dir)?;
+    plot::speedup_chart(&dir.join("speedup.png"), report, paper_table)?;
+    plot::pareto_chart(&dir.join("pareto.png"), report)?;
+    Ok(())
+}
+
+/// The middle requested size: the one shown in the snapshot pictures.
+pub(crate) fn shown(sizes: &[u32]) -> Option<usize> {
+    (!sizes.is_empty()).then(|| (sizes.len() - 1) / 2)
+}
+
+/// One SLOD run as a snapshot shows it: (what it is, e.g. "rigid", its clusters, positions,
+/// the particles' clusters).
+pub(crate) type ShownSlod<'a> = (String, usize, &'a [Vec<f32>; 3], Option<&'a [u32]>);
+
+/// The SLOD runs (one per motion model) and the subsampled run of the same size k, as the
+/// snapshots show them: (k, SLOD runs, subsampled positions).
+pub(crate) type ShownRuns<'a> = (u32, Vec<ShownSlod<'a>>, &'a [Vec<f32>; 3]);
+
+/// The snapshot panels of every scene: the reference, then SLOD tinted by cluster and
+/// subsampling at the shown size. `noun` names a particle of the scene ("star").
+pub(crate) fn snapshot_panels<'a>(
+    reference: (String, &'a [Vec<f32>; 3]),
+    shown: Option<ShownRuns<'a>>,
+    noun: &str,
+) -> Vec<Panel<'a>> {
+    let panel = |title, p: &'a [Vec<f32>; 3], cluster| Panel {
+        title,
+        x: &p[0],
+        y: &p[1],
+        cluster,
+    };
+    let mut panels = vec![panel(reference.0, reference.1, None)];
+    if let Some((k, runs, sub)) = shown {
+        for (what, clusters, slod, owners) in runs {
+            panels.push(panel(
+                format!("SLOD {what}, max cluster {k} ({clusters} clusters), tinted by cluster"),
+                slod,
+                owners,
+            ));
+        }
+        panels.push(panel(format!("subsample, every {k}th {noun}"), sub, None));
+    }
+    panels
+}
+
+/// Prints a report and where its files are.
+pub fn print(report: &Report, dir: &Path) {
+    println!(
+        "\n{}: {} particles, {} steps ({} simulated), errors against {}, speed-ups against {}",
+        report.scene,
+        report.particles,
+        report.steps,
+        report.seconds,
+        report.reference,
+        report.speed_reference
+    );
+    print!("{}", report.markdown());
+    if report
+        .rows
+        .iter()
+        .any(|r| r.density_error_in_view.is_some())
+    {
+        println!("\nwith the camera: density error in view, and popping (px of a 1080-line view):");
+        for r in &report.rows {
+            if let (Some(e), Some(p)) = (r.density_error_in_view, r.popping_px) {
+                println!(
+                    "  {:<22} step {:.3} ms  in view {e:.3}  whole scene {:.3}  popping {p:.2} px",
+                    r.label(),
+                    r.step_ms_median,
+                    r.density_error.unwrap_or(f64::NAN)
+                );
+            }
+        }
+    }
+    for r in &report.rows {
+        if let Some(errors) = &r.collider_error {
+            let e: Vec<String> = errors
+                .iter()
+                .map(|e| format!("{} {:.3}", e.collider, e.density_error))
+                .collect();
+            println!("  {}: density error near {}", r.label(), e.join(", "));
+        }
+    }
+    for r in report.rows.iter().filter(|r| r.budget_ms.is_some()) {
+        println!(
+            "  {}: budget {:.3} ms, {:.1} % of frames after the first second within 1.1 B",
+            r.label(),
+            r.budget_ms.unwrap_or(0.0),
+            100.0 * r.within_budget.unwrap_or(0.0)
+        );
+    }
+    if !report.evolution.is_empty() {
+        println!("\nenergy drift and half-mass radius once a time unit:");
+        for e in &report.evolution {
+            let drift: Vec<String> = e
+                .energy_drift
+                .iter()
+                .map(|d| d.map_or("-".into(), |d| format!("{d:.1e}")))
+                .collect();
+            let r50: Vec<String> = e
+                .lagrangian_radii
+                .iter()
+                .map(|r| format!("{:.3}", r[1]))
+                .collect();
+            println!(
+                "  {:<20} drift {}  r50 {}",
+                e.label,
+                drift.join(" "),
+                r50.join(" ")
+            );
+        }
+    }
+    println!(
+        "wrote {0}/report.json, {0}/report.csv and {0}/{{speedup,pareto,frame_time,snapshots}}.png",
+        dir.display()
+    );
+}
+
+/// The density error (as [`density_error`]) of what `cam` sees: both sets of particles
+/// projected into the image, those inside it compared over it.
+pub(crate) fn density_error_in_view(reference: &Particles, test: &Particles, cam: &Camera) -> f64 {
+    let seen = |p: &Particles| mapped(p, |x| cam.project_visible(x).map(|s| [s[0], s[1], 0.0]));
+    let image = crate::roi::Aabb::new(glam::Vec3::new(-1.0, -1.0, -1.0), glam::Vec3::ONE);
+    density_error(seen(reference).snapshot(), seen(test).snapshot(), &image)
+}
+
+/// The second difference of an image position over three frames (`s` now, `s1` and `s2`
+/// before), in pixels of a 1080-line view.
+pub(crate) fn jump_px(s: [f32; 2], s1: [f32; 2], s2: [f32; 2]) -> f64 {
+    let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
+    f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * f64::from(Camera::pixels_per_unit())
+}

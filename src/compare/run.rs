@@ -1,0 +1,488 @@
+//! `slod run`: one scene, one engine, a line about once per simulated second, per-frame
+//! records (phase times, counts, cost per item, the governor's decisions), and at the end the
+//! positions and a snapshot when asked.
+
+use super::scenes::{gravity, with_quadrupoles, SceneArgs};
+use super::{bar, median, NbodyBox};
+use crate::bandwidth::triad_gbs;
+use crate::governor::{FrameCost, Governor, Policy};
+use crate::prelude::*;
+use crate::system::field_baseline::BYTES_PER_PARTICLE;
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Largest background cluster size the governor of `slod run` may set.
+pub const GOVERNOR_MAX_CLUSTER: u32 = 512;
+
+/// One field step as `slod run --json` records it.
+#[derive(Debug, Clone, Serialize)]
+#[allow(missing_docs)]
+pub struct FieldFrame {
+    pub time: f64,
+    pub particles: usize,
+    pub clusters: usize,
+    pub mean_cluster_size: f64,
+    pub step_ms: f64,
+    pub spawn_ms: f64,
+    pub dynamics_ms: f64,
+    pub cull_ms: f64,
+    pub relocation_ms: f64,
+    pub extraction_ms: f64,
+    /// Particles inside a collider after the step (must stay 0).
+    pub penetrations: usize,
+    /// This step's births, deaths and relocations.
+    pub births: u64,
+    pub deaths: u64,
+    pub relocations: u64,
+    /// Each phase's time over its count (dynamics per body, spawn per birth, cull per death,
+    /// relocation per relocation); `null` where the count is zero.
+    pub ns_per_cluster: Option<f64>,
+    pub ns_per_birth: Option<f64>,
+    pub ns_per_death: Option<f64>,
+    pub ns_per_relocation: Option<f64>,
+    /// Cumulative since the start.
+    pub bottom_up_hops: u64,
+    pub top_down_searches: u64,
+    pub merges: u64,
+    pub splits: u64,
+    /// The governor's budget (`null` without one).
+    pub budget_ms: Option<f64>,
+    /// The frame time the governor read: the step's own clock.
+    pub frame_ms: f64,
+    /// The background ROI's maximum cluster size now (`null` without a governor).
+    pub max_cluster: Option<u32>,
+    /// Every ROI's maximum cluster size now, precedence order (`null` without a governor).
+    pub roi_max_cluster: Option<Vec<u32>>,
+}
+
+/// What `slod run fountain|cones` does besides the scene.
+#[derive(Debug, Clone, Default)]
+pub struct FieldRun {
+    /// Every particle simulated by the baseline.
+    pub no_slod: bool,
+    /// Simulated seconds.
+    pub seconds: f64,
+    /// Hold this frame budget (ms) with a governor of this policy.
+    pub budget: Option<(f64, Policy)>,
+    /// Write the live particles sorted by id here at the end.
+    pub positions_out: Option<PathBuf>,
+    /// Save the simulation here at the end.
+    pub save: Option<PathBuf>,
+    /// Start from a simulation saved here.
+    pub load: Option<PathBuf>,
+}
+
+fn file(path: &Path) -> Result<std::fs::File> {
+    std::fs::File::open(path).map_err(|e| SlodError::io(path, &e))
+}
+
+fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>> {
+    std::fs::File::create(path)
+        .map(std::io::BufWriter::new)
+        .map_err(|e| SlodError::io(path, &e))
+}
+
+/// `slod run fountain|cones`: runs `scene` as `how` says, printing as it goes, and returns the
+/// frames.
+pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame>> {
+    if how.no_slod && (how.budget.is_some() || how.save.is_some() || how.load.is_some()) {
+        return Err(SlodError::Incompatible {
+            option: "--budget-ms, --save or --load with --no-slod",
+            why: "the governor and snapshots keep a SLOD simulation",
+        });
+    }
+    if how.no_slod {
+        let gbs = triad_gbs(1 << 25, 5);
+        println!("memory bandwidth (parallel triad): {gbs:.1} GB/s");
+        let mut sim = BaselineSim::new(scene)?;
+        let mut none = |_: &mut BaselineSim, _: &FrameCost| Ok(None);
+        return field_loop(&mut sim, scene, name, how, |_| [0; 4], &mut none, Some(gbs));
+    }
+    let sim = match &how.load {
+        Some(path) => SlodSim::load(std::io::BufReader::new(file(path)?))?,
+        None => SlodSim::new(scene)?,
+    };
+    let base = (0..scene.rois.len())
+        .map(|r| sim.roi_params(r))
+        .collect::<Result<Vec<_>>>()?;
+    let mut gov = how
+        .budget
+        .map(|(b, policy)| {
+            let sizes = base.iter().map(|p| p.max_cluster).collect();
+            Governor::new(b, policy, sizes, GOVERNOR_MAX_CLUSTER)
+        })
+        .transpose()?;
+    let mut sim = sim;
+    let mut govern = |s: &mut SlodSim, c: &FrameCost| -> Result<Governed> {
+        let Some(g) = gov.as_mut() else {
+            return Ok(None);
+        };
+        let settings = g.observe(c);
+        s.apply_governor(&base, &settings)?;
+        Ok(Some((g.budget_ms(), settings.max_cluster)))
+    };
+    let counters = |s: &SlodSim| {
+        let st = s.tree_stats();
+        [
+            st.bottom_up_hops,
+            st.top_down_searches,
+            st.merges,
+            st.splits,
+        ]
+    };
+    let frames = field_loop(&mut sim, scene, name, how, counters, &mut govern, None)?;
+    if let Some(path) = &how.save {
+        sim.save(&mut create(path)?)?;
+        println!(
+            "saved the simulation at t = {:.3} s to {}",
+            sim.time(),
+            path.display()
+        );
+    }
+    Ok(frames)
+}
+
+/// What a governor decided after a frame: its budget and every ROI's size.
+type Governed = Option<(f64, Vec<u32>)>;
+
+fn field_loop<S: Simulation<Timings = StepTimings>>(
+    sim: &mut S,
+    scene: &Scene,
+    name: &str,
+    how: &FieldRun,
+    counters: impl Fn(&S) -> [u64; 4],
+    govern: &mut dyn FnMut(&mut S, &FrameCost) -> Result<Governed>,
+    bandwidth: Option<f64>,
+) -> Result<Vec<FieldFrame>> {
+    let steps = ((how.seconds / f64::from(scene.dt)).round() as usize).max(1);
+    let mut out = [Vec::new(), Vec::new(), Vec::new()];
+    let mut frames = Vec::with_capacity(steps);
+    let mut next_print = 1.0;
+    let pb = bar(steps, name);
+    for _ in 0..steps {
+        sim.advance()?;
+        pb.inc(1);
+        let t = Instant::now();
+        sim.positions_axes(&mut out);
+        std::hint::black_box(&out);
+        let extraction_ms = t.elapsed().as_secs_f64() * 1e3;
+        let tm = sim.timings();
+        let [bottom_up_hops, top_down_searches, merges, splits] = counters(sim);
+        let particles = sim.particles();
+        let clusters = sim.clusters();
+        let n = sim.counts();
+        let [ns_per_cluster, ns_per_birth, ns_per_death, ns_per_relocation] = n.ns_per_item(&tm);
+        let governed = govern(sim, &FrameCost::of_step(&tm, &n))?;
+        let f = FieldFrame {
+            time: sim.time(),
+            particles,
+            clusters,
+            mean_cluster_size: particles as f64 / clusters.max(1) as f64,
+            step_ms: tm.total(),
+            spawn_ms: tm.spawn_ms,
+            dynamics_ms: tm.dynamics_ms,
+            cull_ms: tm.cull_ms,
+            relocation_ms: tm.relocation_ms,
+            extraction_ms,
+            births: n.births,
+            deaths: n.deaths,
+            relocations: n.relocations,
+            ns_per_cluster,
+            ns_per_birth,
+            ns_per_death,
+            ns_per_relocation,
+            bottom_up_hops,
+            top_down_searches,
+            merges,
+            splits,
+            penetrations: crate::collider::penetrations(&scene.colliders, &out),
+            budget_ms: governed.as_ref().map(|g| g.0),
+            frame_ms: tm.total(),
+            max_cluster: governed.as_ref().and_then(|g| g.1.last().copied()),
+            roi_max_cluster: governed.map(|g| g.1),
+        };
+        if f.time + 1e-9 >= next_print {
+            next_print += 1.0;
+            let line = field_line(&f, bandwidth);
+            // `suspend`, not `println` on the bar: the latter prints nothing when the bar is
+            // hidden (output piped to a file).
+            pb.suspend(|| println!("{line}"));
+        }
+        frames.push(f);
+    }
+    pb.finish_and_clear();
+    print_steady_state(&frames);
+    print_governed(&frames);
+    if let Some(path) = &how.positions_out {
+        let mut p = Particles::default();
+        sim.snapshot(&mut p);
+        let mut order: Vec<usize> = (0..p.len()).collect();
+        order.sort_unstable_by_key(|&i| p.id[i]);
+        let pos: [Vec<f32>; 3] =
+            std::array::from_fn(|a| order.iter().map(|&i| p.pos[a][i]).collect());
+        write_positions(path, &pos)?;
+    }
+    Ok(frames)
+}
+
+/// The line `slod run` prints about once a simulated second.
+fn field_line(f: &FieldFrame, bandwidth: Option<f64>) -> String {
+    let mut line = format!(
+        "t={:5.2}s particles={:8} clusters={:8} mean size={:6.2}  step {:7.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}) extraction {:.3} ms",
+        f.time, f.particles, f.clusters, f.mean_cluster_size, f.step_ms, f.spawn_ms, f.dynamics_ms, f.cull_ms, f.relocation_ms, f.extraction_ms
+    );
+    let ns = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.0}"));
+    line += &format!(
+        "  births {} ({} ns each), deaths {} ({} ns), relocations {} ({} ns), {} ns a body",
+        f.births,
+        ns(f.ns_per_birth),
+        f.deaths,
+        ns(f.ns_per_death),
+        f.relocations,
+        ns(f.ns_per_relocation),
+        ns(f.ns_per_cluster)
+    );
+    if let (Some(b), Some(k)) = (f.budget_ms, f.max_cluster) {
+        line += &format!("  budget {b:.3} ms, max cluster {k}");
+    }
+    if let Some(gbs) = bandwidth {
+        let bytes = (f.particles * BYTES_PER_PARTICLE) as f64;
+        line += &format!(
+            "  dynamics moves {:.1} MB at {:.1} GB/s ({:.0}% of triad)",
+            bytes / 1e6,
+            bytes / (f.dynamics_ms * 1e6),
+            100.0 * bytes / (f.dynamics_ms * 1e6) / gbs
+        );
+    }
+    line
+}
+
+/// Writes positions (already in id order) as little-endian `f32` x, y, z per particle.
+pub fn write_positions(path: &Path, pos: &[Vec<f32>; 3]) -> Result<()> {
+    let mut bytes = Vec::with_capacity(pos[0].len() * 12);
+    for i in 0..pos[0].len() {
+        for axis in pos {
+            bytes.extend_from_slice(&axis[i].to_le_bytes());
+        }
+    }
+    std::fs::write(path, bytes).map_err(|e| SlodError::io(path, &e))?;
+    println!(
+        "wrote {} positions (sorted by id, f32 LE x y z) to {}",
+        pos[0].len(),
+        path.display()
+    );
+    Ok(())
+}
+
+/// With a governor: how well it held the budget after the first second (frames within
+/// 1.1 B), and the background size's range over the last 3 s.
+fn print_governed(frames: &[FieldFrame]) {
+    let Some(b) = frames.iter().find_map(|f| f.budget_ms) else {
+        return;
+    };
+    let after: Vec<&FieldFrame> = frames.iter().filter(|f| f.time > 1.0).collect();
+    let within = after.iter().filter(|f| f.frame_ms <= 1.1 * b).count();
+    let end = frames.last().map_or(0.0, |f| f.time);
+    let ks: Vec<u32> = frames
+        .iter()
+        .filter(|f| f.time > end - 3.0)
+        .filter_map(|f| f.max_cluster)
+        .collect();
+    let (lo, hi) = (
+        ks.iter().min().copied().unwrap_or(0),
+        ks.iter().max().copied().unwrap_or(0),
+    );
+    println!(
+        "governor: budget {b:.3} ms; after the first second {within} of {} frames ({:.1} %) within 1.1 B; background max cluster {lo}..{hi} over the last 3 s",
+        after.len(),
+        100.0 * within as f64 / after.len().max(1) as f64
+    );
+}
+
+/// Medians over the last 3 simulated seconds (the whole run if shorter): where a step's time
+/// goes once the scene is steady, per phase and per item.
+fn print_steady_state(frames: &[FieldFrame]) {
+    let Some(end) = frames.last().map(|f| f.time) else {
+        return;
+    };
+    let last: Vec<&FieldFrame> = frames.iter().filter(|f| f.time > end - 3.0).collect();
+    let med = |g: &dyn Fn(&FieldFrame) -> f64| {
+        let mut v: Vec<f64> = last.iter().map(|f| g(f)).collect();
+        median(&mut v)
+    };
+    let ns = |g: &dyn Fn(&FieldFrame) -> Option<f64>| {
+        let mut v: Vec<f64> = last.iter().filter_map(|f| g(f)).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2)
+            .map_or("-".to_string(), |x| format!("{x:.0}"))
+    };
+    println!(
+        "median of the last {} steps: step {:.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}), extraction {:.3} ms; {:.0} particles in {:.0} bodies; births {:.0} ({} ns each), deaths {:.0} ({} ns), relocations {:.0} ({} ns), {} ns a body",
+        last.len(),
+        med(&|f| f.step_ms),
+        med(&|f| f.spawn_ms),
+        med(&|f| f.dynamics_ms),
+        med(&|f| f.cull_ms),
+        med(&|f| f.relocation_ms),
+        med(&|f| f.extraction_ms),
+        med(&|f| f.particles as f64),
+        med(&|f| f.clusters as f64),
+        med(&|f| f.births as f64),
+        ns(&|f| f.ns_per_birth),
+        med(&|f| f.deaths as f64),
+        ns(&|f| f.ns_per_death),
+        med(&|f| f.relocations as f64),
+        ns(&|f| f.ns_per_relocation),
+        ns(&|f| f.ns_per_cluster),
+    );
+}
+
+/// One N-body step as `slod run --json` records it.
+#[derive(Debug, Clone, Serialize)]
+#[allow(missing_docs)]
+pub struct NbodyFrame {
+    pub time: f64,
+    pub bodies: usize,
+    pub clusters: usize,
+    pub interactions: u64,
+    pub step_ms: f64,
+    pub build_ms: f64,
+    pub force_ms: f64,
+    pub integrate_ms: f64,
+    pub relocate_ms: f64,
+    pub energy_drift: Option<f64>,
+}
+
+/// What `slod run galaxy|plummer` does besides the scene.
+#[derive(Debug, Clone, Default)]
+pub struct NbodyRun {
+    /// Every particle a body of the solver.
+    pub no_slod: bool,
+    /// Direct summation instead of Barnes-Hut.
+    pub direct: bool,
+    /// Barnes-Hut opening angle.
+    pub theta: f64,
+    /// Barnes-Hut with quadrupoles.
+    pub quadrupole: bool,
+    /// Simulated time units.
+    pub seconds: f64,
+    /// Energy every this many time units (0: start and end only; default by size).
+    pub energy_every: Option<f64>,
+    /// Write the live bodies sorted by id here at the end.
+    pub positions_out: Option<PathBuf>,
+    /// Save the simulation here at the end.
+    pub save: Option<PathBuf>,
+    /// Start from a simulation saved here.
+    pub load: Option<PathBuf>,
+}
+
+fn energy(sim: &NbodyBox, softening: f64, st: &mut ParticleStates) -> Result<f64> {
+    sim.states(st);
+    st.total_energy(softening)
+}
+
+/// `|e − e0| / |e0|`, or `None` for a system without energy (one body at rest).
+pub fn relative_drift(e: f64, e0: f64) -> Option<f64> {
+    (e0 != 0.0).then(|| ((e - e0) / e0).abs())
+}
+
+/// `slod run galaxy|plummer`: runs the scene of `a` as `how` says, printing as it goes, and
+/// returns the frames.
+pub fn nbody(a: &SceneArgs, how: &NbodyRun) -> Result<Vec<NbodyFrame>> {
+    if how.no_slod && (how.save.is_some() || how.load.is_some()) {
+        return Err(SlodError::Incompatible {
+            option: "--save or --load with --no-slod",
+            why: "snapshots keep a SLOD simulation",
+        });
+    }
+    let sc = super::scenes::scene(a, a.max_cluster)?;
+    let name = super::scenes::name(a.kind);
+    let g = with_quadrupoles(
+        gravity(how.direct, how.theta, sc.softening)?,
+        how.quadrupole,
+    );
+    let mut sim: NbodyBox = match (how.no_slod, &how.load) {
+        (true, _) => Box::new(NbodyBaseline::new(&sc, g)?),
+        (false, Some(path)) => Box::new(SlodNbody::load(std::io::BufReader::new(file(path)?))?),
+        (false, None) => Box::new(SlodNbody::new(&sc, g)?),
+    };
+    let n = sim.particles();
+    // Energy needs a full potential evaluation: every simulated time unit up to 200k
+    // particles, else only at the start and the end (unless asked).
+    let every = how
+        .energy_every
+        .unwrap_or(if n <= 200_000 { 1.0 } else { 0.0 });
+    let mut st = ParticleStates::default();
+    let e0 = energy(&sim, sc.softening, &mut st)?;
+    println!(
+        "{name} {n} stars, {} bodies, {} (theta {}, softening {}), dt {}, initial energy {e0:.6}",
+        sim.clusters(),
+        if how.no_slod { "no SLOD" } else { "SLOD" },
+        how.theta,
+        sc.softening,
+        sc.dt
+    );
+    let steps = ((how.seconds / sc.dt).round() as usize).max(1);
+    let per_unit = (1.0 / sc.dt).round().max(1.0) as usize;
+    let energy_steps = if every > 0.0 {
+        ((every / sc.dt).round() as usize).max(1)
+    } else {
+        usize::MAX
+    };
+    let mut frames = Vec::with_capacity(steps);
+    let pb = bar(steps, name);
+    for s in 1..=steps {
+        sim.advance()?;
+        pb.inc(1);
+        let tm = sim.timings();
+        let drift = if s % energy_steps == 0 || s == steps {
+            relative_drift(energy(&sim, sc.softening, &mut st)?, e0)
+        } else {
+            None
+        };
+        let f = NbodyFrame {
+            time: sim.time(),
+            bodies: n,
+            clusters: sim.clusters(),
+            interactions: sim.counts().interactions,
+            step_ms: tm.total(),
+            build_ms: tm.build_ms,
+            force_ms: tm.force_ms,
+            integrate_ms: tm.integrate_ms,
+            relocate_ms: tm.relocate_ms,
+            energy_drift: drift,
+        };
+        if s % per_unit == 0 || s == steps {
+            let line = format!(
+                "t={:6.2} bodies={} clusters={:8} interactions/step={:.3e}  step {:8.3} ms (build {:.3}, force {:.3}, integrate {:.3}, relocate {:.3})  energy drift {}",
+                f.time, f.bodies, f.clusters, f.interactions as f64, f.step_ms, f.build_ms, f.force_ms, f.integrate_ms, f.relocate_ms,
+                f.energy_drift.map_or("-".into(), |e| format!("{e:.2e}"))
+            );
+            pb.suspend(|| println!("{line}"));
+        }
+        frames.push(f);
+    }
+    pb.finish_and_clear();
+    let mut v: Vec<f64> = frames.iter().map(|f| f.step_ms).collect();
+    println!(
+        "median step {:.3} ms over {} steps",
+        median(&mut v),
+        v.len()
+    );
+    if let Some(path) = &how.save {
+        sim.save(&mut create(path)?)?;
+        println!(
+            "saved the simulation at t = {:.3} to {}",
+            sim.time(),
+            path.display()
+        );
+    }
+    if let Some(path) = &how.positions_out {
+        // N-body positions come in id order already.
+        let mut pos = [Vec::new(), Vec::new(), Vec::new()];
+        sim.positions_axes(&mut pos);
+        write_positions(path, &pos)?;
+    }
+    Ok(frames)
+}

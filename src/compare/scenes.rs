@@ -1,0 +1,179 @@
+//! The scenes `slod run` and `slod compare` build from command-line knobs: the fountain and
+//! the cones from [`FieldArgs`], the galaxy and the Plummer sphere from [`SceneArgs`], and the
+//! gravity solver.
+
+use crate::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
+use crate::motion::{MotionModel, SplitRule};
+use crate::scene::cones::{cones, ConesConfig};
+use crate::scene::fountain::{fountain, FountainConfig, Scale};
+use crate::scene::galaxy::{galaxy, GalaxyConfig};
+use crate::scene::plummer::{plummer, PlummerConfig};
+use crate::scene::{NbodyScene, Scene};
+
+/// Which N-body scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    /// The rotating disk galaxy.
+    Galaxy,
+    /// The equal-mass Plummer sphere.
+    Plummer,
+}
+
+/// N-body scene knobs the command line sets.
+#[derive(Debug, Clone, Copy)]
+#[allow(missing_docs)]
+pub struct SceneArgs {
+    pub kind: Kind,
+    pub stars: usize,
+    pub seed: u64,
+    pub max_cluster: u32,
+    pub heavy_max_cluster: Option<u32>,
+    pub softening: Option<f64>,
+    pub breadth: Option<f32>,
+    pub cell_breadths: Option<f32>,
+    pub bypass: bool,
+    pub model: MotionModel,
+}
+
+/// The scene's name in reports.
+pub fn name(kind: Kind) -> &'static str {
+    match kind {
+        Kind::Galaxy => "galaxy",
+        Kind::Plummer => "plummer",
+    }
+}
+
+/// The scene for `a` at maximum cluster size `k`.
+pub fn scene(a: &SceneArgs, k: u32) -> crate::Result<NbodyScene> {
+    match a.kind {
+        Kind::Galaxy => {
+            let d = GalaxyConfig::default();
+            galaxy(&GalaxyConfig {
+                stars: a.stars,
+                seed: a.seed,
+                max_cluster: k,
+                heavy_max_cluster: a.heavy_max_cluster.unwrap_or(1),
+                softening: a.softening.unwrap_or(d.softening),
+                breadth: a.breadth,
+                cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
+                bypass: a.bypass,
+                model: a.model,
+                ..d
+            })
+        }
+        Kind::Plummer => {
+            let d = PlummerConfig::default();
+            plummer(&PlummerConfig {
+                bodies: a.stars,
+                seed: a.seed,
+                max_cluster: k,
+                softening: a.softening.unwrap_or(d.softening),
+                model: a.model,
+                ..d
+            })
+        }
+    }
+}
+
+/// Direct summation or Barnes-Hut (monopoles) at `theta`.
+pub fn gravity(direct: bool, theta: f64, softening: f64) -> crate::Result<Gravity> {
+    Ok(if direct {
+        Gravity::Direct(DirectSum::new(softening)?)
+    } else {
+        Gravity::BarnesHut(BarnesHut::new(theta, softening)?)
+    })
+}
+
+/// Turns on quadrupole moments when the solver is Barnes-Hut.
+pub fn with_quadrupoles(g: Gravity, on: bool) -> Gravity {
+    match g {
+        Gravity::BarnesHut(b) => Gravity::BarnesHut(b.with_quadrupoles(on)),
+        d => d,
+    }
+}
+
+/// Which field scene.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FieldKind {
+    /// The three-stream fountain.
+    Fountain,
+    /// Two streams falling on two cones (Fig. 7).
+    Cones,
+}
+
+/// Field scene knobs the command line sets.
+#[derive(Debug, Clone, Copy)]
+pub struct FieldArgs {
+    /// Which scene.
+    pub kind: FieldKind,
+    /// Paper or large.
+    pub scale: Scale,
+    /// The emitters' seed.
+    pub seed: u64,
+    /// The background ROI's maximum cluster size.
+    pub max_cluster: u32,
+    /// How clusters' members move.
+    pub model: MotionModel,
+    /// When linear clusters split (fountain).
+    pub split_rule: SplitRule,
+    /// Emitter clusters keep their first particle's velocity (§5.1; fountain).
+    pub first_particle_velocity: bool,
+    /// Grid cell edge in breadths (fountain; default [`crate::roi::CELL_BREADTHS`]).
+    pub cell_breadths: Option<f32>,
+    /// Maximum cluster size in the emitters' ROIs (fountain).
+    pub emitter_max_cluster: Option<u32>,
+}
+
+impl FieldArgs {
+    /// The defaults of `slod run` for `kind`.
+    pub fn new(kind: FieldKind) -> Self {
+        Self {
+            kind,
+            scale: Scale::Paper,
+            seed: 1,
+            max_cluster: 16,
+            model: MotionModel::default(),
+            split_rule: SplitRule::default(),
+            first_particle_velocity: false,
+            cell_breadths: None,
+            emitter_max_cluster: None,
+        }
+    }
+}
+
+/// The field scene's name in reports.
+pub fn field_name(kind: FieldKind) -> &'static str {
+    match kind {
+        FieldKind::Fountain => "fountain",
+        FieldKind::Cones => "cones",
+    }
+}
+
+/// The field scene for `a`.
+pub fn field_scene(a: &FieldArgs) -> crate::Result<Scene> {
+    if a.kind == FieldKind::Cones {
+        let d = ConesConfig::default();
+        return cones(&ConesConfig {
+            seed: a.seed,
+            max_cluster: a.max_cluster,
+            model: a.model,
+            rate: match a.scale {
+                Scale::Paper => d.rate,
+                Scale::Large => 60.0 * d.rate,
+            },
+            ..d
+        });
+    }
+    let d = FountainConfig::default();
+    fountain(&FountainConfig {
+        scale: a.scale,
+        seed: a.seed,
+        max_cluster: a.max_cluster,
+        first_particle_velocity: a.first_particle_velocity,
+        model: a.model,
+        split_rule: a.split_rule,
+        cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
+        emitter_max_cluster: a.emitter_max_cluster,
+        ..d
+    })
+}
