@@ -510,7 +510,7 @@ impl SlodNbody {
             }
             let (lo, hi) = cl.position_bounds(c);
             self.radius2[i] = radius2(lo, hi);
-            if rules::overstretched(lo, hi, rois[cl.roi[i] as usize].roi.params.max_breadth) {
+            if rois[cl.roi[i] as usize].limits().overstretched(lo, hi) {
                 split.push(c);
             }
         }

@@ -640,20 +640,17 @@ impl SlodSim {
             while i < n {
                 let p0 = batch.get(i);
                 let r = self.tree.master_find(p0.pos, p0.mass);
-                let roi = &self.tree.rois()[r as usize].roi;
-                let params = roi.params;
-                let (reach, cos_theta) = (2.0 * params.max_breadth, f64::from(params.theta).cos());
+                let t = &self.tree.rois()[r as usize];
+                let (limits, params) = (*t.limits(), t.roi.params);
                 let v0 = p0.vel.as_dvec3().to_array();
                 let (mut lo, mut hi) = (p0.pos, p0.pos);
                 let mut j = i + 1;
-                while j < n && j - i < params.max_cluster as usize {
+                while j < n && !limits.is_full(j - i) {
                     let p = batch.get(j);
                     let (l, h) = (lo.min(p.pos), hi.max(p.pos));
-                    let fits = (h - l).max_element() <= reach;
+                    let fits = limits.spans_within(f64::from((h - l).max_element()));
                     let v = p.vel.as_dvec3().to_array();
-                    if !fits
-                        || !rules::velocities_compatible(v0, v, cos_theta, f64::from(params.lambda))
-                    {
+                    if !fits || !limits.velocities_compatible(v0, v) {
                         break;
                     }
                     (lo, hi) = (l, h);
@@ -867,7 +864,7 @@ impl SlodSim {
         split.clear();
         for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
             let i = c as usize;
-            let params = &self.tree.rois()[cl.roi[i] as usize].roi.params;
+            let limits = self.tree.rois()[cl.roi[i] as usize].limits();
             let fires = match self.split_rule {
                 SplitRule::Error => {
                     if k == 0.0 {
@@ -880,11 +877,11 @@ impl SlodSim {
                     };
                     let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
                     let err = rules::linear_error(k, shear, dv, dev(1), cl.age[i]);
-                    err > f64::from(params.tolerance)
+                    limits.past_tolerance(err)
                 }
                 SplitRule::Extent => {
                     let (lo, hi) = cl.position_bounds(c);
-                    rules::overstretched(lo, hi, params.max_breadth)
+                    limits.overstretched(lo, hi)
                 }
             };
             if fires {

@@ -5,7 +5,7 @@
 
 use super::grid::UniformGrid;
 use super::kd::KdNode;
-use super::{rules, SlodTree, MERGE_CANDIDATES};
+use super::{SlodTree, MERGE_CANDIDATES};
 use crate::cluster::{Clusters, MemberState};
 use crate::store::{ParticleStore, NONE};
 use glam::Vec3;
@@ -68,25 +68,16 @@ impl SlodTree {
         let r = self.master_find(pos, m.mass);
         let leaf = self.leaf_in(r, pos, speed, m.mass);
         let t = &self.rois[r as usize];
-        let params = t.roi.params;
-        let reach = 2.0 * params.max_breadth;
+        let limits = t.limits;
         for &c in &self.arena.clusters[leaf as usize] {
-            if clusters.size(c) >= params.max_cluster as usize {
+            if limits.is_full(clusters.size(c)) {
                 continue;
             }
-            if !rules::velocities_compatible(
-                clusters.velocity_of(c),
-                m.vel,
-                t.cos_theta,
-                f64::from(params.lambda),
-            ) {
+            if !limits.velocities_compatible(clusters.velocity_of(c), m.vel) {
                 continue;
             }
-            let (lo, hi) = clusters.position_bounds(c);
-            let fits =
-                (0..3).all(|a| m.pos[a].max(hi[a]) - m.pos[a].min(lo[a]) <= f64::from(reach));
-            if fits {
-                clusters.join(store, c, m, params.first_particle_velocity);
+            if limits.within_reach((m.pos, m.pos), clusters.position_bounds(c)) {
+                clusters.join(store, c, m, t.roi.params.first_particle_velocity);
                 return;
             }
         }
@@ -134,22 +125,10 @@ impl SlodTree {
         b: u32,
         bounds_b: &([f64; 3], [f64; 3]),
     ) -> bool {
-        let t = &self.rois[r as usize];
-        let params = &t.roi.params;
-        if clusters.size(a) + clusters.size(b) > params.max_cluster as usize {
-            return false;
-        }
-        if !rules::velocities_compatible(
-            clusters.velocity_of(a),
-            clusters.velocity_of(b),
-            t.cos_theta,
-            f64::from(params.lambda),
-        ) {
-            return false;
-        }
-        let ((la, ha), (lb, hb)) = (clusters.position_bounds(a), bounds_b);
-        let reach = 2.0 * f64::from(params.max_breadth);
-        (0..3).all(|ax| ha[ax].max(hb[ax]) - la[ax].min(lb[ax]) <= reach)
+        let limits = &self.rois[r as usize].limits;
+        limits.can_hold(clusters.size(a) + clusters.size(b))
+            && limits.velocities_compatible(clusters.velocity_of(a), clusters.velocity_of(b))
+            && limits.within_reach(clusters.position_bounds(a), *bounds_b)
     }
 
     /// Places cluster `c` into `leaf` of ROI `r`: splits it if it exceeds the ROI's maximum
@@ -163,13 +142,13 @@ impl SlodTree {
         leaf: u32,
     ) {
         clusters.roi[c as usize] = r;
-        if clusters.size(c) > self.rois[r as usize].roi.params.max_cluster as usize {
-            let max = self.rois[r as usize].roi.params.max_cluster as usize;
-            self.split_cluster(clusters, store, c, r, leaf, max);
+        let limits = self.rois[r as usize].limits;
+        if limits.too_big(clusters.size(c)) {
+            self.split_cluster(clusters, store, c, r, leaf, limits.max_cluster());
             return;
         }
         let n = self.arena.clusters[leaf as usize].len();
-        let room = self.rois[r as usize].roi.params.max_cluster as usize - clusters.size(c);
+        let room = limits.room(clusters.size(c));
         // A full cluster cannot merge: skip the search. Otherwise the search is bounded: the
         // last MERGE_CANDIDATES of the leaf, the most recent arrivals, which in a stream are
         // the nearest.

@@ -6,8 +6,8 @@
 //! changes (§4: ROIs move, resize and change parameters). The stages that maintain it are each
 //! in a file of their own, as `impl SlodTree` blocks: insertion, placement and merging
 //! (`insertion.rs`, §4.3, Fig. 3), leaf and cluster splitting and pruning (`splitting.rs`,
-//! §4.1–4.2), relocation of clusters that crossed a cell boundary ([`relocate`], §4.3). The
-//! merge rules are in [`rules`].
+//! §4.1–4.2), relocation of clusters that crossed a cell boundary ([`relocate`], §4.3). Every
+//! merge and split decision asks the ROI's [`rules::Limits`].
 
 pub mod grid;
 mod insertion;
@@ -23,6 +23,7 @@ use crate::store::ParticleStore;
 use glam::Vec3;
 use grid::UniformGrid;
 use kd::KdArena;
+use rules::Limits;
 use serde::Serialize;
 
 /// Deepest a k-D tree under one cell may grow.
@@ -45,25 +46,27 @@ pub const SPLIT_DEPTH: u8 = 4;
 /// many clusters that may not merge (θ, λ) crowd one grid cell.
 pub const LEAF_CLUSTERS: usize = 16;
 
-/// One ROI subtree: the ROI and its grid.
+/// One ROI subtree: the ROI, its grid and its merge and split limits.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct RoiTree {
     /// The region and its parameters.
     pub roi: Roi,
     /// The uniform grid over it.
     pub grid: UniformGrid,
-    cos_theta: f64,
+    limits: Limits,
 }
 
 impl RoiTree {
     fn new(roi: Roi) -> Result<Self> {
         let grid = UniformGrid::new(&roi)?;
-        let cos_theta = f64::from(roi.params.theta).cos();
-        Ok(Self {
-            roi,
-            grid,
-            cos_theta,
-        })
+        let limits = Limits::new(&roi.params);
+        Ok(Self { roi, grid, limits })
+    }
+
+    /// The limits every merge and split decision in this ROI reads (from `roi.params`).
+    #[inline]
+    pub fn limits(&self) -> &Limits {
+        &self.limits
     }
 }
 
@@ -174,7 +177,7 @@ impl SlodTree {
         if relay {
             self.replace_roi(clusters, store, r, roi)
         } else {
-            self.rois[r].cos_theta = f64::from(params.theta).cos();
+            self.rois[r].limits = Limits::new(&params);
             self.rois[r].roi.params = params;
             Ok(())
         }

@@ -1,8 +1,13 @@
-//! Merge rules (§4.1) and the merge error bounds of §6.2.
+//! Merge and split rules (§4.1) and the merge error bounds of §6.2.
 //!
 //! Two clusters in one cell merge when the result stays within the maximum cluster size, their
 //! velocities are within angle θ and their speeds within ratio λ, and the merged box of member
 //! offsets stays within twice the maximum breadth (breadth is a goal, not a hard cap: §4.1).
+//! A cluster over the maximum size is split until every piece fits.
+//!
+//! Every merge and split decision of the tree, of the field simulation's batched births and
+//! split rules and of the N-body engine's split rules goes through one ROI's [`Limits`], built
+//! from its [`RoiParams`]; the tree keeps one per ROI (`RoiTree::limits`).
 //!
 //! The paper bounds cluster α's change on absorbing β (weight `w = β/(α+β)`) by
 //! `Δsp ≤ w·|v_α|·(λ−1)` and `Δdir ≤ w·θ`. Both are first-order: the merged velocity is
@@ -51,8 +56,109 @@
 //! step after step while it stays concentrated, so a star passing through a swarm meets its
 //! members one by one.
 
+use crate::roi::RoiParams;
+
 /// Speeds below this (m/s) count as "at rest": the angle is undefined, only rest merges rest.
 pub const REST_SPEED: f64 = 1e-6;
+
+/// One ROI's merge and split limits, read once from its [`RoiParams`] in the form the tests
+/// compare against: sizes as `usize`, the merge reach (twice the breadth), cos θ, λ and the
+/// linear model's tolerance in `f64`.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Limits {
+    max_cluster: usize,
+    reach: f64,
+    cos_theta: f64,
+    lambda: f64,
+    tolerance: f64,
+}
+
+impl Limits {
+    /// The limits of an ROI with parameters `params`.
+    ///
+    /// ```
+    /// use slod::roi::RoiParams;
+    /// use slod::tree::rules::Limits;
+    /// let limits = Limits::new(&RoiParams::new(4, 0.5, 0.3, 1.2).unwrap());
+    /// assert!(limits.can_hold(4) && limits.too_big(5));
+    /// assert_eq!(limits.room(1), 3);
+    /// ```
+    pub fn new(params: &RoiParams) -> Self {
+        Self {
+            max_cluster: params.max_cluster as usize,
+            reach: 2.0 * f64::from(params.max_breadth),
+            cos_theta: f64::from(params.theta).cos(),
+            lambda: f64::from(params.lambda),
+            tolerance: f64::from(params.tolerance),
+        }
+    }
+
+    /// The maximum cluster size.
+    #[inline]
+    pub fn max_cluster(&self) -> usize {
+        self.max_cluster
+    }
+
+    /// May a cluster have `size` members?
+    #[inline]
+    pub fn can_hold(&self, size: usize) -> bool {
+        size <= self.max_cluster
+    }
+
+    /// Is a cluster of `size` members too big, so that it must be split?
+    #[inline]
+    pub fn too_big(&self, size: usize) -> bool {
+        size > self.max_cluster
+    }
+
+    /// Is a cluster of `size` members full, so that nothing may join it?
+    #[inline]
+    pub fn is_full(&self, size: usize) -> bool {
+        size >= self.max_cluster
+    }
+
+    /// Members a cluster of `size` may still take (`size` must not be [`Self::too_big`]).
+    #[inline]
+    pub fn room(&self, size: usize) -> usize {
+        self.max_cluster - size
+    }
+
+    /// Are velocities `a` and `b` within the ROI's θ and λ ([`velocities_compatible`])?
+    #[inline]
+    pub fn velocities_compatible(&self, a: [f64; 3], b: [f64; 3]) -> bool {
+        velocities_compatible(a, b, self.cos_theta, self.lambda)
+    }
+
+    /// Does the union of boxes `lo_a..hi_a` and `lo_b..hi_b` stay within the merge reach
+    /// (twice the maximum breadth) on every axis?
+    #[inline]
+    pub fn within_reach(
+        &self,
+        (lo_a, hi_a): ([f64; 3], [f64; 3]),
+        (lo_b, hi_b): ([f64; 3], [f64; 3]),
+    ) -> bool {
+        (0..3).all(|ax| hi_a[ax].max(hi_b[ax]) - lo_a[ax].min(lo_b[ax]) <= self.reach)
+    }
+
+    /// Is a run of particles spanning at most `extent` on every axis within the merge reach?
+    #[inline]
+    pub fn spans_within(&self, extent: f64) -> bool {
+        extent <= self.reach
+    }
+
+    /// The extent rule ([`overstretched`]) with this ROI's breadth.
+    #[inline]
+    pub fn overstretched(&self, lo: [f64; 3], hi: [f64; 3]) -> bool {
+        wider_than(lo, hi, self.reach)
+    }
+
+    /// The linear model's error rule: is the estimated position error `error`
+    /// ([`linear_error`]) past the ROI's tolerance?
+    #[inline]
+    pub fn past_tolerance(&self, error: f64) -> bool {
+        error > self.tolerance
+    }
+}
 
 /// Whether velocities `a` and `b` satisfy the θ/λ limits (`cos_theta = cos θ`).
 #[inline]
@@ -135,6 +241,11 @@ pub const CONCENTRATION_MAX: f64 = 2.0;
 /// any side is wider than twice the ROI's maximum breadth.
 #[inline]
 pub fn overstretched(lo: [f64; 3], hi: [f64; 3], max_breadth: f32) -> bool {
-    let reach = 2.0 * f64::from(max_breadth);
+    wider_than(lo, hi, 2.0 * f64::from(max_breadth))
+}
+
+/// Is any side of the box `lo..hi` wider than `reach`?
+#[inline]
+fn wider_than(lo: [f64; 3], hi: [f64; 3], reach: f64) -> bool {
     (0..3).any(|a| hi[a] - lo[a] > reach)
 }
