@@ -256,7 +256,7 @@ pub fn accel_pot64(t: [f64; 3], s: &SourceList64, eps2: f64) -> ([f64; 3], f64) 
 
 #[cfg(test)]
 mod tests {
-    use super::portable::accel_pot64_lanes;
+    use super::portable::{accel_lanes, accel_pot64_lanes};
     use super::*;
 
     fn list(n: usize) -> SourceList {
@@ -280,13 +280,17 @@ mod tests {
         let s = list(101);
         let t = [0.2, 0.3, 0.4];
         for eps2 in [0.0, 1e-4] {
-            let (a, r) = (accel(t, &s, eps2), accel_scalar(t, &s, eps2));
-            for k in 0..3 {
-                assert!(
-                    (a[k] - r[k]).abs() <= 1e-5 * r[k].abs().max(1.0),
-                    "{a:?} {r:?}"
-                );
-                assert!(a[k].is_finite());
+            let r = accel_scalar(t, &s, eps2);
+            // The dispatched build (AVX2 where the CPU has it) and the portable lane kernel,
+            // which an AVX2 machine would otherwise never run.
+            for a in [accel(t, &s, eps2), accel_lanes(t, &s, eps2)] {
+                for k in 0..3 {
+                    assert!(
+                        (a[k] - r[k]).abs() <= 1e-5 * r[k].abs().max(1.0),
+                        "{a:?} {r:?}"
+                    );
+                    assert!(a[k].is_finite());
+                }
             }
             let (p, q) = (potential(t, &s, eps2), potential_scalar(t, &s, eps2));
             assert!((p - q).abs() <= 1e-5 * q.abs());
