@@ -1,7 +1,14 @@
 //! The k-D trees under grid cells (§4.2): nodes in one index arena (`Vec` of nodes, `u32`
 //! handles, `NONE` for "none", a free list), leaf payloads (cluster lists) in a parallel `Vec`.
-//! A leaf splits in two when a cluster in it exceeds the maximum cluster size; siblings are
-//! pruned back into their parent when clusters merge back or leave.
+//! Every node keeps its cell's box; children are told apart by the split plane alone.
+//!
+//! The arena only allocates, splits, descends and frees; when to split and prune is decided
+//! in `splitting.rs`: a leaf splits at the median of its clusters' centres when it passes
+//! [`LEAF_CLUSTERS`](super::LEAF_CLUSTERS) clusters (down to [`SPLIT_DEPTH`](super::SPLIT_DEPTH)),
+//! and at each halving of an oversized cluster whose median plane falls strictly inside the
+//! cell (down to [`MAX_DEPTH`](super::MAX_DEPTH)). A leaf and its leaf sibling are pruned back
+//! into their parent when one is empty or both together hold at most half of `LEAF_CLUSTERS`,
+//! and a cell root left empty is freed.
 
 use crate::store::NONE;
 use glam::Vec3;

@@ -33,12 +33,13 @@ pub const MAX_DEPTH: u8 = 40;
 /// search is bounded, whatever the leaf holds.
 pub const MERGE_CANDIDATES: usize = 8;
 
-/// A crowded leaf this deep no longer splits: a cell's k-D tree has at most `2^SPLIT_DEPTH`
-/// leaves. With the bounded merge search ([`MERGE_CANDIDATES`]) and O(1) removal a long leaf
-/// costs nothing per operation, while every level costs a descent step (a cache miss) on each
-/// relocation. Measured during development on the large fountain (rigid, max cluster 32, cell
-/// edge 8 breadths, median step over the last 3 s, with a switch since removed): depth 0
-/// 2.9 ms, 4 2.7 ms, 10 with rebalancing 6–19 ms.
+/// A crowded leaf this deep no longer splits: crowding gives a cell's k-D tree at most
+/// `2^SPLIT_DEPTH` leaves (the halving of an oversized cluster may split deeper, down to
+/// [`MAX_DEPTH`]). With the bounded merge search ([`MERGE_CANDIDATES`]) and O(1) removal a
+/// long leaf costs nothing per operation, while every level costs a descent step (a cache
+/// miss) on each relocation. Measured during development on the large fountain (rigid, max
+/// cluster 32, cell edge 8 breadths, median step over the last 3 s, with a switch since
+/// removed): depth 0 2.9 ms, 4 2.7 ms, 10 with rebalancing 6–19 ms.
 pub const SPLIT_DEPTH: u8 = 4;
 
 /// A leaf holding more clusters than this splits at the median of their centres (the k-D
@@ -73,9 +74,12 @@ impl RoiTree {
 /// Counters of tree maintenance, cumulative since the tree was built.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, serde::Deserialize)]
 pub struct TreeStats {
-    /// Clusters that left their leaf and were placed again (§4.3).
+    /// Clusters placed again because they left their grid cell or, in a top-down pass, were
+    /// inside an ROI of higher precedence (§4.3).
     pub relocations: u64,
-    /// Parent steps taken by bottom-up searches (leaf → parent → … → grid).
+    /// Steps up taken by bottom-up searches: one each, from the leaf straight to its ROI's
+    /// grid (every k-D node has its cell's box, so the k-D parents cannot hold a cluster that
+    /// left the cell; see [`relocate`]).
     pub bottom_up_hops: u64,
     /// Searches from the master node through the ROIs in precedence order.
     pub top_down_searches: u64,
@@ -83,7 +87,8 @@ pub struct TreeStats {
     pub inserts: u64,
     /// Cluster merges.
     pub merges: u64,
-    /// Clusters split because they exceeded their ROI's maximum size.
+    /// Clusters split because they exceeded their ROI's maximum size or a split rule halved
+    /// them (the linear model's error, extent and concentration rules).
     pub splits: u64,
     /// k-D sibling pairs pruned back into their parent.
     pub prunes: u64,

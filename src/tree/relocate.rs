@@ -12,17 +12,21 @@
 //! which merge partners are sought, and clusters of one cell move coherently, so a leaf's
 //! clusters stay neighbours. Field forces never read the tree, so this changes no dynamics.
 //!
-//! Bottom-up search cannot see a higher-precedence ROI that overlaps, so every
-//! `topdown_every` steps a pass sends clusters that moved into such an ROI through the master
-//! node.
-
+//! Bottom-up search cannot see a higher-precedence ROI that overlaps, so a top-down pass
+//! (§4.3: "we occasionally have to perform a top down search") sends every cluster now inside
+//! an ROI of higher precedence than its own through the master node. The caller asks for it:
+//! the field simulation every `topdown_every` steps; the N-body engine never (its ROIs are
+//! mass bands over all space, and a cluster's band does not change as it moves).
 //!
-//! **The cell test is its own vectorised pass.** Each cluster carries its cell's box
-//! (`Clusters::cell_lo`/`cell_hi`, set when it is placed), so the test is six compares over
-//! SoA lanes, branch-free, and only the clusters that fail it are visited (measured against
-//! the test fused into the dynamics loop: a branch and a push per cluster stopped that loop
-//! vectorising). ROIs with physical axes need the speed bin as well, and the periodic
-//! top-down pass needs the master node, so those take the general per-cluster path.
+//! **Two paths.** Where every ROI is a box or the background and none has physical axes or a
+//! mass band, the tests are one vectorised pass: each cluster carries its cell's box
+//! (`Clusters::cell_lo`/`cell_hi`, set when it is placed), so the cell test is six compares
+//! over SoA lanes, branch-free, and the top-down pass adds a box test per bounded ROI to the
+//! same pass; only the clusters that fail are visited (measured against the test fused into
+//! the dynamics loop: a branch and a push per cluster stopped that loop vectorising).
+//! Otherwise (`SlodTree::physical`) every cluster is tested one by one: physical axes need
+//! its speed bin, mass bands its mean mass, and a view cone's grid is laid over the cone's
+//! box, so a cluster can leave the cone without leaving its cell.
 
 use super::SlodTree;
 use crate::cluster::Clusters;
