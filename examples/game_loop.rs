@@ -37,19 +37,14 @@ fn main() -> slod::Result<()> {
         Region::Everywhere { grid: world },
         RoiParams::new(32, 0.5, 0.5, 1.5)?,
     )?;
-    let scene = Scene {
-        name: "sparks".into(),
-        forces: FieldForces::new(Vec3::new(0.0, -9.81, 0.0), Some(0.05), None)?,
-        emitters: vec![sparks],
-        floor: Some(0.0),
-        rois: vec![near, background],
-        dt: 1.0 / 60.0,
-        view: world,
-        topdown_every: 10,
-        model: MotionModel::Linear,
-        split_rule: SplitRule::default(),
-        colliders: Vec::new(),
-    };
+    let forces = FieldForces::new(Vec3::new(0.0, -9.81, 0.0), Some(0.05), None)?;
+    let scene = Scene::builder(1.0 / 60.0, forces) // checked in build()
+        .emitter(sparks)
+        .floor(0.0)
+        .roi(near)
+        .roi(background) // the last ROI covers all space
+        .model(MotionModel::Linear)
+        .build()?;
     let mut sim = SlodSim::new(&scene)?;
     sim.record_events(true);
     let mut vertex_buffer: Vec<[f32; 3]> = Vec::new();

@@ -19,25 +19,25 @@ use glam::Vec3;
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct Emitter {
     /// Nozzle position.
-    pub position: Vec3,
+    pub(crate) position: Vec3,
     /// Unit direction of the cone's axis.
-    pub direction: Vec3,
+    pub(crate) direction: Vec3,
     /// Cone half-angle, radians.
-    pub spread: f32,
+    pub(crate) spread: f32,
     /// Mean launch speed, m/s.
-    pub speed: f32,
+    pub(crate) speed: f32,
     /// Relative speed jitter: speed is uniform in `speed·(1 ± jitter)`.
-    pub speed_jitter: f32,
+    pub(crate) speed_jitter: f32,
     /// Particles per second.
-    pub rate: f32,
+    pub(crate) rate: f32,
     /// Mean lifetime, s.
-    pub lifetime: f32,
+    pub(crate) lifetime: f32,
     /// Relative lifetime jitter.
-    pub lifetime_jitter: f32,
+    pub(crate) lifetime_jitter: f32,
     /// Mass of each particle.
-    pub mass: f32,
+    pub(crate) mass: f32,
     /// Emission starts at this simulated time.
-    pub start: f64,
+    pub(crate) start: f64,
     seed: u32,
     serial: u32,
     carry: f64,
@@ -138,6 +138,13 @@ impl Emitter {
             spec.lifetime_jitter,
             "must be in [0, 1)",
         )?;
+        if !spec.start.is_finite() {
+            return Err(SlodError::BadParameter {
+                name: "start",
+                value: spec.start,
+                why: "must be finite",
+            });
+        }
         finite("emitter mass", "m", spec.mass)?;
         if spec.mass < 0.0 {
             return Err(SlodError::NegativeMass(spec.mass));

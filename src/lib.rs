@@ -97,7 +97,7 @@ pub mod prelude {
     pub use crate::roi::{Aabb, PhysicalAxis, Quantity, Region, Roi, RoiParams};
     pub use crate::scene::fountain::{fountain, FountainConfig, Scale};
     pub use crate::scene::NbodyScene;
-    pub use crate::scene::Scene;
+    pub use crate::scene::{Scene, SceneBuilder};
     pub use crate::store::{Body, ParticleId, ParticleInit};
     pub use crate::system::{
         BaselineSim, Event, NbodyBaseline, NbodyTimings, ParticleStates, Particles, Simulation,

@@ -12,13 +12,11 @@ fn params() -> RoiParams {
 fn sim() -> SlodSim {
     let grid = Aabb::new(Vec3::splat(-1.0), Vec3::splat(1.0));
     let scene = Scene {
-        name: "t".into(),
         forces: FieldForces::new(Vec3::ZERO, None, None).unwrap(),
         emitters: vec![],
         floor: None,
         rois: vec![Roi::new("bg", Region::Everywhere { grid }, params()).unwrap()],
         dt: 0.01,
-        view: grid,
         topdown_every: 1,
         model: MotionModel::Linear,
         split_rule: SplitRule::Error,

@@ -88,13 +88,11 @@ fn scene() -> Scene {
     )
     .unwrap();
     Scene {
-        name: "bookkeeping".into(),
         forces: FieldForces::new(Vec3::new(0.0, -1.0, 0.0), Some(0.1), None).unwrap(),
         emitters: Vec::new(),
         floor: None,
         rois: vec![fine, speedy, bg],
         dt: 0.05,
-        view: grid,
         topdown_every: 3,
         model: MotionModel::Rigid,
         split_rule: SplitRule::default(),

@@ -39,13 +39,11 @@ fn scene(kind: u8, model: MotionModel, drag: bool) -> Scene {
         ..RoiParams::new(64, 0.5, 1.0, 2.0).unwrap()
     };
     Scene {
-        name: "collider test".into(),
         forces: FieldForces::new(Vec3::new(0.0, -9.81, 0.0), drag.then_some(0.05), None).unwrap(),
         emitters: Vec::new(),
         floor: None,
         rois: vec![Roi::new("background", Region::Everywhere { grid }, params).unwrap()],
         dt: 1.0 / 60.0,
-        view: grid,
         topdown_every: 4,
         model,
         split_rule: SplitRule::default(),

@@ -21,13 +21,11 @@ fn background(max_cluster: u32, theta: f32, lambda: f32) -> Roi {
 
 fn scene(rois: Vec<Roi>, emitters: Vec<Emitter>, gravity: Vec3) -> Scene {
     Scene {
-        name: "test".into(),
         forces: FieldForces::new(gravity, Some(0.05), None).unwrap(),
         emitters,
         floor: None,
         rois,
         dt: 1.0 / 60.0,
-        view: Aabb::new(Vec3::splat(-20.0), Vec3::splat(20.0)),
         topdown_every: 5,
         model: MotionModel::Linear,
         split_rule: SplitRule::Error,
@@ -64,7 +62,7 @@ fn splitting_conserves_count_mass_and_momentum() {
     sim.set_roi_region(0, region).unwrap();
     sim.check_invariants().unwrap();
     assert!(
-        sim.tree().stats.splits > 0,
+        sim.tree().stats().splits > 0,
         "lowering the maximum size split clusters"
     );
     assert!(sim.clusters() > before_clusters);

@@ -152,14 +152,12 @@ fn two_body_orbit_error(gravity: Gravity) -> f64 {
         });
     }
     let scene = slod::scene::NbodyScene {
-        name: "two-body".into(),
         bodies,
         rois: Vec::new(),
         heavy_rois: 0,
         bypass: false,
         dt: 2.0 * std::f64::consts::PI / 20_000.0,
         softening: 0.0,
-        view: slod::roi::Aabb::new(glam::Vec3::splat(-1.0), glam::Vec3::splat(1.0)),
         model: Default::default(),
     };
     let mut sim = NbodyBaseline::new(&scene, gravity).unwrap();

@@ -149,15 +149,16 @@ fn linear_clusters_follow_drag_and_wind_where_rigid_ones_do_not() {
     );
 }
 
-/// The fountain moved by `shift`: emitters, ROI boxes, the background grid and the view.
+/// The fountain moved by `shift`: emitters, ROI boxes and the background grid.
 fn shifted(mut scene: Scene, shift: Vec3) -> Scene {
     for e in &mut scene.emitters {
-        e.position += shift;
+        let mut spec = e.spec();
+        spec.position += shift;
+        e.set_spec(spec).unwrap();
     }
     for r in &mut scene.rois {
         r.region = r.region.translated(shift);
     }
-    scene.view = Aabb::new(scene.view.min + shift, scene.view.max + shift);
     scene
 }
 

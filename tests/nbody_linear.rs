@@ -32,14 +32,12 @@ fn scene(bodies: Vec<Body>, k: u32, breadth: f32, dt: f64, model: MotionModel) -
     };
     let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
     NbodyScene {
-        name: "test".into(),
         bodies,
         rois: vec![Roi::new("background", Region::Everywhere { grid }, params).unwrap()],
         heavy_rois: 0,
         bypass: false,
         dt,
         softening: 0.0,
-        view: grid,
         model,
     }
 }

@@ -181,7 +181,7 @@ fn slod_galaxy_keeps_every_star_and_its_mass_through_relocation() {
         let m1: f64 = cl.live_slots().map(|c| cl.mass_of(c)).sum();
         assert!((m1 - m0).abs() <= 1e-9 * m0, "{model}");
         assert!(
-            sim.tree().stats.relocations > 0,
+            sim.tree().stats().relocations > 0,
             "{model}: clusters crossed cells"
         );
         // Linear clusters shear apart along their orbits and the extent rule halves them.

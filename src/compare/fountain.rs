@@ -194,6 +194,11 @@ pub fn fountain(
         }
     };
     let base = build(1, MotionModel::Rigid)?;
+    let framing = if cones {
+        super::scenes::cones_framing()
+    } else {
+        super::scenes::fountain_framing()
+    };
     let mut sims: Vec<(Row, FountainRun)> = Vec::new();
     let blank = |m: &str, k| row(m, k, None, &Times::default());
     let plain = |s: FieldBox| FountainRun::Plain(s);
@@ -281,7 +286,7 @@ pub fn fountain(
     let times = lockstep(
         &mut sims,
         steps,
-        &base.name,
+        framing.name,
         |_, _| true,
         |j, (_, run), t| {
             run.step()?;
@@ -327,7 +332,7 @@ pub fn fountain(
         if r.method != "subsample" {
             r.position_error = position_error(reference, test);
         }
-        r.density_error = Some(density_error(reference, test, &base.view));
+        r.density_error = Some(density_error(reference, test, &framing.view));
         if let Some(path) = camera {
             let cam = path.at(times[j].time.last().copied().unwrap_or(0.0));
             r.density_error_in_view = Some(density_error_in_view(&finals[0], &finals[j], &cam));
@@ -356,7 +361,7 @@ pub fn fountain(
         })
         .collect();
     let report = Report {
-        scene: base.name.clone(),
+        scene: framing.name.to_string(),
         particles: finals[0].len(),
         reference: "no-slod".into(),
         speed_reference: "no-slod".into(),
@@ -386,7 +391,7 @@ pub fn fountain(
             &dir.join("governor.png"),
             &format!(
                 "{}: frame time under a {:.3} ms budget, with and without SLOD (Fig. 8)",
-                base.name, report.governed[0].budget_ms
+                framing.name, report.governed[0].budget_ms
             ),
             &report.frames[0],
             &report.governed,
@@ -396,7 +401,7 @@ pub fn fountain(
         &dir.join("frame_time.png"),
         &format!(
             "{}: step time over simulated time, with and without SLOD (as Fig. 8)",
-            base.name
+            framing.name
         ),
         "s",
         &report.frames,
@@ -427,6 +432,6 @@ pub fn fountain(
         )
     });
     let panels = snapshot_panels(reference_panel, shown_runs, "particle");
-    plot::snapshots(&dir.join("snapshots.png"), &base.view, "m", &panels)?;
+    plot::snapshots(&dir.join("snapshots.png"), &framing.view, "m", &panels)?;
     Ok(report)
 }

@@ -100,6 +100,7 @@ pub fn nbody(
     dir: &Path,
 ) -> Result<Report> {
     let base = nbody_scene(a, 1)?;
+    let framing = super::scenes::nbody_framing(a.kind);
     let eps = base.softening;
     let n_all = base.bodies.len();
     let direct_runs = n_all <= DIRECT_MAX;
@@ -221,7 +222,7 @@ pub fn nbody(
     let active = |j: usize, s: usize| !timing_only[j] || s < direct_steps;
     let per_unit = (1.0 / base.dt).round().max(1.0) as usize;
     let mut st = ParticleStates::default();
-    let times = lockstep(&mut runs, steps, &base.name, active, |_, r, t| {
+    let times = lockstep(&mut runs, steps, framing.name, active, |_, r, t| {
         let sim = &mut r.sim;
         if let (Some((first, grid)), Some(path)) = (r.view, camera) {
             let cam = path.at(sim.time());
@@ -310,7 +311,7 @@ pub fn nbody(
             mass: &m,
             id: &tid,
         };
-        row.density_error = Some(density_error(ref_snap, snap, &base.view));
+        row.density_error = Some(density_error(ref_snap, snap, &framing.view));
         if let Some(path) = camera {
             let cam = path.at(times[j].time.last().copied().unwrap_or(0.0));
             let as_particles = |p: &[Vec<f32>; 3], m: &[f32]| Particles {
@@ -347,7 +348,7 @@ pub fn nbody(
         })
         .collect();
     let report = Report {
-        scene: base.name.clone(),
+        scene: framing.name.to_string(),
         particles: n_all,
         reference: reference_name.clone(),
         speed_reference: "barnes-hut θ=0.5".into(),
@@ -406,13 +407,13 @@ pub fn nbody(
     );
     plot::snapshots(
         &dir.join("snapshots.png"),
-        &base.view,
+        &framing.view,
         "length units",
         &panels,
     )?;
     plot::frame_time_chart(
         &dir.join("frame_time.png"),
-        &format!("{}: step time over simulated time", base.name),
+        &format!("{}: step time over simulated time", framing.name),
         "N-body time units",
         &report.frames,
     )?;

@@ -397,7 +397,7 @@ pub fn nbody(a: &SceneArgs, how: &NbodyRun) -> Result<Vec<NbodyFrame>> {
         });
     }
     let sc = super::scenes::scene(a, a.max_cluster)?;
-    let name = super::scenes::name(a.kind);
+    let name = super::scenes::nbody_framing(a.kind).name;
     let g = with_quadrupoles(
         gravity(how.direct, how.theta, sc.softening)?,
         how.quadrupole,

@@ -4,11 +4,53 @@
 
 use crate::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
 use crate::motion::{MotionModel, SplitRule};
+use crate::roi::Aabb;
 use crate::scene::cones::{cones, ConesConfig};
 use crate::scene::fountain::{fountain, FountainConfig, Scale};
 use crate::scene::galaxy::{galaxy, GalaxyConfig};
 use crate::scene::plummer::{plummer, PlummerConfig};
 use crate::scene::{NbodyScene, Scene};
+use glam::Vec3;
+
+/// How the comparison shows a built-in scene: its name in reports and the box whose x–y
+/// rectangle the pictures show and the density error is measured over.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Framing {
+    /// The name in reports.
+    pub name: &'static str,
+    /// The picture box (its x–y plane).
+    pub view: Aabb,
+}
+
+/// The fountain's framing.
+pub fn fountain_framing() -> Framing {
+    Framing {
+        name: "fountain",
+        view: Aabb::new(Vec3::new(-7.0, 0.0, -6.0), Vec3::new(7.0, 6.5, 6.0)),
+    }
+}
+
+/// The cones' framing.
+pub fn cones_framing() -> Framing {
+    Framing {
+        name: "cones",
+        view: Aabb::new(Vec3::new(-5.0, 0.0, -3.0), Vec3::new(5.0, 6.0, 3.0)),
+    }
+}
+
+/// An N-body scene's framing.
+pub fn nbody_framing(kind: Kind) -> Framing {
+    match kind {
+        Kind::Galaxy => Framing {
+            name: "galaxy",
+            view: Aabb::new(Vec3::new(-6.0, -6.0, -1.0), Vec3::new(6.0, 6.0, 1.0)),
+        },
+        Kind::Plummer => Framing {
+            name: "plummer",
+            view: Aabb::new(Vec3::new(-2.0, -2.0, -2.0), Vec3::new(2.0, 2.0, 2.0)),
+        },
+    }
+}
 
 /// Which N-body scene.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -33,14 +75,6 @@ pub struct SceneArgs {
     pub cell_breadths: Option<f32>,
     pub bypass: bool,
     pub model: MotionModel,
-}
-
-/// The scene's name in reports.
-pub fn name(kind: Kind) -> &'static str {
-    match kind {
-        Kind::Galaxy => "galaxy",
-        Kind::Plummer => "plummer",
-    }
 }
 
 /// The scene for `a` at maximum cluster size `k`.
@@ -141,11 +175,11 @@ impl FieldArgs {
     }
 }
 
-/// The field scene's name in reports.
-pub fn field_name(kind: FieldKind) -> &'static str {
+/// A field scene's framing.
+pub fn field_framing(kind: FieldKind) -> Framing {
     match kind {
-        FieldKind::Fountain => "fountain",
-        FieldKind::Cones => "cones",
+        FieldKind::Fountain => fountain_framing(),
+        FieldKind::Cones => cones_framing(),
     }
 }
 

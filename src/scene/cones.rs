@@ -117,13 +117,11 @@ pub fn cones(cfg: &ConesConfig) -> Result<Scene> {
     };
     rois.push(Roi::new("background", Region::Everywhere { grid }, params)?);
     Ok(Scene {
-        name: "cones".into(),
         forces: FieldForces::new(Vec3::new(0.0, -9.81, 0.0), Some(0.03), None)?,
         emitters,
         floor: Some(0.0),
         rois,
         dt: cfg.dt,
-        view: Aabb::new(Vec3::new(-5.0, 0.0, -3.0), Vec3::new(5.0, 6.0, 3.0)),
         topdown_every: 10,
         model: cfg.model,
         split_rule: SplitRule::default(),

@@ -185,13 +185,11 @@ pub fn fountain(cfg: &FountainConfig) -> Result<Scene> {
         }),
     )?;
     Ok(Scene {
-        name: "fountain".into(),
         forces,
         emitters,
         floor: Some(0.0),
         rois,
         dt: cfg.dt,
-        view: Aabb::new(Vec3::new(-7.0, 0.0, -6.0), Vec3::new(7.0, 6.5, 6.0)),
         topdown_every: 10,
         model: cfg.model,
         split_rule: cfg.split_rule,

@@ -283,14 +283,12 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         vec![light_roi]
     };
     Ok(NbodyScene {
-        name: "galaxy".into(),
         bodies,
         heavy_rois: usize::from(cfg.partition),
         bypass: cfg.partition && cfg.bypass,
         rois,
         dt: cfg.dt,
         softening: cfg.softening,
-        view: Aabb::new(Vec3::new(-6.0, -6.0, -1.0), Vec3::new(6.0, 6.0, 1.0)),
         model: cfg.model,
     })
 }

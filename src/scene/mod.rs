@@ -1,5 +1,10 @@
 //! Scenes: each builds only the forces, emitters and ROIs it needs ("model only what a scene
 //! needs"), as one [`Scene`] that both the SLOD engine and the no-SLOD baseline run.
+//!
+//! A [`Scene`] is a plain description (public fields, like rapier's parameter structs); both
+//! engines check it with [`Scene::validate`] before they take it, and [`Scene::builder`]
+//! assembles one and checks it in [`SceneBuilder::build`]. The names and picture boxes of the
+//! built-in scenes belong to the comparison ([`crate::compare`]), not to the scenes.
 
 pub mod cones;
 pub mod fountain;
@@ -9,15 +14,14 @@ pub mod plummer;
 use crate::collider::Collider;
 use crate::dynamics::field::FieldForces;
 use crate::emitter::Emitter;
+use crate::error::{Result, SlodError};
 use crate::motion::{MotionModel, SplitRule};
-use crate::roi::{Aabb, Roi};
+use crate::roi::Roi;
 use crate::store::Body;
 
 /// A field-system scene.
 #[derive(Debug, Clone)]
 pub struct Scene {
-    /// Name for reports.
-    pub name: String,
     /// The forces present.
     pub forces: FieldForces,
     /// Particle sources.
@@ -28,8 +32,6 @@ pub struct Scene {
     pub rois: Vec<Roi>,
     /// Fixed time step, s.
     pub dt: f32,
-    /// The view rectangle for pictures and the density error (x–y plane of this box).
-    pub view: Aabb,
     /// Steps between top-down relocation passes (§4.3).
     pub topdown_every: u32,
     /// How clusters' members move (SLOD only).
@@ -40,11 +42,157 @@ pub struct Scene {
     pub colliders: Vec<Collider>,
 }
 
+impl Scene {
+    /// A scene with `dt`, the given forces and nothing else yet: add emitters, ROIs (the
+    /// background last), colliders and a floor, then [`SceneBuilder::build`].
+    ///
+    /// ```
+    /// use slod::prelude::*;
+    /// let world = Aabb::new(Vec3::splat(-10.0), Vec3::splat(10.0));
+    /// let params = RoiParams::new(16, 0.5, 0.5, 1.5)?;
+    /// let forces = FieldForces::new(Vec3::new(0.0, -9.81, 0.0), None, None)?;
+    /// let scene = Scene::builder(1.0 / 60.0, forces)
+    ///     .roi(Roi::new("background", Region::Everywhere { grid: world }, params)?)
+    ///     .floor(0.0)
+    ///     .build()?;
+    /// assert!(SlodSim::new(&scene).is_ok());
+    /// // No background ROI, or a bad step, is an error naming what is wrong.
+    /// assert!(Scene::builder(1.0 / 60.0, forces).build().is_err());
+    /// assert!(Scene::builder(f32::NAN, forces).build().is_err());
+    /// # Ok::<(), slod::SlodError>(())
+    /// ```
+    pub fn builder(dt: f32, forces: FieldForces) -> SceneBuilder {
+        SceneBuilder {
+            scene: Scene {
+                forces,
+                emitters: Vec::new(),
+                floor: None,
+                rois: Vec::new(),
+                dt,
+                topdown_every: DEFAULT_TOPDOWN_EVERY,
+                model: MotionModel::default(),
+                split_rule: SplitRule::default(),
+                colliders: Vec::new(),
+            },
+        }
+    }
+
+    /// Checks everything an engine reads: the forces, `dt` (finite and > 0 in `f32`), a
+    /// finite floor, the ROIs (each valid, the last a background covering all space), and
+    /// `topdown_every` ≥ 1. Emitters and colliders are checked when they are made.
+    pub fn validate(&self) -> Result<()> {
+        self.forces.validate()?;
+        crate::system::check_dt32(f64::from(self.dt))?;
+        if let Some(y) = self.floor {
+            if !y.is_finite() {
+                return Err(SlodError::BadParameter {
+                    name: "floor",
+                    value: f64::from(y),
+                    why: "the kill plane's height must be finite",
+                });
+            }
+        }
+        if self.topdown_every == 0 {
+            return Err(SlodError::BadParameter {
+                name: "topdown_every",
+                value: 0.0,
+                why: "steps between top-down passes must be at least 1",
+            });
+        }
+        check_rois(&self.rois)
+    }
+}
+
+/// Steps between top-down passes in a scene from [`Scene::builder`] (§4.3).
+pub const DEFAULT_TOPDOWN_EVERY: u32 = 10;
+
+/// ROIs in precedence order: each valid, the last a background covering all space.
+fn check_rois(rois: &[Roi]) -> Result<()> {
+    match rois.last() {
+        Some(r) if r.region.is_everywhere() => {}
+        _ => return Err(SlodError::NoBackground),
+    }
+    rois.iter().try_for_each(Roi::validate)
+}
+
+/// Assembles a [`Scene`] ([`Scene::builder`]); [`SceneBuilder::build`] checks it.
+#[derive(Debug, Clone)]
+pub struct SceneBuilder {
+    scene: Scene,
+}
+
+impl SceneBuilder {
+    /// Adds a particle source.
+    pub fn emitter(mut self, e: Emitter) -> Self {
+        self.scene.emitters.push(e);
+        self
+    }
+
+    /// Adds an ROI after those added before (lower precedence); the last one added must be
+    /// the background.
+    pub fn roi(mut self, r: Roi) -> Self {
+        self.scene.rois.push(r);
+        self
+    }
+
+    /// Adds a solid the particles bounce off (§5.1).
+    pub fn collider(mut self, c: Collider) -> Self {
+        self.scene.colliders.push(c);
+        self
+    }
+
+    /// Particles below height `y` die.
+    pub fn floor(mut self, y: f32) -> Self {
+        self.scene.floor = Some(y);
+        self
+    }
+
+    /// How clusters' members move (SLOD only).
+    pub fn model(mut self, m: MotionModel) -> Self {
+        self.scene.model = m;
+        self
+    }
+
+    /// When linear clusters split.
+    pub fn split_rule(mut self, r: SplitRule) -> Self {
+        self.scene.split_rule = r;
+        self
+    }
+
+    /// Steps between top-down relocation passes (§4.3).
+    pub fn topdown_every(mut self, n: u32) -> Self {
+        self.scene.topdown_every = n;
+        self
+    }
+
+    /// The scene, checked by [`Scene::validate`].
+    pub fn build(self) -> Result<Scene> {
+        self.scene.validate()?;
+        Ok(self.scene)
+    }
+}
+
+impl NbodyScene {
+    /// Checks everything an engine reads: `dt`, the softening (finite, ≥ 0), the body count
+    /// (at most [`MAX_BODIES`]), every body, and `heavy_rois` against the ROIs (checked
+    /// themselves by the SLOD engine, which alone uses them).
+    pub fn validate(&self) -> Result<()> {
+        crate::system::check_dt(self.dt)?;
+        if !(self.softening.is_finite() && self.softening >= 0.0) {
+            return Err(SlodError::BadParameter {
+                name: "softening",
+                value: self.softening,
+                why: "must be finite and >= 0",
+            });
+        }
+        check_body_count(self.bodies.len())?;
+        self.bodies.iter().try_for_each(Body::validate)
+    }
+}
+
 /// An N-body scene: initial bodies and the SLOD-tree that clusters them.
 #[derive(Debug, Clone)]
 pub struct NbodyScene {
-    /// Name for reports.
-    pub name: String,
     /// Initial states.
     pub bodies: Vec<Body>,
     /// ROIs in precedence order, the background last (used by SLOD only).
@@ -57,8 +205,6 @@ pub struct NbodyScene {
     pub dt: f64,
     /// Plummer softening length ε.
     pub softening: f64,
-    /// The view box for pictures and the density error (its x–y plane).
-    pub view: Aabb,
     /// How clusters' members move (SLOD only; linear clusters split when their members
     /// spread past twice the breadth).
     pub model: MotionModel,

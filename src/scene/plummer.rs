@@ -140,14 +140,12 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
     let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
     let rois = vec![Roi::new("background", Region::Everywhere { grid }, params)?];
     Ok(NbodyScene {
-        name: "plummer".into(),
         bodies,
         rois,
         heavy_rois: 0,
         bypass: false,
         dt: cfg.dt,
         softening: cfg.softening,
-        view: Aabb::new(Vec3::new(-2.0, -2.0, -2.0), Vec3::new(2.0, 2.0, 2.0)),
         model: cfg.model,
     })
 }

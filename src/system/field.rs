@@ -86,8 +86,7 @@ pub struct SlodSim {
 impl SlodSim {
     /// The engine for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
-        scene.forces.validate()?;
-        crate::system::check_dt32(f64::from(scene.dt))?;
+        scene.validate()?;
         Ok(Self {
             store: ParticleStore::new(),
             clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),
@@ -285,7 +284,8 @@ impl SlodSim {
             .ok_or(SlodError::NoSuchRoi(r))
     }
 
-    /// Changes ROI `r`'s partition parameters (validated; see [`SlodTree::set_params`]).
+    /// Changes ROI `r`'s partition parameters (validated). Clusters adapt as they are next
+    /// placed (§5.2); a new cell size relays the ROI's grid and reinserts its clusters.
     pub fn set_roi_params(&mut self, r: usize, params: RoiParams) -> Result<()> {
         self.tree
             .set_params(&mut self.clusters, &mut self.store, r, params)
@@ -828,8 +828,8 @@ impl Simulation for SlodSim {
         Ok(())
     }
 
-    /// See [`SlodTree::set_region`]: only ROI `r`'s own clusters are reinserted; clusters of
-    /// lower ROIs that it now covers rise to it on the next top-down pass (§4.3).
+    /// Only ROI `r`'s own clusters are reinserted; clusters of lower ROIs that it now covers
+    /// rise to it on the next top-down pass (§4.3). The last ROI must stay a background.
     fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()> {
         self.tree
             .set_region(&mut self.clusters, &mut self.store, r, region)

@@ -53,8 +53,7 @@ pub struct BaselineSim {
 impl BaselineSim {
     /// The baseline for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
-        scene.forces.validate()?;
-        crate::system::check_dt32(f64::from(scene.dt))?;
+        scene.validate()?;
         Ok(Self {
             store: ParticleStore::new(),
             forces: scene.forces,

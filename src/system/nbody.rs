@@ -185,8 +185,7 @@ impl SlodNbody {
     /// The SLOD engine for a scene: every body is inserted through the master node, then the
     /// initial forces are evaluated.
     pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
-        check_dt(scene.dt)?;
-        crate::scene::check_body_count(scene.bodies.len())?;
+        scene.validate()?;
         if scene.heavy_rois >= scene.rois.len().max(1) {
             return Err(SlodError::NoSuchRoi(scene.heavy_rois));
         }

@@ -40,8 +40,7 @@ pub struct NbodyBaseline {
 impl NbodyBaseline {
     /// The baseline for a scene (every body checked); evaluates the initial forces.
     pub fn new(scene: &NbodyScene, gravity: Gravity) -> Result<Self> {
-        check_dt(scene.dt)?;
-        crate::scene::check_body_count(scene.bodies.len())?;
+        scene.validate()?;
         let n = scene.bodies.len();
         let mut s = Self {
             pos: Default::default(),

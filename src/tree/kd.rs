@@ -54,9 +54,9 @@ impl KdNode {
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct KdArena {
     /// Nodes, addressed by `u32`.
-    pub nodes: Vec<KdNode>,
+    pub(crate) nodes: Vec<KdNode>,
     /// Clusters held by each leaf (empty for inner and free nodes).
-    pub clusters: Vec<Vec<u32>>,
+    pub(crate) clusters: Vec<Vec<u32>>,
     free: Vec<u32>,
 }
 
@@ -67,7 +67,7 @@ impl KdArena {
     }
 
     /// A new leaf.
-    pub fn alloc(&mut self, node: KdNode) -> u32 {
+    pub(crate) fn alloc(&mut self, node: KdNode) -> u32 {
         if let Some(n) = self.free.pop() {
             self.nodes[n as usize] = node;
             debug_assert!(self.clusters[n as usize].is_empty());
@@ -79,7 +79,7 @@ impl KdArena {
     }
 
     /// Returns a node to the free list (its cluster list must be empty).
-    pub fn release(&mut self, n: u32) {
+    pub(crate) fn release(&mut self, n: u32) {
         debug_assert!(self.clusters[n as usize].is_empty());
         self.nodes[n as usize].children = [NONE, NONE];
         self.free.push(n);
@@ -95,7 +95,7 @@ impl KdArena {
     }
 
     /// Splits leaf `n` at `split` on `axis`, returning the two new leaves.
-    pub fn split(&mut self, n: u32, axis: usize, split: f32) -> [u32; 2] {
+    pub(crate) fn split(&mut self, n: u32, axis: usize, split: f32) -> [u32; 2] {
         let parent = self.nodes[n as usize];
         // Children keep the cell's box: routing is by the plane, and the box is what a
         // cluster placed in the leaf compares its centre with to know it left the cell.

@@ -99,9 +99,9 @@ pub struct TreeStats {
 pub struct SlodTree {
     rois: Vec<RoiTree>,
     /// Node arena shared by all subtrees.
-    pub arena: KdArena,
+    pub(crate) arena: KdArena,
     /// Maintenance counters.
-    pub stats: TreeStats,
+    pub(crate) stats: TreeStats,
     #[serde(skip)]
     scratch: Vec<MemberState>,
     #[serde(skip)]
@@ -150,6 +150,16 @@ impl SlodTree {
         })
     }
 
+    /// The counters since the tree was made.
+    pub fn stats(&self) -> TreeStats {
+        self.stats
+    }
+
+    /// The k-D nodes in use, over every ROI's cells.
+    pub fn nodes_in_use(&self) -> usize {
+        self.arena.in_use()
+    }
+
     /// The ROI subtrees in precedence order.
     pub fn rois(&self) -> &[RoiTree] {
         &self.rois
@@ -167,7 +177,7 @@ impl SlodTree {
 
     /// Changes ROI `r`'s parameters. Clusters adapt as they are next placed (§5.2); a new
     /// cell size relays the grid and reinserts the ROI's clusters.
-    pub fn set_params(
+    pub(crate) fn set_params(
         &mut self,
         clusters: &mut Clusters,
         store: &mut ParticleStore,
@@ -190,7 +200,7 @@ impl SlodTree {
 
     /// Moves or resizes ROI `r` (§4: ROIs move and resize as the simulation runs). Its clusters
     /// are reinserted from the master node.
-    pub fn set_region(
+    pub(crate) fn set_region(
         &mut self,
         clusters: &mut Clusters,
         store: &mut ParticleStore,

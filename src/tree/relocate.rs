@@ -40,7 +40,7 @@ impl SlodTree {
     /// Relocates every cluster that has left its grid cell (and, with `top_down`, every cluster
     /// now inside a higher-precedence ROI than its own). Sequential in cluster-slot order, so the
     /// result does not depend on the thread count. Returns the relocations made.
-    pub fn relocate_all(
+    pub(crate) fn relocate_all(
         &mut self,
         clusters: &mut Clusters,
         store: &mut ParticleStore,

@@ -323,7 +323,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 load,
             };
             let guard = start_profile(flamegraph.is_some())?;
-            let frames = run::field(&field_scene(&a)?, scenes::field_name(kind), &how)?;
+            let frames = run::field(&field_scene(&a)?, scenes::field_framing(kind).name, &how)?;
             finish_profile(guard, flamegraph.as_deref())?;
             write_json(json.as_deref(), &frames)?;
         }
