@@ -74,7 +74,7 @@ fn check(name: &'static str, ok: bool, value: f32, why: &'static str) -> Result<
     } else {
         Err(SlodError::BadParameter {
             name,
-            value: f64::from(value),
+            value: crate::error::f32_value(value),
             why,
         })
     }

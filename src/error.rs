@@ -43,6 +43,12 @@ impl SlodError {
     }
 }
 
+/// An `f32` input as the `f64` of an error message, by its shortest decimal form (so that
+/// `-0.01f32` reads `-0.01`, not `-0.009999999776482582`).
+pub(crate) fn f32_value(x: f32) -> f64 {
+    x.to_string().parse().unwrap_or(f64::from(x))
+}
+
 /// Why the engine refused an input.
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum SlodError {

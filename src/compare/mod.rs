@@ -10,6 +10,7 @@
 
 mod fountain;
 mod nbody;
+pub mod profile;
 pub mod run;
 pub mod scenes;
 

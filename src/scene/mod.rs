@@ -82,12 +82,12 @@ impl Scene {
     /// `topdown_every` ≥ 1. Emitters and colliders are checked when they are made.
     pub fn validate(&self) -> Result<()> {
         self.forces.validate()?;
-        crate::system::check_dt32(f64::from(self.dt))?;
+        crate::system::check_dt32(crate::error::f32_value(self.dt))?;
         if let Some(y) = self.floor {
             if !y.is_finite() {
                 return Err(SlodError::BadParameter {
                     name: "floor",
-                    value: f64::from(y),
+                    value: crate::error::f32_value(y),
                     why: "the kill plane's height must be finite",
                 });
             }

@@ -3,7 +3,7 @@
 
 use clap::{Parser, Subcommand};
 use slod::compare::scenes::{self, field_scene, FieldArgs, FieldKind, Kind, SceneArgs};
-use slod::compare::{self, run};
+use slod::compare::{self, profile, run};
 use slod::governor::Policy;
 use slod::motion::{MotionModel, SplitRule};
 use slod::scene::fountain::Scale;
@@ -273,9 +273,9 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 save,
                 load,
             };
-            let guard = start_profile(flamegraph.is_some())?;
+            let guard = profile::start(flamegraph.is_some())?;
             let frames = run::nbody(&a, &how)?;
-            finish_profile(guard, flamegraph.as_deref())?;
+            profile::finish(guard, flamegraph.as_deref())?;
             write_json(json.as_deref(), &frames)?;
         }
         Command::Run {
@@ -322,9 +322,9 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 save,
                 load,
             };
-            let guard = start_profile(flamegraph.is_some())?;
+            let guard = profile::start(flamegraph.is_some())?;
             let frames = run::field(&field_scene(&a)?, scenes::field_framing(kind).name, &how)?;
-            finish_profile(guard, flamegraph.as_deref())?;
+            profile::finish(guard, flamegraph.as_deref())?;
             write_json(json.as_deref(), &frames)?;
         }
         Command::Compare {
@@ -379,53 +379,5 @@ fn write_json<T: serde::Serialize>(
         std::fs::write(path, serde_json::to_string_pretty(frames)?)?;
         println!("wrote {} frames to {}", frames.len(), path.display());
     }
-    Ok(())
-}
-
-#[cfg(feature = "profile")]
-type Guard = Option<pprof::ProfilerGuard<'static>>;
-/// Stands in for the profiler guard in builds without the `profile` feature.
-#[cfg(not(feature = "profile"))]
-struct Guard;
-
-#[cfg(feature = "profile")]
-fn start_profile(on: bool) -> std::result::Result<Guard, Box<dyn std::error::Error>> {
-    Ok(if on {
-        Some(
-            pprof::ProfilerGuardBuilder::default()
-                .frequency(250)
-                .build()?,
-        )
-    } else {
-        None
-    })
-}
-
-#[cfg(not(feature = "profile"))]
-fn start_profile(on: bool) -> std::result::Result<Guard, Box<dyn std::error::Error>> {
-    if on {
-        return Err("--flamegraph needs a build with `--features profile`".into());
-    }
-    Ok(Guard)
-}
-
-#[cfg(feature = "profile")]
-fn finish_profile(
-    guard: Guard,
-    path: Option<&std::path::Path>,
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
-    if let (Some(g), Some(path)) = (guard, path) {
-        let report = g.report().build()?;
-        report.flamegraph(std::fs::File::create(path)?)?;
-        println!("wrote flamegraph to {}", path.display());
-    }
-    Ok(())
-}
-
-#[cfg(not(feature = "profile"))]
-fn finish_profile(
-    _: Guard,
-    _: Option<&std::path::Path>,
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
