@@ -18,6 +18,7 @@ use glam::Vec3;
 
 /// A collider's geometry.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase", deny_unknown_fields)]
 pub enum Shape {
     /// The solid half-space below the plane through `point` with outward unit `normal`.
     Plane {

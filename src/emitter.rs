@@ -166,6 +166,25 @@ impl Emitter {
         })
     }
 
+    /// An emitter whose random stream is `stream` itself (what [`Emitter::stream`] returns, as
+    /// scene files store it), not a seed hashed to one.
+    ///
+    /// A direction already of unit length (within 1e-5) is kept as given rather than
+    /// normalised again, so that a scene written to a file reads back bit for bit.
+    pub fn with_stream(spec: EmitterSpec, stream: u32) -> Result<Self> {
+        let mut e = Emitter::new(spec, 0)?;
+        e.seed = stream;
+        if (spec.direction.length() - 1.0).abs() < 1e-5 {
+            e.direction = spec.direction;
+        }
+        Ok(e)
+    }
+
+    /// The emitter's random stream.
+    pub fn stream(&self) -> u32 {
+        self.seed
+    }
+
     /// Changes the emitter's spec (checked as [`Emitter::new`] checks it; on an error nothing
     /// changes). Its random stream goes on where it was, so a moved nozzle does not repeat
     /// the particles it already emitted.

@@ -73,6 +73,18 @@ pub enum SlodError {
     /// A report or picture could not be written (JSON, CSV, PNG).
     #[error("report: {0}")]
     Report(String),
+    /// A scene file that cannot be used: where, which key, and why.
+    #[error("{origin}:{line}: {key}: {reason}")]
+    SceneFile {
+        /// The file (or `<string>`).
+        origin: String,
+        /// 1-based line.
+        line: usize,
+        /// The key the error is about (empty when none applies).
+        key: String,
+        /// Why.
+        reason: String,
+    },
     /// Options that do not go together.
     #[error("{option}: {why}")]
     Incompatible {

@@ -41,7 +41,7 @@ use crate::error::{Result, SlodError};
 use std::collections::VecDeque;
 
 /// How the governor picks sizes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Policy {
     /// §5.2: mean of the last 3 frames, ±1 a frame, then escalation.

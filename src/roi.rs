@@ -6,6 +6,7 @@ use glam::Vec3;
 
 /// An axis-aligned box.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Aabb {
     /// Lower corner.
     pub min: Vec3,
@@ -126,6 +127,7 @@ impl RoiParams {
 
 /// Which space an ROI takes particles from.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase", deny_unknown_fields)]
 pub enum Region {
     /// A bounded box: particles outside go to the next ROI in precedence order.
     Box(Aabb),
@@ -265,6 +267,7 @@ impl Region {
 
 /// A physical quantity used as an extra top-level partition dimension (§3.3).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 pub enum Quantity {
     /// Speed of the cluster's centre of mass.
     Speed,
@@ -275,6 +278,7 @@ pub enum Quantity {
 /// Bins of one physical quantity: bin `k` holds values in `[edges[k-1], edges[k])`, with the
 /// first and last bins open-ended, so `edges.len() + 1` bins.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PhysicalAxis {
     /// Which quantity.
     pub quantity: Quantity,

@@ -158,7 +158,8 @@ impl Camera {
 }
 
 /// A camera that moves.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub enum CameraPath {
     /// Circles `centre` at `radius` and `height` above it, once every `period` seconds,
     /// looking at it.

@@ -2,11 +2,12 @@
 //! records (phase times, counts, cost per item, the governor's decisions), and at the end the
 //! positions and a snapshot when asked.
 
-use super::scenes::{gravity, with_quadrupoles, SceneArgs};
+use super::scenes::{gravity, with_quadrupoles};
 use super::{bar, median, NbodyBox};
 use crate::bandwidth::triad_gbs;
 use crate::governor::{FrameCost, Governor, Policy};
 use crate::prelude::*;
+use crate::scene::NbodyScene;
 use crate::system::field_baseline::BYTES_PER_PARTICLE;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -73,7 +74,7 @@ pub struct FieldRun {
     pub load: Option<PathBuf>,
 }
 
-fn file(path: &Path) -> Result<std::fs::File> {
+fn open(path: &Path) -> Result<std::fs::File> {
     std::fs::File::open(path).map_err(|e| SlodError::io(path, &e))
 }
 
@@ -100,7 +101,7 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
         return field_loop(&mut sim, scene, name, how, |_| [0; 4], &mut none, Some(gbs));
     }
     let sim = match &how.load {
-        Some(path) => SlodSim::load(std::io::BufReader::new(file(path)?))?,
+        Some(path) => SlodSim::load(std::io::BufReader::new(open(path)?))?,
         None => SlodSim::new(scene)?,
     };
     let base = (0..scene.rois.len())
@@ -387,25 +388,23 @@ pub fn relative_drift(e: f64, e0: f64) -> Option<f64> {
     (e0 != 0.0).then(|| ((e - e0) / e0).abs())
 }
 
-/// `slod run galaxy|plummer`: runs the scene of `a` as `how` says, printing as it goes, and
-/// returns the frames.
-pub fn nbody(a: &SceneArgs, how: &NbodyRun) -> Result<Vec<NbodyFrame>> {
+/// `slod run galaxy|plummer`: runs `sc` as `how` says, printing as it goes, and returns the
+/// frames.
+pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFrame>> {
     if how.no_slod && (how.save.is_some() || how.load.is_some()) {
         return Err(SlodError::Incompatible {
             option: "--save or --load with --no-slod",
             why: "snapshots keep a SLOD simulation",
         });
     }
-    let sc = super::scenes::scene(a, a.max_cluster)?;
-    let name = super::scenes::nbody_framing(a.kind).name;
     let g = with_quadrupoles(
         gravity(how.direct, how.theta, sc.softening)?,
         how.quadrupole,
     );
     let mut sim: NbodyBox = match (how.no_slod, &how.load) {
-        (true, _) => Box::new(NbodyBaseline::new(&sc, g)?),
-        (false, Some(path)) => Box::new(SlodNbody::load(std::io::BufReader::new(file(path)?))?),
-        (false, None) => Box::new(SlodNbody::new(&sc, g)?),
+        (true, _) => Box::new(NbodyBaseline::new(sc, g)?),
+        (false, Some(path)) => Box::new(SlodNbody::load(std::io::BufReader::new(open(path)?))?),
+        (false, None) => Box::new(SlodNbody::new(sc, g)?),
     };
     let n = sim.particles();
     // Energy needs a full potential evaluation: every simulated time unit up to 200k
@@ -485,4 +484,58 @@ pub fn nbody(a: &SceneArgs, how: &NbodyRun) -> Result<Vec<NbodyFrame>> {
         write_positions(path, &pos)?;
     }
     Ok(frames)
+}
+
+/// The frames of a run, field or N-body.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum Frames {
+    /// A field system's.
+    Field(Vec<FieldFrame>),
+    /// An N-body system's.
+    Nbody(Vec<NbodyFrame>),
+}
+
+/// `slod run --scene FILE`: the scene a file describes, for `seconds` (else the file's, else
+/// 15), under the file's governor unless `how` has a budget. An N-body file runs on
+/// Barnes-Hut at θ = 0.5.
+#[cfg(feature = "scene-file")]
+pub fn file(path: &Path, seconds: Option<f64>, how: &FieldRun) -> Result<Frames> {
+    use crate::scene::file::{Described, SceneFile};
+    let loaded = SceneFile::read(path)?;
+    let f = &loaded.file;
+    let seconds = seconds.or(f.seconds).unwrap_or(15.0);
+    match &loaded.scene {
+        Described::Field(scene) => {
+            let how = FieldRun {
+                seconds,
+                budget: how.budget.or(f.governor.map(|g| (g.budget_ms, g.policy))),
+                ..how.clone()
+            };
+            Ok(Frames::Field(field(scene, &f.name, &how)?))
+        }
+        Described::Nbody(scene) => {
+            let how = NbodyRun {
+                no_slod: how.no_slod,
+                theta: 0.5,
+                seconds,
+                positions_out: how.positions_out.clone(),
+                save: how.save.clone(),
+                load: how.load.clone(),
+                ..NbodyRun::default()
+            };
+            Ok(Frames::Nbody(nbody(scene, &f.name, &how)?))
+        }
+    }
+}
+
+/// Writes per-frame records as JSON to `path`, when given.
+pub fn write_json<T: Serialize>(path: Option<&Path>, frames: &T) -> Result<()> {
+    if let Some(path) = path {
+        let text = serde_json::to_string_pretty(frames)
+            .map_err(|e| SlodError::Report(format!("JSON: {e}")))?;
+        std::fs::write(path, text).map_err(|e| SlodError::io(path, &e))?;
+        println!("wrote the frames to {}", path.display());
+    }
+    Ok(())
 }

@@ -77,12 +77,56 @@ pub struct SceneArgs {
     pub model: MotionModel,
 }
 
+/// Stars (bodies) at a scale: paper 10,000, default 100,000, large 1,000,000.
+pub fn stars_for(scale: Option<Scale>) -> usize {
+    match scale {
+        Some(Scale::Paper) => 10_000,
+        None => 100_000,
+        Some(Scale::Large) => 1_000_000,
+    }
+}
+
+impl SceneArgs {
+    /// The knobs of `slod run galaxy|plummer` with no options.
+    pub fn new(kind: Kind) -> Self {
+        SceneArgs {
+            kind,
+            stars: 100_000,
+            seed: 1,
+            max_cluster: 16,
+            heavy_max_cluster: None,
+            softening: None,
+            breadth: None,
+            cell_breadths: None,
+            bypass: true,
+            model: MotionModel::Rigid,
+        }
+    }
+}
+
 /// The scene for `a` at maximum cluster size `k`.
 pub fn scene(a: &SceneArgs, k: u32) -> crate::Result<NbodyScene> {
+    match nbody_config(a, k) {
+        NbodyConfig::Galaxy(c) => galaxy(&c),
+        NbodyConfig::Plummer(c) => plummer(&c),
+    }
+}
+
+/// The generator config of an N-body scene.
+#[derive(Debug, Clone, Copy)]
+pub enum NbodyConfig {
+    /// The galaxy's.
+    Galaxy(GalaxyConfig),
+    /// The Plummer sphere's.
+    Plummer(PlummerConfig),
+}
+
+/// The generator config for `a` at maximum cluster size `k`.
+pub fn nbody_config(a: &SceneArgs, k: u32) -> NbodyConfig {
     match a.kind {
         Kind::Galaxy => {
             let d = GalaxyConfig::default();
-            galaxy(&GalaxyConfig {
+            NbodyConfig::Galaxy(GalaxyConfig {
                 stars: a.stars,
                 seed: a.seed,
                 max_cluster: k,
@@ -97,7 +141,7 @@ pub fn scene(a: &SceneArgs, k: u32) -> crate::Result<NbodyScene> {
         }
         Kind::Plummer => {
             let d = PlummerConfig::default();
-            plummer(&PlummerConfig {
+            NbodyConfig::Plummer(PlummerConfig {
                 bodies: a.stars,
                 seed: a.seed,
                 max_cluster: k,
@@ -210,4 +254,54 @@ pub fn field_scene(a: &FieldArgs) -> crate::Result<Scene> {
         emitter_max_cluster: a.emitter_max_cluster,
         ..d
     })
+}
+
+/// A built-in scene as `slod run NAME` builds it with default options, written as a scene file
+/// (`slod scene dump NAME`).
+#[cfg(feature = "scene-file")]
+pub fn dump(name: &str) -> crate::Result<String> {
+    use crate::scene::file::SceneFile;
+    use toml::Spanned;
+    let file = match name {
+        "fountain" | "cones" => {
+            let kind = if name == "cones" {
+                FieldKind::Cones
+            } else {
+                FieldKind::Fountain
+            };
+            let scene = field_scene(&FieldArgs::new(kind))?;
+            SceneFile::of_field(name, &scene, 15.0, field_framing(kind).view)
+        }
+        "galaxy" | "plummer" => {
+            let kind = if name == "galaxy" {
+                Kind::Galaxy
+            } else {
+                Kind::Plummer
+            };
+            let a = SceneArgs::new(kind);
+            let mut f = SceneFile {
+                name: name.into(),
+                seconds: Some(15.0),
+                view: Some(nbody_framing(kind).view),
+                camera: None,
+                governor: None,
+                field: None,
+                galaxy: None,
+                plummer: None,
+            };
+            match nbody_config(&a, a.max_cluster) {
+                NbodyConfig::Galaxy(c) => f.galaxy = Some(Spanned::new(0..0, c)),
+                NbodyConfig::Plummer(c) => f.plummer = Some(Spanned::new(0..0, c)),
+            }
+            f
+        }
+        _ => {
+            return Err(crate::SlodError::BadChoice {
+                name: "scene",
+                value: name.into(),
+                choices: "fountain, cones, galaxy, plummer",
+            })
+        }
+    };
+    file.to_toml()
 }

@@ -56,6 +56,7 @@ impl Real for f64 {
 
 /// A wind field `w(p) = base + shear·p.y` (stronger with height).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Wind {
     /// Wind at height 0, m/s.
     pub base: Vec3,

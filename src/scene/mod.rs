@@ -7,6 +7,8 @@
 //! built-in scenes belong to the comparison ([`crate::compare`]), not to the scenes.
 
 pub mod cones;
+#[cfg(feature = "scene-file")]
+pub mod file;
 pub mod fountain;
 pub mod galaxy;
 pub mod plummer;

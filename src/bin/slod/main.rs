@@ -21,6 +21,12 @@ struct Cli {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum SceneAction {
+    /// Write the scene as TOML to stdout.
+    Dump,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum SceneName {
     /// The three-stream fountain (field system).
     Fountain,
@@ -30,6 +36,88 @@ enum SceneName {
     Plummer,
     /// Two streams falling on two cones, one with a fine ROI (Fig. 7; field system).
     Cones,
+}
+
+/// The options of `slod run`.
+#[derive(clap::Args)]
+struct RunArgs {
+    /// The scene (or --scene FILE).
+    scene: Option<SceneName>,
+    /// A scene file (TOML; see `slod scene dump`).
+    #[arg(long = "scene", conflicts_with = "scene")]
+    scene_file: Option<std::path::PathBuf>,
+    /// Simulate every particle with the dedicated baseline loop.
+    #[arg(long)]
+    no_slod: bool,
+    /// N-body: direct summation instead of Barnes-Hut.
+    #[arg(long)]
+    direct: bool,
+    /// N-body: Barnes-Hut opening angle.
+    #[arg(long, default_value_t = 0.5)]
+    theta: f64,
+    /// N-body: Barnes-Hut with quadrupole moments (more accurate at a given θ, costlier a
+    /// node).
+    #[arg(long)]
+    quadrupole: bool,
+    /// N-body: compute the energy every this many time units (0: start and end only).
+    #[arg(long, value_parser = non_negative_finite)]
+    energy_every: Option<f64>,
+    #[command(flatten)]
+    nbody: NbodyOpts,
+    /// Maximum cluster size of the background ROI (the light band for the galaxy).
+    #[arg(long, default_value_t = 16)]
+    max_cluster: u32,
+    /// Simulated seconds (time units for N-body scenes; default 15, or the file's).
+    #[arg(long, value_parser = positive_finite)]
+    seconds: Option<f64>,
+    /// Fountain: paper (about 2,000 particles a stream, the default) or large (about
+    /// 1,000,000 live). Galaxy: paper 10,000 stars, default 100,000, large 1,000,000.
+    #[arg(long)]
+    scale: Option<Scale>,
+    /// Seed of the emitters.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Emitter clusters keep their first particle's velocity (§5.1).
+    #[arg(long)]
+    first_particle_velocity: bool,
+    /// How clusters' members move: rigid (the paper's) or linear (first order). Default:
+    /// linear for the fountain, rigid for the N-body scenes.
+    #[arg(long)]
+    model: Option<MotionModel>,
+    /// Fountain, linear model: split clusters on their error estimate or on extent.
+    #[arg(long, default_value = "error")]
+    split_rule: SplitRule,
+    /// Fountain: grid cell edge in breadths (default: `slod::roi::CELL_BREADTHS`).
+    #[arg(long)]
+    cell_breadths: Option<f32>,
+    /// Fountain: maximum cluster size in the emitters' ROIs (default: a quarter of a step's
+    /// particles a nozzle, 4 at paper scale; capped at --max-cluster).
+    #[arg(long)]
+    emitter_max_cluster: Option<u32>,
+    /// Fountain: hold this frame budget (ms, the step's own clock) by adjusting the ROIs'
+    /// maximum cluster sizes (§5.2).
+    #[arg(long, value_parser = positive_finite)]
+    budget_ms: Option<f64>,
+    /// Fountain, with --budget-ms: the governor's policy.
+    #[arg(long, default_value = "model")]
+    governor: Policy,
+    /// Write the per-frame records here as a JSON array.
+    #[arg(long)]
+    json: Option<std::path::PathBuf>,
+    /// At the end, write the live particles sorted by id here, as little-endian f32 x, y,
+    /// z each.
+    #[arg(long)]
+    positions_out: Option<std::path::PathBuf>,
+    /// With SLOD: at the end, save the whole simulation here.
+    #[arg(long)]
+    save: Option<std::path::PathBuf>,
+    /// With SLOD: start from a simulation saved with --save (the scene options must be
+    /// the ones it was saved with), and run --seconds more.
+    #[arg(long)]
+    load: Option<std::path::PathBuf>,
+    /// Write a flamegraph of the run here (needs `--features profile`).
+    #[arg(long)]
+    flamegraph: Option<std::path::PathBuf>,
 }
 
 /// N-body options shared by `run` and `compare`.
@@ -59,82 +147,7 @@ struct NbodyOpts {
 #[derive(Subcommand)]
 enum Command {
     /// Run one scene, printing a line about once per simulated second.
-    Run {
-        /// The scene.
-        scene: SceneName,
-        /// Simulate every particle with the dedicated baseline loop.
-        #[arg(long)]
-        no_slod: bool,
-        /// N-body: direct summation instead of Barnes-Hut.
-        #[arg(long)]
-        direct: bool,
-        /// N-body: Barnes-Hut opening angle.
-        #[arg(long, default_value_t = 0.5)]
-        theta: f64,
-        /// N-body: Barnes-Hut with quadrupole moments (more accurate at a given θ, costlier a
-        /// node).
-        #[arg(long)]
-        quadrupole: bool,
-        /// N-body: compute the energy every this many time units (0: start and end only).
-        #[arg(long, value_parser = non_negative_finite)]
-        energy_every: Option<f64>,
-        #[command(flatten)]
-        nbody: NbodyOpts,
-        /// Maximum cluster size of the background ROI (the light band for the galaxy).
-        #[arg(long, default_value_t = 16)]
-        max_cluster: u32,
-        /// Simulated seconds (time units for N-body scenes).
-        #[arg(long, default_value_t = 15.0, value_parser = positive_finite)]
-        seconds: f64,
-        /// Fountain: paper (about 2,000 particles a stream, the default) or large (about
-        /// 1,000,000 live). Galaxy: paper 10,000 stars, default 100,000, large 1,000,000.
-        #[arg(long)]
-        scale: Option<Scale>,
-        /// Seed of the emitters.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Emitter clusters keep their first particle's velocity (§5.1).
-        #[arg(long)]
-        first_particle_velocity: bool,
-        /// How clusters' members move: rigid (the paper's) or linear (first order). Default:
-        /// linear for the fountain, rigid for the N-body scenes.
-        #[arg(long)]
-        model: Option<MotionModel>,
-        /// Fountain, linear model: split clusters on their error estimate or on extent.
-        #[arg(long, default_value = "error")]
-        split_rule: SplitRule,
-        /// Fountain: grid cell edge in breadths (default: `slod::roi::CELL_BREADTHS`).
-        #[arg(long)]
-        cell_breadths: Option<f32>,
-        /// Fountain: maximum cluster size in the emitters' ROIs (default: a quarter of a step's
-        /// particles a nozzle, 4 at paper scale; capped at --max-cluster).
-        #[arg(long)]
-        emitter_max_cluster: Option<u32>,
-        /// Fountain: hold this frame budget (ms, the step's own clock) by adjusting the ROIs'
-        /// maximum cluster sizes (§5.2).
-        #[arg(long, value_parser = positive_finite)]
-        budget_ms: Option<f64>,
-        /// Fountain, with --budget-ms: the governor's policy.
-        #[arg(long, default_value = "model")]
-        governor: Policy,
-        /// Write the per-frame records here as a JSON array.
-        #[arg(long)]
-        json: Option<std::path::PathBuf>,
-        /// At the end, write the live particles sorted by id here, as little-endian f32 x, y,
-        /// z each.
-        #[arg(long)]
-        positions_out: Option<std::path::PathBuf>,
-        /// With SLOD: at the end, save the whole simulation here.
-        #[arg(long)]
-        save: Option<std::path::PathBuf>,
-        /// With SLOD: start from a simulation saved with --save (the scene options must be
-        /// the ones it was saved with), and run --seconds more.
-        #[arg(long)]
-        load: Option<std::path::PathBuf>,
-        /// Write a flamegraph of the run here (needs `--features profile`).
-        #[arg(long)]
-        flamegraph: Option<std::path::PathBuf>,
-    },
+    Run(Box<RunArgs>),
     /// Run the reference and every setting side by side (one seed, steps interleaved) and
     /// write speed against error: report.json, report.csv and PNG pictures.
     Compare {
@@ -183,22 +196,32 @@ enum Command {
     },
     /// Measure memory bandwidth with a parallel triad.
     Bandwidth,
+    /// Scene files: `slod scene dump NAME` writes a built-in scene as TOML.
+    Scene {
+        /// `dump`.
+        action: SceneAction,
+        /// fountain, cones, galaxy or plummer.
+        name: String,
+    },
 }
 
 /// A finite number > 0 (simulated times: an infinite one would never end).
-fn positive_finite(s: &str) -> std::result::Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!("{s:?} is not a finite number > 0")),
-    }
+fn positive_finite(s: &str) -> Result<f64, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .ok_or(format!("{s:?} is not a finite number > 0"))
 }
 
 /// A finite number >= 0.
-fn non_negative_finite(s: &str) -> std::result::Result<f64, String> {
-    match s.parse::<f64>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
-        _ => Err(format!("{s:?} is not a finite number >= 0")),
-    }
+fn non_negative_finite(s: &str) -> Result<f64, String> {
+    positive_finite(s).or_else(|e| {
+        if s.parse() == Ok(0.0) {
+            Ok(0.0)
+        } else {
+            Err(e)
+        }
+    })
 }
 
 fn nbody_args(
@@ -209,17 +232,12 @@ fn nbody_args(
     max_cluster: u32,
     model: MotionModel,
 ) -> SceneArgs {
+    let kind = match sn {
+        SceneName::Galaxy => Kind::Galaxy,
+        _ => Kind::Plummer,
+    };
     SceneArgs {
-        kind: if matches!(sn, SceneName::Galaxy) {
-            Kind::Galaxy
-        } else {
-            Kind::Plummer
-        },
-        stars: o.stars.unwrap_or(match scale {
-            Some(Scale::Paper) => 10_000,
-            None => 100_000,
-            Some(Scale::Large) => 1_000_000,
-        }),
+        stars: o.stars.unwrap_or(scenes::stars_for(scale)),
         seed,
         max_cluster,
         heavy_max_cluster: o.heavy_max_cluster,
@@ -228,6 +246,7 @@ fn nbody_args(
         cell_breadths: o.galaxy_cell_breadths,
         bypass: !o.no_bypass,
         model,
+        ..SceneArgs::new(kind)
     }
 }
 
@@ -240,92 +259,59 @@ fn main() {
 
 fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
     match Cli::parse().command {
-        Command::Run {
-            scene: sn @ (SceneName::Galaxy | SceneName::Plummer),
-            no_slod,
-            direct,
-            theta,
-            quadrupole,
-            energy_every,
-            nbody: o,
-            max_cluster,
-            seconds,
-            scale,
-            seed,
-            json,
-            flamegraph,
-            model,
-            positions_out,
-            save,
-            load,
-            ..
-        } => {
-            let model = model.unwrap_or(MotionModel::Rigid);
-            let a = nbody_args(sn, &o, scale, seed, max_cluster, model);
-            let how = run::NbodyRun {
-                no_slod,
-                direct,
-                theta,
-                quadrupole,
-                seconds,
-                energy_every,
-                positions_out,
-                save,
-                load,
-            };
-            let guard = profile::start(flamegraph.is_some())?;
-            let frames = run::nbody(&a, &how)?;
-            profile::finish(guard, flamegraph.as_deref())?;
-            write_json(json.as_deref(), &frames)?;
-        }
-        Command::Run {
-            scene: sn @ (SceneName::Fountain | SceneName::Cones),
-            no_slod,
-            max_cluster,
-            seconds,
-            scale,
-            seed,
-            first_particle_velocity,
-            cell_breadths,
-            emitter_max_cluster,
-            model,
-            split_rule,
-            json,
-            flamegraph,
-            budget_ms,
-            governor,
-            positions_out,
-            save,
-            load,
-            ..
-        } => {
-            let kind = match sn {
-                SceneName::Cones => FieldKind::Cones,
-                _ => FieldKind::Fountain,
-            };
-            let a = FieldArgs {
-                scale: scale.unwrap_or(Scale::Paper),
-                seed,
-                max_cluster,
-                model: model.unwrap_or_default(),
-                split_rule,
-                first_particle_velocity,
-                cell_breadths,
-                emitter_max_cluster,
-                ..FieldArgs::new(kind)
-            };
+        Command::Run(r) => {
+            let guard = profile::start(r.flamegraph.is_some())?;
             let how = run::FieldRun {
-                no_slod,
-                seconds,
-                budget: budget_ms.map(|b| (b, governor)),
-                positions_out,
-                save,
-                load,
+                no_slod: r.no_slod,
+                seconds: r.seconds.unwrap_or(15.0),
+                budget: r.budget_ms.map(|b| (b, r.governor)),
+                positions_out: r.positions_out.clone(),
+                save: r.save.clone(),
+                load: r.load.clone(),
             };
-            let guard = profile::start(flamegraph.is_some())?;
-            let frames = run::field(&field_scene(&a)?, scenes::field_framing(kind).name, &how)?;
-            profile::finish(guard, flamegraph.as_deref())?;
-            write_json(json.as_deref(), &frames)?;
+            let json = r.json.as_deref();
+            match (r.scene, &r.scene_file) {
+                (None, Some(path)) => run::write_json(json, &run::file(path, r.seconds, &how)?)?,
+                (None, None) => return Err("give a scene name or --scene FILE".into()),
+                (Some(sn @ (SceneName::Galaxy | SceneName::Plummer)), _) => {
+                    let model = r.model.unwrap_or(MotionModel::Rigid);
+                    let a = nbody_args(sn, &r.nbody, r.scale, r.seed, r.max_cluster, model);
+                    let nb = run::NbodyRun {
+                        no_slod: r.no_slod,
+                        direct: r.direct,
+                        theta: r.theta,
+                        quadrupole: r.quadrupole,
+                        seconds: how.seconds,
+                        energy_every: r.energy_every,
+                        positions_out: how.positions_out.clone(),
+                        save: how.save.clone(),
+                        load: how.load.clone(),
+                    };
+                    let sc = scenes::scene(&a, a.max_cluster)?;
+                    let name = scenes::nbody_framing(a.kind).name;
+                    run::write_json(json, &run::nbody(&sc, name, &nb)?)?;
+                }
+                (Some(sn), _) => {
+                    let kind = match sn {
+                        SceneName::Cones => FieldKind::Cones,
+                        _ => FieldKind::Fountain,
+                    };
+                    let a = FieldArgs {
+                        scale: r.scale.unwrap_or(Scale::Paper),
+                        seed: r.seed,
+                        max_cluster: r.max_cluster,
+                        model: r.model.unwrap_or_default(),
+                        split_rule: r.split_rule,
+                        first_particle_velocity: r.first_particle_velocity,
+                        cell_breadths: r.cell_breadths,
+                        emitter_max_cluster: r.emitter_max_cluster,
+                        ..FieldArgs::new(kind)
+                    };
+                    let name = scenes::field_framing(kind).name;
+                    run::write_json(json, &run::field(&field_scene(&a)?, name, &how)?)?;
+                }
+            }
+            profile::finish(guard, r.flamegraph.as_deref())?;
         }
         Command::Compare {
             scene,
@@ -360,24 +346,16 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             compare::print(&report, &dir);
         }
         Command::Demo { out } => compare::demo(&out)?,
+        Command::Scene {
+            action: SceneAction::Dump,
+            name,
+        } => print!("{}", scenes::dump(&name)?),
         Command::Bandwidth => {
             println!(
                 "{:.1} GB/s (parallel triad, best of 5, 3 x 128 MiB)",
                 slod::bandwidth::triad_gbs(1 << 25, 5)
             );
         }
-    }
-    Ok(())
-}
-
-/// Writes the per-frame records as a JSON array, when asked.
-fn write_json<T: serde::Serialize>(
-    path: Option<&std::path::Path>,
-    frames: &[T],
-) -> std::result::Result<(), Box<dyn std::error::Error>> {
-    if let Some(path) = path {
-        std::fs::write(path, serde_json::to_string_pretty(frames)?)?;
-        println!("wrote {} frames to {}", frames.len(), path.display());
     }
     Ok(())
 }
