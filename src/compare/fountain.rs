@@ -294,12 +294,7 @@ pub fn fountain(
             if let Some(p) = popping[j].as_mut() {
                 p.observe(sim);
             }
-            t.extract
-                .push(time_extraction(|o| sim.positions_axes(o), &mut out));
-            t.step.push(sim.timings().total());
-            t.time.push(sim.time());
-            t.size
-                .push(sim.particles() as f64 / sim.clusters().max(1) as f64);
+            t.record(sim, &mut out);
             Ok(())
         },
     )?;

@@ -167,6 +167,19 @@ pub(crate) fn lockstep<T>(
     Ok(times)
 }
 
+impl Times {
+    /// Records the step `sim` just took: its step time, one timed extraction into `out`, the
+    /// clock and the mean cluster size.
+    pub(crate) fn record<S: Simulation + ?Sized>(&mut self, sim: &S, out: &mut [Vec<f32>; 3]) {
+        self.extract
+            .push(time_extraction(|o| sim.positions_axes(o), out));
+        self.step.push(sim.step_ms());
+        self.time.push(sim.time());
+        self.size
+            .push(sim.particles() as f64 / sim.clusters().max(1) as f64);
+    }
+}
+
 /// Times one extraction of every particle's position (what a renderer pays each frame).
 pub(crate) fn time_extraction(
     extract: impl FnOnce(&mut [Vec<f32>; 3]),

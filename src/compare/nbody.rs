@@ -246,12 +246,7 @@ pub fn nbody(
                 &st.mass,
             ));
         }
-        t.extract
-            .push(time_extraction(|o| sim.positions_axes(o), &mut out));
-        t.step.push(sim.timings().total());
-        t.time.push(sim.time());
-        t.size
-            .push(sim.particles() as f64 / sim.clusters().max(1) as f64);
+        t.record(sim.as_ref(), &mut out);
         Ok(())
     })?;
     // The most accurate run N allows is the error reference; Barnes-Hut θ = 0.5 the speed one.
@@ -423,15 +418,9 @@ pub fn nbody(
 /// The scene knobs of `slod demo`'s galaxy.
 pub fn demo_galaxy(seed: u64) -> SceneArgs {
     SceneArgs {
-        kind: Kind::Galaxy,
         stars: 10_000,
         seed,
         max_cluster: 1,
-        heavy_max_cluster: None,
-        softening: None,
-        breadth: None,
-        cell_breadths: None,
-        bypass: true,
-        model: MotionModel::Rigid,
+        ..SceneArgs::new(Kind::Galaxy)
     }
 }
