@@ -146,3 +146,43 @@ fn the_program_prints_one_line_and_exits_non_zero_on_a_bad_file() {
     }
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn compare_on_a_scene_file_gives_the_built_in_comparison() {
+    let dir = std::env::temp_dir().join(format!("slod-scene-compare-{}", std::process::id()));
+    let report = |args: &[&str], out: &str| -> serde_json::Value {
+        let out = dir.join(out);
+        let status = Command::new(env!("CARGO_BIN_EXE_slod"))
+            .arg("compare")
+            .args(args)
+            .args(["--seconds", "0.5", "--sizes", "8", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            status.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&status.stderr)
+        );
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap()
+    };
+    let file = format!(
+        "{}/examples/scenes/fountain.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let (a, b) = (report(&["fountain"], "a"), report(&["--scene", &file], "b"));
+    let rows = |r: &serde_json::Value| r["rows"].as_array().unwrap().clone();
+    assert_eq!(rows(&a).len(), rows(&b).len());
+    for (x, y) in rows(&a).iter().zip(&rows(&b)) {
+        for k in [
+            "method",
+            "model",
+            "max_cluster",
+            "position_error",
+            "density_error",
+        ] {
+            assert_eq!(x[k], y[k], "{k}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

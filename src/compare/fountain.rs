@@ -168,7 +168,7 @@ pub fn fountain(
     camera: Option<CameraPath>,
     dir: &Path,
 ) -> Result<Report> {
-    let cfg = |k: u32, model: MotionModel| FountainConfig {
+    let cfg = move |k: u32, model: MotionModel| FountainConfig {
         scale,
         seed,
         max_cluster: k,
@@ -176,7 +176,7 @@ pub fn fountain(
         split_rule,
         ..FountainConfig::default()
     };
-    let build = |k: u32, model: MotionModel| -> crate::Result<crate::scene::Scene> {
+    let build = move |k: u32, model: MotionModel| -> crate::Result<crate::scene::Scene> {
         if cones {
             let d = ConesConfig::default();
             crate::scene::cones::cones(&ConesConfig {
@@ -193,12 +193,61 @@ pub fn fountain(
             crate::scene::fountain::fountain(&cfg(k, model))
         }
     };
-    let base = build(1, MotionModel::Rigid)?;
-    let framing = if cones {
-        super::scenes::cones_framing()
-    } else {
-        super::scenes::fountain_framing()
+    let source = FieldSource {
+        framing: if cones {
+            super::scenes::cones_framing()
+        } else {
+            super::scenes::fountain_framing()
+        },
+        build: Box::new(build),
     };
+    field_from(&source, sizes, seconds, budget_ms, camera, dir)
+}
+
+/// Where a field comparison's scenes come from: its framing, and the scene at a maximum
+/// cluster size under a motion model.
+pub struct FieldSource<'a> {
+    /// Name and picture box.
+    pub framing: super::scenes::Framing,
+    /// The scene at size `k` under `model`.
+    #[allow(clippy::type_complexity)]
+    pub build: Box<dyn Fn(u32, MotionModel) -> Result<Scene> + 'a>,
+}
+
+impl FieldSource<'_> {
+    /// A written-down scene (a scene file's): at size `k` the background ROI takes `k`, every
+    /// other ROI the smaller of its own size and `k` (as the built-in scenes cap their emitter
+    /// ROIs), and `model` replaces the file's motion model.
+    pub fn of_scene(scene: Scene, framing: super::scenes::Framing) -> FieldSource<'static> {
+        FieldSource {
+            framing,
+            build: Box::new(move |k, model| {
+                let mut s = scene.clone();
+                s.model = model;
+                let last = s.rois.len().saturating_sub(1);
+                for (r, roi) in s.rois.iter_mut().enumerate() {
+                    let own = roi.params.max_cluster;
+                    roi.params.max_cluster = if r == last { k } else { own.min(k) };
+                    roi.params.validate()?;
+                }
+                Ok(s)
+            }),
+        }
+    }
+}
+
+/// [`fountain()`] for any source of scenes (a scene file, say).
+pub fn field_from(
+    source: &FieldSource,
+    sizes: &[u32],
+    seconds: f64,
+    budget_ms: Option<f64>,
+    camera: Option<CameraPath>,
+    dir: &Path,
+) -> Result<Report> {
+    let build = &source.build;
+    let base = build(1, MotionModel::Rigid)?;
+    let framing = source.framing;
     let mut sims: Vec<(Row, FountainRun)> = Vec::new();
     let blank = |m: &str, k| row(m, k, None, &Times::default());
     let plain = |s: FieldBox| FountainRun::Plain(s);

@@ -14,8 +14,8 @@ pub mod profile;
 pub mod run;
 pub mod scenes;
 
-pub use fountain::fountain;
-pub use nbody::{demo_galaxy, nbody};
+pub use fountain::{field_from, fountain, FieldSource};
+pub use nbody::{demo_galaxy, nbody, nbody_from, NbodySource};
 
 use crate::metrics::density_error;
 use crate::motion::MotionModel;
@@ -394,4 +394,70 @@ pub(crate) fn density_error_in_view(reference: &Particles, test: &Particles, cam
 pub(crate) fn jump_px(s: [f32; 2], s1: [f32; 2], s2: [f32; 2]) -> f64 {
     let d = [s[0] - 2.0 * s1[0] + s2[0], s[1] - 2.0 * s1[1] + s2[1]];
     f64::from((d[0] * d[0] + d[1] * d[1]).sqrt()) * f64::from(Camera::pixels_per_unit())
+}
+
+/// `slod compare --scene FILE`: the comparison of the scene a file describes, at each size of
+/// `sizes` (the background ROI's maximum cluster size; other ROIs keep theirs up to it), for
+/// `seconds` (else the file's, else 15 s or 1 time unit), with the file's camera and governor
+/// unless given here. The picture box is the file's `view`, else the background's grid.
+#[cfg(feature = "scene-file")]
+#[allow(clippy::too_many_arguments)]
+pub fn file(
+    path: &Path,
+    sizes: &[u32],
+    seconds: Option<f64>,
+    direct_steps: usize,
+    budget_ms: Option<f64>,
+    camera: Option<crate::view::CameraPath>,
+    dir: &Path,
+) -> Result<Report> {
+    use crate::scene::file::{intern, Described, SceneFile};
+    let loaded = SceneFile::read(path)?;
+    let f = &loaded.file;
+    let name = intern(&f.name);
+    let camera = camera.or(f.camera);
+    match loaded.scene {
+        Described::Field(scene) => {
+            let view = f.view.unwrap_or_else(|| {
+                scene
+                    .rois
+                    .last()
+                    .map_or(scenes::fountain_framing().view, |r| r.region.grid_box())
+            });
+            let source = FieldSource::of_scene(scene, scenes::Framing { name, view });
+            let budget = budget_ms.or(f.governor.map(|g| g.budget_ms));
+            let secs = seconds.or(f.seconds).unwrap_or(15.0);
+            field_from(&source, sizes, secs, budget, camera, dir)
+        }
+        Described::Nbody(_) => {
+            let (kind, galaxy, plummer) = match (&f.galaxy, &f.plummer) {
+                (Some(g), _) => (scenes::Kind::Galaxy, Some(*g.get_ref()), None),
+                (_, Some(p)) => (scenes::Kind::Plummer, None, Some(*p.get_ref())),
+                _ => unreachable!("an N-body file has a generator"),
+            };
+            let view = f.view.unwrap_or(scenes::nbody_framing(kind).view);
+            let source = NbodySource {
+                framing: scenes::Framing { name, view },
+                build: Box::new(move |k, model| match (galaxy, plummer) {
+                    (Some(c), _) => {
+                        crate::scene::galaxy::galaxy(&crate::scene::galaxy::GalaxyConfig {
+                            max_cluster: k,
+                            model,
+                            ..c
+                        })
+                    }
+                    (_, Some(c)) => {
+                        crate::scene::plummer::plummer(&crate::scene::plummer::PlummerConfig {
+                            max_cluster: k,
+                            model,
+                            ..c
+                        })
+                    }
+                    _ => unreachable!("one generator"),
+                }),
+            };
+            let secs = seconds.or(f.seconds).unwrap_or(1.0);
+            nbody_from(&source, sizes, secs, direct_steps, camera, dir)
+        }
+    }
 }

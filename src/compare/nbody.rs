@@ -99,8 +99,35 @@ pub fn nbody(
     camera: Option<CameraPath>,
     dir: &Path,
 ) -> Result<Report> {
-    let base = nbody_scene(a, 1)?;
-    let framing = super::scenes::nbody_framing(a.kind);
+    let a = *a;
+    let source = NbodySource {
+        framing: super::scenes::nbody_framing(a.kind),
+        build: Box::new(move |k, model| nbody_scene(&SceneArgs { model, ..a }, k)),
+    };
+    nbody_from(&source, sizes, seconds, direct_steps, camera, dir)
+}
+
+/// Where an N-body comparison's scenes come from: its framing, and the scene at a maximum
+/// cluster size under a motion model.
+pub struct NbodySource<'a> {
+    /// Name and picture box.
+    pub framing: super::scenes::Framing,
+    /// The scene at size `k` under `model`.
+    #[allow(clippy::type_complexity)]
+    pub build: Box<dyn Fn(u32, MotionModel) -> Result<NbodyScene> + 'a>,
+}
+
+/// [`nbody()`] for any source of scenes (a scene file's generator, say).
+pub fn nbody_from(
+    source: &NbodySource,
+    sizes: &[u32],
+    seconds: f64,
+    direct_steps: usize,
+    camera: Option<CameraPath>,
+    dir: &Path,
+) -> Result<Report> {
+    let base = (source.build)(1, MotionModel::Rigid)?;
+    let framing = source.framing;
     let eps = base.softening;
     let n_all = base.bodies.len();
     let direct_runs = n_all <= DIRECT_MAX;
@@ -162,7 +189,7 @@ pub fn nbody(
     }
     for model in MODELS {
         for &k in sizes {
-            let sc = nbody_scene(&SceneArgs { model, ..*a }, k)?;
+            let sc = (source.build)(k, model)?;
             let sim = SlodNbody::new(&sc, gravity(false, 0.5, eps)?)?;
             let e = slod_force_error(&sim, &exact);
             let mut r = blank("slod", Some(k), Some(0.5));
@@ -187,7 +214,7 @@ pub fn nbody(
     if let Some(path) = camera {
         for model in MODELS {
             for &k in sizes {
-                let mut sc = nbody_scene(&SceneArgs { model, ..*a }, k)?;
+                let mut sc = (source.build)(k, model)?;
                 let first = sc.heavy_rois;
                 let light = sc.rois[first].clone();
                 let grid = light.region.grid_box();

@@ -463,7 +463,7 @@ impl ColliderFile {
 
 /// Collider names are `&'static str` (colliders are `Copy`): each distinct name read from a
 /// file is kept once for the process's life.
-fn intern(name: &str) -> &'static str {
+pub(crate) fn intern(name: &str) -> &'static str {
     use std::collections::BTreeSet;
     use std::sync::Mutex;
     static NAMES: Mutex<BTreeSet<&'static str>> = Mutex::new(BTreeSet::new());

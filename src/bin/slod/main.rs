@@ -151,8 +151,11 @@ enum Command {
     /// Run the reference and every setting side by side (one seed, steps interleaved) and
     /// write speed against error: report.json, report.csv and PNG pictures.
     Compare {
-        /// The scene.
-        scene: SceneName,
+        /// The scene (or --scene FILE).
+        scene: Option<SceneName>,
+        /// A scene file (TOML; see `slod scene dump`).
+        #[arg(long = "scene", conflicts_with = "scene")]
+        scene_file: Option<std::path::PathBuf>,
         /// Maximum cluster sizes (also the subsampling factors).
         #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
         sizes: Vec<u32>,
@@ -315,6 +318,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         }
         Command::Compare {
             scene,
+            scene_file,
             sizes,
             seconds,
             scale,
@@ -326,22 +330,32 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             budget_ms,
             camera,
         } => {
-            let field = matches!(scene, SceneName::Fountain | SceneName::Cones);
-            if budget_ms.is_some() && !field {
-                return Err("--budget-ms governs the fountain; the N-body scenes have none".into());
-            }
-            let name = format!("{:?}", scene).to_lowercase();
+            let name = match (scene, &scene_file) {
+                (Some(sn), _) => format!("{sn:?}").to_lowercase(),
+                (None, Some(p)) => p
+                    .file_stem()
+                    .map_or("scene".into(), |s| s.to_string_lossy().into()),
+                (None, None) => return Err("give a scene name or --scene FILE".into()),
+            };
             let dir = out.unwrap_or_else(|| format!("out/compare-{name}").into());
-            let report = if field {
-                let cones = matches!(scene, SceneName::Cones);
-                let (secs, scale) = (seconds.unwrap_or(15.0), scale.unwrap_or(Scale::Paper));
-                compare::fountain(
-                    cones, &sizes, secs, scale, seed, split_rule, budget_ms, camera, &dir,
-                )?
-            } else {
-                let a = nbody_args(scene, &o, scale, seed, 1, MotionModel::Rigid);
-                let secs = seconds.unwrap_or(1.0);
-                compare::nbody(&a, &sizes, secs, direct_steps, camera, &dir)?
+            let report = match scene {
+                None => {
+                    let path = scene_file.as_deref().expect("checked above");
+                    compare::file(path, &sizes, seconds, direct_steps, budget_ms, camera, &dir)?
+                }
+                Some(sn @ (SceneName::Fountain | SceneName::Cones)) => {
+                    let cones = matches!(sn, SceneName::Cones);
+                    let (secs, scale) = (seconds.unwrap_or(15.0), scale.unwrap_or(Scale::Paper));
+                    compare::fountain(
+                        cones, &sizes, secs, scale, seed, split_rule, budget_ms, camera, &dir,
+                    )?
+                }
+                Some(sn) if budget_ms.is_none() => {
+                    let a = nbody_args(sn, &o, scale, seed, 1, MotionModel::Rigid);
+                    let secs = seconds.unwrap_or(1.0);
+                    compare::nbody(&a, &sizes, secs, direct_steps, camera, &dir)?
+                }
+                Some(_) => return Err("--budget-ms governs field scenes; N-body has none".into()),
             };
             compare::print(&report, &dir);
         }
