@@ -80,6 +80,8 @@ pub mod store;
 pub mod system;
 pub mod tree;
 pub mod view;
+#[cfg(feature = "viewer")]
+pub mod viewer;
 
 pub use error::{Result, SlodError};
 /// The vector types of the API, re-exported so that an engine on another `glam` version can

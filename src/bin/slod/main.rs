@@ -21,12 +21,6 @@ struct Cli {
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
-enum SceneAction {
-    /// Write the scene as TOML to stdout.
-    Dump,
-}
-
-#[derive(Debug, Clone, Copy, clap::ValueEnum)]
 enum SceneName {
     /// The three-stream fountain (field system).
     Fountain,
@@ -41,11 +35,8 @@ enum SceneName {
 /// The options of `slod run`.
 #[derive(clap::Args)]
 struct RunArgs {
-    /// The scene (or --scene FILE).
-    scene: Option<SceneName>,
-    /// A scene file (TOML; see `slod scene dump`).
-    #[arg(long = "scene", conflicts_with = "scene")]
-    scene_file: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    which: Which,
     /// Simulate every particle with the dedicated baseline loop.
     #[arg(long)]
     no_slod: bool,
@@ -120,6 +111,16 @@ struct RunArgs {
     flamegraph: Option<std::path::PathBuf>,
 }
 
+/// A built-in scene by name, or a scene file.
+#[derive(clap::Args, Clone)]
+struct Which {
+    /// The scene (or --scene FILE).
+    scene: Option<SceneName>,
+    /// A scene file (TOML; see `slod scene dump`).
+    #[arg(long = "scene", conflicts_with = "scene")]
+    scene_file: Option<std::path::PathBuf>,
+}
+
 /// N-body options shared by `run` and `compare`.
 #[derive(clap::Args, Clone, Copy)]
 struct NbodyOpts {
@@ -151,11 +152,8 @@ enum Command {
     /// Run the reference and every setting side by side (one seed, steps interleaved) and
     /// write speed against error: report.json, report.csv and PNG pictures.
     Compare {
-        /// The scene (or --scene FILE).
-        scene: Option<SceneName>,
-        /// A scene file (TOML; see `slod scene dump`).
-        #[arg(long = "scene", conflicts_with = "scene")]
-        scene_file: Option<std::path::PathBuf>,
+        #[command(flatten)]
+        which: Which,
         /// Maximum cluster sizes (also the subsampling factors).
         #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
         sizes: Vec<u32>,
@@ -190,8 +188,7 @@ enum Command {
         #[arg(long)]
         camera: Option<CameraPath>,
     },
-    /// The demo: `compare` for the fountain and a 10,000-star galaxy, about 90 s on two
-    /// cores; prints a table per scene and says where the pictures are.
+    /// The demo: `compare` for the fountain and a 10,000-star galaxy (about 90 s on 2 cores).
     Demo {
         /// Output folder.
         #[arg(long, default_value = "out/demo")]
@@ -199,11 +196,27 @@ enum Command {
     },
     /// Measure memory bandwidth with a parallel triad.
     Bandwidth,
-    /// Scene files: `slod scene dump NAME` writes a built-in scene as TOML.
+    /// A live window: SLOD on and off (S), clusters tinted (C), ROI outlines (R), the frame
+    /// time and the governor's budget; drag to orbit (feature `viewer`).
+    #[cfg(feature = "viewer")]
+    View {
+        #[command(flatten)]
+        which: Which,
+        /// Render --frames frames off-screen, write this PNG and exit.
+        #[arg(long)]
+        screenshot: Option<std::path::PathBuf>,
+        /// Frames before the screenshot.
+        #[arg(long, default_value_t = 120)]
+        frames: usize,
+        /// Hold this frame budget (ms) over the SLOD engine.
+        #[arg(long, value_parser = positive_finite)]
+        budget_ms: Option<f64>,
+    },
+    /// Scene files: `slod scene dump NAME` writes a built-in scene (fountain, cones, galaxy,
+    /// plummer) as TOML.
     Scene {
-        /// `dump`.
-        action: SceneAction,
-        /// fountain, cones, galaxy or plummer.
+        #[arg(value_parser = ["dump"])]
+        action: String,
         name: String,
     },
 }
@@ -273,7 +286,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 load: r.load.clone(),
             };
             let json = r.json.as_deref();
-            match (r.scene, &r.scene_file) {
+            match (r.which.scene, &r.which.scene_file) {
                 (None, Some(path)) => run::write_json(json, &run::file(path, r.seconds, &how)?)?,
                 (None, None) => return Err("give a scene name or --scene FILE".into()),
                 (Some(sn @ (SceneName::Galaxy | SceneName::Plummer)), _) => {
@@ -317,8 +330,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             profile::finish(guard, r.flamegraph.as_deref())?;
         }
         Command::Compare {
-            scene,
-            scene_file,
+            which: Which { scene, scene_file },
             sizes,
             seconds,
             scale,
@@ -360,10 +372,18 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             compare::print(&report, &dir);
         }
         Command::Demo { out } => compare::demo(&out)?,
-        Command::Scene {
-            action: SceneAction::Dump,
-            name,
-        } => print!("{}", scenes::dump(&name)?),
+        Command::Scene { name, .. } => print!("{}", scenes::dump(&name)?),
+        #[cfg(feature = "viewer")]
+        Command::View {
+            which: w,
+            screenshot,
+            frames,
+            budget_ms,
+        } => {
+            let name = w.scene.map(|s| format!("{s:?}").to_lowercase());
+            let shot = screenshot.map(|p| (p, frames));
+            slod::viewer::command(name.as_deref(), w.scene_file.as_deref(), shot, budget_ms)?;
+        }
         Command::Bandwidth => {
             println!(
                 "{:.1} GB/s (parallel triad, best of 5, 3 x 128 MiB)",
