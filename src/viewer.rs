@@ -344,10 +344,7 @@ pub type Budget = (f64, Policy);
 
 /// The scene `slod view` shows: a built-in field scene by name (`fountain`, `cones`) or a
 /// field scene file; its picture box and the file's governor budget.
-pub fn scene(
-    name: Option<&str>,
-    file: Option<&Path>,
-) -> Result<(Scene, Aabb, Option<Budget>)> {
+pub fn scene(name: Option<&str>, file: Option<&Path>) -> Result<(Scene, Aabb, Option<Budget>)> {
     use crate::compare::scenes::{field_framing, field_scene, FieldArgs, FieldKind};
     match (name, file) {
         (Some(n @ ("fountain" | "cones")), None) => {
