@@ -3,7 +3,7 @@
 //! * `field_step`: one full `step()` (spawn, dynamics, cull, relocation) with SLOD at maximum
 //!   cluster sizes 8/16/32/64 and for the no-SLOD baseline.
 //! * `relocation`: one `SlodTree::relocate_all` pass after one step's worth of cluster motion.
-//! * `extraction`: absolute positions of every live particle (`Simulation::extract_positions`).
+//! * `extraction`: absolute positions of every live particle (`Simulation::positions_axes`).
 //! * `phase`: each phase of a SLOD step on its own (`SlodSim::spawn_phase`, `dynamics_phase`,
 //!   `cull_phase`, `relocation_phase`), both motion models at maximum cluster size 32, and the
 //!   emission that both paths share (`Emitter::emit`): each iteration runs the phases before

@@ -175,6 +175,9 @@ pub struct SlodNbody {
     /// The accelerations are not those of the clusters (a particle was set or killed): the
     /// next step evaluates them first.
     stale: bool,
+    /// ROI moves asked for since the last step, applied in the next step after the drift (where
+    /// relocation happens), so that every cluster the force evaluation sees is placed.
+    pending_regions: Vec<(usize, Region)>,
     /// Clusters relocated by the last step.
     relocations: u64,
     last: NbodyTimings,
@@ -206,6 +209,7 @@ impl SlodNbody {
             heavy: Band::default(),
             light: Band::default(),
             stale: false,
+            pending_regions: Vec::new(),
             relocations: 0,
             last: NbodyTimings::default(),
             interactions: 0,
@@ -433,9 +437,13 @@ impl Simulation for SlodNbody {
 
     fn step(&mut self, dt: f64) -> Result<()> {
         check_dt(dt)?;
+        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
+        // in this step's force time.
+        let t = Instant::now();
         if self.stale {
             self.refresh()?;
         }
+        let refresh_ms = ms(t);
         self.dt = dt;
         let linear = self.linear();
         let relocations = self.tree.stats.relocations;
@@ -450,6 +458,10 @@ impl Simulation for SlodNbody {
         }
         let mut integrate = ms(t0);
         let t1 = Instant::now();
+        for (r, region) in std::mem::take(&mut self.pending_regions) {
+            self.tree
+                .set_region(&mut self.clusters, &mut self.store, r, region)?;
+        }
         self.tree
             .relocate_all(&mut self.clusters, &mut self.store, false);
         self.splits = if linear {
@@ -460,6 +472,7 @@ impl Simulation for SlodNbody {
         self.clusters.compact(&mut self.store);
         self.last.relocate_ms = ms(t1);
         self.forces()?;
+        self.last.force_ms += refresh_ms;
         let t2 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
         if linear {
@@ -569,10 +582,14 @@ impl Simulation for SlodNbody {
         Ok(())
     }
 
+    /// Checked now, applied in the next step after the drift, where relocation happens: so
+    /// the step's first kick still has every cluster's own acceleration, and the forces are
+    /// evaluated once, on the clusters as the new ROIs place them. A later move of the same
+    /// ROI before that step replaces this one.
     fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()> {
-        self.tree
-            .set_region(&mut self.clusters, &mut self.store, r, region)?;
-        self.stale = true;
+        self.tree.moved_roi(r, region)?;
+        self.pending_regions.retain(|p| p.0 != r);
+        self.pending_regions.push((r, region));
         Ok(())
     }
 

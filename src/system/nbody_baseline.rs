@@ -116,15 +116,20 @@ impl Simulation for NbodyBaseline {
 
     fn step(&mut self, dt: f64) -> Result<()> {
         check_dt(dt)?;
+        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
+        // in this step's force time.
+        let t = Instant::now();
         if self.stale {
             self.forces()?;
         }
+        let refresh_ms = ms(t);
         self.dt = dt;
         let t0 = Instant::now();
         kick(&mut self.vel, &self.acc, 0.5 * dt);
         drift(&mut self.pos, &self.vel, dt);
         let mut integrate = ms(t0);
         self.forces()?;
+        self.last.force_ms += refresh_ms;
         let t1 = Instant::now();
         kick(&mut self.vel, &self.acc, 0.5 * dt);
         integrate += ms(t1);

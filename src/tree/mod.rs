@@ -207,13 +207,21 @@ impl SlodTree {
         r: usize,
         region: Region,
     ) -> Result<()> {
+        let roi = self.moved_roi(r, region)?;
+        self.replace_roi(clusters, store, r, roi)
+    }
+
+    /// ROI `r` with `region`, checked (the index exists, the background stays everywhere, the
+    /// region is valid), not yet applied.
+    pub(crate) fn moved_roi(&self, r: usize, region: Region) -> Result<Roi> {
         let t = self.rois.get(r).ok_or(SlodError::NoSuchRoi(r))?;
         if r + 1 == self.rois.len() && !region.is_everywhere() {
             return Err(SlodError::NoBackground);
         }
         let mut roi = t.roi.clone();
         roi.region = region;
-        self.replace_roi(clusters, store, r, roi)
+        roi.validate()?;
+        Ok(roi)
     }
 
     /// Swaps in a fresh subtree for `roi` at `r` and reinserts the clusters it held from the

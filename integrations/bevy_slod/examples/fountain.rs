@@ -3,9 +3,13 @@
 //!
 //! ```sh
 //! cargo run --release -p bevy_slod --features render --example fountain
+//! SLOD_SCREENSHOT=shot.png cargo run --release -p bevy_slod --features render --example fountain
 //! ```
+//!
+//! With `SLOD_SCREENSHOT` set, the example saves the window after 180 frames and exits.
 
 use bevy::prelude::*;
+use bevy::render::view::screenshot::{save_to_disk, Screenshot};
 use bevy_slod::{SlodParticles, SlodPlugin, SlodSimulation};
 use slod::scene::fountain::{fountain, FountainConfig};
 
@@ -19,7 +23,7 @@ fn main() {
         .add_plugins(SlodPlugin::new(scene))
         .insert_resource(Tint(true))
         .add_systems(Startup, setup)
-        .add_systems(Update, (keys, orbit, draw))
+        .add_systems(Update, (keys, orbit, draw, screenshot))
         .run();
 }
 
@@ -55,5 +59,21 @@ fn draw(particles: Res<SlodParticles>, tint: Res<Tint>, mut gizmos: Gizmos) {
             _ => Color::WHITE,
         };
         gizmos.sphere(Vec3::from_array(*p), 0.02, colour);
+    }
+}
+
+/// With `SLOD_SCREENSHOT=FILE`: saves the window at frame 180, exits at frame 200.
+fn screenshot(mut commands: Commands, mut frame: Local<u32>, mut exit: MessageWriter<AppExit>) {
+    let Some(path) = std::env::var_os("SLOD_SCREENSHOT") else {
+        return;
+    };
+    *frame += 1;
+    if *frame == 180 {
+        commands
+            .spawn(Screenshot::primary_window())
+            .observe(save_to_disk(std::path::PathBuf::from(path)));
+    }
+    if *frame == 200 {
+        exit.write(AppExit::Success);
     }
 }
