@@ -81,39 +81,27 @@ pub trait Simulation {
     fn velocities_axes(&self, out: &mut [Vec<f32>; 3]);
     /// Positions as `Vec3`s into `out` (resized).
     fn positions(&self, out: &mut Vec<Vec3>) {
-        let axes = self.axes(true);
+        let axes = axes_of(self, true);
         out.clear();
         out.extend((0..axes[0].len()).map(|i| Vec3::new(axes[0][i], axes[1][i], axes[2][i])));
     }
     /// Positions interleaved as `[x, y, z]` into `out` (resized): a vertex buffer's layout.
     fn positions_interleaved(&self, out: &mut Vec<[f32; 3]>) {
-        let axes = self.axes(true);
+        let axes = axes_of(self, true);
         out.clear();
         out.extend((0..axes[0].len()).map(|i| [axes[0][i], axes[1][i], axes[2][i]]));
     }
     /// Velocities as `Vec3`s into `out` (resized).
     fn velocities(&self, out: &mut Vec<Vec3>) {
-        let axes = self.axes(false);
+        let axes = axes_of(self, false);
         out.clear();
         out.extend((0..axes[0].len()).map(|i| Vec3::new(axes[0][i], axes[1][i], axes[2][i])));
     }
     /// Velocities interleaved as `[x, y, z]` into `out` (resized).
     fn velocities_interleaved(&self, out: &mut Vec<[f32; 3]>) {
-        let axes = self.axes(false);
+        let axes = axes_of(self, false);
         out.clear();
         out.extend((0..axes[0].len()).map(|i| [axes[0][i], axes[1][i], axes[2][i]]));
-    }
-    /// Positions (`true`) or velocities per axis, in fresh vectors (for the provided
-    /// methods).
-    #[doc(hidden)]
-    fn axes(&self, positions: bool) -> [Vec<f32>; 3] {
-        let mut axes = [Vec::new(), Vec::new(), Vec::new()];
-        if positions {
-            self.positions_axes(&mut axes);
-        } else {
-            self.velocities_axes(&mut axes);
-        }
-        axes
     }
     /// Positions, masses, ids and clusters of all live particles.
     fn snapshot(&self, out: &mut Particles);
@@ -135,6 +123,18 @@ pub trait Simulation {
     /// bit for bit.
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()>;
+}
+
+/// Positions (`true`) or velocities of `sim` per axis, in fresh vectors (for the trait's
+/// provided methods).
+fn axes_of<S: Simulation + ?Sized>(sim: &S, positions: bool) -> [Vec<f32>; 3] {
+    let mut axes = [Vec::new(), Vec::new(), Vec::new()];
+    if positions {
+        sim.positions_axes(&mut axes);
+    } else {
+        sim.velocities_axes(&mut axes);
+    }
+    axes
 }
 
 /// A step's `dt` in `f64`, checked (finite and > 0).
