@@ -40,6 +40,19 @@
 use crate::error::{Result, SlodError};
 use std::collections::VecDeque;
 
+/// Checks a frame budget, ms: finite and > 0.
+pub fn check_budget(budget_ms: f64) -> Result<()> {
+    if budget_ms.is_finite() && budget_ms > 0.0 {
+        Ok(())
+    } else {
+        Err(SlodError::BadParameter {
+            name: "budget_ms",
+            value: budget_ms,
+            why: "the frame budget must be finite and > 0",
+        })
+    }
+}
+
 /// How the governor picks sizes.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -163,13 +176,7 @@ impl Governor {
     /// assert!(Governor::new(0.0, Policy::Model, vec![8], 64).is_err());
     /// ```
     pub fn new(budget_ms: f64, policy: Policy, base: Vec<u32>, k_max: u32) -> Result<Self> {
-        if !(budget_ms.is_finite() && budget_ms > 0.0) {
-            return Err(SlodError::BadParameter {
-                name: "budget_ms",
-                value: budget_ms,
-                why: "the frame budget must be finite and > 0",
-            });
-        }
+        check_budget(budget_ms)?;
         let Some(&bg) = base.last() else {
             return Err(SlodError::NoBackground);
         };
@@ -200,13 +207,7 @@ impl Governor {
 
     /// Changes the budget (the next frames adapt).
     pub fn set_budget_ms(&mut self, budget_ms: f64) -> Result<()> {
-        if !(budget_ms.is_finite() && budget_ms > 0.0) {
-            return Err(SlodError::BadParameter {
-                name: "budget_ms",
-                value: budget_ms,
-                why: "the frame budget must be finite and > 0",
-            });
-        }
+        check_budget(budget_ms)?;
         self.budget_ms = budget_ms;
         Ok(())
     }

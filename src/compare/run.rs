@@ -100,7 +100,7 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
         let mut none = |_: &mut BaselineSim, _: &FrameCost| Ok(None);
         return field_loop(&mut sim, scene, name, how, |_| [0; 4], &mut none, Some(gbs));
     }
-    let sim = match &how.load {
+    let mut sim = match &how.load {
         Some(path) => SlodSim::load(std::io::BufReader::new(open(path)?))?,
         None => SlodSim::new(scene)?,
     };
@@ -114,7 +114,6 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
             Governor::new(b, policy, sizes, GOVERNOR_MAX_CLUSTER)
         })
         .transpose()?;
-    let mut sim = sim;
     let mut govern = |s: &mut SlodSim, c: &FrameCost| -> Result<Governed> {
         let Some(g) = gov.as_mut() else {
             return Ok(None);

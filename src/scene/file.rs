@@ -265,8 +265,7 @@ impl SceneFile {
             })?;
         }
         if let Some(g) = self.governor {
-            crate::governor::Governor::new(g.budget_ms, g.policy, vec![1], 2)
-                .map_err(|e| fail(whole.clone(), e))?;
+            crate::governor::check_budget(g.budget_ms).map_err(|e| fail(whole.clone(), e))?;
         }
         if let Some(g) = &self.galaxy {
             let scene = crate::scene::galaxy::galaxy(g.get_ref()).map_err(|e| fail(g.span(), e))?;

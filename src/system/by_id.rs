@@ -32,19 +32,16 @@ pub(crate) fn state_f32(store: &ParticleStore, cl: &Clusters, c: u32, s: usize) 
 
 /// Takes the particle at cluster `c`, slot `s` out of its cluster (and the cluster out of the
 /// tree when it empties), returning it as a member with its id, mass and death time, at `pos`
-/// and `vel` when given (checked), else where it was.
+/// and `vel` when given (the caller has checked them), else where it was.
 pub(crate) fn take_out(
     store: &mut ParticleStore,
     cl: &mut Clusters,
     tree: &mut SlodTree,
     (c, s): (u32, usize),
     moved: Option<(Vec3, Vec3)>,
-) -> Result<MemberState> {
+) -> MemberState {
     let (pos, vel) = match moved {
-        Some((p, v)) => {
-            crate::error::check_state(p, v)?;
-            (p.as_dvec3().to_array(), v.as_dvec3().to_array())
-        }
+        Some((p, v)) => (p.as_dvec3().to_array(), v.as_dvec3().to_array()),
         None => cl.member_state(store, c, s),
     };
     let m = MemberState {
@@ -57,5 +54,5 @@ pub(crate) fn take_out(
     if cl.remove_member(store, c, s) {
         tree.remove_empty(cl, c);
     }
-    Ok(m)
+    m
 }

@@ -766,10 +766,6 @@ impl Simulation for SlodSim {
         self.last
     }
 
-    fn step_ms(&self) -> f64 {
-        self.last.total()
-    }
-
     fn counts(&self) -> StepCounts {
         self.last_counts
     }
@@ -807,7 +803,7 @@ impl Simulation for SlodSim {
         crate::error::check_state(pos, vel)?;
         let at = by_id::locate(&self.store, &self.clusters, id)?;
         let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)))?;
+        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)));
         if let Some(e) = self.eager.as_mut() {
             e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
         }
@@ -818,7 +814,7 @@ impl Simulation for SlodSim {
     fn kill(&mut self, id: ParticleId) -> Result<()> {
         let at = by_id::locate(&self.store, &self.clusters, id)?;
         let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        by_id::take_out(store, cl, tree, at, None)?;
+        by_id::take_out(store, cl, tree, at, None);
         if let Some(e) = self.eager.as_mut() {
             e.remove(&id.raw());
         }

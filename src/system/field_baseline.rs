@@ -206,10 +206,6 @@ impl Simulation for BaselineSim {
         self.last
     }
 
-    fn step_ms(&self) -> f64 {
-        self.last.total()
-    }
-
     fn counts(&self) -> StepCounts {
         self.last_counts
     }

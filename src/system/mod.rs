@@ -31,7 +31,7 @@ pub use field_baseline::BaselineSim;
 pub use nbody::SlodNbody;
 pub use nbody_baseline::NbodyBaseline;
 pub use particles::{ParticleStates, Particles, DIRECT_ENERGY_MAX};
-pub use timings::{NbodyTimings, StepCounts, StepTimings};
+pub use timings::{NbodyTimings, PhaseTimings, StepCounts, StepTimings};
 
 use crate::error::{Result, SlodError};
 use crate::roi::Region;
@@ -46,7 +46,7 @@ use glam::Vec3;
 /// baseline, id order for N-body systems). Sort by [`Particles::id`] to compare engines.
 pub trait Simulation {
     /// The phase timings this engine measures.
-    type Timings: Copy + Default + std::fmt::Debug + serde::Serialize;
+    type Timings: Copy + Default + std::fmt::Debug + serde::Serialize + PhaseTimings;
 
     /// Advances one step of `dt` (finite and > 0, also once rounded to the engine's
     /// precision; otherwise [`SlodError::BadParameter`] naming `dt`, and nothing changes).
@@ -70,7 +70,9 @@ pub trait Simulation {
     /// The last step's phase timings.
     fn timings(&self) -> Self::Timings;
     /// The last step's wall time, ms (the sum of [`Simulation::timings`]).
-    fn step_ms(&self) -> f64;
+    fn step_ms(&self) -> f64 {
+        self.timings().step_ms()
+    }
     /// The last step's counts (births, deaths, relocations, bodies, interactions).
     fn counts(&self) -> StepCounts;
 

@@ -408,8 +408,8 @@ impl SlodNbody {
     }
 
     /// Positions (`half` 0) or velocities (1) of every live body in id order, in `f32`.
-    fn axes_f32(&self, half: usize, out: &mut [Vec<f32>; 3]) {
-        let st = self.member_states(&self.slots_by_id());
+    fn axes_f32(&self, half: usize, slots: &[(u32, u32)], out: &mut [Vec<f32>; 3]) {
+        let st = self.member_states(slots);
         for (a, o) in out.iter_mut().enumerate() {
             o.clear();
             o.extend(st.iter().map(|s| [s.0, s.1][half][a] as f32));
@@ -509,10 +509,6 @@ impl Simulation for SlodNbody {
         self.last
     }
 
-    fn step_ms(&self) -> f64 {
-        self.last.total()
-    }
-
     fn counts(&self) -> StepCounts {
         StepCounts {
             relocations: self.relocations,
@@ -523,16 +519,16 @@ impl Simulation for SlodNbody {
     }
 
     fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
-        self.axes_f32(0, out);
+        self.axes_f32(0, &self.slots_by_id(), out);
     }
 
     fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
-        self.axes_f32(1, out);
+        self.axes_f32(1, &self.slots_by_id(), out);
     }
 
     fn snapshot(&self, out: &mut Particles) {
-        self.positions_axes(&mut out.pos);
         let by_id = self.slots_by_id();
+        self.axes_f32(0, &by_id, &mut out.pos);
         let store = &self.store;
         out.mass.clear();
         out.mass
@@ -567,7 +563,7 @@ impl Simulation for SlodNbody {
         crate::error::check_state(pos, vel)?;
         let at = by_id::locate(&self.store, &self.clusters, id)?;
         let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)))?;
+        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)));
         tree.insert_particle(cl, store, &m);
         self.stale = true;
         Ok(())
@@ -577,7 +573,7 @@ impl Simulation for SlodNbody {
     fn kill(&mut self, id: ParticleId) -> Result<()> {
         let at = by_id::locate(&self.store, &self.clusters, id)?;
         let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        by_id::take_out(store, cl, tree, at, None)?;
+        by_id::take_out(store, cl, tree, at, None);
         self.stale = true;
         Ok(())
     }

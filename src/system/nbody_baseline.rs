@@ -162,10 +162,6 @@ impl Simulation for NbodyBaseline {
         self.last
     }
 
-    fn step_ms(&self) -> f64 {
-        self.last.total()
-    }
-
     fn counts(&self) -> StepCounts {
         StepCounts {
             bodies: self.mass.len() as u64,

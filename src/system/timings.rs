@@ -18,6 +18,24 @@ pub struct StepTimings {
     pub relocation_ms: f64,
 }
 
+/// Phase timings that add up to a step's wall time.
+pub trait PhaseTimings {
+    /// The whole step, ms.
+    fn step_ms(&self) -> f64;
+}
+
+impl PhaseTimings for StepTimings {
+    fn step_ms(&self) -> f64 {
+        self.total()
+    }
+}
+
+impl PhaseTimings for NbodyTimings {
+    fn step_ms(&self) -> f64 {
+        self.total()
+    }
+}
+
 impl StepTimings {
     /// The whole step.
     pub fn total(&self) -> f64 {
