@@ -4,23 +4,30 @@
 
 use crate::cluster::Clusters;
 use crate::dynamics::{vectorised, CHUNK, PAR_MIN};
-use crate::motion::PhiShape;
+use crate::motion::{PhiShape, LANES};
 use crate::store::{ParticleId, ParticleStore};
 use crate::system::Particles;
 use rayon::prelude::*;
 
 /// Masses, ids and owners of every live particle, in extraction order.
-pub(crate) fn snapshot_data(store: &ParticleStore, cl: &Clusters, out: &mut Particles) {
+pub(crate) fn snapshot_data(
+    store: &ParticleStore,
+    cl: &Clusters,
+    buffers: &SharedBuffers,
+    out: &mut Particles,
+) {
     out.mass.clear();
     out.id.clear();
     out.owner.clear();
-    for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
-        let r = cl.members(c);
-        out.mass.extend_from_slice(&store.mass[r.clone()]);
-        out.id
-            .extend(store.id[r.clone()].iter().map(|&i| ParticleId::from_raw(i)));
-        out.owner.extend(std::iter::repeat_n(c, r.len()));
-    }
+    with_order(cl, buffers, |order| {
+        for c in order {
+            let r = cl.members(c);
+            out.mass.extend_from_slice(&store.mass[r.clone()]);
+            out.id
+                .extend(store.id[r.clone()].iter().map(|&i| ParticleId::from_raw(i)));
+            out.owner.extend(std::iter::repeat_n(c, r.len()));
+        }
+    });
 }
 
 /// `out_a[j] = base[a] + rows[a] · (offsets of member j)` for the three axes: one pass over the
@@ -100,29 +107,217 @@ pub struct Composition {
     pub cluster: Vec<u32>,
 }
 
+/// How many clusters ahead the member pass asks for a frame.
+const PREFETCH: usize = 4;
+
+/// Asks the CPU to bring `x` into cache (a hint; nothing elsewhere).
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch of a valid reference; it reads nothing architecturally.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let p = (x as *const T).cast::<i8>();
+        _mm_prefetch(p, _MM_HINT_T0);
+        _mm_prefetch(p.add(64), _MM_HINT_T0);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = x;
+}
+
+/// One cluster as the member pass reads it: its frame (`p = b + R·d`) and its block.
+/// 96 bytes, two cache lines.
+#[derive(Debug, Clone, Copy, Default)]
+struct Run {
+    frame: ([f32; 3], [[f32; 6]; 3]),
+    start: u32,
+    len: u32,
+    /// The block's capacity, `2^class`: slots past `len` may be read (their stale values
+    /// give results that the next cluster's overwrite).
+    cap: u32,
+}
+
+/// Reusable buffers of an extraction (kept by the engine between calls, so a frame allocates
+/// nothing).
+#[derive(Debug, Default)]
+pub(crate) struct ExtractBuffers {
+    /// Live clusters as `start << 32 | slot`, sorted: the order every output is written in.
+    keys: Vec<u64>,
+    /// Radix-sort scratch.
+    tmp: Vec<u64>,
+    /// Per cluster slot: its frame, for positions or velocities, and its block.
+    runs: Vec<Run>,
+}
+
+/// A cluster engine's [`ExtractBuffers`] behind a lock, so that extraction can take `&self`.
+/// Cloning or deserialising gives fresh, empty buffers.
+#[derive(Debug, Default)]
+pub(crate) struct SharedBuffers(std::sync::Mutex<ExtractBuffers>);
+
+impl Clone for SharedBuffers {
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl SharedBuffers {
+    fn lock(&self) -> std::sync::MutexGuard<'_, ExtractBuffers> {
+        // A panic while extracting leaves only scratch behind: reuse it.
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// The live clusters in the order of their blocks in the store, as sorted `start << 32 | slot`
+/// keys: built in one sequential pass over the slots, then an LSD radix sort on the start
+/// (11 bits a pass: two passes up to 4M store slots).
+///
+/// Every output goes in this order, so the pass over the members streams through the store.
+/// Slot order, which the free lists scramble, made extraction latency-bound: each cluster
+/// jumped to a random block and read its frame from scattered cluster arrays, ~14 ns a
+/// particle on the large fountain under the linear model.
+fn store_order(clusters: &Clusters, keys: &mut Vec<u64>, tmp: &mut Vec<u64>) {
+    keys.clear();
+    keys.extend(
+        (0..clusters.slots())
+            .filter(|&c| clusters.alive[c])
+            .map(|c| u64::from(clusters.start[c]) << 32 | c as u64),
+    );
+    let max = keys.iter().map(|&k| k >> 32).max().unwrap_or(0);
+    const BITS: u32 = 11;
+    let mut shift = 32;
+    while shift == 32 || (shift < 64 && max >> (shift - 32) != 0) {
+        let digit = |k: u64| ((k >> shift) & ((1 << BITS) - 1)) as usize;
+        let mut count = [0u32; 1 << BITS];
+        for &k in keys.iter() {
+            count[digit(k)] += 1;
+        }
+        let mut sum = 0;
+        for n in count.iter_mut() {
+            (*n, sum) = (sum, sum + *n);
+        }
+        tmp.resize(keys.len(), 0);
+        for &k in keys.iter() {
+            let d = digit(k);
+            tmp[count[d] as usize] = k;
+            count[d] += 1;
+        }
+        std::mem::swap(keys, tmp);
+        shift += BITS;
+    }
+}
+
+/// Every cluster slot's frame for positions (`base` 0) or velocities (`base` 3), in one pass
+/// over the cluster arrays in slot order (in parallel above [`PAR_MIN`] slots). Free slots get
+/// a meaningless frame, which no run reads.
+///
+/// The field shapes read Φ's lanes directly, in the operation order of [`Phi::apply`] and
+/// [`Phi::row`], so the frames are bit for bit those of [`frame_rows`], without building a
+/// whole `f64` Φ per cluster (which cost ~60 ns a cluster).
+fn fill_frames(clusters: &Clusters, base: usize, frames: &mut Vec<Run>) {
+    let slots = clusters.slots();
+    frames.resize(slots, Run::default());
+    let shape = clusters.shape;
+    let vel = base == 3;
+    let centre = if vel {
+        &clusters.velocity
+    } else {
+        &clusters.centre
+    };
+    let fill = |(k, chunk): (usize, &mut [Run])| {
+        for (j, run) in chunk.iter_mut().enumerate() {
+            let c = k * CHUNK + j;
+            (run.start, run.len) = (clusters.start[c], clusters.count[c]);
+            run.cap = 1 << clusters.class[c];
+            let bias = clusters.bias[c];
+            let f = &mut run.frame;
+            match shape {
+                PhiShape::Identity => {
+                    for a in 0..3 {
+                        f.0[a] = (centre[a][c] + bias[base + a]) as f32;
+                        f.1[a] = [0.0; 6];
+                        f.1[a][base + a] = 1.0;
+                    }
+                }
+                PhiShape::Drag | PhiShape::DragShear => {
+                    let (blk, l) = (&clusters.phi.blocks[c / LANES], c % LANES);
+                    let shear = shape == PhiShape::DragShear;
+                    for a in 0..3 {
+                        let col = if vel { &blk.y } else { &blk.x };
+                        let m = if vel { &blk.v } else { &blk.p };
+                        let h = if shear { f64::from(col[a][l]) } else { 0.0 };
+                        let r = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(m[e][l]));
+                        // Φ·bias, row `base + a`, as `Phi::apply` sums it.
+                        let dev = if vel {
+                            h * bias[1] + r[0] * bias[3] + r[1] * bias[4] + r[2] * bias[5]
+                        } else {
+                            bias[a] + h * bias[1] + r[0] * bias[3] + r[1] * bias[4] + r[2] * bias[5]
+                        };
+                        f.0[a] = (centre[a][c] + dev) as f32;
+                        let mut row = [0.0f64; 6];
+                        row[1] = h;
+                        if !vel {
+                            row[a] += 1.0;
+                        }
+                        row[3..].copy_from_slice(&r);
+                        f.1[a] = row.map(|x| x as f32);
+                    }
+                }
+                PhiShape::Drift | PhiShape::Tidal => *f = frame_rows(clusters, c as u32, base),
+            }
+        }
+    };
+    if slots < PAR_MIN {
+        frames.chunks_mut(CHUNK).enumerate().for_each(fill);
+    } else {
+        frames.par_chunks_mut(CHUNK).enumerate().for_each(fill);
+    }
+}
+
+/// The live clusters in store order, into `buffers` (`keys`), and hands `f` their slots.
+/// Outputs that do not go through [`extract_into`] (ids, masses, composition, `f64` states)
+/// use it, so that every output lists the particles in the same order.
+pub(crate) fn with_order<R>(
+    clusters: &Clusters,
+    buffers: &SharedBuffers,
+    f: impl FnOnce(&mut dyn Iterator<Item = u32>) -> R,
+) -> R {
+    let mut guard = buffers.lock();
+    let b = &mut *guard;
+    store_order(clusters, &mut b.keys, &mut b.tmp);
+    f(&mut b.keys.iter().map(|&k| k as u32))
+}
+
 /// Absolute positions (`base` 0) or velocities (`base` 3) of every live particle, cluster by
-/// cluster in slot order, from the clusters' frames and the stored offsets.
+/// cluster in store order ([`store_order`]), from the clusters' frames and the stored offsets.
+///
+/// Every pass is sequential: the order (one pass over the slots and a radix sort), the frames
+/// (one pass in slot order, [`fill_frames`]), the runs (the frames gathered into store order:
+/// the one random read, of 84 bytes a cluster, in a loop whose iterations are independent),
+/// then the members, one pass through the store: per cluster `b + R·d` over its block. Under
+/// the rigid model `R` is `[I | 0]` and the pass reads only the three matching offsets.
 pub(crate) fn extract_into(
     store: &ParticleStore,
     clusters: &Clusters,
     base: usize,
+    buffers: &SharedBuffers,
     out: &mut [Vec<f32>; 3],
 ) {
     let n = store.len();
+    let mut guard = buffers.lock();
+    let ExtractBuffers { keys, tmp, runs } = &mut *guard;
+    store_order(clusters, keys, tmp);
+    fill_frames(clusters, base, runs);
     let src = if base == 0 { &store.pos } else { &store.vel };
     // Work items: runs of clusters holding about CHUNK particles, each with its own slice of
     // the output (prefix sums of member counts), so the pass is parallel and each item
-    // streams: per cluster one f32 frame, then a contiguous add over its block.
-    let mut items: Vec<(u32, u32, usize)> = Vec::new();
-    let (mut first, mut held) = (0u32, 0usize);
-    let slots = clusters.slots() as u32;
-    for c in 0..slots {
-        if clusters.alive[c as usize] {
-            held += clusters.size(c);
-        }
-        if held >= CHUNK || c + 1 == slots {
-            items.push((first, c + 1, held));
-            (first, held) = (c + 1, 0);
+    // streams.
+    let mut items: Vec<(usize, usize, usize)> = Vec::new();
+    let (mut first, mut held) = (0usize, 0usize);
+    for (j, &key) in keys.iter().enumerate() {
+        held += clusters.count[key as u32 as usize] as usize;
+        if held >= CHUNK || j + 1 == keys.len() {
+            items.push((first, j + 1, held));
+            (first, held) = (j + 1, 0);
         }
     }
     for o in out.iter_mut() {
@@ -136,55 +331,65 @@ pub(crate) fn extract_into(
         let (hy, ty) = std::mem::take(&mut ry).split_at_mut(len);
         let (hz, tz) = std::mem::take(&mut rz).split_at_mut(len);
         (rx, ry, rz) = (tx, ty, tz);
-        work.push((a, b, [hx, hy, hz]));
+        work.push((&keys[a..b], [hx, hy, hz]));
     }
     let rigid = clusters.shape == PhiShape::Identity;
-    let run = |(a, b, mut o): (u32, u32, [&mut [f32]; 3])| {
-        let mut k = 0;
-        for c in (a..b).filter(|&c| clusters.alive[c as usize]) {
-            let r = clusters.members(c);
-            let len = r.len();
-            if rigid {
-                // Rigid: the frame plus the stored offset.
-                let f = clusters.frame(c);
-                for (ax, oa) in o.iter_mut().enumerate() {
-                    let fa = f[base + ax] as f32;
-                    for (x, &d) in oa[k..k + len].iter_mut().zip(&src[ax][r.clone()]) {
-                        *x = fa + d;
+    let runs = &runs[..];
+    let pass = |(keys, mut o): (&[u64], [&mut [f32]; 3])| {
+        vectorised(
+            #[inline(always)]
+            || {
+                let mut k = 0;
+                for (j, &key) in keys.iter().enumerate() {
+                    // The frames are the one read out of sequence: ask for one a few
+                    // clusters ahead, so its latency hides behind the streams.
+                    if let Some(&ahead) = keys.get(j + PREFETCH) {
+                        prefetch(&runs[ahead as u32 as usize]);
                     }
+                    let r = &runs[key as u32 as usize];
+                    let (s, len) = (r.start as usize, r.len as usize);
+                    // Whole vectors: run over the block's spare slots too while the output
+                    // has room (the next cluster overwrites what lands past `len`).
+                    let wide = len.next_multiple_of(8);
+                    let len = if wide <= r.cap as usize && k + wide <= o[0].len() {
+                        wide
+                    } else {
+                        len
+                    };
+                    let m = s..s + len;
+                    let (b, rows) = &r.frame;
+                    if rigid {
+                        // Rigid: the frame plus the stored offset.
+                        for (ax, oa) in o.iter_mut().enumerate() {
+                            let fa = b[ax];
+                            for (x, &d) in oa[k..k + len].iter_mut().zip(&src[ax][m.clone()]) {
+                                *x = fa + d;
+                            }
+                        }
+                    } else {
+                        let [o0, o1, o2] = &mut o;
+                        apply_rows(
+                            &mut o0[k..k + len],
+                            &mut o1[k..k + len],
+                            &mut o2[k..k + len],
+                            &store.pos[0][m.clone()],
+                            &store.pos[1][m.clone()],
+                            &store.pos[2][m.clone()],
+                            &store.vel[0][m.clone()],
+                            &store.vel[1][m.clone()],
+                            &store.vel[2][m.clone()],
+                            rows,
+                            b,
+                        );
+                    }
+                    k += r.len as usize;
                 }
-            } else {
-                // Linear: row `base + ax` of Φ applied to (bias + offset), i.e. a per-cluster
-                // constant plus that row over the member's six offsets.
-                let (fr, rows) = frame_rows(clusters, c, base);
-                let st = &store;
-                let (ox, oy, oz) = (
-                    &st.pos[0][r.clone()],
-                    &st.pos[1][r.clone()],
-                    &st.pos[2][r.clone()],
-                );
-                let (vx, vy, vz) = (
-                    &st.vel[0][r.clone()],
-                    &st.vel[1][r.clone()],
-                    &st.vel[2][r.clone()],
-                );
-                let [o0, o1, o2] = &mut o;
-                let (o0, o1, o2) = (
-                    &mut o0[k..k + len],
-                    &mut o1[k..k + len],
-                    &mut o2[k..k + len],
-                );
-                vectorised(
-                    #[inline(always)]
-                    || apply_rows(o0, o1, o2, ox, oy, oz, vx, vy, vz, &rows, &fr),
-                );
-            }
-            k += len;
-        }
+            },
+        );
     };
     if n < PAR_MIN {
-        work.into_iter().for_each(run);
+        work.into_iter().for_each(pass);
     } else {
-        work.into_par_iter().for_each(run);
+        work.into_par_iter().for_each(pass);
     }
 }

@@ -26,7 +26,7 @@ use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
 use crate::system::bookkeeping::check_bookkeeping;
 use crate::system::by_id;
-use crate::system::extract::{extract_into, frame_rows, snapshot_data};
+use crate::system::extract::{extract_into, frame_rows, snapshot_data, with_order, SharedBuffers};
 use crate::system::timings::ms;
 use crate::system::{
     check_dt32, Composition, Event, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
@@ -81,6 +81,9 @@ pub struct SlodSim {
     collisions: usize,
     #[serde(skip)]
     events: Option<Vec<Event>>,
+    /// Extraction's reusable buffers (store order, frames).
+    #[serde(skip)]
+    buffers: SharedBuffers,
 }
 
 impl SlodSim {
@@ -109,6 +112,7 @@ impl SlodSim {
             colliders: scene.colliders.clone(),
             collisions: 0,
             events: None,
+            buffers: SharedBuffers::default(),
         })
     }
 
@@ -191,27 +195,29 @@ impl SlodSim {
         out.offsets.clear();
         out.cluster.clear();
         let (cl, st) = (&self.clusters, &self.store);
-        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
-            let (b, rows) = frame_rows(cl, c, 0);
-            let mut f = [0.0f32; 21];
-            f[..3].copy_from_slice(&b);
-            for (r, row) in rows.iter().enumerate() {
-                f[3 + 6 * r..9 + 6 * r].copy_from_slice(row);
+        with_order(cl, &self.buffers, |order| {
+            for c in order {
+                let (b, rows) = frame_rows(cl, c, 0);
+                let mut f = [0.0f32; 21];
+                f[..3].copy_from_slice(&b);
+                for (r, row) in rows.iter().enumerate() {
+                    f[3 + 6 * r..9 + 6 * r].copy_from_slice(row);
+                }
+                let k = out.frames.len() as u32;
+                out.frames.push(f);
+                for s in cl.members(c) {
+                    out.offsets.push([
+                        st.pos[0][s],
+                        st.pos[1][s],
+                        st.pos[2][s],
+                        st.vel[0][s],
+                        st.vel[1][s],
+                        st.vel[2][s],
+                    ]);
+                    out.cluster.push(k);
+                }
             }
-            let k = out.frames.len() as u32;
-            out.frames.push(f);
-            for s in cl.members(c) {
-                out.offsets.push([
-                    st.pos[0][s],
-                    st.pos[1][s],
-                    st.pos[2][s],
-                    st.vel[0][s],
-                    st.vel[1][s],
-                    st.vel[2][s],
-                ]);
-                out.cluster.push(k);
-            }
-        }
+        });
     }
 
     /// The SLOD-tree's counters since the start (relocation hops, searches, merges, splits).
@@ -771,26 +777,28 @@ impl Simulation for SlodSim {
     }
 
     fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
-        extract_into(&self.store, &self.clusters, 0, out);
+        extract_into(&self.store, &self.clusters, 0, &self.buffers, out);
     }
 
     fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
-        extract_into(&self.store, &self.clusters, 3, out);
+        extract_into(&self.store, &self.clusters, 3, &self.buffers, out);
     }
 
     fn snapshot(&self, out: &mut Particles) {
-        extract_into(&self.store, &self.clusters, 0, &mut out.pos);
-        snapshot_data(&self.store, &self.clusters, out);
+        extract_into(&self.store, &self.clusters, 0, &self.buffers, &mut out.pos);
+        snapshot_data(&self.store, &self.clusters, &self.buffers, out);
     }
 
     fn states(&self, out: &mut ParticleStates) {
         let (cl, store) = (&self.clusters, &self.store);
         out.clear();
-        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
-            for s in cl.members(c) {
-                out.push(cl.member_state(store, c, s), f64::from(store.mass[s]));
+        with_order(cl, &self.buffers, |order| {
+            for c in order {
+                for s in cl.members(c) {
+                    out.push(cl.member_state(store, c, s), f64::from(store.mass[s]));
+                }
             }
-        }
+        });
     }
 
     fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
