@@ -162,9 +162,62 @@ fn the_paper_policy_moves_one_step_a_frame_and_escalates_at_its_cap() {
         frame_ms: 0.1,
         ..Default::default()
     };
-    // The mean of the last three frames must fall first.
-    let down: Vec<u32> = (0..4).map(|_| g.observe(&fast).max_cluster[0]).collect();
-    assert_eq!(down, [10, 10, 9, 8]);
+    // The 95th percentile of the last 20 frames (all at size 10) must fall first: 19 fast
+    // frames leave one slow one, which it lets through. After the change the window starts
+    // afresh, and the fast frames (no spread) take the size down one a frame.
+    let down: Vec<u32> = (0..21).map(|_| g.observe(&fast).max_cluster[0]).collect();
+    assert_eq!(&down[..18], &[10; 18]);
+    assert_eq!(&down[18..], &[9, 8, 7]);
+}
+
+/// Frames whose every tenth step is slow (a periodic pass over the clusters, as the linear
+/// model's top-down pass was): `spike` times the cluster part of the cost.
+fn spiky(policy: Policy, budget: f64, frames: usize, spike: f64) -> Run {
+    let mut g = Governor::new(budget, policy, vec![4, 8], 256).unwrap();
+    let particles = 60_000.0;
+    let mut clusters = particles / 8f64.powf(0.75);
+    let mut k = g.settings().max_cluster[1];
+    let (mut frame_ms, mut ks) = (Vec::new(), Vec::new());
+    for f in 0..frames {
+        clusters += 0.2 * (particles / f64::from(k).powf(0.75) - clusters);
+        let slow = if f % 10 == 9 { spike } else { 1.0 };
+        let cluster_ms = 0.002 * clusters * slow;
+        let c = FrameCost {
+            frame_ms: 0.5 + cluster_ms,
+            clusters,
+            cluster_ms,
+            ..Default::default()
+        };
+        frame_ms.push(c.frame_ms);
+        ks.push(k);
+        k = g.observe(&c).max_cluster[1];
+    }
+    Run { frame_ms, k: ks }
+}
+
+#[test]
+fn both_policies_hold_the_95th_percentile_not_the_mean() {
+    // A slow step every tenth frame, 4× the cluster part: holding the mean at the budget would
+    // put every tenth frame far over it (10 % of frames, more than the 5 % a 95th percentile
+    // allows).
+    for policy in [Policy::Model, Policy::Paper] {
+        let r = spiky(policy, BUDGET, 20 * FPS, 4.0);
+        let tail = &r.frame_ms[10 * FPS..];
+        let within = tail.iter().filter(|&&t| t <= 1.1 * BUDGET).count();
+        let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+        eprintln!(
+            "{policy}: {within} of {} frames within 1.1 B, mean {mean:.2} ms, sizes {:?}",
+            tail.len(),
+            &r.k[r.k.len() - 12..]
+        );
+        assert!(
+            within as f64 >= 0.95 * tail.len() as f64,
+            "{policy}: {within} of {}",
+            tail.len()
+        );
+        // The slow frames are held, so the typical one sits well under the budget.
+        assert!(mean < 0.8 * BUDGET, "{policy}: mean {mean}");
+    }
 }
 
 #[test]
