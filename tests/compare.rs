@@ -47,15 +47,25 @@ fn temp(name: &str) -> PathBuf {
     d
 }
 
-const ROW_FIELDS: [&str; 14] = [
+const ROW_FIELDS: [&str; 24] = [
     "method",
     "max_cluster",
     "theta",
     "mean_cluster_size",
+    "step_ms_mean",
     "step_ms_median",
+    "step_ms_p95",
+    "step_ms_p99",
     "step_ms_min",
     "step_ms_max",
+    "frame_ms_mean",
+    "frame_ms_median",
+    "frame_ms_p95",
+    "frame_ms_p99",
+    "frame_ms_max",
     "speedup",
+    "speedup_median",
+    "extract_ms_mean",
     "extract_ms_median",
     "speedup_with_extraction",
     "position_error",
@@ -75,8 +85,24 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
         for f in ROW_FIELDS {
             assert!(r.get(f).is_some(), "row lacks {f}: {r}");
         }
-        assert!(r["step_ms_median"].as_f64().unwrap() >= 0.0);
-        assert!(r["speedup"].as_f64().unwrap() > 0.0);
+        let num = |f: &str| r[f].as_f64().unwrap_or_else(|| panic!("{f} in {r}"));
+        assert!(num("step_ms_median") >= 0.0);
+        // The order of the statistics (no timing is checked).
+        assert!(num("step_ms_min") <= num("step_ms_median"));
+        assert!(num("step_ms_median") <= num("step_ms_p95"));
+        assert!(num("step_ms_p95") <= num("step_ms_p99"));
+        assert!(num("step_ms_p99") <= num("step_ms_max"));
+        assert!(
+            num("step_ms_min") <= num("step_ms_mean") && num("step_ms_mean") <= num("step_ms_max")
+        );
+        assert!(num("frame_ms_median") <= num("frame_ms_p95"));
+        assert!(num("frame_ms_p95") <= num("frame_ms_p99"));
+        assert!(num("frame_ms_p99") <= num("frame_ms_max"));
+        let frame = num("step_ms_mean") + num("extract_ms_mean");
+        assert!((num("frame_ms_mean") - frame).abs() <= 1e-9 * frame.max(1.0));
+        assert!(num("frame_ms_max") >= num("step_ms_max"));
+        assert!(num("speedup") > 0.0);
+        assert!(num("speedup_median") > 0.0);
         let m = r["method"].as_str().unwrap();
         assert!(
             [
@@ -141,6 +167,69 @@ fn compare_fountain_writes_the_report_schema_and_pictures() {
         .map(|r| r["model"].as_str().expect("every SLOD row names its model"))
         .collect();
     assert_eq!(models, ["rigid", "rigid", "linear", "linear"]);
+    // Speed-ups against the no-SLOD row: of means, of medians.
+    let reference = &rows[0];
+    for r in rows {
+        let ratio = |f: &str| reference[f].as_f64().unwrap() / r[f].as_f64().unwrap();
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+        assert!(
+            close(r["speedup"].as_f64().unwrap(), ratio("step_ms_mean")),
+            "{r}"
+        );
+        assert!(close(
+            r["speedup_median"].as_f64().unwrap(),
+            ratio("step_ms_median")
+        ));
+        assert!(close(
+            r["speedup_with_extraction"].as_f64().unwrap(),
+            ratio("frame_ms_mean")
+        ));
+    }
+    // Per-item costs on every row of a field scene: particles are born, stepped and extracted
+    // in 0.3 s (they live 4 s, so deaths may be none: null); clusters relocate only under
+    // SLOD. No colliders: no penetrations.
+    for r in rows {
+        for f in [
+            "ns_per_birth",
+            "ns_per_cluster_step",
+            "extract_ns_per_particle",
+        ] {
+            assert!(r[f].as_f64().is_some_and(|x| x > 0.0), "{f} in {r}");
+        }
+        assert!(
+            r["ns_per_death"].is_null() || r["ns_per_death"].as_f64() > Some(0.0),
+            "{r}"
+        );
+        let slod = r["method"] == "slod";
+        assert_eq!(r["ns_per_relocation"].is_number(), slod, "{r}");
+        assert!(r["penetrations"].is_null(), "{r}");
+    }
+    let csv = std::fs::read_to_string(dir.join("report.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    for f in [
+        "step_ms_mean",
+        "step_ms_p99",
+        "frame_ms_p95",
+        "speedup_median",
+        "ns_per_death",
+        "penetrations",
+    ] {
+        assert!(header.contains(&f), "report.csv lacks {f}");
+    }
+    assert!(csv.lines().all(|l| l.split(',').count() == header.len()));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn compare_cones_counts_penetrations_on_every_row() {
+    let dir = temp("cones");
+    run_compare(&["cones", "--seconds", "0.5", "--sizes", "8"], &dir);
+    let v = check_report(&dir, "cones", &["no-slod", "slod", "subsample"]);
+    for r in v["rows"].as_array().unwrap() {
+        // The most particles inside a collider in any frame; none may be (the proptest of
+        // tests/colliders.rs holds the engine to it).
+        assert_eq!(r["penetrations"].as_u64(), Some(0), "{r}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -252,7 +341,7 @@ fn compare_plummer_writes_the_report_schema_and_pictures() {
 
 #[test]
 fn run_plummer_json_has_the_per_frame_fields() {
-    let (_, frames) = run_json(
+    let (stdout, frames) = run_json(
         &["plummer", "--stars", "300", "--seconds", "0.005"],
         "run.json",
     );
@@ -278,6 +367,10 @@ fn run_plummer_json_has_the_per_frame_fields() {
     assert!(frames[4]["energy_drift"]
         .as_f64()
         .is_some_and(f64::is_finite));
+    assert!(
+        stdout.contains("all 5 steps, step ms: mean ") && stdout.contains(", p99 "),
+        "{stdout}"
+    );
 }
 
 #[test]
@@ -288,6 +381,18 @@ fn run_fountain_json_has_the_cost_accounting_fields() {
             &format!("fountain-{model}.json"),
         );
         assert!(stdout.contains("median of the last"), "{stdout}");
+        // The summary says which figure is which, for the step and the step plus extraction;
+        // the steady-state medians stay the last line (scripts read it).
+        assert!(
+            stdout.contains("step ms: mean ") && stdout.contains("step + extraction ms: mean "),
+            "{stdout}"
+        );
+        for what in ["median ", "p95 ", "p99 ", "max "] {
+            assert!(stdout.contains(what), "{what} in {stdout}");
+        }
+        // (Without --json, that is; with it, "wrote the frames to ..." follows.)
+        let last = stdout.lines().rfind(|l| !l.starts_with("wrote "));
+        assert!(last.unwrap().starts_with("median of the last"), "{stdout}");
         assert_eq!(frames.len(), 60);
         for f in &frames {
             for k in [

@@ -147,6 +147,61 @@ impl Popping {
     }
 }
 
+/// A field run's per-item costs over its measured steps: each phase's time and count summed,
+/// so that a row's cost per item is the phase's total time over its total count (the mean
+/// over the run, weighted by the items), and the most particles inside a collider in a frame.
+#[derive(Debug, Clone, Copy, Default)]
+struct ItemCosts {
+    spawn_ms: f64,
+    births: u64,
+    cull_ms: f64,
+    deaths: u64,
+    relocation_ms: f64,
+    relocations: u64,
+    dynamics_ms: f64,
+    bodies: u64,
+    extract_ms: f64,
+    particles: u64,
+    penetrations: u64,
+}
+
+impl ItemCosts {
+    /// Adds the step `sim` just took, whose extraction took `extract_ms` and gave `out`.
+    fn add(
+        &mut self,
+        sim: &dyn Simulation<Timings = StepTimings>,
+        extract_ms: f64,
+        out: &[Vec<f32>; 3],
+        colliders: &[Collider],
+    ) {
+        let (t, n) = (sim.timings(), sim.counts());
+        self.spawn_ms += t.spawn_ms;
+        self.births += n.births;
+        self.cull_ms += t.cull_ms;
+        self.deaths += n.deaths;
+        self.relocation_ms += t.relocation_ms;
+        self.relocations += n.relocations;
+        self.dynamics_ms += t.dynamics_ms;
+        self.bodies += n.bodies;
+        self.extract_ms += extract_ms;
+        self.particles += out[0].len() as u64;
+        let inside = crate::collider::penetrations(colliders, out) as u64;
+        self.penetrations = self.penetrations.max(inside);
+    }
+
+    /// Sets `r`'s per-item costs (`None` where a count is zero), and its penetrations where
+    /// the scene has colliders.
+    fn set(&self, r: &mut Row, colliders: bool) {
+        let per = |ms: f64, n: u64| (n > 0).then(|| ms * 1e6 / n as f64);
+        r.ns_per_birth = per(self.spawn_ms, self.births);
+        r.ns_per_death = per(self.cull_ms, self.deaths);
+        r.ns_per_relocation = per(self.relocation_ms, self.relocations);
+        r.ns_per_cluster_step = per(self.dynamics_ms, self.bodies);
+        r.extract_ns_per_particle = per(self.extract_ms, self.particles);
+        r.penetrations = colliders.then_some(self.penetrations);
+    }
+}
+
 /// The governor policies a `--budget-ms` comparison runs, in report order.
 const POLICIES: [Policy; 2] = [Policy::Model, Policy::Paper];
 
@@ -331,6 +386,7 @@ pub fn field_from(
     let steps = (seconds / f64::from(base.dt)).round().max(1.0) as usize;
     let n = sims.len();
     let mut popping: Vec<Option<Popping>> = (0..n).map(|_| camera.map(Popping::new)).collect();
+    let mut costs = vec![ItemCosts::default(); n];
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let times = lockstep(
         &mut sims,
@@ -344,6 +400,8 @@ pub fn field_from(
                 p.observe(sim);
             }
             t.record(sim, &mut out);
+            let extract_ms = t.extract.last().copied().unwrap_or(0.0);
+            costs[j].add(sim, extract_ms, &out, &base.colliders);
             Ok(())
         },
     )?;
@@ -360,7 +418,9 @@ pub fn field_from(
         r.model.clone_from(&r0.model);
         r.governor.clone_from(&r0.governor);
         r.budget_ms = r0.budget_ms;
+        costs[j].set(&mut r, !base.colliders.is_empty());
         if let Some(b) = r0.budget_ms {
+            // Frames as the governor saw them (the step's own clock), within 1.1 B.
             let after: Vec<f64> = times[j]
                 .time
                 .iter()

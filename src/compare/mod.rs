@@ -56,13 +56,48 @@ pub(crate) type FieldBox = Box<dyn Simulation<Timings = StepTimings>>;
 /// An N-body engine, SLOD or not.
 pub(crate) type NbodyBox = Box<dyn Simulation<Timings = NbodyTimings>>;
 
-/// Median (upper middle) of `v`, sorted in place; NaN for no values.
-pub fn median(v: &mut [f64]) -> f64 {
-    v.sort_by(f64::total_cmp);
-    if v.is_empty() {
-        f64::NAN
-    } else {
-        v[v.len() / 2]
+/// The one percentile helper (nearest rank, on a sorted copy), shared with the governor (which
+/// the library has without the `report` feature, so it lives there).
+pub use crate::governor::{percentile, percentile_of_sorted};
+
+/// Median of `v`: its 50th [`percentile`] (the lower middle of an even count); NaN for no
+/// values.
+pub fn median(v: &[f64]) -> f64 {
+    percentile(v, 50.0)
+}
+
+/// The mean, median, 95th and 99th percentiles (nearest rank, [`percentile`]) and extremes of
+/// some times; NaN for no values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spread {
+    /// Arithmetic mean (what a throughput pays).
+    pub mean: f64,
+    /// 50th percentile.
+    pub median: f64,
+    /// 95th percentile.
+    pub p95: f64,
+    /// 99th percentile.
+    pub p99: f64,
+    /// Smallest value.
+    pub min: f64,
+    /// Largest value.
+    pub max: f64,
+}
+
+impl Spread {
+    /// The spread of `v` (one sort of a copy).
+    pub fn of(v: &[f64]) -> Self {
+        let mut s = v.to_vec();
+        s.sort_by(f64::total_cmp);
+        let q = |p| percentile_of_sorted(&s, p);
+        Self {
+            mean: s.iter().sum::<f64>() / s.len() as f64,
+            median: q(50.0),
+            p95: q(95.0),
+            p99: q(99.0),
+            min: q(0.0),
+            max: q(100.0),
+        }
     }
 }
 
@@ -131,17 +166,6 @@ pub(crate) struct Times {
     pub(crate) size: Vec<f64>,
 }
 
-pub(crate) fn med(v: &[f64]) -> f64 {
-    median(&mut v.to_vec())
-}
-
-pub(crate) fn min_max(v: &[f64]) -> (f64, f64) {
-    v.iter()
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
-            (a.min(x), b.max(x))
-        })
-}
-
 /// Steps every setting `steps` times in lock-step: one step of each in turn, the order rotated
 /// every step, so machine noise hits all settings alike. `step` advances one setting once and
 /// records into its [`Times`]; a setting for which `active(j, s)` is false sits out step `s`.
@@ -194,33 +218,32 @@ pub(crate) fn time_extraction(
 /// The motion models every comparison runs, in report order.
 pub(crate) const MODELS: [MotionModel; 2] = [MotionModel::Rigid, MotionModel::Linear];
 
+/// A row of `method` (at size `k`, opening angle `theta`) from its measured times: step,
+/// extraction and frame (step plus extraction) statistics; the rest `None` for the caller.
 pub(crate) fn row(method: &str, k: Option<u32>, theta: Option<f64>, t: &Times) -> Row {
-    let (lo, hi) = min_max(&t.step);
+    let step = Spread::of(&t.step);
+    let frames: Vec<f64> = t.step.iter().zip(&t.extract).map(|(s, e)| s + e).collect();
+    let frame = Spread::of(&frames);
+    let extract = Spread::of(&t.extract);
     Row {
         method: method.into(),
-        model: None,
         max_cluster: k,
         theta,
         mean_cluster_size: t.size.iter().sum::<f64>() / t.size.len().max(1) as f64,
-        step_ms_median: med(&t.step),
-        step_ms_min: lo,
-        step_ms_max: hi,
-        speedup: None,
-        extract_ms_median: med(&t.extract),
-        speedup_with_extraction: None,
-        position_error: None,
-        density_error: None,
-        energy_drift: None,
-        momentum_drift: None,
-        lagrangian_error: None,
-        force_error_rms: None,
-        paper_speedup: None,
-        governor: None,
-        budget_ms: None,
-        within_budget: None,
-        collider_error: None,
-        density_error_in_view: None,
-        popping_px: None,
+        step_ms_mean: step.mean,
+        step_ms_median: step.median,
+        step_ms_p95: step.p95,
+        step_ms_p99: step.p99,
+        step_ms_min: step.min,
+        step_ms_max: step.max,
+        extract_ms_mean: extract.mean,
+        extract_ms_median: extract.median,
+        frame_ms_mean: frame.mean,
+        frame_ms_median: frame.median,
+        frame_ms_p95: frame.p95,
+        frame_ms_p99: frame.p99,
+        frame_ms_max: frame.max,
+        ..Row::default()
     }
 }
 
@@ -239,14 +262,16 @@ pub(crate) fn mapped(p: &Particles, f: impl Fn(glam::Vec3) -> Option<[f32; 3]>) 
     out
 }
 
+/// Every row's speed-ups against row `reference`: `speedup` the ratio of mean step times (of
+/// total time over the run), `speedup_median` of median step times, `speedup_with_extraction`
+/// of mean frame times (step plus extraction).
 pub(crate) fn set_speedups(rows: &mut [Row], reference: usize) {
-    let (s, e) = (
-        rows[reference].step_ms_median,
-        rows[reference].extract_ms_median,
-    );
+    let r0 = &rows[reference];
+    let (mean, median, frame) = (r0.step_ms_mean, r0.step_ms_median, r0.frame_ms_mean);
     for r in rows.iter_mut() {
-        r.speedup = Some(s / r.step_ms_median);
-        r.speedup_with_extraction = Some((s + e) / (r.step_ms_median + r.extract_ms_median));
+        r.speedup = Some(mean / r.step_ms_mean);
+        r.speedup_median = Some(median / r.step_ms_median);
+        r.speedup_with_extraction = Some(frame / r.frame_ms_mean);
     }
 }
 
@@ -320,6 +345,10 @@ pub fn print(report: &Report, dir: &Path) {
         report.speed_reference
     );
     print!("{}", report.markdown());
+    if let Some(costs) = report.costs_markdown() {
+        println!("\nper-item costs (ns, each phase's time over its count, over the whole run) and the most particles inside a collider in any frame:");
+        print!("{costs}");
+    }
     if report
         .rows
         .iter()
@@ -329,9 +358,9 @@ pub fn print(report: &Report, dir: &Path) {
         for r in &report.rows {
             if let (Some(e), Some(p)) = (r.density_error_in_view, r.popping_px) {
                 println!(
-                    "  {:<22} step {:.3} ms  in view {e:.3}  whole scene {:.3}  popping {p:.2} px",
+                    "  {:<22} step {:.3} ms (mean)  in view {e:.3}  whole scene {:.3}  popping {p:.2} px",
                     r.label(),
-                    r.step_ms_median,
+                    r.step_ms_mean,
                     r.density_error.unwrap_or(f64::NAN)
                 );
             }
@@ -348,10 +377,13 @@ pub fn print(report: &Report, dir: &Path) {
     }
     for r in report.rows.iter().filter(|r| r.budget_ms.is_some()) {
         println!(
-            "  {}: budget {:.3} ms, {:.1} % of frames after the first second within 1.1 B",
+            "  {}: budget {:.3} ms, {:.1} % of frames (steps) after the first second within 1.1 B; step ms p95 {:.3}, p99 {:.3}, mean {:.3}",
             r.label(),
             r.budget_ms.unwrap_or(0.0),
-            100.0 * r.within_budget.unwrap_or(0.0)
+            100.0 * r.within_budget.unwrap_or(0.0),
+            r.step_ms_p95,
+            r.step_ms_p99,
+            r.step_ms_mean
         );
     }
     if !report.evolution.is_empty() {
@@ -459,5 +491,78 @@ pub fn file(
             let secs = seconds.or(f.seconds).unwrap_or(1.0);
             nbody_from(&source, sizes, secs, direct_steps, camera, dir)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentile_is_the_nearest_rank_of_a_sorted_copy() {
+        // 20 values, shuffled: rank ⌈p·n/100⌉.
+        let v: Vec<f64> = (0..20).map(|i| f64::from((i * 7) % 20 + 1)).collect();
+        let before = v.clone();
+        assert_eq!(percentile(&v, 95.0), 19.0);
+        assert_eq!(percentile(&v, 99.0), 20.0);
+        assert_eq!(percentile(&v, 50.0), 10.0);
+        assert_eq!(percentile(&v, 0.0), 1.0);
+        assert_eq!(percentile(&v, 100.0), 20.0);
+        assert_eq!(v, before, "the input is not reordered");
+        // 100 values: p99 is the second largest, p95 the sixth largest.
+        let w: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentile(&w, 99.0), 99.0);
+        assert_eq!(percentile(&w, 95.0), 95.0);
+        assert_eq!(percentile(&[3.0], 95.0), 3.0);
+        assert!(percentile(&[], 50.0).is_nan());
+        assert_eq!(median(&[4.0, 1.0, 3.0]), 3.0);
+    }
+
+    #[test]
+    fn spread_gives_mean_percentiles_and_extremes() {
+        // One slow step in ten.
+        let v: Vec<f64> = (0..100)
+            .map(|i| if i % 10 == 9 { 10.0 } else { 1.0 })
+            .collect();
+        let s = Spread::of(&v);
+        assert!((s.mean - 1.9).abs() < 1e-12, "{s:?}");
+        assert_eq!((s.median, s.p95, s.p99), (1.0, 10.0, 10.0));
+        assert_eq!((s.min, s.max), (1.0, 10.0));
+        assert!(Spread::of(&[]).mean.is_nan());
+    }
+
+    /// Times of `steps` steps: `step(i)` ms each, extraction 0.5 ms.
+    fn times(steps: usize, step: impl Fn(usize) -> f64) -> Times {
+        Times {
+            time: (0..steps).map(|i| i as f64).collect(),
+            step: (0..steps).map(step).collect(),
+            extract: vec![0.5; steps],
+            size: vec![1.0; steps],
+        }
+    }
+
+    #[test]
+    fn speedups_are_ratios_of_means_and_the_median_one_is_kept() {
+        // The reference takes 2 ms every step; the other 1 ms but 10 ms every tenth step, so its
+        // median (1 ms) hides a mean of 1.9 ms.
+        let reference = row("no-slod", None, None, &times(100, |_| 2.0));
+        let spiky = row(
+            "slod",
+            Some(16),
+            None,
+            &times(100, |i| if i % 10 == 9 { 10.0 } else { 1.0 }),
+        );
+        assert!(spiky.step_ms_mean > spiky.step_ms_median);
+        assert_eq!(spiky.step_ms_p99, 10.0);
+        assert!((spiky.frame_ms_mean - 2.4).abs() < 1e-12);
+        assert_eq!(spiky.frame_ms_median, 1.5);
+        let mut rows = vec![reference, spiky];
+        set_speedups(&mut rows, 0);
+        let r = &rows[1];
+        let close = |a: Option<f64>, b: f64| (a.unwrap() - b).abs() < 1e-12;
+        assert!(close(r.speedup, 2.0 / 1.9), "{:?}", r.speedup);
+        assert!(close(r.speedup_median, 2.0), "{:?}", r.speedup_median);
+        assert!(close(r.speedup_with_extraction, 2.5 / 2.4));
+        assert!(close(rows[0].speedup, 1.0) && close(rows[0].speedup_median, 1.0));
     }
 }

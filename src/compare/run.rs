@@ -1,9 +1,10 @@
 //! `slod run`: one scene, one engine, a line about once per simulated second, per-frame
-//! records (phase times, counts, cost per item, the governor's decisions), and at the end the
-//! positions and a snapshot when asked.
+//! records (phase times, counts, cost per item, the governor's decisions), a summary of the
+//! step times at the end (mean, median, p95, p99, max: [`Spread`]), and the positions and a
+//! snapshot when asked.
 
 use super::scenes::{gravity, with_quadrupoles};
-use super::{bar, median, NbodyBox};
+use super::{bar, median, NbodyBox, Spread};
 use crate::bandwidth::triad_gbs;
 use crate::governor::{FrameCost, Governor, Policy};
 use crate::prelude::*;
@@ -300,22 +301,42 @@ fn print_governed(frames: &[FieldFrame]) {
     );
 }
 
-/// Medians over the last 3 simulated seconds (the whole run if shorter): where a step's time
-/// goes once the scene is steady, per phase and per item.
+/// "mean M, median D, p95 P, p99 Q, max X" of some times, ms.
+fn spread_line(v: &[f64]) -> String {
+    let s = Spread::of(v);
+    format!(
+        "mean {:.3}, median {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}",
+        s.mean, s.median, s.p95, s.p99, s.max
+    )
+}
+
+/// Over the last 3 simulated seconds (the whole run if shorter): the step and frame (step plus
+/// extraction) times' mean, median, p95, p99 and max; then the medians, per phase and per item,
+/// of where a step's time goes once the scene is steady (the last line, which scripts read).
 fn print_steady_state(frames: &[FieldFrame]) {
     let Some(end) = frames.last().map(|f| f.time) else {
         return;
     };
     let last: Vec<&FieldFrame> = frames.iter().filter(|f| f.time > end - 3.0).collect();
+    let steps: Vec<f64> = last.iter().map(|f| f.step_ms).collect();
+    let with: Vec<f64> = last.iter().map(|f| f.step_ms + f.extraction_ms).collect();
+    println!(
+        "last {} steps, step ms: {}; step + extraction ms: {}",
+        last.len(),
+        spread_line(&steps),
+        spread_line(&with)
+    );
     let med = |g: &dyn Fn(&FieldFrame) -> f64| {
-        let mut v: Vec<f64> = last.iter().map(|f| g(f)).collect();
-        median(&mut v)
+        let v: Vec<f64> = last.iter().map(|f| g(f)).collect();
+        median(&v)
     };
     let ns = |g: &dyn Fn(&FieldFrame) -> Option<f64>| {
-        let mut v: Vec<f64> = last.iter().filter_map(|f| g(f)).collect();
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2)
-            .map_or("-".to_string(), |x| format!("{x:.0}"))
+        let v: Vec<f64> = last.iter().filter_map(|f| g(f)).collect();
+        if v.is_empty() {
+            "-".to_string()
+        } else {
+            format!("{:.0}", median(&v))
+        }
     };
     println!(
         "median of the last {} steps: step {:.3} ms (spawn {:.3}, dynamics {:.3}, cull {:.3}, relocation {:.3}), extraction {:.3} ms; {:.0} particles in {:.0} bodies; births {:.0} ({} ns each), deaths {:.0} ({} ns), relocations {:.0} ({} ns), {} ns a body",
@@ -462,12 +483,9 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
         frames.push(f);
     }
     pb.finish_and_clear();
-    let mut v: Vec<f64> = frames.iter().map(|f| f.step_ms).collect();
-    println!(
-        "median step {:.3} ms over {} steps",
-        median(&mut v),
-        v.len()
-    );
+    let v: Vec<f64> = frames.iter().map(|f| f.step_ms).collect();
+    println!("all {} steps, step ms: {}", v.len(), spread_line(&v));
+    println!("median step {:.3} ms over {} steps", median(&v), v.len());
     if let Some(path) = &how.save {
         sim.save(&mut create(path)?)?;
         println!(

@@ -2,12 +2,16 @@
 //! buffer and encoded with `png` (no system fonts: DejaVu Sans is bundled in `assets/` and
 //! registered once per process).
 //!
-//! * [`speedup_chart`]: speed-up against maximum cluster size, ours beside the paper's Fig. 5;
-//! * [`pareto_chart`]: step time against density error for every setting (the Pareto view);
-//! * [`frame_time_chart`]: step time over simulated time (as Fig. 8);
+//! * [`speedup_chart`]: speed-up (of mean step times) against maximum cluster size, ours beside
+//!   the paper's Fig. 5;
+//! * [`pareto_chart`]: mean step time against density error for every setting (the Pareto
+//!   view);
+//! * [`frame_time_chart`]: step time over simulated time (as Fig. 8), median and 99th
+//!   percentile over a sliding window;
 //! * [`snapshots`]: particles seen side by side, clusters tinted (as Figs. 4 and 9).
 
 use super::{FrameSeries, GovernedSeries, Report};
+use crate::governor::percentile;
 use crate::roi::Aabb;
 use plotters::prelude::*;
 use std::path::Path;
@@ -111,14 +115,15 @@ fn range_log(vals: impl Iterator<Item = f64>) -> std::ops::Range<f64> {
     lo / 2.0..hi * 2.0
 }
 
-/// Speed-up (step alone, and step plus extraction) against maximum cluster size for SLOD and
-/// subsampling, beside the paper's Fig. 5 values.
+/// Speed-up of mean step times (step alone, and step plus extraction) against maximum cluster
+/// size for SLOD (one line per motion model) and subsampling, beside the paper's Fig. 5
+/// values.
 pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res {
-    let series = |method: &str, with_extraction: bool| -> Vec<(f64, f64)> {
+    let series = |method: &str, model: Option<&str>, with_extraction: bool| -> Vec<(f64, f64)> {
         report
             .rows
             .iter()
-            .filter(|r| r.method == method)
+            .filter(|r| r.method == method && r.model.as_deref() == model)
             .filter_map(|r| {
                 let s = if with_extraction {
                     r.speedup_with_extraction
@@ -129,15 +134,35 @@ pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res 
             })
             .collect()
     };
-    let lines = [
-        ("SLOD, step", series("slod", false)),
-        ("SLOD, step + extraction", series("slod", true)),
-        ("subsample, step", series("subsample", false)),
-        (
-            "paper Fig. 5",
-            paper.iter().map(|&(k, s)| (f64::from(k), s)).collect(),
-        ),
-    ];
+    let mut models: Vec<&str> = report
+        .rows
+        .iter()
+        .filter(|r| r.method == "slod")
+        .filter_map(|r| r.model.as_deref())
+        .collect();
+    models.dedup();
+    let mut lines: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    for with_extraction in [false, true] {
+        for &m in &models {
+            let what = if with_extraction {
+                "step + extraction"
+            } else {
+                "step"
+            };
+            lines.push((
+                format!("SLOD {m}, {what} (mean)"),
+                series("slod", Some(m), with_extraction),
+            ));
+        }
+    }
+    lines.push((
+        "subsample, step (mean)".into(),
+        series("subsample", None, false),
+    ));
+    lines.push((
+        "paper Fig. 5".into(),
+        paper.iter().map(|&(k, s)| (f64::from(k), s)).collect(),
+    ));
     let ys = range_log(
         lines
             .iter()
@@ -149,7 +174,7 @@ pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res 
         let mut chart = ChartBuilder::on(root)
             .caption(
                 format!(
-                    "{}: speed-up over {} against maximum cluster size",
+                    "{}: speed-up (of mean step times) over {} against maximum cluster size",
                     report.scene, report.speed_reference
                 ),
                 ("sans-serif", 22),
@@ -161,7 +186,7 @@ pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res 
         chart
             .configure_mesh()
             .x_desc("maximum cluster size (SLOD) / subsampling factor k (log scale)")
-            .y_desc("speed-up (×, log scale)")
+            .y_desc("speed-up: reference's mean step over this one's (×, log scale)")
             .x_labels(8)
             .x_label_formatter(&|v| format!("{v:.0}"))
             .y_label_formatter(&|v| format!("{v}"))
@@ -172,7 +197,7 @@ pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res 
             let c = colour(i);
             chart
                 .draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)))?
-                .label(*name)
+                .label(name.as_str())
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });
@@ -189,8 +214,8 @@ pub fn speedup_chart(path: &Path, report: &Report, paper: &[(u32, f64)]) -> Res 
     })
 }
 
-/// Step time against density error for every setting: which option buys the most speed for a
-/// given loss of appearance.
+/// Mean step time against density error for every setting: which option buys the most speed
+/// for a given loss of appearance.
 pub fn pareto_chart(path: &Path, report: &Report) -> Res {
     let pts: Vec<(String, String, f64, f64)> = report
         .rows
@@ -199,7 +224,7 @@ pub fn pareto_chart(path: &Path, report: &Report) -> Res {
             Some((
                 r.method.clone(),
                 r.label(),
-                r.step_ms_median,
+                r.step_ms_mean,
                 r.density_error?,
             ))
         })
@@ -215,7 +240,7 @@ pub fn pareto_chart(path: &Path, report: &Report) -> Res {
         let mut chart = ChartBuilder::on(root)
             .caption(
                 format!(
-                    "{}: step time against density error (reference: {})",
+                    "{}: mean step time against density error (reference: {})",
                     report.scene, report.reference
                 ),
                 ("sans-serif", 22),
@@ -226,7 +251,7 @@ pub fn pareto_chart(path: &Path, report: &Report) -> Res {
             .build_cartesian_2d(xs.log_scale(), 0.0..ymax)?;
         chart
             .configure_mesh()
-            .x_desc("step time, ms (median, log scale)")
+            .x_desc("step time, ms (mean, log scale)")
             .y_desc("density error (0 = same picture, 1 = disjoint)")
             .label_style(("sans-serif", 15))
             .axis_desc_style(("sans-serif", 17))
@@ -254,14 +279,46 @@ pub fn pareto_chart(path: &Path, report: &Report) -> Res {
     })
 }
 
-/// Step time over simulated time for each series (as the paper's Fig. 8).
+/// The sliding window of [`frame_time_chart`] over a run of `n` steps: 200 steps (enough that
+/// its 99th percentile is not simply its slowest step), or a quarter of a shorter run.
+fn frame_window(n: usize) -> usize {
+    (n / 4).clamp(1, 200)
+}
+
+/// Points of a line: (simulated time, ms).
+type Line = Vec<(f64, f64)>;
+
+/// The median and the 99th percentile of `s`'s step times over a sliding window of
+/// [`frame_window`] steps centred on each point, at about 200 points.
+fn rolling(s: &FrameSeries) -> (Line, Line) {
+    let n = s.step_ms.len().min(s.time.len());
+    let w = frame_window(n);
+    let stride = (n / 200).max(1);
+    let (mut median, mut p99) = (Vec::new(), Vec::new());
+    for i in (0..n).step_by(stride) {
+        let lo = i.saturating_sub(w / 2).min(n - w);
+        let window = &s.step_ms[lo..lo + w];
+        median.push((s.time[i], percentile(window, 50.0)));
+        p99.push((s.time[i], percentile(window, 99.0)));
+    }
+    (median, p99)
+}
+
+/// Step time over simulated time for each series (as the paper's Fig. 8): the median (thick)
+/// and the 99th percentile (thin, same colour) over a sliding window of steps.
 pub fn frame_time_chart(path: &Path, title: &str, time_unit: &str, series: &[FrameSeries]) -> Res {
     let tmax = series
         .iter()
         .flat_map(|s| s.time.last().copied())
         .fold(0.0f64, f64::max)
         .max(1e-3);
-    let ys = range_log(series.iter().flat_map(|s| s.step_ms.iter().copied()));
+    let lines: Vec<_> = series.iter().map(rolling).collect();
+    let ys = range_log(
+        lines
+            .iter()
+            .flat_map(|(m, p)| m.iter().chain(p).map(|q| q.1)),
+    );
+    let longest = series.iter().map(|s| s.step_ms.len()).max().unwrap_or(0);
     canvas(path, 900, 600, |root| {
         let mut chart = ChartBuilder::on(root)
             .caption(title, ("sans-serif", 22))
@@ -272,21 +329,25 @@ pub fn frame_time_chart(path: &Path, title: &str, time_unit: &str, series: &[Fra
         chart
             .configure_mesh()
             .x_desc(format!("simulated time, {time_unit}"))
-            .y_desc("step time, ms (log scale)")
+            .y_desc(format!(
+                "step time, ms (log): median (thick), p99 (thin) of {} steps sliding",
+                frame_window(longest)
+            ))
             .label_style(("sans-serif", 15))
-            .axis_desc_style(("sans-serif", 17))
+            .axis_desc_style(("sans-serif", 15))
             .draw()?;
-        for (i, s) in series.iter().enumerate() {
+        for (i, (s, (median, p99))) in series.iter().zip(&lines).enumerate() {
             let c = colour(i);
             chart
-                .draw_series(LineSeries::new(
-                    s.time.iter().copied().zip(s.step_ms.iter().copied()),
-                    c.stroke_width(1),
-                ))?
-                .label(s.label.as_str())
+                .draw_series(LineSeries::new(median.iter().copied(), c.stroke_width(2)))?
+                .label(format!("{}: median, p99", s.label))
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
                 });
+            chart.draw_series(LineSeries::new(
+                p99.iter().copied(),
+                c.mix(0.7).stroke_width(1),
+            ))?;
         }
         legend(&mut chart, SeriesLabelPosition::UpperLeft)
     })
@@ -303,16 +364,15 @@ pub fn governor_chart(
     let budget = governed.first().map_or(1.0, |g| g.budget_ms);
     let tmax = baseline.time.last().copied().unwrap_or(1.0).max(1e-3);
     // The y range: up to the 99th percentile of every frame time (spikes above are clipped).
-    let mut all: Vec<f64> = baseline
+    let all: Vec<f64> = baseline
         .step_ms
         .iter()
         .chain(governed.iter().flat_map(|g| g.frame_ms.iter()))
         .copied()
         .filter(|v| v.is_finite())
         .collect();
-    all.sort_by(f64::total_cmp);
-    let p99 = all.get(all.len() * 99 / 100).copied().unwrap_or(1.0);
-    let ymax = p99.max(1.5 * budget);
+    let p99 = percentile(&all, 99.0);
+    let ymax = if p99.is_finite() { p99 } else { 1.0 }.max(1.5 * budget);
     let kmax = governed
         .iter()
         .flat_map(|g| g.max_cluster.iter().copied())
