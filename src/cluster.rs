@@ -124,6 +124,56 @@ fn weights(wa: f64, wb: f64, na: usize, nb: usize) -> (f64, f64) {
     }
 }
 
+/// The test pass of [`Clusters::cull_members`] over the block `r`: `flags[k]` is set where
+/// member `r.start + k` is dead (its death time ≤ `t`, or its height offset through the
+/// height row `rf` below `lowest`). Returns the deaths and the survivors' offset box and
+/// death bound. Slices of one length and selects instead of branches, so the loop packs into
+/// SIMD lanes.
+#[inline(always)]
+fn test_members(
+    store: &ParticleStore,
+    r: Range<usize>,
+    rf: [f32; 6],
+    lowest: f32,
+    t: f32,
+    flags: &mut [u8],
+) -> (usize, [f32; 6], [f32; 6], f32) {
+    let n = flags.len();
+    let cols = [
+        &store.pos[0][r.clone()],
+        &store.pos[1][r.clone()],
+        &store.pos[2][r.clone()],
+        &store.vel[0][r.clone()],
+        &store.vel[1][r.clone()],
+        &store.vel[2][r.clone()],
+    ];
+    let [c0, c1, c2, c3, c4, c5] = cols.map(|c| &c[..n]);
+    let death = &store.death[r][..n];
+    let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
+    let mut min_death = f32::INFINITY;
+    let mut deaths = 0usize;
+    for k in 0..n {
+        let o = [c0[k], c1[k], c2[k], c3[k], c4[k], c5[k]];
+        let dy =
+            rf[0] * o[0] + rf[1] * o[1] + rf[2] * o[2] + rf[3] * o[3] + rf[4] * o[4] + rf[5] * o[5];
+        let gone = (death[k] <= t) | (dy < lowest);
+        flags[k] = u8::from(gone);
+        deaths += usize::from(gone);
+        for j in 0..6 {
+            let (l, h) = if gone {
+                (f32::INFINITY, f32::NEG_INFINITY)
+            } else {
+                (o[j], o[j])
+            };
+            lo[j] = if l < lo[j] { l } else { lo[j] };
+            hi[j] = if h > hi[j] { h } else { hi[j] };
+        }
+        let d = if gone { f32::INFINITY } else { death[k] };
+        min_death = if d < min_death { d } else { min_death };
+    }
+    (deaths, lo, hi, min_death)
+}
+
 impl Clusters {
     /// No clusters, rigid (the paper's motion model).
     pub fn new() -> Self {
@@ -614,21 +664,31 @@ impl Clusters {
     }
 
     /// Removes every member of `c` that is dead at time `t` (death time passed, or below the
-    /// `floor` plane) and recentres what is left, in one pass over its block: from the end,
-    /// a dead member's slot takes the block's last member (already visited), so only deaths
-    /// move data, and the survivors' weighted sums, offset box and death bound are gathered on
-    /// the way. Returns the deaths (their ids go to `dead` when given); an emptied cluster is
-    /// left for the caller to release.
+    /// `floor` plane). Returns the deaths (their ids go to `dead` when given); an emptied
+    /// cluster is left for the caller to release. `flags` is scratch.
     ///
-    /// Heights go through Φ's height row (for rigid clusters the frame's height plus the
-    /// offset's). A linear cluster is not rebased: removing members leaves the others'
-    /// reference offsets and Φ valid, and the centre moves by Φ of the mean shift.
+    /// Two passes, priced per death rather than per member:
+    /// * **Test** (vectorised, `f32`, over the contiguous block): each member's height through
+    ///   Φ's height row and its death time give a dead flag; the survivors' offset box and
+    ///   death bound are gathered on the way with branch-free selects, so the cluster's
+    ///   candidate test tightens at no extra pass.
+    /// * **Remove** (scalar, only where something died): from the end, a dead member's slot
+    ///   takes the block's last member (already tested), and the dead members' weighted
+    ///   deviations are summed. The centre then moves by Φ of the survivors' mean deviation,
+    ///   which is minus the dead ones' sum over the survivors' weight (the members' weighted
+    ///   deviations sum to zero about the centre), so no survivor is re-read: O(deaths), not
+    ///   O(members). Where the survivors' weight is too small for that difference to be exact
+    ///   (only tracers left, or nearly all the mass gone), the centre is recomputed from them.
+    ///
+    /// A linear cluster is not rebased: removing members leaves the others' reference offsets
+    /// and Φ valid.
     pub(crate) fn cull_members(
         &mut self,
         store: &mut ParticleStore,
         c: u32,
         t: f32,
         floor: f64,
+        flags: &mut Vec<u8>,
         mut dead: Option<&mut Vec<u64>>,
     ) -> usize {
         let i = c as usize;
@@ -639,62 +699,62 @@ impl Clusters {
         let rf = row.map(|x| x as f32);
         let lowest = (floor - base) as f32;
         let r = self.members(c);
-        let mut end = r.end;
-        // Survivors' sums: mass-weighted and equal-weighted (tracers), offset box, deaths.
-        let (mut wm, mut sm, mut su) = (0.0f64, [0.0f64; 6], [0.0f64; 6]);
-        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
-        let mut min_death = f32::INFINITY;
-        for s in r.clone().rev() {
-            let o = [
-                store.pos[0][s],
-                store.pos[1][s],
-                store.pos[2][s],
-                store.vel[0][s],
-                store.vel[1][s],
-                store.vel[2][s],
-            ];
-            let dy = (0..6).map(|j| rf[j] * o[j]).sum::<f32>();
-            if store.death[s] <= t || dy < lowest {
-                if let Some(d) = dead.as_deref_mut() {
-                    d.push(store.id[s]);
-                }
-                end -= 1;
-                if s != end {
-                    store.copy_slot(end, s);
-                }
-                continue;
-            }
-            let m = f64::from(store.mass[s]);
-            wm += m;
-            for j in 0..6 {
-                let x = f64::from(o[j]);
-                sm[j] += m * x;
-                su[j] += x;
-                lo[j] = lo[j].min(o[j]);
-                hi[j] = hi[j].max(o[j]);
-            }
-            min_death = min_death.min(store.death[s]);
-        }
-        let deaths = r.end - end;
-        let left = end - r.start;
-        store.remove_live(deaths);
-        self.count[i] = left as u32;
-        if left > 0 {
-            let (w, sums) = if wm > 0.0 {
-                (wm, sm)
-            } else {
-                (left as f64, su)
-            };
-            if deaths > 0 {
-                let mu: [f64; 6] = std::array::from_fn(|j| b[j] + sums[j] / w);
-                self.shift_mean(c, &phi, mu);
-                self.mass[i] = wm;
-            }
+        flags.clear();
+        flags.resize(r.len(), 0);
+        let (deaths, lo, hi, min_death) = crate::dynamics::vectorised(
+            #[inline(always)]
+            || test_members(store, r.clone(), rf, lowest, t, flags),
+        );
+        if deaths == 0 {
             self.off_lo[i] = lo;
             self.off_hi[i] = hi;
             self.min_death[i] = min_death;
-        } else {
+            return 0;
+        }
+        let mut end = r.end;
+        // The dead members' weighted and unweighted deviations at the rebase, and mass.
+        let (mut wd, mut sd, mut ud) = (0.0f64, [0.0f64; 6], [0.0f64; 6]);
+        for s in r.clone().rev() {
+            if flags[s - r.start] == 0 {
+                continue;
+            }
+            if let Some(d) = dead.as_deref_mut() {
+                d.push(store.id[s]);
+            }
+            let m = f64::from(store.mass[s]);
+            let d0 = self.reference_deviation(store, c, s);
+            wd += m;
+            for j in 0..6 {
+                sd[j] += m * d0[j];
+                ud[j] += d0[j];
+            }
+            end -= 1;
+            if s != end {
+                store.copy_slot(end, s);
+            }
+        }
+        let left = end - r.start;
+        store.remove_live(deaths);
+        self.count[i] = left as u32;
+        if left == 0 {
             self.mass[i] = 0.0;
+            return deaths;
+        }
+        let rest = self.mass[i] - wd;
+        self.off_lo[i] = lo;
+        self.off_hi[i] = hi;
+        self.min_death[i] = min_death;
+        if self.mass[i] == 0.0 {
+            // Tracers: equal weights, the survivors' mean is −(Σ dead)/left.
+            let mu = ud.map(|x| -x / left as f64);
+            self.shift_mean(c, &phi, mu);
+        } else if rest > 1e-9 * self.mass[i] {
+            let mu = sd.map(|x| -x / rest);
+            self.shift_mean(c, &phi, mu);
+            self.mass[i] = rest;
+        } else {
+            // Only (nearly) massless members remain: their centre, from scratch.
+            self.recentre(store, c);
         }
         deaths
     }

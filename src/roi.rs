@@ -67,8 +67,13 @@ pub struct RoiParams {
 /// --scale large --cell-breadths B`): see the README's "where a step's time goes".
 pub const CELL_BREADTHS: f32 = 8.0;
 
-/// The default linear-model tolerance in breadths.
-pub const TOLERANCE_BREADTHS: f32 = 0.05;
+/// The default linear-model tolerance in breadths. Measured on the large fountain at k = 32
+/// (`slod compare fountain --scale large --sizes 32 --seconds 15`, lock-step): at 0.05, 0.2
+/// and 1.0 breadths the density error is 0.0017 each time, but at 0.05 the split rule halves
+/// ~2,600 clusters every 10 steps (9 µs each, and the halves churn back through merges), and
+/// the linear step's mean is 2.6× that at 0.2, where it no longer fires there. 0.2 keeps the
+/// rule for the scenes whose spread does break the linear model.
+pub const TOLERANCE_BREADTHS: f32 = 0.2;
 
 impl RoiParams {
     /// Checked parameters.

@@ -10,7 +10,13 @@ use std::collections::BTreeSet;
 
 #[test]
 fn events_account_for_every_particle_alive() {
-    let mut sim = SlodSim::new(&common::fountain_with(16, 3, MotionModel::Linear)).unwrap();
+    // A tight linear-model tolerance, so that the error control's splits happen in this short
+    // run (at the default, 0.2 breadths, the paper-scale fountain needs none in 400 steps).
+    let mut scene = common::fountain_with(16, 3, MotionModel::Linear);
+    for roi in &mut scene.rois {
+        roi.params.tolerance = 0.01 * roi.params.max_breadth;
+    }
+    let mut sim = SlodSim::new(&scene).unwrap();
     assert!(sim.drain_events().is_empty(), "off by default");
     sim.record_events(true);
     let mut alive = BTreeSet::new();

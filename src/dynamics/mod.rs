@@ -31,6 +31,21 @@ pub fn vectorised<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// Asks the CPU to bring the `lines` cache lines from `x` on into cache: a hint for a read
+/// the code will make soon at an address it cannot predict (a cluster's block, its frame),
+/// so that the latency of several such reads overlaps. Does nothing off x86-64.
+#[inline(always)]
+pub fn prefetch<T>(x: &T, lines: usize) {
+    #[cfg(target_arch = "x86_64")]
+    for k in 0..lines {
+        let p = (x as *const T).cast::<i8>().wrapping_add(64 * k);
+        // SAFETY: a prefetch is a hint; it never faults and reads nothing architecturally.
+        unsafe { std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (x, lines);
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn with_avx2<R>(f: impl FnOnce() -> R) -> R {

@@ -3,7 +3,7 @@
 //! needs to do the same on the GPU ([`Composition`]).
 
 use crate::cluster::Clusters;
-use crate::dynamics::{vectorised, CHUNK, PAR_MIN};
+use crate::dynamics::{prefetch, vectorised, CHUNK, PAR_MIN};
 use crate::motion::{PhiShape, LANES};
 use crate::store::{ParticleId, ParticleStore};
 use crate::system::Particles;
@@ -109,21 +109,6 @@ pub struct Composition {
 
 /// How many clusters ahead the member pass asks for a frame.
 const PREFETCH: usize = 4;
-
-/// Asks the CPU to bring `x` into cache (a hint; nothing elsewhere).
-#[inline(always)]
-fn prefetch<T>(x: &T) {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: a prefetch of a valid reference; it reads nothing architecturally.
-    unsafe {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        let p = (x as *const T).cast::<i8>();
-        _mm_prefetch(p, _MM_HINT_T0);
-        _mm_prefetch(p.add(64), _MM_HINT_T0);
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = x;
-}
 
 /// One cluster as the member pass reads it: its frame (`p = b + R·d`) and its block.
 /// 96 bytes, two cache lines.
@@ -344,7 +329,7 @@ pub(crate) fn extract_into(
                     // The frames are the one read out of sequence: ask for one a few
                     // clusters ahead, so its latency hides behind the streams.
                     if let Some(&ahead) = keys.get(j + PREFETCH) {
-                        prefetch(&runs[ahead as u32 as usize]);
+                        prefetch(&runs[ahead as u32 as usize], 2);
                     }
                     let r = &runs[key as u32 as usize];
                     let (s, len) = (r.start as usize, r.len as usize);

@@ -77,6 +77,9 @@ pub struct SlodSim {
     candidates: Vec<u32>,
     #[serde(skip)]
     cull_mask: Vec<u8>,
+    /// Scratch of the cull: per member of one cluster, dead or not.
+    #[serde(skip)]
+    cull_flags: Vec<u8>,
     colliders: Vec<Collider>,
     collisions: usize,
     #[serde(skip)]
@@ -109,6 +112,7 @@ impl SlodSim {
             group: Vec::new(),
             candidates: Vec::new(),
             cull_mask: Vec::new(),
+            cull_flags: Vec::new(),
             colliders: scene.colliders.clone(),
             collisions: 0,
             events: None,
@@ -567,9 +571,9 @@ impl SlodSim {
                 continue;
             }
             let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
-            deaths += self
-                .clusters
-                .cull_members(&mut self.store, c, t, floor, ids);
+            deaths +=
+                self.clusters
+                    .cull_members(&mut self.store, c, t, floor, &mut self.cull_flags, ids);
             if self.clusters.size(c) == 0 {
                 self.tree.remove_empty(&mut self.clusters, c);
             }
@@ -651,17 +655,20 @@ impl SlodSim {
         let relocations = self
             .tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
-        if top_down {
-            self.split_linear();
-        }
+        let parts = u64::from(self.topdown_every);
+        self.split_linear((self.steps % parts) as usize, parts as usize);
         self.clusters.compact(&mut self.store);
         relocations
     }
 
-    /// The linear model's error control, run with the top-down pass (the estimate only grows
-    /// between passes): every linear cluster whose split rule fires is halved
+    /// The linear model's error control: every linear cluster whose split rule fires is halved
     /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
-    fn split_linear(&mut self) -> usize {
+    ///
+    /// Spread over steps: each step tests the `part`-th of `parts` equal ranges of cluster
+    /// slots, so every cluster is tested once every `parts` steps (`topdown_every`, as when
+    /// the whole pass ran with the top-down pass) and no step pays for all the splits at once.
+    /// Run every 10th step, the splits of the large fountain took 15-24 ms, the p99 frame.
+    fn split_linear(&mut self, part: usize, parts: usize) -> usize {
         let cl = &self.clusters;
         if cl.shape == PhiShape::Identity {
             return 0;
@@ -673,7 +680,11 @@ impl SlodSim {
             .map_or(0.0, |w| f64::from(w.shear.length()));
         let mut split = std::mem::take(&mut self.candidates);
         split.clear();
-        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
+        let (from, to) = (
+            cl.slots() * part / parts.max(1),
+            cl.slots() * (part + 1) / parts.max(1),
+        );
+        for c in (from as u32..to as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
             let i = c as usize;
             let limits = self.tree.rois()[cl.roi[i] as usize].limits();
             let fires = match self.split_rule {
