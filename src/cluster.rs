@@ -759,6 +759,38 @@ impl Clusters {
         deaths
     }
 
+    /// Asks for what [`Clusters::cull_members`] reads of `c`: its block's offset columns and
+    /// death times, and its centre, bias, Φ, offset box, mass and counts. Candidates are
+    /// scattered through the store and the cluster arrays, so a loop over them waits on one
+    /// cache miss after another unless it asks a few candidates ahead.
+    #[inline(always)]
+    pub(crate) fn prefetch_cull(&self, store: &ParticleStore, c: u32) {
+        use crate::dynamics::prefetch;
+        let i = c as usize;
+        let s = self.start[i] as usize;
+        if s < store.slots() {
+            for col in store.pos.iter().chain(&store.vel) {
+                prefetch(&col[s], 1);
+            }
+            prefetch(&store.death[s], 1);
+            prefetch(&store.mass[s], 1);
+        }
+        for a in 0..3 {
+            prefetch(&self.centre[a][i], 1);
+            prefetch(&self.velocity[a][i], 1);
+        }
+        prefetch(&self.bias[i], 1);
+        prefetch(&self.off_lo[i], 1);
+        prefetch(&self.off_hi[i], 1);
+        prefetch(&self.mass[i], 1);
+        prefetch(&self.count[i], 1);
+        prefetch(&self.age[i], 1);
+        prefetch(&self.min_death[i], 1);
+        if let Some(b) = self.phi.blocks.get(i / crate::motion::LANES) {
+            prefetch(b, std::mem::size_of_val(b).div_ceil(64));
+        }
+    }
+
     /// Recomputes `c`'s centre from its members, keeping the frame (so no offset is rewritten),
     /// and tightens its offset box and death bound. One streaming pass over the block; under
     /// the linear model the centre moves by Φ of the mean shift ([`Clusters::shift_mean`]).

@@ -89,6 +89,9 @@ pub struct SlodSim {
     buffers: SharedBuffers,
 }
 
+/// How many candidates ahead the cull asks for a candidate's data.
+const CULL_AHEAD: usize = 6;
+
 impl SlodSim {
     /// The engine for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
@@ -566,7 +569,10 @@ impl SlodSim {
         );
         let mut deaths = 0;
         let mut dead = Vec::new();
-        for &c in &cand {
+        for (j, &c) in cand.iter().enumerate() {
+            if let Some(&ahead) = cand.get(j + CULL_AHEAD) {
+                self.clusters.prefetch_cull(&self.store, ahead);
+            }
             if !self.clusters.alive[c as usize] {
                 continue;
             }
