@@ -139,15 +139,7 @@ fn test_members(
     flags: &mut [u8],
 ) -> (usize, [f32; 6], [f32; 6], f32) {
     let n = flags.len();
-    let cols = [
-        &store.pos[0][r.clone()],
-        &store.pos[1][r.clone()],
-        &store.pos[2][r.clone()],
-        &store.vel[0][r.clone()],
-        &store.vel[1][r.clone()],
-        &store.vel[2][r.clone()],
-    ];
-    let [c0, c1, c2, c3, c4, c5] = cols.map(|c| &c[..n]);
+    let [c0, c1, c2, c3, c4, c5] = store.offsets(r.clone()).map(|c| &c[..n]);
     let death = &store.death[r][..n];
     let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
     let mut min_death = f32::INFINITY;

@@ -309,6 +309,20 @@ impl ParticleStore {
         self.id[dst] = self.id[src];
     }
 
+    /// The six offset columns (position xyz, velocity xyz) of the slots `r`, as slices of one
+    /// length: what the passes over a cluster's block stream through.
+    #[inline]
+    pub(crate) fn offsets(&self, r: std::ops::Range<usize>) -> [&[f32]; 6] {
+        [
+            &self.pos[0][r.clone()],
+            &self.pos[1][r.clone()],
+            &self.pos[2][r.clone()],
+            &self.vel[0][r.clone()],
+            &self.vel[1][r.clone()],
+            &self.vel[2][r],
+        ]
+    }
+
     /// Copies `len` slots from `src` to `dst` in every column (ranges may overlap).
     #[inline]
     pub(crate) fn copy_range(&mut self, src: usize, dst: usize, len: usize) {

@@ -353,16 +353,17 @@ pub(crate) fn extract_into(
                         }
                     } else {
                         let [o0, o1, o2] = &mut o;
+                        let [px, py, pz, vx, vy, vz] = store.offsets(m.clone());
                         apply_rows(
                             &mut o0[k..k + len],
                             &mut o1[k..k + len],
                             &mut o2[k..k + len],
-                            &store.pos[0][m.clone()],
-                            &store.pos[1][m.clone()],
-                            &store.pos[2][m.clone()],
-                            &store.vel[0][m.clone()],
-                            &store.vel[1][m.clone()],
-                            &store.vel[2][m.clone()],
+                            px,
+                            py,
+                            pz,
+                            vx,
+                            vy,
+                            vz,
                             rows,
                             b,
                         );
