@@ -659,8 +659,8 @@ impl Clusters {
     /// `floor` plane). Returns the deaths (their ids go to `dead` when given); an emptied
     /// cluster is left for the caller to release. `flags` is scratch.
     ///
-    /// Two passes, priced per death rather than per member:
-    /// * **Test** (vectorised, `f32`, over the contiguous block): each member's height through
+    /// Two passes; only the first reads the survivors:
+    /// * **Test** (`f32`, branch-free, over the contiguous block): each member's height through
     ///   Φ's height row and its death time give a dead flag; the survivors' offset box and
     ///   death bound are gathered on the way with branch-free selects, so the cluster's
     ///   candidate test tightens at no extra pass.
@@ -668,9 +668,11 @@ impl Clusters {
     ///   takes the block's last member (already tested), and the dead members' weighted
     ///   deviations are summed. The centre then moves by Φ of the survivors' mean deviation,
     ///   which is minus the dead ones' sum over the survivors' weight (the members' weighted
-    ///   deviations sum to zero about the centre), so no survivor is re-read: O(deaths), not
-    ///   O(members). Where the survivors' weight is too small for that difference to be exact
-    ///   (only tracers left, or nearly all the mass gone), the centre is recomputed from them.
+    ///   deviations sum to zero about the centre), so no survivor's data is re-read (the pass
+    ///   still walks the flags). That sum is zero only to the rounding of the `f32` offsets,
+    ///   and the difference divides it by the survivors' weight: where that weight is too
+    ///   small for the difference to be exact (only tracers left, or nearly all the mass
+    ///   gone), the centre is recomputed from the survivors.
     ///
     /// A linear cluster is not rebased: removing members leaves the others' reference offsets
     /// and Φ valid.

@@ -96,7 +96,10 @@ pub(crate) fn frame_rows(clusters: &Clusters, c: u32, base: usize) -> ([f32; 3],
 /// `d_i = offsets[i]` (position offset, then velocity offset). Under the rigid model `R_c` is
 /// `[I | 0]`; under the linear one it is the position rows of the cluster's Φ. The frames
 /// change every step, the offsets only when membership changes, so a renderer uploads the
-/// small `frames` buffer each frame and the large ones when [`crate::system::StepCounts`] say members moved.
+/// small `frames` buffer each frame and the large ones when [`crate::system::StepCounts`] say members moved
+/// (the clusters come in the store order of their blocks, which a compaction of the store
+/// changes too; a compaction follows only a step that allocated blocks, by a birth, a merge
+/// or a split, so re-upload after any step with births, relocations or split events).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Composition {
     /// Per live cluster: `b` then `R` row-major, 21 floats.
@@ -111,8 +114,10 @@ pub struct Composition {
 const PREFETCH: usize = 4;
 
 /// One cluster as the member pass reads it: its frame (`p = b + R·d`) and its block.
-/// 96 bytes, two cache lines.
+/// 96 bytes, aligned to 32 so that each spans two cache lines (the two the pass prefetches),
+/// never three.
 #[derive(Debug, Clone, Copy, Default)]
+#[repr(C, align(32))]
 struct Run {
     frame: ([f32; 3], [[f32; 6]; 3]),
     start: u32,
@@ -122,8 +127,8 @@ struct Run {
     cap: u32,
 }
 
-/// Reusable buffers of an extraction (kept by the engine between calls, so a frame allocates
-/// nothing).
+/// Reusable buffers of an extraction, kept by the engine between calls, so that a frame does
+/// not allocate its large buffers again.
 #[derive(Debug, Default)]
 pub(crate) struct ExtractBuffers {
     /// Live clusters as `start << 32 | slot`, sorted: the order every output is written in.
@@ -275,11 +280,12 @@ pub(crate) fn with_order<R>(
 /// Absolute positions (`base` 0) or velocities (`base` 3) of every live particle, cluster by
 /// cluster in store order ([`store_order`]), from the clusters' frames and the stored offsets.
 ///
-/// Every pass is sequential: the order (one pass over the slots and a radix sort), the frames
-/// (one pass in slot order, [`fill_frames`]), the runs (the frames gathered into store order:
-/// the one random read, of 84 bytes a cluster, in a loop whose iterations are independent),
-/// then the members, one pass through the store: per cluster `b + R·d` over its block. Under
-/// the rigid model `R` is `[I | 0]` and the pass reads only the three matching offsets.
+/// Three passes: the order (one pass over the slots and a radix sort), the frames (one pass
+/// in slot order, [`fill_frames`]), then the members, one pass through the store: per cluster
+/// its frame, read by slot (the one read out of sequence, prefetched [`PREFETCH`] clusters
+/// ahead), and `b + R·d` over its block. The frames and the members go in parallel above
+/// [`PAR_MIN`]. Under the rigid model `R` is `[I | 0]` and the pass reads only the three
+/// matching offsets.
 pub(crate) fn extract_into(
     store: &ParticleStore,
     clusters: &Clusters,

@@ -653,8 +653,9 @@ impl SlodSim {
         self.steps += 1;
     }
 
-    /// Phase 4: relocation (§4.3), with the top-down pass and the linear model's error
-    /// control every `topdown_every` steps, and compaction when the store has decayed.
+    /// Phase 4: relocation (§4.3), with the top-down pass every `topdown_every` steps, the
+    /// linear model's error control over a `topdown_every`-th of the slots each step, and
+    /// compaction when the store has decayed.
     /// Returns the relocations.
     pub fn relocation_phase(&mut self) -> usize {
         let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
@@ -671,8 +672,10 @@ impl SlodSim {
     /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
     ///
     /// Spread over steps: each step tests the `part`-th of `parts` equal ranges of cluster
-    /// slots, so every cluster is tested once every `parts` steps (`topdown_every`, as when
-    /// the whole pass ran with the top-down pass) and no step pays for all the splits at once.
+    /// slots, so a cluster is tested about once every `parts` steps (`topdown_every`, as when
+    /// the whole pass ran with the top-down pass; the ranges follow the slot count, so a
+    /// slot near a boundary can wait one more cycle while slots are added) and no step pays
+    /// for all the splits at once.
     /// Run every 10th step, the splits of the large fountain took 15-24 ms, the p99 frame.
     fn split_linear(&mut self, part: usize, parts: usize) -> usize {
         let cl = &self.clusters;
@@ -686,10 +689,7 @@ impl SlodSim {
             .map_or(0.0, |w| f64::from(w.shear.length()));
         let mut split = std::mem::take(&mut self.candidates);
         split.clear();
-        let (from, to) = (
-            cl.slots() * part / parts.max(1),
-            cl.slots() * (part + 1) / parts.max(1),
-        );
+        let (from, to) = (cl.slots() * part / parts, cl.slots() * (part + 1) / parts);
         for c in (from as u32..to as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
             let i = c as usize;
             let limits = self.tree.rois()[cl.roi[i] as usize].limits();

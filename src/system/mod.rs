@@ -42,7 +42,8 @@ use glam::Vec3;
 ///
 /// Orders: [`Simulation::positions`], the velocities, [`Simulation::snapshot`] and
 /// [`Simulation::states`] list the live particles in one order, the same for all of them
-/// within a step (cluster order under SLOD for field systems, store order for the field
+/// within a step (cluster by cluster in store order of their blocks under SLOD for field
+/// systems, which a compaction changes, store order for the field
 /// baseline, id order for N-body systems). Sort by [`Particles::id`] to compare engines.
 pub trait Simulation {
     /// The phase timings this engine measures.

@@ -7,7 +7,8 @@ use crate::error::Result;
 use crate::store::ParticleId;
 
 /// Live particles, extracted: absolute positions with masses, ids and clusters, all in one
-/// order (cluster order under SLOD, store order without).
+/// order (cluster by cluster, in store order of their blocks, under SLOD; store order
+/// without).
 #[derive(Debug, Clone, Default)]
 pub struct Particles {
     /// Positions per axis.
