@@ -127,8 +127,9 @@ fn weights(wa: f64, wb: f64, na: usize, nb: usize) -> (f64, f64) {
 /// The test pass of [`Clusters::cull_members`] over the block `r`: `flags[k]` is set where
 /// member `r.start + k` is dead (its death time ≤ `t`, or its height offset through the
 /// height row `rf` below `lowest`). Returns the deaths and the survivors' offset box and
-/// death bound. Slices of one length and selects instead of branches, so the loop packs into
-/// SIMD lanes.
+/// death bound. Slices of one length and selects instead of branches; LLVM still keeps the
+/// loop scalar (the byte flags and the count; seen in `perf annotate`), which at the ~10
+/// members of a typical candidate costs little beside the candidate's cache misses.
 #[inline(always)]
 fn test_members(
     store: &ParticleStore,
