@@ -23,7 +23,11 @@ enum Op {
     Step(u8),
     Kill(usize),
     MoveRoi([f32; 3], f32),
-    SetMax(u32),
+    /// ROI (0, the fine one, or 2, the background) and its new maximum cluster size; 1 makes
+    /// its particles loose.
+    SetMax(usize, u32),
+    /// Moves a live particle (chosen as `Kill` chooses) to a new state.
+    Set(usize, [f32; 3]),
 }
 
 fn op() -> impl Strategy<Value = Op> {
@@ -33,7 +37,8 @@ fn op() -> impl Strategy<Value = Op> {
         3 => (1u8..8).prop_map(Op::Step),
         2 => any::<usize>().prop_map(Op::Kill),
         1 => (prop::array::uniform3(-2.0f32..2.0), 0.2f32..2.0).prop_map(|(c, h)| Op::MoveRoi(c, h)),
-        1 => (1u32..40).prop_map(Op::SetMax),
+        2 => (prop_oneof![Just(0usize), Just(2)], prop_oneof![Just(1u32), 1u32..40]).prop_map(|(r, k)| Op::SetMax(r, k)),
+        1 => (any::<usize>(), prop::array::uniform3(-3.0f32..3.0)).prop_map(|(k, p)| Op::Set(k, p)),
     ]
 }
 
@@ -144,9 +149,18 @@ proptest! {
                     let region = Region::Box(Aabb::around(c.into(), h));
                     sim.set_roi_region(0, region).unwrap();
                 }
-                Op::SetMax(k) => {
-                    let p = RoiParams { max_cluster: k, ..sim.tree().rois()[2].roi.params };
-                    sim.set_roi_params(2, p).unwrap();
+                Op::SetMax(r, k) => {
+                    let p = RoiParams { max_cluster: k, ..sim.tree().rois()[r].roi.params };
+                    sim.set_roi_params(r, p).unwrap();
+                    prop_assert_eq!(sim.is_loose(r), k == 1);
+                }
+                Op::Set(k, p) => {
+                    if let Some(&id) = expected.iter().nth(k % expected.len().max(1)) {
+                        let (pos, vel) = (Vec3::from(p), Vec3::new(0.1, 0.2, -0.3));
+                        sim.set(id, pos, vel).unwrap();
+                        let (q, w) = sim.get(id).unwrap();
+                        prop_assert!((q - pos).length() < 1e-4 && (w - vel).length() < 1e-4, "set then get: {q} {w}");
+                    }
                 }
             }
             if let Err(e) = sim.check_invariants() {

@@ -28,13 +28,18 @@ fn max_cluster_one_matches_the_baseline_after_300_steps() {
         a.iter().map(|e| e.0).eq(b.iter().map(|e| e.0)),
         "same ids alive"
     );
+    // Bit for bit, and in the same order: a max-cluster-1 ROI keeps its particles loose,
+    // stepped by the baseline's own kernel over the same flat f32 array (DESIGN "singletons are
+    // not clusters"), with the same births and the same swap-removals.
     let (pa, pb) = (snapshot(&slod), snapshot(&base));
-    let err = position_error(pb.snapshot(), pa.snapshot()).unwrap();
-    // Not bitwise: SLOD integrates cluster centres in f64, the baseline integrates f32 lanes
-    // with the same kernel, so the two differ by f32 rounding accumulated over 300 steps.
-    println!("max-cluster-1 relative position error after 300 steps: {err:.3e}");
-    assert!(err <= 1e-5, "relative position error {err:e}");
-    assert!(err > 0.0 || a == b);
+    assert_eq!(pa.pos, pb.pos, "positions bit for bit, in one order");
+    assert_eq!(pa.id, pb.id, "ids in one order");
+    assert_eq!(
+        slod.loose_particles(),
+        slod.particles(),
+        "every particle loose"
+    );
+    assert_eq!(slod.cluster_set().live(), 0, "no cluster formed");
 }
 
 #[test]
@@ -155,17 +160,32 @@ fn a_variable_step_keeps_max_cluster_one_on_the_baseline() {
 #[test]
 fn gpu_composition_data_reproduce_the_extracted_positions() {
     use slod::system::Composition;
-    for model in [MotionModel::Rigid, MotionModel::Linear] {
+    // The third case makes the first ROI (the emitter's) loose: its particles come as one
+    // identity frame with their absolute states as offsets.
+    for (model, loose) in [
+        (MotionModel::Rigid, false),
+        (MotionModel::Linear, false),
+        (MotionModel::Linear, true),
+    ] {
         let mut sim = SlodSim::new(&fountain_with(16, 2, model)).unwrap();
+        if loose {
+            let p = RoiParams {
+                max_cluster: 1,
+                ..sim.roi_params(0).unwrap()
+            };
+            sim.set_roi_params(0, p).unwrap();
+        }
         for _ in 0..200 {
             sim.advance().unwrap();
         }
+        assert_eq!(sim.loose_particles() > 0, loose);
         let mut comp = Composition::default();
         sim.composition(&mut comp);
         let mut pos = [Vec::new(), Vec::new(), Vec::new()];
         sim.positions_axes(&mut pos);
         assert_eq!(comp.offsets.len(), pos[0].len());
-        assert_eq!(comp.frames.len(), sim.clusters());
+        let frames = sim.cluster_set().live() + usize::from(loose);
+        assert_eq!(comp.frames.len(), frames);
         for (i, (d, &c)) in comp.offsets.iter().zip(&comp.cluster).enumerate() {
             // p = b + R·d, as a vertex shader would compose it.
             let f = &comp.frames[c as usize];

@@ -9,16 +9,23 @@ use crate::tree::SlodTree;
 /// Checks the bookkeeping: every live cluster owns a block of the store that no other block
 /// overlaps and that holds its members; member counts add up to the live particles, no id is
 /// held twice, cluster masses equal their members' sums, and every live cluster sits in
-/// exactly one leaf, which is a leaf of its ROI. A violation is
-/// [`SlodError::BrokenInvariant`], saying what is wrong.
-pub fn check_bookkeeping(store: &ParticleStore, cl: &Clusters, tree: &SlodTree) -> Result<()> {
-    bookkeeping(store, cl, tree).map_err(SlodError::BrokenInvariant)
+/// exactly one leaf, which is a leaf of its ROI. `loose` are the ids of the particles held
+/// outside clusters ([`crate::system::loose`]): no id is held twice among them and the
+/// members either. A violation is [`SlodError::BrokenInvariant`], saying what is wrong.
+pub fn check_bookkeeping(
+    store: &ParticleStore,
+    cl: &Clusters,
+    tree: &SlodTree,
+    loose: &[u64],
+) -> Result<()> {
+    bookkeeping(store, cl, tree, loose).map_err(SlodError::BrokenInvariant)
 }
 
 fn bookkeeping(
     store: &ParticleStore,
     cl: &Clusters,
     tree: &SlodTree,
+    loose: &[u64],
 ) -> std::result::Result<(), String> {
     let mut used = vec![false; store.slots()];
     let mut ids = Vec::with_capacity(store.len());
@@ -89,6 +96,7 @@ fn bookkeeping(
             store.len()
         ));
     }
+    ids.extend_from_slice(loose);
     ids.sort_unstable();
     if let Some(w) = ids.windows(2).find(|w| w[0] == w[1]) {
         return Err(format!("particle {} is held twice", w[0]));

@@ -27,6 +27,7 @@ use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
 use crate::system::bookkeeping::check_bookkeeping;
 use crate::system::by_id;
 use crate::system::extract::{extract_into, frame_rows, snapshot_data, with_order, SharedBuffers};
+use crate::system::loose::LooseParticles;
 use crate::system::timings::ms;
 use crate::system::{
     check_dt32, Composition, Event, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
@@ -87,6 +88,10 @@ pub struct SlodSim {
     /// Extraction's reusable buffers (store order, frames).
     #[serde(skip)]
     buffers: SharedBuffers,
+    /// Particles of ROIs that do not cluster, stepped one by one by the baseline's kernel.
+    loose: LooseParticles,
+    /// Per ROI: are its particles loose ([`SlodSim::is_loose`])?
+    loose_rois: Vec<bool>,
 }
 
 /// How many candidates ahead the cull asks for a candidate's data.
@@ -120,7 +125,108 @@ impl SlodSim {
             collisions: 0,
             events: None,
             buffers: SharedBuffers::default(),
+            loose: LooseParticles::default(),
+            loose_rois: scene
+                .rois
+                .iter()
+                .map(|r| r.params.max_cluster <= 1)
+                .collect(),
         })
+    }
+
+    /// Does ROI `r` keep its particles loose, one by one in a flat array stepped by the
+    /// baseline's kernel (DESIGN "singletons are not clusters")? Yes where its maximum cluster
+    /// size is 1: a one-member cluster costs a centre, a Φ, a block and a leaf, and buys
+    /// nothing.
+    pub fn is_loose(&self, r: usize) -> bool {
+        self.loose_rois.get(r).copied().unwrap_or(false)
+    }
+
+    /// Particles held loose now.
+    pub fn loose_particles(&self) -> usize {
+        self.loose.len()
+    }
+
+    /// Puts particle `m` where the master node sends it: loose if its ROI is loose, else into
+    /// the SLOD-tree.
+    fn place(&mut self, m: &MemberState) {
+        let pos = Vec3::from(m.pos.map(|x| x as f32));
+        if self.is_loose(self.tree.master_find(pos, m.mass) as usize) {
+            self.loose.push(m);
+        } else {
+            self.tree
+                .insert_particle(&mut self.clusters, &mut self.store, m);
+        }
+    }
+
+    /// Recomputes which ROIs are loose after their parameters changed, then dissolves the
+    /// clusters of loose ROIs and sends every loose particle whose ROI now clusters into the
+    /// tree.
+    fn refresh_loose(&mut self) {
+        let now: Vec<bool> = self
+            .tree
+            .rois()
+            .iter()
+            .map(|t| t.roi.params.max_cluster <= 1)
+            .collect();
+        if now == self.loose_rois {
+            return;
+        }
+        self.loose_rois = now;
+        self.dissolve_loose_clusters();
+        self.rehome(0, 1);
+    }
+
+    /// Dissolves every cluster that sits in a loose ROI, its members made loose. Returns the
+    /// clusters dissolved. A scan of the slots' ROI numbers, run only while some ROIs are loose
+    /// and some are not (clusters reach a loose ROI by relocation).
+    fn dissolve_loose_clusters(&mut self) -> usize {
+        let any = self.loose_rois.iter().any(|&l| l);
+        let all = self.loose_rois.iter().all(|&l| l);
+        if !any || (all && self.clusters.live() == 0) {
+            return 0;
+        }
+        let cl = &self.clusters;
+        let hit: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize] && self.loose_rois[cl.roi[c as usize] as usize])
+            .collect();
+        let mut states = std::mem::take(&mut self.group);
+        for &c in &hit {
+            states.clear();
+            self.tree.detach(&mut self.clusters, c);
+            self.clusters.dissolve(&mut self.store, c, &mut states);
+            for m in &states {
+                self.loose.push(m);
+            }
+        }
+        self.group = states;
+        hit.len()
+    }
+
+    /// Sends the loose particles among the `part`-th of `parts` equal index ranges whose ROI
+    /// now clusters into the SLOD-tree. Returns how many moved. Spread over steps like the
+    /// error control: a loose particle simulated a few steps longer is exact, so a delay
+    /// costs time, never accuracy.
+    fn rehome(&mut self, part: usize, parts: usize) -> usize {
+        if self.loose.is_empty() || self.loose_rois.iter().all(|&l| l) {
+            return 0;
+        }
+        let n = self.loose.len();
+        let (from, to) = (n * part / parts, n * (part + 1) / parts);
+        let mut moved = 0;
+        // Highest index first: the particle a removal swaps in comes from above the range's
+        // unvisited part.
+        for i in (from..to).rev() {
+            let (p, _) = self.loose.state(i);
+            let r = self.tree.master_find(p, self.loose.store.mass[i]) as usize;
+            if !self.loose_rois[r] {
+                let m = self.loose.take(i);
+                self.tree
+                    .insert_particle(&mut self.clusters, &mut self.store, &m);
+                moved += 1;
+            }
+        }
+        moved
     }
 
     /// Starts (or stops) recording [`Event`]s; recorded events wait in a queue until
@@ -170,6 +276,7 @@ impl SlodSim {
             })
             .collect();
         let mut states = Vec::new();
+        let colliders = std::mem::take(&mut self.colliders);
         for &c in &hit {
             states.clear();
             self.tree.detach(&mut self.clusters, c);
@@ -179,7 +286,7 @@ impl SlodSim {
                     Vec3::from(m.pos.map(|x| x as f32)),
                     Vec3::from(m.vel.map(|x| x as f32)),
                 );
-                for k in colliders {
+                for k in &colliders {
                     (p, v) = k.resolve(p, v);
                 }
                 m.pos = p.as_dvec3().to_array();
@@ -187,10 +294,10 @@ impl SlodSim {
                 if let Some(e) = self.eager.as_mut() {
                     e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
                 }
-                self.tree
-                    .insert_particle(&mut self.clusters, &mut self.store, m);
+                self.place(m);
             }
         }
+        self.colliders = colliders;
         self.collisions = hit.len();
         hit.len()
     }
@@ -225,6 +332,27 @@ impl SlodSim {
                 }
             }
         });
+        // Loose particles: one identity frame at the origin, their offsets their states.
+        let l = &self.loose.store;
+        if !l.is_empty() {
+            let k = out.frames.len() as u32;
+            let mut f = [0.0f32; 21];
+            for r in 0..3 {
+                f[3 + 6 * r + r] = 1.0;
+            }
+            out.frames.push(f);
+            for i in 0..l.len() {
+                out.offsets.push([
+                    l.pos[0][i],
+                    l.pos[1][i],
+                    l.pos[2][i],
+                    l.vel[0][i],
+                    l.vel[1][i],
+                    l.vel[2][i],
+                ]);
+                out.cluster.push(k);
+            }
+        }
     }
 
     /// The SLOD-tree's counters since the start (relocation hops, searches, merges, splits).
@@ -268,8 +396,7 @@ impl SlodSim {
             });
         }
         let m = self.member_of(p, id);
-        self.tree
-            .insert_particle(&mut self.clusters, &mut self.store, &m);
+        self.place(&m);
         Ok(ParticleId::from_raw(m.id))
     }
 
@@ -301,7 +428,9 @@ impl SlodSim {
     /// placed (§5.2); a new cell size relays the ROI's grid and reinserts its clusters.
     pub fn set_roi_params(&mut self, r: usize, params: RoiParams) -> Result<()> {
         self.tree
-            .set_params(&mut self.clusters, &mut self.store, r, params)
+            .set_params(&mut self.clusters, &mut self.store, r, params)?;
+        self.refresh_loose();
+        Ok(())
     }
 
     /// Moves the two view ROIs `first` and `first + 1` (made by [`crate::view::Camera::rois`])
@@ -423,6 +552,10 @@ impl SlodSim {
                 e.insert(self.store.id[s], [p, v].concat().try_into().expect("six"));
             }
         }
+        for i in 0..self.loose.len() {
+            let m = self.loose.member(i);
+            e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
         self.eager = Some(e);
     }
 
@@ -452,10 +585,23 @@ impl SlodSim {
                     count: n as u64,
                 });
             }
+            if self.loose_rois.iter().all(|&l| l) && self.eager.is_none() {
+                // Every ROI is loose: the batch goes to the flat array as it is.
+                for k in 0..n {
+                    self.loose.push_from_batch(&batch, k, first_id + k as u64);
+                }
+                continue;
+            }
             let mut i = 0;
             while i < n {
                 let p0 = batch.get(i);
                 let r = self.tree.master_find(p0.pos, p0.mass);
+                if self.is_loose(r as usize) {
+                    let m = self.member_of(&p0, first_id + i as u64);
+                    self.loose.push(&m);
+                    i += 1;
+                    continue;
+                }
                 let t = &self.tree.rois()[r as usize];
                 let (limits, params) = (*t.limits(), t.roi.params);
                 let v0 = p0.vel.as_dvec3().to_array();
@@ -584,6 +730,8 @@ impl SlodSim {
                 self.tree.remove_empty(&mut self.clusters, c);
             }
         }
+        let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
+        deaths += self.loose.remove_dead(ids);
         if let Some(e) = self.eager.as_mut() {
             for id in &dead {
                 e.remove(id);
@@ -622,6 +770,17 @@ impl SlodSim {
         par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
             kernel.advance_all(shape, s, dt)
         });
+        // Loose particles: the baseline's pass, colliders and deaths found in it.
+        let t = (self.time + dt) as f32;
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        self.loose
+            .advance(&self.forces, &self.colliders, floor, t, self.dt);
+        if let Some(e) = self.eager.as_mut() {
+            for i in 0..self.loose.len() {
+                let m = self.loose.member(i);
+                e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+            }
+        }
         if let (Some(old), Some(eager)) = (old, self.eager.as_mut()) {
             for c in 0..old.slots() {
                 if !old.alive[c] {
@@ -663,7 +822,10 @@ impl SlodSim {
             .tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
         let parts = u64::from(self.topdown_every);
-        self.split_linear((self.steps % parts) as usize, parts as usize);
+        let part = (self.steps % parts) as usize;
+        self.split_linear(part, parts as usize);
+        self.dissolve_loose_clusters();
+        self.rehome(part, parts as usize);
         self.clusters.compact(&mut self.store);
         relocations
     }
@@ -728,7 +890,12 @@ impl SlodSim {
 
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
     pub fn check_invariants(&self) -> Result<()> {
-        check_bookkeeping(&self.store, &self.clusters, &self.tree)
+        check_bookkeeping(
+            &self.store,
+            &self.clusters,
+            &self.tree,
+            &self.loose.store.id,
+        )
     }
 }
 
@@ -755,7 +922,7 @@ impl Simulation for SlodSim {
             births: births as u64,
             deaths: deaths as u64,
             relocations: relocations as u64,
-            bodies: self.clusters.live() as u64,
+            bodies: (self.clusters.live() + self.loose.len()) as u64,
             interactions: 0,
         };
         let splits = self.tree.stats.splits - splits_before;
@@ -774,11 +941,12 @@ impl Simulation for SlodSim {
     }
 
     fn particles(&self) -> usize {
-        self.store.len()
+        self.store.len() + self.loose.len()
     }
 
+    /// Clusters and loose particles: the bodies a step simulates.
     fn clusters(&self) -> usize {
-        self.clusters.live()
+        self.clusters.live() + self.loose.len()
     }
 
     fn next_id(&self) -> ParticleId {
@@ -795,15 +963,25 @@ impl Simulation for SlodSim {
 
     fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
         extract_into(&self.store, &self.clusters, 0, &self.buffers, out);
+        self.loose.append_axes(false, out);
     }
 
     fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
         extract_into(&self.store, &self.clusters, 3, &self.buffers, out);
+        self.loose.append_axes(true, out);
     }
 
+    /// Clustered members first (owner: their cluster's slot), then the loose particles
+    /// (owner [`crate::store::NONE`]).
     fn snapshot(&self, out: &mut Particles) {
         extract_into(&self.store, &self.clusters, 0, &self.buffers, &mut out.pos);
+        self.loose.append_axes(false, &mut out.pos);
         snapshot_data(&self.store, &self.clusters, &self.buffers, out);
+        let l = &self.loose.store;
+        out.mass.extend_from_slice(&l.mass);
+        out.id.extend(l.id.iter().map(|&i| ParticleId::from_raw(i)));
+        out.owner
+            .extend(std::iter::repeat_n(crate::store::NONE, l.len()));
     }
 
     fn states(&self, out: &mut ParticleStates) {
@@ -816,9 +994,16 @@ impl Simulation for SlodSim {
                 }
             }
         });
+        for i in 0..self.loose.len() {
+            let m = self.loose.member(i);
+            out.push((m.pos, m.vel), f64::from(m.mass));
+        }
     }
 
     fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
+        if let Some(i) = self.loose.index_of(id.raw()) {
+            return Ok(self.loose.state(i));
+        }
         let (c, s) = by_id::locate(&self.store, &self.clusters, id)?;
         Ok(by_id::state_f32(&self.store, &self.clusters, c, s))
     }
@@ -826,20 +1011,32 @@ impl Simulation for SlodSim {
     /// The particle leaves its cluster and is inserted again through the master node.
     fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
         crate::error::check_state(pos, vel)?;
-        let at = by_id::locate(&self.store, &self.clusters, id)?;
-        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)));
+        let m = if let Some(i) = self.loose.index_of(id.raw()) {
+            MemberState {
+                pos: pos.as_dvec3().to_array(),
+                vel: vel.as_dvec3().to_array(),
+                ..self.loose.take(i)
+            }
+        } else {
+            let at = by_id::locate(&self.store, &self.clusters, id)?;
+            let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+            by_id::take_out(store, cl, tree, at, Some((pos, vel)))
+        };
         if let Some(e) = self.eager.as_mut() {
             e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
         }
-        tree.insert_particle(cl, store, &m);
+        self.place(&m);
         Ok(())
     }
 
     fn kill(&mut self, id: ParticleId) -> Result<()> {
-        let at = by_id::locate(&self.store, &self.clusters, id)?;
-        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        by_id::take_out(store, cl, tree, at, None);
+        if let Some(i) = self.loose.index_of(id.raw()) {
+            self.loose.take(i);
+        } else {
+            let at = by_id::locate(&self.store, &self.clusters, id)?;
+            let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+            by_id::take_out(store, cl, tree, at, None);
+        }
         if let Some(e) = self.eager.as_mut() {
             e.remove(&id.raw());
         }

@@ -7,12 +7,13 @@
 //! (28 B), write position and velocity (24 B): [`BYTES_PER_PARTICLE`].
 
 use crate::collider::Collider;
-use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
+use crate::dynamics::field::FieldForces;
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::roi::Region;
 use crate::scene::Scene;
-use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
+use crate::store::{ParticleBatch, ParticleId, ParticleInit};
+use crate::system::loose::LooseParticles;
 use crate::system::timings::ms;
 use crate::system::{
     check_dt32, check_region, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
@@ -26,8 +27,8 @@ pub const BYTES_PER_PARTICLE: usize = 52;
 /// Every particle simulated.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BaselineSim {
-    /// Absolute particle states.
-    store: ParticleStore,
+    /// Every particle, loose: absolute states stepped by the particle kernel.
+    particles: LooseParticles,
     /// Field forces.
     forces: FieldForces,
     /// Emitters (same seeds as the SLOD run, so the same particles are born).
@@ -46,8 +47,6 @@ pub struct BaselineSim {
     colliders: Vec<Collider>,
     #[serde(skip)]
     batch: ParticleBatch,
-    #[serde(skip)]
-    dead: Vec<u32>,
 }
 
 impl BaselineSim {
@@ -55,7 +54,7 @@ impl BaselineSim {
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.validate()?;
         Ok(Self {
-            store: ParticleStore::new(),
+            particles: LooseParticles::default(),
             forces: scene.forces,
             emitters: scene.emitters.clone(),
             floor: scene.floor,
@@ -65,7 +64,6 @@ impl BaselineSim {
             last_counts: StepCounts::default(),
             colliders: scene.colliders.clone(),
             batch: ParticleBatch::default(),
-            dead: Vec::new(),
         })
     }
 
@@ -77,10 +75,8 @@ impl BaselineSim {
     }
 
     fn index_of(&self, id: ParticleId) -> Result<usize> {
-        self.store
-            .id
-            .iter()
-            .position(|&i| i == id.raw())
+        self.particles
+            .index_of(id.raw())
             .ok_or(SlodError::NoSuchParticle(id))
     }
 
@@ -88,7 +84,7 @@ impl BaselineSim {
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
         let sim: Self = crate::error::read_snapshot(r)?;
-        let s = &sim.store;
+        let s = &sim.particles.store;
         let n = s.slots();
         if s.len() != n || s.pos.iter().chain(&s.vel).any(|c| c.len() != n) {
             return Err(SlodError::BrokenInvariant(
@@ -100,48 +96,9 @@ impl BaselineSim {
 
     /// Spawns one checked particle; returns its id.
     pub fn spawn(&mut self, p: &ParticleInit) -> Result<ParticleId> {
-        let i = self.store.spawn(p)?;
-        Ok(ParticleId::from_raw(self.store.id[i]))
-    }
-
-    /// Advances and culls: one parallel pass, chunk by chunk.
-    fn advance_all(&mut self) -> Vec<Vec<u32>> {
-        let kernel = self.forces.kernel::<f32>();
-        let shape = self.forces.shape();
-        let dt = self.dt;
-        let t = (self.time + f64::from(dt)) as f32;
-        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
-        let s = &mut self.store;
-        let [px, py, pz] = &mut s.pos;
-        let [vx, vy, vz] = &mut s.vel;
-        let death = &s.death;
-        let colliders = &self.colliders;
-        par_chunks6(
-            [px, py, pz, vx, vy, vz],
-            CHUNK,
-            |start, [px, py, pz, vx, vy, vz]| {
-                kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
-                // Colliders (none in most scenes): each particle of the chunk against each.
-                for k in colliders {
-                    for i in 0..py.len() {
-                        let p = Vec3::new(px[i], py[i], pz[i]);
-                        if k.distance(p) < 0.0 {
-                            let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
-                            (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
-                            (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
-                        }
-                    }
-                }
-                // The chunk is still in L1: find its dead now (rare, so a branchy scan).
-                let d = &death[start..start + py.len()];
-                py.iter()
-                    .zip(d)
-                    .enumerate()
-                    .filter(|(_, (&y, &dt))| y < floor || dt <= t)
-                    .map(|(i, _)| (start + i) as u32)
-                    .collect()
-            },
-        )
+        let s = &mut self.particles.store;
+        let i = s.spawn(p)?;
+        Ok(ParticleId::from_raw(s.id[i]))
     }
 }
 
@@ -155,28 +112,24 @@ impl Simulation for BaselineSim {
         for e in &mut self.emitters {
             e.emit(self.time, self.dt, &mut self.batch);
         }
-        self.store.append(&self.batch);
+        self.particles.append_new(&self.batch);
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
-        let dead = self.advance_all();
+        let t = (self.time + f64::from(self.dt)) as f32;
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        self.particles
+            .advance(&self.forces, &self.colliders, floor, t, self.dt);
         self.time += f64::from(self.dt);
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
-        self.dead.clear();
-        for d in dead {
-            self.dead.extend(d);
-        }
-        // Highest index first: each swap brings in a live particle from the top.
-        for &i in self.dead.iter().rev() {
-            self.store.swap_remove(i as usize);
-        }
+        let deaths = self.particles.remove_dead(None);
         self.last.cull_ms = ms(t2);
         self.last.relocation_ms = 0.0;
         self.last_counts = StepCounts {
             births: self.batch.len() as u64,
-            deaths: self.dead.len() as u64,
+            deaths: deaths as u64,
             relocations: 0,
-            bodies: self.store.len() as u64,
+            bodies: self.particles.len() as u64,
             interactions: 0,
         };
         Ok(())
@@ -191,15 +144,15 @@ impl Simulation for BaselineSim {
     }
 
     fn particles(&self) -> usize {
-        self.store.len()
+        self.particles.len()
     }
 
     fn clusters(&self) -> usize {
-        self.store.len()
+        self.particles.len()
     }
 
     fn next_id(&self) -> ParticleId {
-        self.store.next_id()
+        self.particles.store.next_id()
     }
 
     fn timings(&self) -> StepTimings {
@@ -211,30 +164,26 @@ impl Simulation for BaselineSim {
     }
 
     fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
-        for (o, p) in out.iter_mut().zip(&self.store.pos) {
-            o.clear();
-            o.extend_from_slice(p);
-        }
+        out.iter_mut().for_each(Vec::clear);
+        self.particles.append_axes(false, out);
     }
 
     fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
-        for (o, v) in out.iter_mut().zip(&self.store.vel) {
-            o.clear();
-            o.extend_from_slice(v);
-        }
+        out.iter_mut().for_each(Vec::clear);
+        self.particles.append_axes(true, out);
     }
 
     fn snapshot(&self, out: &mut Particles) {
         self.positions_axes(&mut out.pos);
-        out.mass.clone_from(&self.store.mass);
+        let s = &self.particles.store;
+        out.mass.clone_from(&s.mass);
         out.id.clear();
-        out.id
-            .extend(self.store.id.iter().map(|&i| ParticleId::from_raw(i)));
+        out.id.extend(s.id.iter().map(|&i| ParticleId::from_raw(i)));
         out.owner.clear();
     }
 
     fn states(&self, out: &mut ParticleStates) {
-        let s = &self.store;
+        let s = &self.particles.store;
         out.clear();
         for i in 0..s.len() {
             let p = [s.pos[0][i], s.pos[1][i], s.pos[2][i]].map(f64::from);
@@ -244,28 +193,19 @@ impl Simulation for BaselineSim {
     }
 
     fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
-        let i = self.index_of(id)?;
-        let s = &self.store;
-        Ok((
-            Vec3::new(s.pos[0][i], s.pos[1][i], s.pos[2][i]),
-            Vec3::new(s.vel[0][i], s.vel[1][i], s.vel[2][i]),
-        ))
+        Ok(self.particles.state(self.index_of(id)?))
     }
 
     fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
         crate::error::check_state(pos, vel)?;
         let i = self.index_of(id)?;
-        let s = &mut self.store;
-        for a in 0..3 {
-            s.pos[a][i] = pos[a];
-            s.vel[a][i] = vel[a];
-        }
+        self.particles.set_state(i, pos, vel);
         Ok(())
     }
 
     fn kill(&mut self, id: ParticleId) -> Result<()> {
         let i = self.index_of(id)?;
-        self.store.swap_remove(i);
+        self.particles.take(i);
         Ok(())
     }
 

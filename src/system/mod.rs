@@ -19,6 +19,7 @@ pub mod events;
 pub mod extract;
 pub mod field;
 pub mod field_baseline;
+pub mod loose;
 pub mod nbody;
 pub mod nbody_baseline;
 pub mod particles;

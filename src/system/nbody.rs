@@ -373,7 +373,7 @@ impl SlodNbody {
 
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
     pub fn check_invariants(&self) -> Result<()> {
-        check_bookkeeping(&self.store, &self.clusters, &self.tree)
+        check_bookkeeping(&self.store, &self.clusters, &self.tree, &[])
     }
 
     /// (cluster, store slot) of every live body in id order, the baseline's order. While none

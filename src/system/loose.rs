@@ -1,0 +1,192 @@
+//! Loose particles: particles simulated one by one in a flat SoA array, by the no-SLOD
+//! baseline's own kernel (DESIGN "singletons are not clusters").
+//!
+//! The baseline ([`crate::system::BaselineSim`]) keeps all its particles here. Under SLOD
+//! ([`crate::system::SlodSim`]) a particle is loose while the ROI that the master node gives it
+//! (§4.1) does not cluster: its maximum cluster size is 1, or `auto` mode found that clustering
+//! does not pay there. A one-member cluster would cost a centre, a Φ, a block, a leaf entry and a
+//! relocation test; a loose particle costs what it costs without SLOD, so k = 1 is the baseline.
+//!
+//! One pass a step: the field kernel over SoA `f32` lanes (packed SIMD after inlining), parallel
+//! over chunks with rayon, colliders and deaths tested in the same chunk while it is in cache;
+//! deaths are then removed by swap from the top, so a step moves only the dead.
+
+use crate::cluster::MemberState;
+use crate::collider::Collider;
+use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
+use crate::store::{ParticleBatch, ParticleStore};
+use glam::Vec3;
+
+/// A flat array of particles with absolute states.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct LooseParticles {
+    /// Absolute states, compact (live particles only, in no particular order).
+    pub(crate) store: ParticleStore,
+    /// Indices of the particles the last [`LooseParticles::advance`] found dead, ascending.
+    #[serde(skip)]
+    dead: Vec<u32>,
+}
+
+impl LooseParticles {
+    /// Particles held.
+    pub fn len(&self) -> usize {
+        self.store.len()
+    }
+
+    /// True when none is held.
+    pub fn is_empty(&self) -> bool {
+        self.store.is_empty()
+    }
+
+    /// Appends a batch with ids handed out by this array's store (the baseline's use).
+    pub(crate) fn append_new(&mut self, b: &ParticleBatch) {
+        self.store.append(b);
+    }
+
+    /// Appends particle `i` of batch `b` with id `id` (ids handed out by the caller: SLOD's
+    /// clustered store counts them for both).
+    pub(crate) fn push_from_batch(&mut self, b: &ParticleBatch, i: usize, id: u64) {
+        let s = &mut self.store;
+        for a in 0..3 {
+            s.pos[a].push(b.pos[a][i]);
+            s.vel[a].push(b.vel[a][i]);
+        }
+        s.mass.push(b.mass[i]);
+        s.death.push(b.death[i]);
+        s.id.push(id);
+        s.add_live(1);
+    }
+
+    /// Appends a member state (rounded to `f32`, the precision the kernel steps in).
+    pub(crate) fn push(&mut self, m: &MemberState) {
+        let s = &mut self.store;
+        for a in 0..3 {
+            s.pos[a].push(m.pos[a] as f32);
+            s.vel[a].push(m.vel[a] as f32);
+        }
+        s.mass.push(m.mass);
+        s.death.push(m.death);
+        s.id.push(m.id);
+        s.add_live(1);
+    }
+
+    /// Particle `i` as a member state (its absolute state in `f64`).
+    pub(crate) fn member(&self, i: usize) -> MemberState {
+        let s = &self.store;
+        MemberState {
+            id: s.id[i],
+            pos: [s.pos[0][i], s.pos[1][i], s.pos[2][i]].map(f64::from),
+            vel: [s.vel[0][i], s.vel[1][i], s.vel[2][i]].map(f64::from),
+            mass: s.mass[i],
+            death: s.death[i],
+        }
+    }
+
+    /// Removes particle `i` (the last one takes its index) and returns it.
+    pub(crate) fn take(&mut self, i: usize) -> MemberState {
+        let m = self.member(i);
+        self.store.swap_remove(i);
+        m
+    }
+
+    /// The index of the particle with id `raw`, if it is here (a linear scan: by-id calls are
+    /// rare, and an index would have to follow every swap).
+    pub(crate) fn index_of(&self, raw: u64) -> Option<usize> {
+        self.store.id.iter().position(|&i| i == raw)
+    }
+
+    /// Particle `i`'s position and velocity.
+    pub(crate) fn state(&self, i: usize) -> (Vec3, Vec3) {
+        let s = &self.store;
+        (
+            Vec3::new(s.pos[0][i], s.pos[1][i], s.pos[2][i]),
+            Vec3::new(s.vel[0][i], s.vel[1][i], s.vel[2][i]),
+        )
+    }
+
+    /// Sets particle `i`'s position and velocity.
+    pub(crate) fn set_state(&mut self, i: usize, pos: Vec3, vel: Vec3) {
+        let s = &mut self.store;
+        for a in 0..3 {
+            s.pos[a][i] = pos[a];
+            s.vel[a][i] = vel[a];
+        }
+    }
+
+    /// Positions (`vel` false) or velocities, appended to `out` per axis.
+    pub(crate) fn append_axes(&self, vel: bool, out: &mut [Vec<f32>; 3]) {
+        let src = if vel {
+            &self.store.vel
+        } else {
+            &self.store.pos
+        };
+        for (o, p) in out.iter_mut().zip(src) {
+            o.extend_from_slice(p);
+        }
+    }
+
+    /// One step of `dt` under `forces`, then `colliders`; records as dead every particle whose
+    /// death time is `t` (the time after the step) or earlier, or that is below `floor`.
+    /// Returns the dead; [`LooseParticles::remove_dead`] removes them.
+    pub(crate) fn advance(
+        &mut self,
+        forces: &FieldForces,
+        colliders: &[Collider],
+        floor: f32,
+        t: f32,
+        dt: f32,
+    ) -> usize {
+        let kernel = forces.kernel::<f32>();
+        let shape = forces.shape();
+        let s = &mut self.store;
+        let [px, py, pz] = &mut s.pos;
+        let [vx, vy, vz] = &mut s.vel;
+        let death = &s.death;
+        let dead = par_chunks6(
+            [px, py, pz, vx, vy, vz],
+            CHUNK,
+            |start, [px, py, pz, vx, vy, vz]| {
+                kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
+                // Colliders (none in most scenes): each particle of the chunk against each.
+                for k in colliders {
+                    for i in 0..py.len() {
+                        let p = Vec3::new(px[i], py[i], pz[i]);
+                        if k.distance(p) < 0.0 {
+                            let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
+                            (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
+                            (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
+                        }
+                    }
+                }
+                // The chunk is still in L1: find its dead now (rare, so a branchy scan).
+                let d = &death[start..start + py.len()];
+                py.iter()
+                    .zip(d)
+                    .enumerate()
+                    .filter(|(_, (&y, &dt))| y < floor || dt <= t)
+                    .map(|(i, _)| (start + i) as u32)
+                    .collect::<Vec<u32>>()
+            },
+        );
+        self.dead.clear();
+        for d in dead {
+            self.dead.extend(d);
+        }
+        self.dead.len()
+    }
+
+    /// Removes the particles the last [`LooseParticles::advance`] found dead, pushing their ids
+    /// to `ids` when given. Returns how many.
+    pub(crate) fn remove_dead(&mut self, mut ids: Option<&mut Vec<u64>>) -> usize {
+        // Highest index first: each swap brings in a live particle from the top.
+        for &i in self.dead.iter().rev() {
+            if let Some(ids) = ids.as_mut() {
+                ids.push(self.store.id[i as usize]);
+            }
+            self.store.swap_remove(i as usize);
+        }
+        let n = self.dead.len();
+        self.dead.clear();
+        n
+    }
+}
