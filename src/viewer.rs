@@ -63,7 +63,11 @@ impl Viewer {
                 why: "width in 64..=8192 and height in 154..=8192 pixels",
             });
         }
-        let slod = SlodSim::new(scene)?;
+        let mut slod = SlodSim::new(scene)?;
+        // A governor sets the sizes itself: `auto` mode stays out of its way.
+        if budget.is_some() {
+            slod.set_auto(false);
+        }
         let governor = budget
             .map(|(b, policy)| -> Result<_> {
                 let base: Vec<RoiParams> = (0..scene.rois.len())

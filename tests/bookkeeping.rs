@@ -245,3 +245,52 @@ fn a_speed_axis_keeps_slow_and_fast_particles_apart() {
         assert_eq!(speeds.len(), 1, "a cluster mixes speed bands");
     }
 }
+
+#[test]
+fn auto_mode_measures_both_sides_and_loses_no_particle_through_its_switches() {
+    use slod::system::auto::AutoPhase;
+    // `auto` is on by default: 3 s clustered, 1 s loose, then the cheaper of the two.
+    let scene = fountain(&FountainConfig {
+        max_cluster: 16,
+        ..FountainConfig::default()
+    })
+    .unwrap();
+    let mut sim = SlodSim::new(&scene).unwrap();
+    let mut base = BaselineSim::new(&scene).unwrap();
+    let mut pos = [Vec::new(), Vec::new(), Vec::new()];
+    let mut loose_seen = false;
+    for step in 0..480 {
+        sim.advance().unwrap();
+        base.advance().unwrap();
+        // A frame extracts, so that auto prices extraction too.
+        sim.positions_axes(&mut pos);
+        assert_eq!(pos[0].len(), sim.particles());
+        loose_seen |= sim.loose_particles() == sim.particles() && sim.particles() > 0;
+        if step % 20 == 0 {
+            sim.check_invariants().unwrap();
+        }
+    }
+    sim.check_invariants().unwrap();
+    let auto = sim.auto().expect("on by default");
+    let (clustered, loose) = auto.measured_ns();
+    assert!(clustered.unwrap() > 0.0 && loose.unwrap() > 0.0, "{auto:?}");
+    assert!(loose_seen, "the probe ran every particle loose");
+    match auto.phase() {
+        AutoPhase::Loose => assert_eq!(sim.loose_particles(), sim.particles()),
+        AutoPhase::Clustered => assert!(sim.cluster_set().live() > 0),
+        p => panic!("undecided after 8 s: {p:?}"),
+    }
+    // The same births as the baseline, each held once.
+    assert_eq!(sim.next_id(), base.next_id());
+    let held = snapshot(&sim).id;
+    let ids: BTreeSet<ParticleId> = held.iter().copied().collect();
+    assert_eq!(ids.len(), held.len());
+    assert_eq!(ids.len(), sim.particles());
+    // Turned off, the ROIs cluster as configured again.
+    sim.set_auto(false);
+    for _ in 0..60 {
+        sim.advance().unwrap();
+    }
+    assert!(sim.cluster_set().live() > 0);
+    sim.check_invariants().unwrap();
+}

@@ -3,6 +3,8 @@
 //! dissolve and re-merge after leaving, no particle is lost, and `slod run cones` reports no
 //! penetration.
 
+mod common;
+
 use glam::Vec3;
 use proptest::prelude::*;
 use slod::collider::{penetrations, Collider, Shape};
@@ -64,7 +66,7 @@ proptest! {
     ) {
         let model = if linear { MotionModel::Linear } else { MotionModel::Rigid };
         let sc = scene(kind, model, linear);
-        let mut sim = SlodSim::new(&sc).unwrap();
+        let mut sim = common::fixed(&sc);
         // A swarm about 2.5 m out along `from` (at a grid cell's centre, so that it starts as
         // one cluster), all moving at `speed` (up to 0.67 m a step, almost the sphere's radius)
         // straight at a point inside the solid, so that fast swarms must cross its surface.
@@ -103,7 +105,7 @@ fn clusters_dissolve_on_a_collider_and_merge_again_after_leaving() {
     // A swarm falls on the tilted plane, bounces (restitution 0.5) and falls again; between
     // bounces its members merge again.
     let sc = scene(0, MotionModel::Rigid, false);
-    let mut sim = SlodSim::new(&sc).unwrap();
+    let mut sim = common::fixed(&sc);
     for i in 0..32 {
         let f = i as f32;
         sim.spawn(&ParticleInit {

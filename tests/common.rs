@@ -31,3 +31,12 @@ pub fn snapshot<S: Simulation>(sim: &S) -> Particles {
     sim.snapshot(&mut p);
     p
 }
+
+/// The SLOD engine with `auto` mode off: the ROIs cluster as the scene says, whatever it
+/// costs. Tests of what clustering does use it (and tests that compare runs bit for bit:
+/// `auto` decides on measured frame times, which differ between runs).
+pub fn fixed(scene: &Scene) -> SlodSim {
+    let mut sim = SlodSim::new(scene).expect("a valid scene");
+    sim.set_auto(false);
+    sim
+}

@@ -108,6 +108,7 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
             [
                 "no-slod",
                 "slod",
+                "slod-auto",
                 "slod-governed",
                 "slod-view",
                 "barnes-hut",
@@ -117,7 +118,7 @@ fn check_report(dir: &Path, scene: &str, methods: &[&str]) -> serde_json::Value 
             .contains(&m),
             "{m}"
         );
-        if m == "slod" || m == "subsample" {
+        if m == "slod" || m == "slod-auto" || m == "subsample" {
             assert!(r["max_cluster"].as_u64().is_some());
         }
     }
@@ -157,10 +158,26 @@ fn check_png(path: &Path) {
 fn compare_fountain_writes_the_report_schema_and_pictures() {
     let dir = temp("fountain");
     run_compare(&["fountain", "--seconds", "0.3", "--sizes", "8,16"], &dir);
-    let v = check_report(&dir, "fountain", &["no-slod", "slod", "subsample"]);
+    let v = check_report(
+        &dir,
+        "fountain",
+        &["no-slod", "slod", "slod-auto", "subsample"],
+    );
     let rows = v["rows"].as_array().unwrap();
-    // no-slod, SLOD at 2 sizes under each motion model, subsampling at 2 sizes.
-    assert_eq!(rows.len(), 7);
+    // no-slod, SLOD at 2 sizes under each motion model, `auto` at the largest size under each,
+    // subsampling at 2 sizes.
+    assert_eq!(rows.len(), 9);
+    let auto: Vec<(&str, u64)> = rows
+        .iter()
+        .filter(|r| r["method"] == "slod-auto")
+        .map(|r| {
+            (
+                r["model"].as_str().unwrap(),
+                r["max_cluster"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(auto, [("rigid", 16), ("linear", 16)]);
     let models: Vec<&str> = rows
         .iter()
         .filter(|r| r["method"] == "slod")
@@ -200,7 +217,7 @@ fn compare_fountain_writes_the_report_schema_and_pictures() {
             r["ns_per_death"].is_null() || r["ns_per_death"].as_f64() > Some(0.0),
             "{r}"
         );
-        let slod = r["method"] == "slod";
+        let slod = r["method"] == "slod" || r["method"] == "slod-auto";
         assert_eq!(r["ns_per_relocation"].is_number(), slod, "{r}");
         assert!(r["penetrations"].is_null(), "{r}");
     }
@@ -224,7 +241,11 @@ fn compare_fountain_writes_the_report_schema_and_pictures() {
 fn compare_cones_counts_penetrations_on_every_row() {
     let dir = temp("cones");
     run_compare(&["cones", "--seconds", "0.5", "--sizes", "8"], &dir);
-    let v = check_report(&dir, "cones", &["no-slod", "slod", "subsample"]);
+    let v = check_report(
+        &dir,
+        "cones",
+        &["no-slod", "slod", "slod-auto", "subsample"],
+    );
     for r in v["rows"].as_array().unwrap() {
         // The most particles inside a collider in any frame; none may be (the proptest of
         // tests/colliders.rs holds the engine to it).

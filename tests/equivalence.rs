@@ -11,7 +11,7 @@ use slod::prelude::*;
 #[test]
 fn max_cluster_one_matches_the_baseline_after_300_steps() {
     let scene = fountain_at(1, 3);
-    let mut slod = SlodSim::new(&scene).unwrap();
+    let mut slod = common::fixed(&scene);
     let mut base = BaselineSim::new(&scene).unwrap();
     for _ in 0..300 {
         slod.advance().unwrap();
@@ -46,7 +46,7 @@ fn max_cluster_one_matches_the_baseline_after_300_steps() {
 fn lazy_deltas_equal_applying_deltas_to_every_member() {
     // The paper's (rigid) model is the one that applies Δp and Δv to every member.
     let scene = fountain_with(16, 5, MotionModel::Rigid);
-    let mut sim = SlodSim::new(&scene).unwrap();
+    let mut sim = common::fixed(&scene);
     sim.track_eager();
     let mut worst = 0.0f64;
     for step in 0..300 {
@@ -83,7 +83,7 @@ fn run_with_threads(threads: usize, seed: u64) -> (Vec<(ParticleId, [f32; 3])>, 
         .build()
         .unwrap();
     pool.install(|| {
-        let mut sim = SlodSim::new(&fountain_at(16, seed)).unwrap();
+        let mut sim = common::fixed(&fountain_at(16, seed));
         let mut base = BaselineSim::new(&fountain_at(16, seed)).unwrap();
         for _ in 0..400 {
             sim.advance().unwrap();
@@ -128,7 +128,7 @@ fn a_variable_step_keeps_max_cluster_one_on_the_baseline() {
     // An engine's frame times: 60, 30, 144 and 90 Hz in turn.
     let dts = [1.0 / 60.0, 1.0 / 30.0, 1.0 / 144.0, 1.0 / 90.0];
     let scene = fountain_at(1, 4);
-    let mut slod = SlodSim::new(&scene).unwrap();
+    let mut slod = common::fixed(&scene);
     let mut base = BaselineSim::new(&scene).unwrap();
     for k in 0..240 {
         let dt = dts[k % dts.len()];
@@ -167,7 +167,7 @@ fn gpu_composition_data_reproduce_the_extracted_positions() {
         (MotionModel::Linear, false),
         (MotionModel::Linear, true),
     ] {
-        let mut sim = SlodSim::new(&fountain_with(16, 2, model)).unwrap();
+        let mut sim = common::fixed(&fountain_with(16, 2, model));
         if loose {
             let p = RoiParams {
                 max_cluster: 1,
@@ -205,7 +205,7 @@ fn gpu_composition_data_reproduce_the_extracted_positions() {
 #[test]
 fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
     use slod::dynamics::field::{FieldForces, Wind};
-    let mut sim = SlodSim::new(&fountain_with(16, 8, MotionModel::Linear)).unwrap();
+    let mut sim = common::fixed(&fountain_with(16, 8, MotionModel::Linear));
     for _ in 0..120 {
         sim.advance().unwrap();
     }
@@ -273,8 +273,8 @@ fn changing_forces_and_emitters_keeps_every_member_where_it_is() {
 fn a_saved_and_loaded_fountain_resumes_bit_for_bit() {
     for model in [MotionModel::Rigid, MotionModel::Linear] {
         let scene = fountain_with(16, 9, model);
-        let mut straight = SlodSim::new(&scene).unwrap();
-        let mut first = SlodSim::new(&scene).unwrap();
+        let mut straight = common::fixed(&scene);
+        let mut first = common::fixed(&scene);
         for _ in 0..100 {
             straight.advance().unwrap();
             first.advance().unwrap();

@@ -16,7 +16,7 @@ fn events_account_for_every_particle_alive() {
     for roi in &mut scene.rois {
         roi.params.tolerance = 0.01 * roi.params.max_breadth;
     }
-    let mut sim = SlodSim::new(&scene).unwrap();
+    let mut sim = common::fixed(&scene);
     assert!(sim.drain_events().is_empty(), "off by default");
     sim.record_events(true);
     let mut alive = BTreeSet::new();

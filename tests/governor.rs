@@ -3,6 +3,8 @@
 //! (as a fountain's do: over a cluster's lifetime), and whose load steps up at 5 s and 10 s as
 //! the fountain's streams start. No test reads the wall clock.
 
+mod common;
+
 use slod::governor::{FrameCost, Governor, Policy};
 
 /// Frames per simulated second.
@@ -243,7 +245,7 @@ fn an_escalation_grows_breadths_at_once_and_relays_one_grid_a_frame() {
     use slod::governor::Settings;
     use slod::prelude::*;
     let scene = fountain(&FountainConfig::default()).unwrap();
-    let mut sim = SlodSim::new(&scene).unwrap();
+    let mut sim = common::fixed(&scene);
     let n = scene.rois.len();
     let base: Vec<RoiParams> = (0..n).map(|r| sim.roi_params(r).unwrap()).collect();
     let grown = Settings {

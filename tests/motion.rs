@@ -106,7 +106,7 @@ fn stiff_drag_keeps_phi_finite_and_contracting() {
 
 /// SLOD's and the baseline's positions after `steps`, as a relative position error.
 fn slod_against_baseline(scene: &Scene, steps: usize) -> (f64, usize, usize) {
-    let mut slod = SlodSim::new(scene).unwrap();
+    let mut slod = common::fixed(scene);
     let mut base = BaselineSim::new(scene).unwrap();
     for _ in 0..steps {
         slod.advance().unwrap();
@@ -166,7 +166,7 @@ fn shifted(mut scene: Scene, shift: Vec3) -> Scene {
 fn a_fountain_a_million_metres_away_moves_as_the_one_at_the_origin() {
     let near = fountain_with(16, 6, MotionModel::Linear);
     let far = shifted(near.clone(), Vec3::new(1e6, 0.0, 0.0));
-    let (mut a, mut b) = (SlodSim::new(&near).unwrap(), SlodSim::new(&far).unwrap());
+    let (mut a, mut b) = (common::fixed(&near), common::fixed(&far));
     for _ in 0..300 {
         a.advance().unwrap();
         b.advance().unwrap();

@@ -22,7 +22,7 @@ fn view_rois_follow_an_orbiting_camera_without_losing_a_particle() {
     let [c, o] = path.at(0.0).rois(grid, fine, bg).unwrap();
     scene.rois.insert(first, o);
     scene.rois.insert(first, c);
-    let mut sim = SlodSim::new(&scene).unwrap();
+    let mut sim = common::fixed(&scene);
     for step in 0..240 {
         sim.set_camera(first, &path.at(sim.time())).unwrap();
         sim.advance().unwrap();

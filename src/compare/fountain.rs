@@ -291,6 +291,14 @@ impl FieldSource<'_> {
     }
 }
 
+/// The SLOD engine with `auto` mode off: a fixed-size row measures what its size costs, and
+/// a governed one sets the sizes itself.
+fn fixed(scene: &Scene) -> Result<SlodSim> {
+    let mut sim = SlodSim::new(scene)?;
+    sim.set_auto(false);
+    Ok(sim)
+}
+
 /// [`fountain()`] for any source of scenes (a scene file, say).
 pub fn field_from(
     source: &FieldSource,
@@ -315,7 +323,16 @@ pub fn field_from(
             let scene = build(k, model)?;
             let mut r = blank("slod", Some(k));
             r.model = Some(model.to_string());
-            sims.push((r, plain(Box::new(SlodSim::new(&scene)?))));
+            sims.push((r, plain(Box::new(fixed(&scene)?))));
+        }
+    }
+    // `auto` mode (on by default) at the largest size: it clusters only where it measured
+    // that clustering pays (crate::system::auto).
+    if let Some(&k) = sizes.iter().max() {
+        for model in MODELS {
+            let mut r = blank("slod-auto", Some(k));
+            r.model = Some(model.to_string());
+            sims.push((r, plain(Box::new(SlodSim::new(&build(k, model)?)?))));
         }
     }
     for &k in sizes {
@@ -347,7 +364,7 @@ pub fn field_from(
                 sims.push((
                     r,
                     FountainRun::View(Box::new(ViewRun {
-                        sim: SlodSim::new(&scene)?,
+                        sim: fixed(&scene)?,
                         path,
                         first,
                     })),
@@ -361,7 +378,7 @@ pub fn field_from(
         for model in MODELS {
             for policy in POLICIES {
                 let scene = build(k0, model)?;
-                let sim = SlodSim::new(&scene)?;
+                let sim = fixed(&scene)?;
                 let base_params = (0..scene.rois.len())
                     .map(|r| sim.roi_params(r))
                     .collect::<crate::Result<Vec<_>>>()?;

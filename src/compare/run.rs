@@ -63,6 +63,9 @@ pub struct FieldFrame {
 pub struct FieldRun {
     /// Every particle simulated by the baseline.
     pub no_slod: bool,
+    /// Keep `auto` mode off ([`SlodSim::set_auto`]): the ROIs cluster as configured. A
+    /// governor turns it off too (it sets the sizes itself).
+    pub no_auto: bool,
     /// Simulated seconds.
     pub seconds: f64,
     /// Hold this frame budget (ms) with a governor of this policy.
@@ -105,6 +108,9 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
         Some(path) => SlodSim::load(std::io::BufReader::new(open(path)?))?,
         None => SlodSim::new(scene)?,
     };
+    if how.no_auto || how.budget.is_some() {
+        sim.set_auto(false);
+    }
     let base = (0..scene.rois.len())
         .map(|r| sim.roi_params(r))
         .collect::<Result<Vec<_>>>()?;

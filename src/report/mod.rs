@@ -221,6 +221,9 @@ impl Row {
                 Some(m) => format!("slod {m} {k}"),
                 None => format!("slod {k}"),
             },
+            ("slod-auto", Some(k), _) => {
+                format!("slod-auto {} {k}", self.model.as_deref().unwrap_or("?"))
+            }
             ("slod-view", Some(k), _) => {
                 format!("slod-view {} {k}", self.model.as_deref().unwrap_or("?"))
             }

@@ -137,6 +137,9 @@ pub(crate) struct ExtractBuffers {
     tmp: Vec<u64>,
     /// Per cluster slot: its frame, for positions or velocities, and its block.
     runs: Vec<Run>,
+    /// Time spent extracting since [`SharedBuffers::take_extract_ms`] last read it, ms (what
+    /// `auto` mode adds to a step to price a frame).
+    extract_ms: f64,
 }
 
 /// A cluster engine's [`ExtractBuffers`] behind a lock, so that extraction can take `&self`.
@@ -154,6 +157,16 @@ impl SharedBuffers {
     fn lock(&self) -> std::sync::MutexGuard<'_, ExtractBuffers> {
         // A panic while extracting leaves only scratch behind: reuse it.
         self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The time spent extracting since the last call, ms.
+    pub(crate) fn take_extract_ms(&self) -> f64 {
+        std::mem::take(&mut self.lock().extract_ms)
+    }
+
+    /// Adds an extraction's time, ms.
+    pub(crate) fn add_extract_ms(&self, ms: f64) {
+        self.lock().extract_ms += ms;
     }
 }
 
@@ -295,7 +308,9 @@ pub(crate) fn extract_into(
 ) {
     let n = store.len();
     let mut guard = buffers.lock();
-    let ExtractBuffers { keys, tmp, runs } = &mut *guard;
+    let ExtractBuffers {
+        keys, tmp, runs, ..
+    } = &mut *guard;
     store_order(clusters, keys, tmp);
     fill_frames(clusters, base, runs);
     let src = if base == 0 { &store.pos } else { &store.vel };

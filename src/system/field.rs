@@ -24,6 +24,7 @@ use crate::motion::{PhiShape, SplitRule, LANES};
 use crate::roi::{Aabb, Region, RoiParams};
 use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
+use crate::system::auto::AutoMode;
 use crate::system::bookkeeping::check_bookkeeping;
 use crate::system::by_id;
 use crate::system::extract::{extract_into, frame_rows, snapshot_data, with_order, SharedBuffers};
@@ -92,7 +93,14 @@ pub struct SlodSim {
     loose: LooseParticles,
     /// Per ROI: are its particles loose ([`SlodSim::is_loose`])?
     loose_rois: Vec<bool>,
+    /// `auto` mode ([`crate::system::auto`]), on unless [`SlodSim::set_auto`] turned it off.
+    auto: Option<AutoMode>,
 }
+
+/// Most loose particles that rejoin the SLOD-tree in one step: an insertion costs a few
+/// hundred ns, so this bounds the spike when a whole population's ROI starts clustering
+/// again; the rest wait (exactly simulated) for later steps.
+pub const REHOME_MAX: usize = 1024;
 
 /// How many candidates ahead the cull asks for a candidate's data.
 const CULL_AHEAD: usize = 6;
@@ -131,7 +139,22 @@ impl SlodSim {
                 .iter()
                 .map(|r| r.params.max_cluster <= 1)
                 .collect(),
+            auto: Some(AutoMode::default()),
         })
+    }
+
+    /// Turns `auto` mode ([`crate::system::auto`]) on (from its warm-up) or off. Off, the ROIs
+    /// cluster as configured whatever it costs (what `slod compare`'s fixed-size rows and the
+    /// governor run, and what runs that must repeat bit for bit need: `auto` decides on
+    /// measured frame times). It is on by default.
+    pub fn set_auto(&mut self, on: bool) {
+        self.auto = on.then(AutoMode::default);
+        self.refresh_loose();
+    }
+
+    /// `auto` mode's state, if it is on.
+    pub fn auto(&self) -> Option<&AutoMode> {
+        self.auto.as_ref()
     }
 
     /// Does ROI `r` keep its particles loose, one by one in a flat array stepped by the
@@ -159,15 +182,16 @@ impl SlodSim {
         }
     }
 
-    /// Recomputes which ROIs are loose after their parameters changed, then dissolves the
-    /// clusters of loose ROIs and sends every loose particle whose ROI now clusters into the
-    /// tree.
+    /// Recomputes which ROIs are loose after their parameters or `auto` mode changed, then
+    /// dissolves the clusters of loose ROIs and sends loose particles whose ROI now clusters
+    /// into the tree ([`REHOME_MAX`] now, the rest over the next steps).
     fn refresh_loose(&mut self) {
+        let all = self.auto.as_ref().is_some_and(AutoMode::loose);
         let now: Vec<bool> = self
             .tree
             .rois()
             .iter()
-            .map(|t| t.roi.params.max_cluster <= 1)
+            .map(|t| all || t.roi.params.max_cluster <= 1)
             .collect();
         if now == self.loose_rois {
             return;
@@ -204,7 +228,7 @@ impl SlodSim {
     }
 
     /// Sends the loose particles among the `part`-th of `parts` equal index ranges whose ROI
-    /// now clusters into the SLOD-tree. Returns how many moved. Spread over steps like the
+    /// now clusters into the SLOD-tree, [`REHOME_MAX`] at most. Returns how many moved. Spread over steps like the
     /// error control: a loose particle simulated a few steps longer is exact, so a delay
     /// costs time, never accuracy.
     fn rehome(&mut self, part: usize, parts: usize) -> usize {
@@ -217,6 +241,9 @@ impl SlodSim {
         // Highest index first: the particle a removal swaps in comes from above the range's
         // unvisited part.
         for i in (from..to).rev() {
+            if moved == REHOME_MAX {
+                break;
+            }
             let (p, _) = self.loose.state(i);
             let r = self.tree.master_find(p, self.loose.store.mass[i]) as usize;
             if !self.loose_rois[r] {
@@ -641,6 +668,9 @@ impl SlodSim {
     /// the end of the block, so the member that fills a hole has been tested already. Returns
     /// the deaths.
     pub fn cull_phase(&mut self) -> usize {
+        if self.clusters.live() == 0 {
+            return self.cull_loose(Vec::new());
+        }
         let t = self.time as f32;
         let floor = f64::from(self.floor.unwrap_or(f32::NEG_INFINITY));
         let cl = &self.clusters;
@@ -730,8 +760,16 @@ impl SlodSim {
                 self.tree.remove_empty(&mut self.clusters, c);
             }
         }
+        self.candidates = cand;
+        deaths + self.cull_loose(dead)
+    }
+
+    /// Removes the loose particles the dynamics found dead, and reports `dead` (the ids of
+    /// clustered members that died, when they are recorded) with them. Returns the loose
+    /// deaths.
+    fn cull_loose(&mut self, mut dead: Vec<u64>) -> usize {
         let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
-        deaths += self.loose.remove_dead(ids);
+        let deaths = self.loose.remove_dead(ids);
         if let Some(e) = self.eager.as_mut() {
             for id in &dead {
                 e.remove(id);
@@ -742,7 +780,6 @@ impl SlodSim {
                 id: ParticleId::from_raw(id),
             }));
         }
-        self.candidates = cand;
         deaths
     }
 
@@ -750,6 +787,11 @@ impl SlodSim {
         let kernel = self.forces.kernel::<f64>();
         let shape = self.forces.shape();
         let dt = f64::from(self.dt);
+        self.dynamics_loose(dt);
+        if self.clusters.live() == 0 {
+            // Every particle loose: no cluster lane to step (free slots included).
+            return;
+        }
         let old = self.eager.as_ref().map(|_| self.clusters.clone());
         // Φ first: its Jacobian is taken at the state before the step.
         let cl = &mut self.clusters;
@@ -770,17 +812,6 @@ impl SlodSim {
         par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
             kernel.advance_all(shape, s, dt)
         });
-        // Loose particles: the baseline's pass, colliders and deaths found in it.
-        let t = (self.time + dt) as f32;
-        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
-        self.loose
-            .advance(&self.forces, &self.colliders, floor, t, self.dt);
-        if let Some(e) = self.eager.as_mut() {
-            for i in 0..self.loose.len() {
-                let m = self.loose.member(i);
-                e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
-            }
-        }
         if let (Some(old), Some(eager)) = (old, self.eager.as_mut()) {
             for c in 0..old.slots() {
                 if !old.alive[c] {
@@ -805,6 +836,23 @@ impl SlodSim {
         }
     }
 
+    /// Loose particles: the baseline's pass, colliders and deaths found in it.
+    fn dynamics_loose(&mut self, dt: f64) {
+        if self.loose.is_empty() {
+            return;
+        }
+        let t = (self.time + dt) as f32;
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        self.loose
+            .advance(&self.forces, &self.colliders, floor, t, self.dt);
+        if let Some(e) = self.eager.as_mut() {
+            for i in 0..self.loose.len() {
+                let m = self.loose.member(i);
+                e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+            }
+        }
+    }
+
     /// Phase 2: Φ and the centres advance one step; the clock moves on.
     pub fn dynamics_phase(&mut self) {
         self.dynamics();
@@ -817,12 +865,16 @@ impl SlodSim {
     /// compaction when the store has decayed.
     /// Returns the relocations.
     pub fn relocation_phase(&mut self) -> usize {
+        let parts = u64::from(self.topdown_every);
+        let part = (self.steps % parts) as usize;
+        if self.clusters.live() == 0 {
+            self.rehome(part, parts as usize);
+            return 0;
+        }
         let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
         let relocations = self
             .tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
-        let parts = u64::from(self.topdown_every);
-        let part = (self.steps % parts) as usize;
         self.split_linear(part, parts as usize);
         self.dissolve_loose_clusters();
         self.rehome(part, parts as usize);
@@ -888,6 +940,21 @@ impl SlodSim {
         n
     }
 
+    /// Positions (`vel` false) or velocities of every live particle: the clusters' members
+    /// through their frames, in store order, then the loose particles as they are.
+    /// Timed, for `auto` mode's frame price.
+    fn extract(&self, vel: bool, out: &mut [Vec<f32>; 3]) {
+        let t0 = Instant::now();
+        if self.clusters.live() == 0 {
+            out.iter_mut().for_each(Vec::clear);
+        } else {
+            let base = if vel { 3 } else { 0 };
+            extract_into(&self.store, &self.clusters, base, &self.buffers, out);
+        }
+        self.loose.append_axes(vel, out);
+        self.buffers.add_extract_ms(ms(t0));
+    }
+
     /// Checks the bookkeeping (see [`check_bookkeeping`]).
     pub fn check_invariants(&self) -> Result<()> {
         check_bookkeeping(
@@ -925,6 +992,16 @@ impl Simulation for SlodSim {
             bodies: (self.clusters.live() + self.loose.len()) as u64,
             interactions: 0,
         };
+        if let Some(auto) = self.auto.as_mut() {
+            let frame = self.last.total() + self.buffers.take_extract_ms();
+            if auto.observe(
+                f64::from(self.dt),
+                frame,
+                self.store.len() + self.loose.len(),
+            ) {
+                self.refresh_loose();
+            }
+        }
         let splits = self.tree.stats.splits - splits_before;
         if let (Some(ev), true) = (self.events.as_mut(), splits > 0) {
             ev.push(Event::Split { count: splits });
@@ -962,20 +1039,17 @@ impl Simulation for SlodSim {
     }
 
     fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
-        extract_into(&self.store, &self.clusters, 0, &self.buffers, out);
-        self.loose.append_axes(false, out);
+        self.extract(false, out);
     }
 
     fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
-        extract_into(&self.store, &self.clusters, 3, &self.buffers, out);
-        self.loose.append_axes(true, out);
+        self.extract(true, out);
     }
 
     /// Clustered members first (owner: their cluster's slot), then the loose particles
     /// (owner [`crate::store::NONE`]).
     fn snapshot(&self, out: &mut Particles) {
-        extract_into(&self.store, &self.clusters, 0, &self.buffers, &mut out.pos);
-        self.loose.append_axes(false, &mut out.pos);
+        self.extract(false, &mut out.pos);
         snapshot_data(&self.store, &self.clusters, &self.buffers, out);
         let l = &self.loose.store;
         out.mass.extend_from_slice(&l.mass);

@@ -13,6 +13,7 @@
 //! engine. What only one engine has (emitters and colliders of the field SLOD engine, the
 //! GPU composition data, events) sits on that engine.
 
+pub mod auto;
 pub mod bookkeeping;
 mod by_id;
 pub mod events;

@@ -40,6 +40,10 @@ struct RunArgs {
     /// Simulate every particle with the dedicated baseline loop.
     #[arg(long)]
     no_slod: bool,
+    /// Field scenes: turn `auto` mode off, so that the ROIs cluster as configured even where
+    /// it costs more than simulating every particle (a governor turns it off too).
+    #[arg(long)]
+    no_auto: bool,
     /// N-body: direct summation instead of Barnes-Hut.
     #[arg(long)]
     direct: bool,
@@ -279,6 +283,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let guard = profile::start(r.flamegraph.is_some())?;
             let how = run::FieldRun {
                 no_slod: r.no_slod,
+                no_auto: r.no_auto,
                 seconds: r.seconds.unwrap_or(15.0),
                 budget: r.budget_ms.map(|b| (b, r.governor)),
                 positions_out: r.positions_out.clone(),

@@ -1,0 +1,181 @@
+//! `auto` mode: SLOD on is never slower than SLOD off (DESIGN "singletons are not clusters").
+//!
+//! Clustering pays where a particle's share of its cluster's costs (a centre step, a Φ, a
+//! relocation test) plus what clustering adds to each particle (births into blocks, deaths
+//! tested through the frame, extraction through the frame) is less than the particle loop's
+//! cost per particle. Neither side is known in advance: the particle loop is bandwidth-bound,
+//! so its cost depends on the scene's size and the machine, and the clusters' on how large
+//! they grow. So `auto` measures both, on the scene itself, from the frame times the engine
+//! already takes:
+//!
+//! 1. **Warm-up** ([`WARMUP_S`] simulated seconds): the ROIs cluster as configured, and the
+//!    frame (step plus the last extraction) per live particle is averaged over the last
+//!    [`MEASURE_S`].
+//! 2. **Probe** ([`PROBE_S`]): every ROI keeps its particles loose, stepped by the baseline's
+//!    kernel; the same figure is averaged over its last [`MEASURE_S`] (the first frames pay
+//!    for dissolving the clusters and are left out).
+//! 3. **Decision**: the ROIs cluster again only if that costs at most [`PAY`] of the loose
+//!    frame per particle (loose particles are exact, so a tie goes to them). Particles left
+//!    loose by the probe rejoin the tree at most [`crate::system::field::REHOME_MAX`] a step, so the
+//!    switch back has no spike.
+//!
+//! The decision is taken once per [`AutoMode::restart`] (the engine restarts it when the ROIs'
+//! parameters change). It is global, not per ROI: the phases are timed for the whole step, and
+//! splitting their time among ROIs would need per-ROI counts of every item; a scene whose
+//! ROIs differ in whether clustering pays gets the cheaper of all-clustered and all-loose.
+//! ROIs whose maximum cluster size is 1 are loose in every phase.
+
+/// Simulated seconds of clustered running before the first measurement ends.
+pub const WARMUP_S: f64 = 3.0;
+/// Simulated seconds of the loose probe.
+pub const PROBE_S: f64 = 1.0;
+/// Simulated seconds each measurement averages over, at the end of its phase.
+pub const MEASURE_S: f64 = 0.5;
+/// Clustering must cost at most this fraction of the loose frame per particle.
+pub const PAY: f64 = 0.9;
+/// Fewest live particles for a measurement frame to count (below it both sides are a few
+/// microseconds of fixed cost).
+pub const MIN_PARTICLES: usize = 256;
+
+/// Where `auto` mode stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum AutoPhase {
+    /// Clustering as configured, measuring.
+    Warmup,
+    /// Every ROI loose, measuring.
+    Probe,
+    /// Decided: clustering pays.
+    Clustered,
+    /// Decided: clustering does not pay; every ROI keeps its particles loose.
+    Loose,
+}
+
+/// `auto` mode's state: the phase, the time spent in it and the two measurements.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AutoMode {
+    phase: AutoPhase,
+    /// Simulated time spent in the phase.
+    elapsed: f64,
+    /// Sums of frame ms per particle, and frames summed, over the current measurement.
+    sum: f64,
+    frames: u32,
+    /// The measured frame cost per particle-step, ns: clustered, then loose.
+    clustered_ns: Option<f64>,
+    loose_ns: Option<f64>,
+}
+
+impl Default for AutoMode {
+    fn default() -> Self {
+        Self {
+            phase: AutoPhase::Warmup,
+            elapsed: 0.0,
+            sum: 0.0,
+            frames: 0,
+            clustered_ns: None,
+            loose_ns: None,
+        }
+    }
+}
+
+impl AutoMode {
+    /// The phase now.
+    pub fn phase(&self) -> AutoPhase {
+        self.phase
+    }
+
+    /// Are all ROIs to keep their particles loose now?
+    pub fn loose(&self) -> bool {
+        matches!(self.phase, AutoPhase::Probe | AutoPhase::Loose)
+    }
+
+    /// The measured frame costs per particle-step, ns: clustered and loose (`None` until
+    /// measured).
+    pub fn measured_ns(&self) -> (Option<f64>, Option<f64>) {
+        (self.clustered_ns, self.loose_ns)
+    }
+
+    /// Starts again from the warm-up (the scene's parameters changed).
+    pub fn restart(&mut self) {
+        *self = Self::default();
+    }
+
+    /// Takes one step of `dt` whose frame (step plus extraction) took `frame_ms` with
+    /// `particles` alive; returns true when [`AutoMode::loose`] changed.
+    pub fn observe(&mut self, dt: f64, frame_ms: f64, particles: usize) -> bool {
+        let before = self.loose();
+        self.elapsed += dt;
+        let length = match self.phase {
+            AutoPhase::Warmup => WARMUP_S,
+            AutoPhase::Probe => PROBE_S,
+            AutoPhase::Clustered | AutoPhase::Loose => return false,
+        };
+        if self.elapsed > length - MEASURE_S && particles >= MIN_PARTICLES && frame_ms.is_finite() {
+            self.sum += frame_ms * 1e6 / particles as f64;
+            self.frames += 1;
+        }
+        if self.elapsed >= length {
+            if self.frames == 0 {
+                // Too few particles to tell yet: measure again over the next window.
+                self.elapsed = length - MEASURE_S;
+                return false;
+            }
+            let ns = self.sum / f64::from(self.frames);
+            (self.sum, self.frames, self.elapsed) = (0.0, 0, 0.0);
+            self.phase = match self.phase {
+                AutoPhase::Warmup => {
+                    self.clustered_ns = Some(ns);
+                    AutoPhase::Probe
+                }
+                _ => {
+                    self.loose_ns = Some(ns);
+                    let clustered = self.clustered_ns.unwrap_or(f64::INFINITY);
+                    if clustered <= PAY * ns {
+                        AutoPhase::Clustered
+                    } else {
+                        AutoPhase::Loose
+                    }
+                }
+            };
+        }
+        self.loose() != before
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Runs `auto` with a clustered and a loose frame cost per particle; returns the phase.
+    fn decide(clustered_ns: f64, loose_ns: f64) -> AutoMode {
+        let mut a = AutoMode::default();
+        let dt = 1.0 / 60.0;
+        let n = 10_000;
+        for _ in 0..600 {
+            let ns = if a.loose() { loose_ns } else { clustered_ns };
+            a.observe(dt, ns * n as f64 * 1e-6, n);
+        }
+        a
+    }
+
+    #[test]
+    fn clustering_stays_only_where_it_pays_by_the_margin() {
+        assert_eq!(decide(1.0, 4.0).phase(), AutoPhase::Clustered);
+        assert_eq!(decide(4.0, 1.0).phase(), AutoPhase::Loose);
+        // A tie, or clustering only 5 % cheaper, goes to the exact loose particles.
+        assert_eq!(decide(2.0, 2.0).phase(), AutoPhase::Loose);
+        assert_eq!(decide(1.9, 2.0).phase(), AutoPhase::Loose);
+        let a = decide(1.0, 4.0);
+        let (c, l) = a.measured_ns();
+        assert!((c.unwrap() - 1.0).abs() < 1e-9 && (l.unwrap() - 4.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn it_waits_for_particles_before_deciding() {
+        let mut a = AutoMode::default();
+        for _ in 0..1000 {
+            a.observe(1.0 / 60.0, 0.01, 10);
+        }
+        assert_eq!(a.phase(), AutoPhase::Warmup);
+        assert_eq!(a.measured_ns(), (None, None));
+    }
+}
