@@ -8,9 +8,13 @@
 //! they grow. So `auto` measures both, on the scene itself, from the frame times the engine
 //! already takes:
 //!
-//! 1. **Warm-up** ([`WARMUP_S`] simulated seconds): the ROIs cluster as configured, and the
-//!    frame (step plus the last extraction) per live particle is averaged over the last
-//!    [`MEASURE_S`].
+//! 1. **Warm-up** (at least [`WARMUP_S`] simulated seconds, and until the population is
+//!    steady: deaths are at least half the births, or nothing is born; at most
+//!    [`WARMUP_MAX_S`]): the ROIs cluster as configured, and the frame (step plus the
+//!    extractions since the last step) per live particle is averaged over the next
+//!    [`MEASURE_S`]. Deaths must be in it: they are the clustered model's dearest item
+//!    (a death is tested through its cluster's frame), and an emitter's particles all live
+//!    about as long, so before their lifetime the clustered side looks cheaper than it is.
 //! 2. **Probe** ([`PROBE_S`]): every ROI keeps its particles loose, stepped by the baseline's
 //!    kernel; the same figure is averaged over its last [`MEASURE_S`] (the first frames pay
 //!    for dissolving the clusters and are left out).
@@ -25,8 +29,10 @@
 //! ROIs differ in whether clustering pays gets the cheaper of all-clustered and all-loose.
 //! ROIs whose maximum cluster size is 1 are loose in every phase.
 
-/// Simulated seconds of clustered running before the first measurement ends.
-pub const WARMUP_S: f64 = 3.0;
+/// Fewest simulated seconds of clustered running before the first measurement starts.
+pub const WARMUP_S: f64 = 1.0;
+/// Most simulated seconds the warm-up waits for a steady population.
+pub const WARMUP_MAX_S: f64 = 10.0;
 /// Simulated seconds of the loose probe.
 pub const PROBE_S: f64 = 1.0;
 /// Simulated seconds each measurement averages over, at the end of its phase.
@@ -56,6 +62,8 @@ pub struct AutoMode {
     phase: AutoPhase,
     /// Simulated time spent in the phase.
     elapsed: f64,
+    /// Simulated time the current measurement has run (it starts once the phase allows).
+    measured: f64,
     /// Sums of frame ms per particle, and frames summed, over the current measurement.
     sum: f64,
     frames: u32,
@@ -69,6 +77,7 @@ impl Default for AutoMode {
         Self {
             phase: AutoPhase::Warmup,
             elapsed: 0.0,
+            measured: 0.0,
             sum: 0.0,
             frames: 0,
             clustered_ns: None,
@@ -100,27 +109,45 @@ impl AutoMode {
     }
 
     /// Takes one step of `dt` whose frame (step plus extraction) took `frame_ms` with
-    /// `particles` alive; returns true when [`AutoMode::loose`] changed.
-    pub fn observe(&mut self, dt: f64, frame_ms: f64, particles: usize) -> bool {
+    /// `particles` alive, `births` born and `deaths` dead in it; returns true when
+    /// [`AutoMode::loose`] changed.
+    pub fn observe(
+        &mut self,
+        dt: f64,
+        frame_ms: f64,
+        particles: usize,
+        births: u64,
+        deaths: u64,
+    ) -> bool {
         let before = self.loose();
         self.elapsed += dt;
-        let length = match self.phase {
-            AutoPhase::Warmup => WARMUP_S,
-            AutoPhase::Probe => PROBE_S,
+        let measuring = match self.phase {
+            AutoPhase::Warmup => {
+                let steady = births == 0 || 2 * deaths >= births;
+                self.measured > 0.0
+                    || (self.elapsed >= WARMUP_S && steady)
+                    || self.elapsed >= WARMUP_MAX_S
+            }
+            // The first frames loose pay for dissolving the clusters.
+            AutoPhase::Probe => self.elapsed > PROBE_S - MEASURE_S,
             AutoPhase::Clustered | AutoPhase::Loose => return false,
         };
-        if self.elapsed > length - MEASURE_S && particles >= MIN_PARTICLES && frame_ms.is_finite() {
+        if !measuring {
+            return false;
+        }
+        self.measured += dt;
+        if particles >= MIN_PARTICLES && frame_ms.is_finite() {
             self.sum += frame_ms * 1e6 / particles as f64;
             self.frames += 1;
         }
-        if self.elapsed >= length {
+        if self.measured >= MEASURE_S - 1e-9 {
             if self.frames == 0 {
                 // Too few particles to tell yet: measure again over the next window.
-                self.elapsed = length - MEASURE_S;
+                self.measured = 0.0;
                 return false;
             }
             let ns = self.sum / f64::from(self.frames);
-            (self.sum, self.frames, self.elapsed) = (0.0, 0, 0.0);
+            (self.sum, self.frames, self.elapsed, self.measured) = (0.0, 0, 0.0, 0.0);
             self.phase = match self.phase {
                 AutoPhase::Warmup => {
                     self.clustered_ns = Some(ns);
@@ -152,7 +179,7 @@ mod tests {
         let n = 10_000;
         for _ in 0..600 {
             let ns = if a.loose() { loose_ns } else { clustered_ns };
-            a.observe(dt, ns * n as f64 * 1e-6, n);
+            a.observe(dt, ns * n as f64 * 1e-6, n, 10, 10);
         }
         a
     }
@@ -173,9 +200,31 @@ mod tests {
     fn it_waits_for_particles_before_deciding() {
         let mut a = AutoMode::default();
         for _ in 0..1000 {
-            a.observe(1.0 / 60.0, 0.01, 10);
+            a.observe(1.0 / 60.0, 0.01, 10, 10, 10);
         }
         assert_eq!(a.phase(), AutoPhase::Warmup);
         assert_eq!(a.measured_ns(), (None, None));
+    }
+
+    #[test]
+    fn the_warm_up_waits_for_deaths_up_to_its_limit() {
+        let mut a = AutoMode::default();
+        let dt = 1.0 / 60.0;
+        // Births and no deaths yet (an emitter filling the scene): 5 s and still warming up.
+        for _ in 0..300 {
+            a.observe(dt, 1.0, 10_000, 100, 0);
+        }
+        assert_eq!(a.phase(), AutoPhase::Warmup);
+        // Deaths start: half a second of measurement, then the probe.
+        for _ in 0..31 {
+            a.observe(dt, 1.0, 10_000, 100, 60);
+        }
+        assert_eq!(a.phase(), AutoPhase::Probe);
+        // Never a death: the warm-up ends at its limit.
+        let mut b = AutoMode::default();
+        for _ in 0..(WARMUP_MAX_S / dt) as usize + 40 {
+            b.observe(dt, 1.0, 10_000, 100, 0);
+        }
+        assert_eq!(b.phase(), AutoPhase::Probe);
     }
 }

@@ -994,11 +994,9 @@ impl Simulation for SlodSim {
         };
         if let Some(auto) = self.auto.as_mut() {
             let frame = self.last.total() + self.buffers.take_extract_ms();
-            if auto.observe(
-                f64::from(self.dt),
-                frame,
-                self.store.len() + self.loose.len(),
-            ) {
+            let n = self.store.len() + self.loose.len();
+            let (b, d) = (births as u64, deaths as u64);
+            if auto.observe(f64::from(self.dt), frame, n, b, d) {
                 self.refresh_loose();
             }
         }
