@@ -92,8 +92,8 @@ done | tee "$o/cones-penetrations.txt"
 $slod compare fountain --split-rule extent --out "$o/fountain-extent" | tee "$o/fountain-extent.txt"
 
 # Where the SLOD galaxy's error comes from (one run each).
-for args in "--no-slod" "--max-cluster 1 --no-bypass" "--max-cluster 1" "--max-cluster 16 --no-bypass" \
-    "--max-cluster 16" "--max-cluster 16 --breadth 0.4" "--max-cluster 16 --heavy-max-cluster 2" \
+for args in "--no-slod" "--max-cluster 1" "--max-cluster 1 --bypass" "--max-cluster 16" \
+    "--max-cluster 16 --bypass" "--max-cluster 16 --breadth 0.4" "--max-cluster 16 --heavy-max-cluster 2" \
     "--max-cluster 16 --galaxy-cell-breadths 8"; do
     echo "== slod run galaxy --stars 10000 --seconds 2 --energy-every 2 $args"
     # shellcheck disable=SC2086

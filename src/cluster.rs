@@ -301,6 +301,35 @@ impl Clusters {
         })
     }
 
+    /// Kicks the members of `c`: the member at store slot `s` changes velocity by `dv(s)`,
+    /// which enters its stored offsets through `Φ⁻¹`. Φ is symplectic (a product of the
+    /// variational leapfrog's kicks and drifts), so `Φ⁻¹ = −J Φᵀ J` and, with `Φ = [[I + X, P],
+    /// [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv, (I + X)ᵀ Δv)`: nothing is inverted. The offset box
+    /// widens to hold the new offsets. (The N-body near field, [`crate::system::near_field`].)
+    pub(crate) fn kick_members(
+        &mut self,
+        store: &mut ParticleStore,
+        c: u32,
+        dv: impl Fn(usize) -> [f64; 3],
+    ) {
+        let phi = self.phi_of(c);
+        let i = c as usize;
+        for s in self.members(c) {
+            let v = dv(s);
+            for a in 0..3 {
+                let dx = -(phi.p[0][a] * v[0] + phi.p[1][a] * v[1] + phi.p[2][a] * v[2]);
+                let dw = v[a] + phi.x[0][a] * v[0] + phi.x[1][a] * v[1] + phi.x[2][a] * v[2];
+                store.pos[a][s] += dx as f32;
+                store.vel[a][s] += dw as f32;
+                let (x, w) = (store.pos[a][s], store.vel[a][s]);
+                self.off_lo[i][a] = self.off_lo[i][a].min(x);
+                self.off_hi[i][a] = self.off_hi[i][a].max(x);
+                self.off_lo[i][3 + a] = self.off_lo[i][3 + a].min(w);
+                self.off_hi[i][3 + a] = self.off_hi[i][3 + a].max(w);
+            }
+        }
+    }
+
     /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
     pub fn position_bounds(&self, c: u32) -> ([f64; 3], [f64; 3]) {
         let i = c as usize;

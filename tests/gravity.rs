@@ -159,6 +159,7 @@ fn two_body_orbit_error(gravity: Gravity) -> f64 {
         dt: 2.0 * std::f64::consts::PI / 20_000.0,
         softening: 0.0,
         model: Default::default(),
+        near_field: None,
     };
     let mut sim = NbodyBaseline::new(&scene, gravity).unwrap();
     for _ in 0..20_000 {

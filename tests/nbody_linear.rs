@@ -39,6 +39,7 @@ fn scene(bodies: Vec<Body>, k: u32, breadth: f32, dt: f64, model: MotionModel) -
         dt,
         softening: 0.0,
         model,
+        near_field: None,
     }
 }
 
@@ -256,4 +257,136 @@ fn cold_collapse_of_a_plummer_sphere_passes_its_bounce() {
         "energy drift {drift}, rigid {rigid_drift}"
     );
     assert!(vmax < 20.0, "top speed {vmax}");
+}
+
+/// A heavy ROI (maximum cluster 1, masses above `threshold`) and a light one (clusters of up
+/// to 32, breadth 0.5), direct summation with softening 0.01, heavy bodies feeling the light
+/// ones (no bypass), the linear model, and the near field at `near`.
+fn partitioned(bodies: Vec<Body>, threshold: f32, near: Option<f64>) -> NbodyScene {
+    let params = |k| RoiParams {
+        cell_size: 0.5,
+        ..RoiParams::new(k, 0.5, 0.5, 1.5).unwrap()
+    };
+    let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
+    let everywhere = Region::Everywhere { grid };
+    let heavy = Roi::new("heavy", everywhere, params(1)).unwrap();
+    let light = Roi::new("light", everywhere, params(32)).unwrap();
+    NbodyScene {
+        bodies,
+        rois: vec![
+            heavy.with_mass_band(threshold, f32::INFINITY).unwrap(),
+            light.with_mass_band(0.0, threshold).unwrap(),
+        ],
+        heavy_rois: 1,
+        bypass: false,
+        dt: 1e-3,
+        softening: 0.01,
+        model: MotionModel::Linear,
+        near_field: near,
+    }
+}
+
+/// A swarm of `n` light stars of mass `m` moving at unit speed along x, spread 0.05, and a
+/// heavy star of mass 0.05 crossing its path at speed 3 along −y through its centre at t ≈ 0.5.
+fn swarm_and_star(n: usize, m: f32) -> Vec<Body> {
+    let mut bodies = Vec::new();
+    for i in 0..n {
+        let f = i as f32;
+        let o = [(f * 1.7).sin(), (f * 2.3).cos(), (f * 0.9).sin()].map(|x| x * 0.05);
+        let w = [(f * 3.1).cos(), (f * 1.3).sin(), (f * 2.9).cos()].map(|x| x * 0.01);
+        bodies.push(body(
+            [-0.25 + o[0], 0.25 + o[1], 0.25 + o[2]],
+            [1.0 + w[0], w[1], w[2]],
+            m,
+        ));
+    }
+    bodies.push(body([0.25, 1.75, 0.25], [0.0, -3.0, 0.0], 0.05));
+    bodies
+}
+
+/// Runs SLOD and direct summation on every star side by side for `steps`; returns the light
+/// stars' RMS position error, the mean live clusters of the light band, and the SLOD run's
+/// mean interactions a step.
+fn light_error(sc: &NbodyScene, steps: usize) -> (f64, f64, f64) {
+    let mut slod = SlodNbody::new(sc, soft_direct()).unwrap();
+    let mut base = NbodyBaseline::new(sc, soft_direct()).unwrap();
+    let (mut clusters, mut interactions) = (0.0, 0.0);
+    for _ in 0..steps {
+        slod.advance().unwrap();
+        base.advance().unwrap();
+        clusters += (slod.clusters() - 1) as f64;
+        interactions += slod.counts().interactions as f64;
+        slod.check_invariants().unwrap();
+    }
+    let (a, b) = (states(&slod), states(&base));
+    let light: Vec<usize> = (0..a.mass.len()).filter(|&i| a.mass[i] < 0.01).collect();
+    let sq: f64 = light
+        .iter()
+        .map(|&i| {
+            (0..3)
+                .map(|ax| (a.pos[ax][i] - b.pos[ax][i]).powi(2))
+                .sum::<f64>()
+        })
+        .sum();
+    let n = steps as f64;
+    (
+        (sq / light.len() as f64).sqrt(),
+        clusters / n,
+        interactions / n,
+    )
+}
+
+#[test]
+fn a_heavy_star_through_a_light_cluster_is_felt_exactly_not_split_on() {
+    // The near field against the concentration rule (halve a cluster with a source inside),
+    // through the passage and after it.
+    let bodies = swarm_and_star(48, 1e-9);
+    let (near, near_clusters, near_cost) =
+        light_error(&partitioned(bodies.clone(), 1e-3, Some(3.0)), 1_000);
+    let (split, split_clusters, split_cost) = light_error(&partitioned(bodies, 1e-3, None), 1_000);
+    eprintln!(
+        "heavy star through a light cluster: light RMS error near field {near:.3e} ({near_clusters:.1} \
+         clusters, {near_cost:.0} interactions a step), splitting {split:.3e} ({split_clusters:.1} \
+         clusters, {split_cost:.0})"
+    );
+    assert!(
+        near_clusters < split_clusters,
+        "the near field keeps the cluster whole"
+    );
+    assert!(near < split, "near field {near:e}, splitting {split:e}");
+}
+
+#[test]
+fn momentum_is_kept_with_perturbers_to_rounding() {
+    // Light stars with real mass (the reactions matter) and the heavy star: with direct
+    // summation every far pair is exact and symmetric, so only the near field could leak
+    // momentum.
+    let bodies = swarm_and_star(48, 2e-4);
+    let sc = partitioned(bodies, 1e-3, Some(3.0));
+    let mut slod = SlodNbody::new(&sc, soft_direct()).unwrap();
+    let momentum = |s: &ParticleStates| -> ([f64; 3], f64) {
+        let mut p = [0.0; 3];
+        let mut scale = 0.0;
+        for i in 0..s.mass.len() {
+            for ax in 0..3 {
+                p[ax] += s.mass[i] * s.vel[ax][i];
+                scale += s.mass[i] * s.vel[ax][i].abs();
+            }
+        }
+        (p, scale)
+    };
+    let (p0, scale) = momentum(&states(&slod));
+    let mut pairs = 0;
+    for _ in 0..1_000 {
+        slod.advance().unwrap();
+        pairs += slod.near_pairs();
+    }
+    assert!(pairs > 0, "the star perturbs the swarm");
+    let (p1, _) = momentum(&states(&slod));
+    let drift = (0..3).map(|a| (p1[a] - p0[a]).abs()).fold(0.0, f64::max) / scale;
+    eprintln!(
+        "momentum drift with perturbers: {drift:.2e} of Σ m|v| ({pairs} member–perturber pairs)"
+    );
+    // Offsets are f32: each kick rounds at ~1e-7 of a member's deviation.
+    assert!(drift < 1e-7, "momentum drift {drift:e}");
 }

@@ -78,6 +78,7 @@ fn heavy_clusters_do_not_feel_the_light_stars() {
         stars: 4_000,
         max_cluster: 16,
         heavy_max_cluster: 2,
+        bypass: true,
         ..Default::default()
     };
     let scene = galaxy(&cfg).unwrap();

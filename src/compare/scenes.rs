@@ -74,6 +74,7 @@ pub struct SceneArgs {
     pub breadth: Option<f32>,
     pub cell_breadths: Option<f32>,
     pub bypass: bool,
+    pub near_field: Option<f64>,
     pub model: MotionModel,
 }
 
@@ -98,7 +99,8 @@ impl SceneArgs {
             softening: None,
             breadth: None,
             cell_breadths: None,
-            bypass: true,
+            bypass: false,
+            near_field: None,
             model: MotionModel::Rigid,
         }
     }
@@ -135,6 +137,7 @@ pub fn nbody_config(a: &SceneArgs, k: u32) -> NbodyConfig {
                 breadth: a.breadth,
                 cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
                 bypass: a.bypass,
+                near_field: a.near_field.unwrap_or(d.near_field),
                 model: a.model,
                 ..d
             })

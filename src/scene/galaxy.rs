@@ -60,8 +60,13 @@ pub struct GalaxyConfig {
     pub merge_lambda: f32,
     /// Partition by mass (two ROIs); without it one ROI holds every star.
     pub partition: bool,
-    /// Heavy clusters ignore the light ones (§6.1); light clusters always feel both.
+    /// Heavy clusters ignore the light ones (§6.1); light clusters always feel both. Off by
+    /// default: the light band is 7 % of the mass, and ignoring it cost the linear model's
+    /// density error 0.04 → 0.27 (issue 18).
     pub bypass: bool,
+    /// The linear model's near-field radius factor ([`crate::system::near_field`]); 0 for no
+    /// near field (clusters with a heavy star inside are halved instead).
+    pub near_field: f64,
     /// How clusters' members move. Rigid by default: on this galaxy the linear model measured
     /// the same density error (0.27 at every k, 10,000 stars, 4 time units: the heavy stars,
     /// which are unclustered, set it) and a 2–4× lower energy drift, but it must split light
@@ -96,7 +101,8 @@ impl Default for GalaxyConfig {
             merge_theta: 0.3,
             merge_lambda: 1.3,
             partition: true,
-            bypass: true,
+            bypass: false,
+            near_field: crate::system::near_field::NEAR_FACTOR,
             model: MotionModel::Rigid,
         }
     }
@@ -287,6 +293,7 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         bodies,
         heavy_rois: usize::from(cfg.partition),
         bypass: cfg.partition && cfg.bypass,
+        near_field: (cfg.near_field > 0.0).then_some(cfg.near_field),
         rois,
         dt: cfg.dt,
         softening: cfg.softening,

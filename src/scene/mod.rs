@@ -187,6 +187,15 @@ impl NbodyScene {
                 why: "must be finite and >= 0",
             });
         }
+        if let Some(f) = self.near_field {
+            if !(f.is_finite() && f > 0.0) {
+                return Err(SlodError::BadParameter {
+                    name: "near_field",
+                    value: f,
+                    why: "the near-field radius factor must be finite and > 0",
+                });
+            }
+        }
         check_body_count(self.bodies.len())?;
         self.bodies.iter().try_for_each(Body::validate)
     }
@@ -210,6 +219,10 @@ pub struct NbodyScene {
     /// How clusters' members move (SLOD only; linear clusters split when their members
     /// spread past twice the breadth).
     pub model: MotionModel,
+    /// Under the linear model with a mass partition: heavy bodies within this many cluster
+    /// radii of a cluster's centre act on its members exactly ([`crate::system::near_field`]);
+    /// `None` for none (clusters with a heavy body inside are halved instead).
+    pub near_field: Option<f64>,
 }
 
 /// Most bodies an N-body scene may ask for: refused above this before anything is allocated

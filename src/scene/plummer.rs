@@ -145,6 +145,7 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
         rois,
         heavy_rois: 0,
         bypass: false,
+        near_field: None,
         dt: cfg.dt,
         softening: cfg.softening,
         model: cfg.model,

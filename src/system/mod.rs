@@ -23,6 +23,7 @@ pub mod field_baseline;
 pub mod loose;
 pub mod nbody;
 pub mod nbody_baseline;
+pub mod near_field;
 pub mod particles;
 pub mod timings;
 

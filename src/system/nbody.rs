@@ -30,6 +30,7 @@ use crate::roi::Region;
 use crate::scene::NbodyScene;
 use crate::store::{ParticleId, ParticleStore, NONE};
 use crate::system::bookkeeping::check_bookkeeping;
+use crate::system::near_field::{NearField, Sources};
 use crate::system::timings::ms;
 use crate::system::{
     by_id, check_dt, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
@@ -182,6 +183,11 @@ pub struct SlodNbody {
     relocations: u64,
     last: NbodyTimings,
     interactions: u64,
+    /// The near field's radius factor (linear model with a mass partition), if on.
+    near_factor: Option<f64>,
+    /// The near field of the last force evaluation: members' residuals, kicked with the
+    /// centres.
+    near: NearField,
 }
 
 impl SlodNbody {
@@ -213,6 +219,8 @@ impl SlodNbody {
             relocations: 0,
             last: NbodyTimings::default(),
             interactions: 0,
+            near_factor: scene.near_field.filter(|_| scene.heavy_rois > 0),
+            near: NearField::default(),
         };
         for b in &scene.bodies {
             b.validate()?;
@@ -278,8 +286,52 @@ impl SlodNbody {
                 .scatter(&mut self.acc, linear.then_some((tidal, conc)));
         }
         (self.last, self.interactions) = record(self.last, f);
+        let t = Instant::now();
+        self.near_field();
+        self.last.near_ms = ms(t);
+        self.interactions += self.near.pairs;
         self.stale = false;
         Ok(())
+    }
+
+    /// Is the near field on ([`crate::system::near_field`])?
+    fn near_on(&self) -> bool {
+        self.linear() && self.near_factor.is_some() && self.heavy_rois > 0
+    }
+
+    /// The near field of the clusters as they are now, against the heavy band gathered by
+    /// [`SlodNbody::forces`].
+    fn near_field(&mut self) {
+        if !self.near_on() {
+            self.near = NearField::default();
+            return;
+        }
+        let Some(factor) = self.near_factor else {
+            return;
+        };
+        let h = &self.heavy;
+        let sources = Sources {
+            slots: &h.slots,
+            pos: [&h.pos[0], &h.pos[1], &h.pos[2]],
+            mass: &h.mass,
+        };
+        let eps = self.gravity.softening();
+        self.near.evaluate(
+            &self.clusters,
+            &self.store,
+            &self.radius2,
+            &sources,
+            eps * eps,
+            factor,
+            self.bypass,
+            |_| true,
+            &mut self.acc,
+        );
+    }
+
+    /// Member–perturber pairs of the last force evaluation (0 without the near field).
+    pub fn near_pairs(&self) -> u64 {
+        self.near.pairs
     }
 
     /// The linear model's split rules: halves every cluster whose members now span more than
@@ -287,6 +339,7 @@ impl SlodNbody {
     /// [`rules::CONCENTRATION_MAX`] (a source inside it). Returns the splits.
     /// The radii are measured here once a step and kept for the forces' tidal smoothing.
     fn split_overstretched(&mut self) -> usize {
+        let near = self.near_on();
         let cl = &self.clusters;
         let rois = self.tree.rois();
         let conc = &self.concentration;
@@ -298,7 +351,7 @@ impl SlodNbody {
             if cl.size(c) < 2 {
                 continue;
             }
-            if conc.get(i).is_some_and(|&k| k > rules::CONCENTRATION_MAX) {
+            if !near && conc.get(i).is_some_and(|&k| k > rules::CONCENTRATION_MAX) {
                 split.push(c);
                 continue;
             }
@@ -453,10 +506,17 @@ impl Simulation for SlodNbody {
         if linear {
             let cl = &mut self.clusters;
             cl.phi.kick(&self.tidal, 0.5 * dt);
+        }
+        let tn = Instant::now();
+        self.near
+            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
+        let mut near_ms = ms(tn);
+        if linear {
+            let cl = &mut self.clusters;
             cl.phi.drift(dt);
             cl.age.iter_mut().for_each(|a| *a += dt);
         }
-        let mut integrate = ms(t0);
+        let mut integrate = ms(t0) - near_ms;
         let t1 = Instant::now();
         for (r, region) in std::mem::take(&mut self.pending_regions) {
             self.tree
@@ -473,12 +533,18 @@ impl Simulation for SlodNbody {
         self.last.relocate_ms = ms(t1);
         self.forces()?;
         self.last.force_ms += refresh_ms;
+        near_ms += self.last.near_ms;
         let t2 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
         if linear {
             self.clusters.phi.kick(&self.tidal, 0.5 * dt);
         }
-        integrate += ms(t2);
+        let tn = Instant::now();
+        self.near
+            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
+        near_ms += ms(tn);
+        self.last.near_ms = near_ms;
+        integrate += ms(t2) - ms(tn);
         self.last.integrate_ms = integrate;
         self.time += dt;
         self.relocations = self.tree.stats.relocations - relocations;

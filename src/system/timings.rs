@@ -88,11 +88,13 @@ pub struct NbodyTimings {
     pub integrate_ms: f64,
     /// SLOD-tree maintenance (zero without SLOD).
     pub relocate_ms: f64,
+    /// The near field's residuals, reactions and kicks (zero without it).
+    pub near_ms: f64,
 }
 
 impl NbodyTimings {
     /// The whole step.
     pub fn total(&self) -> f64 {
-        self.build_ms + self.force_ms + self.integrate_ms + self.relocate_ms
+        self.build_ms + self.force_ms + self.integrate_ms + self.relocate_ms + self.near_ms
     }
 }

@@ -144,9 +144,15 @@ struct NbodyOpts {
     /// Galaxy: grid cell edge in breadths (default 1).
     #[arg(long = "galaxy-cell-breadths")]
     galaxy_cell_breadths: Option<f32>,
-    /// Heavy clusters feel the light ones too (no bypass of the lighter subtree).
+    /// Heavy clusters ignore the light ones (§6.1's bypass of the lighter subtree; off by
+    /// default: the light band's pull matters to the heavy stars' orbits).
     #[arg(long)]
-    no_bypass: bool,
+    bypass: bool,
+    /// Galaxy, linear model: heavy stars within this many cluster radii act on a cluster's
+    /// members exactly (the near field; default 3, 0 for none: clusters with a heavy star
+    /// inside are halved instead).
+    #[arg(long)]
+    near_field: Option<f64>,
 }
 
 #[derive(Subcommand)]
@@ -264,7 +270,8 @@ fn nbody_args(
         softening: o.softening,
         breadth: o.breadth,
         cell_breadths: o.galaxy_cell_breadths,
-        bypass: !o.no_bypass,
+        bypass: o.bypass,
+        near_field: o.near_field,
         model,
         ..SceneArgs::new(kind)
     }
