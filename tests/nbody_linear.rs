@@ -367,10 +367,10 @@ fn momentum_is_kept_with_perturbers_to_rounding() {
     let momentum = |s: &ParticleStates| -> ([f64; 3], f64) {
         let mut p = [0.0; 3];
         let mut scale = 0.0;
-        for i in 0..s.mass.len() {
-            for ax in 0..3 {
-                p[ax] += s.mass[i] * s.vel[ax][i];
-                scale += s.mass[i] * s.vel[ax][i].abs();
+        for (ax, vel) in s.vel.iter().enumerate() {
+            for (m, v) in s.mass.iter().zip(vel) {
+                p[ax] += m * v;
+                scale += m * v.abs();
             }
         }
         (p, scale)

@@ -224,13 +224,13 @@ impl NearField {
             .collect();
         for r in results {
             let c = r.c as usize;
-            for a in 0..3 {
-                acc[a][c] += r.mean[a];
+            for (axis, m) in acc.iter_mut().zip(r.mean) {
+                axis[c] += m;
             }
             for &(src, extra) in &r.reactions {
                 let s = sources.slots[src as usize] as usize;
-                for a in 0..3 {
-                    acc[a][s] += extra[a];
+                for (axis, e) in acc.iter_mut().zip(extra) {
+                    axis[s] += e;
                 }
             }
             for (s, res) in cl.members(r.c).zip(r.residual) {
