@@ -38,6 +38,25 @@ struct NbodyRun {
     view: Option<(usize, crate::roi::Aabb)>,
     /// With a camera: the largest second difference of a star's image position, px.
     popping: Option<IdPopping>,
+    /// SLOD rows of a mass-partitioned scene: light-band stars per light-band cluster, once a
+    /// time unit.
+    light_sizes: Vec<f64>,
+}
+
+/// Light-band stars (mass below `threshold`) per cluster holding them, from a snapshot's
+/// owners; `None` without light stars or owners (no SLOD).
+fn light_cluster_size(p: &Particles, threshold: f32) -> Option<f64> {
+    if p.owner.len() != p.len() {
+        return None;
+    }
+    let mut owners: Vec<u32> = (0..p.len())
+        .filter(|&i| p.mass[i] < threshold)
+        .map(|i| p.owner[i])
+        .collect();
+    let stars = owners.len();
+    owners.sort_unstable();
+    owners.dedup();
+    (!owners.is_empty()).then(|| stars as f64 / owners.len() as f64)
 }
 
 /// [`Popping`] for N-body runs, whose positions come in id order: the last two image
@@ -159,6 +178,7 @@ pub fn nbody_from(
             evolution: Evolution::default(),
             view: None,
             popping: camera.map(IdPopping::new),
+            light_sizes: Vec::new(),
         });
         Ok(())
     };
@@ -249,6 +269,12 @@ pub fn nbody_from(
     let active = |j: usize, s: usize| !timing_only[j] || s < direct_steps;
     let per_unit = (1.0 / base.dt).round().max(1.0) as usize;
     let mut st = ParticleStates::default();
+    let mut snap = Particles::default();
+    // The light band's upper mass bound (mass-partitioned scenes).
+    let light_below = (base.heavy_rois > 0)
+        .then(|| base.rois.get(base.heavy_rois).and_then(|r| r.mass_band))
+        .flatten()
+        .map(|(_, hi)| hi);
     let times = lockstep(&mut runs, steps, framing.name, active, |_, r, t| {
         let sim = &mut r.sim;
         if let (Some((first, grid)), Some(path)) = (r.view, camera) {
@@ -272,6 +298,10 @@ pub fn nbody_from(
                 [&st.pos[0], &st.pos[1], &st.pos[2]],
                 &st.mass,
             ));
+            if let (Some(t), true) = (light_below, r.row.method.starts_with("slod")) {
+                sim.snapshot(&mut snap);
+                r.light_sizes.extend(light_cluster_size(&snap, t));
+            }
         }
         t.record(sim.as_ref(), &mut out);
         Ok(())
@@ -313,6 +343,8 @@ pub fn nbody_from(
         let mut row = row(&r.row.method, r.row.max_cluster, r.row.theta, &times[j]);
         row.force_error_rms = r.row.force_error_rms;
         row.model.clone_from(&r.row.model);
+        row.light_mean_cluster_size = (!r.light_sizes.is_empty())
+            .then(|| r.light_sizes.iter().sum::<f64>() / r.light_sizes.len() as f64);
         if r.timing_only {
             rows.push(row);
             pictures.push([Vec::new(), Vec::new(), Vec::new()]);

@@ -378,6 +378,9 @@ pub struct NbodyFrame {
     pub force_ms: f64,
     pub integrate_ms: f64,
     pub relocate_ms: f64,
+    /// The near field's residuals, reactions and kicks, ms (0 without it).
+    #[serde(default)]
+    pub near_ms: f64,
     pub energy_drift: Option<f64>,
 }
 
@@ -476,12 +479,13 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
             force_ms: tm.force_ms,
             integrate_ms: tm.integrate_ms,
             relocate_ms: tm.relocate_ms,
+            near_ms: tm.near_ms,
             energy_drift: drift,
         };
         if s % per_unit == 0 || s == steps {
             let line = format!(
-                "t={:6.2} bodies={} clusters={:8} interactions/step={:.3e}  step {:8.3} ms (build {:.3}, force {:.3}, integrate {:.3}, relocate {:.3})  energy drift {}",
-                f.time, f.bodies, f.clusters, f.interactions as f64, f.step_ms, f.build_ms, f.force_ms, f.integrate_ms, f.relocate_ms,
+                "t={:6.2} bodies={} clusters={:8} interactions/step={:.3e}  step {:8.3} ms (build {:.3}, force {:.3}, integrate {:.3}, relocate {:.3}, near field {:.3})  energy drift {}",
+                f.time, f.bodies, f.clusters, f.interactions as f64, f.step_ms, f.build_ms, f.force_ms, f.integrate_ms, f.relocate_ms, f.near_ms,
                 f.energy_drift.map_or("-".into(), |e| format!("{e:.2e}"))
             );
             pb.suspend(|| println!("{line}"));

@@ -114,6 +114,10 @@ pub struct Row {
     /// motion (second difference over three frames), pixels of a 1080-line view.
     #[serde(default)]
     pub popping_px: Option<f64>,
+    /// N-body SLOD with a mass partition: light-band stars per light-band cluster, sampled
+    /// once a time unit and averaged (`null` elsewhere).
+    #[serde(default)]
+    pub light_mean_cluster_size: Option<f64>,
     /// Field scenes: the spawn phase's time over the particles born, over the run, ns (`null`
     /// where none were born).
     #[serde(default)]
@@ -304,6 +308,10 @@ const CSV_COLUMNS: &[CsvColumn] = &[
     ("penetrations", |r| {
         r.penetrations.map_or(String::new(), |n| n.to_string())
     }),
+    (
+        "light_mean_cluster_size",
+        |r| opt(r.light_mean_cluster_size),
+    ),
 ];
 
 impl Report {

@@ -243,10 +243,19 @@ impl SlodNbody {
     }
 
     fn forces(&mut self) -> Result<()> {
-        let linear = self.linear();
         let cl = &self.clusters;
+        // Tidal tensors only where some cluster has members to carry (a singleton needs none:
+        // at maximum cluster 1 the linear model costs what the rigid one does).
+        let linear = self.linear() && (0..cl.slots()).any(|c| cl.alive[c] && cl.count[c] > 1);
         let h = self.heavy_rois as u32;
-        let f = if h == 0 {
+        // Without the bypass every body feels every other: one tree over all of them walks
+        // less than a heavy and a light tree each walked by every target. The heavy band is
+        // still gathered, as the near field's sources.
+        let one_tree = h == 0 || !self.bypass;
+        if h > 0 && one_tree {
+            self.heavy.gather(cl, None, |c| cl.roi[c as usize] < h);
+        }
+        let f = if one_tree {
             let r2 = linear.then_some(&self.radius2[..]);
             self.light.gather(cl, r2, |_| true);
             let (lb, lt) = self.light.split(linear);
@@ -281,7 +290,7 @@ impl SlodNbody {
         let (tidal, conc) = (&mut self.tidal, &mut self.concentration);
         self.light
             .scatter(&mut self.acc, linear.then_some((&mut *tidal, &mut *conc)));
-        if h > 0 {
+        if !one_tree {
             self.heavy
                 .scatter(&mut self.acc, linear.then_some((tidal, conc)));
         }
