@@ -42,6 +42,14 @@ use rayon::prelude::*;
 /// The default near-field radius factor `f`: perturbers within `f` cluster radii.
 pub const NEAR_FACTOR: f64 = 3.0;
 
+/// The near field's tolerance: a source within the radius acts exactly only if its residual
+/// over the cluster, about `m·R²/D⁴`, is at least this fraction of the pull at the centre. 0:
+/// every source within the radius. Measured on the 10k galaxy (linear, k = 16, t = 1): 1e-3
+/// halves the pairs (5.8 → 2.7 M interactions a step) and doubles the energy drift (1.9e-4 →
+/// 4.3e-4), 1e-2 drifts 1.8e-3; on this noisy machine neither step time moved beyond ±15 %,
+/// the search costing as much as the pairs. Kept at 0 until the search is cheaper.
+pub const NEAR_TOLERANCE: f64 = 0.0;
+
 /// Most grid cells along an axis of the perturber search.
 const GRID_MAX: usize = 64;
 
@@ -239,6 +247,8 @@ impl NearField {
         // points for each one it keeps (3 × 3 × 3 cells of the whole radius scan about 6).
         let grid = Grid::new(sources.pos, 0.5 * factor * typical);
         let run = targets.len().div_ceil(PARTS).max(16);
+        let tolerance = NEAR_TOLERANCE;
+        let acc_walk: &[Vec<f64>; 3] = acc;
         let n_src = sources.slots.len();
         let parts: Vec<Part> = targets
             .par_chunks(run)
@@ -255,7 +265,22 @@ impl NearField {
                     near.clear();
                     let r = factor * radius2[c as usize].sqrt();
                     grid.query(cl.centre_of(c), r, near);
-                    near.retain(|&p| sources.slots[p as usize] != c);
+                    let i = c as usize;
+                    let (r2c, a2) = (
+                        radius2[i],
+                        (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>(),
+                    );
+                    // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
+                    // the tolerance of the pull at the centre.
+                    let floor = tolerance * a2.sqrt();
+                    let centre = cl.centre_of(c);
+                    near.retain(|&p| {
+                        let k = p as usize;
+                        let d2: f64 = (0..3)
+                            .map(|a| (sources.pos[a][k] - centre[a]).powi(2))
+                            .sum();
+                        sources.slots[k] != c && sources.mass[k] * r2c >= floor * d2 * d2
+                    });
                     if !near.is_empty() {
                         let h2 = radius2[c as usize];
                         one_cluster(
@@ -367,8 +392,8 @@ fn member_pairs(
     member_pairs_scalar(q, mi, eps2, p, pm, react)
 }
 
-/// [`member_pairs_scalar`] in AVX2 intrinsics: eight perturbers a lane vector, the same
-/// operations (sqrt and div, no reciprocal estimate) with fused multiply-adds.
+/// [`member_pairs_scalar`] in AVX2 intrinsics: eight perturbers a lane vector, fused
+/// multiply-adds, and `1/s^{3/2}` from the reciprocal square root estimate and a Newton step.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn member_pairs_avx2(
@@ -394,11 +419,8 @@ fn member_pairs_avx2(
         _mm256_set1_ps(q[1]),
         _mm256_set1_ps(q[2]),
     );
-    let (e2, m_i, one) = (
-        _mm256_set1_ps(eps2),
-        _mm256_set1_ps(mi),
-        _mm256_set1_ps(1.0),
-    );
+    let (e2, m_i) = (_mm256_set1_ps(eps2), _mm256_set1_ps(mi));
+    let (half, three_halves) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.5));
     let zero = _mm256_setzero_ps();
     let (mut ax, mut ay, mut az) = (zero, zero, zero);
     let mut k = 0;
@@ -409,7 +431,14 @@ fn member_pairs_avx2(
             let dy = _mm256_sub_ps(_mm256_loadu_ps(p[1].as_ptr().add(k)), qy);
             let dz = _mm256_sub_ps(_mm256_loadu_ps(p[2].as_ptr().add(k)), qz);
             let s = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
-            let w = _mm256_div_ps(one, _mm256_mul_ps(s, _mm256_sqrt_ps(s)));
+            // 1/sqrt(s) from the hardware estimate (12 bits) and one Newton step (~23 bits):
+            // a third of sqrt and div's cost, the error ~1e-7 of a residual.
+            let y = _mm256_rsqrt_ps(s);
+            let y = _mm256_mul_ps(
+                y,
+                _mm256_fnmadd_ps(_mm256_mul_ps(half, s), _mm256_mul_ps(y, y), three_halves),
+            );
+            let w = _mm256_mul_ps(_mm256_mul_ps(y, y), y);
             let mw = _mm256_mul_ps(_mm256_loadu_ps(pm.as_ptr().add(k)), w);
             ax = _mm256_fmadd_ps(mw, dx, ax);
             ay = _mm256_fmadd_ps(mw, dy, ay);
