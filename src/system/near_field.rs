@@ -341,7 +341,9 @@ const PAIR_LANES: usize = 8;
 /// `k`'s reaction. Lane accumulators so that the loop packs into SIMD lanes (`vectorised`
 /// compiles it for AVX2 where the CPU has it).
 /// The scalar reference of the pair kernel (and its fallback off AVX2): see [`member_pairs`].
+/// Indexed by lane on purpose: the accumulators mirror the SIMD kernel's lanes.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)]
 fn member_pairs_scalar(
     q: [f32; 3],
     mi: f32,
