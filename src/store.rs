@@ -323,6 +323,20 @@ impl ParticleStore {
         ]
     }
 
+    /// Slot `s`'s six offsets (position xyz, velocity xyz): a member's row of the GPU
+    /// composition data.
+    #[inline]
+    pub(crate) fn six(&self, s: usize) -> [f32; 6] {
+        [
+            self.pos[0][s],
+            self.pos[1][s],
+            self.pos[2][s],
+            self.vel[0][s],
+            self.vel[1][s],
+            self.vel[2][s],
+        ]
+    }
+
     /// Copies `len` slots from `src` to `dst` in every column (ranges may overlap).
     #[inline]
     pub(crate) fn copy_range(&mut self, src: usize, dst: usize, len: usize) {

@@ -347,14 +347,7 @@ impl SlodSim {
                 let k = out.frames.len() as u32;
                 out.frames.push(f);
                 for s in cl.members(c) {
-                    out.offsets.push([
-                        st.pos[0][s],
-                        st.pos[1][s],
-                        st.pos[2][s],
-                        st.vel[0][s],
-                        st.vel[1][s],
-                        st.vel[2][s],
-                    ]);
+                    out.offsets.push(st.six(s));
                     out.cluster.push(k);
                 }
             }
@@ -369,14 +362,7 @@ impl SlodSim {
             }
             out.frames.push(f);
             for i in 0..l.len() {
-                out.offsets.push([
-                    l.pos[0][i],
-                    l.pos[1][i],
-                    l.pos[2][i],
-                    l.vel[0][i],
-                    l.vel[1][i],
-                    l.vel[2][i],
-                ]);
+                out.offsets.push(l.six(i));
                 out.cluster.push(k);
             }
         }
