@@ -41,11 +41,11 @@ for args in "--cell-breadths 1" "--cell-breadths 2" "--cell-breadths 4" "--cell-
     $slod run fountain --scale large --seconds 15 --model rigid --max-cluster 32 $args | tail -1
 done | tee "$o/fountain-layout.txt"
 
-# The governor (§5.2) on the large fountain: the budget is 40 % of the no-SLOD median step at
+# The governor (§5.2) on the large fountain: the budget is 40 % of the no-SLOD mean step at
 # 15 s; both policies, both motion models, and a budget at 60 %.
-base=$($slod run fountain --scale large --seconds 15 --no-slod | tail -1 | sed -E 's/.*step ([0-9.]+) ms.*/\1/')
+base=$($slod run fountain --scale large --seconds 15 --no-slod | grep '^last' | sed -E 's/^last [0-9]+ steps, step ms: mean ([0-9.]+),.*/\1/')
 {
-    echo "no-SLOD median step $base ms"
+    echo "no-SLOD mean step $base ms (last 3 s)"
     echo "| run | budget ms | frames within 1.1 B after 1 s | frames to settle after 5 s | after 10 s | background max cluster, last 3 s |"
     echo "|---|---|---|---|---|---|"
     for pct in 40 60; do
