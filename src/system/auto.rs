@@ -23,8 +23,8 @@
 //!    loose by the probe rejoin the tree at most [`crate::system::field::REHOME_MAX`] a step, so the
 //!    switch back has no spike.
 //!
-//! The decision is taken once per [`AutoMode::restart`] (the engine restarts it when the ROIs'
-//! parameters change). It is global, not per ROI: the phases are timed for the whole step, and
+//! The decision is taken once, from the warm-up that [`crate::system::SlodSim::set_auto`]
+//! (or the engine's construction) starts; a governor turns `auto` off. It is global, not per ROI: the phases are timed for the whole step, and
 //! splitting their time among ROIs would need per-ROI counts of every item; a scene whose
 //! ROIs differ in whether clustering pays gets the cheaper of all-clustered and all-loose.
 //! ROIs whose maximum cluster size is 1 are loose in every phase.

@@ -99,7 +99,10 @@ pub(crate) fn frame_rows(clusters: &Clusters, c: u32, base: usize) -> ([f32; 3],
 /// small `frames` buffer each frame and the large ones when [`crate::system::StepCounts`] say members moved
 /// (the clusters come in the store order of their blocks, which a compaction of the store
 /// changes too; a compaction follows only a step that allocated blocks, by a birth, a merge
-/// or a split, so re-upload after any step with births, relocations or split events).
+/// or a split, so re-upload after any step with births, relocations or split events). Loose
+/// particles ([`crate::system::loose`]) come last, as members of one identity frame at the
+/// origin whose offsets are their absolute states: they change every step, so a renderer
+/// uploads that tail of `offsets` each frame.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Composition {
     /// Per live cluster: `b` then `R` row-major, 21 floats.

@@ -159,8 +159,9 @@ impl SlodSim {
 
     /// Does ROI `r` keep its particles loose, one by one in a flat array stepped by the
     /// baseline's kernel (DESIGN "singletons are not clusters")? Yes where its maximum cluster
-    /// size is 1: a one-member cluster costs a centre, a Φ, a block and a leaf, and buys
-    /// nothing.
+    /// size is 1 (a one-member cluster costs a centre, a Φ, a block and a leaf, and buys
+    /// nothing), and everywhere while `auto` mode runs its probe or has found that clustering
+    /// does not pay ([`crate::system::auto`]).
     pub fn is_loose(&self, r: usize) -> bool {
         self.loose_rois.get(r).copied().unwrap_or(false)
     }
@@ -304,6 +305,7 @@ impl SlodSim {
             .collect();
         let mut states = Vec::new();
         let colliders = std::mem::take(&mut self.colliders);
+        let (t, floor) = (self.time as f32, self.floor.unwrap_or(f32::NEG_INFINITY));
         for &c in &hit {
             states.clear();
             self.tree.detach(&mut self.clusters, c);
@@ -321,7 +323,14 @@ impl SlodSim {
                 if let Some(e) = self.eager.as_mut() {
                     e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
                 }
-                self.place(m);
+                let r = self.tree.master_find(p, m.mass) as usize;
+                if self.is_loose(r) {
+                    // After this step's loose pass: its death test is taken here.
+                    self.loose.push_after_advance(m, t, floor);
+                } else {
+                    self.tree
+                        .insert_particle(&mut self.clusters, &mut self.store, m);
+                }
             }
         }
         self.colliders = colliders;
@@ -521,6 +530,10 @@ impl SlodSim {
         base: &[RoiParams],
         s: &crate::governor::Settings,
     ) -> Result<()> {
+        // The governor sets the sizes itself: `auto` mode stays out of its way.
+        if self.auto.is_some() {
+            self.set_auto(false);
+        }
         let scale = s.breadth_scale as f32;
         // A new cell size relays an ROI's grid and reinserts its clusters: at most one ROI's
         // a call, so that the cost is spread over frames.

@@ -70,6 +70,18 @@ impl LooseParticles {
         s.add_live(1);
     }
 
+    /// Appends a member state after this step's [`LooseParticles::advance`] (a collision
+    /// dissolved its cluster): recorded as dead at once if its death time is `t` or earlier or
+    /// it is below `floor`, as `advance` would have found it. Its index is the highest, so the
+    /// dead stay in ascending order.
+    pub(crate) fn push_after_advance(&mut self, m: &MemberState, t: f32, floor: f32) {
+        self.push(m);
+        let i = self.store.len() - 1;
+        if self.store.pos[1][i] < floor || self.store.death[i] <= t {
+            self.dead.push(i as u32);
+        }
+    }
+
     /// Particle `i` as a member state (its absolute state in `f64`).
     pub(crate) fn member(&self, i: usize) -> MemberState {
         let s = &self.store;
@@ -82,8 +94,13 @@ impl LooseParticles {
         }
     }
 
-    /// Removes particle `i` (the last one takes its index) and returns it.
+    /// Removes particle `i` (the last one takes its index) and returns it. Not between an
+    /// `advance` and its `remove_dead` (the dead's indices would move).
     pub(crate) fn take(&mut self, i: usize) -> MemberState {
+        debug_assert!(
+            self.dead.is_empty(),
+            "a removal between advance and remove_dead"
+        );
         let m = self.member(i);
         self.store.swap_remove(i);
         m

@@ -252,7 +252,7 @@ impl SlodNbody {
         // less than a heavy and a light tree each walked by every target. The heavy band is
         // still gathered, as the near field's sources.
         let one_tree = h == 0 || !self.bypass;
-        if h > 0 && one_tree {
+        if h > 0 && one_tree && self.near_factor.is_some() && self.linear() {
             self.heavy.gather(cl, None, |c| cl.roi[c as usize] < h);
         }
         let f = if one_tree {
@@ -325,6 +325,8 @@ impl SlodNbody {
             mass: &h.mass,
         };
         let eps = self.gravity.softening();
+        // Under the bypass only the light band's clusters went unfelt by the heavy bodies.
+        let (bypass, roi, heavy) = (self.bypass, &self.clusters.roi, self.heavy_rois as u32);
         self.near.evaluate(
             &self.clusters,
             &self.store,
@@ -332,7 +334,7 @@ impl SlodNbody {
             &sources,
             eps * eps,
             factor,
-            self.bypass,
+            |c| bypass && roi[c as usize] >= heavy,
             |_| true,
             &mut self.acc,
         );

@@ -72,7 +72,7 @@ struct Grid {
     start: Vec<u32>,
     items: Vec<u32>,
     /// The points' positions less the origin, in `items` order, `f32`: a query's distance
-    /// tests stream through them (the selection's edge moves by ~1e-7 of a radius).
+    /// tests stream through them (the selection's edge moves by ~1e-7 of the box's extent).
     sorted: [Vec<f32>; 3],
 }
 
@@ -210,7 +210,8 @@ impl NearField {
     /// takes, against `sources`: residuals per member, and the centres' and perturbers'
     /// extra accelerations added to `acc` (by slot). `radius2` is each slot's squared radius
     /// (the walk's tidal smoothing), `eps2` the softening², `factor` the radius factor;
-    /// with `bypass` the perturbers felt no light cluster in the walk.
+    /// `bypassed(c)` says whether the perturbers felt cluster `c` not at all in the walk (a light
+    /// cluster under the bypass), else they felt its pull as a point at its centre.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn evaluate(
         &mut self,
@@ -220,14 +221,13 @@ impl NearField {
         sources: &Sources,
         eps2: f64,
         factor: f64,
-        bypass: bool,
+        bypassed: impl Fn(u32) -> bool + Sync,
         target: impl Fn(u32) -> bool + Sync,
         acc: &mut [Vec<f64>; 3],
     ) {
         self.clusters.clear();
         self.pairs = 0;
         self.residual.clear();
-        self.residual.resize(store.slots(), [0.0; 3]);
         let targets: Vec<u32> = (0..cl.slots() as u32)
             .filter(|&c| cl.alive[c as usize] && cl.size(c) >= 2 && target(c))
             .filter(|&c| radius2.get(c as usize).is_some_and(|&r| r > 0.0))
@@ -235,6 +235,7 @@ impl NearField {
         if targets.is_empty() || sources.slots.is_empty() {
             return;
         }
+        self.residual.resize(store.slots(), [0.0; 3]);
         // Cells of the typical search radius (the median's): a query of a larger cluster
         // visits more cells, and one outlying large cluster does not make every cell coarse.
         let mut radii: Vec<f64> = targets
@@ -276,6 +277,9 @@ impl NearField {
                     let centre = cl.centre_of(c);
                     near.retain(|&p| {
                         let k = p as usize;
+                        if tolerance == 0.0 {
+                            return sources.slots[k] != c;
+                        }
                         let d2: f64 = (0..3)
                             .map(|a| (sources.pos[a][k] - centre[a]).powi(2))
                             .sum();
@@ -290,7 +294,7 @@ impl NearField {
                             h2,
                             sources,
                             eps2,
-                            bypass,
+                            bypassed(c),
                             &mut scratch,
                             &mut part,
                         );
@@ -353,6 +357,10 @@ fn member_pairs_scalar(
     react: [&mut [f32]; 3],
 ) -> [f64; 3] {
     let n = pm.len();
+    debug_assert!(
+        n.is_multiple_of(PAIR_LANES),
+        "perturbers are padded to whole lanes"
+    );
     let (px, py, pz) = (&p[0][..n], &p[1][..n], &p[2][..n]);
     let [rx, ry, rz] = react;
     let (rx, ry, rz) = (&mut rx[..n], &mut ry[..n], &mut rz[..n]);
@@ -362,7 +370,8 @@ fn member_pairs_scalar(
             let k = k0 + l;
             let (dx, dy, dz) = (px[k] - q[0], py[k] - q[1], pz[k] - q[2]);
             let s = dx * dx + dy * dy + dz * dz + eps2;
-            let w = 1.0 / (s * s.sqrt());
+            // A source at the member itself (no softening) pulls nothing.
+            let w = if s > 0.0 { 1.0 / (s * s.sqrt()) } else { 0.0 };
             let (mw, iw) = (pm[k] * w, mi * w);
             acc[0][l] += mw * dx;
             acc[1][l] += mw * dy;
@@ -440,7 +449,11 @@ fn member_pairs_avx2(
                 y,
                 _mm256_fnmadd_ps(_mm256_mul_ps(half, s), _mm256_mul_ps(y, y), three_halves),
             );
-            let w = _mm256_mul_ps(_mm256_mul_ps(y, y), y);
+            // Zero where s = 0 (a source at the member, no softening): it pulls nothing.
+            let w = _mm256_and_ps(
+                _mm256_mul_ps(_mm256_mul_ps(y, y), y),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(s, zero),
+            );
             let mw = _mm256_mul_ps(_mm256_loadu_ps(pm.as_ptr().add(k)), w);
             ax = _mm256_fmadd_ps(mw, dx, ax);
             ay = _mm256_fmadd_ps(mw, dy, ay);
@@ -551,7 +564,7 @@ fn one_cluster(
     h2: f64,
     sources: &Sources,
     eps2: f64,
-    bypass: bool,
+    bypassed: bool,
     scratch: &mut Scratch,
     part: &mut Part,
 ) {
@@ -581,7 +594,7 @@ fn one_cluster(
     // the perturbers bypass the light band); and their tidal tensor, smoothed as the walk
     // took it.
     let g = {
-        let m_c = if bypass { 0.0 } else { -cl.mass_of(c) as f32 };
+        let m_c = if bypassed { 0.0 } else { -cl.mass_of(c) as f32 };
         let [rx, ry, rz] = react;
         member_pairs([0.0; 3], m_c, eps2_32, pp, pm, [rx, ry, rz])
     };
