@@ -187,6 +187,13 @@ impl Clusters {
         self.phi.get(self.shape, c as usize, self.age[c as usize])
     }
 
+    /// Time since slot `c`'s last rebase (its birth, a merge, a split or a death), s: the `τ`
+    /// of the linear model's error estimate ([`crate::tree::rules`]).
+    #[inline]
+    pub fn time_since_rebase(&self, c: u32) -> f64 {
+        self.age[c as usize]
+    }
+
     /// Is slot `c` a live cluster?
     #[inline]
     pub fn is_alive(&self, c: u32) -> bool {

@@ -10,6 +10,15 @@
 //! which do not vectorise. Birth moments within a step are stratified (particle `i` of `n` is
 //! born in the `i`-th `n`-th of the step, at a random point of it), so a step's particles come
 //! out ordered along the stream: SLOD cuts them into clusters without sorting.
+//!
+//! **Emission volumes** ([`EmissionVolume`], the `storm`'s snow): an emitter may give birth
+//! over a box instead of at a point. Its particles are stratified along a space-filling curve
+//! through the box (a k-d curve: each level halves the box's longest side, so its cells stay
+//! near-cubic however flat the box), and each step covers the next `1/sweep` of the curve, so
+//! a step's births are one compact piece of the box, in curve order: consecutive particles
+//! are neighbours, and SLOD's batched births (`SlodSim::spawn_phase`) cut them into full
+//! clusters without sorting, as they cut a nozzle's stream. Over `sweep` steps the whole box is
+//! covered once; the volume's height spreads the sweeps' layers into one another.
 
 use crate::error::{finite, finite3, Result, SlodError};
 use crate::store::ParticleBatch;
@@ -41,6 +50,80 @@ pub struct Emitter {
     seed: u32,
     serial: u32,
     carry: f64,
+    /// Births over a box instead of at `position`, when set.
+    #[serde(default)]
+    volume: Option<EmissionVolume>,
+    /// Steps that emitted so far: which piece of the volume's curve comes next.
+    #[serde(default)]
+    sweep_step: u32,
+}
+
+/// Levels of the space-filling curve through an emission volume: 2³⁰ cells.
+const CURVE_LEVELS: usize = 30;
+
+/// A box an emitter's particles are born in (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmissionVolume {
+    /// Half the box's extent along each axis, m; the box is centred on the emitter's position.
+    pub half_extent: Vec3,
+    /// Steps in which the births sweep the whole box once (≥ 1).
+    pub sweep: u32,
+}
+
+impl EmissionVolume {
+    /// A checked volume: finite, non-negative half extents and `sweep` ≥ 1.
+    ///
+    /// ```
+    /// use slod::emitter::EmissionVolume;
+    /// use glam::Vec3;
+    /// assert!(EmissionVolume::new(Vec3::new(40.0, 1.0, 8.0), 30).is_ok());
+    /// assert!(EmissionVolume::new(Vec3::new(-1.0, 1.0, 8.0), 30).is_err());
+    /// assert!(EmissionVolume::new(Vec3::ONE, 0).is_err());
+    /// ```
+    pub fn new(half_extent: Vec3, sweep: u32) -> Result<Self> {
+        let v = EmissionVolume { half_extent, sweep };
+        v.validate()?;
+        Ok(v)
+    }
+
+    /// Names the first bad value.
+    pub fn validate(&self) -> Result<()> {
+        finite3("emission volume half_extent", self.half_extent)?;
+        let h = self.half_extent;
+        check(
+            "half_extent",
+            h.min_element() >= 0.0,
+            h.min_element(),
+            "an emission volume's half extents must be >= 0",
+        )?;
+        if self.sweep == 0 {
+            return Err(SlodError::BadParameter {
+                name: "sweep",
+                value: 0.0,
+                why: "an emission volume is swept in at least 1 step",
+            });
+        }
+        Ok(())
+    }
+
+    /// The axis each level of the curve halves, coarsest first: the longest side of the cell
+    /// so far (ties: x, then y, then z), none once every side is zero.
+    fn levels(&self) -> ([u8; CURVE_LEVELS], [u32; 3]) {
+        let mut side = self.half_extent.to_array();
+        let mut axes = [3u8; CURVE_LEVELS];
+        let mut bits = [0u32; 3];
+        for axis in &mut axes {
+            let a = (0..3).fold(0, |m, k| if side[k] > side[m] { k } else { m });
+            if side[a] <= 0.0 {
+                break;
+            }
+            *axis = a as u8;
+            side[a] *= 0.5;
+            bits[a] += 1;
+        }
+        (axes, bits)
+    }
 }
 
 /// What an emitter is made from (checked by [`Emitter::new`]).
@@ -163,7 +246,21 @@ impl Emitter {
             seed: (seed ^ (seed >> 32)) as u32,
             serial: 0,
             carry: 0.0,
+            volume: None,
+            sweep_step: 0,
         })
+    }
+
+    /// This emitter giving birth over `volume` instead of at its position (checked).
+    pub fn with_volume(mut self, volume: EmissionVolume) -> Result<Self> {
+        volume.validate()?;
+        self.volume = Some(volume);
+        Ok(self)
+    }
+
+    /// The emission volume, if births are spread over one.
+    pub fn volume(&self) -> Option<EmissionVolume> {
+        self.volume
     }
 
     /// An emitter whose random stream is `stream` itself (what [`Emitter::stream`] returns, as
@@ -194,6 +291,8 @@ impl Emitter {
             seed: self.seed,
             serial: self.serial,
             carry: self.carry,
+            volume: self.volume,
+            sweep_step: self.sweep_step,
             ..fresh
         };
         Ok(())
@@ -251,6 +350,13 @@ impl Emitter {
         let (px, py, pz) = (&mut px[at..], &mut py[at..], &mut pz[at..]);
         let (vx, vy, vz) = (&mut vx[at..], &mut vy[at..], &mut vz[at..]);
         let (mass, death) = (&mut out.mass[at..], &mut out.death[at..]);
+        // Births over a volume: particle i's point of the step's piece of the curve.
+        let curve = self.volume.map(|v| {
+            let (axes, bits) = v.levels();
+            let piece = self.sweep_step % v.sweep;
+            self.sweep_step = self.sweep_step.wrapping_add(1);
+            (v, axes, bits, piece)
+        });
         // One particle per iteration, no loop-carried state: this body vectorises.
         for i in 0..n {
             let k = serial.wrapping_add(i as u32);
@@ -264,7 +370,15 @@ impl Emitter {
             let age = dt * (1.0 - (i as f32 + uniform(seed, k, 4)) * inv_n);
             let dir = d * cos_a + (u * c_phi + w * s_phi) * sin_a;
             let vel = dir * v;
-            let pos = p0 + vel * age;
+            let birth = match &curve {
+                None => p0,
+                Some((vol, axes, bits, piece)) => {
+                    let along = (*piece as f32 + (i as f32 + uniform(seed, k, 5)) * inv_n)
+                        / vol.sweep as f32;
+                    p0 + curve_point(vol, axes, bits, along)
+                }
+            };
+            let pos = birth + vel * age;
             px[i] = pos.x;
             py[i] = pos.y;
             pz[i] = pos.z;
@@ -275,6 +389,35 @@ impl Emitter {
             death[i] = (end - f64::from(age) + f64::from(l)) as f32;
         }
     }
+}
+
+/// The point at fraction `along` (in `[0, 1)`) of the k-d curve through `vol` (axes per
+/// level `axes`, levels per axis `bits`), relative to the volume's centre: the cell the
+/// curve's `⌊along·2³⁰⌋`-th step is in, at its centre. Branch-free bit arithmetic (selects on
+/// the level's axis), so the emission loop stays vectorised.
+#[inline(always)]
+fn curve_point(
+    vol: &EmissionVolume,
+    axes: &[u8; CURVE_LEVELS],
+    bits: &[u32; 3],
+    along: f32,
+) -> Vec3 {
+    let index = ((along.clamp(0.0, 1.0) * (1u32 << CURVE_LEVELS) as f32) as u32)
+        .min((1u32 << CURVE_LEVELS) - 1);
+    let mut c = [0u32; 3];
+    for (level, &axis) in axes.iter().enumerate() {
+        let bit = (index >> (CURVE_LEVELS - 1 - level)) & 1;
+        for (a, ca) in c.iter_mut().enumerate() {
+            let on = u32::from(axis as usize == a);
+            *ca = (*ca << on) | (bit & on);
+        }
+    }
+    let h = vol.half_extent.to_array();
+    let at: [f32; 3] = std::array::from_fn(|a| {
+        let cells = (1u64 << bits[a]) as f32;
+        h[a] * (2.0 * (c[a] as f32 + 0.5) / cells - 1.0)
+    });
+    Vec3::from_array(at)
 }
 
 /// A uniform draw in `[0, 1)`: draw `d` of particle `k` of the stream `seed`. A counter-based

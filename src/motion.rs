@@ -24,6 +24,11 @@
 //!   clustered exactly (members fly apart at their own relative velocity).
 //! * `Drag` (drag, no wind shear): `c = 0`, so `x = y = 0`; `P` and `V` (18 numbers).
 //! * `DragShear`: all 24.
+//! * `DragTurbulent` (drag in a turbulent wind, [`crate::dynamics::turbulence`]): the wind
+//!   varies along every axis, `W = ∂w/∂p` is a full (traceless) 3×3 from the noise's Hessians
+//!   at the centre, so `C = (I − A)·W` is full and all 36 numbers of Φ vary. The update is
+//!   `J·Φ` written out: `Y' = C·(I + X) + A·Y`, `V' = C·P + A·V`, `X' = X + dt·Y'`,
+//!   `P' = P + dt·V'`.
 //! * `Tidal` (self-gravity, [`crate::system::nbody`]): the Jacobian is the tidal tensor `T = ∂a/∂x`
 //!   from the Barnes-Hut walk, different at every cluster and with no velocity dependence, so
 //!   all 36 numbers vary. Φ takes the variational leapfrog beside the centre:
@@ -35,7 +40,9 @@
 //! block at a time, and blocks go to threads independently.
 
 use crate::dynamics::field::{FieldForces, Kernel};
-use crate::dynamics::{vectorised, PAR_MIN};
+use crate::dynamics::noise::Lane;
+use crate::dynamics::turbulence::TurbulenceKernel;
+use crate::dynamics::{vectorised, PAR_MIN, TURBULENT_PAR_MIN};
 use crate::error::SlodError;
 use rayon::prelude::*;
 
@@ -113,6 +120,8 @@ pub enum PhiShape {
     /// Drag with a height-dependent wind: the height columns of `X` and `Y`, `P` and `V`
     /// stored.
     DragShear,
+    /// Drag in a turbulent wind ([`crate::dynamics::turbulence`]): all of Φ (36 numbers).
+    DragTurbulent,
     /// Self-gravity (N-body): all of Φ (36 numbers), advanced by the variational
     /// kick-drift-kick with each centre's tidal tensor (see [`crate::system::nbody`]).
     Tidal,
@@ -124,6 +133,9 @@ impl PhiShape {
         match (model, forces.drag) {
             (MotionModel::Rigid, _) => PhiShape::Identity,
             (MotionModel::Linear, None) => PhiShape::Drift,
+            (MotionModel::Linear, Some(_)) if forces.turbulence.is_some() => {
+                PhiShape::DragTurbulent
+            }
             (MotionModel::Linear, Some(_)) => match forces.wind {
                 Some(w) if w.shear != glam::Vec3::ZERO => PhiShape::DragShear,
                 _ => PhiShape::Drag,
@@ -141,7 +153,16 @@ impl PhiShape {
 
     /// True when Φ is stored and advanced per cluster.
     pub fn stored(self) -> bool {
-        matches!(self, PhiShape::Drag | PhiShape::DragShear | PhiShape::Tidal)
+        matches!(
+            self,
+            PhiShape::Drag | PhiShape::DragShear | PhiShape::DragTurbulent | PhiShape::Tidal
+        )
+    }
+
+    /// True when all 36 numbers of Φ vary, so the full `X` and `Y` are stored too
+    /// ([`TidalBlock`]).
+    pub fn full(self) -> bool {
+        matches!(self, PhiShape::DragTurbulent | PhiShape::Tidal)
     }
 }
 
@@ -279,7 +300,7 @@ impl PhiBlock {
 }
 
 /// The full position–position and velocity–position blocks of [`LANES`] slots under
-/// self-gravity ([`PhiShape::Tidal`]), kept apart from [`PhiBlock`] so that the field shapes'
+/// self-gravity ([`PhiShape::Tidal`]) or turbulence ([`PhiShape::DragTurbulent`]), kept apart from [`PhiBlock`] so that the field shapes'
 /// blocks stay 24 lane arrays (measured: with all 36 in one block the large fountain's cull
 /// phase, which reads Φ of every cluster, was 11 % slower).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -303,7 +324,8 @@ impl TidalBlock {
 pub struct PhiStore {
     /// Slot `c` is lane `c % LANES` of block `c / LANES`.
     pub blocks: Vec<PhiBlock>,
-    /// Under [`PhiShape::Tidal`], the same slots' full `X` and `Y` (empty otherwise).
+    /// Under [`PhiShape::Tidal`] and [`PhiShape::DragTurbulent`], the same slots' full `X` and
+    /// `Y` (empty otherwise).
     pub tidal: Vec<TidalBlock>,
 }
 
@@ -312,7 +334,7 @@ impl PhiStore {
     pub(crate) fn push(&mut self, shape: PhiShape, slot: usize) {
         if shape.stored() && slot.is_multiple_of(LANES) {
             self.blocks.push(PhiBlock::IDENTITY);
-            if shape == PhiShape::Tidal {
+            if shape.full() {
                 self.tidal.push(TidalBlock::ZERO);
             }
         }
@@ -333,7 +355,7 @@ impl PhiStore {
             b.x[a][l] = 0.0;
             b.y[a][l] = 0.0;
         }
-        if shape == PhiShape::Tidal {
+        if shape.full() {
             let t = &mut self.tidal[c / LANES];
             for k in 0..9 {
                 t.x[k][l] = 0.0;
@@ -348,7 +370,7 @@ impl PhiStore {
         match shape {
             PhiShape::Identity => Phi::IDENTITY,
             PhiShape::Drift => Phi::drift(tau),
-            PhiShape::Drag | PhiShape::DragShear | PhiShape::Tidal => {
+            PhiShape::Drag | PhiShape::DragShear | PhiShape::DragTurbulent | PhiShape::Tidal => {
                 let (b, l) = (&self.blocks[c / LANES], c % LANES);
                 let m = |e: &[Lanes; 9]| -> [[f64; 3]; 3] {
                     std::array::from_fn(|r| std::array::from_fn(|k| f64::from(e[3 * r + k][l])))
@@ -366,7 +388,7 @@ impl PhiStore {
                             phi.y[r][1] = f64::from(b.y[r][l]);
                         }
                     }
-                    PhiShape::Tidal => {
+                    PhiShape::Tidal | PhiShape::DragTurbulent => {
                         let t = &self.tidal[c / LANES];
                         phi.x = m(&t.x);
                         phi.y = m(&t.y);
@@ -404,7 +426,10 @@ impl PhiStore {
                     #[inline(always)]
                     || advance_block::<true>(b, kernel, centre, velocity, start, m, dt),
                 ),
-                PhiShape::Identity | PhiShape::Drift | PhiShape::Tidal => {}
+                PhiShape::Identity
+                | PhiShape::Drift
+                | PhiShape::DragTurbulent
+                | PhiShape::Tidal => {}
             }
         };
         if !matches!(shape, PhiShape::Drag | PhiShape::DragShear) {
@@ -416,6 +441,54 @@ impl PhiStore {
             self.blocks.par_iter_mut().enumerate().for_each(run);
         }
     }
+    /// Under turbulence ([`PhiShape::DragTurbulent`]): advances every slot's Φ as
+    /// [`PhiStore::advance`] does and then the centres themselves, with the wind that Φ's
+    /// update evaluated at each centre (the noise is most of a cluster-step's cost: evaluated
+    /// once, not again by the centres' kernel). The wind is evaluated at the centre rounded to
+    /// `f32`, as the particles' kernel evaluates it; the centre's step is in `f64`. Blocks are
+    /// independent: in parallel above [`TURBULENT_PAR_MIN`] slots.
+    pub(crate) fn advance_turbulent(
+        &mut self,
+        kernel: &Kernel<f32>,
+        centre_kernel: &Kernel<f64>,
+        centre: &mut [Vec<f64>; 3],
+        velocity: &mut [Vec<f64>; 3],
+        dt: f64,
+    ) {
+        let Some(tk) = kernel.turbulence.as_ref() else {
+            return;
+        };
+        let n = centre[0].len();
+        let [cx, cy, cz] = centre;
+        let [vx, vy, vz] = velocity;
+        // One work item per Φ block: its eight slots' centre and velocity lanes.
+        let slots = cx
+            .chunks_mut(LANES)
+            .zip(cy.chunks_mut(LANES))
+            .zip(cz.chunks_mut(LANES))
+            .zip(vx.chunks_mut(LANES))
+            .zip(vy.chunks_mut(LANES))
+            .zip(vz.chunks_mut(LANES))
+            .map(|(((((x, y), z), u), v), w)| [x, y, z, u, v, w]);
+        let run = |((b, t), s): ((&mut PhiBlock, &mut TidalBlock), [&mut [f64]; 6])| {
+            vectorised(
+                #[inline(always)]
+                || advance_block_turbulent(b, t, kernel, centre_kernel, tk, s, dt),
+            )
+        };
+        let items: Vec<_> = self
+            .blocks
+            .iter_mut()
+            .zip(self.tidal.iter_mut())
+            .zip(slots)
+            .collect();
+        if n < TURBULENT_PAR_MIN {
+            items.into_iter().for_each(run);
+        } else {
+            items.into_par_iter().for_each(run);
+        }
+    }
+
     /// The variational half-kick of [`PhiShape::Tidal`]: with each slot's tidal tensor `T`
     /// (components xx, yy, zz, xy, xz, yz per slot, [`crate::dynamics::gravity::tidal`]),
     /// `Y += h·T·(I + X)` and `V += h·T·P`, the derivative of `v += h·a(x)`.
@@ -567,6 +640,88 @@ fn advance_block<const SHEAR: bool>(
     }
 }
 
+/// [`PhiStore::advance_turbulent`] on one block: lanes `0..m` are the slots of `s` (centre
+/// xyz, velocity xyz; the tail lanes of the last block advance from the origin at rest,
+/// harmless and branch-free). The wind and its Jacobian `W` at each lane's centre (the noise
+/// with Hessians, SIMD across the lanes), then `A`, `C = (I − A)·W` and `J·Φ` as whole-lane
+/// operations, then the centres' `f64` step toward that wind. [`Kernel::jacobian_turbulent`]
+/// is the scalar reference (`tests/turbulence.rs`).
+#[inline(always)]
+fn advance_block_turbulent(
+    b: &mut PhiBlock,
+    tb: &mut TidalBlock,
+    kernel: &Kernel<f32>,
+    centre_kernel: &Kernel<f64>,
+    tk: &TurbulenceKernel<f32>,
+    s: [&mut [f64]; 6],
+    dt64: f64,
+) {
+    let dt = dt64 as f32;
+    let m = s[0].len();
+    let mut pos = [[0.0f32; LANES]; 3];
+    let mut vel = [[0.0f32; LANES]; 3];
+    for a in 0..3 {
+        for l in 0..m {
+            pos[a][l] = s[a][l] as f32;
+            vel[a][l] = s[3 + a][l] as f32;
+        }
+    }
+    let (wl, wjl) = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
+    let w = wl.map(|x| x.0);
+    let wj = wjl.map(|r| r.map(|x| x.0));
+    // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated.
+    let [px, py, pz, vx, vy, vz] = s;
+    for l in 0..m {
+        let mut p = [px[l], py[l], pz[l]];
+        let mut v = [vx[l], vy[l], vz[l]];
+        let wind = [w[0][l], w[1][l], w[2][l]].map(f64::from);
+        centre_kernel.drag_step_toward(wind, &mut p, &mut v, dt64);
+        (px[l], py[l], pz[l]) = (p[0], p[1], p[2]);
+        (vx[l], vy[l], vz[l]) = (v[0], v[1], v[2]);
+    }
+    let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
+    let s: Lanes =
+        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
+    let kdt = kernel.k * dt;
+    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
+    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
+    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
+    let a: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
+        std::array::from_fn(|k| {
+            let id = if r == k { 1.0 } else { 0.0 };
+            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
+        })
+    });
+    // C = W − A·W.
+    let c: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
+        std::array::from_fn(|k| {
+            let mut x = wj[r][k];
+            for j in 0..3 {
+                x = sub(x, mul(a[r][j], wj[j][k]));
+            }
+            x
+        })
+    });
+    // Y' = C·(I + X) + A·Y, V' = C·P + A·V, X' = X + dt·Y', P' = P + dt·V'.
+    let (xm, ym, pm, vm) = (tb.x, tb.y, b.p, b.v);
+    for row in 0..3 {
+        for k in 0..3 {
+            let mut y = c[row][k];
+            let mut v = splat(0.0);
+            for j in 0..3 {
+                y = add(y, mul(c[row][j], xm[3 * j + k]));
+                y = add(y, mul(a[row][j], ym[3 * j + k]));
+                v = add(v, mul(c[row][j], pm[3 * j + k]));
+                v = add(v, mul(a[row][j], vm[3 * j + k]));
+            }
+            tb.y[3 * row + k] = y;
+            b.v[3 * row + k] = v;
+            tb.x[3 * row + k] = add(xm[3 * row + k], scale(dt, y));
+            b.p[3 * row + k] = add(pm[3 * row + k], scale(dt, v));
+        }
+    }
+}
+
 /// Slots advanced together by [`PhiStore`]'s update: eight `f32` lanes (one AVX2 register).
 pub const LANES: usize = 8;
 
@@ -639,8 +794,8 @@ fn jacobian_lanes<const SHEAR: bool>(
     (a, c)
 }
 
-/// Φ of a cluster whose centre starts at `(p, v)` and takes `steps` steps of `dt` under
-/// `forces`: the same update the clusters' blocks get, for one cluster (tests compare it with
+/// Φ of a cluster whose centre starts at `(p, v)` at time 0 and takes `steps` steps of `dt`
+/// under `forces`: the same update the clusters' blocks get, for one cluster (tests compare it with
 /// finite differences of the integrator; a user can inspect how a spray spreads).
 ///
 /// ```
@@ -656,22 +811,20 @@ pub fn flow(forces: &FieldForces, p: [f64; 3], v: [f64; 3], dt: f64, steps: usiz
     let shape = PhiShape::of(MotionModel::Linear, forces);
     let mut store = PhiStore::default();
     store.push(shape, 0);
-    let (k32, k64) = (forces.kernel::<f32>(), forces.kernel::<f64>());
     let (mut centre, mut velocity) = (p.map(|x| vec![x]), v.map(|x| vec![x]));
     let drag = forces.shape();
-    for _ in 0..steps {
+    for step in 0..steps {
+        let t = dt * step as f64;
+        let (k32, k64) = (forces.kernel_at::<f32>(t), forces.kernel_at::<f64>(t));
+        if shape == PhiShape::DragTurbulent {
+            // Φ and the centre together, as the clusters advance.
+            store.advance_turbulent(&k32, &k64, &mut centre, &mut velocity, dt);
+            continue;
+        }
         store.advance(shape, &k32, &centre, &velocity, dt);
-        let mut pos = [centre[0][0], centre[1][0], centre[2][0]];
-        let mut vel = [velocity[0][0], velocity[1][0], velocity[2][0]];
-        match drag {
-            (true, true) => k64.advance::<true, true>(&mut pos, &mut vel, dt),
-            (true, false) => k64.advance::<true, false>(&mut pos, &mut vel, dt),
-            _ => k64.advance::<false, false>(&mut pos, &mut vel, dt),
-        }
-        for a in 0..3 {
-            centre[a][0] = pos[a];
-            velocity[a][0] = vel[a];
-        }
+        let [cx, cy, cz] = &mut centre;
+        let [vx, vy, vz] = &mut velocity;
+        k64.advance_all_portable(drag, [cx, cy, cz, vx, vy, vz], dt);
     }
     store.get(shape, 0, dt * steps as f64)
 }

@@ -19,6 +19,7 @@ fn the_example_files_are_the_built_in_scenes() {
     for (name, kind) in [
         ("fountain", FieldKind::Fountain),
         ("cones", FieldKind::Cones),
+        ("storm", FieldKind::Storm),
     ] {
         assert_eq!(example(name), dump(name).unwrap(), "{name}.toml is stale");
         let loaded = SceneFile::parse(&example(name), name).unwrap();
@@ -89,6 +90,47 @@ fn an_out_of_range_value_is_named_with_its_line() {
     bad(&text, "rate", line_of(&text, "rate = -5.0"), "-5");
     let text = edited("dt = 0.016666668", "dt = -0.01");
     bad(&text, "dt", line_of(&text, "dt = -0.01"), "finite and > 0");
+}
+
+#[test]
+fn a_bad_turbulent_wind_or_emission_volume_is_named_with_its_line() {
+    let storm = example("storm");
+    let edit = |from: &str, to: &str| {
+        assert!(storm.contains(from), "{from:?} is in the storm's file");
+        storm.replacen(from, to, 1)
+    };
+    let text = edit("length_scale = 128.0", "length_scale = -1.0");
+    bad(
+        &text,
+        "length_scale",
+        line_of(&text, "length_scale = -1.0"),
+        "length scale must be > 0",
+    );
+    let text = edit("amplitude = 1.5", "amplitude = -2.0");
+    bad(
+        &text,
+        "amplitude",
+        line_of(&text, "amplitude = -2.0"),
+        ">= 0",
+    );
+    let text = edit("sweep = 30", "sweep = 0");
+    bad(
+        &text,
+        "sweep",
+        line_of(&text, "sweep = 0"),
+        "at least 1 step",
+    );
+    let text = edit("amplitude = 1.5", "amplitude = 1.5\ngustiness = 3.0");
+    bad(
+        &text,
+        "gustiness",
+        line_of(&text, "gustiness"),
+        "unknown field `gustiness`",
+    );
+    // Turbulence without drag: the air cannot move anything.
+    let text = edit("drag = 4.0\n", "");
+    let e = SceneFile::parse(&text, "bad.toml").unwrap_err().to_string();
+    assert!(e.contains("turbulence") && e.contains("needs drag"), "{e}");
 }
 
 #[test]

@@ -259,6 +259,65 @@ pub fn fountain(
     field_from(&source, sizes, seconds, budget_ms, camera, dir)
 }
 
+/// `slod compare storm`: the storm (snow in turbulent wind, issue 19) at `scale`, every
+/// setting side by side as [`fountain()`] runs them; the snapshots draw each particle's
+/// streak over its last [`STREAK_STEPS`] steps, which shows the gusts.
+#[allow(clippy::too_many_arguments)]
+pub fn storm(
+    sizes: &[u32],
+    seconds: f64,
+    scale: Scale,
+    seed: u64,
+    split_rule: SplitRule,
+    budget_ms: Option<f64>,
+    camera: Option<CameraPath>,
+    dir: &Path,
+) -> Result<Report> {
+    let build = move |k: u32, model: MotionModel| {
+        crate::scene::storm::storm(&crate::scene::storm::StormConfig {
+            scale,
+            seed,
+            max_cluster: k,
+            model,
+            split_rule,
+            ..Default::default()
+        })
+    };
+    let source = FieldSource {
+        framing: super::scenes::storm_framing(),
+        build: Box::new(build),
+    };
+    field_from(&source, sizes, seconds, budget_ms, camera, dir)
+}
+
+/// Steps over which the snapshots of a scene with a turbulent wind draw each particle's streak
+/// (0.75 s at 60 steps a second).
+pub const STREAK_STEPS: usize = 45;
+
+/// Most streaks a snapshot panel draws (every n-th particle's above it, so the picture stays
+/// legible and quick to draw).
+const STREAKS_MAX: usize = 60_000;
+
+/// Positions `earlier` (matched by id) for the particles of `now`, in `now`'s order; NaN for
+/// particles born since.
+fn trail_of(now: &Particles, earlier: &Particles) -> [Vec<f32>; 2] {
+    let at: std::collections::HashMap<ParticleId, (f32, f32)> = (0..earlier.len())
+        .map(|i| (earlier.id[i], (earlier.pos[0][i], earlier.pos[1][i])))
+        .collect();
+    let every = now.len().div_ceil(STREAKS_MAX).max(1);
+    let mut out = [Vec::with_capacity(now.len()), Vec::with_capacity(now.len())];
+    for i in 0..now.len() {
+        let p = at
+            .get(&now.id[i])
+            .filter(|_| i % every == 0)
+            .copied()
+            .unwrap_or((f32::NAN, f32::NAN));
+        out[0].push(p.0);
+        out[1].push(p.1);
+    }
+    out
+}
+
 /// Where a field comparison's scenes come from: its framing, and the scene at a maximum
 /// cluster size under a motion model.
 pub struct FieldSource<'a> {
@@ -402,6 +461,17 @@ pub fn field_from(
     }
     let steps = (seconds / f64::from(base.dt)).round().max(1.0) as usize;
     let n = sims.len();
+    // Streaks (turbulent scenes): the pictured runs' particles STREAK_STEPS before the end.
+    let pictured: Vec<usize> = shown(sizes)
+        .map(|i| {
+            let mut v = vec![0];
+            v.extend((0..MODELS.len()).map(|m| 1 + m * sizes.len() + i));
+            v.push(1 + MODELS.len() * sizes.len() + i);
+            v
+        })
+        .unwrap_or_else(|| vec![0]);
+    let streaks = base.forces.turbulence.is_some() && steps > STREAK_STEPS;
+    let mut earlier: Vec<Option<Particles>> = (0..n).map(|_| None).collect();
     let mut popping: Vec<Option<Popping>> = (0..n).map(|_| camera.map(Popping::new)).collect();
     let mut costs = vec![ItemCosts::default(); n];
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
@@ -417,6 +487,11 @@ pub fn field_from(
                 p.observe(sim);
             }
             t.record(sim, &mut out);
+            if streaks && t.step.len() == steps - STREAK_STEPS && pictured.contains(&j) {
+                let mut p = Particles::default();
+                sim.snapshot(&mut p);
+                earlier[j] = Some(p);
+            }
             let extract_ms = t.extract.last().copied().unwrap_or(0.0);
             costs[j].add(sim, extract_ms, &out, &base.colliders);
             Ok(())
@@ -552,7 +627,14 @@ pub fn field_from(
             &finals[1 + MODELS.len() * sizes.len() + i].pos,
         )
     });
-    let panels = snapshot_panels(reference_panel, shown_runs, "particle");
+    let mut panels = snapshot_panels(reference_panel, shown_runs, "particle");
+    let trails: Vec<Option<[Vec<f32>; 2]>> = pictured
+        .iter()
+        .map(|&j| earlier[j].as_ref().map(|e| trail_of(&finals[j], e)))
+        .collect();
+    for (panel, trail) in panels.iter_mut().zip(&trails) {
+        panel.trail = trail.as_ref().map(|[x, y]| (&x[..], &y[..]));
+    }
     plot::snapshots(&dir.join("snapshots.png"), &framing.view, "m", &panels)?;
     Ok(report)
 }

@@ -14,7 +14,7 @@ pub mod profile;
 pub mod run;
 pub mod scenes;
 
-pub use fountain::{field_from, fountain, FieldSource};
+pub use fountain::{field_from, fountain, storm, FieldSource, STREAK_STEPS};
 pub use nbody::{demo_galaxy, nbody, nbody_from, NbodySource};
 
 use crate::metrics::density_error;
@@ -27,24 +27,28 @@ use crate::Result;
 use std::path::Path;
 use std::time::Instant;
 
-/// `slod demo`: [`fountain()`] at paper scale for 15 s and [`nbody()`] on a 10,000-star galaxy
-/// for 4 time units, every setting side by side; prints a table per scene and writes the
-/// pictures under `out`.
+/// `slod demo`: [`fountain()`] at paper scale for 15 s, [`storm()`] at paper scale for 10 s
+/// and [`nbody()`] on a 10,000-star galaxy for 4 time units, every setting side by side;
+/// prints a table per scene and writes the pictures under `out`.
 pub fn demo(out: &Path) -> Result<()> {
     let sizes = [8, 16, 32, 64];
     let t = Instant::now();
-    println!("slod demo: the fountain (paper scale, 15 s) and a 10,000-star galaxy (4 time units), every setting side by side");
+    println!("slod demo: the fountain (paper scale, 15 s), the storm (paper scale, 10 s) and a 10,000-star galaxy (4 time units), every setting side by side");
     let dir = out.join("fountain");
     let scale = crate::scene::fountain::Scale::Paper;
     let rule = crate::motion::SplitRule::default();
     let f = fountain(false, &sizes, 15.0, scale, 1, rule, None, None, &dir)?;
     print(&f, &dir);
+    let dir = out.join("storm");
+    let s = storm(&sizes, 10.0, scale, 1, rule, None, None, &dir)?;
+    print(&s, &dir);
     let dir = out.join("galaxy");
     let g = nbody(&demo_galaxy(1), &sizes, 4.0, 0, None, &dir)?;
     print(&g, &dir);
     println!(
-        "\ndemo finished in {:.0} s; pictures in {}/fountain and {}/galaxy",
+        "\ndemo finished in {:.0} s; pictures in {}/fountain, {}/storm and {}/galaxy",
         t.elapsed().as_secs_f64(),
+        out.display(),
         out.display(),
         out.display()
     );
@@ -318,6 +322,7 @@ pub(crate) fn snapshot_panels<'a>(
         x: &p[0],
         y: &p[1],
         cluster,
+        trail: None,
     };
     let mut panels = vec![panel(reference.0, reference.1, None)];
     if let Some((k, runs, sub)) = shown {

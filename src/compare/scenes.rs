@@ -1,5 +1,5 @@
-//! The scenes `slod run` and `slod compare` build from command-line knobs: the fountain and
-//! the cones from [`FieldArgs`], the galaxy and the Plummer sphere from [`SceneArgs`], and the
+//! The scenes `slod run` and `slod compare` build from command-line knobs: the fountain, the
+//! cones and the storm from [`FieldArgs`], the galaxy and the Plummer sphere from [`SceneArgs`], and the
 //! gravity solver.
 
 use crate::dynamics::gravity::{BarnesHut, DirectSum, Gravity};
@@ -9,6 +9,7 @@ use crate::scene::cones::{cones, ConesConfig};
 use crate::scene::fountain::{fountain, FountainConfig, Scale};
 use crate::scene::galaxy::{galaxy, GalaxyConfig};
 use crate::scene::plummer::{plummer, PlummerConfig};
+use crate::scene::storm::{storm, StormConfig};
 use crate::scene::{NbodyScene, Scene};
 use glam::Vec3;
 
@@ -35,6 +36,14 @@ pub fn cones_framing() -> Framing {
     Framing {
         name: "cones",
         view: Aabb::new(Vec3::new(-5.0, 0.0, -3.0), Vec3::new(5.0, 6.0, 3.0)),
+    }
+}
+
+/// The storm's framing ([`crate::scene::storm::view`]).
+pub fn storm_framing() -> Framing {
+    Framing {
+        name: "storm",
+        view: crate::scene::storm::view(),
     }
 }
 
@@ -177,6 +186,8 @@ pub enum FieldKind {
     Fountain,
     /// Two streams falling on two cones (Fig. 7).
     Cones,
+    /// Snow in turbulent wind (issue 19).
+    Storm,
 }
 
 /// Field scene knobs the command line sets.
@@ -224,11 +235,24 @@ pub fn field_framing(kind: FieldKind) -> Framing {
     match kind {
         FieldKind::Fountain => fountain_framing(),
         FieldKind::Cones => cones_framing(),
+        FieldKind::Storm => storm_framing(),
     }
 }
 
 /// The field scene for `a`.
 pub fn field_scene(a: &FieldArgs) -> crate::Result<Scene> {
+    if a.kind == FieldKind::Storm {
+        let d = StormConfig::default();
+        return storm(&StormConfig {
+            scale: a.scale,
+            seed: a.seed,
+            max_cluster: a.max_cluster,
+            model: a.model,
+            split_rule: a.split_rule,
+            cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
+            ..d
+        });
+    }
     if a.kind == FieldKind::Cones {
         let d = ConesConfig::default();
         return cones(&ConesConfig {
@@ -263,11 +287,11 @@ pub fn dump(name: &str) -> crate::Result<String> {
     use crate::scene::file::SceneFile;
     use toml::Spanned;
     let file = match name {
-        "fountain" | "cones" => {
-            let kind = if name == "cones" {
-                FieldKind::Cones
-            } else {
-                FieldKind::Fountain
+        "fountain" | "cones" | "storm" => {
+            let kind = match name {
+                "cones" => FieldKind::Cones,
+                "storm" => FieldKind::Storm,
+                _ => FieldKind::Fountain,
             };
             let scene = field_scene(&FieldArgs::new(kind))?;
             SceneFile::of_field(name, &scene, 15.0, field_framing(kind).view)
@@ -299,7 +323,7 @@ pub fn dump(name: &str) -> crate::Result<String> {
             return Err(crate::SlodError::BadChoice {
                 name: "scene",
                 value: name.into(),
-                choices: "fountain, cones, galaxy, plummer",
+                choices: "fountain, cones, storm, galaxy, plummer",
             })
         }
     };

@@ -1,6 +1,7 @@
-//! Field forces (§6.1): gravity, quadratic air drag and a light, spatially varying wind. Each is
-//! optional, so a scene models only what it needs, and the kernel is specialised on which are
-//! present (const generics), so an absent force costs nothing.
+//! Field forces (§6.1): gravity, quadratic air drag, a light, spatially varying wind and a
+//! turbulent one ([`crate::dynamics::turbulence`], the `storm` scene). Each is optional, so a
+//! scene models only what it needs, and the kernel is specialised on which are present (const
+//! generics, and one dispatch on turbulence per pass), so an absent force costs nothing.
 //!
 //! **Integrator.** Semi-implicit (symplectic) Euler with linearly implicit drag:
 //! `u = v − w(p)`, `v' = w + (u + g·dt) / (1 + k·|u|·dt)`, `p' = p + v'·dt`. Gravity alone is
@@ -12,6 +13,8 @@
 //! `k·|u|·dt > 2`. It is first order, as every per-particle game integrator is; the error
 //! metrics compare SLOD with the baseline run by this same integrator.
 
+use crate::dynamics::noise::{by_axis, Lane, LANES};
+use crate::dynamics::turbulence::{Turbulence, TurbulenceKernel};
 use crate::error::{finite, finite3, Result};
 use glam::Vec3;
 use std::ops::{Add, Div, Mul, Sub};
@@ -23,19 +26,67 @@ pub trait Real:
     + Sub<Output = Self>
     + Mul<Output = Self>
     + Div<Output = Self>
+    + PartialOrd
     + Send
     + Sync
 {
     /// Conversion from the parameters' `f32`.
     fn of(x: f32) -> Self;
+    /// Conversion from an `f64` constant (rounded for `f32`).
+    fn of_f64(x: f64) -> Self;
+    /// Conversion from an integer (exact below 2²⁴ in `f32`).
+    fn of_i32(i: i32) -> Self;
+    /// Conversion to `f32` (rounded for `f64`).
+    fn to_f32(self) -> f32;
+    /// Truncation toward zero to an integer (saturating, NaN to 0, as Rust's `as`).
+    fn to_i32(self) -> i32;
+    /// The nearest integer (ties to even) by the magic-number trick: add `1.5·2^m` (`m` the
+    /// mantissa width) and read the low bits. Exact for |x| < 2²² (`f32`) or 2³¹ (`f64`);
+    /// outside, some integer, never undefined behaviour. Pure float addition and integer
+    /// subtraction, so it vectorises on every instruction set, where Rust's saturating `as`
+    /// is scalarised (a convert and two conditional moves a lane) and `floor` is a libm call
+    /// without SSE4.1.
+    fn round_i32(self) -> i32;
     /// Square root.
     fn sqrt(self) -> Self;
+}
+
+/// [`Real::round_i32`] for `f32`.
+#[inline(always)]
+fn round_magic_f32(x: f32) -> i32 {
+    ((x + 12_582_912.0).to_bits() as i32).wrapping_sub(0x4B40_0000)
+}
+
+/// [`Real::round_i32`] for `f64`.
+#[inline(always)]
+fn round_magic_f64(x: f64) -> i32 {
+    ((x + 6_755_399_441_055_744.0).to_bits() as i64).wrapping_sub(0x4338_0000_0000_0000) as i32
 }
 
 impl Real for f32 {
     #[inline(always)]
     fn of(x: f32) -> Self {
         x
+    }
+    #[inline(always)]
+    fn of_f64(x: f64) -> Self {
+        x as f32
+    }
+    #[inline(always)]
+    fn of_i32(i: i32) -> Self {
+        i as f32
+    }
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+    #[inline(always)]
+    fn to_i32(self) -> i32 {
+        self as i32
+    }
+    #[inline(always)]
+    fn round_i32(self) -> i32 {
+        round_magic_f32(self)
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
@@ -47,6 +98,26 @@ impl Real for f64 {
     #[inline(always)]
     fn of(x: f32) -> Self {
         f64::from(x)
+    }
+    #[inline(always)]
+    fn of_f64(x: f64) -> Self {
+        x
+    }
+    #[inline(always)]
+    fn of_i32(i: i32) -> Self {
+        f64::from(i)
+    }
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+    #[inline(always)]
+    fn to_i32(self) -> i32 {
+        self as i32
+    }
+    #[inline(always)]
+    fn round_i32(self) -> i32 {
+        round_magic_f64(self)
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
@@ -74,6 +145,10 @@ pub struct FieldForces {
     pub drag: Option<f32>,
     /// Wind; only meaningful with drag (the air moves the particles through drag).
     pub wind: Option<Wind>,
+    /// Turbulent wind, added to [`FieldForces::wind`]; needs drag
+    /// ([`FieldForces::with_turbulence`]).
+    #[serde(default)]
+    pub turbulence: Option<Turbulence>,
 }
 
 impl FieldForces {
@@ -90,6 +165,29 @@ impl FieldForces {
             gravity,
             drag,
             wind,
+            turbulence: None,
+        };
+        f.validate()?;
+        Ok(f)
+    }
+
+    /// These forces with a turbulent wind added (checked: the wind's own ranges, and drag
+    /// must be present, since the air moves the particles only through drag).
+    ///
+    /// ```
+    /// use slod::dynamics::field::FieldForces;
+    /// use slod::dynamics::turbulence::Turbulence;
+    /// use glam::Vec3;
+    /// let storm = Turbulence::new(Vec3::new(4.0, 0.0, 0.0), 1.5, 40.0, 0.0, 1).unwrap();
+    /// let g = Vec3::new(0.0, -9.81, 0.0);
+    /// assert!(FieldForces::new(g, Some(4.0), None).unwrap().with_turbulence(storm).is_ok());
+    /// // Without drag the air cannot move anything: refused.
+    /// assert!(FieldForces::new(g, None, None).unwrap().with_turbulence(storm).is_err());
+    /// ```
+    pub fn with_turbulence(self, turbulence: Turbulence) -> Result<Self> {
+        let f = Self {
+            turbulence: Some(turbulence),
+            ..self
         };
         f.validate()?;
         Ok(f)
@@ -112,11 +210,27 @@ impl FieldForces {
             finite3("wind base", w.base)?;
             finite3("wind shear", w.shear)?;
         }
+        if let Some(t) = &self.turbulence {
+            t.validate()?;
+            if self.drag.is_none() {
+                return Err(crate::SlodError::BadParameter {
+                    name: "turbulence",
+                    value: f64::NAN,
+                    why: "a turbulent wind needs drag: the air moves particles only through it",
+                });
+            }
+        }
         Ok(())
     }
 
-    /// The kernel constants in precision `T`.
+    /// The kernel constants in precision `T` at time 0 ([`FieldForces::kernel_at`]).
     pub fn kernel<T: Real>(&self) -> Kernel<T> {
+        self.kernel_at(0.0)
+    }
+
+    /// The kernel constants in precision `T` for a step that starts at time `t` (only a
+    /// turbulent wind depends on it).
+    pub fn kernel_at<T: Real>(&self, t: f64) -> Kernel<T> {
         let w = self.wind.unwrap_or(Wind {
             base: Vec3::ZERO,
             shear: Vec3::ZERO,
@@ -126,6 +240,10 @@ impl FieldForces {
             k: T::of(self.drag.unwrap_or(0.0)),
             wind_base: w.base.to_array().map(T::of),
             wind_shear: w.shear.to_array().map(T::of),
+            turbulence: self
+                .turbulence
+                .filter(|_| self.drag.is_some())
+                .map(|tb| tb.kernel_at(t)),
         }
     }
 
@@ -145,9 +263,16 @@ pub struct Kernel<T> {
     pub(crate) k: T,
     pub(crate) wind_base: [T; 3],
     pub(crate) wind_shear: [T; 3],
+    /// The turbulent wind at the step's start, when there is one (drag present).
+    pub(crate) turbulence: Option<TurbulenceKernel<T>>,
 }
 
 impl<T: Real> Kernel<T> {
+    /// Does this kernel step in a turbulent wind (the costly path)?
+    pub fn is_turbulent(&self) -> bool {
+        self.turbulence.is_some()
+    }
+
     /// One integrator step of one body (see the module docs). Branch-free, so it vectorises
     /// when inlined into a loop over SoA lanes.
     #[inline(always)]
@@ -163,19 +288,146 @@ impl<T: Real> Kernel<T> {
             } else {
                 [T::of(0.0); 3]
             };
-            let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
-            let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-            let inv = T::of(1.0) / (T::of(1.0) + self.k * speed * dt);
-            for a in 0..3 {
-                v[a] = w[a] + (u[a] + self.g[a] * dt) * inv;
-                p[a] = p[a] + v[a] * dt;
-            }
+            self.drag_toward(w, p, v, dt);
         } else {
             for a in 0..3 {
                 v[a] = v[a] + self.g[a] * dt;
                 p[a] = p[a] + v[a] * dt;
             }
         }
+    }
+
+    /// The drag step toward the air's velocity `w` (see the module docs), for a caller that
+    /// has the wind already (the clusters' centres under turbulence, [`crate::motion`]).
+    #[inline(always)]
+    pub fn drag_step_toward(&self, w: [T; 3], p: &mut [T; 3], v: &mut [T; 3], dt: T) {
+        self.drag_toward(w, p, v, dt);
+    }
+
+    /// The drag step toward the air's velocity `w` at `p` (see the module docs).
+    #[inline(always)]
+    fn drag_toward(&self, w: [T; 3], p: &mut [T; 3], v: &mut [T; 3], dt: T) {
+        let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
+        let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        let inv = T::of(1.0) / (T::of(1.0) + self.k * speed * dt);
+        for a in 0..3 {
+            v[a] = w[a] + (u[a] + self.g[a] * dt) * inv;
+            p[a] = p[a] + v[a] * dt;
+        }
+    }
+
+    /// The air's velocity at [`LANES`] points under a turbulent wind: the wind
+    /// `base + shear·y` plus the turbulence, and with `JACOBIAN` its Jacobian `W = ∂w/∂p`
+    /// (row `i` is `∇w_i`). Whole-lane operations: SIMD across the points.
+    #[inline(always)]
+    pub fn turbulent_air<const JACOBIAN: bool>(
+        &self,
+        tk: &TurbulenceKernel<T>,
+        p: &[Lane<T>; 3],
+    ) -> ([Lane<T>; 3], [[Lane<T>; 3]; 3]) {
+        let (t, mut jac) = tk.wind::<JACOBIAN>(p);
+        let w = by_axis!(|a| Lane::splat(self.wind_base[a])
+            + Lane::splat(self.wind_shear[a]) * p[1]
+            + t[a]);
+        if JACOBIAN {
+            for (row, &s) in jac.iter_mut().zip(&self.wind_shear) {
+                row[1] = row[1] + Lane::splat(s);
+            }
+        }
+        (w, jac)
+    }
+
+    /// One integrator step of [`LANES`] bodies in a turbulent wind (drag present): the step of
+    /// [`Kernel::advance`] toward the local air's velocity, lane by lane.
+    #[inline(always)]
+    pub fn advance_turbulent_lanes(
+        &self,
+        tk: &TurbulenceKernel<T>,
+        p: &mut [Lane<T>; 3],
+        v: &mut [Lane<T>; 3],
+        dt: T,
+    ) {
+        let (w, _) = self.turbulent_air::<false>(tk, p);
+        let u: [Lane<T>; 3] = by_axis!(|a| v[a] - w[a]);
+        let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        let kdt = self.k * dt;
+        let mut inv = Lane::splat(T::of(1.0));
+        for l in 0..LANES {
+            inv.0[l] = T::of(1.0) / (T::of(1.0) + kdt * speed.0[l]);
+        }
+        let dtl = Lane::splat(dt);
+        for a in 0..3 {
+            v[a] = w[a] + (u[a] + Lane::splat(self.g[a] * dt)) * inv;
+            p[a] = p[a] + v[a] * dtl;
+        }
+    }
+
+    /// [`Kernel::advance_turbulent_lanes`] for one body (lane 0; the same bits as a lane of a
+    /// full call).
+    pub fn advance_turbulent(
+        &self,
+        tk: &TurbulenceKernel<T>,
+        p: &mut [T; 3],
+        v: &mut [T; 3],
+        dt: T,
+    ) {
+        let zero = Lane::splat(T::of(0.0));
+        let (mut pl, mut vl) = ([zero; 3], [zero; 3]);
+        for a in 0..3 {
+            pl[a].0[0] = p[a];
+            vl[a].0[0] = v[a];
+        }
+        self.advance_turbulent_lanes(tk, &mut pl, &mut vl, dt);
+        for a in 0..3 {
+            p[a] = pl[a].0[0];
+            v[a] = vl[a].0[0];
+        }
+    }
+
+    /// The Jacobian of one [`Kernel::advance_turbulent`] step at `(p, v)`: `A = ∂v'/∂v` as in
+    /// [`Kernel::jacobian`] and the full `C = ∂v'/∂p = (I − A)·W`, `W = ∂w/∂p` from the noise's
+    /// Hessians. The scalar reference of the clusters' Φ update under turbulence
+    /// ([`crate::motion`]).
+    pub fn jacobian_turbulent(
+        &self,
+        tk: &TurbulenceKernel<T>,
+        p: [T; 3],
+        v: [T; 3],
+        dt: T,
+    ) -> ([[T; 3]; 3], [[T; 3]; 3]) {
+        let zero = T::of(0.0);
+        let mut pl = [Lane::splat(zero); 3];
+        for a in 0..3 {
+            pl[a].0[0] = p[a];
+        }
+        let (wl, wjl) = self.turbulent_air::<true>(tk, &pl);
+        let w = wl.map(|x| x.0[0]);
+        let wj = wjl.map(|r| r.map(|x| x.0[0]));
+        let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
+        let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        let inv = T::of(1.0) / (T::of(1.0) + self.k * s * dt);
+        let f = if s > zero {
+            inv * self.k * dt / s
+        } else {
+            zero
+        };
+        let q: [T; 3] = std::array::from_fn(|a| u[a] + self.g[a] * dt);
+        let a: [[T; 3]; 3] = std::array::from_fn(|r| {
+            std::array::from_fn(|k| {
+                let id = if r == k { T::of(1.0) } else { zero };
+                inv * (id - f * q[r] * u[k])
+            })
+        });
+        let c = std::array::from_fn(|r| {
+            std::array::from_fn(|k| {
+                let mut x = wj[r][k];
+                for j in 0..3 {
+                    x = x - a[r][j] * wj[j][k];
+                }
+                x
+            })
+        });
+        (a, c)
     }
 
     /// The Jacobian of one [`Kernel::advance`] step at `(p, v)` (drag present): `A = ∂v'/∂v`
@@ -259,9 +511,38 @@ impl<T: Real> Kernel<T> {
         );
     }
 
+    /// [`Kernel::advance_lanes`] in a turbulent wind: [`LANES`] bodies at a time, loaded into
+    /// lane vectors (the tail's unused lanes at the origin, not written back), so the whole
+    /// curl and drag step are SIMD across bodies (no gathers: the noise's gradients come from
+    /// an integer hash, not a table).
+    #[inline(always)]
+    pub fn advance_lanes_turbulent(&self, tk: &TurbulenceKernel<T>, s: [&mut [T]; 6], dt: T) {
+        let n = s[0].len();
+        debug_assert!(s.iter().all(|c| c.len() == n));
+        let zero = Lane::splat(T::of(0.0));
+        let mut start = 0;
+        while start < n {
+            let m = LANES.min(n - start);
+            let (mut p, mut v) = ([zero; 3], [zero; 3]);
+            for a in 0..3 {
+                p[a].0[..m].copy_from_slice(&s[a][start..start + m]);
+                v[a].0[..m].copy_from_slice(&s[3 + a][start..start + m]);
+            }
+            self.advance_turbulent_lanes(tk, &mut p, &mut v, dt);
+            for a in 0..3 {
+                s[a][start..start + m].copy_from_slice(&p[a].0[..m]);
+                s[3 + a][start..start + m].copy_from_slice(&v[a].0[..m]);
+            }
+            start += m;
+        }
+    }
+
     /// [`Kernel::advance_all`] for the build's baseline instruction set.
     #[inline(always)]
     pub fn advance_all_portable(&self, shape: (bool, bool), s: [&mut [T]; 6], dt: T) {
+        if let (Some(tk), true) = (&self.turbulence, shape.0) {
+            return self.advance_lanes_turbulent(tk, s, dt);
+        }
         match shape {
             (true, true) => self.advance_lanes::<true, true>(s, dt),
             (true, false) => self.advance_lanes::<true, false>(s, dt),

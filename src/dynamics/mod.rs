@@ -4,6 +4,8 @@
 pub mod field;
 pub mod gravity;
 pub mod leapfrog;
+pub mod noise;
+pub mod turbulence;
 
 use rayon::prelude::*;
 
@@ -15,6 +17,14 @@ pub const CHUNK: usize = 4096;
 /// pool queues a job and parks the caller (several µs), which is the whole step at the paper's
 /// scale (~5,000 particles, ~10 µs a step).
 pub const PAR_MIN: usize = 16_384;
+
+/// [`PAR_MIN`] for the turbulent wind's kernel, whose element costs 20–50 times a plain field
+/// step's (three octaves of noise with derivatives): a few hundred µs of work pays for the
+/// hand-off to the pool at a tenth of the elements.
+pub const TURBULENT_PAR_MIN: usize = 2_048;
+
+/// [`CHUNK`] for the turbulent wind's kernel: as much work a chunk at a tenth of the elements.
+pub const TURBULENT_CHUNK: usize = 512;
 
 /// Runs `f` compiled for AVX2 where the CPU has it (checked at run time), else for the
 /// build's baseline (SSE2 on x86-64). For loops that LLVM vectorises by itself (the field
@@ -60,6 +70,17 @@ pub fn par_chunks6<T: Send, R: Send>(
     chunk: usize,
     f: impl Fn(usize, [&mut [T]; 6]) -> R + Sync + Send,
 ) -> Vec<R> {
+    par_chunks6_above(arrays, chunk, PAR_MIN, f)
+}
+
+/// [`par_chunks6`] in parallel from `par_min` elements on (a costlier element pays for the
+/// hand-off to the pool sooner: [`TURBULENT_PAR_MIN`]).
+pub fn par_chunks6_above<T: Send, R: Send>(
+    arrays: [&mut [T]; 6],
+    chunk: usize,
+    par_min: usize,
+    f: impl Fn(usize, [&mut [T]; 6]) -> R + Sync + Send,
+) -> Vec<R> {
     let len = arrays[0].len();
     debug_assert!(arrays.iter().all(|a| a.len() == len));
     let mut rest = arrays;
@@ -77,7 +98,7 @@ pub fn par_chunks6<T: Send, R: Send>(
         start += n;
     }
     // Same chunks either way, so results do not depend on the path taken.
-    if len < PAR_MIN {
+    if len < par_min {
         work.into_iter().map(|(i, c)| f(i, c)).collect()
     } else {
         work.into_par_iter().map(|(i, c)| f(i, c)).collect()

@@ -469,6 +469,9 @@ pub struct Panel<'a> {
     pub y: &'a [f32],
     /// Cluster of each particle; `None` draws every particle in one colour.
     pub cluster: Option<&'a [u32]>,
+    /// Each particle's position some steps earlier (x, y; NaN: none), drawn as a streak to
+    /// where it is now.
+    pub trail: Option<(&'a [f32], &'a [f32])>,
 }
 
 /// The panels side by side over the view rectangle, one pixel a particle.
@@ -497,19 +500,31 @@ pub fn snapshots(path: &Path, view: &Aabb, unit: &str, panels: &[Panel]) -> Res 
                 .label_style(("sans-serif", 14))
                 .axis_desc_style(("sans-serif", 16))
                 .draw()?;
+            let hue = |i: usize| match p.cluster {
+                Some(cl) => {
+                    let h = (cl[i].wrapping_mul(2_654_435_761) >> 8) as f64 / f64::from(1u32 << 24);
+                    HSLColor(h, 0.75, 0.45).to_rgba()
+                }
+                None => RGBColor(20, 60, 140).to_rgba(),
+            };
+            if let Some((tx, ty)) = p.trail {
+                // Streaks first, faint, under the dots.
+                chart.draw_series(
+                    (0..p.x.len())
+                        .filter(|&i| tx[i].is_finite() && ty[i].is_finite())
+                        .map(|i| {
+                            let from = (f64::from(tx[i]), f64::from(ty[i]));
+                            let to = (f64::from(p.x[i]), f64::from(p.y[i]));
+                            PathElement::new(vec![from, to], hue(i).mix(0.35))
+                        }),
+                )?;
+            }
             // One pixel a particle for large counts, a 3-pixel dot below 50,000 so that sparse
             // scenes stay visible.
             let dot = p.x.len() < 50_000;
             chart.draw_series((0..p.x.len()).map(|i| {
-                let c = match p.cluster {
-                    // A fixed scramble of the cluster slot picks a hue: neighbours differ.
-                    Some(cl) => {
-                        let h =
-                            (cl[i].wrapping_mul(2_654_435_761) >> 8) as f64 / f64::from(1u32 << 24);
-                        HSLColor(h, 0.75, 0.45).to_rgba()
-                    }
-                    None => RGBColor(20, 60, 140).to_rgba(),
-                };
+                // A fixed scramble of the cluster slot picks a hue: neighbours differ.
+                let c = hue(i);
                 let at = (f64::from(p.x[i]), f64::from(p.y[i]));
                 if dot {
                     EmptyElement::at(at) + Circle::new((0, 0), 1, c.filled())

@@ -13,7 +13,8 @@
 
 use crate::collider::{Collider, Shape};
 use crate::dynamics::field::{FieldForces, Wind};
-use crate::emitter::{Emitter, EmitterSpec};
+use crate::dynamics::turbulence::Turbulence;
+use crate::emitter::{EmissionVolume, Emitter, EmitterSpec};
 use crate::error::{Result, SlodError};
 use crate::governor::Policy;
 use crate::motion::{MotionModel, SplitRule};
@@ -103,6 +104,9 @@ pub struct ForcesFile {
     pub drag: Option<f32>,
     /// Wind `base + shear·y` (with drag).
     pub wind: Option<Wind>,
+    /// A turbulent wind, `{ mean, amplitude, length_scale, evolution, seed }` (with drag;
+    /// added to `wind`).
+    pub turbulence: Option<Turbulence>,
 }
 
 /// `[[field.emitters]]`: an emitter's spec and its random stream.
@@ -132,6 +136,8 @@ pub struct EmitterFile {
     pub start: f64,
     /// The random stream (any number; the same number gives the same particles).
     pub stream: u32,
+    /// Births over a box around `position`, `{ half_extent, sweep }`, instead of at it.
+    pub volume: Option<EmissionVolume>,
 }
 
 /// `[[field.rois]]`: a region of interest and its partition parameters (§4.1).
@@ -280,6 +286,10 @@ impl SceneFile {
         let ff = f.get_ref();
         let forces = ff.forces.get_ref();
         let forces = FieldForces::new(forces.gravity, forces.drag, forces.wind)
+            .and_then(|f| match forces.turbulence {
+                Some(t) => f.with_turbulence(t),
+                None => Ok(f),
+            })
             .map_err(|e| fail(ff.forces.span(), e))?;
         let mut emitters = Vec::with_capacity(ff.emitters.len());
         for e in &ff.emitters {
@@ -327,6 +337,7 @@ impl SceneFile {
                 gravity: scene.forces.gravity,
                 drag: scene.forces.drag,
                 wind: scene.forces.wind,
+                turbulence: scene.forces.turbulence,
             }),
             emitters: scene
                 .emitters
@@ -385,6 +396,7 @@ impl EmitterFile {
             mass: s.mass,
             start: s.start,
             stream: e.stream(),
+            volume: e.volume(),
         }
     }
 
@@ -401,7 +413,11 @@ impl EmitterFile {
             mass: self.mass,
             start: self.start,
         };
-        Emitter::with_stream(spec, self.stream)
+        let e = Emitter::with_stream(spec, self.stream)?;
+        match self.volume {
+            Some(v) => e.with_volume(v),
+            None => Ok(e),
+        }
     }
 }
 

@@ -12,6 +12,7 @@ pub mod file;
 pub mod fountain;
 pub mod galaxy;
 pub mod plummer;
+pub mod storm;
 
 use crate::collider::Collider;
 use crate::dynamics::field::FieldForces;

@@ -265,6 +265,46 @@ fn fill_frames(clusters: &Clusters, base: usize, frames: &mut Vec<Run>) {
                         f.1[a] = row.map(|x| x as f32);
                     }
                 }
+                PhiShape::DragTurbulent => {
+                    // Every entry of Φ varies: rows of the full X, P (or Y, V), read from the
+                    // lanes in `Phi::apply`'s order.
+                    let (blk, l) = (&clusters.phi.blocks[c / LANES], c % LANES);
+                    let tb = &clusters.phi.tidal[c / LANES];
+                    let (left, right) = if vel {
+                        (&tb.y, &blk.v)
+                    } else {
+                        (&tb.x, &blk.p)
+                    };
+                    for a in 0..3 {
+                        let x = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(left[e][l]));
+                        let r = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(right[e][l]));
+                        // Φ·bias, row `base + a`, summed as `Phi::apply` sums it.
+                        let dev = if vel {
+                            x[0] * bias[0]
+                                + x[1] * bias[1]
+                                + x[2] * bias[2]
+                                + r[0] * bias[3]
+                                + r[1] * bias[4]
+                                + r[2] * bias[5]
+                        } else {
+                            bias[a]
+                                + x[0] * bias[0]
+                                + x[1] * bias[1]
+                                + x[2] * bias[2]
+                                + r[0] * bias[3]
+                                + r[1] * bias[4]
+                                + r[2] * bias[5]
+                        };
+                        f.0[a] = (centre[a][c] + dev) as f32;
+                        let mut row = [0.0f64; 6];
+                        row[..3].copy_from_slice(&x);
+                        if !vel {
+                            row[a] += 1.0;
+                        }
+                        row[3..].copy_from_slice(&r);
+                        f.1[a] = row.map(|x| x as f32);
+                    }
+                }
                 PhiShape::Drift | PhiShape::Tidal => *f = frame_rows(clusters, c as u32, base),
             }
         }

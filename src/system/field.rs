@@ -727,6 +727,22 @@ impl SlodSim {
                         *m = u8::from((md[c] <= t) | (low < floor));
                     }
                 }
+                PhiShape::DragTurbulent => {
+                    // Φ's full height row: X[y,:] on the position offsets (plus the identity's
+                    // 1), P[y,:] on the velocity offsets.
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
+                        let x = &phi.tidal[c / LANES].x;
+                        let low = cy[c]
+                            + low_dev(c, 0, f64::from(x[3][l]))
+                            + low_dev(c, 1, 1.0 + f64::from(x[4][l]))
+                            + low_dev(c, 2, f64::from(x[5][l]))
+                            + low_dev(c, 3, f64::from(blk.p[3][l]))
+                            + low_dev(c, 4, f64::from(blk.p[4][l]))
+                            + low_dev(c, 5, f64::from(blk.p[5][l]));
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
                 PhiShape::Tidal => {
                     // Self-gravity has no floor or deaths in the field kernel's sense; the
                     // general bound keeps the test right should a scene mix them.
@@ -784,7 +800,7 @@ impl SlodSim {
     }
 
     fn dynamics(&mut self) {
-        let kernel = self.forces.kernel::<f64>();
+        let kernel = self.forces.kernel_at::<f64>(self.time);
         let shape = self.forces.shape();
         let dt = f64::from(self.dt);
         self.dynamics_loose(dt);
@@ -795,9 +811,17 @@ impl SlodSim {
         let old = self.eager.as_ref().map(|_| self.clusters.clone());
         // Φ first: its Jacobian is taken at the state before the step.
         let cl = &mut self.clusters;
+        let turbulent = cl.shape == PhiShape::DragTurbulent;
+        if turbulent {
+            // Under turbulence Φ's update evaluates the wind at each centre and steps the
+            // centres with it (the noise is most of the cost: once, not twice).
+            let k32 = self.forces.kernel_at::<f32>(self.time);
+            cl.phi
+                .advance_turbulent(&k32, &kernel, &mut cl.centre, &mut cl.velocity, dt);
+        }
         cl.phi.advance(
             cl.shape,
-            &self.forces.kernel::<f32>(),
+            &self.forces.kernel_at::<f32>(self.time),
             &cl.centre,
             &cl.velocity,
             dt,
@@ -809,9 +833,11 @@ impl SlodSim {
         let [vx, vy, vz] = &mut self.clusters.velocity;
         // Free slots are advanced too: no branch in the loop, and a free slot is reset when
         // it is reused.
-        par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
-            kernel.advance_all(shape, s, dt)
-        });
+        if !turbulent {
+            par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
+                kernel.advance_all(shape, s, dt)
+            });
+        }
         if let (Some(old), Some(eager)) = (old, self.eager.as_mut()) {
             for c in 0..old.slots() {
                 if !old.alive[c] {
@@ -901,6 +927,13 @@ impl SlodSim {
             .forces
             .wind
             .map_or(0.0, |w| f64::from(w.shear.length()));
+        // A turbulent wind: its typical curvature, the finest octave's length and the
+        // relaxation rate at the terminal slip speed (rules::turbulent_error).
+        let turbulence = self.forces.turbulence.filter(|_| k > 0.0).map(|t| {
+            let g = f64::from(self.forces.gravity.length());
+            let relax = 2.0 * (k * g).sqrt();
+            (t.curvature_rms(), f64::from(t.finest_length()), relax)
+        });
         let mut split = std::mem::take(&mut self.candidates);
         split.clear();
         let (from, to) = (cl.slots() * part / parts, cl.slots() * (part + 1) / parts);
@@ -918,8 +951,19 @@ impl SlodSim {
                         a.abs().max(z.abs())
                     };
                     let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
-                    let err = rules::linear_error(k, shear, dv, dev(1), cl.age[i]);
-                    limits.past_tolerance(err)
+                    if let Some((kappa, finest, relax)) = turbulence {
+                        let (lo, hi) = cl.position_bounds(c);
+                        let centre = cl.centre_of(c);
+                        let radius = (0..3)
+                            .map(|a| (hi[a] - centre[a]).max(centre[a] - lo[a]).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        let err = rules::turbulent_error(kappa, radius, k, relax, dv, cl.age[i]);
+                        rules::wider_than_gusts(radius, finest) || limits.past_tolerance(err)
+                    } else {
+                        let err = rules::linear_error(k, shear, dv, dev(1), cl.age[i]);
+                        limits.past_tolerance(err)
+                    }
                 }
                 SplitRule::Extent => {
                     let (lo, hi) = cl.position_bounds(c);

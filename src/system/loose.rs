@@ -13,7 +13,9 @@
 
 use crate::cluster::MemberState;
 use crate::collider::Collider;
-use crate::dynamics::{field::FieldForces, par_chunks6, CHUNK};
+use crate::dynamics::{
+    field::FieldForces, par_chunks6_above, CHUNK, PAR_MIN, TURBULENT_CHUNK, TURBULENT_PAR_MIN,
+};
 use crate::store::{ParticleBatch, ParticleStore};
 use glam::Vec3;
 
@@ -136,15 +138,24 @@ impl LooseParticles {
         t: f32,
         dt: f32,
     ) -> usize {
-        let kernel = forces.kernel::<f32>();
+        // The step starts at `t − dt` (a turbulent wind moves with time).
+        let kernel = forces.kernel_at::<f32>(f64::from(t) - f64::from(dt));
         let shape = forces.shape();
         let s = &mut self.store;
         let [px, py, pz] = &mut s.pos;
         let [vx, vy, vz] = &mut s.vel;
         let death = &s.death;
-        let dead = par_chunks6(
+        // A turbulent wind's step costs 20–50 times a plain one: smaller chunks, and the pool
+        // from fewer particles on.
+        let (chunk, par_min) = if kernel.is_turbulent() {
+            (TURBULENT_CHUNK, TURBULENT_PAR_MIN)
+        } else {
+            (CHUNK, PAR_MIN)
+        };
+        let dead = par_chunks6_above(
             [px, py, pz, vx, vy, vz],
-            CHUNK,
+            chunk,
+            par_min,
             |start, [px, py, pz, vx, vy, vz]| {
                 kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
                 // Colliders (none in most scenes): each particle of the chunk against each.

@@ -40,6 +40,38 @@
 //! splits, and it is exact). A cluster whose estimate passes its ROI's tolerance is split in
 //! two by the k-D rule; each half restarts Φ with about half the spread.
 //!
+//! **In a turbulent wind** ([`turbulent_error`], [`crate::dynamics::turbulence`]) the wind
+//! varies along every axis and curves: over a cluster of radius `R` (its members' current
+//! positions from the centre) the wind departs from its linearisation by `½·κ·R²`, `κ` the
+//! wind's curvature: the estimate takes its RMS over the field
+//! ([`crate::dynamics::turbulence::Turbulence::curvature_rms`]), a fifth of its bound (with
+//! the bound, measured: 15,000 splits a second in the large storm at k = 32, each undone by a
+//! merge within a step or two, 4–5 ms of a 15–18 ms step, and no cluster of the
+//! k = 32 row lived its life whole).
+//! That wind error enters the acceleration through the drag's Jacobian, of norm about the
+//! relaxation rate `r = 2k|u|`, and a constant acceleration error `e` opposed by relaxation
+//! at rate `r` moves a member by at most `e·min(τ²/2, τ/r)` in time τ (its velocity error
+//! `(e/r)(1 − e^{−rτ})` is below both `e·τ` and `e/r`). So the wind's part is at most
+//! `r·½κR²·min(τ²/2, τ/r) ≤ ½·κ·R²·τ` whatever `r` is: the tracer limit, where a member
+//! simply follows the wind, is the worst case. The drag's own second-order term is the one
+//! above, `k·|δu|²`, but in a member's *slip* `δu` (its velocity relative to the air, less
+//! the centre's), which the drag relaxes at `r` as it forms: from `Δv` at the rebase it decays
+//! as `e^{−rτ}`, so the neglected acceleration as `e^{−2rτ}`, and the position error it makes
+//! saturates at `k·Δv²/(2r²)` (rising as `k·Δv²·τ²/2` before). With `r = 2·√(k·|g|)`, the
+//! relaxation at the terminal slip speed `√(|g|/k)` a falling member has (`r = 0` without
+//! gravity: no saturation). Hence
+//!
+//! `error ≈ ½·κ·R²·τ + k·Δv²·min(τ²/2, 1/(2r²))`.
+//!
+//! (Measured: with the unsaturated `k·Δv²·τ²/2`, the large storm at k = 32 split 4,700 clusters
+//! a second, most undone by a merge, with `Δv` the members' velocity spread, which in a gust is
+//! the wind's own variation across the cluster that Φ carries, not slip.)
+//!
+//! And the linearisation holds only within one gust: the linear term `|∂w/∂p|·R` and the
+//! neglected one `½κR²` are alike once `R` is a fraction of the finest octave's length
+//! (`2·K₂/K₃·L/4`, module docs of [`crate::dynamics::turbulence`]), so a cluster wider than the
+//! finest octave's length is split whatever its estimate ([`wider_than_gusts`]).
+//!
 //! The alternative rule ([`crate::motion::SplitRule::Extent`], [`overstretched`]) splits on
 //! extent alone: when the members' current box is wider than twice the breadth (the merge
 //! reach), as a rigid cluster's can never be.
@@ -230,6 +262,27 @@ pub fn measured_change(v_a: [f64; 3], v: [f64; 3]) -> (f64, f64) {
 pub fn linear_error(k: f64, shear: f64, dv: f64, dy: f64, tau: f64) -> f64 {
     let du = dv + shear * (dy + tau * dv);
     0.5 * k * du * du * tau * tau
+}
+
+/// The linear model's error estimate in a turbulent wind (see the module docs): wind
+/// curvature `kappa` (its RMS over the field), members' current radius `radius` about the centre, drag `k`,
+/// relaxation rate `relax` (`2·√(k·|g|)`, 0 for none), velocity deviation bound `dv` at the
+/// rebase, `tau` since.
+#[inline]
+pub fn turbulent_error(kappa: f64, radius: f64, k: f64, relax: f64, dv: f64, tau: f64) -> f64 {
+    let settle = if relax > 0.0 {
+        (0.5 * tau * tau).min(0.5 / (relax * relax))
+    } else {
+        0.5 * tau * tau
+    };
+    0.5 * kappa * radius * radius * tau + k * dv * dv * settle
+}
+
+/// Is a cluster of radius `radius` wider than the finest octave `finest` of a turbulent
+/// wind, so that it is not in one linear piece of the flow (see the module docs)?
+#[inline]
+pub fn wider_than_gusts(radius: f64, finest: f64) -> bool {
+    2.0 * radius > finest
 }
 
 /// Largest tidal concentration (unsmoothed over smoothed tidal weight) a linear N-body

@@ -30,6 +30,9 @@ enum SceneName {
     Plummer,
     /// Two streams falling on two cones, one with a fine ROI (Fig. 7; field system).
     Cones,
+    /// Snow blown through turbulent (curl-noise) wind (field system; paper about 20,000 live
+    /// particles, large about 1,000,000).
+    Storm,
 }
 
 /// The options of `slod run`.
@@ -216,8 +219,8 @@ enum Command {
         #[arg(long, value_parser = positive_finite)]
         budget_ms: Option<f64>,
     },
-    /// Scene files: `slod scene dump NAME` writes a built-in scene (fountain, cones, galaxy,
-    /// plummer) as TOML.
+    /// Scene files: `slod scene dump NAME` writes a built-in scene (fountain, cones, storm,
+    /// galaxy, plummer) as TOML.
     Scene {
         #[arg(value_parser = ["dump"])]
         action: String,
@@ -315,6 +318,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 (Some(sn), _) => {
                     let kind = match sn {
                         SceneName::Cones => FieldKind::Cones,
+                        SceneName::Storm => FieldKind::Storm,
                         _ => FieldKind::Fountain,
                     };
                     let a = FieldArgs {
@@ -365,6 +369,12 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                     let (secs, scale) = (seconds.unwrap_or(15.0), scale.unwrap_or(Scale::Paper));
                     compare::fountain(
                         cones, &sizes, secs, scale, seed, split_rule, budget_ms, camera, &dir,
+                    )?
+                }
+                Some(SceneName::Storm) => {
+                    let (secs, scale) = (seconds.unwrap_or(15.0), scale.unwrap_or(Scale::Paper));
+                    compare::storm(
+                        &sizes, secs, scale, seed, split_rule, budget_ms, camera, &dir,
                     )?
                 }
                 Some(sn) if budget_ms.is_none() => {
