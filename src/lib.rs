@@ -12,9 +12,11 @@
 //! * [`tree`]: the SLOD-tree: master node, ROI grids, arena k-D trees, merge/split rules,
 //!   incremental relocation (§4.2–4.3).
 //! * [`roi`]: regions of interest and their partitioning parameters (§4.1, §5.1).
-//! * [`dynamics`]: field forces with an unconditionally stable integrator and its Jacobian,
-//!   gravity (direct sum, Barnes-Hut), run-time SIMD dispatch.
-//! * [`emitter`], [`scene`]: seeded sources and the fountain of §6.1.
+//! * [`dynamics`]: field forces with an unconditionally stable integrator and its Jacobian, a
+//!   turbulent (curl-noise) wind with analytic derivatives, gravity (direct sum, Barnes-Hut),
+//!   run-time SIMD dispatch.
+//! * [`emitter`], [`scene`]: seeded sources (points or swept volumes), the fountain of §6.1
+//!   and the storm (snow in turbulent wind).
 //! * [`system`]: the four engines (field and N-body, SLOD and every particle, the no-SLOD
 //!   ones vectorised and parallel) behind one trait, [`system::Simulation`].
 //! * [`metrics`]: position and density error against a reference run.

@@ -16,7 +16,7 @@
 //! saturating `as` is left scalar by LLVM: measured), simplex corner order by
 //! comparisons turned into 0/1 integers, gradients from an integer hash of the corner
 //! ([`corner_hashes`]: multiplies, shifts and xors), the radial falloff `max(0.5 − r², 0)⁴`.
-//! [`reference`] is the scalar `f64` reference, one field and point per call, written for
+//! [`reference()`] is the scalar `f64` reference, one field and point per call, written for
 //! clarity; `tests/turbulence.rs` checks that the two agree and that the derivatives agree
 //! with central differences.
 //!

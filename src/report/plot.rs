@@ -515,14 +515,17 @@ pub fn snapshots(path: &Path, view: &Aabb, unit: &str, panels: &[Panel]) -> Res 
                         .map(|i| {
                             let from = (f64::from(tx[i]), f64::from(ty[i]));
                             let to = (f64::from(p.x[i]), f64::from(p.y[i]));
-                            PathElement::new(vec![from, to], hue(i).mix(0.35))
+                            PathElement::new(vec![from, to], hue(i).mix(0.5))
                         }),
                 )?;
             }
             // One pixel a particle for large counts, a 3-pixel dot below 50,000 so that sparse
             // scenes stay visible.
             let dot = p.x.len() < 50_000;
-            chart.draw_series((0..p.x.len()).map(|i| {
+            // With streaks, only the particles that have one are drawn (every n-th at large
+            // counts): a million dots would cover the streaks, and the gusts with them.
+            let drawn = |i: &usize| p.trail.is_none_or(|(tx, _)| tx[*i].is_finite());
+            chart.draw_series((0..p.x.len()).filter(drawn).map(|i| {
                 // A fixed scramble of the cluster slot picks a hue: neighbours differ.
                 let c = hue(i);
                 let at = (f64::from(p.x[i]), f64::from(p.y[i]));
