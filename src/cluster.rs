@@ -308,6 +308,15 @@ impl Clusters {
         })
     }
 
+    /// The motion model these clusters move by (rigid exactly when Φ is the identity).
+    pub fn model(&self) -> crate::motion::MotionModel {
+        if self.shape == PhiShape::Identity {
+            crate::motion::MotionModel::Rigid
+        } else {
+            crate::motion::MotionModel::Linear
+        }
+    }
+
     /// Kicks the members of `c`: the member at store slot `s` changes velocity by `dv(s)`,
     /// which enters its stored offsets through `Φ⁻¹`. Φ is symplectic (a product of the
     /// variational leapfrog's kicks and drifts), so `Φ⁻¹ = −J Φᵀ J` and, with `Φ = [[I + X, P],

@@ -4,18 +4,6 @@
 
 use thiserror::Error;
 
-/// Writes `value` to `w` in the snapshot format (bincode).
-#[cfg(feature = "snapshot")]
-pub(crate) fn write_snapshot<T: serde::Serialize>(w: impl std::io::Write, value: &T) -> Result<()> {
-    bincode::serialize_into(w, value).map_err(|e| SlodError::Snapshot(e.to_string()))
-}
-
-/// Reads a value written by [`write_snapshot`].
-#[cfg(feature = "snapshot")]
-pub(crate) fn read_snapshot<T: serde::de::DeserializeOwned>(r: impl std::io::Read) -> Result<T> {
-    bincode::deserialize_from(r).map_err(|e| SlodError::Snapshot(e.to_string()))
-}
-
 /// Checks a particle state handed to `set` by id: finite position and velocity.
 pub(crate) fn check_state(pos: glam::Vec3, vel: glam::Vec3) -> Result<()> {
     if pos.is_finite() && vel.is_finite() {
@@ -93,9 +81,9 @@ pub enum SlodError {
         /// Why not.
         why: &'static str,
     },
-    /// A snapshot could not be written or read (I/O, or not a snapshot of this version).
+    /// A snapshot could not be written or read: what was wrong ([`crate::snapshot`]).
     #[error("snapshot: {0}")]
-    Snapshot(String),
+    Snapshot(crate::snapshot::SnapshotError),
     /// The engine's own bookkeeping is broken (a bug, never bad input): what is wrong.
     #[error("broken invariant: {0}")]
     BrokenInvariant(String),

@@ -78,6 +78,7 @@ pub mod motion;
 pub mod report;
 pub mod roi;
 pub mod scene;
+pub mod snapshot;
 pub mod store;
 pub mod system;
 pub mod tree;

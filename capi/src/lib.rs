@@ -551,7 +551,9 @@ pub unsafe extern "C" fn slod_sim_load(path: *const c_char, out: *mut *mut SlodS
         let engine = match bytes.split_first() {
             Some((b'F', rest)) => SlodSim0::load(rest).map(|s| Engine::Field(Box::new(s))),
             Some((b'N', rest)) => SlodNbody::load(rest).map(|s| Engine::Nbody(Box::new(s))),
-            _ => Err(SlodError::Snapshot("not a slod C snapshot".into())),
+            _ => Err(SlodError::Snapshot(
+                slod::snapshot::SnapshotError::NotASnapshot,
+            )),
         }
         .map_err(engine_err)?;
         Ok(SlodSim { engine })

@@ -507,12 +507,7 @@ impl SlodSim {
     /// states.
     pub fn set_forces(&mut self, forces: FieldForces) -> Result<()> {
         forces.validate()?;
-        let model = if self.clusters.shape == PhiShape::Identity {
-            crate::motion::MotionModel::Rigid
-        } else {
-            crate::motion::MotionModel::Linear
-        };
-        let shape = PhiShape::of(model, &forces);
+        let shape = PhiShape::of(self.clusters.model(), &forces);
         if shape != self.clusters.shape {
             self.clusters.set_shape(&mut self.store, shape);
         }
@@ -561,7 +556,7 @@ impl SlodSim {
     /// the clock; not recorded events, the eager oracle or scratch buffers) and checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
-        let sim: Self = crate::error::read_snapshot(r)?;
+        let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::FieldSlod)?;
         sim.check_invariants()?;
         Ok(sim)
     }
@@ -1170,6 +1165,11 @@ impl Simulation for SlodSim {
 
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::error::write_snapshot(w, self)
+        crate::snapshot::write(
+            w,
+            crate::snapshot::EngineKind::FieldSlod,
+            Some(self.clusters.model()),
+            self,
+        )
     }
 }

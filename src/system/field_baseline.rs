@@ -83,7 +83,7 @@ impl BaselineSim {
     /// Reads a simulation written by [`Simulation::save`].
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
-        let sim: Self = crate::error::read_snapshot(r)?;
+        let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::FieldBaseline)?;
         let s = &sim.particles.store;
         let n = s.slots();
         if s.len() != n || s.pos.iter().chain(&s.vel).any(|c| c.len() != n) {
@@ -215,6 +215,6 @@ impl Simulation for BaselineSim {
 
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::error::write_snapshot(w, self)
+        crate::snapshot::write(w, crate::snapshot::EngineKind::FieldBaseline, None, self)
     }
 }

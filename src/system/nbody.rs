@@ -430,7 +430,7 @@ impl SlodNbody {
     /// solver's arenas and the gathered bands, made afresh) and checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
-        let sim: Self = crate::error::read_snapshot(r)?;
+        let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::NbodySlod)?;
         sim.check_invariants()?;
         Ok(sim)
     }
@@ -668,6 +668,11 @@ impl Simulation for SlodNbody {
 
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::error::write_snapshot(w, self)
+        crate::snapshot::write(
+            w,
+            crate::snapshot::EngineKind::NbodySlod,
+            Some(self.clusters.model()),
+            self,
+        )
     }
 }

@@ -76,7 +76,7 @@ impl NbodyBaseline {
     /// Reads a simulation written by [`Simulation::save`].
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
-        let sim: Self = crate::error::read_snapshot(r)?;
+        let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::NbodyBaseline)?;
         let n = sim.mass.len();
         let columns = sim.pos.iter().chain(&sim.vel).chain(&sim.acc);
         if sim.id.len() != n || columns.into_iter().any(|c| c.len() != n) {
@@ -242,6 +242,6 @@ impl Simulation for NbodyBaseline {
 
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::error::write_snapshot(w, self)
+        crate::snapshot::write(w, crate::snapshot::EngineKind::NbodyBaseline, None, self)
     }
 }

@@ -20,7 +20,7 @@
 //! * **The kick** `Δv_i = h·r_i` (each half kick of the leapfrog) enters the member's stored
 //!   offset through `Φ⁻¹`. Φ is a symplectic map (the variational leapfrog's kicks and drifts
 //!   are), so `Φ⁻¹ = −J Φᵀ J`: with `Φ = [[I + X, P], [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv,
-//!   (I + X)ᵀ Δv)`, and nothing is inverted ([`Clusters::kick_members`]).
+//!   (I + X)ᵀ Δv)`, and nothing is inverted (`Clusters::kick_members`).
 //! * **Momentum.** The residuals' mass-weighted mean goes to the centre (its acceleration) and
 //!   the members keep `r_i − r̄`, so the centre stays the members' centre of mass; each
 //!   perturber feels the members back, `Σ_i m_i (x_i − x_p)/(|x_i − x_p|² + ε²)^{3/2}`, less

@@ -1,0 +1,129 @@
+//! The snapshot format refuses what it should (issue 20): corrupted bytes, truncations,
+//! foreign files and other engines' snapshots are typed errors, never a panic or a silent load.
+
+mod common;
+
+use common::fountain_at;
+use proptest::prelude::*;
+use slod::prelude::*;
+use slod::scene::galaxy::{galaxy, GalaxyConfig};
+use slod::snapshot::{EngineKind, SnapshotError};
+use std::sync::OnceLock;
+
+/// A small fountain's SLOD snapshot after 60 steps (made once).
+fn fountain_snapshot() -> &'static [u8] {
+    static BYTES: OnceLock<Vec<u8>> = OnceLock::new();
+    BYTES.get_or_init(|| {
+        let mut sim = common::fixed(&fountain_at(16, 7));
+        for _ in 0..60 {
+            sim.advance().unwrap();
+        }
+        let mut bytes = Vec::new();
+        sim.save(&mut bytes).unwrap();
+        bytes
+    })
+}
+
+fn snapshot_error(r: slod::Result<SlodSim>) -> SnapshotError {
+    match r {
+        Err(SlodError::Snapshot(e)) => e,
+        Err(e) => panic!("another error: {e}"),
+        Ok(_) => panic!("a corrupted snapshot loaded"),
+    }
+}
+
+#[test]
+fn a_snapshot_names_its_engine_and_model_and_loads_whole() {
+    let bytes = fountain_snapshot();
+    let h = slod::snapshot::header(bytes).unwrap();
+    assert_eq!(h.kind, EngineKind::FieldSlod);
+    assert_eq!(h.model, Some(slod::motion::MotionModel::default()));
+    assert!(SlodSim::load(bytes).is_ok());
+}
+
+#[test]
+fn foreign_files_and_other_engines_are_refused_by_name() {
+    let bytes = fountain_snapshot();
+    assert_eq!(
+        snapshot_error(SlodSim::load(&b"not a snapshot at all"[..])),
+        SnapshotError::NotASnapshot
+    );
+    // A field SLOD snapshot read as the baseline, or as either N-body engine.
+    let wrong = |e: SlodError| match e {
+        SlodError::Snapshot(SnapshotError::WrongKind { expected, found }) => {
+            assert_eq!(found, EngineKind::FieldSlod);
+            expected
+        }
+        e => panic!("{e}"),
+    };
+    assert_eq!(
+        wrong(BaselineSim::load(bytes).unwrap_err()),
+        EngineKind::FieldBaseline
+    );
+    assert_eq!(
+        wrong(SlodNbody::load(bytes).unwrap_err()),
+        EngineKind::NbodySlod
+    );
+    assert_eq!(
+        wrong(NbodyBaseline::load(bytes).unwrap_err()),
+        EngineKind::NbodyBaseline
+    );
+    // And the other way: a galaxy read as a fountain.
+    let cfg = GalaxyConfig {
+        stars: 300,
+        ..GalaxyConfig::default()
+    };
+    let sim = SlodNbody::new(
+        &galaxy(&cfg).unwrap(),
+        Gravity::BarnesHut(BarnesHut::new(0.5, 0.05).unwrap()),
+    )
+    .unwrap();
+    let mut g = Vec::new();
+    sim.save(&mut g).unwrap();
+    let e = snapshot_error(SlodSim::load(&g[..]));
+    assert_eq!(
+        e,
+        SnapshotError::WrongKind {
+            expected: EngineKind::FieldSlod,
+            found: EngineKind::NbodySlod
+        }
+    );
+    // A newer format version is its own error.
+    let mut newer = bytes.to_vec();
+    newer[8] = 2;
+    assert!(matches!(
+        snapshot_error(SlodSim::load(&newer[..])),
+        SnapshotError::Version {
+            found: 2,
+            supported: 1
+        }
+    ));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    #[test]
+    fn flipped_bytes_are_always_an_error(flips in prop::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..6)) {
+        let mut bytes = fountain_snapshot().to_vec();
+        for (at, x) in &flips {
+            let i = at.index(bytes.len());
+            bytes[i] ^= x;
+        }
+        // Two flips of one byte can cancel: only a changed file must be refused.
+        if bytes != fountain_snapshot() {
+            prop_assert!(SlodSim::load(&bytes[..]).is_err());
+        }
+    }
+
+    #[test]
+    fn truncations_are_always_an_error(at in any::<prop::sample::Index>()) {
+        let bytes = fountain_snapshot();
+        let cut = at.index(bytes.len());
+        let e = snapshot_error(SlodSim::load(&bytes[..cut]));
+        prop_assert!(
+            matches!(e, SnapshotError::Truncated { .. } | SnapshotError::NotASnapshot),
+            "{e}"
+        );
+    }
+}
