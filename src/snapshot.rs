@@ -11,12 +11,18 @@
 //! | 1 | motion model: 0 rigid, 1 linear, 255 none (a baseline) |
 //! | 8 | payload length |
 //! | 4 | CRC-32 of the 20 bytes above and the payload |
-//! | n | payload: the engine, serialised with bincode |
+//! | n | payload: the engine, serialised with postcard 1 (a stable, documented wire format) |
 //!
 //! Reading checks everything before decoding anything: the magic, the version, the length
 //! against the bytes there, the checksum, and the kind against the engine asked for. Each
 //! mismatch is its own [`SnapshotError`], naming what was expected and what was found, so a
 //! corrupted, truncated or foreign file is an error, never a silent load or a panic.
+//!
+//! **Why postcard.** bincode 1.3, used before, is unmaintained (RUSTSEC-2025-0141).
+//! `cargo run --release --example snapshot_formats` on the large fountain (905k particles,
+//! 2-core Xeon, best of three alternated rounds, 2026-12-17): bincode 56.1 MB, encode 1318 /
+//! decode 1357 MB/s; postcard 51.6 MB, 973 / 1471 MB/s; bitcode 55.5 MB, 742 / 1750 MB/s.
+//! Postcard is the smallest, decodes faster than bincode, and has a specified wire format.
 
 #[cfg(feature = "snapshot")]
 use crate::error::Result;
@@ -165,7 +171,7 @@ pub(crate) fn write<T: serde::Serialize>(
     model: Option<MotionModel>,
     value: &T,
 ) -> Result<()> {
-    let payload = bincode::serialize(value).map_err(|e| SnapshotError::Write(e.to_string()))?;
+    let payload = postcard::to_allocvec(value).map_err(|e| SnapshotError::Write(e.to_string()))?;
     let mut head = Vec::with_capacity(HEADER);
     head.extend_from_slice(MAGIC);
     head.extend_from_slice(&VERSION.to_le_bytes());
@@ -244,7 +250,7 @@ pub(crate) fn read<T: serde::de::DeserializeOwned>(
         }
         .into());
     }
-    bincode::deserialize(payload).map_err(|e| SnapshotError::Decode(e.to_string()).into())
+    postcard::from_bytes(payload).map_err(|e| SnapshotError::Decode(e.to_string()).into())
 }
 
 #[cfg(feature = "snapshot")]

@@ -125,7 +125,7 @@ pub trait Simulation {
     /// Moves or resizes ROI `r` (checked). Without SLOD there are no ROIs: the region is
     /// checked and nothing else happens, so code that moves ROIs runs on both engines.
     fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()>;
-    /// Writes the whole simulation to `w` (bincode), so that the engine's `load` resumes it
+    /// Writes the whole simulation to `w` (a checked header, then postcard: [`crate::snapshot`]), so that the engine's `load` resumes it
     /// bit for bit.
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()>;
