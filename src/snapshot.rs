@@ -120,7 +120,7 @@ pub enum SnapshotError {
     #[error("unknown engine kind {0}")]
     UnknownKind(u8),
     /// A snapshot of another engine.
-    #[error("a {found} snapshot where a {expected} one was asked for")]
+    #[error("the snapshot holds the {found} engine, not the {expected} one asked for")]
     WrongKind {
         /// The engine loading.
         expected: EngineKind,

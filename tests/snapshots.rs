@@ -127,3 +127,52 @@ proptest! {
         );
     }
 }
+
+#[test]
+fn slod_run_resumes_a_snapshot_without_a_scene_name_and_refuses_another_engine() {
+    use std::process::Command;
+    let bin = env!("CARGO_BIN_EXE_slod");
+    let dir = std::env::temp_dir().join(format!("slod-snapshots-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("fountain.snap");
+    let saved = Command::new(bin)
+        .args(["run", "fountain", "--seconds", "0.5", "--save"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        saved.status.success(),
+        "{}",
+        String::from_utf8_lossy(&saved.stderr)
+    );
+    let resumed = Command::new(bin)
+        .args(["run", "--seconds", "0.2", "--load"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        resumed.status.success(),
+        "{}",
+        String::from_utf8_lossy(&resumed.stderr)
+    );
+    let wrong = Command::new(bin)
+        .args([
+            "run",
+            "galaxy",
+            "--stars",
+            "300",
+            "--seconds",
+            "0.1",
+            "--load",
+        ])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(!wrong.status.success());
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(
+        err.contains("field SLOD") && err.contains("N-body SLOD"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -88,8 +88,21 @@ fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>> {
         .map_err(|e| SlodError::io(path, &e))
 }
 
-/// `slod run fountain|cones`: runs `scene` as `how` says, printing as it goes, and returns the
-/// frames.
+/// `slod run --load F` with no scene named: the field SLOD simulation saved in `F` (its
+/// snapshot says what it holds, [`crate::snapshot`]) runs on as [`field`] runs a scene.
+pub fn field_snapshot(how: &FieldRun) -> Result<Vec<FieldFrame>> {
+    let Some(path) = &how.load else {
+        return Err(SlodError::Incompatible {
+            option: "no scene",
+            why: "give a scene name, --scene FILE or --load SNAPSHOT",
+        });
+    };
+    let sim = SlodSim::load(std::io::BufReader::new(open(path)?))?;
+    field_with(sim, "snapshot", how)
+}
+
+/// `slod run fountain|cones|storm`: runs `scene` as `how` says, printing as it goes, and
+/// returns the frames.
 pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame>> {
     if how.no_slod && (how.budget.is_some() || how.save.is_some() || how.load.is_some()) {
         return Err(SlodError::Incompatible {
@@ -102,16 +115,30 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
         println!("memory bandwidth (parallel triad): {gbs:.1} GB/s");
         let mut sim = BaselineSim::new(scene)?;
         let mut none = |_: &mut BaselineSim, _: &FrameCost| Ok(None);
-        return field_loop(&mut sim, scene, name, how, |_| [0; 4], &mut none, Some(gbs));
+        let colliders = &scene.colliders;
+        return field_loop(
+            &mut sim,
+            name,
+            how,
+            colliders,
+            |_| [0; 4],
+            &mut none,
+            Some(gbs),
+        );
     }
-    let mut sim = match &how.load {
+    let sim = match &how.load {
         Some(path) => SlodSim::load(std::io::BufReader::new(open(path)?))?,
         None => SlodSim::new(scene)?,
     };
+    field_with(sim, name, how)
+}
+
+/// [`field`] from its engine on: `auto`, the governor, the loop, the save.
+fn field_with(mut sim: SlodSim, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame>> {
     if how.no_auto || how.budget.is_some() {
         sim.set_auto(false);
     }
-    let base = (0..scene.rois.len())
+    let base = (0..sim.tree().rois().len())
         .map(|r| sim.roi_params(r))
         .collect::<Result<Vec<_>>>()?;
     let mut gov = how
@@ -138,7 +165,8 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
             st.splits,
         ]
     };
-    let frames = field_loop(&mut sim, scene, name, how, counters, &mut govern, None)?;
+    let colliders = sim.colliders().to_vec();
+    let frames = field_loop(&mut sim, name, how, &colliders, counters, &mut govern, None)?;
     if let Some(path) = &how.save {
         sim.save(&mut create(path)?)?;
         println!(
@@ -153,16 +181,17 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
 /// What a governor decided after a frame: its budget and every ROI's size.
 type Governed = Option<(f64, Vec<u32>)>;
 
+#[allow(clippy::too_many_arguments)]
 fn field_loop<S: Simulation<Timings = StepTimings>>(
     sim: &mut S,
-    scene: &Scene,
     name: &str,
     how: &FieldRun,
+    colliders: &[crate::collider::Collider],
     counters: impl Fn(&S) -> [u64; 4],
     govern: &mut dyn FnMut(&mut S, &FrameCost) -> Result<Governed>,
     bandwidth: Option<f64>,
 ) -> Result<Vec<FieldFrame>> {
-    let steps = ((how.seconds / f64::from(scene.dt)).round() as usize).max(1);
+    let steps = ((how.seconds / sim.dt()).round() as usize).max(1);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
     let mut frames = Vec::with_capacity(steps);
     let mut next_print = 1.0;
@@ -203,7 +232,7 @@ fn field_loop<S: Simulation<Timings = StepTimings>>(
             top_down_searches,
             merges,
             splits,
-            penetrations: crate::collider::penetrations(&scene.colliders, &out),
+            penetrations: crate::collider::penetrations(colliders, &out),
             budget_ms: governed.as_ref().map(|g| g.0),
             frame_ms: tm.total(),
             max_cluster: governed.as_ref().and_then(|g| g.1.last().copied()),

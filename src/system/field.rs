@@ -402,6 +402,11 @@ impl SlodSim {
         self.forces
     }
 
+    /// The colliders, read-only.
+    pub fn colliders(&self) -> &[Collider] {
+        &self.colliders
+    }
+
     /// Clusters dissolved by the last step's collision phase.
     pub fn collisions(&self) -> usize {
         self.collisions

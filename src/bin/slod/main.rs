@@ -303,7 +303,11 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             let json = r.json.as_deref();
             match (r.which.scene, &r.which.scene_file) {
                 (None, Some(path)) => run::write_json(json, &run::file(path, r.seconds, &how)?)?,
-                (None, None) => return Err("give a scene name or --scene FILE".into()),
+                // A snapshot says what it holds: a field SLOD one runs on by itself.
+                (None, None) if r.load.is_some() => {
+                    run::write_json(json, &run::field_snapshot(&how)?)?
+                }
+                (None, None) => return Err("give a scene name, --scene FILE or --load F".into()),
                 (Some(sn @ (SceneName::Galaxy | SceneName::Plummer)), _) => {
                     let model = r.model.unwrap_or(MotionModel::Rigid);
                     let a = nbody_args(sn, &r.nbody, r.scale, r.seed, r.max_cluster, model);
