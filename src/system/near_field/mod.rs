@@ -1,0 +1,317 @@
+//! The N-body near field: heavy sources close to a linear cluster act on each member exactly,
+//! instead of splitting the cluster (issue 18; the fast multipole method's split of near and
+//! far field, applied to motion).
+//!
+//! Under the linear model ([`crate::motion`], `PhiShape::Tidal`) a cluster's members move by
+//! the acceleration `a(c)` and tidal tensor `T(c)` at its centre (§4.4 extended to first order).
+//! That is right for sources far against the cluster's radius `R`, and wrong for a heavy star
+//! passing close: its pull varies across the members by more than `T` says. The engine used to
+//! halve such a cluster, step after step, down to ~2 stars; now:
+//!
+//! * **Perturbers.** The heavy-band bodies within `f·R` of the centre (`f` =
+//!   [`crate::scene::NbodyScene::near_field`], [`NEAR_FACTOR`] by default). A source of mass
+//!   `m` at distance `D` leaves a residual of order `m·R²/D⁴` over the cluster, so `f` sets
+//!   the error left to the linearised far field.
+//! * **Residual.** Each member `i` at `x_i` gets `r_i = Σ_p [g_p(x_i) − g_p(c) − T_p(c)·(x_i −
+//!   c)]`, with `g_p` the perturber's softened pull and `T_p(c)` its tidal tensor as the walk
+//!   took it (smoothed by the cluster's radius, [`crate::dynamics::gravity::tidal`]): what the
+//!   walk's `a(c) + T(c)·(x_i − c)` gets wrong about that source, so a member feels its
+//!   perturbers exactly and the rest linearised.
+//! * **The kick** `Δv_i = h·r_i` (each half kick of the leapfrog) enters the member's stored
+//!   offset through `Φ⁻¹`. Φ is a symplectic map (the variational leapfrog's kicks and drifts
+//!   are), so `Φ⁻¹ = −J Φᵀ J`: with `Φ = [[I + X, P], [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv,
+//!   (I + X)ᵀ Δv)`, and nothing is inverted (`Clusters::kick_members`).
+//! * **Momentum.** The residuals' mass-weighted mean goes to the centre (its acceleration) and
+//!   the members keep `r_i − r̄`, so the centre stays the members' centre of mass; each
+//!   perturber feels the members back, `Σ_i m_i (x_i − x_p)/(|x_i − x_p|² + ε²)^{3/2}`, less
+//!   the pull of the cluster as a point at its centre that the walk already gave it (unless
+//!   heavy bodies bypass the light band). With exact pairwise far forces (direct summation),
+//!   momentum is then conserved to rounding (`tests/nbody_linear.rs`).
+//! * **Cost.** Members × perturbers pairs a step (about `0.6·f²·size` a member in the
+//!   prototype), counted in the step's interactions. The perturbers are found on a uniform
+//!   grid over the heavy bodies, built each step.
+//!
+//! With the near field on, the concentration split rule ([`crate::tree::rules::CONCENTRATION_MAX`])
+//! is off: the near field handles the sources it was for. The extent rule stays.
+
+use crate::cluster::Clusters;
+use crate::dynamics::gravity::tidal::matrix;
+use crate::store::ParticleStore;
+use rayon::prelude::*;
+
+mod grid;
+mod kernels;
+
+use grid::Grid;
+use kernels::{centre_tidal, member_pairs, PAIR_LANES};
+
+/// The default near-field radius factor `f`: perturbers within `f` cluster radii.
+pub const NEAR_FACTOR: f64 = 3.0;
+
+/// The near field's tolerance: a source within the radius acts exactly only if its residual
+/// over the cluster, about `m·R²/D⁴`, is at least this fraction of the pull at the centre. 0:
+/// every source within the radius. Measured on the 10k galaxy (linear, k = 16, t = 1): 1e-3
+/// halves the pairs (5.8 → 2.7 M interactions a step) and doubles the energy drift (1.9e-4 →
+/// 4.3e-4), 1e-2 drifts 1.8e-3; on this noisy machine neither step time moved beyond ±15 %,
+/// the search costing as much as the pairs. Kept at 0 until the search is cheaper.
+pub const NEAR_TOLERANCE: f64 = 0.0;
+
+/// The heavy bodies that may perturb: cluster slots, positions and masses.
+pub(crate) struct Sources<'a> {
+    /// Cluster slot of each source.
+    pub slots: &'a [u32],
+    /// Positions per axis.
+    pub pos: [&'a [f64]; 3],
+    /// Masses.
+    pub mass: &'a [f64],
+}
+
+/// What one fixed run of target clusters gives (runs are fixed by the target count, not the
+/// thread count, and summed in order: results do not depend on the threads).
+struct Part {
+    /// Per source: the extra acceleration its perturbed clusters' members give it.
+    reactions: Vec<[f64; 3]>,
+    /// Per perturbed cluster: its slot and the residuals' mass-weighted mean (the centre's
+    /// extra acceleration).
+    clusters: Vec<(u32, [f64; 3])>,
+    /// The perturbed clusters' members' residuals (less the mean), cluster after cluster, in
+    /// member order.
+    residual: Vec<[f64; 3]>,
+    pairs: u64,
+}
+
+/// Reusable buffers of one run of clusters.
+#[derive(Default)]
+struct Scratch {
+    near: Vec<u32>,
+    p: [Vec<f32>; 3],
+    pm: Vec<f32>,
+    react: [Vec<f32>; 3],
+}
+
+/// Most runs the targets are cut into (each holds a dense reaction array over the sources).
+const PARTS: usize = 32;
+
+/// The near field of this step (see the module docs).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub(crate) struct NearField {
+    /// Per store slot: the member's residual acceleration (zero outside `clusters`).
+    pub residual: Vec<[f64; 3]>,
+    /// The clusters with perturbers, whose members the kicks visit.
+    pub clusters: Vec<u32>,
+    /// Member–perturber pairs evaluated in the last evaluation.
+    pub pairs: u64,
+}
+
+impl NearField {
+    /// Evaluates the near field of every live cluster of two members or more that `target`
+    /// takes, against `sources`: residuals per member, and the centres' and perturbers'
+    /// extra accelerations added to `acc` (by slot). `radius2` is each slot's squared radius
+    /// (the walk's tidal smoothing), `eps2` the softening², `factor` the radius factor;
+    /// `bypassed(c)` says whether the perturbers felt cluster `c` not at all in the walk (a light
+    /// cluster under the bypass), else they felt its pull as a point at its centre.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn evaluate(
+        &mut self,
+        cl: &Clusters,
+        store: &ParticleStore,
+        radius2: &[f64],
+        sources: &Sources,
+        eps2: f64,
+        factor: f64,
+        bypassed: impl Fn(u32) -> bool + Sync,
+        target: impl Fn(u32) -> bool + Sync,
+        acc: &mut [Vec<f64>; 3],
+    ) {
+        self.clusters.clear();
+        self.pairs = 0;
+        self.residual.clear();
+        let targets: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize] && cl.size(c) >= 2 && target(c))
+            .filter(|&c| radius2.get(c as usize).is_some_and(|&r| r > 0.0))
+            .collect();
+        if targets.is_empty() || sources.slots.is_empty() {
+            return;
+        }
+        self.residual.resize(store.slots(), [0.0; 3]);
+        // Cells of the typical search radius (the median's): a query of a larger cluster
+        // visits more cells, and one outlying large cluster does not make every cell coarse.
+        let mut radii: Vec<f64> = targets
+            .iter()
+            .map(|&c| radius2[c as usize].sqrt())
+            .collect();
+        let mid = radii.len() / 2;
+        let typical = *radii.select_nth_unstable_by(mid, f64::total_cmp).1;
+        // Cells of half the typical search radius: a query scans 5 × 5 × 5 cells, about 4
+        // points for each one it keeps (3 × 3 × 3 cells of the whole radius scan about 6).
+        let grid = Grid::new(sources.pos, 0.5 * factor * typical);
+        let run = targets.len().div_ceil(PARTS).max(16);
+        let tolerance = NEAR_TOLERANCE;
+        let acc_walk: &[Vec<f64>; 3] = acc;
+        let n_src = sources.slots.len();
+        let parts: Vec<Part> = targets
+            .par_chunks(run)
+            .map(|run| {
+                let mut part = Part {
+                    reactions: vec![[0.0; 3]; n_src],
+                    clusters: Vec::new(),
+                    residual: Vec::new(),
+                    pairs: 0,
+                };
+                let mut scratch = Scratch::default();
+                for &c in run {
+                    let near = &mut scratch.near;
+                    near.clear();
+                    let r = factor * radius2[c as usize].sqrt();
+                    grid.query(cl.centre_of(c), r, near);
+                    let i = c as usize;
+                    let (r2c, a2) = (
+                        radius2[i],
+                        (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>(),
+                    );
+                    // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
+                    // the tolerance of the pull at the centre.
+                    let floor = tolerance * a2.sqrt();
+                    let centre = cl.centre_of(c);
+                    near.retain(|&p| {
+                        let k = p as usize;
+                        if tolerance == 0.0 {
+                            return sources.slots[k] != c;
+                        }
+                        let d2: f64 = (0..3)
+                            .map(|a| (sources.pos[a][k] - centre[a]).powi(2))
+                            .sum();
+                        sources.slots[k] != c && sources.mass[k] * r2c >= floor * d2 * d2
+                    });
+                    if !near.is_empty() {
+                        let h2 = radius2[c as usize];
+                        one_cluster(
+                            cl,
+                            store,
+                            c,
+                            h2,
+                            sources,
+                            eps2,
+                            bypassed(c),
+                            &mut scratch,
+                            &mut part,
+                        );
+                    }
+                }
+                part
+            })
+            .collect();
+        for part in parts {
+            for (k, extra) in part.reactions.iter().enumerate() {
+                let s = sources.slots[k] as usize;
+                for (axis, e) in acc.iter_mut().zip(extra) {
+                    axis[s] += e;
+                }
+            }
+            let mut residuals = part.residual.into_iter();
+            for (c, mean) in part.clusters {
+                for (axis, m) in acc.iter_mut().zip(mean) {
+                    axis[c as usize] += m;
+                }
+                for (s, res) in cl.members(c).zip(residuals.by_ref()) {
+                    self.residual[s] = res;
+                }
+                self.clusters.push(c);
+            }
+            self.pairs += part.pairs;
+        }
+    }
+
+    /// One half kick `h` of the residuals: each member's velocity changes by `h·r_i`, through
+    /// `Φ⁻¹` into its stored offsets.
+    pub(crate) fn kick(&self, cl: &mut Clusters, store: &mut ParticleStore, h: f64) {
+        for &c in &self.clusters {
+            if cl.alive[c as usize] {
+                cl.kick_members(store, c, |s| self.residual[s].map(|r| h * r));
+            }
+        }
+    }
+}
+
+/// The near field of cluster `c` (squared radius `h2`) against the perturbers in
+/// `scratch.near`: its members' residuals and mean into `part`, and the perturbers' reactions
+/// added to `part.reactions`.
+#[allow(clippy::too_many_arguments)]
+fn one_cluster(
+    cl: &Clusters,
+    store: &ParticleStore,
+    c: u32,
+    h2: f64,
+    sources: &Sources,
+    eps2: f64,
+    bypassed: bool,
+    scratch: &mut Scratch,
+    part: &mut Part,
+) {
+    let centre = cl.centre_of(c);
+    let Scratch { near, p, pm, react } = scratch;
+    let np = near.len();
+    // Perturbers relative to the centre, padded with massless ones far away.
+    let padded = np.next_multiple_of(PAIR_LANES);
+    for a in 0..3 {
+        p[a].clear();
+        p[a].resize(padded, 1e6);
+        react[a].clear();
+        react[a].resize(padded, 0.0);
+    }
+    pm.clear();
+    pm.resize(padded, 0.0);
+    for (k, &src) in near.iter().enumerate() {
+        for a in 0..3 {
+            p[a][k] = (sources.pos[a][src as usize] - centre[a]) as f32;
+        }
+        pm[k] = sources.mass[src as usize] as f32;
+    }
+    let eps2_32 = eps2 as f32;
+    let pp = [&p[0][..], &p[1][..], &p[2][..]];
+    // At the centre: the perturbers' pull G, by the members' kernel, whose reaction with the
+    // cluster's mass negated takes back the point pull the walk gave each perturber (unless
+    // the perturbers bypass the light band); and their tidal tensor, smoothed as the walk
+    // took it.
+    let g = {
+        let m_c = if bypassed { 0.0 } else { -cl.mass_of(c) as f32 };
+        let [rx, ry, rz] = react;
+        member_pairs([0.0; 3], m_c, eps2_32, pp, pm, [rx, ry, rz])
+    };
+    let t = matrix(centre_tidal(pp, pm, (eps2 + h2) as f32));
+    let first = part.residual.len();
+    let (mut sum, mut mass) = ([0.0f64; 3], 0.0f64);
+    for s in cl.members(c) {
+        let (x, _) = cl.member_state(store, c, s);
+        let mi = f64::from(store.mass[s]);
+        let dx = [0, 1, 2].map(|a| x[a] - centre[a]);
+        let q = dx.map(|v| v as f32);
+        let [rx, ry, rz] = react;
+        let pull = member_pairs(q, mi as f32, eps2_32, pp, pm, [rx, ry, rz]);
+        let mut r = [0.0; 3];
+        for a in 0..3 {
+            r[a] = pull[a] - (g[a] + t[a][0] * dx[0] + t[a][1] * dx[1] + t[a][2] * dx[2]);
+            sum[a] += mi * r[a];
+        }
+        mass += mi;
+        part.residual.push(r);
+    }
+    let mean = if mass > 0.0 {
+        sum.map(|x| x / mass)
+    } else {
+        [0.0; 3]
+    };
+    for r in &mut part.residual[first..] {
+        for a in 0..3 {
+            r[a] -= mean[a];
+        }
+    }
+    for (k, &src) in near.iter().enumerate() {
+        let to = &mut part.reactions[src as usize];
+        for a in 0..3 {
+            to[a] += f64::from(react[a][k]);
+        }
+    }
+    part.pairs += ((part.residual.len() - first) * np) as u64;
+    part.clusters.push((c, mean));
+}
