@@ -1,0 +1,158 @@
+//! Where the field SLOD engine keeps a particle: in the SLOD-tree, or loose in a flat array
+//! stepped by the baseline's kernel where its ROI does not cluster ([`crate::system::loose`],
+//! DESIGN "singletons are not clusters"), and `auto` mode's switch between the two
+//! ([`crate::system::auto`]).
+
+use super::*;
+
+impl SlodSim {
+    /// Turns `auto` mode ([`crate::system::auto`]) on (from its warm-up) or off. Off, the ROIs
+    /// cluster as configured whatever it costs (what `slod compare`'s fixed-size rows and the
+    /// governor run, and what runs that must repeat bit for bit need: `auto` decides on
+    /// measured frame times). It is on by default.
+    pub fn set_auto(&mut self, on: bool) {
+        self.auto = on.then(AutoMode::default);
+        self.refresh_loose();
+    }
+
+    /// `auto` mode's state, if it is on.
+    pub fn auto(&self) -> Option<&AutoMode> {
+        self.auto.as_ref()
+    }
+
+    /// Does ROI `r` keep its particles loose, one by one in a flat array stepped by the
+    /// baseline's kernel (DESIGN "singletons are not clusters")? Yes where its maximum cluster
+    /// size is 1 (a one-member cluster costs a centre, a Φ, a block and a leaf, and buys
+    /// nothing), and everywhere while `auto` mode runs its probe or has found that clustering
+    /// does not pay ([`crate::system::auto`]).
+    pub fn is_loose(&self, r: usize) -> bool {
+        self.loose_rois.get(r).copied().unwrap_or(false)
+    }
+
+    /// Particles held loose now.
+    pub fn loose_particles(&self) -> usize {
+        self.loose.len()
+    }
+
+    /// Puts particle `m` where the master node sends it: loose if its ROI is loose, else into
+    /// the SLOD-tree.
+    pub(super) fn place(&mut self, m: &MemberState) {
+        let pos = Vec3::from(m.pos.map(|x| x as f32));
+        if self.is_loose(self.tree.master_find(pos, m.mass) as usize) {
+            self.loose.push(m);
+        } else {
+            self.tree
+                .insert_particle(&mut self.clusters, &mut self.store, m);
+        }
+    }
+
+    /// Recomputes which ROIs are loose after their parameters or `auto` mode changed, then
+    /// dissolves the clusters of loose ROIs and sends loose particles whose ROI now clusters
+    /// into the tree ([`REHOME_MAX`] now, the rest over the next steps).
+    pub(super) fn refresh_loose(&mut self) {
+        let all = self.auto.as_ref().is_some_and(AutoMode::loose);
+        let now: Vec<bool> = self
+            .tree
+            .rois()
+            .iter()
+            .map(|t| all || t.roi.params.max_cluster <= 1)
+            .collect();
+        if now == self.loose_rois {
+            return;
+        }
+        self.loose_rois = now;
+        self.dissolve_loose_clusters();
+        self.rehome(0, 1);
+    }
+
+    /// Dissolves every cluster that sits in a loose ROI, its members made loose. Returns the
+    /// clusters dissolved. A scan of the slots' ROI numbers, run only while some ROIs are loose
+    /// and some are not (clusters reach a loose ROI by relocation).
+    pub(super) fn dissolve_loose_clusters(&mut self) -> usize {
+        let any = self.loose_rois.iter().any(|&l| l);
+        let all = self.loose_rois.iter().all(|&l| l);
+        if !any || (all && self.clusters.live() == 0) {
+            return 0;
+        }
+        let cl = &self.clusters;
+        let hit: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize] && self.loose_rois[cl.roi[c as usize] as usize])
+            .collect();
+        let mut states = std::mem::take(&mut self.group);
+        for &c in &hit {
+            states.clear();
+            self.tree.detach(&mut self.clusters, c);
+            self.clusters.dissolve(&mut self.store, c, &mut states);
+            for m in &states {
+                self.loose.push(m);
+            }
+        }
+        self.group = states;
+        hit.len()
+    }
+
+    /// Sends the loose particles among the `part`-th of `parts` equal index ranges whose ROI
+    /// now clusters into the SLOD-tree, [`REHOME_MAX`] at most. Returns how many moved. Spread over steps like the
+    /// error control: a loose particle simulated a few steps longer is exact, so a delay
+    /// costs time, never accuracy.
+    pub(super) fn rehome(&mut self, part: usize, parts: usize) -> usize {
+        if self.loose.is_empty() || self.loose_rois.iter().all(|&l| l) {
+            return 0;
+        }
+        let n = self.loose.len();
+        let (from, to) = (n * part / parts, n * (part + 1) / parts);
+        let mut moved = 0;
+        // Highest index first: the particle a removal swaps in comes from above the range's
+        // unvisited part.
+        for i in (from..to).rev() {
+            if moved == REHOME_MAX {
+                break;
+            }
+            let (p, _) = self.loose.state(i);
+            let r = self.tree.master_find(p, self.loose.store.mass[i]) as usize;
+            if !self.loose_rois[r] {
+                let m = self.loose.take(i);
+                self.tree
+                    .insert_particle(&mut self.clusters, &mut self.store, &m);
+                moved += 1;
+            }
+        }
+        moved
+    }
+
+    /// Removes the loose particles the dynamics found dead, and reports `dead` (the ids of
+    /// clustered members that died, when they are recorded) with them. Returns the loose
+    /// deaths.
+    pub(super) fn cull_loose(&mut self, mut dead: Vec<u64>) -> usize {
+        let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
+        let deaths = self.loose.remove_dead(ids);
+        if let Some(e) = self.eager.as_mut() {
+            for id in &dead {
+                e.remove(id);
+            }
+        }
+        if let Some(ev) = self.events.as_mut() {
+            ev.extend(dead.iter().map(|&id| Event::Died {
+                id: ParticleId::from_raw(id),
+            }));
+        }
+        deaths
+    }
+
+    /// Loose particles: the baseline's pass, colliders and deaths found in it.
+    pub(super) fn dynamics_loose(&mut self, dt: f64) {
+        if self.loose.is_empty() {
+            return;
+        }
+        let t = (self.time + dt) as f32;
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        self.loose
+            .advance(&self.forces, &self.colliders, floor, t, self.dt);
+        if let Some(e) = self.eager.as_mut() {
+            for i in 0..self.loose.len() {
+                let m = self.loose.member(i);
+                e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+            }
+        }
+    }
+}

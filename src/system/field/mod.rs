@@ -1,0 +1,614 @@
+//! The SLOD engine for field systems: store, clusters and SLOD-tree stepped together.
+//!
+//! One step (DESIGN "one step, as data flows"):
+//!
+//! 1. **Spawn.** Each emitter writes its step's particles into a SoA batch, in birth order;
+//!    runs of consecutive particles that obey the limits of the ROI they are born in (size,
+//!    breadth, θ, λ) become ready-made clusters, and the tree sees one insertion per cluster
+//!    (§4.3, Fig. 3), not one per particle.
+//! 2. **Dynamics.** One kernel call per cluster centre (§4.4), over SoA lanes.
+//! 3. **Cull.** A vectorised pass over the clusters finds those that may hold a dead member
+//!    (their death bound has passed, or their offset box reaches below the floor); only they
+//!    are scanned, and each death moves one member inside the cluster's block.
+//! 4. **Relocate** (§4.3): see [`crate::tree::relocate`].
+//!
+//! Extraction of absolute positions is on demand: one streaming pass over the clusters'
+//! contiguous members.
+
+use crate::cluster::{Clusters, MemberState};
+use crate::collider::Collider;
+use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK};
+use crate::emitter::Emitter;
+use crate::error::{Result, SlodError};
+use crate::motion::{PhiShape, SplitRule, LANES};
+use crate::roi::{Aabb, Region, RoiParams};
+use crate::scene::Scene;
+use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
+use crate::system::auto::AutoMode;
+use crate::system::bookkeeping::check_bookkeeping;
+use crate::system::by_id;
+use crate::system::extract::{extract_into, frame_rows, snapshot_data, with_order, SharedBuffers};
+use crate::system::loose::LooseParticles;
+use crate::system::timings::ms;
+use crate::system::{
+    check_dt32, Composition, Event, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
+};
+use crate::tree::{rules, SlodTree};
+use glam::Vec3;
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+mod loose;
+mod phases;
+
+/// The SLOD engine.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct SlodSim {
+    /// Particles (offsets from their clusters' frames, in the clusters' blocks).
+    store: ParticleStore,
+    /// Clusters.
+    clusters: Clusters,
+    /// The SLOD-tree.
+    tree: SlodTree,
+    /// Field forces.
+    forces: FieldForces,
+    /// Emitters.
+    emitters: Vec<Emitter>,
+    /// Kill plane.
+    floor: Option<f32>,
+    /// Simulated time.
+    time: f64,
+    /// Fixed step.
+    dt: f32,
+    /// Steps taken.
+    steps: u64,
+    /// Steps between top-down passes.
+    topdown_every: u32,
+    /// When linear clusters split.
+    split_rule: SplitRule,
+    /// The last step's timings.
+    last: StepTimings,
+    /// The last step's counts.
+    last_counts: StepCounts,
+    /// When `Some`, the paper's eager scheme runs alongside: Δp and Δv of every cluster applied
+    /// to every member each step, keyed by particle id (tests compare it with lazy deltas).
+    #[serde(skip)]
+    eager: Option<BTreeMap<u64, [f64; 6]>>,
+    #[serde(skip)]
+    batch: ParticleBatch,
+    #[serde(skip)]
+    group: Vec<MemberState>,
+    #[serde(skip)]
+    candidates: Vec<u32>,
+    #[serde(skip)]
+    cull_mask: Vec<u8>,
+    /// Scratch of the cull: per member of one cluster, dead or not.
+    #[serde(skip)]
+    cull_flags: Vec<u8>,
+    colliders: Vec<Collider>,
+    collisions: usize,
+    #[serde(skip)]
+    events: Option<Vec<Event>>,
+    /// Extraction's reusable buffers (store order, frames).
+    #[serde(skip)]
+    buffers: SharedBuffers,
+    /// Particles of ROIs that do not cluster, stepped one by one by the baseline's kernel.
+    loose: LooseParticles,
+    /// Per ROI: are its particles loose ([`SlodSim::is_loose`])?
+    loose_rois: Vec<bool>,
+    /// `auto` mode ([`crate::system::auto`]), on unless [`SlodSim::set_auto`] turned it off.
+    auto: Option<AutoMode>,
+}
+
+/// Most loose particles that rejoin the SLOD-tree in one step: an insertion costs a few
+/// hundred ns, so this bounds the spike when a whole population's ROI starts clustering
+/// again; the rest wait (exactly simulated) for later steps.
+pub const REHOME_MAX: usize = 1024;
+
+/// How many candidates ahead the cull asks for a candidate's data.
+const CULL_AHEAD: usize = 6;
+
+impl SlodSim {
+    /// The engine for a scene.
+    pub fn new(scene: &Scene) -> Result<Self> {
+        scene.validate()?;
+        Ok(Self {
+            store: ParticleStore::new(),
+            clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),
+            tree: SlodTree::new(scene.rois.clone())?,
+            forces: scene.forces,
+            emitters: scene.emitters.clone(),
+            floor: scene.floor,
+            time: 0.0,
+            dt: scene.dt,
+            steps: 0,
+            topdown_every: scene.topdown_every.max(1),
+            split_rule: scene.split_rule,
+            last: StepTimings::default(),
+            last_counts: StepCounts::default(),
+            eager: None,
+            batch: ParticleBatch::default(),
+            group: Vec::new(),
+            candidates: Vec::new(),
+            cull_mask: Vec::new(),
+            cull_flags: Vec::new(),
+            colliders: scene.colliders.clone(),
+            collisions: 0,
+            events: None,
+            buffers: SharedBuffers::default(),
+            loose: LooseParticles::default(),
+            loose_rois: scene
+                .rois
+                .iter()
+                .map(|r| r.params.max_cluster <= 1)
+                .collect(),
+            auto: Some(AutoMode::default()),
+        })
+    }
+
+    /// Starts (or stops) recording [`Event`]s; recorded events wait in a queue until
+    /// [`SlodSim::drain_events`].
+    pub fn record_events(&mut self, on: bool) {
+        self.events = on.then(Vec::new);
+        self.clusters.merge_log = on.then(Vec::new);
+    }
+
+    /// The events recorded since the last call, oldest first (empty unless
+    /// [`SlodSim::record_events`] is on).
+    pub fn drain_events(&mut self) -> Vec<Event> {
+        let Some(ev) = self.events.as_mut() else {
+            return Vec::new();
+        };
+        if let Some(log) = self.clusters.merge_log.as_mut() {
+            ev.extend(log.drain(..).map(Event::Merged));
+        }
+        std::mem::take(ev)
+    }
+
+    /// The GPU composition data of every live particle ([`Composition`]), in the order of
+    /// [`Simulation::positions`].
+    pub fn composition(&self, out: &mut Composition) {
+        out.frames.clear();
+        out.offsets.clear();
+        out.cluster.clear();
+        let (cl, st) = (&self.clusters, &self.store);
+        with_order(cl, &self.buffers, |order| {
+            for c in order {
+                let (b, rows) = frame_rows(cl, c, 0);
+                let mut f = [0.0f32; 21];
+                f[..3].copy_from_slice(&b);
+                for (r, row) in rows.iter().enumerate() {
+                    f[3 + 6 * r..9 + 6 * r].copy_from_slice(row);
+                }
+                let k = out.frames.len() as u32;
+                out.frames.push(f);
+                for s in cl.members(c) {
+                    out.offsets.push(st.six(s));
+                    out.cluster.push(k);
+                }
+            }
+        });
+        // Loose particles: one identity frame at the origin, their offsets their states.
+        let l = &self.loose.store;
+        if !l.is_empty() {
+            let k = out.frames.len() as u32;
+            let mut f = [0.0f32; 21];
+            for r in 0..3 {
+                f[3 + 6 * r + r] = 1.0;
+            }
+            out.frames.push(f);
+            for i in 0..l.len() {
+                out.offsets.push(l.six(i));
+                out.cluster.push(k);
+            }
+        }
+    }
+
+    /// The SLOD-tree's counters since the start (relocation hops, searches, merges, splits).
+    pub fn tree_stats(&self) -> crate::tree::TreeStats {
+        self.tree.stats
+    }
+
+    /// The SLOD-tree, read-only: its ROIs in precedence order and their grids.
+    pub fn tree(&self) -> &SlodTree {
+        &self.tree
+    }
+
+    /// The clusters, read-only (sizes, centres, members' ranges).
+    pub fn cluster_set(&self) -> &Clusters {
+        &self.clusters
+    }
+
+    /// The emitters, read-only (change one with [`SlodSim::set_emitter`]).
+    pub fn emitters(&self) -> &[Emitter] {
+        &self.emitters
+    }
+
+    /// The field forces (change them with [`SlodSim::set_forces`]).
+    pub fn forces(&self) -> FieldForces {
+        self.forces
+    }
+
+    /// The colliders, read-only.
+    pub fn colliders(&self) -> &[Collider] {
+        &self.colliders
+    }
+
+    /// Clusters dissolved by the last step's collision phase.
+    pub fn collisions(&self) -> usize {
+        self.collisions
+    }
+
+    /// Spawns one checked particle through the master node; returns its id.
+    pub fn spawn(&mut self, p: &ParticleInit) -> Result<ParticleId> {
+        p.validate()?;
+        let id = self.store.take_ids(1);
+        if let Some(ev) = self.events.as_mut() {
+            ev.push(Event::Born {
+                first: ParticleId::from_raw(id),
+                count: 1,
+            });
+        }
+        let m = self.member_of(p, id);
+        self.place(&m);
+        Ok(ParticleId::from_raw(m.id))
+    }
+
+    /// A new member from a particle and its id (recorded by the eager scheme when it runs).
+    fn member_of(&mut self, p: &ParticleInit, id: u64) -> MemberState {
+        let m = MemberState {
+            id,
+            pos: p.pos.as_dvec3().to_array(),
+            vel: p.vel.as_dvec3().to_array(),
+            mass: p.mass,
+            death: p.death_time,
+        };
+        if let Some(e) = self.eager.as_mut() {
+            e.insert(id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
+        m
+    }
+
+    /// ROI `r`'s partition parameters.
+    pub fn roi_params(&self, r: usize) -> Result<RoiParams> {
+        self.tree
+            .rois()
+            .get(r)
+            .map(|t| t.roi.params)
+            .ok_or(SlodError::NoSuchRoi(r))
+    }
+
+    /// Changes ROI `r`'s partition parameters (validated). Clusters adapt as they are next
+    /// placed (§5.2); a new cell size relays the ROI's grid and reinserts its clusters.
+    pub fn set_roi_params(&mut self, r: usize, params: RoiParams) -> Result<()> {
+        self.tree
+            .set_params(&mut self.clusters, &mut self.store, r, params)?;
+        self.refresh_loose();
+        Ok(())
+    }
+
+    /// Moves the two view ROIs `first` and `first + 1` (made by [`crate::view::Camera::rois`])
+    /// to what `camera` sees now, their grids clipped to the background's grid box.
+    pub fn set_camera(&mut self, first: usize, camera: &crate::view::Camera) -> Result<()> {
+        let rois = self.tree.rois();
+        if first + 2 >= rois.len() {
+            return Err(SlodError::NoSuchRoi(first + 1));
+        }
+        let scene = rois[rois.len() - 1].roi.region.grid_box();
+        for (k, region) in camera.regions(scene).into_iter().enumerate() {
+            self.set_roi_region(first + k, region)?;
+        }
+        Ok(())
+    }
+
+    /// Changes emitter `e` ([`Emitter::set_spec`]); with `follow`, ROI `follow` (its ROI,
+    /// say) moves with the nozzle. On an error nothing changes.
+    pub fn set_emitter(
+        &mut self,
+        e: usize,
+        spec: crate::emitter::EmitterSpec,
+        follow: Option<usize>,
+    ) -> Result<()> {
+        let old = self
+            .emitters
+            .get(e)
+            .ok_or(SlodError::BadParameter {
+                name: "emitter",
+                value: e as f64,
+                why: "no emitter with this index",
+            })?
+            .position;
+        let mut next = self.emitters[e].clone();
+        next.set_spec(spec)?;
+        if let Some(r) = follow {
+            let region = self
+                .tree
+                .rois()
+                .get(r)
+                .ok_or(SlodError::NoSuchRoi(r))?
+                .roi
+                .region;
+            self.set_roi_region(r, region.translated(spec.position - old))?;
+        }
+        self.emitters[e] = next;
+        Ok(())
+    }
+
+    /// Changes the field forces (checked). Under the linear model a change of Φ's shape (drag
+    /// or wind shear switched on or off) rebases every cluster first, so members keep their
+    /// states.
+    pub fn set_forces(&mut self, forces: FieldForces) -> Result<()> {
+        forces.validate()?;
+        let shape = PhiShape::of(self.clusters.model(), &forces);
+        if shape != self.clusters.shape {
+            self.clusters.set_shape(&mut self.store, shape);
+        }
+        self.forces = forces;
+        Ok(())
+    }
+
+    /// Applies a governor's decision ([`crate::governor`]): each ROI's maximum cluster size,
+    /// and its breadth, tolerance and grid cell as `breadth_scale` times those of `base` (the
+    /// parameters the governor started from). A new cell size relays the ROI's grid and
+    /// reinserts its clusters, so one call relays at most one ROI: an escalation reaches every
+    /// ROI over as many frames as there are ROIs.
+    pub fn apply_governor(
+        &mut self,
+        base: &[RoiParams],
+        s: &crate::governor::Settings,
+    ) -> Result<()> {
+        // The governor sets the sizes itself: `auto` mode stays out of its way.
+        if self.auto.is_some() {
+            self.set_auto(false);
+        }
+        let scale = s.breadth_scale as f32;
+        // A new cell size relays an ROI's grid and reinserts its clusters: at most one ROI's
+        // a call, so that the cost is spread over frames.
+        let mut relaid = false;
+        for (r, (b, &k)) in base.iter().zip(&s.max_cluster).enumerate() {
+            let now = self.roi_params(r)?;
+            let cell = b.cell_size * scale;
+            let p = RoiParams {
+                max_cluster: k,
+                max_breadth: b.max_breadth * scale,
+                tolerance: b.tolerance * scale,
+                cell_size: if relaid { now.cell_size } else { cell },
+                ..now
+            };
+            relaid |= p.cell_size != now.cell_size;
+            if p != now {
+                self.set_roi_params(r, p)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads a simulation written by [`Simulation::save`] (which keeps particles, clusters
+    /// with their Φ, the SLOD-tree, emitters with their random streams, forces, colliders and
+    /// the clock; not recorded events, the eager oracle or scratch buffers) and checks its bookkeeping.
+    #[cfg(feature = "snapshot")]
+    pub fn load(r: impl std::io::Read) -> Result<Self> {
+        let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::FieldSlod)?;
+        sim.check_invariants()?;
+        Ok(sim)
+    }
+
+    /// Runs the paper's eager scheme alongside (a testing aid): Δp and Δv of every cluster
+    /// applied to every member each step, keyed by particle id, so that tests can compare it
+    /// with the lazy deltas. Costs O(particles) a step.
+    pub fn track_eager(&mut self) {
+        let mut e = BTreeMap::new();
+        let cl = &self.clusters;
+        for c in (0..cl.slots() as u32).filter(|&c| cl.alive[c as usize]) {
+            for s in cl.members(c) {
+                let (p, v) = cl.member_state(&self.store, c, s);
+                e.insert(self.store.id[s], [p, v].concat().try_into().expect("six"));
+            }
+        }
+        for i in 0..self.loose.len() {
+            let m = self.loose.member(i);
+            e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
+        self.eager = Some(e);
+    }
+
+    /// The eager scheme's states by particle number ([`SlodSim::track_eager`]).
+    pub fn eager_states(&self) -> Option<&BTreeMap<u64, [f64; 6]>> {
+        self.eager.as_ref()
+    }
+
+    /// Positions (`vel` false) or velocities of every live particle: the clusters' members
+    /// through their frames, in store order, then the loose particles as they are.
+    /// Timed, for `auto` mode's frame price.
+    fn extract(&self, vel: bool, out: &mut [Vec<f32>; 3]) {
+        let t0 = Instant::now();
+        if self.clusters.live() == 0 {
+            out.iter_mut().for_each(Vec::clear);
+        } else {
+            let base = if vel { 3 } else { 0 };
+            extract_into(&self.store, &self.clusters, base, &self.buffers, out);
+        }
+        self.loose.append_axes(vel, out);
+        self.buffers.add_extract_ms(ms(t0));
+    }
+
+    /// Checks the bookkeeping (see [`check_bookkeeping`]).
+    pub fn check_invariants(&self) -> Result<()> {
+        check_bookkeeping(
+            &self.store,
+            &self.clusters,
+            &self.tree,
+            &self.loose.store.id,
+        )
+    }
+}
+
+impl Simulation for SlodSim {
+    type Timings = StepTimings;
+
+    fn step(&mut self, dt: f64) -> Result<()> {
+        self.dt = check_dt32(dt)?;
+        let splits_before = self.tree.stats.splits;
+        let t0 = Instant::now();
+        let births = self.spawn_phase();
+        self.last.spawn_ms = ms(t0);
+        let t1 = Instant::now();
+        self.dynamics_phase();
+        self.collision_phase();
+        self.last.dynamics_ms = ms(t1);
+        let t2 = Instant::now();
+        let deaths = self.cull_phase();
+        self.last.cull_ms = ms(t2);
+        let t3 = Instant::now();
+        let relocations = self.relocation_phase();
+        self.last.relocation_ms = ms(t3);
+        self.last_counts = StepCounts {
+            births: births as u64,
+            deaths: deaths as u64,
+            relocations: relocations as u64,
+            bodies: (self.clusters.live() + self.loose.len()) as u64,
+            interactions: 0,
+        };
+        if let Some(auto) = self.auto.as_mut() {
+            let frame = self.last.total() + self.buffers.take_extract_ms();
+            let n = self.store.len() + self.loose.len();
+            let (b, d) = (births as u64, deaths as u64);
+            if auto.observe(f64::from(self.dt), frame, n, b, d) {
+                self.refresh_loose();
+            }
+        }
+        let splits = self.tree.stats.splits - splits_before;
+        if let (Some(ev), true) = (self.events.as_mut(), splits > 0) {
+            ev.push(Event::Split { count: splits });
+        }
+        Ok(())
+    }
+
+    fn dt(&self) -> f64 {
+        f64::from(self.dt)
+    }
+
+    fn time(&self) -> f64 {
+        self.time
+    }
+
+    fn particles(&self) -> usize {
+        self.store.len() + self.loose.len()
+    }
+
+    /// Clusters and loose particles: the bodies a step simulates.
+    fn clusters(&self) -> usize {
+        self.clusters.live() + self.loose.len()
+    }
+
+    fn next_id(&self) -> ParticleId {
+        self.store.next_id()
+    }
+
+    fn timings(&self) -> StepTimings {
+        self.last
+    }
+
+    fn counts(&self) -> StepCounts {
+        self.last_counts
+    }
+
+    fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
+        self.extract(false, out);
+    }
+
+    fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
+        self.extract(true, out);
+    }
+
+    /// Clustered members first (owner: their cluster's slot), then the loose particles
+    /// (owner [`crate::store::NONE`]).
+    fn snapshot(&self, out: &mut Particles) {
+        self.extract(false, &mut out.pos);
+        snapshot_data(&self.store, &self.clusters, &self.buffers, out);
+        let l = &self.loose.store;
+        out.mass.extend_from_slice(&l.mass);
+        out.id.extend(l.id.iter().map(|&i| ParticleId::from_raw(i)));
+        out.owner
+            .extend(std::iter::repeat_n(crate::store::NONE, l.len()));
+    }
+
+    fn states(&self, out: &mut ParticleStates) {
+        let (cl, store) = (&self.clusters, &self.store);
+        out.clear();
+        with_order(cl, &self.buffers, |order| {
+            for c in order {
+                for s in cl.members(c) {
+                    out.push(cl.member_state(store, c, s), f64::from(store.mass[s]));
+                }
+            }
+        });
+        for i in 0..self.loose.len() {
+            let m = self.loose.member(i);
+            out.push((m.pos, m.vel), f64::from(m.mass));
+        }
+    }
+
+    fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
+        if let Some(i) = self.loose.index_of(id.raw()) {
+            return Ok(self.loose.state(i));
+        }
+        let (c, s) = by_id::locate(&self.store, &self.clusters, id)?;
+        Ok(by_id::state_f32(&self.store, &self.clusters, c, s))
+    }
+
+    /// The particle leaves its cluster and is inserted again through the master node.
+    fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
+        crate::error::check_state(pos, vel)?;
+        let m = if let Some(i) = self.loose.index_of(id.raw()) {
+            MemberState {
+                pos: pos.as_dvec3().to_array(),
+                vel: vel.as_dvec3().to_array(),
+                ..self.loose.take(i)
+            }
+        } else {
+            let at = by_id::locate(&self.store, &self.clusters, id)?;
+            let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+            by_id::take_out(store, cl, tree, at, Some((pos, vel)))
+        };
+        if let Some(e) = self.eager.as_mut() {
+            e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+        }
+        self.place(&m);
+        Ok(())
+    }
+
+    fn kill(&mut self, id: ParticleId) -> Result<()> {
+        if let Some(i) = self.loose.index_of(id.raw()) {
+            self.loose.take(i);
+        } else {
+            let at = by_id::locate(&self.store, &self.clusters, id)?;
+            let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
+            by_id::take_out(store, cl, tree, at, None);
+        }
+        if let Some(e) = self.eager.as_mut() {
+            e.remove(&id.raw());
+        }
+        if let Some(ev) = self.events.as_mut() {
+            ev.push(Event::Died { id });
+        }
+        Ok(())
+    }
+
+    /// Only ROI `r`'s own clusters are reinserted; clusters of lower ROIs that it now covers
+    /// rise to it on the next top-down pass (§4.3). The last ROI must stay a background.
+    fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()> {
+        self.tree
+            .set_region(&mut self.clusters, &mut self.store, r, region)
+    }
+
+    #[cfg(feature = "snapshot")]
+    fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
+        crate::snapshot::write(
+            w,
+            crate::snapshot::EngineKind::FieldSlod,
+            Some(self.clusters.model()),
+            self,
+        )
+    }
+}

@@ -1,0 +1,426 @@
+//! The phases of a field SLOD step (DESIGN "one step, as data flows"): births in batches,
+//! dynamics (clusters and loose particles), collisions, deaths, and relocation with the linear
+//! model's error control. [`crate::system::Simulation::step`] runs them in order.
+
+use super::*;
+
+impl SlodSim {
+    /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
+    /// tested member by member, and one with a member inside is dissolved, its members put
+    /// back outside with the bounce applied ([`Collider::resolve`]), and reinserted one by one
+    /// (in a collider's fine ROI they stay single). No member is left inside, whatever the
+    /// cluster's size or speed. Returns the clusters dissolved.
+    pub fn collision_phase(&mut self) -> usize {
+        if self.colliders.is_empty() {
+            return 0;
+        }
+        let boxes: Vec<Aabb> = self.colliders.iter().map(Collider::bounds).collect();
+        let cl = &self.clusters;
+        let store = &self.store;
+        let colliders = &self.colliders;
+        let hit: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize])
+            .filter(|&c| {
+                let (lo, hi) = cl.position_bounds(c);
+                let meets = |b: &Aabb| {
+                    (0..3).all(|a| lo[a] <= f64::from(b.max[a]) && hi[a] >= f64::from(b.min[a]))
+                };
+                boxes.iter().any(meets)
+                    && cl.members(c).any(|s| {
+                        let p = Vec3::from(cl.member_state(store, c, s).0.map(|x| x as f32));
+                        colliders.iter().any(|k| k.distance(p) < 0.0)
+                    })
+            })
+            .collect();
+        let mut states = Vec::new();
+        let colliders = std::mem::take(&mut self.colliders);
+        let (t, floor) = (self.time as f32, self.floor.unwrap_or(f32::NEG_INFINITY));
+        for &c in &hit {
+            states.clear();
+            self.tree.detach(&mut self.clusters, c);
+            self.clusters.dissolve(&mut self.store, c, &mut states);
+            for m in &mut states {
+                let (mut p, mut v) = (
+                    Vec3::from(m.pos.map(|x| x as f32)),
+                    Vec3::from(m.vel.map(|x| x as f32)),
+                );
+                for k in &colliders {
+                    (p, v) = k.resolve(p, v);
+                }
+                m.pos = p.as_dvec3().to_array();
+                m.vel = v.as_dvec3().to_array();
+                if let Some(e) = self.eager.as_mut() {
+                    e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
+                }
+                let r = self.tree.master_find(p, m.mass) as usize;
+                if self.is_loose(r) {
+                    // After this step's loose pass: its death test is taken here.
+                    self.loose.push_after_advance(m, t, floor);
+                } else {
+                    self.tree
+                        .insert_particle(&mut self.clusters, &mut self.store, m);
+                }
+            }
+        }
+        self.colliders = colliders;
+        self.collisions = hit.len();
+        hit.len()
+    }
+
+    /// Phase 1 of [`Simulation::step`], births in batches: each emitter's particles of this
+    /// step, in birth order, are cut into runs that obey the limits of the ROI the run's first
+    /// particle is born in; each run becomes one cluster, inserted once. Returns the particles
+    /// born. The four phases are public so that benchmarks can time each
+    /// (`benches/field_step.rs`); `step` runs them in order, and so must anyone who calls them.
+    pub fn spawn_phase(&mut self) -> usize {
+        let mut batch = std::mem::take(&mut self.batch);
+        let mut group = std::mem::take(&mut self.group);
+        let mut born = 0;
+        for e in 0..self.emitters.len() {
+            batch.clear();
+            self.emitters[e].emit(self.time, self.dt, &mut batch);
+            let n = batch.len();
+            born += n;
+            let first_id = self.store.take_ids(n);
+            if let (Some(ev), true) = (self.events.as_mut(), n > 0) {
+                ev.push(Event::Born {
+                    first: ParticleId::from_raw(first_id),
+                    count: n as u64,
+                });
+            }
+            if self.loose_rois.iter().all(|&l| l) && self.eager.is_none() {
+                // Every ROI is loose: the batch goes to the flat array as it is.
+                for k in 0..n {
+                    self.loose.push_from_batch(&batch, k, first_id + k as u64);
+                }
+                continue;
+            }
+            let mut i = 0;
+            while i < n {
+                let p0 = batch.get(i);
+                let r = self.tree.master_find(p0.pos, p0.mass);
+                if self.is_loose(r as usize) {
+                    let m = self.member_of(&p0, first_id + i as u64);
+                    self.loose.push(&m);
+                    i += 1;
+                    continue;
+                }
+                let t = &self.tree.rois()[r as usize];
+                let (limits, params) = (*t.limits(), t.roi.params);
+                let v0 = p0.vel.as_dvec3().to_array();
+                let (mut lo, mut hi) = (p0.pos, p0.pos);
+                let mut j = i + 1;
+                while j < n && !limits.is_full(j - i) {
+                    let p = batch.get(j);
+                    let (l, h) = (lo.min(p.pos), hi.max(p.pos));
+                    let fits = limits.spans_within(f64::from((h - l).max_element()));
+                    let v = p.vel.as_dvec3().to_array();
+                    if !fits || !limits.velocities_compatible(v0, v) {
+                        break;
+                    }
+                    (lo, hi) = (l, h);
+                    j += 1;
+                }
+                group.clear();
+                for k in i..j {
+                    let m = self.member_of(&batch.get(k), first_id + k as u64);
+                    group.push(m);
+                }
+                let c = self
+                    .clusters
+                    .form(&mut self.store, &group, params.first_particle_velocity);
+                self.tree
+                    .insert_cluster(&mut self.clusters, &mut self.store, c);
+                i = j;
+            }
+        }
+        self.batch = batch;
+        self.group = group;
+        born
+    }
+
+    /// Phase 3, deaths by lifetime or floor. The candidate test is one vectorised pass over the clusters
+    /// (death bound passed, or offset box below the floor); only candidates are scanned, from
+    /// the end of the block, so the member that fills a hole has been tested already. Returns
+    /// the deaths.
+    pub fn cull_phase(&mut self) -> usize {
+        if self.clusters.live() == 0 {
+            return self.cull_loose(Vec::new());
+        }
+        let t = self.time as f32;
+        let floor = f64::from(self.floor.unwrap_or(f32::NEG_INFINITY));
+        let cl = &self.clusters;
+        let mut cand = std::mem::take(&mut self.candidates);
+        cand.clear();
+        let n = cl.slots();
+        // Branch-free over SoA lanes (`|` and `&`, not `||`), into a byte mask; the rare
+        // candidates are then collected.
+        let mask = &mut self.cull_mask;
+        mask.resize(n, 0);
+        let (cy, by, md) = (&cl.centre[1][..n], &cl.bias[..n], &cl.min_death[..n]);
+        let (lo, hi, age) = (&cl.off_lo[..n], &cl.off_hi[..n], &cl.age[..n]);
+        // The lowest member's height: centre + the smallest of Φ's height row over the
+        // offset box (interval arithmetic; per shape, so rigid clusters pay nothing extra).
+        let phi = &cl.phi;
+        // `if a < b` rather than `f64::min` (whose NaN rule costs a blend): a plain vector
+        // minimum. Offsets and bias are finite.
+        let low_dev = |c: usize, k: usize, coef: f64| {
+            let a = coef * (by[c][k] + f64::from(lo[c][k]));
+            let b = coef * (by[c][k] + f64::from(hi[c][k]));
+            if a < b {
+                a
+            } else {
+                b
+            }
+        };
+        vectorised(
+            #[inline(always)]
+            || match cl.shape {
+                PhiShape::Identity => {
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let low = cy[c] + by[c][1] + f64::from(lo[c][1]);
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::Drift => {
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let low = cy[c] + by[c][1] + f64::from(lo[c][1]) + low_dev(c, 4, age[c]);
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::Drag | PhiShape::DragShear => {
+                    // Φ's height row: 1 + x_y on the height offset, P[y,:] on the velocity
+                    // offsets, read lane by lane from Φ's blocks.
+                    let shear = cl.shape == PhiShape::DragShear;
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
+                        let xy = if shear { f64::from(blk.x[1][l]) } else { 0.0 };
+                        let low = cy[c]
+                            + low_dev(c, 1, 1.0 + xy)
+                            + low_dev(c, 3, f64::from(blk.p[3][l]))
+                            + low_dev(c, 4, f64::from(blk.p[4][l]))
+                            + low_dev(c, 5, f64::from(blk.p[5][l]));
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::DragTurbulent => {
+                    // Φ's full height row: X[y,:] on the position offsets (plus the identity's
+                    // 1), P[y,:] on the velocity offsets.
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
+                        let x = &phi.tidal[c / LANES].x;
+                        let low = cy[c]
+                            + low_dev(c, 0, f64::from(x[3][l]))
+                            + low_dev(c, 1, 1.0 + f64::from(x[4][l]))
+                            + low_dev(c, 2, f64::from(x[5][l]))
+                            + low_dev(c, 3, f64::from(blk.p[3][l]))
+                            + low_dev(c, 4, f64::from(blk.p[4][l]))
+                            + low_dev(c, 5, f64::from(blk.p[5][l]));
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+                PhiShape::Tidal => {
+                    // Self-gravity has no floor or deaths in the field kernel's sense; the
+                    // general bound keeps the test right should a scene mix them.
+                    for (c, m) in mask.iter_mut().enumerate() {
+                        let low = cl.position_bounds(c as u32).0[1];
+                        *m = u8::from((md[c] <= t) | (low < floor));
+                    }
+                }
+            },
+        );
+        cand.extend(
+            mask.iter()
+                .enumerate()
+                .filter(|(_, &m)| m != 0)
+                .map(|(c, _)| c as u32),
+        );
+        let mut deaths = 0;
+        let mut dead = Vec::new();
+        for (j, &c) in cand.iter().enumerate() {
+            if let Some(&ahead) = cand.get(j + CULL_AHEAD) {
+                self.clusters.prefetch_cull(&self.store, ahead);
+            }
+            if !self.clusters.alive[c as usize] {
+                continue;
+            }
+            let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
+            deaths +=
+                self.clusters
+                    .cull_members(&mut self.store, c, t, floor, &mut self.cull_flags, ids);
+            if self.clusters.size(c) == 0 {
+                self.tree.remove_empty(&mut self.clusters, c);
+            }
+        }
+        self.candidates = cand;
+        deaths + self.cull_loose(dead)
+    }
+
+    pub(super) fn dynamics(&mut self) {
+        let kernel = self.forces.kernel_at::<f64>(self.time);
+        let shape = self.forces.shape();
+        let dt = f64::from(self.dt);
+        self.dynamics_loose(dt);
+        if self.clusters.live() == 0 {
+            // Every particle loose: no cluster lane to step (free slots included).
+            return;
+        }
+        let old = self.eager.as_ref().map(|_| self.clusters.clone());
+        // Φ first: its Jacobian is taken at the state before the step.
+        let cl = &mut self.clusters;
+        let turbulent = cl.shape == PhiShape::DragTurbulent;
+        if turbulent {
+            // Under turbulence Φ's update evaluates the wind at each centre and steps the
+            // centres with it (the noise is most of the cost: once, not twice).
+            let k32 = self.forces.kernel_at::<f32>(self.time);
+            cl.phi
+                .advance_turbulent(&k32, &kernel, &mut cl.centre, &mut cl.velocity, dt);
+        }
+        cl.phi.advance(
+            cl.shape,
+            &self.forces.kernel_at::<f32>(self.time),
+            &cl.centre,
+            &cl.velocity,
+            dt,
+        );
+        for age in &mut cl.age {
+            *age += dt;
+        }
+        let [cx, cy, cz] = &mut self.clusters.centre;
+        let [vx, vy, vz] = &mut self.clusters.velocity;
+        // Free slots are advanced too: no branch in the loop, and a free slot is reset when
+        // it is reused.
+        if !turbulent {
+            par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
+                kernel.advance_all(shape, s, dt)
+            });
+        }
+        if let (Some(old), Some(eager)) = (old, self.eager.as_mut()) {
+            for c in 0..old.slots() {
+                if !old.alive[c] {
+                    continue;
+                }
+                let d: [f64; 6] = std::array::from_fn(|a| {
+                    if a < 3 {
+                        self.clusters.centre[a][c] - old.centre[a][c]
+                    } else {
+                        self.clusters.velocity[a - 3][c] - old.velocity[a - 3][c]
+                    }
+                });
+                for p in old.members(c as u32) {
+                    let s = eager
+                        .get_mut(&self.store.id[p])
+                        .expect("every member has an eager state");
+                    for a in 0..6 {
+                        s[a] += d[a];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Phase 2: Φ and the centres advance one step; the clock moves on.
+    pub fn dynamics_phase(&mut self) {
+        self.dynamics();
+        self.time += f64::from(self.dt);
+        self.steps += 1;
+    }
+
+    /// Phase 4: relocation (§4.3), with the top-down pass every `topdown_every` steps, the
+    /// linear model's error control over a `topdown_every`-th of the slots each step, and
+    /// compaction when the store has decayed.
+    /// Returns the relocations.
+    pub fn relocation_phase(&mut self) -> usize {
+        let parts = u64::from(self.topdown_every);
+        let part = (self.steps % parts) as usize;
+        if self.clusters.live() == 0 {
+            self.rehome(part, parts as usize);
+            return 0;
+        }
+        let top_down = self.steps.is_multiple_of(u64::from(self.topdown_every));
+        let relocations = self
+            .tree
+            .relocate_all(&mut self.clusters, &mut self.store, top_down);
+        self.split_linear(part, parts as usize);
+        self.dissolve_loose_clusters();
+        self.rehome(part, parts as usize);
+        self.clusters.compact(&mut self.store);
+        relocations
+    }
+
+    /// The linear model's error control: every linear cluster whose split rule fires is halved
+    /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
+    ///
+    /// Spread over steps: each step tests the `part`-th of `parts` equal ranges of cluster
+    /// slots, so a cluster is tested about once every `parts` steps (`topdown_every`, as when
+    /// the whole pass ran with the top-down pass; the ranges follow the slot count, so a
+    /// slot near a boundary can wait one more cycle while slots are added) and no step pays
+    /// for all the splits at once.
+    /// Run every 10th step, the splits of the large fountain took 15-24 ms, the p99 frame.
+    pub(super) fn split_linear(&mut self, part: usize, parts: usize) -> usize {
+        let cl = &self.clusters;
+        if cl.shape == PhiShape::Identity {
+            return 0;
+        }
+        let k = f64::from(self.forces.drag.unwrap_or(0.0));
+        let shear = self
+            .forces
+            .wind
+            .map_or(0.0, |w| f64::from(w.shear.length()));
+        // A turbulent wind: its typical curvature, the finest octave's length and the
+        // relaxation rate at the terminal slip speed (rules::turbulent_error).
+        let turbulence = self.forces.turbulence.filter(|_| k > 0.0).map(|t| {
+            let g = f64::from(self.forces.gravity.length());
+            let relax = 2.0 * (k * g).sqrt();
+            (t.curvature_rms(), f64::from(t.finest_length()), relax)
+        });
+        let mut split = std::mem::take(&mut self.candidates);
+        split.clear();
+        let (from, to) = (cl.slots() * part / parts, cl.slots() * (part + 1) / parts);
+        for c in (from as u32..to as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
+            let i = c as usize;
+            let limits = self.tree.rois()[cl.roi[i] as usize].limits();
+            let fires = match self.split_rule {
+                SplitRule::Error => {
+                    if k == 0.0 {
+                        continue;
+                    }
+                    let (b, lo, hi) = (cl.bias[i], cl.off_lo[i], cl.off_hi[i]);
+                    let dev = |j: usize| {
+                        let (a, z) = (b[j] + f64::from(lo[j]), b[j] + f64::from(hi[j]));
+                        a.abs().max(z.abs())
+                    };
+                    let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
+                    if let Some((kappa, finest, relax)) = turbulence {
+                        let (lo, hi) = cl.position_bounds(c);
+                        let centre = cl.centre_of(c);
+                        let radius = (0..3)
+                            .map(|a| (hi[a] - centre[a]).max(centre[a] - lo[a]).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        let err = rules::turbulent_error(kappa, radius, k, relax, dv, cl.age[i]);
+                        rules::wider_than_gusts(radius, finest) || limits.past_tolerance(err)
+                    } else {
+                        let err = rules::linear_error(k, shear, dv, dev(1), cl.age[i]);
+                        limits.past_tolerance(err)
+                    }
+                }
+                SplitRule::Extent => {
+                    let (lo, hi) = cl.position_bounds(c);
+                    limits.overstretched(lo, hi)
+                }
+            };
+            if fires {
+                split.push(c);
+            }
+        }
+        for &c in &split {
+            if self.clusters.alive[c as usize] {
+                self.tree.halve(&mut self.clusters, &mut self.store, c);
+            }
+        }
+        let n = split.len();
+        self.candidates = split;
+        n
+    }
+}
