@@ -404,20 +404,7 @@ impl<T: Real> Kernel<T> {
         let w = wl.map(|x| x.0[0]);
         let wj = wjl.map(|r| r.map(|x| x.0[0]));
         let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
-        let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-        let inv = T::of(1.0) / (T::of(1.0) + self.k * s * dt);
-        let f = if s > zero {
-            inv * self.k * dt / s
-        } else {
-            zero
-        };
-        let q: [T; 3] = std::array::from_fn(|a| u[a] + self.g[a] * dt);
-        let a: [[T; 3]; 3] = std::array::from_fn(|r| {
-            std::array::from_fn(|k| {
-                let id = if r == k { T::of(1.0) } else { zero };
-                inv * (id - f * q[r] * u[k])
-            })
-        });
+        let a = self.slip_jacobian(u, dt);
         let c = std::array::from_fn(|r| {
             std::array::from_fn(|k| {
                 let mut x = wj[r][k];
@@ -428,6 +415,32 @@ impl<T: Real> Kernel<T> {
             })
         });
         (a, c)
+    }
+
+    /// `A = ∂v'/∂v` of one drag step whose slip (velocity less the air's) is `u`:
+    /// `inv·(I − inv·k·dt·q⊗u/s)` with `s = |u|`, `q = u + g·dt`, `inv = 1/(1 + k·s·dt)`
+    /// ([`Kernel::jacobian`] and [`Kernel::jacobian_turbulent`] share it).
+    #[inline(always)]
+    fn slip_jacobian(&self, u: [T; 3], dt: T) -> [[T; 3]; 3]
+    where
+        T: PartialOrd,
+    {
+        let zero = T::of(0.0);
+        let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+        let inv = T::of(1.0) / (T::of(1.0) + self.k * s * dt);
+        // inv·k·dt/s, or 0 at rest: a select, not a branch, so the caller's loop vectorises.
+        let f = if s > zero {
+            inv * self.k * dt / s
+        } else {
+            zero
+        };
+        let q: [T; 3] = std::array::from_fn(|a| u[a] + self.g[a] * dt);
+        std::array::from_fn(|r| {
+            std::array::from_fn(|k| {
+                let id = if r == k { T::of(1.0) } else { zero };
+                inv * (id - f * q[r] * u[k])
+            })
+        })
     }
 
     /// The Jacobian of one [`Kernel::advance`] step at `(p, v)` (drag present): `A = ∂v'/∂v`
@@ -446,21 +459,7 @@ impl<T: Real> Kernel<T> {
         let zero = T::of(0.0);
         let w: [T; 3] = std::array::from_fn(|a| self.wind_base[a] + self.wind_shear[a] * p[1]);
         let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
-        let s = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-        let inv = T::of(1.0) / (T::of(1.0) + self.k * s * dt);
-        // inv·k·dt/s, or 0 at rest: a select, not a branch, so the caller's loop vectorises.
-        let f = if s > zero {
-            inv * self.k * dt / s
-        } else {
-            zero
-        };
-        let q: [T; 3] = std::array::from_fn(|a| u[a] + self.g[a] * dt);
-        let a: [[T; 3]; 3] = std::array::from_fn(|r| {
-            std::array::from_fn(|k| {
-                let id = if r == k { T::of(1.0) } else { zero };
-                inv * (id - f * q[r] * u[k])
-            })
-        });
+        let a = self.slip_jacobian(u, dt);
         let c: [T; 3] = if SHEAR {
             std::array::from_fn(|r| {
                 let mut s = self.wind_shear[r];
