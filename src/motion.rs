@@ -680,18 +680,7 @@ fn advance_block_turbulent(
         (vx[l], vy[l], vz[l]) = (v[0], v[1], v[2]);
     }
     let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
-    let s: Lanes =
-        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
-    let kdt = kernel.k * dt;
-    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
-    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
-    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
-    let a: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
-        std::array::from_fn(|k| {
-            let id = if r == k { 1.0 } else { 0.0 };
-            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
-        })
-    });
+    let a = slip_jacobian_lanes(kernel, u, dt);
     // C = W − A·W.
     let c: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
         std::array::from_fn(|k| {
@@ -752,6 +741,24 @@ fn scale(x: f32, a: Lanes) -> Lanes {
     std::array::from_fn(|l| x * a[l])
 }
 
+/// `A = ∂v'/∂v` of one drag step per lane, from the slip `u` (velocity less the air's): the
+/// lane twin of `Kernel::slip_jacobian`, shared by the drag-and-shear and turbulent Φ updates.
+#[inline(always)]
+fn slip_jacobian_lanes(kernel: &Kernel<f32>, u: [Lanes; 3], dt: f32) -> [[Lanes; 3]; 3] {
+    let s: Lanes =
+        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
+    let kdt = kernel.k * dt;
+    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
+    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
+    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
+    std::array::from_fn(|r| {
+        std::array::from_fn(|k| {
+            let id = if r == k { 1.0 } else { 0.0 };
+            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
+        })
+    })
+}
+
 /// [`Kernel::jacobian`] on [`LANES`] states at once, as whole-lane operations (the scalar
 /// version is the reference; `tests/motion.rs` checks that they agree).
 #[inline(always)]
@@ -768,18 +775,7 @@ fn jacobian_lanes<const SHEAR: bool>(
         )
     });
     let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
-    let s: Lanes =
-        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
-    let kdt = kernel.k * dt;
-    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
-    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
-    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
-    let a: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
-        std::array::from_fn(|k| {
-            let id = if r == k { 1.0 } else { 0.0 };
-            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
-        })
-    });
+    let a = slip_jacobian_lanes(kernel, u, dt);
     let c: [Lanes; 3] = if SHEAR {
         std::array::from_fn(|r| {
             let mut s = splat(kernel.wind_shear[r]);

@@ -148,18 +148,7 @@ fn a_close_encounter_through_a_cluster_splits_it_and_stays_bounded() {
     // A swarm moving at unit speed along x, and a star of mass 0.05 crossing its path at
     // speed 3 along −y, through the swarm's centre at t ≈ 0.5: the tidal tensor at the centre
     // peaks at m/ε³ = 5·10⁴ for a moment.
-    let mut bodies = Vec::new();
-    for i in 0..24 {
-        let f = i as f32;
-        let o = [(f * 1.7).sin(), (f * 2.3).cos(), (f * 0.9).sin()].map(|x| x * 0.05);
-        let w = [(f * 3.1).cos(), (f * 1.3).sin(), (f * 2.9).cos()].map(|x| x * 0.01);
-        bodies.push(body(
-            [-0.25 + o[0], 0.25 + o[1], 0.25 + o[2]],
-            [1.0 + w[0], w[1], w[2]],
-            1e-9,
-        ));
-    }
-    bodies.push(body([0.25, 1.75, 0.25], [0.0, -3.0, 0.0], 0.05));
+    let bodies = swarm_and_star(24, 1e-9);
     let run = |model| {
         let mut sc = scene(bodies.clone(), 32, 0.5, 1e-3, model);
         sc.softening = 0.01;
