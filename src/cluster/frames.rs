@@ -1,0 +1,178 @@
+//! Frames and bounds (§4.4 with the linear motion model of DESIGN "first-order clusters"):
+//! members' offsets relative to `centre + bias` through Φ, the offset box and the absolute
+//! bounds it gives, rebasing (offsets rewritten, Φ the identity), recentring and centre
+//! shifts that move no member, and the N-body near field's member kicks through `Φ⁻¹`.
+
+use super::*;
+
+impl Clusters {
+    /// Kicks the members of `c`: the member at store slot `s` changes velocity by `dv(s)`,
+    /// which enters its stored offsets through `Φ⁻¹`. Φ is symplectic (a product of the
+    /// variational leapfrog's kicks and drifts), so `Φ⁻¹ = −J Φᵀ J` and, with `Φ = [[I + X, P],
+    /// [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv, (I + X)ᵀ Δv)`: nothing is inverted. The offset box
+    /// widens to hold the new offsets. (The N-body near field, [`crate::system::near_field`].)
+    pub(crate) fn kick_members(
+        &mut self,
+        store: &mut ParticleStore,
+        c: u32,
+        dv: impl Fn(usize) -> [f64; 3],
+    ) {
+        let phi = self.phi_of(c);
+        let i = c as usize;
+        for s in self.members(c) {
+            let v = dv(s);
+            for a in 0..3 {
+                let dx = -(phi.p[0][a] * v[0] + phi.p[1][a] * v[1] + phi.p[2][a] * v[2]);
+                let dw = v[a] + phi.x[0][a] * v[0] + phi.x[1][a] * v[1] + phi.x[2][a] * v[2];
+                store.pos[a][s] += dx as f32;
+                store.vel[a][s] += dw as f32;
+                let (x, w) = (store.pos[a][s], store.vel[a][s]);
+                self.off_lo[i][a] = self.off_lo[i][a].min(x);
+                self.off_hi[i][a] = self.off_hi[i][a].max(x);
+                self.off_lo[i][3 + a] = self.off_lo[i][3 + a].min(w);
+                self.off_hi[i][3 + a] = self.off_hi[i][3 + a].max(w);
+            }
+        }
+    }
+
+    /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
+    pub fn position_bounds(&self, c: u32) -> ([f64; 3], [f64; 3]) {
+        let i = c as usize;
+        let b = self.bias[i];
+        let lo: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j]));
+        let hi: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j]));
+        let (lo, hi) = if self.shape == PhiShape::Identity {
+            ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
+        } else {
+            self.phi_of(c).bound(lo, hi)
+        };
+        let c3 = self.centre_of(c);
+        (
+            std::array::from_fn(|a| c3[a] + lo[a]),
+            std::array::from_fn(|a| c3[a] + hi[a]),
+        )
+    }
+
+    /// Rebases `c` (linear model): writes each member's current deviation from the centre
+    /// into its offset, with no bias, and restarts Φ at the identity. O(members); a no-op for
+    /// rigid clusters and for clusters rebased this step. Every membership change rebases
+    /// first, so joins, merges and deaths work on plain offsets.
+    pub(crate) fn rebase(&mut self, store: &mut ParticleStore, c: u32) {
+        let i = c as usize;
+        if self.shape == PhiShape::Identity || self.age[i] == 0.0 {
+            return;
+        }
+        let phi = self.phi_of(c);
+        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
+        for s in self.members(c) {
+            let d = phi
+                .apply(self.reference_deviation(store, c, s))
+                .map(|x| x as f32);
+            for a in 0..3 {
+                store.pos[a][s] = d[a];
+                store.vel[a][s] = d[3 + a];
+            }
+            for j in 0..6 {
+                lo[j] = lo[j].min(d[j]);
+                hi[j] = hi[j].max(d[j]);
+            }
+        }
+        self.bias[i] = [0.0; 6];
+        self.off_lo[i] = lo;
+        self.off_hi[i] = hi;
+        self.phi.reset(self.shape, i);
+        self.age[i] = 0.0;
+    }
+
+    /// Switches every cluster to Φ of `shape`: each live cluster is rebased first (its
+    /// members' deviations written into their offsets, Φ the identity), so no member moves.
+    pub(crate) fn set_shape(&mut self, store: &mut ParticleStore, shape: PhiShape) {
+        for c in 0..self.slots() as u32 {
+            if self.alive[c as usize] {
+                self.rebase(store, c);
+            }
+        }
+        self.shape = shape;
+        self.phi = PhiStore::default();
+        for slot in 0..self.slots() {
+            self.phi.push(shape, slot);
+        }
+        self.age.iter_mut().for_each(|a| *a = 0.0);
+    }
+
+    /// Recomputes `c`'s centre from its members, keeping the frame (so no offset is rewritten),
+    /// and tightens its offset box and death bound. One streaming pass over the block; under
+    /// the linear model the centre moves by Φ of the mean shift ([`Clusters::shift_mean`]).
+    pub(crate) fn recentre(&mut self, store: &mut ParticleStore, c: u32) {
+        let i = c as usize;
+        let r = self.members(c);
+        let total_mass: f64 = store.mass[r.clone()].iter().map(|&m| f64::from(m)).sum();
+        let use_mass = total_mass > 0.0;
+        let (mut w, mut sp, mut sv) = (0.0f64, [0.0f64; 3], [0.0f64; 3]);
+        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
+        for s in r.clone() {
+            let wi = if use_mass {
+                f64::from(store.mass[s])
+            } else {
+                1.0
+            };
+            w += wi;
+            for a in 0..3 {
+                let (x, v) = (store.pos[a][s], store.vel[a][s]);
+                sp[a] += wi * f64::from(x);
+                sv[a] += wi * f64::from(v);
+                lo[a] = lo[a].min(x);
+                hi[a] = hi[a].max(x);
+                lo[3 + a] = lo[3 + a].min(v);
+                hi[3 + a] = hi[3 + a].max(v);
+            }
+        }
+        let min_death = store.death[r].iter().copied().fold(f32::INFINITY, f32::min);
+        if w > 0.0 {
+            // The members' mean deviation at the rebase is μ = bias + mean offset; the
+            // centre moves by Φ·μ and the bias becomes −(mean offset).
+            let b = self.bias[i];
+            let mu: [f64; 6] =
+                std::array::from_fn(|j| b[j] + if j < 3 { sp[j] / w } else { sv[j - 3] / w });
+            let phi = self.phi_of(c);
+            self.shift_mean(c, &phi, mu);
+            self.off_lo[i] = lo;
+            self.off_hi[i] = hi;
+        }
+        self.mass[i] = total_mass;
+        self.min_death[i] = min_death;
+    }
+
+    /// Moves `c`'s centre to where its members' mean now is, when that mean deviates by `mu`
+    /// at the rebase (reference coordinates): the centre moves by Φ·μ and the bias by −μ,
+    /// so every member's state is unchanged. (Rigid: Φ = I, the frame stays put.) `phi` is
+    /// `c`'s Φ, which the caller has at hand.
+    pub(super) fn shift_mean(&mut self, c: u32, phi: &Phi, mu: [f64; 6]) {
+        let i = c as usize;
+        let d = if self.shape == PhiShape::Identity {
+            mu
+        } else {
+            phi.apply(mu)
+        };
+        for a in 0..3 {
+            self.centre[a][i] += d[a];
+            self.velocity[a][i] += d[3 + a];
+        }
+        for (b, m) in self.bias[i].iter_mut().zip(mu) {
+            *b -= m;
+        }
+    }
+
+    /// Moves `c`'s centre (position and velocity) to `centre`/`velocity` without moving any
+    /// member: the bias absorbs the difference. Used to make a split conserve the parent's mass
+    /// moments exactly in f64.
+    pub(crate) fn shift_centre(&mut self, c: u32, centre: [f64; 3], velocity: [f64; 3]) {
+        let i = c as usize;
+        for a in 0..3 {
+            self.bias[i][a] += self.centre[a][i] - centre[a];
+            self.bias[i][3 + a] += self.velocity[a][i] - velocity[a];
+            self.centre[a][i] = centre[a];
+            self.velocity[a][i] = velocity[a];
+        }
+    }
+}
