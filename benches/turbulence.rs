@@ -1,6 +1,6 @@
-//! The turbulent wind's cost a particle-step (README "Results: the storm"), ours against the
-//! crates.io noise crates, each doing the same work: the curl of a 3-octave, 3-component
-//! simplex-noise potential at every particle, then the drag step toward it.
+//! The turbulent wind's cost a particle-step (docs/results.md, "Results: the storm"), ours
+//! against the crates.io noise crates, each doing the same work: the curl of a 3-octave,
+//! 3-component simplex-noise potential at every particle, then the drag step toward it.
 //!
 //! * `slod/1-thread`: the field kernel (`Kernel::advance_all`, AVX2 dispatched at run time)
 //!   over SoA `f32` lanes on one thread: the noise's analytic gradients, vectorised across

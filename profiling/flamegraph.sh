@@ -24,7 +24,7 @@ target/release/slod "$@" --flamegraph "$out"
 
 if [[ ! -s "$out" ]]; then
     # pprof writes an empty file when it took no samples (4 ms apart): a paper-scale run is
-    # only some milliseconds of CPU. Profile `--scale large`, or the benches (README.md).
+    # only some milliseconds of CPU. Profile `--scale large`, or the benches (profiling/README.md).
     echo "flamegraph.sh: $out is missing or empty: no samples at 250 Hz; the run was too" \
         "short (try --scale large, or cargo bench --bench field_step -- --profile-time 5)" >&2
     exit 1

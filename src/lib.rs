@@ -4,34 +4,53 @@
 //! Dynamics*: particles are grouped into clusters by a SLOD-tree, and each cluster is simulated
 //! as one particle at its mass-weighted centre (§4.4).
 //!
-//! * [`store`]: structure-of-arrays particles with stable ids; under SLOD a block arena in
-//!   which each cluster's members are one contiguous range.
-//! * [`cluster`]: clusters with lazy deltas (a step is O(clusters), not O(particles)).
-//! * [`motion`]: how members move: `rigid` (the paper's) or `linear` (each cluster carries the
-//!   Jacobian flow Φ of its centre's dynamics, so members spread as real particles do).
-//! * [`tree`]: the SLOD-tree: master node, ROI grids, arena k-D trees, merge/split rules,
-//!   incremental relocation (§4.2–4.3).
-//! * [`roi`]: regions of interest and their partitioning parameters (§4.1, §5.1).
-//! * [`dynamics`]: field forces with an unconditionally stable integrator and its Jacobian, a
-//!   turbulent (curl-noise) wind with analytic derivatives, gravity (direct sum, Barnes-Hut),
-//!   run-time SIMD dispatch.
-//! * [`emitter`], [`scene`]: seeded sources (points or swept volumes), the fountain of §6.1
-//!   and the storm (snow in turbulent wind).
-//! * [`system`]: the four engines (field and N-body, SLOD and every particle, the no-SLOD
-//!   ones vectorised and parallel) behind one trait, [`system::Simulation`].
-//! * [`metrics`]: position and density error against a reference run.
-//! * [`collider`], [`governor`], [`view`]: colliders (§5.1), the frame-rate governor (§5.2),
-//!   ROIs that follow a camera (§4).
-//! * `report` and `compare` (feature `report`, on by default): comparison reports and
-//!   pictures, and the harness of `slod compare` and `slod run`.
+//! **The pipeline.** A field system's step ([`system::field`], `SlodSim`) goes:
+//!
+//! 1. emitters ([`emitter`]: seeded sources, points or swept volumes) give the step's births,
+//!    in runs that are clusters already;
+//! 2. the SLOD-tree ([`tree`]) places each new cluster: the master node picks the region of
+//!    interest ([`roi`]) by precedence, the ROI's uniform grid ([`tree::grid`]) the cell, the
+//!    cell's arena k-D tree ([`tree::kd`]) the leaf, where it merges if the ROI's limits allow
+//!    ([`tree::rules`]); ROIs of single particles keep them loose ([`system::loose`]);
+//! 3. dynamics at cluster centres: field forces once a cluster, with an unconditionally stable
+//!    integrator and its Jacobian ([`dynamics::field`]; the turbulent wind,
+//!    [`dynamics::turbulence`]; SIMD picked at run time, [`dynamics`]), and under the linear
+//!    motion model the Jacobian flow Φ of each centre ([`motion`]: `rigid`, the paper's, or
+//!    `linear`, whose members spread as real particles do); collisions with solids
+//!    ([`collider`]);
+//! 4. culling: dead members leave their clusters' blocks ([`cluster`]: lazy deltas, so a step
+//!    is O(clusters), not O(particles); [`store`]: structure-of-arrays particles with stable
+//!    ids, under SLOD a block arena in which each cluster's members are one contiguous range);
+//! 5. relocation, merge and split: clusters that left their grid cell move through the tree
+//!    ([`tree::relocate`]) and merge or split by the same rules ([`tree::rules`]); `auto` mode
+//!    ([`system::auto`]) may make every ROI loose once it has priced both;
+//! 6. extraction and composition: each member's position from its cluster's frame and its
+//!    offset, or those frames and offsets for a GPU ([`system::extract`]).
+//!
+//! An N-body step ([`system::nbody::SlodNbody`]) is kick, drift ([`dynamics::leapfrog`]),
+//! relocation in the same tree, forces, kick: the forces from Barnes-Hut over cluster centres
+//! ([`dynamics::gravity::barnes_hut`]; direct summation, the error reference, is
+//! [`dynamics::gravity::direct`]), with tidal tensors for the linear model from
+//! [`dynamics::gravity::tidal`], and heavy bodies near a linear cluster acting on each of its
+//! members exactly ([`system::near_field`]). The no-SLOD baselines
+//! ([`system::field_baseline`], [`system::nbody_baseline`]) step every particle; all four
+//! engines share one trait, [`system::Simulation`]. The same pipeline, file by file, is in
+//! `docs/design.md`.
+//!
+//! **Around it.** [`governor`]: the frame-rate governor (§5.2); [`view`]: ROIs that follow a
+//! camera (§4); [`metrics`]: position, density, energy and force error against a reference
+//! run; [`scene`]: the fountain of §6.1, the cones, the storm (snow in turbulent wind), the
+//! galaxy and scene files; [`snapshot`]: saved simulations; `report` and `compare` (feature
+//! `report`, on by default): comparison reports and pictures, and the harness of `slod compare`
+//! and `slod run`.
 //!
 //! **Features.** `report` (reports: serde_json, plotters, png) and `cli` (the `slod` program:
 //! clap, indicatif) are on by default; an engine embedding the library can turn them off
 //! (`default-features = false`) and depend only on glam, rayon, bumpalo, thiserror, rand,
 //! rand_pcg and serde. `glam` is re-exported as [`glam`].
 //!
-//! A game loop (the README's "Using slod as a library"; `examples/game_loop.rs` is the long
-//! version):
+//! A game loop (the README's library example is this one made short; `docs/embedding.md` has
+//! the whole API, and `examples/game_loop.rs` is the long version):
 //!
 //! ```
 //! use slod::prelude::*;

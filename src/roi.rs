@@ -64,7 +64,7 @@ pub struct RoiParams {
 }
 
 /// The default cell edge in breadths. Measured on the large fountain (`slod run fountain
-/// --scale large --cell-breadths B`): see the README's "where a step's time goes".
+/// --scale large --cell-breadths B`): see docs/results.md, "Where a fountain step's time goes".
 pub const CELL_BREADTHS: f32 = 8.0;
 
 /// The default linear-model tolerance in breadths. Measured on the large fountain at k = 32

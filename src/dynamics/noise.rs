@@ -2,7 +2,7 @@
 //! wind ([`crate::dynamics::turbulence`]; beyond the paper). Three independent noise fields
 //! (the three components of a vector potential) share one lattice walk.
 //!
-//! **Why our own.** The crates.io candidates were checked (README "Results: the storm"):
+//! **Why our own.** The crates.io candidates were checked (docs/results.md, "Results: the storm"):
 //! `noise` 0.9 gives the value and gradient of its simplex noise (`core::simplex::simplex_3d`)
 //! but no second derivatives, one point at a time through a permutation table, in `f64`;
 //! `fastnoise-lite` 1.1 gives values only. The wind's Jacobian (§ "linear model" in

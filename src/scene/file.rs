@@ -3,7 +3,7 @@
 //! forces, emitters, ROIs with their partition parameters, colliders, the motion model, `dt`)
 //! or one of the built-in N-body generators (`[galaxy]` or `[plummer]`, their configs), plus
 //! how a run goes: its `name`, `seconds`, the picture box `view`, a `camera` path and a
-//! `governor` with its budget. The schema is documented in the README ("Scene files") and
+//! `governor` with its budget. The schema is documented in docs/embedding.md ("Scene files") and
 //! `slod scene dump fountain` writes a built-in scene as a working file.
 //!
 //! A bad file is a [`SlodError::SceneFile`] naming the line, the key and the reason: a file

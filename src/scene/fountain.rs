@@ -95,7 +95,7 @@ const FLIGHT_TIME: f32 = 2.0;
 /// not a particle count. At the paper's scale (1,000 a second, 60 steps a second) this is 4;
 /// at the large scale, where a nozzle emits 166 times as densely, a count of 4 made clusters
 /// 166 times shorter, and their births, exits and merges cost more than the baseline spends
-/// on the particles (measured in the README).
+/// on the particles (measured in docs/results.md, "Layout choices, measured").
 ///
 /// ```
 /// use slod::scene::fountain::emitter_cluster_for;

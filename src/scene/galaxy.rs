@@ -71,14 +71,15 @@ pub struct GalaxyConfig {
     /// the same density error (0.27 at every k, 10,000 stars, 4 time units: the heavy stars,
     /// which are unclustered, set it) and a 2–4× lower energy drift, but it must split light
     /// clusters wherever a heavy star sits inside one, and runs at 0.6× Barnes-Hut's speed
-    /// against the rigid model's 3–4.5× (README, "Galaxy: the two motion models").
+    /// against the rigid model's 3–4.5× (docs/results.md, "Galaxy: the two motion models").
     pub model: MotionModel,
 }
 
 /// The N-body scenes' default cell edge, in breadths: one, as before cells and breadths were
 /// set apart. Stars move a fraction of a cell a step, so cells are no relocation hot spot here,
 /// and larger cells measurably worsened the energy drift (the merge search then looks among the
-/// last arrivals of a cell several breadths wide): see the README's galaxy section.
+/// last arrivals of a cell several breadths wide): see docs/results.md, "Where the SLOD
+/// galaxy's error comes from".
 pub const NBODY_CELL_BREADTHS: f32 = 1.0;
 
 impl Default for GalaxyConfig {
