@@ -1,0 +1,223 @@
+//! The per-block kernels of [`super::PhiStore`]'s passes (the linear motion model, beyond the
+//! paper; see [`crate::motion`]): the variational half-kick under self-gravity, the drag and
+//! drag-and-shear updates, and the turbulent update with the centres' step, all whole-lane
+//! operations on one block; and the drag step's Jacobians on [`LANES`] states at once.
+
+use super::lanes::{add, mul, scale, splat, sub, Lanes, LANES};
+use super::{PhiBlock, TidalBlock};
+use crate::dynamics::field::Kernel;
+use crate::dynamics::noise::Lane;
+use crate::dynamics::turbulence::TurbulenceKernel;
+
+/// [`super::PhiStore::kick`] on one block (tail lanes past `m` get `T = 0`: unchanged).
+#[inline(always)]
+pub(super) fn kick_block(
+    b: &mut PhiBlock,
+    tb: &mut TidalBlock,
+    tidal: &[Vec<f64>; 6],
+    start: usize,
+    m: usize,
+    h: f32,
+) {
+    let mut t = [[0.0f32; LANES]; 6];
+    if m == 0 {
+        return;
+    }
+    for (c, tc) in t.iter_mut().enumerate() {
+        for (l, v) in tidal[c][start..start + m].iter().enumerate() {
+            tc[l] = h * *v as f32;
+        }
+    }
+    // h·T as a row-major 3×3 of lane arrays.
+    let ht = [t[0], t[3], t[4], t[3], t[1], t[5], t[4], t[5], t[2]];
+    let (xm, pm) = (tb.x, b.p);
+    for row in 0..3 {
+        for k in 0..3 {
+            // (h·T·(I + X))[row][k] = h·T[row][k] + Σ_j h·T[row][j]·X[j][k].
+            let mut dy = splat(0.0);
+            let mut dv = splat(0.0);
+            for j in 0..3 {
+                dy = add(dy, mul(ht[3 * row + j], xm[3 * j + k]));
+                dv = add(dv, mul(ht[3 * row + j], pm[3 * j + k]));
+            }
+            dy = add(dy, ht[3 * row + k]);
+            tb.y[3 * row + k] = add(tb.y[3 * row + k], dy);
+            b.v[3 * row + k] = add(b.v[3 * row + k], dv);
+        }
+    }
+}
+
+/// Advances one block of Φ: lanes `0..m` are slots `start..start + m` (the tail lanes of the
+/// last block advance too, from a state at rest: harmless, and no branch).
+#[inline(always)]
+pub(super) fn advance_block<const SHEAR: bool>(
+    b: &mut PhiBlock,
+    kernel: &Kernel<f32>,
+    centre: &[Vec<f64>; 3],
+    velocity: &[Vec<f64>; 3],
+    start: usize,
+    m: usize,
+    dt: f32,
+) {
+    let mut pos = [[0.0f32; LANES]; 3];
+    let mut vel = [[0.0f32; LANES]; 3];
+    for a in 0..3 {
+        let (c, v) = (&centre[a][start..start + m], &velocity[a][start..start + m]);
+        for l in 0..m {
+            pos[a][l] = c[l] as f32;
+            vel[a][l] = v[l] as f32;
+        }
+    }
+    let (a, c) = jacobian_lanes::<SHEAR>(kernel, &pos, &vel, dt);
+    // V' = c ⊗ P[y,:] + A·V, P' = P + dt·V'; y' = (1 + x_y)·c + A·y, x' = x + dt·y'.
+    // Every operation is on whole lane arrays: one vector instruction each.
+    let (pm, vm) = (b.p, b.v);
+    for row in 0..3 {
+        for k in 0..3 {
+            let mut s = add(
+                add(mul(a[row][0], vm[k]), mul(a[row][1], vm[3 + k])),
+                mul(a[row][2], vm[6 + k]),
+            );
+            if SHEAR {
+                s = add(s, mul(c[row], pm[3 + k]));
+            }
+            b.v[3 * row + k] = s;
+            b.p[3 * row + k] = add(pm[3 * row + k], scale(dt, s));
+        }
+    }
+    if SHEAR {
+        let (xs, ys) = (b.x, b.y);
+        let one_x = add(splat(1.0), xs[1]);
+        for row in 0..3 {
+            let y = add(
+                mul(one_x, c[row]),
+                add(
+                    add(mul(a[row][0], ys[0]), mul(a[row][1], ys[1])),
+                    mul(a[row][2], ys[2]),
+                ),
+            );
+            b.y[row] = y;
+            b.x[row] = add(xs[row], scale(dt, y));
+        }
+    }
+}
+
+/// [`super::PhiStore::advance_turbulent`] on one block: lanes `0..m` are the slots of `s` (centre
+/// xyz, velocity xyz; the tail lanes of the last block advance from the origin at rest,
+/// harmless and branch-free). The wind and its Jacobian `W` at each lane's centre (the noise
+/// with Hessians, SIMD across the lanes), then `A`, `C = (I − A)·W` and `J·Φ` as whole-lane
+/// operations, then the centres' `f64` step toward that wind. [`Kernel::jacobian_turbulent`]
+/// is the scalar reference (`tests/turbulence.rs`).
+#[inline(always)]
+pub(super) fn advance_block_turbulent(
+    b: &mut PhiBlock,
+    tb: &mut TidalBlock,
+    kernel: &Kernel<f32>,
+    centre_kernel: &Kernel<f64>,
+    tk: &TurbulenceKernel<f32>,
+    s: [&mut [f64]; 6],
+    dt64: f64,
+) {
+    let dt = dt64 as f32;
+    let m = s[0].len();
+    let mut pos = [[0.0f32; LANES]; 3];
+    let mut vel = [[0.0f32; LANES]; 3];
+    for a in 0..3 {
+        for l in 0..m {
+            pos[a][l] = s[a][l] as f32;
+            vel[a][l] = s[3 + a][l] as f32;
+        }
+    }
+    let (wl, wjl) = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
+    let w = wl.map(|x| x.0);
+    let wj = wjl.map(|r| r.map(|x| x.0));
+    // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated.
+    let [px, py, pz, vx, vy, vz] = s;
+    for l in 0..m {
+        let mut p = [px[l], py[l], pz[l]];
+        let mut v = [vx[l], vy[l], vz[l]];
+        let wind = [w[0][l], w[1][l], w[2][l]].map(f64::from);
+        centre_kernel.drag_step_toward(wind, &mut p, &mut v, dt64);
+        (px[l], py[l], pz[l]) = (p[0], p[1], p[2]);
+        (vx[l], vy[l], vz[l]) = (v[0], v[1], v[2]);
+    }
+    let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
+    let a = slip_jacobian_lanes(kernel, u, dt);
+    // C = W − A·W.
+    let c: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
+        std::array::from_fn(|k| {
+            let mut x = wj[r][k];
+            for j in 0..3 {
+                x = sub(x, mul(a[r][j], wj[j][k]));
+            }
+            x
+        })
+    });
+    // Y' = C·(I + X) + A·Y, V' = C·P + A·V, X' = X + dt·Y', P' = P + dt·V'.
+    let (xm, ym, pm, vm) = (tb.x, tb.y, b.p, b.v);
+    for row in 0..3 {
+        for k in 0..3 {
+            let mut y = c[row][k];
+            let mut v = splat(0.0);
+            for j in 0..3 {
+                y = add(y, mul(c[row][j], xm[3 * j + k]));
+                y = add(y, mul(a[row][j], ym[3 * j + k]));
+                v = add(v, mul(c[row][j], pm[3 * j + k]));
+                v = add(v, mul(a[row][j], vm[3 * j + k]));
+            }
+            tb.y[3 * row + k] = y;
+            b.v[3 * row + k] = v;
+            tb.x[3 * row + k] = add(xm[3 * row + k], scale(dt, y));
+            b.p[3 * row + k] = add(pm[3 * row + k], scale(dt, v));
+        }
+    }
+}
+
+/// `A = ∂v'/∂v` of one drag step per lane, from the slip `u` (velocity less the air's): the
+/// lane twin of `Kernel::slip_jacobian`, shared by the drag-and-shear and turbulent Φ updates.
+#[inline(always)]
+fn slip_jacobian_lanes(kernel: &Kernel<f32>, u: [Lanes; 3], dt: f32) -> [[Lanes; 3]; 3] {
+    let s: Lanes =
+        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
+    let kdt = kernel.k * dt;
+    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
+    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
+    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
+    std::array::from_fn(|r| {
+        std::array::from_fn(|k| {
+            let id = if r == k { 1.0 } else { 0.0 };
+            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
+        })
+    })
+}
+
+/// [`Kernel::jacobian`] on [`LANES`] states at once, as whole-lane operations (the scalar
+/// version is the reference; `tests/motion.rs` checks that they agree).
+#[inline(always)]
+fn jacobian_lanes<const SHEAR: bool>(
+    kernel: &Kernel<f32>,
+    pos: &[Lanes; 3],
+    vel: &[Lanes; 3],
+    dt: f32,
+) -> ([[Lanes; 3]; 3], [Lanes; 3]) {
+    let w: [Lanes; 3] = std::array::from_fn(|a| {
+        add(
+            splat(kernel.wind_base[a]),
+            scale(kernel.wind_shear[a], pos[1]),
+        )
+    });
+    let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
+    let a = slip_jacobian_lanes(kernel, u, dt);
+    let c: [Lanes; 3] = if SHEAR {
+        std::array::from_fn(|r| {
+            let mut s = splat(kernel.wind_shear[r]);
+            for (&wk, &ark) in kernel.wind_shear.iter().zip(&a[r]) {
+                s = sub(s, scale(wk, ark));
+            }
+            s
+        })
+    } else {
+        [splat(0.0); 3]
+    };
+    (a, c)
+}

@@ -1,0 +1,102 @@
+//! One cluster's state-transition matrix Φ in `f64` (the linear motion model, beyond the
+//! paper; see [`crate::motion`]): `Φ·δ` for a member's deviation, its rows, and the bounds of
+//! `Φ·δ` over a box of deviations.
+
+/// One cluster's Φ in `f64`: `[[I + X, P], [Y, V]]` (under the field forces only the height
+/// columns of `X` and `Y` are non-zero; under gravity all of it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Phi {
+    /// Position–position block less the identity, row-major.
+    pub x: [[f64; 3]; 3],
+    /// Velocity–position block.
+    pub y: [[f64; 3]; 3],
+    /// Position–velocity block.
+    pub p: [[f64; 3]; 3],
+    /// Velocity–velocity block.
+    pub v: [[f64; 3]; 3],
+    /// `X` and `Y` may be non-zero outside their height columns (self-gravity); when `false`
+    /// [`Phi::apply`] skips the products that are zero (the same bits, a third fewer
+    /// multiplications: members are rebased through it on every membership change).
+    pub full: bool,
+}
+
+const I3: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+impl Phi {
+    /// The identity: rigid motion.
+    pub const IDENTITY: Phi = Phi {
+        x: [[0.0; 3]; 3],
+        y: [[0.0; 3]; 3],
+        p: [[0.0; 3]; 3],
+        v: I3,
+        full: false,
+    };
+
+    /// Free flight for time τ: `[[I, τI], [0, I]]`.
+    pub fn drift(tau: f64) -> Phi {
+        Phi {
+            p: [[tau, 0.0, 0.0], [0.0, tau, 0.0], [0.0, 0.0, tau]],
+            ..Phi::IDENTITY
+        }
+    }
+
+    /// `Φ·δ` for a deviation `δ = (position, velocity)`.
+    #[inline]
+    pub fn apply(&self, d: [f64; 6]) -> [f64; 6] {
+        let mut out = [0.0; 6];
+        if !self.full {
+            for a in 0..3 {
+                let (p, v) = (self.p[a], self.v[a]);
+                out[a] = d[a] + self.x[a][1] * d[1] + p[0] * d[3] + p[1] * d[4] + p[2] * d[5];
+                out[3 + a] = self.y[a][1] * d[1] + v[0] * d[3] + v[1] * d[4] + v[2] * d[5];
+            }
+            return out;
+        }
+        for a in 0..3 {
+            let (x, y, p, v) = (self.x[a], self.y[a], self.p[a], self.v[a]);
+            out[a] = d[a]
+                + x[0] * d[0]
+                + x[1] * d[1]
+                + x[2] * d[2]
+                + p[0] * d[3]
+                + p[1] * d[4]
+                + p[2] * d[5];
+            out[3 + a] =
+                y[0] * d[0] + y[1] * d[1] + y[2] * d[2] + v[0] * d[3] + v[1] * d[4] + v[2] * d[5];
+        }
+        out
+    }
+
+    /// Row `r` of Φ as a dense 6-vector.
+    #[inline]
+    pub fn row(&self, r: usize) -> [f64; 6] {
+        let (a, pos) = (r % 3, r < 3);
+        let mut row = [0.0; 6];
+        if pos {
+            row[..3].copy_from_slice(&self.x[a]);
+            row[a] += 1.0;
+            row[3..].copy_from_slice(&self.p[a]);
+        } else {
+            row[..3].copy_from_slice(&self.y[a]);
+            row[3..].copy_from_slice(&self.v[a]);
+        }
+        row
+    }
+
+    /// The smallest and largest of the position rows of `Φ·δ` over the box `lo ≤ δ ≤ hi`
+    /// (interval arithmetic, exact for a box: each row is linear, so its extremes are at
+    /// corners chosen per term).
+    pub fn bound(&self, lo: [f64; 6], hi: [f64; 6]) -> ([f64; 3], [f64; 3]) {
+        let mut out_lo = [0.0; 3];
+        let mut out_hi = [0.0; 3];
+        for r in 0..3 {
+            let row = self.row(r);
+            for j in 0..6 {
+                let (a, b) = (row[j] * lo[j], row[j] * hi[j]);
+                out_lo[r] += a.min(b);
+                out_hi[r] += a.max(b);
+            }
+        }
+        (out_lo, out_hi)
+    }
+}

@@ -1,0 +1,294 @@
+//! Φ of every cluster slot ([`PhiStore`]), in `f32` blocks of [`LANES`] slots (the linear
+//! motion model, beyond the paper; see [`crate::motion`]): adding and resetting slots, reading
+//! one slot's Φ, and the passes that advance every block (the field forces' Jacobian, the
+//! turbulent update with the centres, and the variational kick and drift under self-gravity),
+//! sequential or in parallel by blocks.
+
+use super::advance::{advance_block, advance_block_turbulent, kick_block};
+use super::lanes::{add, scale, Lanes, LANES};
+use super::{Phi, PhiShape};
+use crate::dynamics::field::Kernel;
+use crate::dynamics::{vectorised, PAR_MIN, TURBULENT_PAR_MIN};
+use rayon::prelude::*;
+
+/// Φ of [`LANES`] consecutive cluster slots, each entry a lane array: one contiguous block,
+/// so the update streams (one memory stream instead of 24 columns) and splits across
+/// threads by blocks.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PhiBlock {
+    /// Height column of the position–position block, less the identity (field forces).
+    pub x: [Lanes; 3],
+    /// Height column of the velocity–position block (field forces).
+    pub y: [Lanes; 3],
+    /// Position–velocity block, row-major.
+    pub p: [Lanes; 9],
+    /// Velocity–velocity block, row-major.
+    pub v: [Lanes; 9],
+}
+
+impl PhiBlock {
+    const IDENTITY: PhiBlock = PhiBlock {
+        x: [[0.0; LANES]; 3],
+        y: [[0.0; LANES]; 3],
+        p: [[0.0; LANES]; 9],
+        v: [
+            [1.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [1.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [0.0; LANES],
+            [1.0; LANES],
+        ],
+    };
+}
+
+/// The full position–position and velocity–position blocks of [`LANES`] slots under
+/// self-gravity ([`PhiShape::Tidal`]) or turbulence ([`PhiShape::DragTurbulent`]), kept apart from [`PhiBlock`] so that the field shapes'
+/// blocks stay 24 lane arrays (measured: with all 36 in one block the large fountain's cull
+/// phase, which reads Φ of every cluster, was 11 % slower).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TidalBlock {
+    /// Position–position block less the identity, row-major.
+    pub x: [Lanes; 9],
+    /// Velocity–position block, row-major.
+    pub y: [Lanes; 9],
+}
+
+impl TidalBlock {
+    const ZERO: TidalBlock = TidalBlock {
+        x: [[0.0; LANES]; 9],
+        y: [[0.0; LANES]; 9],
+    };
+}
+
+/// Φ of every cluster slot, in `f32` blocks of [`LANES`] slots (see the module docs); empty
+/// unless the shape stores Φ.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct PhiStore {
+    /// Slot `c` is lane `c % LANES` of block `c / LANES`.
+    pub blocks: Vec<PhiBlock>,
+    /// Under [`PhiShape::Tidal`] and [`PhiShape::DragTurbulent`], the same slots' full `X` and
+    /// `Y` (empty otherwise).
+    pub tidal: Vec<TidalBlock>,
+}
+
+impl PhiStore {
+    /// Adds a slot (slot number `slot`) holding the identity.
+    pub(crate) fn push(&mut self, shape: PhiShape, slot: usize) {
+        if shape.stored() && slot.is_multiple_of(LANES) {
+            self.blocks.push(PhiBlock::IDENTITY);
+            if shape.full() {
+                self.tidal.push(TidalBlock::ZERO);
+            }
+        }
+    }
+
+    /// Resets slot `c` to the identity.
+    #[inline]
+    pub(crate) fn reset(&mut self, shape: PhiShape, c: usize) {
+        if !shape.stored() {
+            return;
+        }
+        let (b, l) = (&mut self.blocks[c / LANES], c % LANES);
+        for k in 0..9 {
+            b.p[k][l] = 0.0;
+            b.v[k][l] = if k % 4 == 0 { 1.0 } else { 0.0 };
+        }
+        for a in 0..3 {
+            b.x[a][l] = 0.0;
+            b.y[a][l] = 0.0;
+        }
+        if shape.full() {
+            let t = &mut self.tidal[c / LANES];
+            for k in 0..9 {
+                t.x[k][l] = 0.0;
+                t.y[k][l] = 0.0;
+            }
+        }
+    }
+
+    /// Φ of slot `c`, `tau` after its rebase.
+    #[inline]
+    pub fn get(&self, shape: PhiShape, c: usize, tau: f64) -> Phi {
+        match shape {
+            PhiShape::Identity => Phi::IDENTITY,
+            PhiShape::Drift => Phi::drift(tau),
+            PhiShape::Drag | PhiShape::DragShear | PhiShape::DragTurbulent | PhiShape::Tidal => {
+                let (b, l) = (&self.blocks[c / LANES], c % LANES);
+                let m = |e: &[Lanes; 9]| -> [[f64; 3]; 3] {
+                    std::array::from_fn(|r| std::array::from_fn(|k| f64::from(e[3 * r + k][l])))
+                };
+                let mut phi = Phi {
+                    p: m(&b.p),
+                    v: m(&b.v),
+                    ..Phi::IDENTITY
+                };
+                match shape {
+                    // Only the height column is ever non-zero: read those three entries.
+                    PhiShape::DragShear => {
+                        for r in 0..3 {
+                            phi.x[r][1] = f64::from(b.x[r][l]);
+                            phi.y[r][1] = f64::from(b.y[r][l]);
+                        }
+                    }
+                    PhiShape::Tidal | PhiShape::DragTurbulent => {
+                        let t = &self.tidal[c / LANES];
+                        phi.x = m(&t.x);
+                        phi.y = m(&t.y);
+                        phi.full = true;
+                    }
+                    _ => {}
+                }
+                phi
+            }
+        }
+    }
+
+    /// Advances every slot's Φ by the Jacobian of one integrator step at its centre's state
+    /// *before* the step (`centre`, `velocity`). Blocks are independent: in parallel above
+    /// [`PAR_MIN`] slots, each block's update a handful of whole-lane vector operations.
+    pub(crate) fn advance(
+        &mut self,
+        shape: PhiShape,
+        kernel: &Kernel<f32>,
+        centre: &[Vec<f64>; 3],
+        velocity: &[Vec<f64>; 3],
+        dt: f64,
+    ) {
+        let dt = dt as f32;
+        let n = centre[0].len();
+        let run = |(k, b): (usize, &mut PhiBlock)| {
+            let start = k * LANES;
+            let m = LANES.min(n - start);
+            match shape {
+                PhiShape::Drag => vectorised(
+                    #[inline(always)]
+                    || advance_block::<false>(b, kernel, centre, velocity, start, m, dt),
+                ),
+                PhiShape::DragShear => vectorised(
+                    #[inline(always)]
+                    || advance_block::<true>(b, kernel, centre, velocity, start, m, dt),
+                ),
+                PhiShape::Identity
+                | PhiShape::Drift
+                | PhiShape::DragTurbulent
+                | PhiShape::Tidal => {}
+            }
+        };
+        if !matches!(shape, PhiShape::Drag | PhiShape::DragShear) {
+            return;
+        }
+        if n < PAR_MIN {
+            self.blocks.iter_mut().enumerate().for_each(run);
+        } else {
+            self.blocks.par_iter_mut().enumerate().for_each(run);
+        }
+    }
+    /// Under turbulence ([`PhiShape::DragTurbulent`]): advances every slot's Φ as
+    /// [`PhiStore::advance`] does and then the centres themselves, with the wind that Φ's
+    /// update evaluated at each centre (the noise is most of a cluster-step's cost: evaluated
+    /// once, not again by the centres' kernel). The wind is evaluated at the centre rounded to
+    /// `f32`, as the particles' kernel evaluates it; the centre's step is in `f64`. Blocks are
+    /// independent: in parallel above [`TURBULENT_PAR_MIN`] slots.
+    pub(crate) fn advance_turbulent(
+        &mut self,
+        kernel: &Kernel<f32>,
+        centre_kernel: &Kernel<f64>,
+        centre: &mut [Vec<f64>; 3],
+        velocity: &mut [Vec<f64>; 3],
+        dt: f64,
+    ) {
+        let Some(tk) = kernel.turbulence.as_ref() else {
+            return;
+        };
+        let n = centre[0].len();
+        let [cx, cy, cz] = centre;
+        let [vx, vy, vz] = velocity;
+        // One work item per Φ block: its eight slots' centre and velocity lanes.
+        let slots = cx
+            .chunks_mut(LANES)
+            .zip(cy.chunks_mut(LANES))
+            .zip(cz.chunks_mut(LANES))
+            .zip(vx.chunks_mut(LANES))
+            .zip(vy.chunks_mut(LANES))
+            .zip(vz.chunks_mut(LANES))
+            .map(|(((((x, y), z), u), v), w)| [x, y, z, u, v, w]);
+        let run = |((b, t), s): ((&mut PhiBlock, &mut TidalBlock), [&mut [f64]; 6])| {
+            vectorised(
+                #[inline(always)]
+                || advance_block_turbulent(b, t, kernel, centre_kernel, tk, s, dt),
+            )
+        };
+        let items: Vec<_> = self
+            .blocks
+            .iter_mut()
+            .zip(self.tidal.iter_mut())
+            .zip(slots)
+            .collect();
+        if n < TURBULENT_PAR_MIN {
+            items.into_iter().for_each(run);
+        } else {
+            items.into_par_iter().for_each(run);
+        }
+    }
+
+    /// The variational half-kick of [`PhiShape::Tidal`]: with each slot's tidal tensor `T`
+    /// (components xx, yy, zz, xy, xz, yz per slot, [`crate::dynamics::gravity::tidal`]),
+    /// `Y += h·T·(I + X)` and `V += h·T·P`, the derivative of `v += h·a(x)`.
+    pub(crate) fn kick(&mut self, tidal: &[Vec<f64>; 6], h: f64) {
+        let n = tidal[0].len();
+        let h = h as f32;
+        let run = |(k, (b, t)): (usize, (&mut PhiBlock, &mut TidalBlock))| {
+            let start = k * LANES;
+            let m = LANES.min(n.saturating_sub(start));
+            vectorised(
+                #[inline(always)]
+                || kick_block(b, t, tidal, start, m, h),
+            )
+        };
+        if n < PAR_MIN {
+            self.blocks
+                .iter_mut()
+                .zip(self.tidal.iter_mut())
+                .enumerate()
+                .for_each(run);
+        } else {
+            self.blocks
+                .par_iter_mut()
+                .zip(self.tidal.par_iter_mut())
+                .enumerate()
+                .for_each(run);
+        }
+    }
+
+    /// The variational drift of [`PhiShape::Tidal`]: `X += dt·Y`, `P += dt·V`, the derivative
+    /// of `x += dt·v`.
+    pub(crate) fn drift(&mut self, dt: f64) {
+        let dt = dt as f32;
+        let run = |(b, t): (&mut PhiBlock, &mut TidalBlock)| {
+            vectorised(
+                #[inline(always)]
+                || {
+                    for k in 0..9 {
+                        t.x[k] = add(t.x[k], scale(dt, t.y[k]));
+                        b.p[k] = add(b.p[k], scale(dt, b.v[k]));
+                    }
+                },
+            )
+        };
+        if self.blocks.len() * LANES < PAR_MIN {
+            self.blocks
+                .iter_mut()
+                .zip(self.tidal.iter_mut())
+                .for_each(run);
+        } else {
+            self.blocks
+                .par_iter_mut()
+                .zip(self.tidal.par_iter_mut())
+                .for_each(run);
+        }
+    }
+}
