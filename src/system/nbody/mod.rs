@@ -19,25 +19,31 @@
 //! member follows its own leapfrog orbit to first order in its offset. Clusters whose members
 //! spread past twice the breadth are halved after the relocation pass
 //! ([`crate::tree::rules::overstretched`]).
+//!
+//! # Files
+//!
+//! * `mod.rs`: [`SlodNbody`], its forces, near field, split rules and read-only views;
+//! * `band.rs`: the gathered cluster bodies of one mass band, the solver's view of them;
+//! * `simulation.rs`: the [`Simulation`](crate::system::Simulation) trait for [`SlodNbody`]
+//!   (the step, outputs, edits, saving).
+
+mod band;
+mod simulation;
 
 use crate::cluster::{Clusters, MemberState};
-use crate::dynamics::gravity::{Bodies, ForceStats, Gravity};
-use crate::dynamics::gravity::{TidalOut, TIDAL};
-use crate::dynamics::leapfrog::{drift, kick};
+use crate::dynamics::gravity::{ForceStats, Gravity, TIDAL};
 use crate::error::{Result, SlodError};
 use crate::motion::PhiShape;
 use crate::roi::Region;
 use crate::scene::NbodyScene;
-use crate::store::{ParticleId, ParticleStore, NONE};
+use crate::store::{ParticleStore, NONE};
 use crate::system::bookkeeping::check_bookkeeping;
 use crate::system::near_field::{NearField, Sources};
 use crate::system::timings::ms;
-use crate::system::{
-    by_id, check_dt, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
-};
+use crate::system::NbodyTimings;
 use crate::tree::rules;
 use crate::tree::SlodTree;
-use glam::Vec3;
+use band::Band;
 use rayon::prelude::*;
 use serde::Serialize;
 use std::time::Instant;
@@ -59,83 +65,6 @@ fn zeros3() -> [Vec<f64>; 3] {
 /// Half the diagonal of the box `lo..hi`, squared.
 fn radius2(lo: [f64; 3], hi: [f64; 3]) -> f64 {
     (0..3).map(|a| (0.5 * (hi[a] - lo[a])).powi(2)).sum()
-}
-
-/// Gathered cluster bodies of one mass band.
-#[derive(Debug, Clone, Default)]
-struct Band {
-    slots: Vec<u32>,
-    pos: [Vec<f64>; 3],
-    mass: Vec<f64>,
-    acc: [Vec<f64>; 3],
-    tidal: [Vec<f64>; TIDAL],
-    /// Squared radius of each cluster's members' box (the tidal smoothing; linear model).
-    radius2: Vec<f64>,
-    concentration: Vec<f64>,
-}
-
-impl Band {
-    /// The band's clusters (those `keep` takes), and with `radius2` (by slot) their tidal
-    /// smoothing.
-    fn gather(&mut self, cl: &Clusters, radius2: Option<&[f64]>, keep: impl Fn(u32) -> bool) {
-        self.slots.clear();
-        self.slots
-            .extend((0..cl.slots() as u32).filter(|&c| cl.alive[c as usize] && keep(c)));
-        for a in 0..3 {
-            self.pos[a].clear();
-            self.pos[a].extend(self.slots.iter().map(|&c| cl.centre[a][c as usize]));
-        }
-        self.mass.clear();
-        self.mass
-            .extend(self.slots.iter().map(|&c| cl.mass[c as usize]));
-        self.radius2.clear();
-        if let Some(r2) = radius2 {
-            self.radius2
-                .extend(self.slots.iter().map(|&c| r2[c as usize]));
-        }
-    }
-
-    /// The solver's view of the band: its bodies and where accelerations go, and where tidal
-    /// tensors go when they are wanted.
-    fn split(&mut self, linear: bool) -> ((Bodies<'_>, &mut [Vec<f64>; 3]), Option<TidalOut<'_>>) {
-        let Band {
-            pos,
-            mass,
-            acc,
-            tidal,
-            radius2,
-            concentration,
-            ..
-        } = self;
-        let bodies = Bodies::new([&pos[0], &pos[1], &pos[2]], mass);
-        let t = linear.then_some(TidalOut {
-            out: tidal,
-            concentration,
-            smoothing2: radius2,
-        });
-        ((bodies, acc), t)
-    }
-
-    fn scatter(
-        &self,
-        acc: &mut [Vec<f64>; 3],
-        tidal: Option<(&mut [Vec<f64>; TIDAL], &mut Vec<f64>)>,
-    ) {
-        let put = |dst: &mut Vec<f64>, src: &[f64]| {
-            for (k, &c) in self.slots.iter().enumerate() {
-                dst[c as usize] = src[k];
-            }
-        };
-        for (dst, src) in acc.iter_mut().zip(&self.acc) {
-            put(dst, src);
-        }
-        if let Some((tidal, conc)) = tidal {
-            for (dst, src) in tidal.iter_mut().zip(&self.tidal) {
-                put(dst, src);
-            }
-            put(conc, &self.concentration);
-        }
-    }
 }
 
 /// SLOD: the solver's bodies are cluster centres.
@@ -426,8 +355,9 @@ impl SlodNbody {
         &self.tidal
     }
 
-    /// Reads a simulation written by [`Simulation::save`] (which keeps everything but the
-    /// solver's arenas and the gathered bands, made afresh) and checks its bookkeeping.
+    /// Reads a simulation written by [`Simulation::save`](crate::system::Simulation::save)
+    /// (which keeps everything but the solver's arenas and the gathered bands, made afresh) and
+    /// checks its bookkeeping.
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
         let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::NbodySlod)?;
@@ -493,186 +423,5 @@ impl SlodNbody {
     /// Accelerations of the live clusters, by slot (for tests of the mass partition).
     pub fn cluster_accelerations(&self) -> &[Vec<f64>; 3] {
         &self.acc
-    }
-}
-
-impl Simulation for SlodNbody {
-    type Timings = NbodyTimings;
-
-    fn step(&mut self, dt: f64) -> Result<()> {
-        check_dt(dt)?;
-        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
-        // in this step's force time.
-        let t = Instant::now();
-        if self.stale {
-            self.refresh()?;
-        }
-        let refresh_ms = ms(t);
-        self.dt = dt;
-        let linear = self.linear();
-        let relocations = self.tree.stats.relocations;
-        let t0 = Instant::now();
-        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
-        drift(&mut self.clusters.centre, &self.clusters.velocity, dt);
-        if linear {
-            let cl = &mut self.clusters;
-            cl.phi.kick(&self.tidal, 0.5 * dt);
-        }
-        let tn = Instant::now();
-        self.near
-            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
-        let mut near_ms = ms(tn);
-        if linear {
-            let cl = &mut self.clusters;
-            cl.phi.drift(dt);
-            cl.age.iter_mut().for_each(|a| *a += dt);
-        }
-        let mut integrate = ms(t0) - near_ms;
-        let t1 = Instant::now();
-        for (r, region) in std::mem::take(&mut self.pending_regions) {
-            self.tree
-                .set_region(&mut self.clusters, &mut self.store, r, region)?;
-        }
-        self.tree
-            .relocate_all(&mut self.clusters, &mut self.store, false);
-        self.splits = if linear {
-            self.split_overstretched()
-        } else {
-            0
-        };
-        self.clusters.compact(&mut self.store);
-        self.last.relocate_ms = ms(t1);
-        self.forces()?;
-        self.last.force_ms += refresh_ms;
-        near_ms += self.last.near_ms;
-        let t2 = Instant::now();
-        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
-        if linear {
-            self.clusters.phi.kick(&self.tidal, 0.5 * dt);
-        }
-        let tn = Instant::now();
-        self.near
-            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
-        near_ms += ms(tn);
-        self.last.near_ms = near_ms;
-        integrate += ms(t2) - ms(tn);
-        self.last.integrate_ms = integrate;
-        self.time += dt;
-        self.relocations = self.tree.stats.relocations - relocations;
-        Ok(())
-    }
-
-    fn dt(&self) -> f64 {
-        self.dt
-    }
-
-    fn time(&self) -> f64 {
-        self.time
-    }
-
-    fn particles(&self) -> usize {
-        self.store.len()
-    }
-
-    fn clusters(&self) -> usize {
-        self.clusters.live()
-    }
-
-    fn next_id(&self) -> ParticleId {
-        self.store.next_id()
-    }
-
-    fn timings(&self) -> NbodyTimings {
-        self.last
-    }
-
-    fn counts(&self) -> StepCounts {
-        StepCounts {
-            relocations: self.relocations,
-            bodies: self.clusters.live() as u64,
-            interactions: self.interactions,
-            ..StepCounts::default()
-        }
-    }
-
-    fn positions_axes(&self, out: &mut [Vec<f32>; 3]) {
-        self.axes_f32(0, &self.slots_by_id(), out);
-    }
-
-    fn velocities_axes(&self, out: &mut [Vec<f32>; 3]) {
-        self.axes_f32(1, &self.slots_by_id(), out);
-    }
-
-    fn snapshot(&self, out: &mut Particles) {
-        let by_id = self.slots_by_id();
-        self.axes_f32(0, &by_id, &mut out.pos);
-        let store = &self.store;
-        out.mass.clear();
-        out.mass
-            .extend(by_id.iter().map(|&(_, s)| store.mass[s as usize]));
-        out.id.clear();
-        out.id.extend(
-            by_id
-                .iter()
-                .map(|&(_, s)| ParticleId::from_raw(store.id[s as usize])),
-        );
-        out.owner.clear();
-        out.owner.extend(by_id.iter().map(|&(c, _)| c));
-    }
-
-    fn states(&self, out: &mut ParticleStates) {
-        let by_id = self.slots_by_id();
-        let st = self.member_states(&by_id);
-        out.clear();
-        for (&(_, s), &state) in by_id.iter().zip(&st) {
-            out.push(state, f64::from(self.store.mass[s as usize]));
-        }
-    }
-
-    fn get(&self, id: ParticleId) -> Result<(Vec3, Vec3)> {
-        let (c, s) = by_id::locate(&self.store, &self.clusters, id)?;
-        Ok(by_id::state_f32(&self.store, &self.clusters, c, s))
-    }
-
-    /// The body leaves its cluster and is inserted again through the master node; the next
-    /// step evaluates the forces before its first kick.
-    fn set(&mut self, id: ParticleId, pos: Vec3, vel: Vec3) -> Result<()> {
-        crate::error::check_state(pos, vel)?;
-        let at = by_id::locate(&self.store, &self.clusters, id)?;
-        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        let m = by_id::take_out(store, cl, tree, at, Some((pos, vel)));
-        tree.insert_particle(cl, store, &m);
-        self.stale = true;
-        Ok(())
-    }
-
-    /// The next step evaluates the forces before its first kick.
-    fn kill(&mut self, id: ParticleId) -> Result<()> {
-        let at = by_id::locate(&self.store, &self.clusters, id)?;
-        let (store, cl, tree) = (&mut self.store, &mut self.clusters, &mut self.tree);
-        by_id::take_out(store, cl, tree, at, None);
-        self.stale = true;
-        Ok(())
-    }
-
-    /// Checked now, applied in the next step after the drift, where relocation happens: so
-    /// the step's first kick still has every cluster's own acceleration, and the forces are
-    /// evaluated once, on the clusters as the new ROIs place them. A later move of the same
-    /// ROI before that step replaces this one.
-    fn set_roi_region(&mut self, r: usize, region: Region) -> Result<()> {
-        self.tree.moved_roi(r, region)?;
-        self.pending_regions.retain(|p| p.0 != r);
-        self.pending_regions.push((r, region));
-        Ok(())
-    }
-
-    #[cfg(feature = "snapshot")]
-    fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::snapshot::write(
-            w,
-            crate::snapshot::EngineKind::NbodySlod,
-            Some(self.clusters.model()),
-            self,
-        )
     }
 }
