@@ -1,15 +1,23 @@
 //! `slod compare fountain|cones`: the field scenes' comparison, with rows under a governor
 //! (§5.2, Fig. 8) and rows whose view ROIs follow a camera (§4).
+//!
+//! The runs a comparison steps side by side are in `runs.rs`, what it measures of them beyond
+//! the common rows (popping, per-item costs, density near colliders, streaks) in
+//! `measures.rs`.
+
+mod measures;
+mod runs;
 
 use super::*;
-use crate::collider::Collider;
-use crate::governor::{FrameCost, Governor, Policy};
+use crate::governor::{Governor, Policy};
 use crate::metrics::position_error;
 use crate::motion::SplitRule;
 use crate::prelude::*;
 use crate::report::{ColliderError, FrameSeries, GovernedSeries, PAPER_FOUNTAIN};
 use crate::scene::cones::ConesConfig;
 use crate::view::CameraPath;
+use measures::{near_collider_density_error, trail_of, ItemCosts, Popping};
+use runs::{fixed, FountainRun, GovernedRun, ViewRun};
 
 /// The view ROIs' parameters: the background's size over `div` (at least 1), with the breadth
 /// (and grid cell, and tolerance) shrunk by the same factor's square root.
@@ -28,178 +36,6 @@ pub(super) fn view_params(
     };
     p.validate()?;
     Ok(p)
-}
-
-/// How wide the band around a collider is whose particles [`ColliderError`] compares, m.
-const COLLIDER_BAND: f32 = 0.3;
-
-/// Density error (as [`density_error`]) of the particles within [`COLLIDER_BAND`] of `k`'s
-/// surface, over its box grown by the band.
-fn near_collider_density_error(reference: &Particles, test: &Particles, k: &Collider) -> f64 {
-    let near = |p: &Particles| {
-        mapped(p, |x| {
-            (k.distance(x) < COLLIDER_BAND).then_some(x.to_array())
-        })
-    };
-    let b = k.bounds();
-    let band = glam::Vec3::splat(COLLIDER_BAND);
-    let view = crate::roi::Aabb::new(b.min - band, b.max + band);
-    density_error(near(reference).snapshot(), near(test).snapshot(), &view)
-}
-
-/// A fountain run of a comparison: a plain sim, or a SLOD sim under a governor or a camera.
-enum FountainRun {
-    Plain(FieldBox),
-    Governed(Box<GovernedRun>),
-    View(Box<ViewRun>),
-}
-
-/// A SLOD sim, the governor holding its budget, the ROI parameters it started from, and the
-/// background size after each step.
-struct GovernedRun {
-    sim: SlodSim,
-    governor: Governor,
-    base: Vec<crate::roi::RoiParams>,
-    max_cluster: Vec<u32>,
-}
-
-impl FountainRun {
-    fn sim(&self) -> &dyn Simulation<Timings = StepTimings> {
-        match self {
-            FountainRun::Plain(s) => s.as_ref(),
-            FountainRun::Governed(g) => &g.sim,
-            FountainRun::View(v) => &v.sim,
-        }
-    }
-
-    fn step(&mut self) -> Result<()> {
-        match self {
-            FountainRun::Plain(s) => s.advance()?,
-            FountainRun::Governed(g) => {
-                g.sim.advance()?;
-                let (tm, n) = (g.sim.timings(), g.sim.counts());
-                let settings = g.governor.observe(&FrameCost::of_step(&tm, &n));
-                g.sim.apply_governor(&g.base, &settings)?;
-                g.max_cluster
-                    .push(settings.max_cluster.last().copied().unwrap_or(0));
-            }
-            FountainRun::View(v) => {
-                // The view ROIs follow the camera, then the step.
-                let cam = v.path.at(v.sim.time());
-                v.sim.set_camera(v.first, &cam)?;
-                v.sim.advance()?;
-            }
-        }
-        Ok(())
-    }
-}
-
-/// A SLOD sim whose ROIs `first` and `first + 1` follow a camera along `path`.
-struct ViewRun {
-    sim: SlodSim,
-    path: CameraPath,
-    first: usize,
-}
-
-/// Popping (Chenney and Forsyth's consistency): the largest second difference of a particle's
-/// position in the image over three frames, in pixels of a 1080-line view. Smooth motion
-/// (gravity, drag, the orbiting camera) gives a small one; a split or merge changes a
-/// particle's velocity at once and shows as a spike. The no-SLOD row gives the scene's own
-/// level.
-struct Popping {
-    path: CameraPath,
-    last: std::collections::HashMap<ParticleId, ([f32; 2], Option<[f32; 2]>)>,
-    snap: Particles,
-    max_px: f64,
-}
-
-impl Popping {
-    fn new(path: CameraPath) -> Self {
-        Self {
-            path,
-            last: Default::default(),
-            snap: Particles::default(),
-            max_px: 0.0,
-        }
-    }
-
-    fn observe(&mut self, sim: &dyn Simulation<Timings = StepTimings>) {
-        let cam = self.path.at(sim.time());
-        sim.snapshot(&mut self.snap);
-        let mut next = std::collections::HashMap::with_capacity(self.snap.len());
-        for i in 0..self.snap.len() {
-            let p = glam::Vec3::new(
-                self.snap.pos[0][i],
-                self.snap.pos[1][i],
-                self.snap.pos[2][i],
-            );
-            let Some(s) = cam.project_visible(p) else {
-                continue;
-            };
-            let id = self.snap.id[i];
-            let before = self.last.get(&id).copied();
-            if let Some((s1, Some(s2))) = before {
-                self.max_px = self.max_px.max(jump_px(s, s1, s2));
-            }
-            next.insert(id, (s, before.map(|b| b.0)));
-        }
-        self.last = next;
-    }
-}
-
-/// A field run's per-item costs over its measured steps: each phase's time and count summed,
-/// so that a row's cost per item is the phase's total time over its total count (the mean
-/// over the run, weighted by the items), and the most particles inside a collider in a frame.
-#[derive(Debug, Clone, Copy, Default)]
-struct ItemCosts {
-    spawn_ms: f64,
-    births: u64,
-    cull_ms: f64,
-    deaths: u64,
-    relocation_ms: f64,
-    relocations: u64,
-    dynamics_ms: f64,
-    bodies: u64,
-    extract_ms: f64,
-    particles: u64,
-    penetrations: u64,
-}
-
-impl ItemCosts {
-    /// Adds the step `sim` just took, whose extraction took `extract_ms` and gave `out`.
-    fn add(
-        &mut self,
-        sim: &dyn Simulation<Timings = StepTimings>,
-        extract_ms: f64,
-        out: &[Vec<f32>; 3],
-        colliders: &[Collider],
-    ) {
-        let (t, n) = (sim.timings(), sim.counts());
-        self.spawn_ms += t.spawn_ms;
-        self.births += n.births;
-        self.cull_ms += t.cull_ms;
-        self.deaths += n.deaths;
-        self.relocation_ms += t.relocation_ms;
-        self.relocations += n.relocations;
-        self.dynamics_ms += t.dynamics_ms;
-        self.bodies += n.bodies;
-        self.extract_ms += extract_ms;
-        self.particles += out[0].len() as u64;
-        let inside = crate::collider::penetrations(colliders, out) as u64;
-        self.penetrations = self.penetrations.max(inside);
-    }
-
-    /// Sets `r`'s per-item costs (`None` where a count is zero), and its penetrations where
-    /// the scene has colliders.
-    fn set(&self, r: &mut Row, colliders: bool) {
-        let per = |ms: f64, n: u64| (n > 0).then(|| ms * 1e6 / n as f64);
-        r.ns_per_birth = per(self.spawn_ms, self.births);
-        r.ns_per_death = per(self.cull_ms, self.deaths);
-        r.ns_per_relocation = per(self.relocation_ms, self.relocations);
-        r.ns_per_cluster_step = per(self.dynamics_ms, self.bodies);
-        r.extract_ns_per_particle = per(self.extract_ms, self.particles);
-        r.penetrations = colliders.then_some(self.penetrations);
-    }
 }
 
 /// The governor policies a `--budget-ms` comparison runs, in report order.
@@ -294,30 +130,6 @@ pub fn storm(
 /// (0.75 s at 60 steps a second).
 pub const STREAK_STEPS: usize = 45;
 
-/// Most streaks a snapshot panel draws (every n-th particle's above it, so the picture stays
-/// legible and quick to draw).
-const STREAKS_MAX: usize = 60_000;
-
-/// Positions `earlier` (matched by id) for the particles of `now`, in `now`'s order; NaN for
-/// particles born since.
-fn trail_of(now: &Particles, earlier: &Particles) -> [Vec<f32>; 2] {
-    let at: std::collections::HashMap<ParticleId, (f32, f32)> = (0..earlier.len())
-        .map(|i| (earlier.id[i], (earlier.pos[0][i], earlier.pos[1][i])))
-        .collect();
-    let every = now.len().div_ceil(STREAKS_MAX).max(1);
-    let mut out = [Vec::with_capacity(now.len()), Vec::with_capacity(now.len())];
-    for i in 0..now.len() {
-        let p = at
-            .get(&now.id[i])
-            .filter(|_| i % every == 0)
-            .copied()
-            .unwrap_or((f32::NAN, f32::NAN));
-        out[0].push(p.0);
-        out[1].push(p.1);
-    }
-    out
-}
-
 /// Where a field comparison's scenes come from: its framing, and the scene at a maximum
 /// cluster size under a motion model.
 pub struct FieldSource<'a> {
@@ -348,14 +160,6 @@ impl FieldSource<'_> {
             }),
         }
     }
-}
-
-/// The SLOD engine with `auto` mode off: a fixed-size row measures what its size costs, and
-/// a governed one sets the sizes itself.
-fn fixed(scene: &Scene) -> Result<SlodSim> {
-    let mut sim = SlodSim::new(scene)?;
-    sim.set_auto(false);
-    Ok(sim)
 }
 
 /// [`fountain()`] for any source of scenes (a scene file, say).
