@@ -346,16 +346,16 @@ fn tint_of(c: u32) -> u32 {
 /// A frame budget, ms, and the governor's policy.
 pub type Budget = (f64, Policy);
 
-/// The scene `slod view` shows: a built-in field scene by name (`fountain`, `cones`) or a
+/// The scene `slod view` shows: a built-in field scene by name (`fountain`, `cones`, `storm`) or a
 /// field scene file; its picture box and the file's governor budget.
 pub fn scene(name: Option<&str>, file: Option<&Path>) -> Result<(Scene, Aabb, Option<Budget>)> {
     use crate::compare::scenes::{field_framing, field_scene, FieldArgs, FieldKind};
     match (name, file) {
-        (Some(n @ ("fountain" | "cones")), None) => {
-            let kind = if n == "cones" {
-                FieldKind::Cones
-            } else {
-                FieldKind::Fountain
+        (Some(n @ ("fountain" | "cones" | "storm")), None) => {
+            let kind = match n {
+                "cones" => FieldKind::Cones,
+                "storm" => FieldKind::Storm,
+                _ => FieldKind::Fountain,
             };
             Ok((
                 field_scene(&FieldArgs::new(kind))?,
@@ -385,7 +385,7 @@ pub fn scene(name: Option<&str>, file: Option<&Path>) -> Result<(Scene, Aabb, Op
         (name, _) => Err(SlodError::BadChoice {
             name: "scene",
             value: name.unwrap_or("(none)").into(),
-            choices: "fountain, cones, or --scene FILE (a field scene)",
+            choices: "fountain, cones, storm, or --scene FILE (a field scene)",
         }),
     }
 }

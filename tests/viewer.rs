@@ -21,6 +21,35 @@ fn stats(rgb: impl Iterator<Item = [u8; 3]>) -> (usize, usize) {
     (lit, colours.len())
 }
 
+/// `slod view storm` (issue 19): the storm's scene and picture box, as the command builds them,
+/// show snow after a second of emission.
+#[test]
+fn the_storm_is_a_viewer_scene() {
+    let (scene, view, budget) = slod::viewer::scene(Some("storm"), None).unwrap();
+    assert!(budget.is_none());
+    let mut v = Viewer::new(&scene, view, None, 320, 240).unwrap();
+    let lit = |v: &Viewer| {
+        stats(
+            v.pixels()
+                .iter()
+                .map(|&p| [(p >> 16) as u8, (p >> 8) as u8, p as u8]),
+        )
+        .0
+    };
+    v.render().unwrap();
+    let before = lit(&v);
+    for _ in 0..60 {
+        v.step(1.0 / 60.0).unwrap();
+    }
+    v.render().unwrap();
+    let after = lit(&v);
+    assert!(
+        after > before + 50,
+        "snow in the storm's picture: {before} then {after} lit pixels"
+    );
+    assert!(slod::viewer::scene(Some("galaxy"), None).is_err());
+}
+
 #[test]
 fn an_off_screen_frame_shows_the_particles() {
     let scene = fountain(&FountainConfig::default()).unwrap();
