@@ -26,6 +26,10 @@ typedef enum SlodStatus {
   SLOD_STATUS_IO = 5,
   // The engine panicked (a bug); the simulation should be destroyed.
   SLOD_STATUS_PANIC = 6,
+  // A file is not a snapshot this build reads: not one at all, a newer format version,
+  // another engine's, truncated, or failing its checksum (the message says which, with
+  // what was expected and what was found).
+  SLOD_STATUS_BAD_SNAPSHOT = 7,
 } SlodStatus;
 
 // A simulation (opaque).

@@ -42,6 +42,10 @@ pub enum SlodStatus {
     Io = 5,
     /// The engine panicked (a bug); the simulation should be destroyed.
     Panic = 6,
+    /// A file is not a snapshot this build reads: not one at all, a newer format version,
+    /// another engine's, truncated, or failing its checksum (the message says which, with
+    /// what was expected and what was found).
+    BadSnapshot = 7,
 }
 
 /// A simulation (opaque).
@@ -90,6 +94,7 @@ fn set_error(msg: &str) {
 fn status_of(e: &SlodError) -> SlodStatus {
     match e {
         SlodError::Io { .. } => SlodStatus::Io,
+        SlodError::Snapshot(_) => SlodStatus::BadSnapshot,
         _ => SlodStatus::Invalid,
     }
 }
@@ -521,16 +526,12 @@ pub unsafe extern "C" fn slod_sim_save(sim: *mut SlodSim, path: *const c_char) -
     unsafe {
         with_sim(sim, |s| {
             let path = std::path::PathBuf::from(str_arg(path, "path")?);
+            // The library's own snapshot format, whose header names the engine: the file is
+            // one `slod run --load` reads too.
             let mut bytes = Vec::new();
             match &s.engine {
-                Engine::Field(f) => {
-                    bytes.push(b'F');
-                    f.save(&mut bytes)
-                }
-                Engine::Nbody(n) => {
-                    bytes.push(b'N');
-                    n.save(&mut bytes)
-                }
+                Engine::Field(f) => f.save(&mut bytes),
+                Engine::Nbody(n) => n.save(&mut bytes),
             }
             .map_err(engine_err)?;
             std::fs::write(&path, bytes).map_err(|e| engine_err(SlodError::io(&path, &e)))
@@ -548,12 +549,19 @@ pub unsafe extern "C" fn slod_sim_load(path: *const c_char, out: *mut *mut SlodS
         // SAFETY: forwarded from the caller.
         let path = std::path::Path::new(unsafe { str_arg(path, "path") }?);
         let bytes = std::fs::read(path).map_err(|e| engine_err(SlodError::io(path, &e)))?;
-        let engine = match bytes.split_first() {
-            Some((b'F', rest)) => SlodSim0::load(rest).map(|s| Engine::Field(Box::new(s))),
-            Some((b'N', rest)) => SlodNbody::load(rest).map(|s| Engine::Nbody(Box::new(s))),
-            _ => Err(SlodError::Snapshot(
-                slod::snapshot::SnapshotError::NotASnapshot,
-            )),
+        // The header says which engine the file holds (and is checked whole, checksum
+        // included, before anything is decoded); a baseline's snapshot is refused by kind.
+        use slod::snapshot::{EngineKind, SnapshotError};
+        let kind = slod::snapshot::header(&bytes).map_err(engine_err)?.kind;
+        let engine = match kind {
+            EngineKind::FieldSlod => SlodSim0::load(&bytes[..]).map(|s| Engine::Field(Box::new(s))),
+            EngineKind::NbodySlod => {
+                SlodNbody::load(&bytes[..]).map(|s| Engine::Nbody(Box::new(s)))
+            }
+            found => Err(SlodError::Snapshot(SnapshotError::WrongKind {
+                expected: EngineKind::FieldSlod,
+                found,
+            })),
         }
         .map_err(engine_err)?;
         Ok(SlodSim { engine })

@@ -78,6 +78,52 @@ fn bad_input_is_a_status_with_a_message() {
             slod_sim_load(missing.as_ptr(), &mut ptr::null_mut()),
             SlodStatus::Io
         );
+        // Snapshots (issue 20): the C ABI writes the library's own format, which the Rust
+        // engine reads; a corrupted, truncated or foreign file is a BadSnapshot status whose
+        // message names the mismatch, and never a crash.
+        let dir = std::env::temp_dir().join(format!("slod-capi-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("f.snapshot");
+        let cfile = CString::new(file.to_str().unwrap()).unwrap();
+        assert_eq!(slod_sim_save(sim, cfile.as_ptr()), SlodStatus::Ok);
+        let bytes = std::fs::read(&file).unwrap();
+        let header = slod::snapshot::header(&bytes).unwrap();
+        assert_eq!(header.kind, slod::snapshot::EngineKind::FieldSlod);
+        assert!(slod::system::SlodSim::load(&bytes[..]).is_ok());
+        let mut again = ptr::null_mut();
+        assert_eq!(slod_sim_load(cfile.as_ptr(), &mut again), SlodStatus::Ok);
+        slod_sim_free(again);
+        let mut flipped = bytes.clone();
+        let k = flipped.len() / 2;
+        flipped[k] ^= 0x10;
+        let mut cut = bytes.clone();
+        cut.truncate(bytes.len() - 7);
+        let mut baseline = Vec::new();
+        let scene = slod::scene::fountain::fountain(&Default::default()).unwrap();
+        let base = slod::system::BaselineSim::new(&scene).unwrap();
+        slod::system::Simulation::save(&base, &mut baseline).unwrap();
+        for (what, b, says) in [
+            ("a flipped byte", flipped, "checksum"),
+            ("a truncated file", cut, "truncated"),
+            ("a baseline's snapshot", baseline, "engine"),
+            (
+                "not a snapshot",
+                b"F not one".to_vec(),
+                "not a slod snapshot",
+            ),
+        ] {
+            std::fs::write(&file, &b).unwrap();
+            let mut out = ptr::null_mut();
+            assert_eq!(
+                slod_sim_load(cfile.as_ptr(), &mut out),
+                SlodStatus::BadSnapshot,
+                "{what}"
+            );
+            assert!(out.is_null(), "{what}: nothing is handed out");
+            let msg = last_error();
+            assert!(msg.to_lowercase().contains(says), "{what}: {msg}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
         slod_sim_free(sim);
         // An N-body simulation has no emitters and no composition data.
         let mut nb = ptr::null_mut();
