@@ -9,12 +9,14 @@
 //! | 2 | format version ([`VERSION`]) |
 //! | 1 | engine kind ([`EngineKind`]) |
 //! | 1 | motion model: 0 rigid, 1 linear, 255 none (a baseline) |
+//! | 8 | scene digest ([`digest`] of the scene the engine was made from) |
 //! | 8 | payload length |
-//! | 4 | CRC-32 of the 20 bytes above and the payload |
+//! | 4 | CRC-32 of the 28 bytes above and the payload |
 //! | n | payload: the engine, serialised with postcard 1 (a stable, documented wire format) |
 //!
 //! Reading checks everything before decoding anything: the magic, the version, the length
-//! against the bytes there, the checksum, and the kind against the engine asked for. Each
+//! against the bytes there, the checksum, the kind against the engine asked for, and (for the
+//! engines' `load_for`) the scene digest against the scene the caller names. Each
 //! mismatch is its own [`SnapshotError`], naming what was expected and what was found, so a
 //! corrupted, truncated or foreign file is an error, never a silent load or a panic.
 //!
@@ -32,12 +34,12 @@ use crate::motion::MotionModel;
 /// The file's first bytes.
 pub const MAGIC: &[u8; 8] = b"SLODSNAP";
 /// The format version this build writes and reads.
-pub const VERSION: u16 = 1;
+/// (1: no scene digest.)
+pub const VERSION: u16 = 2;
 /// Header bytes before the checksum.
-#[cfg(feature = "snapshot")]
-const FIELDS: usize = 8 + 2 + 1 + 1 + 8;
+const FIELDS: usize = 8 + 2 + 1 + 1 + 8 + 8;
 /// Header bytes in all.
-pub const HEADER: usize = 8 + 2 + 1 + 1 + 8 + 4;
+pub const HEADER: usize = FIELDS + 4;
 
 /// Which engine a snapshot holds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -119,6 +121,17 @@ pub enum SnapshotError {
     /// An engine kind byte no build writes.
     #[error("unknown engine kind {0}")]
     UnknownKind(u8),
+    /// A snapshot made from another scene than the one named with it.
+    #[error(
+        "the snapshot was made from another scene (scene digest {found:016x}; the scene named \
+         has {expected:016x})"
+    )]
+    WrongScene {
+        /// The named scene's digest.
+        expected: u64,
+        /// The file's.
+        found: u64,
+    },
     /// A snapshot of another engine.
     #[error("the snapshot holds the {found} engine, not the {expected} one asked for")]
     WrongKind {
@@ -152,6 +165,25 @@ pub struct Header {
     pub kind: EngineKind,
     /// Its motion model (`None` for a baseline).
     pub model: Option<MotionModel>,
+    /// The [`digest`] of the scene the engine was made from.
+    pub scene: u64,
+}
+
+/// A 64-bit digest of `value`: FNV-1a over its postcard encoding. Deterministic across runs,
+/// machines and thread counts (the encoding is), so that a snapshot names the scene it was
+/// made from. Not a cryptographic hash: it tells scenes apart, it does not authenticate.
+#[cfg(feature = "snapshot")]
+pub fn digest<T: serde::Serialize + ?Sized>(value: &T) -> u64 {
+    let bytes = postcard::to_allocvec(value).unwrap_or_default();
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Without snapshots there is no digest to write: 0.
+#[cfg(not(feature = "snapshot"))]
+pub fn digest<T: serde::Serialize + ?Sized>(_value: &T) -> u64 {
+    0
 }
 
 #[cfg(feature = "snapshot")]
@@ -169,6 +201,7 @@ pub(crate) fn write<T: serde::Serialize>(
     mut w: impl std::io::Write,
     kind: EngineKind,
     model: Option<MotionModel>,
+    scene: u64,
     value: &T,
 ) -> Result<()> {
     let payload = postcard::to_allocvec(value).map_err(|e| SnapshotError::Write(e.to_string()))?;
@@ -177,6 +210,7 @@ pub(crate) fn write<T: serde::Serialize>(
     head.extend_from_slice(&VERSION.to_le_bytes());
     head.push(kind.byte());
     head.push(model_byte(model));
+    head.extend_from_slice(&scene.to_le_bytes());
     head.extend_from_slice(&(payload.len() as u64).to_le_bytes());
     let mut crc = crc32fast::Hasher::new();
     crc.update(&head);
@@ -206,7 +240,7 @@ pub fn check(bytes: &[u8]) -> std::result::Result<(Header, &[u8]), SnapshotError
             supported: VERSION,
         });
     }
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("eight bytes"));
+    let len = u64::from_le_bytes(bytes[20..28].try_into().expect("eight bytes"));
     let have = (bytes.len() - HEADER) as u64;
     if len > have {
         return Err(SnapshotError::Truncated {
@@ -230,14 +264,26 @@ pub fn check(bytes: &[u8]) -> std::result::Result<(Header, &[u8]), SnapshotError
         1 => Some(MotionModel::Linear),
         _ => None,
     };
-    Ok((Header { kind, model }, payload))
+    let scene = u64::from_le_bytes(bytes[12..20].try_into().expect("eight bytes"));
+    Ok((Header { kind, model, scene }, payload))
 }
 
 #[cfg(feature = "snapshot")]
 /// Reads a snapshot of engine `kind` from `r` (checked whole before anything is decoded).
 pub(crate) fn read<T: serde::de::DeserializeOwned>(
+    r: impl std::io::Read,
+    kind: EngineKind,
+) -> Result<T> {
+    read_for(r, kind, None)
+}
+
+#[cfg(feature = "snapshot")]
+/// [`read`], and when `scene` is given, refuses a snapshot made from another scene
+/// ([`SnapshotError::WrongScene`]) before decoding it.
+pub(crate) fn read_for<T: serde::de::DeserializeOwned>(
     mut r: impl std::io::Read,
     kind: EngineKind,
+    scene: Option<u64>,
 ) -> Result<T> {
     let mut bytes = Vec::new();
     r.read_to_end(&mut bytes)
@@ -247,6 +293,13 @@ pub(crate) fn read<T: serde::de::DeserializeOwned>(
         return Err(SnapshotError::WrongKind {
             expected: kind,
             found: header.kind,
+        }
+        .into());
+    }
+    if let Some(expected) = scene.filter(|&d| d != header.scene) {
+        return Err(SnapshotError::WrongScene {
+            expected,
+            found: header.scene,
         }
         .into());
     }

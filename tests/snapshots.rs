@@ -41,6 +41,56 @@ fn a_snapshot_names_its_engine_and_model_and_loads_whole() {
     assert!(SlodSim::load(bytes).is_ok());
 }
 
+/// The header names the scene the engine was made from (its digest), so that a snapshot named
+/// with another scene is refused before it is decoded; without a scene it loads as it is.
+#[test]
+fn a_snapshot_named_with_another_scene_is_refused() {
+    let bytes = fountain_snapshot();
+    let scene = fountain_at(16, 7);
+    let h = slod::snapshot::header(bytes).unwrap();
+    assert_eq!(h.scene, slod::snapshot::digest(&scene));
+    // The digest is the scene's, not the build's or the run's: the same scene again gives
+    // it, and one changed parameter does not.
+    assert_eq!(
+        slod::snapshot::digest(&fountain_at(16, 7)),
+        slod::snapshot::digest(&scene)
+    );
+    let mut other = scene.clone();
+    other.dt *= 0.5;
+    assert_ne!(slod::snapshot::digest(&other), h.scene);
+    assert!(SlodSim::load_for(bytes, &scene).is_ok());
+    assert!(SlodSim::load(bytes).is_ok());
+    for named in [other, fountain_at(8, 7), fountain_at(16, 8)] {
+        assert_eq!(
+            snapshot_error(SlodSim::load_for(bytes, &named)),
+            SnapshotError::WrongScene {
+                expected: slod::snapshot::digest(&named),
+                found: h.scene
+            }
+        );
+    }
+    // N-body: a galaxy snapshot named with another galaxy.
+    let g = |stars| {
+        galaxy(&GalaxyConfig {
+            stars,
+            ..GalaxyConfig::default()
+        })
+        .unwrap()
+    };
+    let sim = SlodNbody::new(
+        &g(300),
+        Gravity::BarnesHut(BarnesHut::new(0.5, 0.05).unwrap()),
+    )
+    .unwrap();
+    let mut nb = Vec::new();
+    sim.save(&mut nb).unwrap();
+    assert!(SlodNbody::load_for(&nb[..], &g(300)).is_ok());
+    assert!(matches!(
+        SlodNbody::load_for(&nb[..], &g(301)),
+        Err(SlodError::Snapshot(SnapshotError::WrongScene { .. }))
+    ));
+}
+
 #[test]
 fn foreign_files_and_other_engines_are_refused_by_name() {
     let bytes = fountain_snapshot();
@@ -88,16 +138,19 @@ fn foreign_files_and_other_engines_are_refused_by_name() {
             found: EngineKind::NbodySlod
         }
     );
-    // A newer format version is its own error.
-    let mut newer = bytes.to_vec();
-    newer[8] = 2;
-    assert!(matches!(
-        snapshot_error(SlodSim::load(&newer[..])),
-        SnapshotError::Version {
-            found: 2,
-            supported: 1
-        }
-    ));
+    // A newer format version is its own error, and so is the older one (version 1 had no
+    // scene digest).
+    for v in [3u8, 1] {
+        let mut other = bytes.to_vec();
+        other[8] = v;
+        assert_eq!(
+            snapshot_error(SlodSim::load(&other[..])),
+            SnapshotError::Version {
+                found: u16::from(v),
+                supported: slod::snapshot::VERSION
+            }
+        );
+    }
 }
 
 proptest! {

@@ -23,7 +23,7 @@ use crate::roi::Roi;
 use crate::store::Body;
 
 /// A field-system scene.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct Scene {
     /// The forces present.
     pub forces: FieldForces,
@@ -203,7 +203,7 @@ impl NbodyScene {
 }
 
 /// An N-body scene: initial bodies and the SLOD-tree that clusters them.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, serde::Serialize)]
 pub struct NbodyScene {
     /// Initial states.
     pub bodies: Vec<Body>,

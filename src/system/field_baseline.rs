@@ -27,6 +27,9 @@ pub const BYTES_PER_PARTICLE: usize = 52;
 /// Every particle simulated.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct BaselineSim {
+    /// The [`crate::snapshot::digest`] of the scene this engine was made from: written in
+    /// its snapshots' header, so that a snapshot named with another scene is refused.
+    scene_digest: u64,
     /// Every particle, loose: absolute states stepped by the particle kernel.
     particles: LooseParticles,
     /// Field forces.
@@ -54,6 +57,7 @@ impl BaselineSim {
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.validate()?;
         Ok(Self {
+            scene_digest: crate::snapshot::digest(scene),
             particles: LooseParticles::default(),
             forces: scene.forces,
             emitters: scene.emitters.clone(),
@@ -215,6 +219,12 @@ impl Simulation for BaselineSim {
 
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::snapshot::write(w, crate::snapshot::EngineKind::FieldBaseline, None, self)
+        crate::snapshot::write(
+            w,
+            crate::snapshot::EngineKind::FieldBaseline,
+            None,
+            self.scene_digest,
+            self,
+        )
     }
 }

@@ -19,6 +19,9 @@ use std::time::Instant;
 /// No SLOD: every particle is a body of the solver.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct NbodyBaseline {
+    /// The [`crate::snapshot::digest`] of the scene this engine was made from: written in
+    /// its snapshots' header, so that a snapshot named with another scene is refused.
+    scene_digest: u64,
     pos: [Vec<f64>; 3],
     vel: [Vec<f64>; 3],
     mass: Vec<f64>,
@@ -43,6 +46,7 @@ impl NbodyBaseline {
         scene.validate()?;
         let n = scene.bodies.len();
         let mut s = Self {
+            scene_digest: crate::snapshot::digest(scene),
             pos: Default::default(),
             vel: Default::default(),
             mass: Vec::with_capacity(n),
@@ -242,6 +246,12 @@ impl Simulation for NbodyBaseline {
 
     #[cfg(feature = "snapshot")]
     fn save(&self, w: &mut dyn std::io::Write) -> Result<()> {
-        crate::snapshot::write(w, crate::snapshot::EngineKind::NbodyBaseline, None, self)
+        crate::snapshot::write(
+            w,
+            crate::snapshot::EngineKind::NbodyBaseline,
+            None,
+            self.scene_digest,
+            self,
+        )
     }
 }

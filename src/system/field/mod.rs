@@ -46,6 +46,9 @@ mod simulation;
 /// The SLOD engine.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SlodSim {
+    /// The [`crate::snapshot::digest`] of the scene this engine was made from: written in
+    /// its snapshots' header, so that a snapshot named with another scene is refused.
+    scene_digest: u64,
     /// Particles (offsets from their clusters' frames, in the clusters' blocks).
     store: ParticleStore,
     /// Clusters.
@@ -115,6 +118,7 @@ impl SlodSim {
     pub fn new(scene: &Scene) -> Result<Self> {
         scene.validate()?;
         Ok(Self {
+            scene_digest: crate::snapshot::digest(scene),
             store: ParticleStore::new(),
             clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),
             tree: SlodTree::new(scene.rois.clone())?,
@@ -391,6 +395,18 @@ impl SlodSim {
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
         let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::FieldSlod)?;
+        sim.check_invariants()?;
+        Ok(sim)
+    }
+
+    /// [`Self::load`], refusing a snapshot made from another scene than `scene`
+    /// ([`crate::snapshot::SnapshotError::WrongScene`], from the header's scene digest, before
+    /// anything is decoded): what a program that names a scene and a snapshot together calls.
+    #[cfg(feature = "snapshot")]
+    pub fn load_for(r: impl std::io::Read, scene: &Scene) -> Result<Self> {
+        let digest = Some(crate::snapshot::digest(scene));
+        let sim: Self =
+            crate::snapshot::read_for(r, crate::snapshot::EngineKind::FieldSlod, digest)?;
         sim.check_invariants()?;
         Ok(sim)
     }

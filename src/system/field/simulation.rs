@@ -182,6 +182,7 @@ impl Simulation for SlodSim {
             w,
             crate::snapshot::EngineKind::FieldSlod,
             Some(self.clusters.model()),
+            self.scene_digest,
             self,
         )
     }

@@ -70,6 +70,9 @@ fn radius2(lo: [f64; 3], hi: [f64; 3]) -> f64 {
 /// SLOD: the solver's bodies are cluster centres.
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct SlodNbody {
+    /// The [`crate::snapshot::digest`] of the scene this engine was made from: written in
+    /// its snapshots' header, so that a snapshot named with another scene is refused.
+    scene_digest: u64,
     /// Particles (offsets from their clusters' frames).
     store: ParticleStore,
     /// Clusters.
@@ -128,6 +131,7 @@ impl SlodNbody {
             return Err(SlodError::NoSuchRoi(scene.heavy_rois));
         }
         let mut s = Self {
+            scene_digest: crate::snapshot::digest(scene),
             store: ParticleStore::new(),
             clusters: Clusters::with_shape(PhiShape::of_gravity(scene.model)),
             tree: SlodTree::new(scene.rois.clone())?,
@@ -361,6 +365,18 @@ impl SlodNbody {
     #[cfg(feature = "snapshot")]
     pub fn load(r: impl std::io::Read) -> Result<Self> {
         let sim: Self = crate::snapshot::read(r, crate::snapshot::EngineKind::NbodySlod)?;
+        sim.check_invariants()?;
+        Ok(sim)
+    }
+
+    /// [`Self::load`], refusing a snapshot made from another scene than `scene`
+    /// ([`crate::snapshot::SnapshotError::WrongScene`], from the header's scene digest, before
+    /// anything is decoded): what a program that names a scene and a snapshot together calls.
+    #[cfg(feature = "snapshot")]
+    pub fn load_for(r: impl std::io::Read, scene: &NbodyScene) -> Result<Self> {
+        let digest = Some(crate::snapshot::digest(scene));
+        let sim: Self =
+            crate::snapshot::read_for(r, crate::snapshot::EngineKind::NbodySlod, digest)?;
         sim.check_invariants()?;
         Ok(sim)
     }

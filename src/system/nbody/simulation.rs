@@ -190,6 +190,7 @@ impl Simulation for SlodNbody {
             w,
             crate::snapshot::EngineKind::NbodySlod,
             Some(self.clusters.model()),
+            self.scene_digest,
             self,
         )
     }
