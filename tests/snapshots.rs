@@ -182,7 +182,7 @@ proptest! {
 }
 
 #[test]
-fn slod_run_resumes_a_snapshot_without_a_scene_name_and_refuses_another_engine() {
+fn slod_run_resumes_a_snapshot_without_a_scene_name_and_refuses_another_engine_or_scene() {
     use std::process::Command;
     let bin = env!("CARGO_BIN_EXE_slod");
     let dir = std::env::temp_dir().join(format!("slod-snapshots-{}", std::process::id()));
@@ -226,6 +226,30 @@ fn slod_run_resumes_a_snapshot_without_a_scene_name_and_refuses_another_engine()
     assert!(
         err.contains("field SLOD") && err.contains("N-body SLOD"),
         "{err}"
+    );
+    // A fountain snapshot named with the cones, or with another fountain (another seed), was
+    // made from another scene: refused, where it once ran the fountain silently.
+    for named in [&["cones"][..], &["fountain", "--seed", "9"][..]] {
+        let out = Command::new(bin)
+            .arg("run")
+            .args(named)
+            .args(["--seconds", "0.1", "--load"])
+            .arg(&file)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{named:?} ran");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("another scene"), "{named:?}: {err}");
+    }
+    let same = Command::new(bin)
+        .args(["run", "fountain", "--seconds", "0.1", "--load"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        same.status.success(),
+        "{}",
+        String::from_utf8_lossy(&same.stderr)
     );
     std::fs::remove_dir_all(&dir).ok();
 }

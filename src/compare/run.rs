@@ -126,8 +126,9 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
             Some(gbs),
         );
     }
+    // A snapshot named with a scene must have been made from it (its header's scene digest).
     let sim = match &how.load {
-        Some(path) => SlodSim::load(std::io::BufReader::new(open(path)?))?,
+        Some(path) => SlodSim::load_for(std::io::BufReader::new(open(path)?), scene)?,
         None => SlodSim::new(scene)?,
     };
     field_with(sim, name, how)
@@ -461,7 +462,10 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
     );
     let mut sim: NbodyBox = match (how.no_slod, &how.load) {
         (true, _) => Box::new(NbodyBaseline::new(sc, g)?),
-        (false, Some(path)) => Box::new(SlodNbody::load(std::io::BufReader::new(open(path)?))?),
+        (false, Some(path)) => Box::new(SlodNbody::load_for(
+            std::io::BufReader::new(open(path)?),
+            sc,
+        )?),
         (false, None) => Box::new(SlodNbody::new(sc, g)?),
     };
     let n = sim.particles();
