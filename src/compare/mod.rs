@@ -13,6 +13,8 @@ mod nbody;
 pub mod profile;
 pub mod run;
 pub mod scenes;
+pub mod step_times;
+pub mod window;
 
 pub use fountain::{field_from, fountain, storm, FieldSource, STREAK_STEPS};
 pub use nbody::{demo_galaxy, nbody, nbody_from, NbodySource};

@@ -2,8 +2,15 @@
 //! records (phase times, counts, cost per item, the governor's decisions), a summary of the
 //! step times at the end (mean, median, p95, p99, max: [`Spread`]), and the positions and a
 //! snapshot when asked.
+//!
+//! Memory does not grow with a run's length (issue 20): `--json` records are written to the
+//! file as the run goes ([`JsonFrames`]), the field summary reads the frames of the last
+//! [`STEADY_S`] seconds ([`Window`]) and running tallies, and the N-body summary's spread
+//! of every step comes from [`StepTimes`].
 
 use super::scenes::{gravity, with_quadrupoles};
+use super::step_times::StepTimes;
+use super::window::Window;
 use super::{bar, median, NbodyBox, Spread};
 use crate::bandwidth::triad_gbs;
 use crate::governor::{FrameCost, Governor, Policy};
@@ -16,6 +23,10 @@ use std::time::Instant;
 
 /// Largest background cluster size the governor of `slod run` may set.
 pub const GOVERNOR_MAX_CLUSTER: u32 = 512;
+
+/// The field summary's steady state: the last this many simulated seconds (the whole run if
+/// shorter).
+pub const STEADY_S: f64 = 3.0;
 
 /// One field step as `slod run --json` records it.
 #[derive(Debug, Clone, Serialize)]
@@ -76,6 +87,8 @@ pub struct FieldRun {
     pub save: Option<PathBuf>,
     /// Start from a simulation saved here.
     pub load: Option<PathBuf>,
+    /// Write the per-frame records here as a JSON array, as the run goes.
+    pub json: Option<PathBuf>,
 }
 
 fn open(path: &Path) -> Result<std::fs::File> {
@@ -90,7 +103,7 @@ fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>> {
 
 /// `slod run --load F` with no scene named: the field SLOD simulation saved in `F` (its
 /// snapshot says what it holds, [`crate::snapshot`]) runs on as [`field`] runs a scene.
-pub fn field_snapshot(how: &FieldRun) -> Result<Vec<FieldFrame>> {
+pub fn field_snapshot(how: &FieldRun) -> Result<()> {
     let Some(path) = &how.load else {
         return Err(SlodError::Incompatible {
             option: "no scene",
@@ -101,9 +114,9 @@ pub fn field_snapshot(how: &FieldRun) -> Result<Vec<FieldFrame>> {
     field_with(sim, "snapshot", how)
 }
 
-/// `slod run fountain|cones|storm`: runs `scene` as `how` says, printing as it goes, and
-/// returns the frames.
-pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame>> {
+/// `slod run fountain|cones|storm`: runs `scene` as `how` says, printing as it goes and
+/// writing the frames to `how.json` if given.
+pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<()> {
     if how.no_slod && (how.budget.is_some() || how.save.is_some() || how.load.is_some()) {
         return Err(SlodError::Incompatible {
             option: "--budget-ms, --save or --load with --no-slod",
@@ -116,7 +129,8 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
         let mut sim = BaselineSim::new(scene)?;
         let mut none = |_: &mut BaselineSim, _: &FrameCost| Ok(None);
         let colliders = &scene.colliders;
-        return field_loop(
+        let mut json = JsonFrames::create(how.json.as_deref())?;
+        field_loop(
             &mut sim,
             name,
             how,
@@ -124,7 +138,9 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
             |_| [0; 4],
             &mut none,
             Some(gbs),
-        );
+            &mut json,
+        )?;
+        return json.finish();
     }
     let sim = match &how.load {
         Some(path) => SlodSim::load(std::io::BufReader::new(open(path)?))?,
@@ -134,7 +150,9 @@ pub fn field(scene: &Scene, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame
 }
 
 /// [`field`] from its engine on: `auto`, the governor, the loop, the save.
-fn field_with(mut sim: SlodSim, name: &str, how: &FieldRun) -> Result<Vec<FieldFrame>> {
+fn field_with(mut sim: SlodSim, name: &str, how: &FieldRun) -> Result<()> {
+    // Created first, so that a path that cannot be written fails before the run, not after.
+    let mut json = JsonFrames::create(how.json.as_deref())?;
     if how.no_auto || how.budget.is_some() {
         sim.set_auto(false);
     }
@@ -166,7 +184,16 @@ fn field_with(mut sim: SlodSim, name: &str, how: &FieldRun) -> Result<Vec<FieldF
         ]
     };
     let colliders = sim.colliders().to_vec();
-    let frames = field_loop(&mut sim, name, how, &colliders, counters, &mut govern, None)?;
+    field_loop(
+        &mut sim,
+        name,
+        how,
+        &colliders,
+        counters,
+        &mut govern,
+        None,
+        &mut json,
+    )?;
     if let Some(path) = &how.save {
         sim.save(&mut create(path)?)?;
         println!(
@@ -175,7 +202,7 @@ fn field_with(mut sim: SlodSim, name: &str, how: &FieldRun) -> Result<Vec<FieldF
             path.display()
         );
     }
-    Ok(frames)
+    json.finish()
 }
 
 /// What a governor decided after a frame: its budget and every ROI's size.
@@ -190,10 +217,14 @@ fn field_loop<S: Simulation<Timings = StepTimings>>(
     counters: impl Fn(&S) -> [u64; 4],
     govern: &mut dyn FnMut(&mut S, &FrameCost) -> Result<Governed>,
     bandwidth: Option<f64>,
-) -> Result<Vec<FieldFrame>> {
+    json: &mut JsonFrames,
+) -> Result<()> {
     let steps = ((how.seconds / sim.dt()).round() as usize).max(1);
     let mut out = [Vec::new(), Vec::new(), Vec::new()];
-    let mut frames = Vec::with_capacity(steps);
+    // What the summary reads: the last seconds' frames and, for the governor, a tally of
+    // the whole run; the frames themselves go to the JSON file as they come.
+    let mut recent = Window::new(STEADY_S);
+    let mut tally = GovernorTally::default();
     let mut next_print = 1.0;
     let pb = bar(steps, name);
     for _ in 0..steps {
@@ -245,11 +276,14 @@ fn field_loop<S: Simulation<Timings = StepTimings>>(
             // hidden (output piped to a file).
             pb.suspend(|| println!("{line}"));
         }
-        frames.push(f);
+        json.push(&f)?;
+        tally.add(&f);
+        recent.push(f.time, f);
     }
     pb.finish_and_clear();
-    print_steady_state(&frames);
-    print_governed(&frames);
+    let last: Vec<&FieldFrame> = recent.iter().collect();
+    print_steady_state(&last);
+    print_governed(&tally, &last);
     if let Some(path) = &how.positions_out {
         let mut p = Particles::default();
         sim.snapshot(&mut p);
@@ -259,7 +293,7 @@ fn field_loop<S: Simulation<Timings = StepTimings>>(
             std::array::from_fn(|a| order.iter().map(|&i| p.pos[a][i]).collect());
         write_positions(path, &pos)?;
     }
-    Ok(frames)
+    Ok(())
 }
 
 /// The line `slod run` prints about once a simulated second.
@@ -311,48 +345,68 @@ pub fn write_positions(path: &Path, pos: &[Vec<f32>; 3]) -> Result<()> {
     Ok(())
 }
 
+/// A governed run's frames counted as they come: the budget (the first frame's), frames after
+/// the first second, and of those the ones within 1.1 budgets.
+#[derive(Debug, Clone, Copy, Default)]
+struct GovernorTally {
+    budget: Option<f64>,
+    after: usize,
+    within: usize,
+}
+
+impl GovernorTally {
+    fn add(&mut self, f: &FieldFrame) {
+        let Some(b) = self.budget.or(f.budget_ms) else {
+            return;
+        };
+        self.budget = Some(b);
+        if f.time > 1.0 {
+            self.after += 1;
+            self.within += usize::from(f.frame_ms <= 1.1 * b);
+        }
+    }
+}
+
 /// With a governor: how well it held the budget after the first second (frames within
-/// 1.1 B), and the background size's range over the last 3 s.
-fn print_governed(frames: &[FieldFrame]) {
-    let Some(b) = frames.iter().find_map(|f| f.budget_ms) else {
+/// 1.1 B, `tally`), and the background size's range over the last 3 s (`last`).
+fn print_governed(tally: &GovernorTally, last: &[&FieldFrame]) {
+    let Some(b) = tally.budget else {
         return;
     };
-    let after: Vec<&FieldFrame> = frames.iter().filter(|f| f.time > 1.0).collect();
-    let within = after.iter().filter(|f| f.frame_ms <= 1.1 * b).count();
-    let end = frames.last().map_or(0.0, |f| f.time);
-    let ks: Vec<u32> = frames
-        .iter()
-        .filter(|f| f.time > end - 3.0)
-        .filter_map(|f| f.max_cluster)
-        .collect();
+    let ks: Vec<u32> = last.iter().filter_map(|f| f.max_cluster).collect();
     let (lo, hi) = (
         ks.iter().min().copied().unwrap_or(0),
         ks.iter().max().copied().unwrap_or(0),
     );
     println!(
-        "governor: budget {b:.3} ms; after the first second {within} of {} frames ({:.1} %) within 1.1 B; background max cluster {lo}..{hi} over the last 3 s",
-        after.len(),
-        100.0 * within as f64 / after.len().max(1) as f64
+        "governor: budget {b:.3} ms; after the first second {} of {} frames ({:.1} %) within 1.1 B; background max cluster {lo}..{hi} over the last 3 s",
+        tally.within,
+        tally.after,
+        100.0 * tally.within as f64 / tally.after.max(1) as f64
     );
 }
 
 /// "mean M, median D, p95 P, p99 Q, max X" of some times, ms.
 fn spread_line(v: &[f64]) -> String {
-    let s = Spread::of(v);
+    spread_text(&Spread::of(v))
+}
+
+/// [`spread_line`] of a spread already taken.
+fn spread_text(s: &Spread) -> String {
     format!(
         "mean {:.3}, median {:.3}, p95 {:.3}, p99 {:.3}, max {:.3}",
         s.mean, s.median, s.p95, s.p99, s.max
     )
 }
 
-/// Over the last 3 simulated seconds (the whole run if shorter): the step and frame (step plus
-/// extraction) times' mean, median, p95, p99 and max; then the medians, per phase and per item,
-/// of where a step's time goes once the scene is steady (the last line, which scripts read).
-fn print_steady_state(frames: &[FieldFrame]) {
-    let Some(end) = frames.last().map(|f| f.time) else {
+/// Over the last 3 simulated seconds (`last`: [`STEADY_S`], the whole run if shorter): the
+/// step and frame (step plus extraction) times' mean, median, p95, p99 and max; then the
+/// medians, per phase and per item, of where a step's time goes once the scene is steady (the
+/// last line, which scripts read).
+fn print_steady_state(last: &[&FieldFrame]) {
+    if last.is_empty() {
         return;
-    };
-    let last: Vec<&FieldFrame> = frames.iter().filter(|f| f.time > end - 3.0).collect();
+    }
     let steps: Vec<f64> = last.iter().map(|f| f.step_ms).collect();
     let with: Vec<f64> = last.iter().map(|f| f.step_ms + f.extraction_ms).collect();
     println!(
@@ -434,6 +488,8 @@ pub struct NbodyRun {
     pub save: Option<PathBuf>,
     /// Start from a simulation saved here.
     pub load: Option<PathBuf>,
+    /// Write the per-frame records here as a JSON array, as the run goes.
+    pub json: Option<PathBuf>,
 }
 
 fn energy(sim: &NbodyBox, softening: f64, st: &mut ParticleStates) -> Result<f64> {
@@ -446,9 +502,9 @@ pub fn relative_drift(e: f64, e0: f64) -> Option<f64> {
     (e0 != 0.0).then(|| ((e - e0) / e0).abs())
 }
 
-/// `slod run galaxy|plummer`: runs `sc` as `how` says, printing as it goes, and returns the
-/// frames.
-pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFrame>> {
+/// `slod run galaxy|plummer`: runs `sc` as `how` says, printing as it goes and writing the
+/// frames to `how.json` if given.
+pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<()> {
     if how.no_slod && (how.save.is_some() || how.load.is_some()) {
         return Err(SlodError::Incompatible {
             option: "--save or --load with --no-slod",
@@ -459,6 +515,7 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
         gravity(how.direct, how.theta, sc.softening)?,
         how.quadrupole,
     );
+    let mut json = JsonFrames::create(how.json.as_deref())?;
     let mut sim: NbodyBox = match (how.no_slod, &how.load) {
         (true, _) => Box::new(NbodyBaseline::new(sc, g)?),
         (false, Some(path)) => Box::new(SlodNbody::load(std::io::BufReader::new(open(path)?))?),
@@ -487,7 +544,7 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
     } else {
         usize::MAX
     };
-    let mut frames = Vec::with_capacity(steps);
+    let mut times = StepTimes::default();
     let pb = bar(steps, name);
     for s in 1..=steps {
         sim.advance()?;
@@ -519,12 +576,26 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
             );
             pb.suspend(|| println!("{line}"));
         }
-        frames.push(f);
+        json.push(&f)?;
+        times.push(f.step_ms);
     }
     pb.finish_and_clear();
-    let v: Vec<f64> = frames.iter().map(|f| f.step_ms).collect();
-    println!("all {} steps, step ms: {}", v.len(), spread_line(&v));
-    println!("median step {:.3} ms over {} steps", median(&v), v.len());
+    let spread = times.spread();
+    let binned = if times.is_exact() {
+        ""
+    } else {
+        " (percentiles from a histogram, within 0.3 %)"
+    };
+    println!(
+        "all {} steps, step ms: {}{binned}",
+        times.len(),
+        spread_text(&spread)
+    );
+    println!(
+        "median step {:.3} ms over {} steps",
+        spread.median,
+        times.len()
+    );
     if let Some(path) = &how.save {
         sim.save(&mut create(path)?)?;
         println!(
@@ -539,24 +610,14 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<Vec<NbodyFra
         sim.positions_axes(&mut pos);
         write_positions(path, &pos)?;
     }
-    Ok(frames)
-}
-
-/// The frames of a run, field or N-body.
-#[derive(Debug, Clone, Serialize)]
-#[serde(untagged)]
-pub enum Frames {
-    /// A field system's.
-    Field(Vec<FieldFrame>),
-    /// An N-body system's.
-    Nbody(Vec<NbodyFrame>),
+    json.finish()
 }
 
 /// `slod run --scene FILE`: the scene a file describes, for `seconds` (else the file's, else
 /// 15), under the file's governor unless `how` has a budget. An N-body file runs on
 /// Barnes-Hut at θ = 0.5.
 #[cfg(feature = "scene-file")]
-pub fn file(path: &Path, seconds: Option<f64>, how: &FieldRun) -> Result<Frames> {
+pub fn file(path: &Path, seconds: Option<f64>, how: &FieldRun) -> Result<()> {
     use crate::scene::file::{Described, SceneFile};
     let loaded = SceneFile::read(path)?;
     let f = &loaded.file;
@@ -568,7 +629,7 @@ pub fn file(path: &Path, seconds: Option<f64>, how: &FieldRun) -> Result<Frames>
                 budget: how.budget.or(f.governor.map(|g| (g.budget_ms, g.policy))),
                 ..how.clone()
             };
-            Ok(Frames::Field(field(scene, &f.name, &how)?))
+            field(scene, &f.name, &how)
         }
         Described::Nbody(scene) => {
             let how = NbodyRun {
@@ -578,20 +639,73 @@ pub fn file(path: &Path, seconds: Option<f64>, how: &FieldRun) -> Result<Frames>
                 positions_out: how.positions_out.clone(),
                 save: how.save.clone(),
                 load: how.load.clone(),
+                json: how.json.clone(),
                 ..NbodyRun::default()
             };
-            Ok(Frames::Nbody(nbody(scene, &f.name, &how)?))
+            nbody(scene, &f.name, &how)
         }
     }
 }
 
-/// Writes per-frame records as JSON to `path`, when given.
-pub fn write_json<T: Serialize>(path: Option<&Path>, frames: &T) -> Result<()> {
-    if let Some(path) = path {
-        let text = serde_json::to_string_pretty(frames)
-            .map_err(|e| SlodError::Report(format!("JSON: {e}")))?;
-        std::fs::write(path, text).map_err(|e| SlodError::io(path, &e))?;
-        println!("wrote the frames to {}", path.display());
+/// `--json F`: the frames written to `F` as the run makes them, one JSON object a line
+/// inside one array (`[`, the records separated by commas, `]`), so that nothing is kept in
+/// memory; without a path, nothing. If the run stops on an error, dropping the writer still
+/// closes the array, so the file holds the frames until then.
+pub struct JsonFrames {
+    out: Option<(PathBuf, std::io::BufWriter<std::fs::File>)>,
+    written: usize,
+}
+
+impl JsonFrames {
+    /// Creates (truncates) the file at `path`, when given.
+    pub fn create(path: Option<&Path>) -> Result<Self> {
+        let out = match path {
+            Some(p) => {
+                let mut w = create(p)?;
+                std::io::Write::write_all(&mut w, b"[").map_err(|e| SlodError::io(p, &e))?;
+                Some((p.to_path_buf(), w))
+            }
+            None => None,
+        };
+        Ok(Self { out, written: 0 })
     }
-    Ok(())
+
+    /// Appends one record.
+    pub fn push<T: Serialize>(&mut self, record: &T) -> Result<()> {
+        let Some((path, w)) = self.out.as_mut() else {
+            return Ok(());
+        };
+        let sep: &[u8] = if self.written == 0 { b"\n" } else { b",\n" };
+        std::io::Write::write_all(w, sep).map_err(|e| SlodError::io(path, &e))?;
+        serde_json::to_writer(&mut *w, record).map_err(|e| match e.io_error_kind() {
+            Some(kind) => SlodError::io(path, &std::io::Error::from(kind)),
+            None => SlodError::Report(format!("JSON: {e}")),
+        })?;
+        self.written += 1;
+        Ok(())
+    }
+
+    /// Closes the array and flushes the file; says where the frames went.
+    pub fn finish(mut self) -> Result<()> {
+        if let Some((path, mut w)) = self.out.take() {
+            Self::close(&mut w).map_err(|e| SlodError::io(&path, &e))?;
+            println!("wrote the frames to {}", path.display());
+        }
+        Ok(())
+    }
+
+    fn close(w: &mut std::io::BufWriter<std::fs::File>) -> std::io::Result<()> {
+        std::io::Write::write_all(w, b"\n]\n")?;
+        std::io::Write::flush(w)
+    }
+}
+
+impl Drop for JsonFrames {
+    fn drop(&mut self) {
+        if let Some((_, w)) = self.out.as_mut() {
+            // A run that stopped on an error: its frames so far, still one valid array (an
+            // error here has nowhere to go).
+            let _ = Self::close(w);
+        }
+    }
 }

@@ -99,7 +99,8 @@ struct RunArgs {
     /// Fountain, with --budget-ms: the governor's policy.
     #[arg(long, default_value = "model")]
     governor: Policy,
-    /// Write the per-frame records here as a JSON array.
+    /// Write the per-frame records here as a JSON array (one record a line, written as the
+    /// run goes).
     #[arg(long)]
     json: Option<std::path::PathBuf>,
     /// At the end, write the live particles sorted by id here, as little-endian f32 x, y,
@@ -299,14 +300,12 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 positions_out: r.positions_out.clone(),
                 save: r.save.clone(),
                 load: r.load.clone(),
+                json: r.json.clone(),
             };
-            let json = r.json.as_deref();
             match (r.which.scene, &r.which.scene_file) {
-                (None, Some(path)) => run::write_json(json, &run::file(path, r.seconds, &how)?)?,
+                (None, Some(path)) => run::file(path, r.seconds, &how)?,
                 // A snapshot says what it holds: a field SLOD one runs on by itself.
-                (None, None) if r.load.is_some() => {
-                    run::write_json(json, &run::field_snapshot(&how)?)?
-                }
+                (None, None) if r.load.is_some() => run::field_snapshot(&how)?,
                 (None, None) => return Err("give a scene name, --scene FILE or --load F".into()),
                 (Some(sn @ (SceneName::Galaxy | SceneName::Plummer)), _) => {
                     let model = r.model.unwrap_or(MotionModel::Rigid);
@@ -321,10 +320,11 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                         positions_out: how.positions_out.clone(),
                         save: how.save.clone(),
                         load: how.load.clone(),
+                        json: how.json.clone(),
                     };
                     let sc = scenes::scene(&a, a.max_cluster)?;
                     let name = scenes::nbody_framing(a.kind).name;
-                    run::write_json(json, &run::nbody(&sc, name, &nb)?)?;
+                    run::nbody(&sc, name, &nb)?;
                 }
                 (Some(sn), _) => {
                     let kind = match sn {
@@ -344,7 +344,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                         ..FieldArgs::new(kind)
                     };
                     let name = scenes::field_framing(kind).name;
-                    run::write_json(json, &run::field(&field_scene(&a)?, name, &how)?)?;
+                    run::field(&field_scene(&a)?, name, &how)?;
                 }
             }
             profile::finish(guard, r.flamegraph.as_deref())?;
