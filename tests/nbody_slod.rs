@@ -1,5 +1,5 @@
-//! The SLOD N-body engine against the no-SLOD run, the mass partition's bypass, thread-count
-//! determinism and bookkeeping.
+//! The SLOD N-body engine against the no-SLOD run, the mass partition's bypass and
+//! bookkeeping (thread-count determinism: tests/threads.rs).
 
 use slod::dynamics::gravity::{BarnesHut, Gravity};
 use slod::motion::MotionModel;
@@ -122,38 +122,6 @@ fn heavy_clusters_do_not_feel_the_light_stars() {
         heavy_accelerations(&nb(&scene)),
         heavy_accelerations(&nb(&moved))
     );
-}
-
-#[test]
-fn one_and_two_threads_give_identical_slod_galaxies() {
-    for model in [MotionModel::Rigid, MotionModel::Linear] {
-        let scene = galaxy(&GalaxyConfig {
-            stars: 5_000,
-            max_cluster: 32,
-            heavy_max_cluster: 4,
-            model,
-            ..Default::default()
-        })
-        .unwrap();
-        let run = |threads: usize| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap()
-                .install(|| {
-                    let mut sim = SlodNbody::new(&scene, bh()).unwrap();
-                    for _ in 0..40 {
-                        sim.advance().unwrap();
-                    }
-                    sim.check_invariants().unwrap();
-                    let s = states(&sim);
-                    (s.pos, s.vel, sim.clusters())
-                })
-        };
-        let one = run(1);
-        assert!(one.2 < 5_000, "{model}: clusters formed");
-        assert!(one == run(2), "{model}: one and two threads differ");
-    }
 }
 
 #[test]
