@@ -12,7 +12,7 @@
 //! dissolves any cluster with a member inside before resolving its members one by one
 //! ([`crate::system::SlodSim`]'s collision phase): no collision is ever missed, whatever the ROIs.
 
-use crate::error::{Result, SlodError};
+use crate::error::{within_magnitude, within_magnitude3, Result, SlodError};
 use crate::roi::{Aabb, Region, Roi, RoiParams};
 use glam::Vec3;
 
@@ -98,8 +98,11 @@ impl Collider {
                 return bad(name, v, "must lie in [0, 1]");
             }
         }
+        // Within MAX_MAGNITUDE, so that lengths and the particles pushed out to the surface
+        // stay far inside f32 (issue 20).
         let unit = |name, v: Vec3| -> Result<Vec3> {
             if v.is_finite() && v.length() > 0.0 {
+                within_magnitude3(name, v)?;
                 Ok(v.normalize())
             } else {
                 Err(SlodError::BadParameter {
@@ -111,7 +114,7 @@ impl Collider {
         };
         let finite = |name, v: Vec3| -> Result<()> {
             if v.is_finite() {
-                Ok(())
+                within_magnitude3(name, v)
             } else {
                 Err(SlodError::BadParameter {
                     name,
@@ -133,6 +136,7 @@ impl Collider {
                 if !(radius.is_finite() && radius > 0.0) {
                     return bad("sphere radius", radius, "must be finite and > 0");
                 }
+                within_magnitude("radius", radius)?;
                 shape
             }
             Shape::Cone {
@@ -148,6 +152,7 @@ impl Collider {
                 if !(height.is_finite() && height > 0.0) {
                     return bad("cone height", height, "must be finite and > 0");
                 }
+                within_magnitude("height", height)?;
                 Shape::Cone {
                     apex,
                     axis: unit("cone axis", axis)?,

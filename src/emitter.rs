@@ -20,9 +20,15 @@
 //! clusters without sorting, as they cut a nozzle's stream. Over `sweep` steps the whole box is
 //! covered once; the volume's height spreads the sweeps' layers into one another.
 
-use crate::error::{finite, finite3, Result, SlodError};
+use crate::error::{finite, finite3, within_magnitude, within_magnitude3, Result, SlodError};
 use crate::store::ParticleBatch;
 use glam::Vec3;
+
+/// Most particles an emitter may give birth to a second (a hundred times the large scenes'
+/// nozzles). With steps of at most [`crate::system::MAX_FIELD_DT`], a step's births are at
+/// most 10⁷ an emitter (issue 20: a scene file's `dt = 1e9` asked for a 28 GB batch of births
+/// and aborted).
+pub const MAX_RATE: f64 = 1e7;
 
 /// A particle source.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
@@ -90,6 +96,7 @@ impl EmissionVolume {
     /// Names the first bad value.
     pub fn validate(&self) -> Result<()> {
         finite3("emission volume half_extent", self.half_extent)?;
+        within_magnitude3("half_extent", self.half_extent)?;
         let h = self.half_extent;
         check(
             "half_extent",
@@ -179,6 +186,8 @@ impl Emitter {
     pub fn new(spec: EmitterSpec, seed: u64) -> Result<Self> {
         finite3("emitter position", spec.position)?;
         finite3("emitter direction", spec.direction)?;
+        within_magnitude3("position", spec.position)?;
+        within_magnitude3("direction", spec.direction)?;
         check(
             "direction",
             spec.direction.length() > 0.0,
@@ -197,6 +206,7 @@ impl Emitter {
             spec.speed,
             "must be finite and >= 0",
         )?;
+        within_magnitude("speed", spec.speed)?;
         check(
             "speed_jitter",
             (0.0..1.0).contains(&spec.speed_jitter),
@@ -208,6 +218,12 @@ impl Emitter {
             spec.rate.is_finite() && spec.rate >= 0.0,
             spec.rate,
             "must be finite and >= 0",
+        )?;
+        check(
+            "rate",
+            f64::from(spec.rate) <= MAX_RATE,
+            spec.rate,
+            "at most MAX_RATE (10^7) particles a second",
         )?;
         check(
             "lifetime",

@@ -172,6 +172,33 @@ pub(crate) fn finite(what: &'static str, component: &'static str, value: f32) ->
     }
 }
 
+/// Largest magnitude a scene's positions, lengths, speeds and accelerations may have, in their
+/// units (issue 20: a scene file with `speed = 1e30` passed validation and stepped to NaN).
+/// The engines keep states in `f32` and square distances and speeds, which overflow `f32`
+/// (3.4·10³⁸) from about 10¹⁹; inputs within 10⁹ (a fountain a million metres out is a tested
+/// case) leave a run ten thousand million times that room before it gets there.
+pub const MAX_MAGNITUDE: f32 = 1e9;
+
+/// Checks that a finite `value` lies within ±[`MAX_MAGNITUDE`], naming it.
+pub(crate) fn within_magnitude(name: &'static str, value: f32) -> Result<()> {
+    if value.abs() <= MAX_MAGNITUDE {
+        Ok(())
+    } else {
+        Err(SlodError::BadParameter {
+            name,
+            value: f32_value(value),
+            why: "must lie within ±10^9 (MAX_MAGNITUDE: the engines square f32 states)",
+        })
+    }
+}
+
+/// [`within_magnitude`] for every component of a finite vector.
+pub(crate) fn within_magnitude3(name: &'static str, v: glam::Vec3) -> Result<()> {
+    v.to_array()
+        .into_iter()
+        .try_for_each(|x| within_magnitude(name, x))
+}
+
 /// Checks every component of a vector, naming the first bad one.
 pub(crate) fn finite3(what: &'static str, v: glam::Vec3) -> Result<glam::Vec3> {
     finite(what, "x", v.x)?;

@@ -383,7 +383,8 @@ impl Roi {
     /// Checks region and parameters.
     pub fn validate(&self) -> Result<()> {
         self.params.validate()?;
-        self.region.validate(&self.name)
+        self.region.validate(&self.name)?;
+        crate::tree::grid::UniformGrid::size(self).map(|_| ())
     }
 
     /// Does this ROI take a particle or cluster at `p` with mean particle mass `mass`?

@@ -172,9 +172,9 @@ fn a_tree_without_background_and_a_huge_grid_are_refused() {
     );
     let tiny = RoiParams::new(8, 1e-4, 0.3, 1.2).unwrap();
     let grid = Aabb::new(Vec3::splat(-10.0), Vec3::splat(10.0));
-    let huge = Roi::new("huge", Region::Everywhere { grid }, tiny).unwrap();
+    // Refused where the ROI is made, before any tree (a scene file names its line).
     assert!(matches!(
-        slod::tree::SlodTree::new(vec![huge]),
+        Roi::new("huge", Region::Everywhere { grid }, tiny),
         Err(SlodError::GridTooLarge { .. })
     ));
 }

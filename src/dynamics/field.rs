@@ -15,7 +15,7 @@
 
 use crate::dynamics::noise::{by_axis, Lane, LANES};
 use crate::dynamics::turbulence::{Turbulence, TurbulenceKernel};
-use crate::error::{finite, finite3, Result};
+use crate::error::{finite, finite3, within_magnitude, within_magnitude3, Result};
 use glam::Vec3;
 use std::ops::{Add, Div, Mul, Sub};
 
@@ -135,6 +135,13 @@ pub struct Wind {
     pub shear: Vec3,
 }
 
+/// Largest velocity gradient of the air, 1/s: a wind's shear components and a turbulent
+/// wind's amplitude over its length scale (a hundred times the fountain's shear, a thousand
+/// times the storm's gusts). Under the linear model a cluster's Φ grows by about `1 + G·dt` a
+/// step in a gradient `G`: a shear of 10⁹ 1/s overflowed it to NaN within five steps (issue
+/// 20).
+pub const MAX_AIR_GRADIENT: f32 = 10.0;
+
 /// The forces of a field system.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FieldForces {
@@ -196,6 +203,7 @@ impl FieldForces {
     /// Names the first bad value.
     pub fn validate(&self) -> Result<()> {
         finite3("gravity", self.gravity)?;
+        within_magnitude3("gravity", self.gravity)?;
         if let Some(k) = self.drag {
             finite("drag coefficient", "k", k)?;
             if k < 0.0 {
@@ -205,10 +213,19 @@ impl FieldForces {
                     why: "must be >= 0",
                 });
             }
+            within_magnitude("drag", k)?;
         }
         if let Some(w) = self.wind {
             finite3("wind base", w.base)?;
             finite3("wind shear", w.shear)?;
+            within_magnitude3("base", w.base)?;
+            if w.shear.abs().max_element() > MAX_AIR_GRADIENT {
+                return Err(crate::SlodError::BadParameter {
+                    name: "shear",
+                    value: f64::from(w.shear.abs().max_element()),
+                    why: "a wind's shear is at most MAX_AIR_GRADIENT (10 1/s)",
+                });
+            }
         }
         if let Some(t) = &self.turbulence {
             t.validate()?;

@@ -43,7 +43,7 @@
 
 use crate::dynamics::field::Real;
 use crate::dynamics::noise::{self, by_axis, Lane};
-use crate::error::{finite, finite3, Result, SlodError};
+use crate::error::{finite, finite3, within_magnitude, within_magnitude3, Result, SlodError};
 use glam::Vec3;
 
 /// Octaves of noise in the potential.
@@ -92,6 +92,9 @@ pub struct Turbulence {
     pub seed: u32,
 }
 
+/// Shortest length scale of a turbulent wind, m.
+pub const MIN_LENGTH_SCALE: f32 = 1e-3;
+
 impl Turbulence {
     /// A checked turbulent wind.
     ///
@@ -121,9 +124,12 @@ impl Turbulence {
     }
 
     /// Names the first bad value: a non-finite mean, a negative or non-finite amplitude or
-    /// evolution, a length scale that is not finite and > 0.
+    /// evolution, a length scale that is not finite and > 0, a magnitude beyond
+    /// [`crate::error::MAX_MAGNITUDE`], a length scale under [`MIN_LENGTH_SCALE`], a gradient
+    /// (amplitude over length scale) over [`crate::dynamics::field::MAX_AIR_GRADIENT`].
     pub fn validate(&self) -> Result<()> {
         finite3("turbulence mean", self.mean)?;
+        within_magnitude3("mean", self.mean)?;
         let check = |name: &'static str, v: f32, ok: bool, why: &'static str| {
             finite("turbulence", name, v)?;
             if ok {
@@ -153,6 +159,23 @@ impl Turbulence {
             self.evolution,
             self.evolution >= 0.0,
             "the turbulent wind's evolution speed must be >= 0",
+        )?;
+        within_magnitude("amplitude", self.amplitude)?;
+        within_magnitude("length_scale", self.length_scale)?;
+        within_magnitude("evolution", self.evolution)?;
+        // The noise's gradients, and so the wind, scale as 1/length: a length scale of 1e-40 m
+        // gave infinite winds (issue 20).
+        check(
+            "length_scale",
+            self.length_scale,
+            self.length_scale >= MIN_LENGTH_SCALE,
+            "the turbulent wind's length scale must be >= MIN_LENGTH_SCALE (1 mm)",
+        )?;
+        check(
+            "amplitude",
+            self.amplitude,
+            self.amplitude <= crate::dynamics::field::MAX_AIR_GRADIENT * self.length_scale,
+            "the turbulent wind's amplitude over its length scale (its gradient) is at most MAX_AIR_GRADIENT (10 1/s)",
         )
     }
 

@@ -516,6 +516,7 @@ fn key_of(e: &SlodError) -> Option<String> {
         SlodError::NegativeMass(_) => "mass".into(),
         SlodError::EmptyRegion { .. } => "region".into(),
         SlodError::NoBackground => "rois".into(),
+        SlodError::GridTooLarge { .. } => "cell_size".into(),
         SlodError::BadAxisEdges(_) => "axes".into(),
         SlodError::BadParameter { name, .. } => name.split(' ').next_back()?.to_string(),
         SlodError::NonFinite { what, .. } => what.split(' ').next_back()?.to_string(),

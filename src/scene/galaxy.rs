@@ -134,6 +134,7 @@ impl GalaxyConfig {
 /// assert!(galaxy(&GalaxyConfig { stars: 0, ..Default::default() }).is_err());
 /// ```
 pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
+    const MAX: f64 = crate::error::MAX_MAGNITUDE as f64;
     let bad = |name, value: f64, why| Err(SlodError::BadParameter { name, value, why });
     if cfg.stars == 0 {
         return bad("stars", 0.0, "a galaxy needs at least one star");
@@ -153,11 +154,13 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
             return bad(name, v, "fractions must lie in [0, 1]");
         }
     }
-    if !(cfg.heavy_mass_ratio >= 1.0 && cfg.heavy_mass_ratio.is_finite()) {
+    // At most MAX_MAGNITUDE: a light star's mass, 1 / (N · ratio), must not round to 0 in
+    // the f32 store (a ratio of 1e30 made massless clusters, issue 20).
+    if !(cfg.heavy_mass_ratio >= 1.0 && cfg.heavy_mass_ratio <= MAX) {
         return bad(
             "heavy_mass_ratio",
             cfg.heavy_mass_ratio,
-            "must be finite and >= 1",
+            "must lie in [1, 10^9] (MAX_MAGNITUDE)",
         );
     }
     if !(cfg.dt > 0.0 && cfg.dt.is_finite()) {
@@ -171,6 +174,11 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     ] {
         if !(v.is_finite() && v >= 0.0) {
             return bad(name, v, "must be finite and >= 0");
+        }
+        // Lengths and the dispersion scale the stars' positions and speeds, which the engines
+        // square in f32 (a bulge scale of 1e30 stepped to NaN, issue 20).
+        if v > MAX {
+            return bad(name, v, "must be at most 10^9 (MAX_MAGNITUDE)");
         }
     }
     let mut rng = Pcg64Mcg::seed_from_u64(cfg.seed);
@@ -289,7 +297,7 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     } else {
         vec![light_roi]
     };
-    Ok(NbodyScene {
+    let scene = NbodyScene {
         bodies,
         heavy_rois: usize::from(cfg.partition),
         bypass: cfg.partition && cfg.bypass,
@@ -298,5 +306,7 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         dt: cfg.dt,
         softening: cfg.softening,
         model: cfg.model,
-    })
+    };
+    scene.validate()?;
+    Ok(scene)
 }

@@ -176,16 +176,31 @@ impl SceneBuilder {
 }
 
 impl NbodyScene {
-    /// Checks everything an engine reads: `dt`, the softening (finite, ≥ 0), the body count
+    /// Checks everything an engine reads: `dt` (at most [`MAX_NBODY_DT`]), the softening
+    /// (finite, in [0, 10⁹]), the body count
     /// (at most [`MAX_BODIES`]), every body, and `heavy_rois` against the ROIs (checked
     /// themselves by the SLOD engine, which alone uses them).
     pub fn validate(&self) -> Result<()> {
         crate::system::check_dt(self.dt)?;
+        if self.dt > MAX_NBODY_DT {
+            return Err(SlodError::BadParameter {
+                name: "dt",
+                value: self.dt,
+                why: "an N-body step is at most MAX_NBODY_DT (1 time unit)",
+            });
+        }
         if !(self.softening.is_finite() && self.softening >= 0.0) {
             return Err(SlodError::BadParameter {
                 name: "softening",
                 value: self.softening,
                 why: "must be finite and >= 0",
+            });
+        }
+        if self.softening > f64::from(crate::error::MAX_MAGNITUDE) {
+            return Err(SlodError::BadParameter {
+                name: "softening",
+                value: self.softening,
+                why: "must be at most 10^9 (MAX_MAGNITUDE: the force kernels square it in f32)",
             });
         }
         if let Some(f) = self.near_field {
@@ -225,6 +240,11 @@ pub struct NbodyScene {
     /// `None` for none (clusters with a heavy body inside are halved instead).
     pub near_field: Option<f64>,
 }
+
+/// Longest step of an N-body scene, time units (G = 1, total mass 1: about a dynamical time
+/// of the scenes, a hundred times their steps). Longer steps ran the scenes to NaN in a few
+/// steps (issue 20).
+pub const MAX_NBODY_DT: f64 = 1.0;
 
 /// Most bodies an N-body scene may ask for: refused above this before anything is allocated
 /// (a request for 10¹⁴ stars would otherwise abort on a petabyte allocation).

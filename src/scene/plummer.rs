@@ -140,7 +140,9 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
     };
     let grid = Aabb::new(Vec3::splat(-4.0), Vec3::splat(4.0));
     let rois = vec![Roi::new("background", Region::Everywhere { grid }, params)?];
-    Ok(NbodyScene {
+    // Checked whole, so that a bad softening or dt is refused here, where a scene file names
+    // its line (a NaN softening passed before, issue 20).
+    let scene = NbodyScene {
         bodies,
         rois,
         heavy_rois: 0,
@@ -149,5 +151,7 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
         dt: cfg.dt,
         softening: cfg.softening,
         model: cfg.model,
-    })
+    };
+    scene.validate()?;
+    Ok(scene)
 }

@@ -156,18 +156,32 @@ pub(crate) fn check_dt(dt: f64) -> Result<()> {
     }
 }
 
+/// Longest step a field engine takes, s (sixty frames at 60 Hz). Issue 20: `dt = 1e9` asked
+/// an emitter for 28 GB of births, and without emitters stepped to NaN; with positions,
+/// speeds and accelerations within [`crate::error::MAX_MAGNITUDE`], births within
+/// [`crate::emitter::MAX_RATE`] and air gradients within
+/// [`crate::dynamics::field::MAX_AIR_GRADIENT`], steps of at most this stay far inside
+/// `f32`'s range (the linear model's Φ grows by at most 1 + 10 a step).
+pub const MAX_FIELD_DT: f64 = 1.0;
+
 /// A step's `dt` for an `f32` engine: checked before and after rounding (1e-50 rounds to 0,
-/// 1e300 to ∞).
+/// 1e300 to ∞), and at most [`MAX_FIELD_DT`].
 pub(crate) fn check_dt32(dt: f64) -> Result<f32> {
     check_dt(dt)?;
     let d = dt as f32;
-    check_dt(f64::from(d))
-        .map(|()| d)
-        .map_err(|_| SlodError::BadParameter {
+    check_dt(f64::from(d)).map_err(|_| SlodError::BadParameter {
+        name: "dt",
+        value: dt,
+        why: "the time step rounds to 0 or ∞ in f32",
+    })?;
+    if dt > MAX_FIELD_DT {
+        return Err(SlodError::BadParameter {
             name: "dt",
             value: dt,
-            why: "the time step rounds to 0 or ∞ in f32",
-        })
+            why: "a field engine's step is at most MAX_FIELD_DT (1 s)",
+        });
+    }
+    Ok(d)
 }
 
 /// The checks of a region handed to an engine without ROIs.

@@ -37,18 +37,7 @@ impl UniformGrid {
         roi.validate()?;
         let b = roi.region.grid_box();
         let extent = b.max - b.min;
-        let cell = roi.params.cell_size;
-        let dims_f = (extent / cell).ceil().max(Vec3::ONE);
-        let spatial = dims_f.x as u64 * dims_f.y as u64 * dims_f.z as u64;
-        let bins: u64 = roi.axes.iter().map(|a| a.bins() as u64).product();
-        let cells = spatial.saturating_mul(bins);
-        if !dims_f.is_finite() || cells > MAX_CELLS {
-            return Err(SlodError::GridTooLarge {
-                name: roi.name.clone(),
-                cells,
-                limit: MAX_CELLS,
-            });
-        }
+        let (dims_f, spatial, cells) = Self::size(roi)?;
         let dims = [dims_f.x as u32, dims_f.y as u32, dims_f.z as u32];
         Ok(Self {
             origin: b.min,
@@ -58,6 +47,34 @@ impl UniformGrid {
             roots: vec![NONE; cells as usize],
             spatial_cells: spatial as u32,
         })
+    }
+
+    /// The cells `roi`'s grid needs: per axis (as floats), spatial, and in all (spatial ×
+    /// physical bins); more than [`MAX_CELLS`] is [`SlodError::GridTooLarge`] (checked by
+    /// [`Roi::validate`], so that a scene is refused before an engine is built).
+    pub fn size(roi: &Roi) -> Result<(Vec3, u64, u64)> {
+        let b = roi.region.grid_box();
+        let dims_f = ((b.max - b.min) / roi.params.cell_size)
+            .ceil()
+            .max(Vec3::ONE);
+        // Saturating: the cells of a huge box under a tiny cell overflow u64 (they wrapped to
+        // a small count before, and the grid was indexed past its end; issue 20).
+        let spatial = (dims_f.x as u64)
+            .saturating_mul(dims_f.y as u64)
+            .saturating_mul(dims_f.z as u64);
+        let bins = roi
+            .axes
+            .iter()
+            .fold(1u64, |n, a| n.saturating_mul(a.bins() as u64));
+        let cells = spatial.saturating_mul(bins);
+        if !dims_f.is_finite() || cells > MAX_CELLS {
+            return Err(SlodError::GridTooLarge {
+                name: roi.name.clone(),
+                cells,
+                limit: MAX_CELLS,
+            });
+        }
+        Ok((dims_f, spatial, cells))
     }
 
     /// The physical bin (mixed radix over `roi.axes`) of a cluster with this speed and mean mass.
