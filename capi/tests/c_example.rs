@@ -39,7 +39,9 @@ fn the_c_example_matches_the_rust_run() {
         fnv1a(&xyz)
     );
     // The C run.
-    let lib = root.join("target/release/libslod_c.a");
+    // The workspace's target folder, or CARGO_TARGET_DIR's where the build put it there.
+    let target = std::env::var_os("CARGO_TARGET_DIR").map_or(root.join("target"), Into::into);
+    let lib = target.join("release/libslod_c.a");
     assert!(
         lib.exists(),
         "{} is missing: run `cargo build --release -p slod-capi` first",

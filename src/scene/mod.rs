@@ -181,14 +181,7 @@ impl NbodyScene {
     /// (at most [`MAX_BODIES`]), every body, and `heavy_rois` against the ROIs (checked
     /// themselves by the SLOD engine, which alone uses them).
     pub fn validate(&self) -> Result<()> {
-        crate::system::check_dt(self.dt)?;
-        if self.dt > MAX_NBODY_DT {
-            return Err(SlodError::BadParameter {
-                name: "dt",
-                value: self.dt,
-                why: "an N-body step is at most MAX_NBODY_DT (1 time unit)",
-            });
-        }
+        crate::system::check_nbody_dt(self.dt)?;
         if !(self.softening.is_finite() && self.softening >= 0.0) {
             return Err(SlodError::BadParameter {
                 name: "softening",

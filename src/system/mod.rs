@@ -184,6 +184,20 @@ pub(crate) fn check_dt32(dt: f64) -> Result<f32> {
     Ok(d)
 }
 
+/// A step's `dt` for an N-body engine: finite, > 0 and at most [`crate::scene::MAX_NBODY_DT`]
+/// (issue 20: a step of 10⁴³ through the C ABI left every body at NaN and said Ok).
+pub(crate) fn check_nbody_dt(dt: f64) -> Result<()> {
+    check_dt(dt)?;
+    if dt > crate::scene::MAX_NBODY_DT {
+        return Err(SlodError::BadParameter {
+            name: "dt",
+            value: dt,
+            why: "an N-body step is at most MAX_NBODY_DT (1 time unit)",
+        });
+    }
+    Ok(())
+}
+
 /// The checks of a region handed to an engine without ROIs.
 pub(crate) fn check_region(region: &Region) -> Result<()> {
     region.validate("region")

@@ -33,7 +33,7 @@ use crate::system::bookkeeping::check_bookkeeping;
 use crate::system::near_field::{NearField, Sources};
 use crate::system::timings::ms;
 use crate::system::{
-    by_id, check_dt, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
+    by_id, check_nbody_dt, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
 };
 use crate::tree::rules;
 use crate::tree::SlodTree;
@@ -500,7 +500,7 @@ impl Simulation for SlodNbody {
     type Timings = NbodyTimings;
 
     fn step(&mut self, dt: f64) -> Result<()> {
-        check_dt(dt)?;
+        check_nbody_dt(dt)?;
         // After a set or kill the accelerations are re-evaluated first; that evaluation counts
         // in this step's force time.
         let t = Instant::now();

@@ -10,7 +10,7 @@ use crate::store::ParticleId;
 use crate::system::nbody::record;
 use crate::system::timings::ms;
 use crate::system::{
-    check_dt, check_region, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
+    check_nbody_dt, check_region, NbodyTimings, ParticleStates, Particles, Simulation, StepCounts,
 };
 use glam::Vec3;
 use rayon::prelude::*;
@@ -115,7 +115,7 @@ impl Simulation for NbodyBaseline {
     type Timings = NbodyTimings;
 
     fn step(&mut self, dt: f64) -> Result<()> {
-        check_dt(dt)?;
+        check_nbody_dt(dt)?;
         // After a set or kill the accelerations are re-evaluated first; that evaluation counts
         // in this step's force time.
         let t = Instant::now();

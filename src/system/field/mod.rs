@@ -291,8 +291,10 @@ impl SlodSim {
     /// to what `camera` sees now, their grids clipped to the background's grid box.
     pub fn set_camera(&mut self, first: usize, camera: &crate::view::Camera) -> Result<()> {
         let rois = self.tree.rois();
-        if first + 2 >= rois.len() {
-            return Err(SlodError::NoSuchRoi(first + 1));
+        // Checked: `first + 2` overflowed for the largest indices (a panic through the C ABI
+        // in a debug build, issue 20).
+        if first.checked_add(2).is_none_or(|end| end >= rois.len()) {
+            return Err(SlodError::NoSuchRoi(first.saturating_add(1)));
         }
         let scene = rois[rois.len() - 1].roi.region.grid_box();
         for (k, region) in camera.regions(scene).into_iter().enumerate() {
