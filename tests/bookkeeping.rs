@@ -7,6 +7,7 @@ mod common;
 use common::snapshot;
 use glam::Vec3;
 use proptest::prelude::*;
+use proptest::test_runner::FileFailurePersistence;
 use slod::dynamics::field::FieldForces;
 use slod::emitter::{Emitter, EmitterSpec};
 use slod::motion::{MotionModel, SplitRule};
@@ -106,7 +107,13 @@ fn scene() -> Scene {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+    // Failing cases are saved next to this file (tests/*.proptest-regressions, kept in git)
+    // and run first from then on.
+    #![proptest_config(ProptestConfig {
+        cases: 96,
+        failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("proptest-regressions"))),
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn no_particle_is_lost_or_duplicated(ops in prop::collection::vec(op(), 1..120), linear in any::<bool>()) {

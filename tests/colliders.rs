@@ -7,6 +7,7 @@ mod common;
 
 use glam::Vec3;
 use proptest::prelude::*;
+use proptest::test_runner::FileFailurePersistence;
 use slod::collider::{penetrations, Collider, Shape};
 use slod::dynamics::field::FieldForces;
 use slod::motion::{MotionModel, SplitRule};
@@ -54,7 +55,13 @@ fn scene(kind: u8, model: MotionModel, drag: bool) -> Scene {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    // Failing cases are saved next to this file (tests/*.proptest-regressions, kept in git)
+    // and run first from then on.
+    #![proptest_config(ProptestConfig {
+        cases: 48,
+        failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("proptest-regressions"))),
+        ..ProptestConfig::default()
+    })]
     #[test]
     fn no_particle_is_ever_inside_a_collider(
         kind in 0u8..3,

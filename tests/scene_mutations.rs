@@ -368,6 +368,8 @@ fn the_unmutated_examples_run() {
 }
 
 proptest! {
+    // Failing cases are saved next to this file (*.proptest-regressions, kept in git) and run
+    // first from then on.
     #![proptest_config(ProptestConfig {
         cases: 1024,
         failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("proptest-regressions"))),

@@ -5,6 +5,7 @@ mod common;
 
 use common::fountain_at;
 use proptest::prelude::*;
+use proptest::test_runner::FileFailurePersistence;
 use slod::prelude::*;
 use slod::scene::galaxy::{galaxy, GalaxyConfig};
 use slod::snapshot::{EngineKind, SnapshotError};
@@ -101,7 +102,13 @@ fn foreign_files_and_other_engines_are_refused_by_name() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    // Failing cases are saved next to this file (tests/*.proptest-regressions, kept in git)
+    // and run first from then on.
+    #![proptest_config(ProptestConfig {
+        cases: 64,
+        failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("proptest-regressions"))),
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn flipped_bytes_are_always_an_error(flips in prop::collection::vec((any::<prop::sample::Index>(), 1u8..=255), 1..6)) {

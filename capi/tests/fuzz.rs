@@ -434,6 +434,8 @@ impl Harness {
 }
 
 proptest! {
+    // Failing cases are saved next to this file (*.proptest-regressions, kept in git) and run
+    // first from then on.
     #![proptest_config(ProptestConfig {
         cases: 512,
         failure_persistence: Some(Box::new(FileFailurePersistence::WithSource("proptest-regressions"))),
