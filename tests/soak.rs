@@ -266,14 +266,14 @@ fn draw(rng: &mut Pcg64, now: f64, rois: usize, emitters: usize) -> Op {
     let bad = rng.random_bool(0.04);
     match rng.random_range(0..100) {
         0..32 => Op::Step(if bad {
-            [0.0, -0.01, f64::NAN, f64::INFINITY, 1e-60][k % 5]
+            [0.0, -0.01, f64::NAN, f64::INFINITY, 1e-60, 2.0][k % 6]
         } else {
             rng.random_range(0.002..0.05)
         }),
         32..44 => Op::Spawn(ParticleInit {
             pos: if bad { Vec3::NAN } else { v3(rng, 3.0) },
             vel: v3(rng, 3.0),
-            mass: if bad && k % 2 == 0 {
+            mass: if bad && k.is_multiple_of(2) {
                 -1.0
             } else {
                 rng.random_range(0.0..2.0)
@@ -397,12 +397,9 @@ fn held<S: Simulation>(sim: &S) -> std::result::Result<BTreeMap<u64, (f32, f32)>
         ));
     }
     let mut out = BTreeMap::new();
-    for i in 0..p.len() {
-        if out
-            .insert(p.id[i].raw(), (p.pos[1][i], vel[1][i]))
-            .is_some()
-        {
-            return Err(format!("particle {} is held twice", p.id[i].raw()));
+    for ((id, &y), &vy) in p.id.iter().zip(&p.pos[1]).zip(&vel[1]) {
+        if out.insert(id.raw(), (y, vy)).is_some() {
+            return Err(format!("particle {} is held twice", id.raw()));
         }
     }
     Ok(out)
@@ -489,7 +486,10 @@ fn apply<S: Soaked>(
     };
     match op {
         Op::Step(dt) => {
-            let ok = dt.is_finite() && *dt > 0.0 && (*dt as f32) > 0.0;
+            let ok = dt.is_finite()
+                && *dt > 0.0
+                && (*dt as f32) > 0.0
+                && *dt <= slod::system::MAX_FIELD_DT;
             let r = sim.step(*dt);
             if r.is_ok() != ok {
                 return Err(format!("step({dt}) gave {r:?}"));

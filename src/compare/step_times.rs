@@ -56,14 +56,14 @@ impl StepTimes {
             return;
         }
         if self.bins.is_empty() {
-            self.to_bins();
+            self.bin_the_exact();
         }
         self.bins[bin_of(ms)] += 1;
     }
 
     /// Moves the exact values into the histogram (once, past [`EXACT_MAX`]).
     #[inline(never)]
-    fn to_bins(&mut self) {
+    fn bin_the_exact(&mut self) {
         self.bins = vec![0; BINS];
         for &v in &self.exact {
             self.bins[bin_of(v)] += 1;
