@@ -1,7 +1,9 @@
-//! Saves and loads one large SLOD fountain with three serde serializers, side by side: bincode
-//! 1.3 (today's payload, unmaintained: RUSTSEC-2025-0141), postcard 1 and bitcode 0.6 (two the
-//! advisory lists). Prints each one's size, encode and decode throughput (MB of output a
-//! second, the best of three alternated rounds) and checks that each round trip is exact.
+//! Saves and loads one large SLOD fountain with two serde serializers, side by side: postcard 1
+//! (the snapshots' payload) and bitcode 0.6, two of the maintained ones that bincode's advisory
+//! (RUSTSEC-2025-0141) lists. Prints each one's size, encode and decode throughput (MB of
+//! output a second, the best of three alternated rounds) and checks that each round trip is
+//! exact. (bincode 1.3, which snapshots used before, was measured beside them once and then
+//! dropped from the build, dev-dependencies included: docs/results.md keeps its figures.)
 //!
 //! `cargo run --release --example snapshot_formats [seconds]` (default 15: the large fountain's
 //! ~905,000 particles).
@@ -27,12 +29,7 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
         sim.clusters()
     );
     type Codec = (&'static str, fn(&SlodSim) -> Vec<u8>, fn(&[u8]) -> SlodSim);
-    let codecs: [Codec; 3] = [
-        (
-            "bincode 1.3",
-            |s| bincode::serialize(s).expect("encodes"),
-            |b| bincode::deserialize(b).expect("decodes"),
-        ),
+    let codecs: [Codec; 2] = [
         (
             "postcard 1",
             |s| postcard::to_allocvec(s).expect("encodes"),
@@ -44,8 +41,8 @@ fn main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             |b| bitcode::deserialize(b).expect("decodes"),
         ),
     ];
-    let mut best = [(f64::INFINITY, f64::INFINITY); 3];
-    let mut sizes = [0usize; 3];
+    let mut best = [(f64::INFINITY, f64::INFINITY); 2];
+    let mut sizes = [0usize; 2];
     let mut reference = [Vec::new(), Vec::new(), Vec::new()];
     sim.positions_axes(&mut reference);
     for _round in 0..3 {
