@@ -260,3 +260,60 @@ fn slod_run_resumes_a_snapshot_without_a_scene_name_and_refuses_another_engine_o
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `slod run --load F` with an N-body snapshot and no scene name (issue 20): it runs on by
+/// itself, and resumes bit for bit: 0.1 time units, saved, then 0.05 more from the file alone,
+/// end where 0.15 in one go does.
+#[test]
+fn slod_run_resumes_an_nbody_snapshot_without_a_scene_name_bit_for_bit() {
+    use std::process::Command;
+    let bin = env!("CARGO_BIN_EXE_slod");
+    let dir = std::env::temp_dir().join(format!("slod-nbody-snap-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (snap, whole, resumed) = (
+        dir.join("g.snap"),
+        dir.join("whole.bin"),
+        dir.join("resumed.bin"),
+    );
+    let run = |args: &[&str], extra: &[&std::path::Path]| {
+        let mut c = Command::new(bin);
+        c.arg("run").args(args);
+        for p in extra {
+            c.arg(p);
+        }
+        let out = c.output().unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let galaxy = ["galaxy", "--stars", "1000", "--model", "linear"];
+    run(
+        &[&galaxy[..], &["--seconds", "0.15", "--positions-out"]].concat(),
+        &[&whole],
+    );
+    run(
+        &[&galaxy[..], &["--seconds", "0.1", "--save"]].concat(),
+        &[&snap],
+    );
+    let mut c = Command::new(bin);
+    let out = c
+        .args(["run", "--seconds", "0.05", "--positions-out"])
+        .arg(&resumed)
+        .arg("--load")
+        .arg(&snap)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read(&whole).unwrap(),
+        std::fs::read(&resumed).unwrap(),
+        "the resumed run ends elsewhere"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

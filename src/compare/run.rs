@@ -516,8 +516,8 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<()> {
         gravity(how.direct, how.theta, sc.softening)?,
         how.quadrupole,
     );
-    let mut json = JsonFrames::create(how.json.as_deref())?;
-    let mut sim: NbodyBox = match (how.no_slod, &how.load) {
+    let json = JsonFrames::create(how.json.as_deref())?;
+    let sim: NbodyBox = match (how.no_slod, &how.load) {
         (true, _) => Box::new(NbodyBaseline::new(sc, g)?),
         (false, Some(path)) => Box::new(SlodNbody::load_for(
             std::io::BufReader::new(open(path)?),
@@ -525,6 +525,33 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<()> {
         )?),
         (false, None) => Box::new(SlodNbody::new(sc, g)?),
     };
+    nbody_with(sim, sc.softening, name, how, json)
+}
+
+/// `slod run --load F` where `F` holds an N-body SLOD simulation: it runs on by itself, its
+/// time step and softening its own (a snapshot says what it holds, so no scene is named).
+pub fn nbody_snapshot(how: &NbodyRun) -> Result<()> {
+    let Some(path) = &how.load else {
+        return Err(SlodError::Incompatible {
+            option: "no scene",
+            why: "give a scene name, --scene FILE or --load SNAPSHOT",
+        });
+    };
+    let json = JsonFrames::create(how.json.as_deref())?;
+    let sim = SlodNbody::load(std::io::BufReader::new(open(path)?))?;
+    let softening = sim.softening();
+    nbody_with(Box::new(sim), softening, "snapshot", how, json)
+}
+
+/// [`nbody`] from its engine on: the loop, the energy, the summary, the save.
+fn nbody_with(
+    mut sim: NbodyBox,
+    softening: f64,
+    name: &str,
+    how: &NbodyRun,
+    mut json: JsonFrames,
+) -> Result<()> {
+    let dt = sim.dt();
     let n = sim.particles();
     // Energy needs a full potential evaluation: every simulated time unit up to 200k
     // particles, else only at the start and the end (unless asked).
@@ -532,19 +559,19 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<()> {
         .energy_every
         .unwrap_or(if n <= 200_000 { 1.0 } else { 0.0 });
     let mut st = ParticleStates::default();
-    let e0 = energy(&sim, sc.softening, &mut st)?;
+    let e0 = energy(&sim, softening, &mut st)?;
     println!(
         "{name} {n} stars, {} bodies, {} (theta {}, softening {}), dt {}, initial energy {e0:.6}",
         sim.clusters(),
         if how.no_slod { "no SLOD" } else { "SLOD" },
         how.theta,
-        sc.softening,
-        sc.dt
+        softening,
+        dt
     );
-    let steps = ((how.seconds / sc.dt).round() as usize).max(1);
-    let per_unit = (1.0 / sc.dt).round().max(1.0) as usize;
+    let steps = ((how.seconds / dt).round() as usize).max(1);
+    let per_unit = (1.0 / dt).round().max(1.0) as usize;
     let energy_steps = if every > 0.0 {
-        ((every / sc.dt).round() as usize).max(1)
+        ((every / dt).round() as usize).max(1)
     } else {
         usize::MAX
     };
@@ -555,7 +582,7 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<()> {
         pb.inc(1);
         let tm = sim.timings();
         let drift = if s % energy_steps == 0 || s == steps {
-            relative_drift(energy(&sim, sc.softening, &mut st)?, e0)
+            relative_drift(energy(&sim, softening, &mut st)?, e0)
         } else {
             None
         };

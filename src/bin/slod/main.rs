@@ -302,26 +302,34 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 load: r.load.clone(),
                 json: r.json.clone(),
             };
+            let nb = run::NbodyRun {
+                no_slod: r.no_slod,
+                direct: r.direct,
+                theta: r.theta,
+                quadrupole: r.quadrupole,
+                seconds: how.seconds,
+                energy_every: r.energy_every,
+                positions_out: how.positions_out.clone(),
+                save: how.save.clone(),
+                load: how.load.clone(),
+                json: how.json.clone(),
+            };
             match (r.which.scene, &r.which.scene_file) {
                 (None, Some(path)) => run::file(path, r.seconds, &how)?,
                 // A snapshot says what it holds: a field SLOD one runs on by itself.
-                (None, None) if r.load.is_some() => run::field_snapshot(&how)?,
+                // A snapshot says what it holds: a field or N-body SLOD one runs on by itself.
+                (None, None) if r.load.is_some() => {
+                    let path = r.load.as_deref().expect("guarded");
+                    let bytes = std::fs::read(path).map_err(|e| slod::SlodError::io(path, &e))?;
+                    match slod::snapshot::header(&bytes)?.kind {
+                        slod::snapshot::EngineKind::NbodySlod => run::nbody_snapshot(&nb)?,
+                        _ => run::field_snapshot(&how)?,
+                    }
+                }
                 (None, None) => return Err("give a scene name, --scene FILE or --load F".into()),
                 (Some(sn @ (SceneName::Galaxy | SceneName::Plummer)), _) => {
                     let model = r.model.unwrap_or(MotionModel::Rigid);
                     let a = nbody_args(sn, &r.nbody, r.scale, r.seed, r.max_cluster, model);
-                    let nb = run::NbodyRun {
-                        no_slod: r.no_slod,
-                        direct: r.direct,
-                        theta: r.theta,
-                        quadrupole: r.quadrupole,
-                        seconds: how.seconds,
-                        energy_every: r.energy_every,
-                        positions_out: how.positions_out.clone(),
-                        save: how.save.clone(),
-                        load: how.load.clone(),
-                        json: how.json.clone(),
-                    };
                     let sc = scenes::scene(&a, a.max_cluster)?;
                     let name = scenes::nbody_framing(a.kind).name;
                     run::nbody(&sc, name, &nb)?;

@@ -436,6 +436,11 @@ impl SlodNbody {
         self.forces()
     }
 
+    /// The Plummer softening length ε of its gravity.
+    pub fn softening(&self) -> f64 {
+        self.gravity.softening()
+    }
+
     /// Accelerations of the live clusters, by slot (for tests of the mass partition).
     pub fn cluster_accelerations(&self) -> &[Vec<f64>; 3] {
         &self.acc
