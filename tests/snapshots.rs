@@ -275,41 +275,40 @@ fn slod_run_resumes_an_nbody_snapshot_without_a_scene_name_bit_for_bit() {
         dir.join("whole.bin"),
         dir.join("resumed.bin"),
     );
-    let run = |args: &[&str], extra: &[&std::path::Path]| {
-        let mut c = Command::new(bin);
-        c.arg("run").args(args);
-        for p in extra {
-            c.arg(p);
-        }
-        let out = c.output().unwrap();
+    // `slod run ARGS…`, which must succeed.
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(bin).arg("run").args(args).output().unwrap();
         assert!(
             out.status.success(),
             "{args:?}: {}",
             String::from_utf8_lossy(&out.stderr)
         );
     };
-    let galaxy = ["galaxy", "--stars", "1000", "--model", "linear"];
-    run(
-        &[&galaxy[..], &["--seconds", "0.15", "--positions-out"]].concat(),
-        &[&whole],
-    );
-    run(
-        &[&galaxy[..], &["--seconds", "0.1", "--save"]].concat(),
-        &[&snap],
-    );
-    let mut c = Command::new(bin);
-    let out = c
-        .args(["run", "--seconds", "0.05", "--positions-out"])
-        .arg(&resumed)
-        .arg("--load")
-        .arg(&snap)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let os = |s: &'static str| std::ffi::OsStr::new(s);
+    let galaxy = ["galaxy", "--stars", "1000", "--model", "linear"].map(os);
+    let seconds = |t| [os("--seconds"), os(t)];
+    run(&[
+        &galaxy[..],
+        &seconds("0.15"),
+        &[os("--positions-out"), whole.as_os_str()],
+    ]
+    .concat());
+    run(&[
+        &galaxy[..],
+        &seconds("0.1"),
+        &[os("--save"), snap.as_os_str()],
+    ]
+    .concat());
+    run(&[
+        &seconds("0.05")[..],
+        &[
+            os("--positions-out"),
+            resumed.as_os_str(),
+            os("--load"),
+            snap.as_os_str(),
+        ],
+    ]
+    .concat());
     assert_eq!(
         std::fs::read(&whole).unwrap(),
         std::fs::read(&resumed).unwrap(),
