@@ -33,8 +33,8 @@ use crate::motion::MotionModel;
 
 /// The file's first bytes.
 pub const MAGIC: &[u8; 8] = b"SLODSNAP";
-/// The format version this build writes and reads.
-/// (1: no scene digest.)
+/// The format version this build writes and reads. Version 1 had no scene digest; a build
+/// reads only its own version, and any other is [`SnapshotError::Version`].
 pub const VERSION: u16 = 2;
 /// Header bytes before the checksum.
 const FIELDS: usize = 8 + 2 + 1 + 1 + 8 + 8;
