@@ -433,11 +433,14 @@ fn widest_old_cluster(sim: &slod::prelude::SlodSim, older: f64) -> (f64, usize) 
 fn a_cluster_wider_than_the_finest_octave_splits() {
     use slod::emitter::EmitterSpec;
     use slod::prelude::*;
-    // Finest octave 2 m: the births' 3 m clusters are wider than a gust.
-    // One step's births (50 flakes), then the emitter stops.
-    let mut sim = SlodSim::new(&wide_birth_clusters(8.0)).unwrap();
+    // One step's births (50 flakes) in a wind whose finest octave is 100 m, so that their
+    // 3 m clusters fit its gusts (merges, births included, are held to the finest octave:
+    // `merges_stay_within_the_finest_octave`); then the wind changes to one whose finest
+    // octave is 2 m, and the clusters are wider than a gust. The emitter stops.
+    let mut sim = SlodSim::new(&wide_birth_clusters(400.0)).unwrap();
     sim.set_auto(false);
     sim.step(1.0 / 60.0).unwrap();
+    sim.set_forces(wide_birth_clusters(8.0).forces).unwrap();
     let stop = |s: &mut SlodSim| {
         let spec = EmitterSpec {
             rate: 0.0,
@@ -475,4 +478,57 @@ fn a_cluster_wider_than_the_finest_octave_splits() {
     let (calm_widest, _) = widest_old_cluster(&calm, 0.1);
     assert!(calm_widest > 2.0, "{calm_widest}");
     assert_eq!(calm.tree_stats().splits, 0);
+}
+
+/// In a turbulent wind no merge spans more than the finest octave allows
+/// (`rules::gust_reach`): a storm whose breadth (1 m, a merge reach of 2 m) is wider than its
+/// gusts (length scale 2 m, the finest octave 0.5 m, so a reach of 0.29 m) keeps every cluster
+/// within that reach, where the breadth alone would let merges build clusters the error
+/// control splits again at its next look. Short steps, so that the members' own spreading adds
+/// little to what the merges built.
+#[test]
+fn merges_stay_within_the_finest_octave() {
+    use slod::prelude::*;
+    use slod::scene::storm::{storm, StormConfig};
+    let cfg = StormConfig {
+        length_scale: 2.0,
+        dt: 2e-3,
+        max_cluster: 16,
+        ..StormConfig::default()
+    };
+    let scene = storm(&cfg).unwrap();
+    let reach = slod::tree::rules::gust_reach(0.5);
+    assert!(reach < 2.0 * f64::from(cfg.breadth));
+    let mut sim = SlodSim::new(&scene).unwrap();
+    sim.set_auto(false);
+    let mut widest = 0.0f64;
+    let mut merged = 0;
+    for _ in 0..400 {
+        sim.advance().unwrap();
+        let mut p = Particles::default();
+        sim.snapshot(&mut p);
+        let mut boxes: std::collections::HashMap<u32, ([f32; 3], [f32; 3], usize)> =
+            Default::default();
+        for i in 0..p.len() {
+            let x = [p.pos[0][i], p.pos[1][i], p.pos[2][i]];
+            let b = boxes.entry(p.owner[i]).or_insert((x, x, 0));
+            for a in 0..3 {
+                b.0[a] = b.0[a].min(x[a]);
+                b.1[a] = b.1[a].max(x[a]);
+            }
+            b.2 += 1;
+        }
+        for (_, (lo, hi, n)) in boxes {
+            if n > 1 {
+                merged += 1;
+                let e = (0..3).map(|a| f64::from(hi[a] - lo[a])).fold(0.0, f64::max);
+                widest = widest.max(e);
+            }
+        }
+    }
+    assert!(merged > 0, "no cluster of two or more to test");
+    assert!(
+        widest <= 1.1 * reach,
+        "a cluster spans {widest} m, past the gusts' merge reach {reach} m"
+    );
 }

@@ -114,9 +114,21 @@ pub struct SlodTree {
     /// or a view cone (whose grid is laid over its box, so a cluster can leave the region
     /// without leaving a cell): relocation tests every cluster one by one.
     physical: bool,
+    /// The most any merge may span, from the forces ([`rules::gust_reach`] in a turbulent
+    /// wind), over every ROI's own reach; `None` for none.
+    reach_cap: Option<f64>,
 }
 
 impl SlodTree {
+    /// Holds every merge to span at most `cap` (see `reach_cap`), in every ROI now and in
+    /// those set later; `None` lifts it. The field engine sets it from its forces.
+    pub(crate) fn set_reach_cap(&mut self, cap: Option<f64>) {
+        self.reach_cap = cap;
+        for t in &mut self.rois {
+            t.limits = Limits::new(&t.roi.params).capped(cap);
+        }
+    }
+
     /// A tree over `rois` in precedence order; the last must cover all space.
     ///
     /// ```
@@ -140,6 +152,7 @@ impl SlodTree {
             .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             physical: needs_general_path(&rois),
+            reach_cap: None,
             rois,
             arena: KdArena::default(),
             stats: TreeStats::default(),
@@ -192,7 +205,7 @@ impl SlodTree {
         if relay {
             self.replace_roi(clusters, store, r, roi)
         } else {
-            self.rois[r].limits = Limits::new(&params);
+            self.rois[r].limits = Limits::new(&params).capped(self.reach_cap);
             self.rois[r].roi.params = params;
             Ok(())
         }
@@ -233,7 +246,8 @@ impl SlodTree {
         r: usize,
         roi: Roi,
     ) -> Result<()> {
-        let fresh = RoiTree::new(roi)?;
+        let mut fresh = RoiTree::new(roi)?;
+        fresh.limits = fresh.limits.capped(self.reach_cap);
         let mine: Vec<u32> = (0..clusters.slots() as u32)
             .filter(|&c| clusters.alive[c as usize] && clusters.roi[c as usize] == r as u32)
             .collect();

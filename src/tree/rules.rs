@@ -70,7 +70,9 @@
 //! And the linearisation holds only within one gust: the linear term `|∂w/∂p|·R` and the
 //! neglected one `½κR²` are alike once `R` is a fraction of the finest octave's length
 //! (`2·K₂/K₃·L/4`, module docs of [`crate::dynamics::turbulence`]), so a cluster wider than the
-//! finest octave's length is split whatever its estimate ([`wider_than_gusts`]).
+//! finest octave's length is split whatever its estimate ([`wider_than_gusts`]). Merges are
+//! held to the same bound ([`gust_reach`], over the ROI's own reach), so that no merge builds
+//! a cluster that test would split again.
 //!
 //! The alternative rule ([`crate::motion::SplitRule::Extent`], [`overstretched`]) splits on
 //! extent alone: when the members' current box is wider than twice the breadth (the merge
@@ -123,6 +125,15 @@ impl Limits {
             lambda: f64::from(params.lambda),
             tolerance: f64::from(params.tolerance),
         }
+    }
+
+    /// These limits with the merge reach at most `cap` (a union box's extent on any axis):
+    /// what a turbulent wind's finest octave bounds ([`gust_reach`]).
+    pub fn capped(mut self, cap: Option<f64>) -> Self {
+        if let Some(c) = cap {
+            self.reach = self.reach.min(c);
+        }
+        self
     }
 
     /// The maximum cluster size.
@@ -276,6 +287,14 @@ pub fn turbulent_error(kappa: f64, radius: f64, k: f64, relax: f64, dv: f64, tau
         0.5 * tau * tau
     };
     0.5 * kappa * radius * radius * tau + k * dv * dv * settle
+}
+
+/// The widest merge (a union box's extent on every axis) whose cluster [`wider_than_gusts`]
+/// does not split at once: a box of extent `e` a side has a half-diagonal `(√3/2)·e`, which
+/// stays within half the finest octave `finest` while `e ≤ finest/√3`. Merges are held to it
+/// in a turbulent wind, so that a merge is never undone by the next split test.
+pub fn gust_reach(finest: f64) -> f64 {
+    finest / 3f64.sqrt()
 }
 
 /// Is a cluster of radius `radius` wider than the finest octave `finest` of a turbulent

@@ -43,6 +43,15 @@ mod loose;
 mod phases;
 mod simulation;
 
+/// The most a merge may span under `forces`: in a turbulent wind, what keeps a merged
+/// cluster within half the finest octave ([`crate::tree::rules::gust_reach`]), so that the
+/// error control's `wider_than_gusts` never undoes a merge; otherwise no cap.
+fn merge_cap(forces: &FieldForces) -> Option<f64> {
+    forces
+        .turbulence
+        .map(|t| crate::tree::rules::gust_reach(f64::from(t.finest_length())))
+}
+
 /// The SLOD engine.
 #[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct SlodSim {
@@ -121,7 +130,11 @@ impl SlodSim {
             scene_digest: crate::snapshot::digest(scene),
             store: ParticleStore::new(),
             clusters: Clusters::with_shape(PhiShape::of(scene.model, &scene.forces)),
-            tree: SlodTree::new(scene.rois.clone())?,
+            tree: {
+                let mut tree = SlodTree::new(scene.rois.clone())?;
+                tree.set_reach_cap(merge_cap(&scene.forces));
+                tree
+            },
             forces: scene.forces,
             emitters: scene.emitters.clone(),
             floor: scene.floor,
@@ -351,6 +364,7 @@ impl SlodSim {
         if shape != self.clusters.shape {
             self.clusters.set_shape(&mut self.store, shape);
         }
+        self.tree.set_reach_cap(merge_cap(&forces));
         self.forces = forces;
         Ok(())
     }
