@@ -222,8 +222,9 @@ pub(crate) fn write<T: serde::Serialize>(
 }
 
 #[cfg(feature = "snapshot")]
-/// Checks a whole snapshot's header, length and checksum; returns the header and the payload.
-pub fn check(bytes: &[u8]) -> std::result::Result<(Header, &[u8]), SnapshotError> {
+/// The checks of a snapshot's opening bytes that need no payload: the magic, a whole header,
+/// and the version.
+fn check_opening(bytes: &[u8]) -> std::result::Result<(), SnapshotError> {
     if bytes.len() < MAGIC.len() || &bytes[..MAGIC.len()] != MAGIC {
         return Err(SnapshotError::NotASnapshot);
     }
@@ -240,6 +241,26 @@ pub fn check(bytes: &[u8]) -> std::result::Result<(Header, &[u8]), SnapshotError
             supported: VERSION,
         });
     }
+    Ok(())
+}
+
+#[cfg(feature = "snapshot")]
+/// The header's kind, model and scene digest (the opening bytes checked already).
+fn header_fields(bytes: &[u8]) -> std::result::Result<Header, SnapshotError> {
+    let kind = EngineKind::of(bytes[10]).ok_or(SnapshotError::UnknownKind(bytes[10]))?;
+    let model = match bytes[11] {
+        0 => Some(MotionModel::Rigid),
+        1 => Some(MotionModel::Linear),
+        _ => None,
+    };
+    let scene = u64::from_le_bytes(bytes[12..20].try_into().expect("eight bytes"));
+    Ok(Header { kind, model, scene })
+}
+
+#[cfg(feature = "snapshot")]
+/// Checks a whole snapshot's header, length and checksum; returns the header and the payload.
+pub fn check(bytes: &[u8]) -> std::result::Result<(Header, &[u8]), SnapshotError> {
+    check_opening(bytes)?;
     let len = u64::from_le_bytes(bytes[20..28].try_into().expect("eight bytes"));
     let have = (bytes.len() - HEADER) as u64;
     if len > have {
@@ -258,14 +279,22 @@ pub fn check(bytes: &[u8]) -> std::result::Result<(Header, &[u8]), SnapshotError
         // Trailing bytes are corruption too: the length field or the file is wrong.
         return Err(SnapshotError::Checksum { expected, found });
     }
-    let kind = EngineKind::of(bytes[10]).ok_or(SnapshotError::UnknownKind(bytes[10]))?;
-    let model = match bytes[11] {
-        0 => Some(MotionModel::Rigid),
-        1 => Some(MotionModel::Linear),
-        _ => None,
-    };
-    let scene = u64::from_le_bytes(bytes[12..20].try_into().expect("eight bytes"));
-    Ok((Header { kind, model, scene }, payload))
+    Ok((header_fields(bytes)?, payload))
+}
+
+#[cfg(feature = "snapshot")]
+/// What a snapshot says it holds, from its first [`HEADER`] bytes alone (magic, version and
+/// fields; the payload and its checksum are not read): for choosing the engine that loads it,
+/// whose `load` then checks the whole file once. A corrupted header can name the wrong
+/// engine here; that engine's `load` refuses the file.
+pub fn peek(r: impl std::io::Read) -> std::result::Result<Header, SnapshotError> {
+    use std::io::Read;
+    let mut bytes = Vec::with_capacity(HEADER);
+    r.take(HEADER as u64)
+        .read_to_end(&mut bytes)
+        .map_err(|e| SnapshotError::Read(e.to_string()))?;
+    check_opening(&bytes)?;
+    header_fields(&bytes)
 }
 
 #[cfg(feature = "snapshot")]

@@ -39,6 +39,15 @@ fn a_snapshot_names_its_engine_and_model_and_loads_whole() {
     let h = slod::snapshot::header(bytes).unwrap();
     assert_eq!(h.kind, EngineKind::FieldSlod);
     assert_eq!(h.model, Some(slod::motion::MotionModel::default()));
+    // `peek` reads the header alone: the same fields from its first HEADER bytes, and a
+    // shorter opening is truncated.
+    let n = slod::snapshot::HEADER;
+    assert_eq!(slod::snapshot::peek(bytes).unwrap(), h);
+    assert_eq!(slod::snapshot::peek(&bytes[..n]).unwrap(), h);
+    assert!(matches!(
+        slod::snapshot::peek(&bytes[..n - 1]),
+        Err(SnapshotError::Truncated { .. })
+    ));
     assert!(SlodSim::load(bytes).is_ok());
 }
 

@@ -549,19 +549,15 @@ pub unsafe extern "C" fn slod_sim_load(path: *const c_char, out: *mut *mut SlodS
         // SAFETY: forwarded from the caller.
         let path = std::path::Path::new(unsafe { str_arg(path, "path") }?);
         let bytes = std::fs::read(path).map_err(|e| engine_err(SlodError::io(path, &e)))?;
-        // The header says which engine the file holds (and is checked whole, checksum
-        // included, before anything is decoded); a baseline's snapshot is refused by kind.
-        use slod::snapshot::{EngineKind, SnapshotError};
-        let kind = slod::snapshot::header(&bytes).map_err(engine_err)?.kind;
+        // The header says which engine the file holds; that engine's load checks the whole
+        // file, checksum included, before decoding. Any other header goes to the field
+        // engine, whose load names what is wrong (a baseline's kind, a bad checksum).
+        let kind = slod::snapshot::peek(&bytes[..]).map(|h| h.kind);
         let engine = match kind {
-            EngineKind::FieldSlod => SlodSim0::load(&bytes[..]).map(|s| Engine::Field(Box::new(s))),
-            EngineKind::NbodySlod => {
+            Ok(slod::snapshot::EngineKind::NbodySlod) => {
                 SlodNbody::load(&bytes[..]).map(|s| Engine::Nbody(Box::new(s)))
             }
-            found => Err(SlodError::Snapshot(SnapshotError::WrongKind {
-                expected: EngineKind::FieldSlod,
-                found,
-            })),
+            _ => SlodSim0::load(&bytes[..]).map(|s| Engine::Field(Box::new(s))),
         }
         .map_err(engine_err)?;
         Ok(SlodSim { engine })

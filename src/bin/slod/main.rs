@@ -316,13 +316,15 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             };
             match (r.which.scene, &r.which.scene_file) {
                 (None, Some(path)) => run::file(path, r.seconds, &how)?,
-                // A snapshot says what it holds: a field SLOD one runs on by itself.
                 // A snapshot says what it holds: a field or N-body SLOD one runs on by itself.
+                // Its header alone picks the engine, whose load then checks the whole file
+                // (any other header goes to the field engine, whose load says why).
                 (None, None) if r.load.is_some() => {
                     let path = r.load.as_deref().expect("guarded");
-                    let bytes = std::fs::read(path).map_err(|e| slod::SlodError::io(path, &e))?;
-                    match slod::snapshot::header(&bytes)?.kind {
-                        slod::snapshot::EngineKind::NbodySlod => run::nbody_snapshot(&nb)?,
+                    let file =
+                        std::fs::File::open(path).map_err(|e| slod::SlodError::io(path, &e))?;
+                    match slod::snapshot::peek(file).map(|h| h.kind) {
+                        Ok(slod::snapshot::EngineKind::NbodySlod) => run::nbody_snapshot(&nb)?,
                         _ => run::field_snapshot(&how)?,
                     }
                 }
