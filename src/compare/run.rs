@@ -101,15 +101,18 @@ fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>> {
         .map_err(|e| SlodError::io(path, &e))
 }
 
+/// The snapshot a run with no scene named resumes: `--load` is then required.
+fn snapshot_path(load: Option<&Path>) -> Result<&Path> {
+    load.ok_or(SlodError::Incompatible {
+        option: "no scene",
+        why: "give a scene name, --scene FILE or --load SNAPSHOT",
+    })
+}
+
 /// `slod run --load F` with no scene named: the field SLOD simulation saved in `F` (its
 /// snapshot says what it holds, [`crate::snapshot`]) runs on as [`field`] runs a scene.
 pub fn field_snapshot(how: &FieldRun) -> Result<()> {
-    let Some(path) = &how.load else {
-        return Err(SlodError::Incompatible {
-            option: "no scene",
-            why: "give a scene name, --scene FILE or --load SNAPSHOT",
-        });
-    };
+    let path = snapshot_path(how.load.as_deref())?;
     let sim = SlodSim::load(std::io::BufReader::new(open(path)?))?;
     field_with(sim, "snapshot", how)
 }
@@ -531,12 +534,7 @@ pub fn nbody(sc: &NbodyScene, name: &str, how: &NbodyRun) -> Result<()> {
 /// `slod run --load F` where `F` holds an N-body SLOD simulation: it runs on by itself, its
 /// time step and softening its own (a snapshot says what it holds, so no scene is named).
 pub fn nbody_snapshot(how: &NbodyRun) -> Result<()> {
-    let Some(path) = &how.load else {
-        return Err(SlodError::Incompatible {
-            option: "no scene",
-            why: "give a scene name, --scene FILE or --load SNAPSHOT",
-        });
-    };
+    let path = snapshot_path(how.load.as_deref())?;
     let json = JsonFrames::create(how.json.as_deref())?;
     let sim = SlodNbody::load(std::io::BufReader::new(open(path)?))?;
     let softening = sim.softening();
