@@ -198,8 +198,9 @@ impl Clusters {
         c: u32,
         out: &mut Vec<MemberState>,
     ) {
+        let phi = self.phi_once(c);
         for s in self.members(c) {
-            out.push(self.member(store, c, s));
+            out.push(self.member_by(phi.as_ref(), store, c, s));
         }
         store.remove_live(self.size(c));
         self.count[c as usize] = 0;

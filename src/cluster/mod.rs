@@ -248,13 +248,30 @@ impl Clusters {
     /// Φ applied to the member's deviation at the rebase (bias plus offset).
     #[inline]
     pub fn member_state(&self, store: &ParticleStore, c: u32, s: usize) -> ([f64; 3], [f64; 3]) {
+        self.member_state_by(self.phi_once(c).as_ref(), store, c, s)
+    }
+
+    /// `c`'s Φ for [`Clusters::member_state_by`], `None` under the rigid model: a loop over a
+    /// block reads it once (gathering Φ from its lanes costs about what applying it to ten
+    /// members does).
+    #[inline]
+    pub(crate) fn phi_once(&self, c: u32) -> Option<Phi> {
+        (self.shape != PhiShape::Identity).then(|| self.phi_of(c))
+    }
+
+    /// [`Clusters::member_state`] with `c`'s Φ given (`None` for the identity), for loops over
+    /// a block that read Φ once.
+    #[inline]
+    pub(crate) fn member_state_by(
+        &self,
+        phi: Option<&Phi>,
+        store: &ParticleStore,
+        c: u32,
+        s: usize,
+    ) -> ([f64; 3], [f64; 3]) {
         let i = c as usize;
         let d0 = self.reference_deviation(store, c, s);
-        let d = if self.shape == PhiShape::Identity {
-            d0
-        } else {
-            self.phi_of(c).apply(d0)
-        };
+        let d = phi.map_or(d0, |p| p.apply(d0));
         let pos = std::array::from_fn(|a| self.centre[a][i] + d[a]);
         let vel = std::array::from_fn(|a| self.velocity[a][i] + d[3 + a]);
         (pos, vel)
@@ -284,9 +301,10 @@ impl Clusters {
         }
     }
 
-    /// The member at store slot `s` of `c`, whole.
-    fn member(&self, store: &ParticleStore, c: u32, s: usize) -> MemberState {
-        let (pos, vel) = self.member_state(store, c, s);
+    /// The member at store slot `s` of `c`, whole, with `c`'s Φ given as in
+    /// [`Clusters::member_state_by`].
+    fn member_by(&self, phi: Option<&Phi>, store: &ParticleStore, c: u32, s: usize) -> MemberState {
+        let (pos, vel) = self.member_state_by(phi, store, c, s);
         MemberState {
             id: store.id[s],
             pos,

@@ -25,11 +25,14 @@ impl SlodSim {
                 let meets = |b: &Aabb| {
                     (0..3).all(|a| lo[a] <= f64::from(b.max[a]) && hi[a] >= f64::from(b.min[a]))
                 };
-                boxes.iter().any(meets)
-                    && cl.members(c).any(|s| {
-                        let p = Vec3::from(cl.member_state(store, c, s).0.map(|x| x as f32));
+                boxes.iter().any(meets) && {
+                    let phi = cl.phi_once(c);
+                    cl.members(c).any(|s| {
+                        let x = cl.member_state_by(phi.as_ref(), store, c, s).0;
+                        let p = Vec3::from(x.map(|x| x as f32));
                         colliders.iter().any(|k| k.distance(p) < 0.0)
                     })
+                }
             })
             .collect();
         let mut states = Vec::new();

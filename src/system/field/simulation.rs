@@ -112,8 +112,10 @@ impl Simulation for SlodSim {
         out.clear();
         with_order(cl, &self.buffers, |order| {
             for c in order {
+                let phi = cl.phi_once(c);
                 for s in cl.members(c) {
-                    out.push(cl.member_state(store, c, s), f64::from(store.mass[s]));
+                    let state = cl.member_state_by(phi.as_ref(), store, c, s);
+                    out.push(state, f64::from(store.mass[s]));
                 }
             }
         });
