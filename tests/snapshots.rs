@@ -148,9 +148,10 @@ fn foreign_files_and_other_engines_are_refused_by_name() {
             found: EngineKind::NbodySlod
         }
     );
-    // A newer format version is its own error, and so is the older one (version 1 had no
-    // scene digest).
-    for v in [3u8, 1] {
+    // A newer format version is its own error, and so are the older ones (version 1 had no
+    // scene digest, version 2 no wind Jacobians).
+    let now = slod::snapshot::VERSION as u8;
+    for v in [now + 1, now - 1, 1] {
         let mut other = bytes.to_vec();
         other[8] = v;
         assert_eq!(

@@ -262,8 +262,28 @@ fn step_jacobian_agrees_with_central_differences_of_the_step() {
 #[test]
 fn phi_under_turbulence_agrees_with_central_differences_of_the_integrator() {
     // Φ (f32 lanes, the clusters' update) over 2 s against central differences of the f64
-    // integrator started from perturbed states.
+    // integrator started from perturbed states: with the wind's Jacobian evaluated every step
+    // (10 m finest octave), and every 6th (the storm scene's 32 m one).
     let forces = storm_forces();
+    assert_eq!(forces.jacobian_every(1.0 / 60.0), 1);
+    // Φ is stored and advanced in f32: relative agreement to ~1e-4.
+    let (worst, largest) = phi_against_central_differences(forces);
+    assert!(worst < 2e-4 * largest, "{worst} (largest entry {largest})");
+    // A Jacobian reused for up to 5 steps is off by up to JACOBIAN_STALE_FRACTION of itself
+    // (the distance crossed over the finest octave, `FieldForces::jacobian_every`), and so
+    // is Φ's growth: within that fraction (measured 6e-3 of the largest entry; 1e-4 with
+    // the Jacobian every step, this same case).
+    let wide = Turbulence::new(Vec3::new(3.0, 0.0, 0.5), 1.5, 128.0, 0.2, 9).unwrap();
+    let scene_like = storm_forces().with_turbulence(wide).unwrap();
+    assert_eq!(scene_like.jacobian_every(1.0 / 60.0), 6);
+    let (worst, largest) = phi_against_central_differences(scene_like);
+    let stale = f64::from(slod::dynamics::field::JACOBIAN_STALE_FRACTION);
+    assert!(worst < stale * largest, "{worst} (largest entry {largest})");
+}
+
+/// Φ by [`flow`] over 2 s against central differences of the `f64` integrator: the largest
+/// difference and the largest entry (at least 1).
+fn phi_against_central_differences(forces: FieldForces) -> (f64, f64) {
     let dt = 1.0 / 60.0;
     let steps = 120;
     let (p0, v0) = ([3.0, 12.0, -2.0], [4.2, -1.4, -0.8]);
@@ -295,17 +315,13 @@ fn phi_under_turbulence_agrees_with_central_differences_of_the_integrator() {
             largest = largest.max(fd.abs());
         }
     }
-    // Φ is stored and advanced in f32: relative agreement to ~1e-4.
-    assert!(
-        worst < 2e-4 * largest.max(1.0),
-        "{worst} (largest entry {largest})"
-    );
     // The position-position block is not the identity: the wind's gradient is in Φ.
     assert!(
         phi.x.iter().flatten().any(|x| x.abs() > 1e-3),
         "{:?}",
         phi.x
     );
+    (worst, largest.max(1.0))
 }
 
 #[test]

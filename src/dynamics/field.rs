@@ -135,6 +135,14 @@ pub struct Wind {
     pub shear: Vec3,
 }
 
+/// How far, as a fraction of a turbulent wind's finest octave, a cluster's centre may cross the
+/// gust pattern before the wind's Jacobian at it is evaluated again
+/// ([`FieldForces::jacobian_every`]).
+pub const JACOBIAN_STALE_FRACTION: f32 = 0.02;
+
+/// Most steps between evaluations of the wind's Jacobian at a centre.
+pub const JACOBIAN_EVERY_MAX: u32 = 8;
+
 /// Largest velocity gradient of the air, 1/s: a wind's shear components and a turbulent
 /// wind's amplitude over its length scale (a hundred times the fountain's shear, a thousand
 /// times the storm's gusts). Under the linear model a cluster's Φ grows by about `1 + G·dt` a
@@ -261,6 +269,47 @@ impl FieldForces {
                 .turbulence
                 .filter(|_| self.drag.is_some())
                 .map(|tb| tb.kernel_at(t)),
+        }
+    }
+
+    /// Steps between evaluations of a turbulent wind's Jacobian at a cluster's centre
+    /// ([`crate::motion::WindJacobianBlock`]; 1 without turbulence): as many as keep a
+    /// centre's path across the gust pattern since the last evaluation within
+    /// [`JACOBIAN_STALE_FRACTION`] of the finest octave, from 1 to [`JACOBIAN_EVERY_MAX`].
+    ///
+    /// The pattern is carried by the turbulence's mean wind, so a centre crosses it at about
+    /// the base wind's speed, plus three RMS gusts, the fall speed relative to the air
+    /// (`√(g/k)`, terminal under quadratic drag) and the octaves' sliding. `W`'s entries vary
+    /// over the finest length `L₂`, so a path `δ` leaves `W` off by about `δ/L₂` of itself.
+    /// The storm (finest octave 32 m, 6.3 m/s across it at 60 steps a second) refreshes
+    /// every 6 steps.
+    ///
+    /// ```
+    /// use slod::dynamics::{field::FieldForces, turbulence::Turbulence};
+    /// use glam::Vec3;
+    /// let air = FieldForces::new(Vec3::new(0.0, -9.81, 0.0), Some(4.0), None).unwrap();
+    /// assert_eq!(air.jacobian_every(1.0 / 60.0), 1); // no turbulence
+    /// let gusts = Turbulence::new(Vec3::new(3.0, 0.0, 0.5), 1.5, 128.0, 0.2, 1).unwrap();
+    /// let storm = air.with_turbulence(gusts).unwrap();
+    /// assert_eq!(storm.jacobian_every(1.0 / 60.0), 6);
+    /// assert_eq!(storm.jacobian_every(1.0), 1); // 6 m a step: every step
+    /// ```
+    pub fn jacobian_every(&self, dt: f32) -> u32 {
+        let (Some(t), Some(k)) = (self.turbulence, self.drag) else {
+            return 1;
+        };
+        let fall = if k > 0.0 {
+            (self.gravity.length() / k).sqrt()
+        } else {
+            0.0
+        };
+        let base = self.wind.map_or(0.0, |w| w.base.length());
+        let across = base + 3.0 * t.amplitude + fall + t.evolution;
+        let steps = JACOBIAN_STALE_FRACTION * t.finest_length() / (across * dt);
+        if steps.is_finite() {
+            (steps.floor() as u32).clamp(1, JACOBIAN_EVERY_MAX)
+        } else {
+            JACOBIAN_EVERY_MAX
         }
     }
 

@@ -21,8 +21,9 @@
 //!
 //! **Costs.** Per point: [`OCTAVES`] lattice walks of 4 corners, 3 gradients a corner. The
 //! particles' kernel evaluates it in `f32` inside the loop over SoA lanes
-//! ([`crate::dynamics::field::Kernel::advance_all`]); the clusters' Φ update evaluates it with
-//! the Hessians at each centre.
+//! ([`crate::dynamics::field::Kernel::advance_all`]); the clusters' Φ update evaluates it at
+//! each centre every step, and with the Hessians (about as costly again) every
+//! [`crate::dynamics::field::FieldForces::jacobian_every`] steps.
 //!
 //! **What the linear model neglects** ([`Turbulence::curvature_bound`],
 //! [`Turbulence::curvature_rms`], [`crate::tree::rules::turbulent_error`]). Over a cluster of

@@ -4,7 +4,7 @@
 //! operations on one block; and the drag step's Jacobians on [`LANES`] states at once.
 
 use super::lanes::{add, mul, scale, splat, sub, Lanes, LANES};
-use super::{PhiBlock, TidalBlock};
+use super::{PhiBlock, TidalBlock, WindJacobianBlock};
 use crate::dynamics::field::Kernel;
 use crate::dynamics::noise::Lane;
 use crate::dynamics::turbulence::TurbulenceKernel;
@@ -104,14 +104,18 @@ pub(super) fn advance_block<const SHEAR: bool>(
 
 /// [`super::PhiStore::advance_turbulent`] on one block: lanes `0..m` are the slots of `s` (centre
 /// xyz, velocity xyz; the tail lanes of the last block advance from the origin at rest,
-/// harmless and branch-free). The wind and its Jacobian `W` at each lane's centre (the noise
-/// with Hessians, SIMD across the lanes), then `A`, `C = (I − A)·W` and `J·Φ` as whole-lane
-/// operations, then the centres' `f64` step toward that wind. [`Kernel::jacobian_turbulent`]
+/// harmless and branch-free). The wind at each lane's centre (SIMD across the lanes), with its
+/// Jacobian `W` (the noise with Hessians) when `refresh` is set and otherwise `jb`'s last one,
+/// then `A`, `C = (I − A)·W` and `J·Φ` as whole-lane operations, then the centres' `f64` step
+/// toward that wind. [`Kernel::jacobian_turbulent`]
 /// is the scalar reference (`tests/turbulence.rs`).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(super) fn advance_block_turbulent(
     b: &mut PhiBlock,
     tb: &mut TidalBlock,
+    jb: &mut WindJacobianBlock,
+    refresh: bool,
     kernel: &Kernel<f32>,
     centre_kernel: &Kernel<f64>,
     tk: &TurbulenceKernel<f32>,
@@ -128,9 +132,17 @@ pub(super) fn advance_block_turbulent(
             vel[a][l] = s[3 + a][l] as f32;
         }
     }
-    let (wl, wjl) = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
-    let w = wl.map(|x| x.0);
-    let wj = wjl.map(|r| r.map(|x| x.0));
+    // The wind every step; its Jacobian (the Hessians) only on a refresh, else the last one.
+    let w = if refresh {
+        let (wl, wjl) = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
+        jb.w = std::array::from_fn(|e| wjl[e / 3][e % 3].0);
+        jb.fresh = true;
+        wl
+    } else {
+        kernel.turbulent_air::<false>(tk, &pos.map(Lane)).0
+    }
+    .map(|x| x.0);
+    let wj: [[Lanes; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| jb.w[3 * r + k]));
     // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated.
     let [px, py, pz, vx, vy, vz] = s;
     for l in 0..m {

@@ -55,7 +55,7 @@ mod store;
 
 pub use lanes::LANES;
 pub use phi::Phi;
-pub use store::{PhiBlock, PhiStore, TidalBlock};
+pub use store::{PhiBlock, PhiStore, TidalBlock, WindJacobianBlock};
 
 use crate::dynamics::field::FieldForces;
 use crate::error::SlodError;
@@ -204,7 +204,16 @@ pub fn flow(forces: &FieldForces, p: [f64; 3], v: [f64; 3], dt: f64, steps: usiz
         let (k32, k64) = (forces.kernel_at::<f32>(t), forces.kernel_at::<f64>(t));
         if shape == PhiShape::DragTurbulent {
             // Φ and the centre together, as the clusters advance.
-            store.advance_turbulent(&k32, &k64, &mut centre, &mut velocity, dt);
+            let every = forces.jacobian_every(dt as f32);
+            store.advance_turbulent(
+                &k32,
+                &k64,
+                &mut centre,
+                &mut velocity,
+                dt,
+                step as u64,
+                every,
+            );
             continue;
         }
         store.advance(shape, &k32, &centre, &velocity, dt);

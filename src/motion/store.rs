@@ -64,6 +64,37 @@ impl TidalBlock {
     };
 }
 
+/// The turbulent wind's Jacobian `W = ∂w/∂p` at the centres of [`LANES`] slots, as last
+/// evaluated ([`PhiShape::DragTurbulent`]): the Hessians of the noise cost about what the wind
+/// itself does, and `W` changes only as a centre moves through the gusts, so each block
+/// re-evaluates it every few steps ([`crate::dynamics::field::FieldForces::jacobian_every`])
+/// and reuses it in between.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WindJacobianBlock {
+    /// `W`, row-major (row `i` is `∇w_i`).
+    pub w: [Lanes; 9],
+    /// False until `W` is evaluated, and again once any slot of the block is reset (a new
+    /// cluster, or a merge's or split's new centre): the next step evaluates it.
+    pub fresh: bool,
+}
+
+impl WindJacobianBlock {
+    const STALE: WindJacobianBlock = WindJacobianBlock {
+        w: [[0.0; LANES]; 9],
+        fresh: false,
+    };
+}
+
+/// One work item of [`PhiStore::advance_turbulent`]: a block's Φ, full `X` and `Y`, wind
+/// Jacobian, and its slots' centre and velocity lanes.
+type Item<'a> = (
+    (
+        (&'a mut PhiBlock, &'a mut TidalBlock),
+        &'a mut WindJacobianBlock,
+    ),
+    [&'a mut [f64]; 6],
+);
+
 /// Φ of every cluster slot, in `f32` blocks of [`LANES`] slots (see the module docs); empty
 /// unless the shape stores Φ.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
@@ -73,6 +104,9 @@ pub struct PhiStore {
     /// Under [`PhiShape::Tidal`] and [`PhiShape::DragTurbulent`], the same slots' full `X` and
     /// `Y` (empty otherwise).
     pub tidal: Vec<TidalBlock>,
+    /// Under [`PhiShape::DragTurbulent`], the wind's Jacobian at the same slots' centres
+    /// (empty otherwise).
+    pub wind_jacobian: Vec<WindJacobianBlock>,
 }
 
 impl PhiStore {
@@ -82,6 +116,9 @@ impl PhiStore {
             self.blocks.push(PhiBlock::IDENTITY);
             if shape.full() {
                 self.tidal.push(TidalBlock::ZERO);
+            }
+            if shape == PhiShape::DragTurbulent {
+                self.wind_jacobian.push(WindJacobianBlock::STALE);
             }
         }
     }
@@ -107,6 +144,9 @@ impl PhiStore {
                 t.x[k][l] = 0.0;
                 t.y[k][l] = 0.0;
             }
+        }
+        if let Some(j) = self.wind_jacobian.get_mut(c / LANES) {
+            j.fresh = false;
         }
     }
 
@@ -193,6 +233,11 @@ impl PhiStore {
     /// once, not again by the centres' kernel). The wind is evaluated at the centre rounded to
     /// `f32`, as the particles' kernel evaluates it; the centre's step is in `f64`. Blocks are
     /// independent: in parallel above [`TURBULENT_PAR_MIN`] slots.
+    ///
+    /// Block `k` evaluates the wind's Jacobian anew when `(k + step) % every == 0` or it is
+    /// not fresh ([`WindJacobianBlock`]), and otherwise reuses the last one: a block's
+    /// refreshes are `every` steps apart, and a step refreshes a `1/every` of the blocks.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn advance_turbulent(
         &mut self,
         kernel: &Kernel<f32>,
@@ -200,6 +245,8 @@ impl PhiStore {
         centre: &mut [Vec<f64>; 3],
         velocity: &mut [Vec<f64>; 3],
         dt: f64,
+        step: u64,
+        every: u32,
     ) {
         let Some(tk) = kernel.turbulence.as_ref() else {
             return;
@@ -216,17 +263,21 @@ impl PhiStore {
             .zip(vy.chunks_mut(LANES))
             .zip(vz.chunks_mut(LANES))
             .map(|(((((x, y), z), u), v), w)| [x, y, z, u, v, w]);
-        let run = |((b, t), s): ((&mut PhiBlock, &mut TidalBlock), [&mut [f64]; 6])| {
+        let every = u64::from(every.max(1));
+        let run = |(k, (((b, t), j), s)): (usize, Item<'_>)| {
+            let refresh = !j.fresh || (k as u64 + step).is_multiple_of(every);
             vectorised(
                 #[inline(always)]
-                || advance_block_turbulent(b, t, kernel, centre_kernel, tk, s, dt),
+                || advance_block_turbulent(b, t, j, refresh, kernel, centre_kernel, tk, s, dt),
             )
         };
         let items: Vec<_> = self
             .blocks
             .iter_mut()
             .zip(self.tidal.iter_mut())
+            .zip(self.wind_jacobian.iter_mut())
             .zip(slots)
+            .enumerate()
             .collect();
         if n < TURBULENT_PAR_MIN {
             items.into_iter().for_each(run);

@@ -27,6 +27,22 @@ fn bookkeeping(
     tree: &SlodTree,
     loose: &[u64],
 ) -> std::result::Result<(), String> {
+    let phi = &cl.phi;
+    let blocks = cl.slots().div_ceil(crate::motion::LANES);
+    let want = |holds: bool| if holds { blocks } else { 0 };
+    let shape = cl.shape;
+    let lens = [phi.blocks.len(), phi.tidal.len(), phi.wind_jacobian.len()];
+    let wanted = [
+        want(shape.stored()),
+        want(shape.full()),
+        want(shape == crate::motion::PhiShape::DragTurbulent),
+    ];
+    if lens != wanted {
+        return Err(format!(
+            "Φ's blocks, full blocks and wind Jacobians number {lens:?} for {} slots under {shape:?}, not {wanted:?}",
+            cl.slots()
+        ));
+    }
     let mut used = vec![false; store.slots()];
     let mut ids = Vec::with_capacity(store.len());
     let mut live = 0;

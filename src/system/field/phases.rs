@@ -276,8 +276,10 @@ impl SlodSim {
             // Under turbulence Φ's update evaluates the wind at each centre and steps the
             // centres with it (the noise is most of the cost: once, not twice).
             let k32 = self.forces.kernel_at::<f32>(self.time);
+            let every = self.forces.jacobian_every(self.dt);
+            let (c, v) = (&mut cl.centre, &mut cl.velocity);
             cl.phi
-                .advance_turbulent(&k32, &kernel, &mut cl.centre, &mut cl.velocity, dt);
+                .advance_turbulent(&k32, &kernel, c, v, dt, self.steps, every);
         }
         cl.phi.advance(
             cl.shape,
