@@ -35,6 +35,40 @@ impl Clusters {
         }
     }
 
+    /// Makes every live cluster's floor test due at once (the forces its due time was bounded
+    /// under have changed).
+    pub(crate) fn floor_tests_due_now(&mut self) {
+        for (due, &alive) in self.cull_due.iter_mut().zip(&self.alive) {
+            if alive {
+                *due = f32::NEG_INFINITY;
+            }
+        }
+    }
+
+    /// The lowest height and the lowest vertical velocity of `c`'s members now: Φ's height and
+    /// vertical-velocity rows over the offset box (interval arithmetic, as
+    /// [`Clusters::position_bounds`]), plus the centre's.
+    pub fn height_bounds(&self, c: u32) -> (f64, f64) {
+        let i = c as usize;
+        let b = self.bias[i];
+        let (height, climb) = self.phi.axis_rows(self.shape, i, self.age[i], 1);
+        let low = |row: [f64; 6]| -> f64 {
+            (0..6)
+                .map(|j| {
+                    let (l, h) = (
+                        b[j] + f64::from(self.off_lo[i][j]),
+                        b[j] + f64::from(self.off_hi[i][j]),
+                    );
+                    (row[j] * l).min(row[j] * h)
+                })
+                .sum()
+        };
+        (
+            self.centre[1][i] + low(height),
+            self.velocity[1][i] + low(climb),
+        )
+    }
+
     /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
     pub fn position_bounds(&self, c: u32) -> ([f64; 3], [f64; 3]) {
         let i = c as usize;

@@ -112,6 +112,10 @@ pub struct Clusters {
     pub(crate) age: Vec<f64>,
     /// A lower bound on the members' death times.
     pub(crate) min_death: Vec<f32>,
+    /// The time from which the cull must test the cluster against the floor again
+    /// ([`crate::dynamics::descent`]): `-inf` (now) once members join, `+inf` for free slots;
+    /// losing members leaves it valid.
+    pub(crate) cull_due: Vec<f32>,
     /// Lower corner of the grid cell the cluster was placed in, per axis (`-inf` for free
     /// slots): the relocation test is `cell_lo <= centre < cell_hi`, one vectorised pass.
     pub(crate) cell_lo: [Vec<f32>; 3],

@@ -9,6 +9,7 @@ impl Clusters {
         self.live += 1;
         if let Some(c) = self.free.pop() {
             self.alive[c as usize] = true;
+            self.cull_due[c as usize] = f32::NEG_INFINITY;
             return c;
         }
         let c = self.alive.len() as u32;
@@ -32,6 +33,7 @@ impl Clusters {
         self.phi.push(self.shape, c as usize);
         self.age.push(0.0);
         self.min_death.push(f32::INFINITY);
+        self.cull_due.push(f32::NEG_INFINITY);
         c
     }
 
@@ -85,6 +87,7 @@ impl Clusters {
         }
         self.bias[i] = [0.0; 6];
         self.mass[i] = 0.0;
+        self.cull_due[i] = f32::INFINITY;
         self.node[i] = NONE;
         self.live -= 1;
         self.free.push(c);

@@ -1,6 +1,7 @@
 //! Dynamics: forces evaluated once per cluster at its weighted centre of mass (§4.4), or once
 //! per particle in the no-SLOD baseline, with the same kernel.
 
+pub mod descent;
 pub mod field;
 pub mod gravity;
 pub mod leapfrog;

@@ -187,6 +187,44 @@ impl PhiStore {
         }
     }
 
+    /// Rows `r` and `3 + r` of slot `c`'s Φ, `tau` after its rebase: how position `r` and
+    /// velocity `r` of a member depend on its deviation at the rebase. The rows of
+    /// [`PhiStore::get`], reading only their 12 entries (the cull's floor test reads the height
+    /// rows of many clusters).
+    #[inline]
+    pub fn axis_rows(&self, shape: PhiShape, c: usize, tau: f64, r: usize) -> ([f64; 6], [f64; 6]) {
+        let mut pos = [0.0; 6];
+        let mut vel = [0.0; 6];
+        pos[r] = 1.0;
+        vel[3 + r] = 1.0;
+        match shape {
+            PhiShape::Identity => {}
+            PhiShape::Drift => pos[3 + r] = tau,
+            PhiShape::Drag | PhiShape::DragShear | PhiShape::DragTurbulent | PhiShape::Tidal => {
+                let (b, l) = (&self.blocks[c / LANES], c % LANES);
+                for k in 0..3 {
+                    pos[3 + k] = f64::from(b.p[3 * r + k][l]);
+                    vel[3 + k] = f64::from(b.v[3 * r + k][l]);
+                }
+                match shape {
+                    PhiShape::DragShear => {
+                        pos[1] += f64::from(b.x[r][l]);
+                        vel[1] = f64::from(b.y[r][l]);
+                    }
+                    PhiShape::Tidal | PhiShape::DragTurbulent => {
+                        let t = &self.tidal[c / LANES];
+                        for k in 0..3 {
+                            pos[k] += f64::from(t.x[3 * r + k][l]);
+                            vel[k] = f64::from(t.y[3 * r + k][l]);
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        }
+        (pos, vel)
+    }
+
     /// Advances every slot's Φ by the Jacobian of one integrator step at its centre's state
     /// *before* the step (`centre`, `velocity`). Blocks are independent: in parallel above
     /// [`PAR_MIN`] slots, each block's update a handful of whole-lane vector operations.

@@ -7,9 +7,11 @@
 //!    breadth, θ, λ) become ready-made clusters, and the tree sees one insertion per cluster
 //!    (§4.3, Fig. 3), not one per particle.
 //! 2. **Dynamics.** One kernel call per cluster centre (§4.4), over SoA lanes.
-//! 3. **Cull.** A vectorised pass over the clusters finds those that may hold a dead member
-//!    (their death bound has passed, or their offset box reaches below the floor); only they
-//!    are scanned, and each death moves one member inside the cluster's block.
+//! 3. **Cull.** A vectorised pass over two numbers a cluster finds those that may hold a dead
+//!    member: their death bound has passed, or their floor test is due
+//!    ([`crate::dynamics::descent`]: not before their lowest member could reach the floor) and
+//!    their offset box reaches below it. Only they are scanned, and each death moves one
+//!    member inside the cluster's block.
 //! 4. **Relocate** (§4.3): see [`crate::tree::relocate`].
 //!
 //! Extraction of absolute positions is on demand: one streaming pass over the clusters'
@@ -24,7 +26,7 @@ use crate::collider::Collider;
 use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK};
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
-use crate::motion::{PhiShape, SplitRule, LANES};
+use crate::motion::{PhiShape, SplitRule};
 use crate::roi::{Aabb, RoiParams};
 use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleId, ParticleInit, ParticleStore};
@@ -364,6 +366,8 @@ impl SlodSim {
         if shape != self.clusters.shape {
             self.clusters.set_shape(&mut self.store, shape);
         }
+        // The floor tests' due times were bounds under the old forces.
+        self.clusters.floor_tests_due_now();
         self.tree.set_reach_cap(merge_cap(&forces));
         self.forces = forces;
         Ok(())

@@ -3,6 +3,7 @@
 //! model's error control. [`crate::system::Simulation::step`] runs them in order.
 
 use super::*;
+use crate::dynamics::descent::Descent;
 
 impl SlodSim {
     /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
@@ -142,102 +143,54 @@ impl SlodSim {
         born
     }
 
-    /// Phase 3, deaths by lifetime or floor. The candidate test is one vectorised pass over the clusters
-    /// (death bound passed, or offset box below the floor); only candidates are scanned, from
-    /// the end of the block, so the member that fills a hole has been tested already. Returns
-    /// the deaths.
+    /// Phase 3, deaths by lifetime or floor. The candidates come from one vectorised pass over
+    /// two numbers a cluster: its death bound, and the time its floor test falls due
+    /// ([`crate::dynamics::descent`]). A cluster whose test is due is tested (its lowest member
+    /// through Φ's height row over the offset box): below the floor it is a candidate, and
+    /// otherwise its next test is set for when its lowest member could first reach the floor.
+    /// Candidates are scanned from the end of the block, so the member that fills a hole has
+    /// been tested already. Returns the deaths.
+    ///
+    /// Testing every cluster's box every step cost 9 ns a cluster on the large fountain and
+    /// 25 ns under the storm's full Φ (most of them hundreds of steps from the floor).
     pub fn cull_phase(&mut self) -> usize {
         if self.clusters.live() == 0 {
             return self.cull_loose(Vec::new());
         }
         let t = self.time as f32;
         let floor = f64::from(self.floor.unwrap_or(f32::NEG_INFINITY));
-        let cl = &self.clusters;
+        let descent = Descent::of(&self.forces);
+        let cl = &mut self.clusters;
         let mut cand = std::mem::take(&mut self.candidates);
         cand.clear();
         let n = cl.slots();
-        // Branch-free over SoA lanes (`|` and `&`, not `||`), into a byte mask; the rare
-        // candidates are then collected.
+        // Branch-free over two f32 columns (`|`, not `||`), into a byte mask.
         let mask = &mut self.cull_mask;
         mask.resize(n, 0);
-        let (cy, by, md) = (&cl.centre[1][..n], &cl.bias[..n], &cl.min_death[..n]);
-        let (lo, hi, age) = (&cl.off_lo[..n], &cl.off_hi[..n], &cl.age[..n]);
-        // The lowest member's height: centre + the smallest of Φ's height row over the
-        // offset box (interval arithmetic; per shape, so rigid clusters pay nothing extra).
-        let phi = &cl.phi;
-        // `if a < b` rather than `f64::min` (whose NaN rule costs a blend): a plain vector
-        // minimum. Offsets and bias are finite.
-        let low_dev = |c: usize, k: usize, coef: f64| {
-            let a = coef * (by[c][k] + f64::from(lo[c][k]));
-            let b = coef * (by[c][k] + f64::from(hi[c][k]));
-            if a < b {
-                a
-            } else {
-                b
-            }
-        };
+        let (md, due) = (&cl.min_death[..n], &cl.cull_due[..n]);
         vectorised(
             #[inline(always)]
-            || match cl.shape {
-                PhiShape::Identity => {
-                    for (c, m) in mask.iter_mut().enumerate() {
-                        let low = cy[c] + by[c][1] + f64::from(lo[c][1]);
-                        *m = u8::from((md[c] <= t) | (low < floor));
-                    }
-                }
-                PhiShape::Drift => {
-                    for (c, m) in mask.iter_mut().enumerate() {
-                        let low = cy[c] + by[c][1] + f64::from(lo[c][1]) + low_dev(c, 4, age[c]);
-                        *m = u8::from((md[c] <= t) | (low < floor));
-                    }
-                }
-                PhiShape::Drag | PhiShape::DragShear => {
-                    // Φ's height row: 1 + x_y on the height offset, P[y,:] on the velocity
-                    // offsets, read lane by lane from Φ's blocks.
-                    let shear = cl.shape == PhiShape::DragShear;
-                    for (c, m) in mask.iter_mut().enumerate() {
-                        let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
-                        let xy = if shear { f64::from(blk.x[1][l]) } else { 0.0 };
-                        let low = cy[c]
-                            + low_dev(c, 1, 1.0 + xy)
-                            + low_dev(c, 3, f64::from(blk.p[3][l]))
-                            + low_dev(c, 4, f64::from(blk.p[4][l]))
-                            + low_dev(c, 5, f64::from(blk.p[5][l]));
-                        *m = u8::from((md[c] <= t) | (low < floor));
-                    }
-                }
-                PhiShape::DragTurbulent => {
-                    // Φ's full height row: X[y,:] on the position offsets (plus the identity's
-                    // 1), P[y,:] on the velocity offsets.
-                    for (c, m) in mask.iter_mut().enumerate() {
-                        let (blk, l) = (&phi.blocks[c / LANES], c % LANES);
-                        let x = &phi.tidal[c / LANES].x;
-                        let low = cy[c]
-                            + low_dev(c, 0, f64::from(x[3][l]))
-                            + low_dev(c, 1, 1.0 + f64::from(x[4][l]))
-                            + low_dev(c, 2, f64::from(x[5][l]))
-                            + low_dev(c, 3, f64::from(blk.p[3][l]))
-                            + low_dev(c, 4, f64::from(blk.p[4][l]))
-                            + low_dev(c, 5, f64::from(blk.p[5][l]));
-                        *m = u8::from((md[c] <= t) | (low < floor));
-                    }
-                }
-                PhiShape::Tidal => {
-                    // Self-gravity has no floor or deaths in the field kernel's sense; the
-                    // general bound keeps the test right should a scene mix them.
-                    for (c, m) in mask.iter_mut().enumerate() {
-                        let low = cl.position_bounds(c as u32).0[1];
-                        *m = u8::from((md[c] <= t) | (low < floor));
-                    }
+            || {
+                for (c, m) in mask.iter_mut().enumerate() {
+                    *m = u8::from((md[c] <= t) | (due[c] <= t));
                 }
             },
         );
-        cand.extend(
-            mask.iter()
-                .enumerate()
-                .filter(|(_, &m)| m != 0)
-                .map(|(c, _)| c as u32),
-        );
+        for c in (0..n).filter(|&c| mask[c] != 0) {
+            if !cl.alive[c] {
+                continue;
+            }
+            if cl.min_death[c] <= t {
+                cand.push(c as u32);
+                continue;
+            }
+            let (low, vlow) = cl.height_bounds(c as u32);
+            if low < floor {
+                cand.push(c as u32);
+            } else {
+                cl.cull_due[c] = t + descent.safe_time(low - floor, vlow) as f32;
+            }
+        }
         let mut deaths = 0;
         let mut dead = Vec::new();
         for (j, &c) in cand.iter().enumerate() {
