@@ -282,6 +282,10 @@ fn auto_mode_measures_both_sides_and_loses_no_particle_through_its_switches() {
     let (clustered, loose) = auto.measured_ns();
     assert!(clustered.unwrap() > 0.0 && loose.unwrap() > 0.0, "{auto:?}");
     assert!(loose_seen, "the probe ran every particle loose");
+    // The lower bound on the loose frame (timed on a sample in cache) is one: under the
+    // probe's measured loose frame, and here (a bandwidth-bound kernel) too low to skip it.
+    let floor = auto.loose_floor_ns().expect("timed during the warm-up");
+    assert!(floor > 0.0 && floor <= loose.unwrap(), "{auto:?}");
     match auto.phase() {
         AutoPhase::Loose => assert_eq!(sim.loose_particles(), sim.particles()),
         AutoPhase::Clustered => assert!(sim.cluster_set().live() > 0),

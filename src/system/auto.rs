@@ -23,6 +23,17 @@
 //!    loose by the probe rejoin the tree at most [`crate::system::field::REHOME_MAX`] a step, so the
 //!    switch back has no spike.
 //!
+//! **No probe where clustering plainly pays.** The probe runs a second of frames at the
+//! baseline's cost: under the storm's turbulent wind, five times the clustered frame, so a
+//! second of dropped frames for a decision the numbers already make. During the warm-up's
+//! measurement the engine also times the particles' kernel on a sample of states that fits in
+//! cache, one thread, and divides by the pool's threads: the loose frame per particle can be
+//! no cheaper than that (a larger array is no faster an element, more threads than the pool
+//! has do not run, and births, deaths and extraction only add). Where the clustered frame
+//! costs at most [`PAY`] of that lower bound, the decision is taken without the probe. Under a
+//! bandwidth-bound kernel (the fountain's, ~1.5 ns a particle at scale and several times less
+//! in cache) the bound is far below the real cost and the probe runs as before.
+//!
 //! The decision is taken once, from the warm-up that [`crate::system::SlodSim::set_auto`]
 //! (or the engine's construction) starts; a governor turns `auto` off. It is global, not per ROI: the phases are timed for the whole step, and
 //! splitting their time among ROIs would need per-ROI counts of every item; a scene whose
@@ -70,6 +81,9 @@ pub struct AutoMode {
     /// The measured frame cost per particle-step, ns: clustered, then loose.
     clustered_ns: Option<f64>,
     loose_ns: Option<f64>,
+    /// The least of the warm-up measurement's lower bounds on the loose frame per
+    /// particle-step, ns (see the module docs).
+    loose_floor_ns: Option<f64>,
 }
 
 impl Default for AutoMode {
@@ -82,6 +96,7 @@ impl Default for AutoMode {
             frames: 0,
             clustered_ns: None,
             loose_ns: None,
+            loose_floor_ns: None,
         }
     }
 }
@@ -98,9 +113,29 @@ impl AutoMode {
     }
 
     /// The measured frame costs per particle-step, ns: clustered and loose (`None` until
-    /// measured).
+    /// measured; the loose one stays `None` when the probe was skipped).
     pub fn measured_ns(&self) -> (Option<f64>, Option<f64>) {
         (self.clustered_ns, self.loose_ns)
+    }
+
+    /// The lower bound on the loose frame per particle-step that the warm-up measured, ns
+    /// (see the module docs).
+    pub fn loose_floor_ns(&self) -> Option<f64> {
+        self.loose_floor_ns
+    }
+
+    /// Is the warm-up measuring the clustered frame this step? The engine then times its
+    /// kernel on a sample and passes the bound to [`AutoMode::observe`].
+    pub fn wants_loose_floor(&self, dt: f64, births: u64, deaths: u64) -> bool {
+        self.phase == AutoPhase::Warmup && self.warmup_measures(self.elapsed + dt, births, deaths)
+    }
+
+    /// Does the warm-up measure a step that ends `elapsed` into it, with `births` and
+    /// `deaths`? Once the population is steady (or the warm-up reaches its limit), and from
+    /// then on until the measurement ends.
+    fn warmup_measures(&self, elapsed: f64, births: u64, deaths: u64) -> bool {
+        let steady = births == 0 || 2 * deaths >= births;
+        self.measured > 0.0 || (elapsed >= WARMUP_S && steady) || elapsed >= WARMUP_MAX_S
     }
 
     /// Starts again from the warm-up (the scene's parameters changed).
@@ -109,7 +144,8 @@ impl AutoMode {
     }
 
     /// Takes one step of `dt` whose frame (step plus extraction) took `frame_ms` with
-    /// `particles` alive, `births` born and `deaths` dead in it; returns true when
+    /// `particles` alive, `births` born and `deaths` dead in it, and `loose_floor_ns`, a lower
+    /// bound on the loose frame per particle-step if one was timed; returns true when
     /// [`AutoMode::loose`] changed.
     pub fn observe(
         &mut self,
@@ -118,16 +154,12 @@ impl AutoMode {
         particles: usize,
         births: u64,
         deaths: u64,
+        loose_floor_ns: Option<f64>,
     ) -> bool {
         let before = self.loose();
         self.elapsed += dt;
         let measuring = match self.phase {
-            AutoPhase::Warmup => {
-                let steady = births == 0 || 2 * deaths >= births;
-                self.measured > 0.0
-                    || (self.elapsed >= WARMUP_S && steady)
-                    || self.elapsed >= WARMUP_MAX_S
-            }
+            AutoPhase::Warmup => self.warmup_measures(self.elapsed, births, deaths),
             // The first frames loose pay for dissolving the clusters.
             AutoPhase::Probe => self.elapsed > PROBE_S - MEASURE_S,
             AutoPhase::Clustered | AutoPhase::Loose => return false,
@@ -139,6 +171,11 @@ impl AutoMode {
         if particles >= MIN_PARTICLES && frame_ms.is_finite() {
             self.sum += frame_ms * 1e6 / particles as f64;
             self.frames += 1;
+            if let (AutoPhase::Warmup, Some(f)) = (self.phase, loose_floor_ns) {
+                if f.is_finite() && f > 0.0 {
+                    self.loose_floor_ns = Some(self.loose_floor_ns.map_or(f, |m| m.min(f)));
+                }
+            }
         }
         if self.measured >= MEASURE_S - 1e-9 {
             if self.frames == 0 {
@@ -151,7 +188,10 @@ impl AutoMode {
             self.phase = match self.phase {
                 AutoPhase::Warmup => {
                     self.clustered_ns = Some(ns);
-                    AutoPhase::Probe
+                    match self.loose_floor_ns {
+                        Some(floor) if ns <= PAY * floor => AutoPhase::Clustered,
+                        _ => AutoPhase::Probe,
+                    }
                 }
                 _ => {
                     self.loose_ns = Some(ns);
@@ -179,7 +219,7 @@ mod tests {
         let n = 10_000;
         for _ in 0..600 {
             let ns = if a.loose() { loose_ns } else { clustered_ns };
-            a.observe(dt, ns * n as f64 * 1e-6, n, 10, 10);
+            a.observe(dt, ns * n as f64 * 1e-6, n, 10, 10, None);
         }
         a
     }
@@ -200,7 +240,7 @@ mod tests {
     fn it_waits_for_particles_before_deciding() {
         let mut a = AutoMode::default();
         for _ in 0..1000 {
-            a.observe(1.0 / 60.0, 0.01, 10, 10, 10);
+            a.observe(1.0 / 60.0, 0.01, 10, 10, 10, None);
         }
         assert_eq!(a.phase(), AutoPhase::Warmup);
         assert_eq!(a.measured_ns(), (None, None));
@@ -212,19 +252,42 @@ mod tests {
         let dt = 1.0 / 60.0;
         // Births and no deaths yet (an emitter filling the scene): 5 s and still warming up.
         for _ in 0..300 {
-            a.observe(dt, 1.0, 10_000, 100, 0);
+            a.observe(dt, 1.0, 10_000, 100, 0, None);
         }
         assert_eq!(a.phase(), AutoPhase::Warmup);
         // Deaths start: half a second of measurement, then the probe.
         for _ in 0..31 {
-            a.observe(dt, 1.0, 10_000, 100, 60);
+            a.observe(dt, 1.0, 10_000, 100, 60, None);
         }
         assert_eq!(a.phase(), AutoPhase::Probe);
         // Never a death: the warm-up ends at its limit.
         let mut b = AutoMode::default();
         for _ in 0..(WARMUP_MAX_S / dt) as usize + 40 {
-            b.observe(dt, 1.0, 10_000, 100, 0);
+            b.observe(dt, 1.0, 10_000, 100, 0, None);
         }
         assert_eq!(b.phase(), AutoPhase::Probe);
+    }
+
+    #[test]
+    fn the_probe_is_skipped_only_below_the_loose_floor() {
+        let dt = 1.0 / 60.0;
+        let n = 10_000;
+        // Clustered 1 ns against a loose floor of 4 ns: clustered, and the probe never ran.
+        let mut a = AutoMode::default();
+        for _ in 0..200 {
+            assert!(!a.loose());
+            a.observe(dt, 1.0 * n as f64 * 1e-6, n, 10, 10, Some(4.0));
+        }
+        assert_eq!(a.phase(), AutoPhase::Clustered);
+        assert_eq!(a.measured_ns().1, None);
+        assert_eq!(a.loose_floor_ns(), Some(4.0));
+        // A floor under the clustered cost proves nothing: the probe runs and decides.
+        let mut b = AutoMode::default();
+        for _ in 0..200 {
+            let ns = if b.loose() { 3.0 } else { 1.0 };
+            b.observe(dt, ns * n as f64 * 1e-6, n, 10, 10, Some(0.5));
+        }
+        assert_eq!(b.phase(), AutoPhase::Clustered);
+        assert_eq!(b.measured_ns().1, Some(3.0));
     }
 }

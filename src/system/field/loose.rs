@@ -120,6 +120,34 @@ impl SlodSim {
         moved
     }
 
+    /// A lower bound on the loose frame per particle-step, ns, for `auto` mode's decision
+    /// without a probe ([`crate::system::auto`]): the particles' kernel timed on
+    /// [`LOOSE_FLOOR_SAMPLE`] states copied from the cluster centres (states of this scene,
+    /// repeated if there are fewer slots; the kernel's cost does not depend on them), in cache
+    /// and on one thread, divided by the pool's threads. A fixed sample size keeps the clock's
+    /// own cost (tens of ns) a negligible part of the figure. `None` without clusters.
+    pub(super) fn loose_floor_ns(&mut self) -> Option<f64> {
+        let cl = &self.clusters;
+        let slots = cl.slots();
+        if slots == 0 {
+            return None;
+        }
+        let n = LOOSE_FLOOR_SAMPLE;
+        let s = &mut self.floor_sample;
+        for a in 0..3 {
+            s[a].clear();
+            s[a].extend((0..n).map(|i| cl.centre[a][i % slots] as f32));
+            s[3 + a].clear();
+            s[3 + a].extend((0..n).map(|i| cl.velocity[a][i % slots] as f32));
+        }
+        let kernel = self.forces.kernel_at::<f32>(self.time);
+        let [px, py, pz, vx, vy, vz] = s;
+        let t0 = Instant::now();
+        kernel.advance_all(self.forces.shape(), [px, py, pz, vx, vy, vz], self.dt);
+        let ns = t0.elapsed().as_secs_f64() * 1e9 / n as f64;
+        Some(ns / rayon::current_num_threads() as f64)
+    }
+
     /// Removes the loose particles the dynamics found dead, and reports `dead` (the ids of
     /// clustered members that died, when they are recorded) with them. Returns the loose
     /// deaths.

@@ -101,6 +101,9 @@ pub struct SlodSim {
     /// Scratch of the cull: per member of one cluster, dead or not.
     #[serde(skip)]
     cull_flags: Vec<u8>,
+    /// Scratch of `auto` mode's lower bound on the loose frame (`SlodSim::loose_floor_ns`).
+    #[serde(skip)]
+    floor_sample: [Vec<f32>; 6],
     colliders: Vec<Collider>,
     collisions: usize,
     #[serde(skip)]
@@ -115,6 +118,11 @@ pub struct SlodSim {
     /// `auto` mode ([`crate::system::auto`]), on unless [`SlodSim::set_auto`] turned it off.
     auto: Option<AutoMode>,
 }
+
+/// States `auto` mode's lower bound on the loose frame times the kernel on
+/// ([`crate::system::auto`], "No probe where clustering plainly pays"): 96 KiB, in L2 on any
+/// machine.
+pub const LOOSE_FLOOR_SAMPLE: usize = 4096;
 
 /// Most loose particles that rejoin the SLOD-tree in one step: an insertion costs a few
 /// hundred ns, so this bounds the spike when a whole population's ROI starts clustering
@@ -153,6 +161,7 @@ impl SlodSim {
             candidates: Vec::new(),
             cull_mask: Vec::new(),
             cull_flags: Vec::new(),
+            floor_sample: Default::default(),
             colliders: scene.colliders.clone(),
             collisions: 0,
             events: None,

@@ -43,11 +43,18 @@ impl Simulation for SlodSim {
             bodies: (self.clusters.live() + self.loose.len()) as u64,
             interactions: 0,
         };
-        if let Some(auto) = self.auto.as_mut() {
+        if let Some(dt) = self.auto.as_ref().map(|_| f64::from(self.dt)) {
+            // The frame is taken before the sample is timed: the sample is not in it.
             let frame = self.last.total() + self.buffers.take_extract_ms();
             let n = self.store.len() + self.loose.len();
             let (b, d) = (births as u64, deaths as u64);
-            if auto.observe(f64::from(self.dt), frame, n, b, d) {
+            let wants = self
+                .auto
+                .as_ref()
+                .is_some_and(|a| a.wants_loose_floor(dt, b, d));
+            let floor = if wants { self.loose_floor_ns() } else { None };
+            let auto = self.auto.as_mut().expect("auto is on");
+            if auto.observe(dt, frame, n, b, d, floor) {
                 self.refresh_loose();
             }
         }
