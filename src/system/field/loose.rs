@@ -122,17 +122,19 @@ impl SlodSim {
 
     /// A lower bound on the loose frame per particle-step, ns, for `auto` mode's decision
     /// without a probe ([`crate::system::auto`]): the particles' kernel timed on
-    /// [`LOOSE_FLOOR_SAMPLE`] states copied from the cluster centres (states of this scene,
-    /// repeated if there are fewer slots; the kernel's cost does not depend on them), in cache
-    /// and on one thread, divided by the pool's threads. A fixed sample size keeps the clock's
-    /// own cost (tens of ns) a negligible part of the figure. `None` without clusters.
+    /// as many states as there are cluster slots, from 1,024 (repeated) to
+    /// [`LOOSE_FLOOR_SAMPLE`], copied from the cluster centres (states of this scene; the
+    /// kernel's cost does not depend on them), in cache and on one thread, divided by the
+    /// pool's threads. At least 1,024 keeps the clock's own cost (tens of ns) a few hundredths
+    /// of a ns a state; at most 4,096 keeps the sample's cost at the paper scale's a few
+    /// hundredths of its frames. `None` without clusters.
     pub(super) fn loose_floor_ns(&mut self) -> Option<f64> {
         let cl = &self.clusters;
         let slots = cl.slots();
         if slots == 0 {
             return None;
         }
-        let n = LOOSE_FLOOR_SAMPLE;
+        let n = slots.clamp(1024, LOOSE_FLOOR_SAMPLE);
         let s = &mut self.floor_sample;
         for a in 0..3 {
             s[a].clear();
