@@ -363,9 +363,11 @@ impl Emitter {
         let inv_n = 1.0 / n as f32;
         let [px, py, pz] = &mut out.pos;
         let [vx, vy, vz] = &mut out.vel;
-        let (px, py, pz) = (&mut px[at..], &mut py[at..], &mut pz[at..]);
-        let (vx, vy, vz) = (&mut vx[at..], &mut vy[at..], &mut vz[at..]);
-        let (mass, death) = (&mut out.mass[at..], &mut out.death[at..]);
+        // Exactly `n` long, so that the loop below has no bounds checks (which kept it scalar).
+        let r = at..at + n;
+        let (px, py, pz) = (&mut px[r.clone()], &mut py[r.clone()], &mut pz[r.clone()]);
+        let (vx, vy, vz) = (&mut vx[r.clone()], &mut vy[r.clone()], &mut vz[r.clone()]);
+        let (mass, death) = (&mut out.mass[r.clone()], &mut out.death[r]);
         // Births over a volume: particle i's point of the step's piece of the curve.
         let curve = self.volume.map(|v| {
             let (axes, bits) = v.levels();
@@ -373,36 +375,101 @@ impl Emitter {
             self.sweep_step = self.sweep_step.wrapping_add(1);
             (v, axes, bits, piece)
         });
-        // One particle per iteration, no loop-carried state: this body vectorises.
+        let draw = Draw {
+            seed,
+            serial,
+            cos_max,
+            speed,
+            speed_jitter: sj,
+            life,
+            life_jitter: lj,
+            dt,
+            inv_n,
+            end,
+            mass: m,
+            axes: [d, u, w],
+        };
+        let out = [px, py, pz, vx, vy, vz, mass, death];
+        // Two loops, not one with a branch: the curve's bit loop inside the body made the
+        // particle loop an outer loop, which LLVM does not vectorise (measured: 27 ns a
+        // particle with a point emitter, either way).
+        match curve {
+            None => crate::dynamics::vectorised(
+                #[inline(always)]
+                move || draw.fill(out, |_, _| p0),
+            ),
+            Some((vol, axes, bits, piece)) => crate::dynamics::vectorised(
+                #[inline(always)]
+                move || {
+                    draw.fill(out, |i, k| {
+                        let along = (piece as f32 + (i as f32 + uniform(seed, k, 5)) * inv_n)
+                            / vol.sweep as f32;
+                        p0 + curve_point(&vol, &axes, &bits, along)
+                    })
+                },
+            ),
+        }
+    }
+}
+
+/// What one emission's particles are drawn from ([`Emitter::emit`]): the random stream, the
+/// cone of directions (its axis and two orthonormal vectors), speeds, lifetimes and the step.
+#[derive(Clone, Copy)]
+struct Draw {
+    seed: u32,
+    serial: u32,
+    cos_max: f32,
+    speed: f32,
+    speed_jitter: f32,
+    life: f32,
+    life_jitter: f32,
+    dt: f32,
+    inv_n: f32,
+    end: f64,
+    mass: f32,
+    axes: [Vec3; 3],
+}
+
+impl Draw {
+    /// Writes particle `i` of the emission into `out` (positions, velocities, mass, death
+    /// time, each exactly the emission's length), born at `birth(i, k)` with `k` its draw
+    /// number. One particle per iteration, no loop-carried state: the body vectorises (in
+    /// 256-bit lanes where the CPU has AVX2; the same IEEE operations, so the same bits).
+    #[inline(always)]
+    fn fill(self, out: [&mut [f32]; 8], birth: impl Fn(usize, u32) -> Vec3) {
+        let [px, py, pz, vx, vy, vz, mass, death] = out;
+        let n = px.len();
+        let (py, pz, vx, vy, vz) = (
+            &mut py[..n],
+            &mut pz[..n],
+            &mut vx[..n],
+            &mut vy[..n],
+            &mut vz[..n],
+        );
+        let (mass, death) = (&mut mass[..n], &mut death[..n]);
+        let [d, u, w] = self.axes;
+        let seed = self.seed;
         for i in 0..n {
-            let k = serial.wrapping_add(i as u32);
+            let k = self.serial.wrapping_add(i as u32);
             // Uniform on the spherical cap: cos of the polar angle uniform in [cos_max, 1].
-            let cos_a = 1.0 - uniform(seed, k, 0) * (1.0 - cos_max);
+            let cos_a = 1.0 - uniform(seed, k, 0) * (1.0 - self.cos_max);
             let sin_a = (1.0 - cos_a * cos_a).max(0.0).sqrt();
             let (s_phi, c_phi) = sin_cos_turns(uniform(seed, k, 1));
-            let v = speed * (1.0 + sj * (2.0 * uniform(seed, k, 2) - 1.0));
-            let l = life * (1.0 + lj * (2.0 * uniform(seed, k, 3) - 1.0));
+            let v = self.speed * (1.0 + self.speed_jitter * (2.0 * uniform(seed, k, 2) - 1.0));
+            let l = self.life * (1.0 + self.life_jitter * (2.0 * uniform(seed, k, 3) - 1.0));
             // Stratified age: the first particle is the oldest.
-            let age = dt * (1.0 - (i as f32 + uniform(seed, k, 4)) * inv_n);
+            let age = self.dt * (1.0 - (i as f32 + uniform(seed, k, 4)) * self.inv_n);
             let dir = d * cos_a + (u * c_phi + w * s_phi) * sin_a;
             let vel = dir * v;
-            let birth = match &curve {
-                None => p0,
-                Some((vol, axes, bits, piece)) => {
-                    let along = (*piece as f32 + (i as f32 + uniform(seed, k, 5)) * inv_n)
-                        / vol.sweep as f32;
-                    p0 + curve_point(vol, axes, bits, along)
-                }
-            };
-            let pos = birth + vel * age;
+            let pos = birth(i, k) + vel * age;
             px[i] = pos.x;
             py[i] = pos.y;
             pz[i] = pos.z;
             vx[i] = vel.x;
             vy[i] = vel.y;
             vz[i] = vel.z;
-            mass[i] = m;
-            death[i] = (end - f64::from(age) + f64::from(l)) as f32;
+            mass[i] = self.mass;
+            death[i] = (self.end - f64::from(age) + f64::from(l)) as f32;
         }
     }
 }
