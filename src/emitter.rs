@@ -398,16 +398,38 @@ impl Emitter {
                 #[inline(always)]
                 move || draw.fill(out, |_, _| p0),
             ),
-            Some((vol, axes, bits, piece)) => crate::dynamics::vectorised(
-                #[inline(always)]
-                move || {
-                    draw.fill(out, |i, k| {
-                        let along = (piece as f32 + (i as f32 + uniform(seed, k, 5)) * inv_n)
-                            / vol.sweep as f32;
-                        p0 + curve_point(&vol, &axes, &bits, along)
-                    })
-                },
-            ),
+            Some((vol, axes, bits, piece)) => {
+                // The curve's cells first, level by level over all the births (the bit loop
+                // outermost, so each inner loop is one vectorised pass), then the particles.
+                let mut cells = [vec![0u32; n], vec![0u32; n], vec![0u32; n]];
+                crate::dynamics::vectorised(
+                    #[inline(always)]
+                    || {
+                        let along = |i: usize| {
+                            let k = serial.wrapping_add(i as u32);
+                            (piece as f32 + (i as f32 + uniform(seed, k, 5)) * inv_n)
+                                / vol.sweep as f32
+                        };
+                        curve_cells(&axes, along, &mut cells);
+                    },
+                );
+                let h = vol.half_extent.to_array();
+                let scale = bits.map(|b| (1u64 << b) as f32);
+                let [cx, cy, cz] = &cells;
+                crate::dynamics::vectorised(
+                    #[inline(always)]
+                    move || {
+                        draw.fill(out, |i, _| {
+                            let c = [cx[i], cy[i], cz[i]];
+                            // The cell's centre, relative to the volume's centre.
+                            let at: [f32; 3] = std::array::from_fn(|a| {
+                                h[a] * (2.0 * (c[a] as f32 + 0.5) / scale[a] - 1.0)
+                            });
+                            p0 + Vec3::from_array(at)
+                        })
+                    },
+                );
+            }
         }
     }
 }
@@ -474,33 +496,29 @@ impl Draw {
     }
 }
 
-/// The point at fraction `along` (in `[0, 1)`) of the k-d curve through `vol` (axes per
-/// level `axes`, levels per axis `bits`), relative to the volume's centre: the cell the
-/// curve's `⌊along·2³⁰⌋`-th step is in, at its centre. Branch-free bit arithmetic (selects on
-/// the level's axis), so the emission loop stays vectorised.
+/// The cells of the k-d curve through a volume (axes per level `axes`) at the fractions
+/// `along(i)` (in `[0, 1)`) of its length, one per entry of `cells` (per axis: the cell's index
+/// along it): the cell the curve's `⌊along·2³⁰⌋`-th step is in. The index's bits go to their
+/// levels' axes, one level at a time over every entry, so each pass is a vectorised loop.
 #[inline(always)]
-fn curve_point(
-    vol: &EmissionVolume,
-    axes: &[u8; CURVE_LEVELS],
-    bits: &[u32; 3],
-    along: f32,
-) -> Vec3 {
-    let index = ((along.clamp(0.0, 1.0) * (1u32 << CURVE_LEVELS) as f32) as u32)
-        .min((1u32 << CURVE_LEVELS) - 1);
-    let mut c = [0u32; 3];
+fn curve_cells(axes: &[u8; CURVE_LEVELS], along: impl Fn(usize) -> f32, cells: &mut [Vec<u32>; 3]) {
+    let n = cells[0].len();
+    let index: Vec<u32> = (0..n)
+        .map(|i| {
+            ((along(i).clamp(0.0, 1.0) * (1u32 << CURVE_LEVELS) as f32) as u32)
+                .min((1u32 << CURVE_LEVELS) - 1)
+        })
+        .collect();
     for (level, &axis) in axes.iter().enumerate() {
-        let bit = (index >> (CURVE_LEVELS - 1 - level)) & 1;
-        for (a, ca) in c.iter_mut().enumerate() {
-            let on = u32::from(axis as usize == a);
-            *ca = (*ca << on) | (bit & on);
+        // Levels past the curve's last carry the axis 3: no cell's index takes their bit.
+        let Some(c) = cells.get_mut(axis as usize) else {
+            continue;
+        };
+        let shift = CURVE_LEVELS - 1 - level;
+        for (ci, &x) in c[..n].iter_mut().zip(&index) {
+            *ci = (*ci << 1) | ((x >> shift) & 1);
         }
     }
-    let h = vol.half_extent.to_array();
-    let at: [f32; 3] = std::array::from_fn(|a| {
-        let cells = (1u64 << bits[a]) as f32;
-        h[a] * (2.0 * (c[a] as f32 + 0.5) / cells - 1.0)
-    });
-    Vec3::from_array(at)
 }
 
 /// A uniform draw in `[0, 1)`: draw `d` of particle `k` of the stream `seed`. A counter-based
