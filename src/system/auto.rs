@@ -11,8 +11,8 @@
 //! 1. **Warm-up** (at least [`WARMUP_S`] simulated seconds, and until the population is
 //!    steady: deaths are at least half the births, or nothing is born; at most
 //!    [`WARMUP_MAX_S`]): the ROIs cluster as configured, and the frame (step plus the
-//!    extractions since the last step) per live particle is averaged over the next
-//!    [`MEASURE_S`]. Deaths must be in it: they are the clustered model's dearest item
+//!    extractions since the last step) per live particle is measured over the next
+//!    [`MEASURE_S`]: the least mean of its windows of [`WINDOW_FRAMES`] frames. Deaths must be in it: they are the clustered model's dearest item
 //!    (a death is tested through its cluster's frame), and an emitter's particles all live
 //!    about as long, so before their lifetime the clustered side looks cheaper than it is.
 //! 2. **Probe** ([`PROBE_S`]): every ROI keeps its particles loose, stepped by the baseline's
@@ -50,6 +50,14 @@ pub const PROBE_S: f64 = 1.0;
 pub const MEASURE_S: f64 = 0.5;
 /// Clustering must cost at most this fraction of the loose frame per particle.
 pub const PAY: f64 = 0.9;
+/// Frames in one window of a measurement. A measurement's figure is its least window mean: a
+/// slow stretch of the machine (another tenant, a migration) that covers a window is left out
+/// instead of deciding, while every window still holds each periodic cost once (the top-down
+/// pass runs every 10th step by default, so any 10 consecutive frames hold one). Measured on
+/// the demo: one probe's mean over a slow half second kept the paper fountain clustered at
+/// 0.38× no-SLOD.
+pub const WINDOW_FRAMES: u32 = 10;
+
 /// Fewest live particles for a measurement frame to count (below it both sides are a few
 /// microseconds of fixed cost).
 pub const MIN_PARTICLES: usize = 256;
@@ -75,9 +83,13 @@ pub struct AutoMode {
     elapsed: f64,
     /// Simulated time the current measurement has run (it starts once the phase allows).
     measured: f64,
-    /// Sums of frame ms per particle, and frames summed, over the current measurement.
+    /// Sum of frame ns per particle, and frames summed, over the current window of the
+    /// measurement ([`WINDOW_FRAMES`]).
     sum: f64,
     frames: u32,
+    /// The least window mean of the current measurement, and the windows completed.
+    best: f64,
+    windows: u32,
     /// The measured frame cost per particle-step, ns: clustered, then loose.
     clustered_ns: Option<f64>,
     loose_ns: Option<f64>,
@@ -94,6 +106,8 @@ impl Default for AutoMode {
             measured: 0.0,
             sum: 0.0,
             frames: 0,
+            best: f64::INFINITY,
+            windows: 0,
             clustered_ns: None,
             loose_ns: None,
             loose_floor_ns: None,
@@ -171,6 +185,10 @@ impl AutoMode {
         if particles >= MIN_PARTICLES && frame_ms.is_finite() {
             self.sum += frame_ms * 1e6 / particles as f64;
             self.frames += 1;
+            if self.frames == WINDOW_FRAMES {
+                self.best = self.best.min(self.sum / f64::from(self.frames));
+                (self.sum, self.frames, self.windows) = (0.0, 0, self.windows + 1);
+            }
             if let (AutoPhase::Warmup, Some(f)) = (self.phase, loose_floor_ns) {
                 if f.is_finite() && f > 0.0 {
                     self.loose_floor_ns = Some(self.loose_floor_ns.map_or(f, |m| m.min(f)));
@@ -178,13 +196,18 @@ impl AutoMode {
             }
         }
         if self.measured >= MEASURE_S - 1e-9 {
-            if self.frames == 0 {
-                // Too few particles to tell yet: measure again over the next window.
-                self.measured = 0.0;
-                return false;
-            }
-            let ns = self.sum / f64::from(self.frames);
+            let ns = match (self.windows, self.frames) {
+                (0, 0) => {
+                    // Too few particles to tell yet: measure again over the next window.
+                    self.measured = 0.0;
+                    return false;
+                }
+                // Fewer frames than a window (a long step): their mean.
+                (0, f) => self.sum / f64::from(f),
+                _ => self.best,
+            };
             (self.sum, self.frames, self.elapsed, self.measured) = (0.0, 0, 0.0, 0.0);
+            (self.best, self.windows) = (f64::INFINITY, 0);
             self.phase = match self.phase {
                 AutoPhase::Warmup => {
                     self.clustered_ns = Some(ns);
@@ -289,5 +312,32 @@ mod tests {
         }
         assert_eq!(b.phase(), AutoPhase::Clustered);
         assert_eq!(b.measured_ns().1, Some(3.0));
+    }
+
+    #[test]
+    fn a_slow_window_of_the_probe_does_not_decide() {
+        // Clustered 6 ns against loose 2 ns (the paper fountain), but one window of the probe's
+        // measurement runs 10 times slow (its mean over the measurement would be 8 ns, and
+        // clustered would win): the least window mean still says loose.
+        let dt = 1.0 / 60.0;
+        let n = 10_000;
+        let mut a = AutoMode::default();
+        let mut probe_frames = 0;
+        for _ in 0..300 {
+            let ns = if a.loose() {
+                probe_frames += 1;
+                // The measured half of the probe starts at its 31st frame.
+                if (31..41).contains(&probe_frames) {
+                    20.0
+                } else {
+                    2.0
+                }
+            } else {
+                6.0
+            };
+            a.observe(dt, ns * n as f64 * 1e-6, n, 10, 10, None);
+        }
+        assert_eq!(a.phase(), AutoPhase::Loose, "{a:?}");
+        assert!((a.measured_ns().1.unwrap() - 2.0).abs() < 1e-9);
     }
 }
