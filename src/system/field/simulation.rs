@@ -43,19 +43,17 @@ impl Simulation for SlodSim {
             bodies: (self.clusters.live() + self.loose.len()) as u64,
             interactions: 0,
         };
-        if let Some(dt) = self.auto.as_ref().map(|_| f64::from(self.dt)) {
+        let dt = f64::from(self.dt);
+        let (b, d) = (births as u64, deaths as u64);
+        if let Some(wants) = self.auto.as_ref().map(|a| a.wants_loose_floor(dt, b, d)) {
             // The frame is taken before the sample is timed: the sample is not in it.
             let frame = self.last.total() + self.buffers.take_extract_ms();
             let n = self.store.len() + self.loose.len();
-            let (b, d) = (births as u64, deaths as u64);
-            let wants = self
-                .auto
-                .as_ref()
-                .is_some_and(|a| a.wants_loose_floor(dt, b, d));
             let floor = if wants { self.loose_floor_ns() } else { None };
-            let auto = self.auto.as_mut().expect("auto is on");
-            if auto.observe(dt, frame, n, b, d, floor) {
-                self.refresh_loose();
+            if let Some(auto) = self.auto.as_mut() {
+                if auto.observe(dt, frame, n, b, d, floor) {
+                    self.refresh_loose();
+                }
             }
         }
         let splits = self.tree.stats.splits - splits_before;
