@@ -47,7 +47,16 @@ impl SlodTree {
         top_down: bool,
     ) -> usize {
         let before = self.stats.relocations;
-        if self.physical {
+        // Mass bands alone do not need the per-cluster test without the top-down pass: a
+        // cluster's mean mass changes only when its members do, and every membership change
+        // places it again, so between those only its cell can change (the N-body engine's
+        // bands over all space: 10k singletons cost 0.23-0.27 ms a step that way).
+        let bands_only = !top_down
+            && self
+                .rois
+                .iter()
+                .all(|t| t.roi.axes.is_empty() && !matches!(t.roi.region, Region::Cone { .. }));
+        if self.physical && !bands_only {
             self.relocate_general(clusters, store, top_down);
         } else {
             // The top-down pass (§4.3) asks of each cluster whether a bounded ROI of higher
@@ -80,7 +89,13 @@ impl SlodTree {
                     self.detach(clusters, c);
                     self.reinsert(clusters, store, c);
                 } else if !in_cell(clusters, c) {
-                    self.relocate(clusters, store, c, p, 0.0, 0.0);
+                    // A mass band takes the cluster by its mean mass (no speed bins here).
+                    let mm = if self.physical {
+                        clusters.mean_mass(c)
+                    } else {
+                        0.0
+                    };
+                    self.relocate(clusters, store, c, p, 0.0, mm);
                 }
             }
             self.movers = movers;
