@@ -50,31 +50,29 @@ impl Clusters {
     /// [`Clusters::position_bounds`]), plus the centre's.
     pub fn height_bounds(&self, c: u32) -> (f64, f64) {
         let i = c as usize;
-        let b = self.bias[i];
+        let (lo, hi) = self.deviation_box(c);
         let (height, climb) = self.phi.axis_rows(self.shape, i, self.age[i], 1);
-        let low = |row: [f64; 6]| -> f64 {
-            (0..6)
-                .map(|j| {
-                    let (l, h) = (
-                        b[j] + f64::from(self.off_lo[i][j]),
-                        b[j] + f64::from(self.off_hi[i][j]),
-                    );
-                    (row[j] * l).min(row[j] * h)
-                })
-                .sum()
-        };
         (
-            self.centre[1][i] + low(height),
-            self.velocity[1][i] + low(climb),
+            self.centre[1][i] + row_range(height, lo, hi).0,
+            self.velocity[1][i] + row_range(climb, lo, hi).0,
+        )
+    }
+
+    /// The box of `c`'s members' deviations at the last rebase (bias plus offset box): Φ maps
+    /// it to their deviations now.
+    #[inline]
+    fn deviation_box(&self, c: u32) -> ([f64; 6], [f64; 6]) {
+        let i = c as usize;
+        let b = self.bias[i];
+        (
+            std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j])),
+            std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j])),
         )
     }
 
     /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
     pub fn position_bounds(&self, c: u32) -> ([f64; 3], [f64; 3]) {
-        let i = c as usize;
-        let b = self.bias[i];
-        let lo: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j]));
-        let hi: [f64; 6] = std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j]));
+        let (lo, hi) = self.deviation_box(c);
         let (lo, hi) = if self.shape == PhiShape::Identity {
             ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
         } else {

@@ -32,7 +32,7 @@ mod frames;
 mod membership;
 mod storage;
 
-use crate::motion::{Phi, PhiShape, PhiStore};
+use crate::motion::{row_range, Phi, PhiShape, PhiStore};
 use crate::store::{ParticleStore, NONE};
 use std::ops::Range;
 

@@ -54,7 +54,7 @@ mod phi;
 mod store;
 
 pub use lanes::LANES;
-pub use phi::Phi;
+pub use phi::{row_range, Phi};
 pub use store::{PhiBlock, PhiStore, TidalBlock, WindJacobianBlock};
 
 use crate::dynamics::field::FieldForces;

@@ -90,13 +90,21 @@ impl Phi {
         let mut out_lo = [0.0; 3];
         let mut out_hi = [0.0; 3];
         for r in 0..3 {
-            let row = self.row(r);
-            for j in 0..6 {
-                let (a, b) = (row[j] * lo[j], row[j] * hi[j]);
-                out_lo[r] += a.min(b);
-                out_hi[r] += a.max(b);
-            }
+            (out_lo[r], out_hi[r]) = row_range(self.row(r), lo, hi);
         }
         (out_lo, out_hi)
     }
+}
+
+/// The smallest and largest of `row · δ` over the box `lo ≤ δ ≤ hi` (interval arithmetic,
+/// exact for a box: the row is linear, so its extremes are at corners chosen per term).
+#[inline]
+pub fn row_range(row: [f64; 6], lo: [f64; 6], hi: [f64; 6]) -> (f64, f64) {
+    let (mut low, mut high) = (0.0, 0.0);
+    for j in 0..6 {
+        let (a, b) = (row[j] * lo[j], row[j] * hi[j]);
+        low += a.min(b);
+        high += a.max(b);
+    }
+    (low, high)
 }
