@@ -19,6 +19,9 @@ impl Clusters {
     ) {
         let phi = self.phi_of(c);
         let i = c as usize;
+        // New velocities: the bounds the due times were taken under no longer hold.
+        self.cull_due[i] = f32::NEG_INFINITY;
+        self.collide_due[i] = f32::NEG_INFINITY;
         for s in self.members(c) {
             let v = dv(s);
             for a in 0..3 {
@@ -35,12 +38,13 @@ impl Clusters {
         }
     }
 
-    /// Makes every live cluster's floor test due at once (the forces its due time was bounded
-    /// under have changed).
-    pub(crate) fn floor_tests_due_now(&mut self) {
-        for (due, &alive) in self.cull_due.iter_mut().zip(&self.alive) {
+    /// Makes every live cluster's floor and collider tests due at once (the forces their due
+    /// times were bounded under have changed).
+    pub(crate) fn bound_tests_due_now(&mut self) {
+        for (i, &alive) in self.alive.iter().enumerate() {
             if alive {
-                *due = f32::NEG_INFINITY;
+                self.cull_due[i] = f32::NEG_INFINITY;
+                self.collide_due[i] = f32::NEG_INFINITY;
             }
         }
     }
@@ -68,6 +72,25 @@ impl Clusters {
             std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j])),
             std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j])),
         )
+    }
+
+    /// Absolute bounds of `c`'s members' positions and velocities now (from the offset box,
+    /// through Φ's six rows): `((position lo, hi), (velocity lo, hi))`.
+    pub fn state_bounds(&self, c: u32) -> StateBounds {
+        let (lo, hi) = self.deviation_box(c);
+        let phi = self.phi_once(c);
+        let (c3, v3) = (self.centre_of(c), self.velocity_of(c));
+        let range = |r: usize| match &phi {
+            Some(phi) => row_range(phi.row(r), lo, hi),
+            None => (lo[r], hi[r]),
+        };
+        let mut out = (([0.0; 3], [0.0; 3]), ([0.0; 3], [0.0; 3]));
+        for a in 0..3 {
+            let (p, v) = (range(a), range(3 + a));
+            (out.0 .0[a], out.0 .1[a]) = (c3[a] + p.0, c3[a] + p.1);
+            (out.1 .0[a], out.1 .1[a]) = (v3[a] + v.0, v3[a] + v.1);
+        }
+        out
     }
 
     /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).

@@ -59,6 +59,7 @@ impl Clusters {
         self.mass[i] += f64::from(m.mass);
         self.min_death[i] = self.min_death[i].min(m.death);
         self.cull_due[i] = f32::NEG_INFINITY;
+        self.collide_due[i] = f32::NEG_INFINITY;
         self.count[i] += 1;
     }
 
@@ -151,6 +152,7 @@ impl Clusters {
         self.mass[k] += mg;
         self.min_death[k] = self.min_death[k].min(self.min_death[g]);
         self.cull_due[k] = f32::NEG_INFINITY;
+        self.collide_due[k] = f32::NEG_INFINITY;
         self.release(gone);
     }
 
@@ -285,6 +287,7 @@ impl Clusters {
         self.off_hi[i] = hi;
         self.min_death[i] = min_death;
         self.cull_due[i] = f32::NEG_INFINITY;
+        self.collide_due[i] = f32::NEG_INFINITY;
         c
     }
 }

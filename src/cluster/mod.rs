@@ -74,6 +74,10 @@ fn class_for(n: usize) -> u8 {
     n.max(1).next_power_of_two().trailing_zeros() as u8
 }
 
+/// Bounds of a cluster's members' absolute states: `((position lo, hi), (velocity lo, hi))`
+/// ([`Clusters::state_bounds`]).
+pub type StateBounds = (([f64; 3], [f64; 3]), ([f64; 3], [f64; 3]));
+
 /// All clusters, structure of arrays.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct Clusters {
@@ -116,6 +120,9 @@ pub struct Clusters {
     /// ([`crate::dynamics::descent`]): `-inf` (now) once members join, `+inf` for free slots;
     /// losing members leaves it valid.
     pub(crate) cull_due: Vec<f32>,
+    /// The time from which the collision phase must test the cluster against the colliders
+    /// again ([`crate::dynamics::descent::Approach`]), set as `cull_due` is.
+    pub(crate) collide_due: Vec<f32>,
     /// Lower corner of the grid cell the cluster was placed in, per axis (`-inf` for free
     /// slots): the relocation test is `cell_lo <= centre < cell_hi`, one vectorised pass.
     pub(crate) cell_lo: [Vec<f32>; 3],

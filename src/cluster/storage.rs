@@ -10,6 +10,7 @@ impl Clusters {
         if let Some(c) = self.free.pop() {
             self.alive[c as usize] = true;
             self.cull_due[c as usize] = f32::NEG_INFINITY;
+            self.collide_due[c as usize] = f32::NEG_INFINITY;
             return c;
         }
         let c = self.alive.len() as u32;
@@ -34,6 +35,7 @@ impl Clusters {
         self.age.push(0.0);
         self.min_death.push(f32::INFINITY);
         self.cull_due.push(f32::NEG_INFINITY);
+        self.collide_due.push(f32::NEG_INFINITY);
         c
     }
 
@@ -88,6 +90,7 @@ impl Clusters {
         self.bias[i] = [0.0; 6];
         self.mass[i] = 0.0;
         self.cull_due[i] = f32::INFINITY;
+        self.collide_due[i] = f32::INFINITY;
         self.node[i] = NONE;
         self.live -= 1;
         self.free.push(c);

@@ -32,6 +32,8 @@
 //! ```
 
 use crate::dynamics::field::FieldForces;
+use crate::roi::Aabb;
+use glam::Vec3;
 
 /// The fraction of the bound's time the cull waits.
 pub const SAFETY: f64 = 0.8;
@@ -58,23 +60,29 @@ pub struct Descent {
 }
 
 impl Descent {
-    /// The bounds under `forces`.
+    /// The bounds under `forces` toward the floor (straight down).
     pub fn of(forces: &FieldForces) -> Self {
+        Self::toward(forces, Vec3::NEG_Y)
+    }
+
+    /// The bounds under `forces` along the unit direction `n`: "down" in the module docs is
+    /// `n` (the arguments hold along any direction, drag being isotropic).
+    pub fn toward(forces: &FieldForces, n: Vec3) -> Self {
+        let along = |v: Vec3| f64::from(v.dot(n));
         let drag = f64::from(forces.drag.unwrap_or(0.0).max(0.0));
         let mut air_down = 0.0;
         if let Some(w) = forces.wind {
-            air_down = if w.shear.y != 0.0 {
+            air_down = if w.shear.dot(n) != 0.0 {
                 f64::INFINITY
             } else {
-                f64::from((-w.base.y).max(0.0))
+                along(w.base).max(0.0)
             };
         }
         if let Some(t) = forces.turbulence {
-            air_down +=
-                f64::from((-t.mean.y).max(0.0)) + GUST_BOUND_NORM * f64::from(t.amplitude.max(0.0));
+            air_down += along(t.mean).max(0.0) + GUST_BOUND_NORM * f64::from(t.amplitude.max(0.0));
         }
         Descent {
-            fall: f64::from((-forces.gravity.y).max(0.0)),
+            fall: along(forces.gravity).max(0.0),
             drag,
             air_down,
         }
@@ -119,6 +127,50 @@ impl Descent {
     }
 }
 
+/// How soon anything in a box of positions and velocities can enter another box (a
+/// collider's bounds): [`Descent`] toward each of the six axis directions. The boxes stay
+/// apart while they stay apart along any one axis, so the time is the latest of the axes'
+/// times to close their gaps (each a lower bound), 0 where the boxes meet.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approach {
+    /// Toward +x, −x, +y, −y, +z, −z.
+    toward: [Descent; 6],
+}
+
+impl Approach {
+    /// The bounds under `forces`.
+    pub fn of(forces: &FieldForces) -> Self {
+        Approach {
+            toward: std::array::from_fn(|k| {
+                let mut n = Vec3::ZERO;
+                n[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+                Descent::toward(forces, n)
+            }),
+        }
+    }
+
+    /// Seconds during which nothing with position in `lo..=hi` and velocity in `vlo..=vhi`
+    /// now can enter `b` (times [`SAFETY`], at most [`MAX_WAIT`]); 0 where the boxes meet.
+    pub fn safe_time(
+        &self,
+        (lo, hi): ([f64; 3], [f64; 3]),
+        (vlo, vhi): ([f64; 3], [f64; 3]),
+        b: &Aabb,
+    ) -> f64 {
+        let mut time = 0.0f64;
+        for a in 0..3 {
+            let (min, max) = (f64::from(b.min[a]), f64::from(b.max[a]));
+            if hi[a] < min {
+                // Closing along +a at most at the fastest member's speed that way.
+                time = time.max(self.toward[2 * a].safe_time(min - hi[a], -vhi[a]));
+            } else if lo[a] > max {
+                time = time.max(self.toward[2 * a + 1].safe_time(lo[a] - max, vlo[a]));
+            }
+        }
+        time
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -155,6 +207,82 @@ mod tests {
         assert_eq!(Descent::of(&sheared).safe_time(3.0, 0.0), 0.0);
         // No floor in reach: no test.
         assert_eq!(vacuum.safe_time(f64::INFINITY, -5.0), MAX_WAIT);
+    }
+
+    /// Toward a box: a point stays out of a collider's box for the time [`Approach`] gives,
+    /// stepped by the engine's own kernel from random states in still air, wind and gusts; the
+    /// time is 0 for a point inside, and along −y it is the floor's.
+    #[test]
+    fn no_stepped_particle_enters_a_box_before_its_time() {
+        let gusts = Turbulence::new(Vec3::new(3.0, -0.5, 0.5), 1.5, 20.0, 0.2, 3).unwrap();
+        let wind = Wind {
+            base: Vec3::new(2.0, 0.0, -1.0),
+            shear: Vec3::new(0.0, 0.0, 0.0),
+        };
+        let cases = [
+            FieldForces::new(gravity(), Some(0.05), None).unwrap(),
+            FieldForces::new(gravity(), Some(0.05), Some(wind)).unwrap(),
+            FieldForces::new(gravity(), Some(4.0), None)
+                .unwrap()
+                .with_turbulence(gusts)
+                .unwrap(),
+        ];
+        let bx = Aabb::new(Vec3::new(-1.0, 0.0, -2.0), Vec3::new(1.5, 1.0, 0.5));
+        let dt = 1.0 / 60.0;
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut r = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut waited, mut tried) = (0, 0);
+        for forces in &cases {
+            let a = Approach::of(forces);
+            let floor = Descent::of(forces);
+            assert_eq!(
+                a.safe_time(
+                    ([0.0, 2.0, 0.0], [0.0, 2.0, 0.0]),
+                    ([0.0; 3], [0.0; 3]),
+                    &bx
+                ),
+                floor.safe_time(1.0, 0.0),
+                "straight down onto the box top is the floor's time"
+            );
+            for _ in 0..2_000 {
+                let mut p = [r() * 8.0 - 4.0, r() * 5.0 - 2.0, r() * 8.0 - 4.0];
+                let mut v = [r() * 20.0 - 10.0, r() * 24.0 - 12.0, r() * 20.0 - 10.0];
+                let wait = a.safe_time((p, p), (v, v), &bx);
+                let inside =
+                    (0..3).all(|k| f64::from(bx.min[k]) <= p[k] && p[k] <= f64::from(bx.max[k]));
+                if inside {
+                    assert_eq!(wait, 0.0, "a point inside the box is due at once");
+                    continue;
+                }
+                tried += 1;
+                waited += usize::from(wait >= dt);
+                let mut time = 0.0;
+                while time + dt <= wait {
+                    let k = forces.kernel_at::<f64>(time);
+                    let mut pv = [vec![p[0]], vec![p[1]], vec![p[2]]];
+                    let mut vv = [vec![v[0]], vec![v[1]], vec![v[2]]];
+                    let [a, b, c] = &mut pv;
+                    let [e, f, g] = &mut vv;
+                    k.advance_all_portable(forces.shape(), [a, b, c, e, f, g], dt);
+                    p = [pv[0][0], pv[1][0], pv[2][0]];
+                    v = [vv[0][0], vv[1][0], vv[2][0]];
+                    time += dt;
+                    let now_inside = (0..3)
+                        .all(|k| f64::from(bx.min[k]) <= p[k] && p[k] <= f64::from(bx.max[k]));
+                    assert!(!now_inside, "inside the box after {time} s of {wait}");
+                }
+            }
+        }
+        // The bound is not vacuous: most points outside are spared at least one step's test.
+        assert!(
+            waited * 2 > tried,
+            "{waited} of {tried} points waited a step or more"
+        );
     }
 
     /// Particles stepped by the engine's own kernel never reach the floor within the time the

@@ -375,8 +375,8 @@ impl SlodSim {
         if shape != self.clusters.shape {
             self.clusters.set_shape(&mut self.store, shape);
         }
-        // The floor tests' due times were bounds under the old forces.
-        self.clusters.floor_tests_due_now();
+        // The floor and collider tests' due times were bounds under the old forces.
+        self.clusters.bound_tests_due_now();
         self.tree.set_reach_cap(merge_cap(&forces));
         self.forces = forces;
         Ok(())

@@ -3,7 +3,7 @@
 //! model's error control. [`crate::system::Simulation::step`] runs them in order.
 
 use super::*;
-use crate::dynamics::descent::Descent;
+use crate::dynamics::descent::{Approach, Descent};
 
 impl SlodSim {
     /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
@@ -11,31 +11,59 @@ impl SlodSim {
     /// back outside with the bounce applied ([`Collider::resolve`]), and reinserted one by one
     /// (in a collider's fine ROI they stay single). No member is left inside, whatever the
     /// cluster's size or speed. Returns the clusters dissolved.
+    ///
+    /// Only clusters near a collider cost more than a compare: a cluster whose members' box
+    /// (positions and velocities, through Φ) is clear of every collider's box is not tested
+    /// again until its members could have closed the gap
+    /// ([`crate::dynamics::descent::Approach`], as the cull's floor test), so a step reads two
+    /// numbers of a far cluster, in one vectorised pass over the due times.
     pub fn collision_phase(&mut self) -> usize {
         if self.colliders.is_empty() {
             return 0;
         }
         let boxes: Vec<Aabb> = self.colliders.iter().map(Collider::bounds).collect();
-        let cl = &self.clusters;
-        let store = &self.store;
-        let colliders = &self.colliders;
-        let hit: Vec<u32> = (0..cl.slots() as u32)
-            .filter(|&c| cl.alive[c as usize])
-            .filter(|&c| {
-                let (lo, hi) = cl.position_bounds(c);
-                let meets = |b: &Aabb| {
-                    (0..3).all(|a| lo[a] <= f64::from(b.max[a]) && hi[a] >= f64::from(b.min[a]))
-                };
-                boxes.iter().any(meets) && {
-                    let phi = cl.phi_once(c);
-                    cl.members(c).any(|s| {
-                        let x = cl.member_state_by(phi.as_ref(), store, c, s).0;
-                        let p = Vec3::from(x.map(|x| x as f32));
-                        colliders.iter().any(|k| k.distance(p) < 0.0)
-                    })
+        let approach = Approach::of(&self.forces);
+        let t = self.time as f32;
+        let cl = &mut self.clusters;
+        let n = cl.slots();
+        let mask = &mut self.cull_mask;
+        mask.resize(n, 0);
+        let due = &cl.collide_due[..n];
+        vectorised(
+            #[inline(always)]
+            || {
+                for (m, &d) in mask.iter_mut().zip(due) {
+                    *m = u8::from(d <= t);
                 }
-            })
-            .collect();
+            },
+        );
+        let mut hit = Vec::new();
+        for c in (0..n).filter(|&c| mask[c] != 0) {
+            if !cl.alive[c] {
+                continue;
+            }
+            let c = c as u32;
+            let (position, velocity) = cl.state_bounds(c);
+            let wait = boxes
+                .iter()
+                .map(|b| approach.safe_time(position, velocity, b))
+                .fold(f64::INFINITY, f64::min);
+            if wait > 0.0 {
+                cl.collide_due[c as usize] = t + wait as f32;
+                continue;
+            }
+            let phi = cl.phi_once(c);
+            let inside = cl.members(c).any(|s| {
+                let x = cl.member_state_by(phi.as_ref(), &self.store, c, s).0;
+                let p = Vec3::from(x.map(|x| x as f32));
+                // The box first (closed: it holds the shape): compares, against the distance.
+                let near = |b: &Aabb| p.cmpge(b.min).all() && p.cmple(b.max).all();
+                (self.colliders.iter().zip(&boxes)).any(|(k, b)| near(b) && k.distance(p) < 0.0)
+            });
+            if inside {
+                hit.push(c);
+            }
+        }
         let mut states = Vec::new();
         let colliders = std::mem::take(&mut self.colliders);
         let (t, floor) = (self.time as f32, self.floor.unwrap_or(f32::NEG_INFINITY));
