@@ -173,15 +173,20 @@ step_governor() {
     put governor "$results" cat "$o/governor.txt"
 }
 
-# Fig. 8: the paper-scale fountain under a 30 fps budget (easy for this machine), and under
-# 0.015 ms, tight enough that the governors have to work; the pictures go to docs/governor/.
-# The prose quotes these runs; no table.
+# Fig. 8 where it means something (issue 17): the large fountain, B = 60 % of the no-SLOD mean
+# step measured just before, so that no-SLOD misses the budget; the usual rows at k = 32 plus
+# SLOD under each governor and model. The picture goes to docs/governor/; the prose quotes the
+# governed rows' lines of the output.
 step_fountain_budget() {
     mkdir -p docs/governor
-    for b in 33.3 0.015; do
-        $slod compare fountain --budget-ms "$b" --out "$o/fountain-budget-$b" | tee "$o/fountain-budget-$b.txt"
-        cp "$o/fountain-budget-$b/governor.png" "docs/governor/fountain-budget-$b.png"
-    done
+    local base b
+    base=$($slod run fountain --scale large --seconds 15 --no-slod | grep '^last' |
+        sed -E 's/^last [0-9]+ steps, step ms: mean ([0-9.]+),.*/\1/')
+    b=$(python3 -c "print(round($base * 0.6, 3))")
+    echo "no-SLOD mean step $base ms (last 3 s); budget B = 60 % of it, $b ms" | tee "$o/fountain-budget.txt"
+    $slod compare fountain --scale large --sizes 32 --seconds 15 --budget-ms "$b" \
+        --out "$o/fountain-budget" | tee -a "$o/fountain-budget.txt"
+    cp "$o/fountain-budget/governor.png" docs/governor/fountain-large-budget.png
 }
 
 # View ROIs (§4): an orbiting camera, every row measured in view; sizes down to 1 so that

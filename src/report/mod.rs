@@ -156,6 +156,12 @@ pub struct ColliderError {
 pub struct GovernedSeries {
     /// The setting, e.g. "slod rigid, model governor".
     pub label: String,
+    /// The motion model, e.g. "rigid".
+    #[serde(default)]
+    pub model: String,
+    /// The governor's policy, e.g. "model".
+    #[serde(default)]
+    pub policy: String,
     /// The budget, ms.
     pub budget_ms: f64,
     /// Simulated time of each step.

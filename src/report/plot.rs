@@ -353,8 +353,10 @@ pub fn frame_time_chart(path: &Path, title: &str, time_unit: &str, series: &[Fra
     })
 }
 
-/// Fig. 8: frame time over simulated time without SLOD and under each governor, the budget
-/// line, and each governed run's background maximum cluster size on the right-hand axis.
+/// Fig. 8, one column per governor policy: above, frame time over simulated time without
+/// SLOD and under the policy for each motion model, with the budget line (each legend gives
+/// the run's 95th-percentile frame and the share of frames within 1.1 B after the first
+/// second, what the governor holds); below, each run's background maximum cluster size.
 pub fn governor_chart(
     path: &Path,
     title: &str,
@@ -363,7 +365,14 @@ pub fn governor_chart(
 ) -> Res {
     let budget = governed.first().map_or(1.0, |g| g.budget_ms);
     let tmax = baseline.time.last().copied().unwrap_or(1.0).max(1e-3);
-    // The y range: up to the 99th percentile of every frame time (spikes above are clipped).
+    let mut policies: Vec<&str> = Vec::new();
+    for g in governed {
+        if !policies.contains(&g.policy.as_str()) {
+            policies.push(&g.policy);
+        }
+    }
+    // The y range: 1.6 times the 95th percentile of every frame time, and at least twice the
+    // budget (rarer spikes are clipped; the legends give each run's 95th percentile).
     let all: Vec<f64> = baseline
         .step_ms
         .iter()
@@ -371,8 +380,8 @@ pub fn governor_chart(
         .copied()
         .filter(|v| v.is_finite())
         .collect();
-    let p99 = percentile(&all, 99.0);
-    let ymax = if p99.is_finite() { p99 } else { 1.0 }.max(1.5 * budget);
+    let p95 = percentile(&all, 95.0);
+    let ymax = if p95.is_finite() { 1.6 * p95 } else { 1.0 }.max(2.0 * budget);
     let kmax = governed
         .iter()
         .flat_map(|g| g.max_cluster.iter().copied())
@@ -380,80 +389,121 @@ pub fn governor_chart(
         .unwrap_or(1)
         .max(1) as f64
         * 1.1;
-    canvas(path, 1000, 600, |root| {
-        let mut chart = ChartBuilder::on(root)
-            .caption(title, ("sans-serif", 22))
-            .margin(15)
-            .x_label_area_size(50)
-            .y_label_area_size(70)
-            .right_y_label_area_size(70)
-            .build_cartesian_2d(0.0..tmax, 0.0..ymax)?
-            .set_secondary_coord(0.0..tmax, 0.0..kmax);
-        chart
-            .configure_mesh()
-            .x_desc("simulated time, s")
-            .y_desc("frame time, ms")
-            .label_style(("sans-serif", 15))
-            .axis_desc_style(("sans-serif", 17))
-            .draw()?;
-        chart
-            .configure_secondary_axes()
-            .y_desc("background max cluster size (thin lines)")
-            .label_style(("sans-serif", 15))
-            .axis_desc_style(("sans-serif", 17))
-            .draw()?;
-        let clip = |v: f64| v.min(ymax);
-        let c = colour(9);
-        chart
-            .draw_series(LineSeries::new(
-                baseline
-                    .time
-                    .iter()
-                    .copied()
-                    .zip(baseline.step_ms.iter().map(|&v| clip(v))),
-                c.stroke_width(1),
-            ))?
-            .label(baseline.label.as_str())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        let grey = colour(10);
-        chart
-            .draw_series(LineSeries::new(
-                [(0.0, budget), (tmax, budget)],
-                grey.stroke_width(3),
-            ))?
-            .label(format!("budget {budget:.3} ms"))
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], grey.stroke_width(3))
-            });
-        for (i, g) in governed.iter().enumerate() {
-            let c = colour(i);
+    // What the governor holds, over the frames after the first second.
+    let held = |time: &[f64], frame: &[f64]| {
+        let after: Vec<f64> = time
+            .iter()
+            .zip(frame)
+            .filter(|(t, _)| **t > 1.0)
+            .map(|(_, &f)| f)
+            .collect();
+        let within = after.iter().filter(|&&f| f <= 1.1 * budget).count();
+        (
+            percentile(&after, 95.0),
+            100.0 * within as f64 / after.len().max(1) as f64,
+        )
+    };
+    let width = 760 * policies.len().max(1) as u32;
+    canvas(path, width, 820, |root| {
+        let root = root.titled(title, ("sans-serif", 22))?;
+        let columns = root.split_evenly((1, policies.len().max(1)));
+        for (column, policy) in columns.iter().zip(&policies) {
+            let (top, bottom) = column.split_vertically(560);
+            let mut chart = ChartBuilder::on(&top)
+                .caption(format!("{policy} policy"), ("sans-serif", 19))
+                .margin(12)
+                .x_label_area_size(35)
+                .y_label_area_size(65)
+                .build_cartesian_2d(0.0..tmax, 0.0..ymax)?;
+            chart
+                .configure_mesh()
+                .y_desc("frame time, ms")
+                .label_style(("sans-serif", 14))
+                .axis_desc_style(("sans-serif", 16))
+                .draw()?;
+            let clip = |v: f64| v.min(ymax);
+            let black = colour(9);
+            let (p95, within) = held(&baseline.time, &baseline.step_ms);
             chart
                 .draw_series(LineSeries::new(
-                    g.time
+                    baseline
+                        .time
                         .iter()
                         .copied()
-                        .zip(g.frame_ms.iter().map(|&v| clip(v))),
-                    c.mix(0.8).stroke_width(1),
+                        .zip(baseline.step_ms.iter().map(|&v| clip(v))),
+                    black.stroke_width(1),
                 ))?
-                .label(g.label.as_str())
+                .label(format!(
+                    "{}: p95 {p95:.3} ms, {within:.0} % within 1.1 B",
+                    baseline.label
+                ))
                 .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    PathElement::new(vec![(x, y), (x + 20, y)], black.stroke_width(2))
                 });
-            chart.draw_secondary_series(LineSeries::new(
-                g.time
-                    .iter()
-                    .copied()
-                    .zip(g.max_cluster.iter().map(|&k| f64::from(k))),
-                c.stroke_width(1),
-            ))?;
+            let grey = colour(10);
+            chart
+                .draw_series(LineSeries::new(
+                    [(0.0, budget), (tmax, budget)],
+                    grey.stroke_width(3),
+                ))?
+                .label(format!("budget B = {budget:.3} ms"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], grey.stroke_width(3))
+                });
+            let mine: Vec<(usize, &GovernedSeries)> = governed
+                .iter()
+                .filter(|g| g.policy == *policy)
+                .enumerate()
+                .collect();
+            for &(i, g) in &mine {
+                let c = colour(i);
+                let (p95, within) = held(&g.time, &g.frame_ms);
+                chart
+                    .draw_series(LineSeries::new(
+                        g.time
+                            .iter()
+                            .copied()
+                            .zip(g.frame_ms.iter().map(|&v| clip(v))),
+                        c.mix(0.85).stroke_width(1),
+                    ))?
+                    .label(format!(
+                        "SLOD {}: p95 {p95:.3} ms, {within:.0} % within 1.1 B",
+                        g.model
+                    ))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    });
+            }
+            legend(&mut chart, SeriesLabelPosition::UpperLeft)?;
+            let mut sizes = ChartBuilder::on(&bottom)
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(65)
+                .build_cartesian_2d(0.0..tmax, 0.0..kmax)?;
+            sizes
+                .configure_mesh()
+                .x_desc("simulated time, s")
+                .y_desc("max cluster size")
+                .label_style(("sans-serif", 14))
+                .axis_desc_style(("sans-serif", 16))
+                .draw()?;
+            for &(i, g) in &mine {
+                let c = colour(i);
+                sizes
+                    .draw_series(LineSeries::new(
+                        g.time
+                            .iter()
+                            .copied()
+                            .zip(g.max_cluster.iter().map(|&k| f64::from(k))),
+                        c.stroke_width(2),
+                    ))?
+                    .label(format!("SLOD {}: background max cluster size", g.model))
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                    });
+            }
+            legend(&mut sizes, SeriesLabelPosition::UpperLeft)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .label_font(("sans-serif", 15))
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK)
-            .draw()?;
         Ok(())
     })
 }

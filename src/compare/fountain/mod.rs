@@ -375,6 +375,8 @@ pub fn field_from(
             .filter_map(|(i, (_, run))| match run {
                 FountainRun::Governed(g) => Some(GovernedSeries {
                     label: rows[first_governed + i].label(),
+                    model: rows[first_governed + i].model.clone().unwrap_or_default(),
+                    policy: g.governor.policy().to_string(),
                     budget_ms: g.governor.budget_ms(),
                     time: times[first_governed + i].time.clone(),
                     frame_ms: times[first_governed + i].step.clone(),
@@ -390,8 +392,10 @@ pub fn field_from(
         plot::governor_chart(
             &dir.join("governor.png"),
             &format!(
-                "{}: frame time under a {:.3} ms budget, with and without SLOD (Fig. 8)",
-                framing.name, report.governed[0].budget_ms
+                "{}, {} particles: frame time under a {:.3} ms budget, with and without SLOD (Fig. 8)",
+                framing.name,
+                report.particles,
+                report.governed[0].budget_ms
             ),
             &report.frames[0],
             &report.governed,
