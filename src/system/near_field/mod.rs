@@ -49,12 +49,24 @@ use kernels::{centre_tidal, member_pairs, PAIR_LANES};
 pub const NEAR_FACTOR: f64 = 3.0;
 
 /// The near field's tolerance: a source within the radius acts exactly only if its residual
-/// over the cluster, about `m·R²/D⁴`, is at least this fraction of the pull at the centre. 0:
-/// every source within the radius. Measured on the 10k galaxy (linear, k = 16, t = 1): 1e-3
-/// halves the pairs (5.8 → 2.7 M interactions a step) and doubles the energy drift (1.9e-4 →
-/// 4.3e-4), 1e-2 drifts 1.8e-3; on this noisy machine neither step time moved beyond ±15 %,
-/// the search costing as much as the pairs. Kept at 0 until the search is cheaper.
-pub const NEAR_TOLERANCE: f64 = 0.0;
+/// over the cluster, about `m·R²/D⁴`, is at least this fraction of the pull at the centre
+/// (tested in the perturber grid's pass over the sources, so it costs no extra read).
+/// `slod compare galaxy --stars 10000 --seconds 4` (2-core Xeon, 2026-12-17, linear, speed-up
+/// over Barnes-Hut θ = 0.5 and density error; two runs at 0 and 1e-4, one at the others):
+///
+/// | tolerance | k = 16 | k = 32 | k = 64 |
+/// |---|---|---|---|
+/// | 0 | 0.68–0.71× at 0.034 | 0.82–0.85× at 0.037 | 0.95× at 0.034 |
+/// | 1e-4 | 0.75–0.76× at 0.035 | 0.90× at 0.038 | 1.03× at 0.034 |
+/// | 3e-4 | 0.83× at 0.040 | 0.99× at 0.044 | |
+/// | 1e-3 | 0.92× at 0.055 | 1.10× at 0.056 | |
+///
+/// 1e-4 drops a fifth of the pairs (`slod run galaxy --stars 10000 --seconds 1 --model linear
+/// --max-cluster 16`: 5.81 → 5.08 M interactions a step, the walk's 1.94 M included) for a
+/// thousandth of density error (energy drift at t = 1 1.94e-4 → 1.97e-4); 1e-3 crosses the 0.05 and is dominated by Barnes-Hut θ = 0.7
+/// (1.19× at 0.053). Before the test moved into the grid's pass, 1e-3 bought nothing: the
+/// search read every candidate's position again and cost what the pairs saved.
+pub const NEAR_TOLERANCE: f64 = 1e-4;
 
 /// The heavy bodies that may perturb: cluster slots, positions and masses.
 pub(crate) struct Sources<'a> {
@@ -144,7 +156,7 @@ impl NearField {
         let typical = *radii.select_nth_unstable_by(mid, f64::total_cmp).1;
         // Cells of half the typical search radius: a query scans 5 × 5 × 5 cells, about 4
         // points for each one it keeps (3 × 3 × 3 cells of the whole radius scan about 6).
-        let grid = Grid::new(sources.pos, 0.5 * factor * typical);
+        let grid = Grid::new(sources.pos, sources.mass, 0.5 * factor * typical);
         let run = targets.len().div_ceil(PARTS).max(16);
         let tolerance = NEAR_TOLERANCE;
         let acc_walk: &[Vec<f64>; 3] = acc;
@@ -163,26 +175,14 @@ impl NearField {
                     let near = &mut scratch.near;
                     near.clear();
                     let r = factor * radius2[c as usize].sqrt();
-                    grid.query(cl.centre_of(c), r, near);
                     let i = c as usize;
-                    let (r2c, a2) = (
-                        radius2[i],
-                        (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>(),
-                    );
                     // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
-                    // the tolerance of the pull at the centre.
-                    let floor = tolerance * a2.sqrt();
-                    let centre = cl.centre_of(c);
-                    near.retain(|&p| {
-                        let k = p as usize;
-                        if tolerance == 0.0 {
-                            return sources.slots[k] != c;
-                        }
-                        let d2: f64 = (0..3)
-                            .map(|a| (sources.pos[a][k] - centre[a]).powi(2))
-                            .sum();
-                        sources.slots[k] != c && sources.mass[k] * r2c >= floor * d2 * d2
-                    });
+                    // the tolerance of the pull at the centre: m ≥ (tolerance·|a|/R²)·D⁴,
+                    // tested in the grid's pass (without another read of the sources).
+                    let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
+                    let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
+                    grid.query(cl.centre_of(c), r, w, near);
+                    near.retain(|&p| sources.slots[p as usize] != c);
                     if !near.is_empty() {
                         let h2 = radius2[c as usize];
                         one_cluster(
