@@ -209,33 +209,56 @@ mod tests {
         assert_eq!(vacuum.safe_time(f64::INFINITY, -5.0), MAX_WAIT);
     }
 
+    /// One step of the engine's own kernel for one particle.
+    fn step(
+        forces: &FieldForces,
+        time: f64,
+        p: [f64; 3],
+        v: [f64; 3],
+        dt: f64,
+    ) -> ([f64; 3], [f64; 3]) {
+        let k = forces.kernel_at::<f64>(time);
+        let mut pv = p.map(|x| vec![x]);
+        let mut vv = v.map(|x| vec![x]);
+        let [a, b, c] = &mut pv;
+        let [e, f, g] = &mut vv;
+        k.advance_all_portable(forces.shape(), [a, b, c, e, f, g], dt);
+        (pv.map(|x| x[0]), vv.map(|x| x[0]))
+    }
+
+    /// Still air, a wind (`base`, `shear`) and snow-like gusts, all with drag.
+    fn air(base: Vec3, shear: Vec3) -> [FieldForces; 3] {
+        let gusts = Turbulence::new(Vec3::new(3.0, -0.5, 0.5), 1.5, 20.0, 0.2, 3).unwrap();
+        [
+            FieldForces::new(gravity(), Some(0.05), None).unwrap(),
+            FieldForces::new(gravity(), Some(0.05), Some(Wind { base, shear })).unwrap(),
+            FieldForces::new(gravity(), Some(4.0), None)
+                .unwrap()
+                .with_turbulence(gusts)
+                .unwrap(),
+        ]
+    }
+
+    /// Uniform numbers in [0, 1) from a xorshift stream.
+    fn uniform(mut x: u64) -> impl FnMut() -> f64 {
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
     /// Toward a box: a point stays out of a collider's box for the time [`Approach`] gives,
     /// stepped by the engine's own kernel from random states in still air, wind and gusts; the
     /// time is 0 for a point inside, and along −y it is the floor's.
     #[test]
     fn no_stepped_particle_enters_a_box_before_its_time() {
-        let gusts = Turbulence::new(Vec3::new(3.0, -0.5, 0.5), 1.5, 20.0, 0.2, 3).unwrap();
-        let wind = Wind {
-            base: Vec3::new(2.0, 0.0, -1.0),
-            shear: Vec3::new(0.0, 0.0, 0.0),
-        };
-        let cases = [
-            FieldForces::new(gravity(), Some(0.05), None).unwrap(),
-            FieldForces::new(gravity(), Some(0.05), Some(wind)).unwrap(),
-            FieldForces::new(gravity(), Some(4.0), None)
-                .unwrap()
-                .with_turbulence(gusts)
-                .unwrap(),
-        ];
+        // A wind with no shear: a shear along an axis leaves that axis no bound at all.
+        let cases = air(Vec3::new(2.0, 0.0, -1.0), Vec3::ZERO);
         let bx = Aabb::new(Vec3::new(-1.0, 0.0, -2.0), Vec3::new(1.5, 1.0, 0.5));
         let dt = 1.0 / 60.0;
-        let mut x = 0x9E37_79B9_7F4A_7C15u64;
-        let mut r = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut r = uniform(0x9E37_79B9_7F4A_7C15);
         let (mut waited, mut tried) = (0, 0);
         for forces in &cases {
             let a = Approach::of(forces);
@@ -263,14 +286,7 @@ mod tests {
                 waited += usize::from(wait >= dt);
                 let mut time = 0.0;
                 while time + dt <= wait {
-                    let k = forces.kernel_at::<f64>(time);
-                    let mut pv = [vec![p[0]], vec![p[1]], vec![p[2]]];
-                    let mut vv = [vec![v[0]], vec![v[1]], vec![v[2]]];
-                    let [a, b, c] = &mut pv;
-                    let [e, f, g] = &mut vv;
-                    k.advance_all_portable(forces.shape(), [a, b, c, e, f, g], dt);
-                    p = [pv[0][0], pv[1][0], pv[2][0]];
-                    v = [vv[0][0], vv[1][0], vv[2][0]];
+                    (p, v) = step(forces, time, p, v, dt);
                     time += dt;
                     let now_inside = (0..3)
                         .all(|k| f64::from(bx.min[k]) <= p[k] && p[k] <= f64::from(bx.max[k]));
@@ -290,27 +306,9 @@ mod tests {
     /// do: the integrator's step falls `½·g·dt·s` further than the continuous fall.)
     #[test]
     fn no_stepped_particle_beats_the_bound() {
-        let gusts = Turbulence::new(Vec3::new(3.0, -0.5, 0.5), 1.5, 20.0, 0.2, 3).unwrap();
-        let wind = Wind {
-            base: Vec3::new(2.0, 0.0, 0.0),
-            shear: Vec3::new(0.1, 0.0, 0.0),
-        };
-        let cases = [
-            FieldForces::new(gravity(), Some(0.05), None).unwrap(),
-            FieldForces::new(gravity(), Some(0.05), Some(wind)).unwrap(),
-            FieldForces::new(gravity(), Some(4.0), None)
-                .unwrap()
-                .with_turbulence(gusts)
-                .unwrap(),
-        ];
+        let cases = air(Vec3::new(2.0, 0.0, 0.0), Vec3::new(0.1, 0.0, 0.0));
         let dt = 1.0 / 60.0;
-        let mut x = 0x2545_F491_4F6C_DD1Du64;
-        let mut r = || {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut r = uniform(0x2545_F491_4F6C_DD1D);
         for forces in &cases {
             let d = Descent::of(forces);
             for _ in 0..2_000 {
@@ -320,14 +318,7 @@ mod tests {
                 let y0 = p[1];
                 let mut time = 0.0;
                 while time + dt <= wait {
-                    let k = forces.kernel_at::<f64>(time);
-                    let mut pv = [vec![p[0]], vec![p[1]], vec![p[2]]];
-                    let mut vv = [vec![v[0]], vec![v[1]], vec![v[2]]];
-                    let [a, b, c] = &mut pv;
-                    let [e, f, g] = &mut vv;
-                    k.advance_all_portable(forces.shape(), [a, b, c, e, f, g], dt);
-                    p = [pv[0][0], pv[1][0], pv[2][0]];
-                    v = [vv[0][0], vv[1][0], vv[2][0]];
+                    (p, v) = step(forces, time, p, v, dt);
                     time += dt;
                     assert!(
                         p[1] > 0.0,
