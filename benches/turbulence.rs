@@ -113,8 +113,8 @@ fn bench(c: &mut Criterion) {
                     for i in (0..N).step_by(LANES) {
                         let p: [Lane<f32>; 3] =
                             std::array::from_fn(|a| Lane(std::array::from_fn(|l| s[a][i + l])));
-                        let (w, j) = tk.wind::<true>(&p);
-                        acc = acc + w[0] + j[0][1] + j[2][2];
+                        let wind = tk.wind::<true>(&p);
+                        acc = acc + wind.w[0] + wind.jac[0][1] + wind.jac[2][2];
                     }
                     black_box(acc)
                 },

@@ -548,3 +548,78 @@ fn merges_stay_within_the_finest_octave() {
         "a cluster spans {widest} m, past the gusts' merge reach {reach} m"
     );
 }
+
+/// The kernel's `∂w/∂t` (each octave's pattern drifting at the mean wind plus its slide)
+/// agrees with central differences in time of the reference wind, in both precisions' kernel.
+#[test]
+fn wind_rate_agrees_with_central_differences_in_time() {
+    let t = storm();
+    let (at, h) = (2.5, 1e-4);
+    let k = t.kernel_at::<f64>(at);
+    let mut worst = 0.0f64;
+    for p in points(8, 1_000, 200.0) {
+        let lanes: [Lane<f64>; 3] = std::array::from_fn(|a| Lane([p[a]; LANES]));
+        let rate = k.wind::<true>(&lanes).rate.map(|x| x.0[0]);
+        let (wp, _) = t.reference(p, at + h);
+        let (wm, _) = t.reference(p, at - h);
+        for a in 0..3 {
+            worst = worst.max(((wp[a] - wm[a]) / (2.0 * h) - rate[a]).abs());
+        }
+    }
+    assert!(worst < 1e-6, "∂w/∂t off by {worst}");
+}
+
+/// Between evaluations a cluster's centre takes the wind from the last one's first-order
+/// expansion in place and time (`motion::WindJacobianBlock`): over the window the engine
+/// allows (`jacobian_every` steps, or until the centre has crossed `wind_reach` of the
+/// pattern), the expansion stays within a small fraction of the gusts' amplitude of the wind
+/// itself. Paths from random points, at the mean wind plus a gust-sized slip.
+#[test]
+fn the_expanded_wind_stays_near_the_wind_over_the_window() {
+    let t = storm();
+    let forces = FieldForces::new(Vec3::new(0.0, -9.81, 0.0), Some(4.0), None)
+        .unwrap()
+        .with_turbulence(t)
+        .unwrap();
+    let dt = 1.0 / 60.0;
+    let every = forces.jacobian_every(dt as f32);
+    let reach = f64::from(forces.wind_reach());
+    let mean = t.mean.as_dvec3().to_array();
+    let at = 3.0;
+    let k0 = t.kernel_at::<f64>(at);
+    let mut worst = 0.0f64;
+    let mut s = 0x2545_F491_4F6C_DD1Du64;
+    let mut r = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    for p in points(9, 500, 300.0) {
+        let lanes: [Lane<f64>; 3] = std::array::from_fn(|a| Lane([p[a]; LANES]));
+        let air = k0.wind::<true>(&lanes);
+        let (w0, rate) = (air.w.map(|x| x.0[0]), air.rate.map(|x| x.0[0]));
+        let jac = air.jac.map(|row| row.map(|x| x.0[0]));
+        let slip: [f64; 3] = std::array::from_fn(|_| 4.0 * f64::from(t.amplitude) * r());
+        for n in 1..=every {
+            let tau = f64::from(n) * dt;
+            let q: [f64; 3] = std::array::from_fn(|a| p[a] + (mean[a] + slip[a]) * tau);
+            let across: f64 = (0..3).map(|a| (slip[a] * tau).powi(2)).sum::<f64>().sqrt();
+            if across > reach {
+                break;
+            }
+            let (w, _) = t.reference(q, at + tau);
+            for a in 0..3 {
+                let d: f64 = (0..3).map(|b| jac[a][b] * (q[b] - p[b])).sum();
+                let expanded = w0[a] + d + rate[a] * tau;
+                worst = worst.max((expanded - w[a]).abs());
+            }
+        }
+    }
+    let amplitude = f64::from(t.amplitude);
+    println!(
+        "expanded wind: worst {worst:.2e} m/s, {:.2e} of the amplitude",
+        worst / amplitude
+    );
+    assert!(worst < 0.01 * amplitude, "the expansion is {worst} m/s off");
+}

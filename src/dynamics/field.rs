@@ -14,7 +14,7 @@
 //! metrics compare SLOD with the baseline run by this same integrator.
 
 use crate::dynamics::noise::{by_axis, Lane, LANES};
-use crate::dynamics::turbulence::{Turbulence, TurbulenceKernel};
+use crate::dynamics::turbulence::{Air, Turbulence, TurbulenceKernel};
 use crate::error::{finite, finite3, within_magnitude, within_magnitude3, Result};
 use glam::Vec3;
 use std::ops::{Add, Div, Mul, Sub};
@@ -271,6 +271,16 @@ impl FieldForces {
                 .map(|tb| tb.kernel_at(t)),
         }
     }
+    /// How far, m, a cluster's centre may move from where the turbulent wind was last
+    /// evaluated at it before it is evaluated again (between evaluations the wind there is the
+    /// last one's first-order expansion, [`crate::motion::WindJacobianBlock`]): the
+    /// [`JACOBIAN_STALE_FRACTION`] of the finest octave that [`FieldForces::jacobian_every`]
+    /// allows between Jacobians. Infinite without turbulence.
+    pub fn wind_reach(&self) -> f32 {
+        self.turbulence.map_or(f32::INFINITY, |t| {
+            JACOBIAN_STALE_FRACTION * t.finest_length()
+        })
+    }
 
     /// Steps between evaluations of a turbulent wind's Jacobian at a cluster's centre
     /// ([`crate::motion::WindJacobianBlock`]; 1 without turbulence): as many as keep a
@@ -384,14 +394,19 @@ impl<T: Real> Kernel<T> {
 
     /// The air's velocity at [`LANES`] points under a turbulent wind: the wind
     /// `base + shear·y` plus the turbulence, and with `JACOBIAN` its Jacobian `W = ∂w/∂p`
-    /// (row `i` is `∇w_i`). Whole-lane operations: SIMD across the points.
+    /// (row `i` is `∇w_i`) and its rate of change `∂w/∂t` (the steady wind adds none).
+    /// Whole-lane operations: SIMD across the points.
     #[inline(always)]
     pub fn turbulent_air<const JACOBIAN: bool>(
         &self,
         tk: &TurbulenceKernel<T>,
         p: &[Lane<T>; 3],
-    ) -> ([Lane<T>; 3], [[Lane<T>; 3]; 3]) {
-        let (t, mut jac) = tk.wind::<JACOBIAN>(p);
+    ) -> Air<T> {
+        let Air {
+            w: t,
+            mut jac,
+            rate,
+        } = tk.wind::<JACOBIAN>(p);
         let w = by_axis!(|a| Lane::splat(self.wind_base[a])
             + Lane::splat(self.wind_shear[a]) * p[1]
             + t[a]);
@@ -400,7 +415,7 @@ impl<T: Real> Kernel<T> {
                 row[1] = row[1] + Lane::splat(s);
             }
         }
-        (w, jac)
+        Air { w, jac, rate }
     }
 
     /// One integrator step of [`LANES`] bodies in a turbulent wind (drag present): the step of
@@ -413,7 +428,7 @@ impl<T: Real> Kernel<T> {
         v: &mut [Lane<T>; 3],
         dt: T,
     ) {
-        let (w, _) = self.turbulent_air::<false>(tk, p);
+        let w = self.turbulent_air::<false>(tk, p).w;
         let u: [Lane<T>; 3] = by_axis!(|a| v[a] - w[a]);
         let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
         let kdt = self.k * dt;
@@ -466,9 +481,9 @@ impl<T: Real> Kernel<T> {
         for a in 0..3 {
             pl[a].0[0] = p[a];
         }
-        let (wl, wjl) = self.turbulent_air::<true>(tk, &pl);
-        let w = wl.map(|x| x.0[0]);
-        let wj = wjl.map(|r| r.map(|x| x.0[0]));
+        let air = self.turbulent_air::<true>(tk, &pl);
+        let w = air.w.map(|x| x.0[0]);
+        let wj = air.jac.map(|r| r.map(|x| x.0[0]));
         let u: [T; 3] = std::array::from_fn(|a| v[a] - w[a]);
         let a = self.slip_jacobian(u, dt);
         let c = std::array::from_fn(|r| {

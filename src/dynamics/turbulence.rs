@@ -22,8 +22,12 @@
 //! **Costs.** Per point: [`OCTAVES`] lattice walks of 4 corners, 3 gradients a corner. The
 //! particles' kernel evaluates it in `f32` inside the loop over SoA lanes
 //! ([`crate::dynamics::field::Kernel::advance_all`]); the clusters' Φ update evaluates it at
-//! each centre every step, and with the Hessians (about as costly again) every
-//! [`crate::dynamics::field::FieldForces::jacobian_every`] steps.
+//! each centre with the Hessians (about as costly again), and with them `∂w/∂t` (each
+//! octave's pattern drifts at the mean wind plus its slide, so `∂w_o/∂t = −W_o·drift_o`),
+//! every [`crate::dynamics::field::FieldForces::jacobian_every`] steps; in between a centre
+//! takes the first-order expansion of that evaluation in place and time
+//! ([`crate::motion::WindJacobianBlock`]), within a few thousandths of the amplitude
+//! (`tests/turbulence.rs`).
 //!
 //! **What the linear model neglects** ([`Turbulence::curvature_bound`],
 //! [`Turbulence::curvature_rms`], [`crate::tree::rules::turbulent_error`]). Over a cluster of
@@ -240,11 +244,14 @@ impl Turbulence {
             octaves: std::array::from_fn(|o| {
                 let (freq, offset, seed) = self.octave_at(o, t);
                 let (_, a) = self.octave(o);
+                let e = f64::from(self.evolution);
+                let mean = self.mean.as_dvec3().to_array();
                 Octave {
                     freq: T::of_f64(freq),
                     offset: offset.map(T::of_f64),
                     speed: T::of_f64(a),
                     slope: T::of_f64(a * freq),
+                    drift: std::array::from_fn(|k| T::of_f64(mean[k] + e * SLIDE[o][k])),
                     seed,
                 }
             }),
@@ -287,6 +294,9 @@ pub struct Octave<T> {
     offset: [T; 3],
     speed: T,
     slope: T,
+    /// The velocity the octave's pattern moves at (the mean wind plus its slide), m/s: its
+    /// wind at a fixed point changes at `−W_o · drift`.
+    drift: [T; 3],
     seed: u32,
 }
 
@@ -299,16 +309,20 @@ pub struct TurbulenceKernel<T> {
 }
 
 impl<T: Real> TurbulenceKernel<T> {
-    /// The wind at [`noise::LANES`] points `p` (one per lane) and, with `JACOBIAN`, `∂w/∂p` (row `i`
-    /// is `∇w_i`; zero without). Every operation is on whole lanes: SIMD across points.
+    /// The mean wind, which carries the gust pattern.
+    pub fn mean(&self) -> [T; 3] {
+        self.mean
+    }
+
+    /// The air at [`noise::LANES`] points `p` (one per lane): the wind and, with `JACOBIAN`,
+    /// `∂w/∂p` (row `i` is `∇w_i`) and `∂w/∂t` (both zero without). Every operation is on
+    /// whole lanes: SIMD across points.
     #[inline(always)]
-    pub fn wind<const JACOBIAN: bool>(
-        &self,
-        p: &[Lane<T>; 3],
-    ) -> ([Lane<T>; 3], [[Lane<T>; 3]; 3]) {
+    pub fn wind<const JACOBIAN: bool>(&self, p: &[Lane<T>; 3]) -> Air<T> {
         let zero = Lane::splat(T::of(0.0));
         let mut w: [Lane<T>; 3] = by_axis!(|a| Lane::splat(self.mean[a]));
         let mut jac = [[zero; 3]; 3];
+        let mut rate = [zero; 3];
         for o in &self.octaves {
             let q: [Lane<T>; 3] =
                 by_axis!(|k| p[k] * Lane::splat(o.freq) + Lane::splat(o.offset[k]));
@@ -318,13 +332,14 @@ impl<T: Real> TurbulenceKernel<T> {
                 w[i] = w[i] + speed * (f.gradient[pc][pa] - f.gradient[nc][na]);
                 if JACOBIAN {
                     for j in 0..3 {
-                        jac[i][j] =
-                            jac[i][j] + slope * (f.hessian[pc][pa][j] - f.hessian[nc][na][j]);
+                        let h = slope * (f.hessian[pc][pa][j] - f.hessian[nc][na][j]);
+                        jac[i][j] = jac[i][j] + h;
+                        rate[i] = rate[i] - h * Lane::splat(o.drift[j]);
                     }
                 }
             }
         }
-        (w, jac)
+        Air { w, jac, rate }
     }
 
     /// [`TurbulenceKernel::wind`] at one point (lane 0 of a call; the other lanes at the
@@ -336,7 +351,19 @@ impl<T: Real> TurbulenceKernel<T> {
         for a in 0..3 {
             lanes[a].0[0] = p[a];
         }
-        let (w, j) = self.wind::<JACOBIAN>(&lanes);
-        (w.map(|x| x.0[0]), j.map(|r| r.map(|x| x.0[0])))
+        let Air { w, jac, .. } = self.wind::<JACOBIAN>(&lanes);
+        (w.map(|x| x.0[0]), jac.map(|r| r.map(|x| x.0[0])))
     }
+}
+
+/// The air at [`noise::LANES`] points under a turbulent wind ([`TurbulenceKernel::wind`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Air<T> {
+    /// The wind.
+    pub w: [Lane<T>; 3],
+    /// Its Jacobian `∂w/∂p`, row `i` is `∇w_i` (zero unless asked for).
+    pub jac: [[Lane<T>; 3]; 3],
+    /// Its rate of change at the points, `∂w/∂t = −Σ_o W_o · drift_o` (each octave's pattern
+    /// moves at its drift), zero unless the Jacobian was asked for.
+    pub rate: [Lane<T>; 3],
 }

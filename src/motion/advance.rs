@@ -102,12 +102,26 @@ pub(super) fn advance_block<const SHEAR: bool>(
     }
 }
 
+/// What a turbulent step's blocks need to expand the wind about their last evaluation: the
+/// step's simulated time, and the squared distance a centre may have moved from where the
+/// wind was evaluated before it is evaluated again.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Near {
+    pub time: f64,
+    pub reach2: f32,
+    /// The velocity the gust pattern drifts at (the turbulence's mean wind): how far a centre
+    /// has moved is measured against the pattern.
+    pub drift: [f32; 3],
+}
+
 /// [`super::PhiStore::advance_turbulent`] on one block: lanes `0..m` are the slots of `s` (centre
 /// xyz, velocity xyz; the tail lanes of the last block advance from the origin at rest,
 /// harmless and branch-free). The wind at each lane's centre (SIMD across the lanes), with its
-/// Jacobian `W` (the noise with Hessians) when `refresh` is set and otherwise `jb`'s last one,
-/// then `A`, `C = (I − A)·W` and `J·Φ` as whole-lane operations, then the centres' `f64` step
-/// toward that wind. [`Kernel::jacobian_turbulent`]
+/// Jacobian `W` and rate (the noise with Hessians) when `refresh` is set; otherwise `jb`'s
+/// last evaluation expanded to first order while the block's centres are within `near`'s
+/// reach of it, or the noise without Hessians where one is not, and `W` reused; then `A`,
+/// `C = (I − A)·W` and `J·Φ` as whole-lane operations, then the centres' `f64` step toward
+/// that wind. [`Kernel::jacobian_turbulent`]
 /// is the scalar reference (`tests/turbulence.rs`).
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
@@ -116,6 +130,7 @@ pub(super) fn advance_block_turbulent(
     tb: &mut TidalBlock,
     jb: &mut WindJacobianBlock,
     refresh: bool,
+    near: Near,
     kernel: &Kernel<f32>,
     centre_kernel: &Kernel<f64>,
     tk: &TurbulenceKernel<f32>,
@@ -132,16 +147,39 @@ pub(super) fn advance_block_turbulent(
             vel[a][l] = s[3 + a][l] as f32;
         }
     }
-    // The wind every step; its Jacobian (the Hessians) only on a refresh, else the last one.
-    let w = if refresh {
-        let (wl, wjl) = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
-        jb.w = std::array::from_fn(|e| wjl[e / 3][e % 3].0);
+    // The wind and its Jacobian (the Hessians) on a refresh; else the last evaluation's
+    // first-order expansion while every centre is near where it was then (the lanes past
+    // `m` hold no slot and sit at the origin on both sides); else the wind alone.
+    let since = (near.time - jb.time) as f32;
+    let moved: [Lanes; 3] = std::array::from_fn(|a| sub(pos[a], jb.at[a]));
+    let across: [Lanes; 3] = std::array::from_fn(|a| sub(moved[a], splat(near.drift[a] * since)));
+    let gone: Lanes = std::array::from_fn(|l| {
+        across[0][l] * across[0][l] + across[1][l] * across[1][l] + across[2][l] * across[2][l]
+    });
+    let expand = !refresh && gone.iter().all(|&d| d <= near.reach2);
+    let w: [Lanes; 3] = if refresh {
+        let air = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
+        jb.w = std::array::from_fn(|e| air.jac[e / 3][e % 3].0);
+        jb.wind = air.w.map(|x| x.0);
+        jb.rate = air.rate.map(|x| x.0);
+        jb.at = pos;
+        jb.time = near.time;
         jb.fresh = true;
-        wl
+        jb.wind
+    } else if expand {
+        std::array::from_fn(|r| {
+            let mut x = add(jb.wind[r], scale(since, jb.rate[r]));
+            for (k, d) in moved.iter().enumerate() {
+                x = add(x, mul(jb.w[3 * r + k], *d));
+            }
+            x
+        })
     } else {
-        kernel.turbulent_air::<false>(tk, &pos.map(Lane)).0
-    }
-    .map(|x| x.0);
+        kernel
+            .turbulent_air::<false>(tk, &pos.map(Lane))
+            .w
+            .map(|x| x.0)
+    };
     let wj: [[Lanes; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| jb.w[3 * r + k]));
     // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated.
     let [px, py, pz, vx, vy, vz] = s;

@@ -211,8 +211,8 @@ pub fn flow(forces: &FieldForces, p: [f64; 3], v: [f64; 3], dt: f64, steps: usiz
                 &mut centre,
                 &mut velocity,
                 dt,
-                step as u64,
-                every,
+                (step as u64, t),
+                (every, forces.wind_reach()),
             );
             continue;
         }

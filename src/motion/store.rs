@@ -4,7 +4,7 @@
 //! turbulent update with the centres, and the variational kick and drift under self-gravity),
 //! sequential or in parallel by blocks.
 
-use super::advance::{advance_block, advance_block_turbulent, kick_block};
+use super::advance::{advance_block, advance_block_turbulent, kick_block, Near};
 use super::lanes::{add, scale, Lanes, LANES};
 use super::{Phi, PhiShape};
 use crate::dynamics::field::Kernel;
@@ -64,23 +64,36 @@ impl TidalBlock {
     };
 }
 
-/// The turbulent wind's Jacobian `W = ∂w/∂p` at the centres of [`LANES`] slots, as last
-/// evaluated ([`PhiShape::DragTurbulent`]): the Hessians of the noise cost about what the wind
-/// itself does, and `W` changes only as a centre moves through the gusts, so each block
-/// re-evaluates it every few steps ([`crate::dynamics::field::FieldForces::jacobian_every`])
-/// and reuses it in between.
+/// The turbulent wind at the centres of [`LANES`] slots as last evaluated, with its Jacobian
+/// `W = ∂w/∂p` and rate `∂w/∂t` there ([`PhiShape::DragTurbulent`]). The noise is most of a
+/// cluster's step, and the wind changes only as a centre moves through the gusts and the
+/// gusts drift, so each block evaluates it every few steps
+/// ([`crate::dynamics::field::FieldForces::jacobian_every`]) and in between takes the wind
+/// from its first-order expansion about the last evaluation, and reuses `W`.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WindJacobianBlock {
     /// `W`, row-major (row `i` is `∇w_i`).
     pub w: [Lanes; 9],
-    /// False until `W` is evaluated, and again once any slot of the block is reset (a new
-    /// cluster, or a merge's or split's new centre): the next step evaluates it.
+    /// The wind at the last evaluation.
+    pub wind: [Lanes; 3],
+    /// Where the centres were at the last evaluation.
+    pub at: [Lanes; 3],
+    /// `∂w/∂t` there then.
+    pub rate: [Lanes; 3],
+    /// The simulated time of the last evaluation, s.
+    pub time: f64,
+    /// False until the wind is evaluated, and again once any slot of the block is reset (a
+    /// new cluster, or a merge's or split's new centre): the next step evaluates it.
     pub fresh: bool,
 }
 
 impl WindJacobianBlock {
     const STALE: WindJacobianBlock = WindJacobianBlock {
         w: [[0.0; LANES]; 9],
+        wind: [[0.0; LANES]; 3],
+        at: [[0.0; LANES]; 3],
+        rate: [[0.0; LANES]; 3],
+        time: 0.0,
         fresh: false,
     };
 }
@@ -272,9 +285,12 @@ impl PhiStore {
     /// `f32`, as the particles' kernel evaluates it; the centre's step is in `f64`. Blocks are
     /// independent: in parallel above [`TURBULENT_PAR_MIN`] slots.
     ///
-    /// Block `k` evaluates the wind's Jacobian anew when `(k + step) % every == 0` or it is
-    /// not fresh ([`WindJacobianBlock`]), and otherwise reuses the last one: a block's
-    /// refreshes are `every` steps apart, and a step refreshes a `1/every` of the blocks.
+    /// Block `k` evaluates the wind and its Jacobian anew when `(k + step) % every == 0` or
+    /// it is not fresh ([`WindJacobianBlock`]): a block's refreshes are `every` steps apart,
+    /// and a step refreshes a `1/every` of the blocks. In between, the wind at a centre is the
+    /// last one's first-order expansion, `w + W·(x − x₀) + ∂w/∂t·(t − t₀)`, while every centre
+    /// of the block is within `reach` of where it was then, else the wind is evaluated (and
+    /// `W` still reused). `time` is the simulated time of the step.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn advance_turbulent(
         &mut self,
@@ -283,11 +299,16 @@ impl PhiStore {
         centre: &mut [Vec<f64>; 3],
         velocity: &mut [Vec<f64>; 3],
         dt: f64,
-        step: u64,
-        every: u32,
+        (step, time): (u64, f64),
+        (every, reach): (u32, f32),
     ) {
         let Some(tk) = kernel.turbulence.as_ref() else {
             return;
+        };
+        let near = Near {
+            time,
+            reach2: reach * reach,
+            drift: tk.mean(),
         };
         let n = centre[0].len();
         let [cx, cy, cz] = centre;
@@ -306,7 +327,20 @@ impl PhiStore {
             let refresh = !j.fresh || (k as u64 + step).is_multiple_of(every);
             vectorised(
                 #[inline(always)]
-                || advance_block_turbulent(b, t, j, refresh, kernel, centre_kernel, tk, s, dt),
+                || {
+                    advance_block_turbulent(
+                        b,
+                        t,
+                        j,
+                        refresh,
+                        near,
+                        kernel,
+                        centre_kernel,
+                        tk,
+                        s,
+                        dt,
+                    )
+                },
             )
         };
         let items: Vec<_> = self

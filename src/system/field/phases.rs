@@ -258,9 +258,17 @@ impl SlodSim {
             // centres with it (the noise is most of the cost: once, not twice).
             let k32 = self.forces.kernel_at::<f32>(self.time);
             let every = self.forces.jacobian_every(self.dt);
+            let reach = self.forces.wind_reach();
             let (c, v) = (&mut cl.centre, &mut cl.velocity);
-            cl.phi
-                .advance_turbulent(&k32, &kernel, c, v, dt, self.steps, every);
+            cl.phi.advance_turbulent(
+                &k32,
+                &kernel,
+                c,
+                v,
+                dt,
+                (self.steps, self.time),
+                (every, reach),
+            );
         }
         cl.phi.advance(
             cl.shape,
