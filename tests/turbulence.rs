@@ -500,8 +500,10 @@ fn a_cluster_wider_than_the_finest_octave_splits() {
 /// (`rules::gust_reach`): a storm whose breadth (1 m, a merge reach of 2 m) is wider than its
 /// gusts (length scale 2 m, the finest octave 0.5 m, so a reach of 0.29 m) keeps every cluster
 /// within that reach, where the breadth alone would let merges build clusters the error
-/// control splits again at its next look. Short steps, so that the members' own spreading adds
-/// little to what the merges built.
+/// control splits again at its next look. Short steps and the tight error tolerance (the
+/// fountain's 0.2 breadths, not the storm's 1.0), so that the members' own spreading after a
+/// merge adds little to what the merges built: at 1.0 they spread to 0.35 m here, still inside
+/// the finest octave (the rule `wider_than_gusts` splits at 0.5 m).
 #[test]
 fn merges_stay_within_the_finest_octave() {
     use slod::prelude::*;
@@ -510,6 +512,7 @@ fn merges_stay_within_the_finest_octave() {
         length_scale: 2.0,
         dt: 2e-3,
         max_cluster: 16,
+        tolerance_breadths: slod::roi::TOLERANCE_BREADTHS,
         ..StormConfig::default()
     };
     let scene = storm(&cfg).unwrap();

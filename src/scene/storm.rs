@@ -37,6 +37,9 @@ pub struct StormConfig {
     pub breadth: f32,
     /// Grid cell edge, in breadths.
     pub cell_breadths: f32,
+    /// The linear model's error tolerance, in breadths ([`STORM_TOLERANCE_BREADTHS`] by
+    /// default).
+    pub tolerance_breadths: f32,
     /// The wind's largest octave, m (the finest is a quarter of it).
     pub length_scale: f32,
     /// RMS gust speed of each wind component, m/s.
@@ -49,6 +52,27 @@ pub struct StormConfig {
     pub split_rule: SplitRule,
 }
 
+/// The storm's linear-model tolerance, in breadths (the fountain's,
+/// [`crate::roi::TOLERANCE_BREADTHS`], is 0.2). The turbulent error estimate
+/// ([`crate::tree::rules::turbulent_error`]) is a bound-like estimate, and the storm's measured
+/// error barely moves with it while its splits cost a third of the step. `slod compare storm
+/// --scale large --sizes 32,64 --seconds 10` (2-core Xeon, 2026-12-17, linear, speed-up at
+/// density error, position error):
+///
+/// | tolerance, breadths | k = 32 | k = 64 |
+/// |---|---|---|
+/// | 0.2 | 4.15× at 0.004, 2.07e-4 | 5.41× at 0.004, 2.28e-4 |
+/// | 0.8 | 5.48× at 0.005, 2.91e-4 | 7.48× at 0.005, 3.13e-4 |
+/// | 1.0 | 5.31× at 0.005, 3.03e-4 | 7.35× at 0.005, 3.26e-4 |
+/// | 2.0 | 5.83× at 0.005, 3.31e-4 | 7.99× at 0.005, 3.56e-4 |
+/// | 8.0 | 5.73× at 0.005, 3.39e-4 | 7.98× at 0.005, 3.66e-4 |
+///
+/// Past about 2 breadths the rule that splits clusters wider than the finest gusts
+/// ([`crate::tree::rules::wider_than_gusts`]) is what splits. 1.0 takes most of the speed at a
+/// position error 1.4× the 0.2 one's; at paper scale the linear density error goes 0.023 →
+/// 0.025.
+pub const STORM_TOLERANCE_BREADTHS: f32 = 1.0;
+
 impl Default for StormConfig {
     fn default() -> Self {
         Self {
@@ -59,6 +83,7 @@ impl Default for StormConfig {
             lambda: 1.1,
             breadth: 1.0,
             cell_breadths: crate::roi::CELL_BREADTHS,
+            tolerance_breadths: STORM_TOLERANCE_BREADTHS,
             length_scale: 128.0,
             amplitude: 1.5,
             dt: 1.0 / 60.0,
@@ -138,6 +163,7 @@ pub fn storm(cfg: &StormConfig) -> Result<Scene> {
     let grid = Aabb::new(Vec3::new(-100.0, -2.0, -30.0), Vec3::new(140.0, 40.0, 30.0));
     let params = RoiParams {
         cell_size: cfg.cell_breadths * cfg.breadth,
+        tolerance: cfg.tolerance_breadths * cfg.breadth,
         ..RoiParams::new(cfg.max_cluster, cfg.breadth, cfg.theta, cfg.lambda)?
     };
     params.validate()?;
