@@ -626,3 +626,56 @@ fn the_expanded_wind_stays_near_the_wind_over_the_window() {
     );
     assert!(worst < 0.01 * amplitude, "the expansion is {worst} m/s off");
 }
+
+/// A change of wind is felt at the next step: the wind each block stored at its centres (and
+/// expands between evaluations) is of the old forces, so `set_forces` makes every block
+/// evaluate anew. Calmed to the bare mean wind, every cluster whose members did not change
+/// in the step takes exactly the drag step toward the mean wind.
+#[test]
+fn a_new_wind_is_felt_at_the_next_step() {
+    use slod::prelude::*;
+    use slod::scene::storm::{storm, StormConfig};
+    let scene = storm(&StormConfig {
+        model: MotionModel::Linear,
+        ..StormConfig::default()
+    })
+    .unwrap();
+    let mut sim = SlodSim::new(&scene).unwrap();
+    sim.set_auto(false);
+    for _ in 0..90 {
+        sim.advance().unwrap();
+    }
+    let old = scene.forces.turbulence.unwrap();
+    let calm = Turbulence::new(old.mean, 0.0, old.length_scale, old.evolution, old.seed).unwrap();
+    let forces = FieldForces::new(scene.forces.gravity, scene.forces.drag, None)
+        .unwrap()
+        .with_turbulence(calm)
+        .unwrap();
+    sim.set_forces(forces).unwrap();
+    let cl = sim.cluster_set();
+    let before: Vec<(u32, usize, [f64; 3], [f64; 3])> = cl
+        .live_slots()
+        .map(|c| (c, cl.size(c), cl.centre_of(c), cl.velocity_of(c)))
+        .collect();
+    let k = forces.kernel_at::<f64>(sim.time());
+    sim.advance().unwrap();
+    let cl = sim.cluster_set();
+    let mean = calm.mean.to_array().map(f64::from);
+    let (mut checked, mut worst) = (0, 0.0f64);
+    for (c, n, mut p, mut v) in before {
+        if !cl.is_alive(c) || cl.size(c) != n {
+            continue;
+        }
+        k.drag_step_toward(mean, &mut p, &mut v, f64::from(scene.dt));
+        let got = cl.velocity_of(c);
+        for a in 0..3 {
+            worst = worst.max((got[a] - v[a]).abs());
+        }
+        checked += 1;
+    }
+    assert!(checked > 100, "only {checked} clusters kept their members");
+    assert!(
+        worst < 1e-9,
+        "a centre stepped toward another wind: {worst} m/s off"
+    );
+}

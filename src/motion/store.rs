@@ -163,6 +163,14 @@ impl PhiStore {
         }
     }
 
+    /// Marks every block's stored wind stale, so that each evaluates it anew at its next
+    /// step: the wind it holds, and its expansion, were of the forces before a change.
+    pub(crate) fn wind_stale(&mut self) {
+        for j in &mut self.wind_jacobian {
+            j.fresh = false;
+        }
+    }
+
     /// Φ of slot `c`, `tau` after its rebase.
     #[inline]
     pub fn get(&self, shape: PhiShape, c: usize, tau: f64) -> Phi {

@@ -375,8 +375,10 @@ impl SlodSim {
         if shape != self.clusters.shape {
             self.clusters.set_shape(&mut self.store, shape);
         }
-        // The floor and collider tests' due times were bounds under the old forces.
+        // The floor and collider tests' due times were bounds under the old forces, and the
+        // wind stored at the centres was the old wind.
         self.clusters.bound_tests_due_now();
+        self.clusters.phi.wind_stale();
         self.tree.set_reach_cap(merge_cap(&forces));
         self.forces = forces;
         Ok(())
