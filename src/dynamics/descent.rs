@@ -259,6 +259,9 @@ mod tests {
         let bx = Aabb::new(Vec3::new(-1.0, 0.0, -2.0), Vec3::new(1.5, 1.0, 0.5));
         let dt = 1.0 / 60.0;
         let mut r = uniform(0x9E37_79B9_7F4A_7C15);
+        let in_box = |p: [f64; 3]| {
+            (0..3).all(|k| f64::from(bx.min[k]) <= p[k] && p[k] <= f64::from(bx.max[k]))
+        };
         let (mut waited, mut tried) = (0, 0);
         for forces in &cases {
             let a = Approach::of(forces);
@@ -276,9 +279,7 @@ mod tests {
                 let mut p = [r() * 8.0 - 4.0, r() * 5.0 - 2.0, r() * 8.0 - 4.0];
                 let mut v = [r() * 20.0 - 10.0, r() * 24.0 - 12.0, r() * 20.0 - 10.0];
                 let wait = a.safe_time((p, p), (v, v), &bx);
-                let inside =
-                    (0..3).all(|k| f64::from(bx.min[k]) <= p[k] && p[k] <= f64::from(bx.max[k]));
-                if inside {
+                if in_box(p) {
                     assert_eq!(wait, 0.0, "a point inside the box is due at once");
                     continue;
                 }
@@ -288,9 +289,7 @@ mod tests {
                 while time + dt <= wait {
                     (p, v) = step(forces, time, p, v, dt);
                     time += dt;
-                    let now_inside = (0..3)
-                        .all(|k| f64::from(bx.min[k]) <= p[k] && p[k] <= f64::from(bx.max[k]));
-                    assert!(!now_inside, "inside the box after {time} s of {wait}");
+                    assert!(!in_box(p), "inside the box after {time} s of {wait}");
                 }
             }
         }
