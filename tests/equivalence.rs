@@ -178,13 +178,15 @@ fn gpu_composition_data_reproduce_the_extracted_positions() {
         for _ in 0..200 {
             sim.advance().unwrap();
         }
-        assert_eq!(sim.loose_particles() > 0, loose);
+        // Without the loose ROI some particles are loose too: the survivors of clusters
+        // dissolved at the floor.
+        assert!(sim.loose_particles() > 0);
         let mut comp = Composition::default();
         sim.composition(&mut comp);
         let mut pos = [Vec::new(), Vec::new(), Vec::new()];
         sim.positions_axes(&mut pos);
         assert_eq!(comp.offsets.len(), pos[0].len());
-        let frames = sim.cluster_set().live() + usize::from(loose);
+        let frames = sim.cluster_set().live() + 1;
         assert_eq!(comp.frames.len(), frames);
         for (i, (d, &c)) in comp.offsets.iter().zip(&comp.cluster).enumerate() {
             // p = b + R·d, as a vertex shader would compose it.

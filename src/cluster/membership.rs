@@ -206,6 +206,12 @@ impl Clusters {
         for s in self.members(c) {
             out.push(self.member_by(phi.as_ref(), store, c, s));
         }
+        self.empty_and_release(store, c);
+    }
+
+    /// Releases `c` with every member still in its block (the caller took their states):
+    /// the store's live count drops by its size.
+    pub(crate) fn empty_and_release(&mut self, store: &mut ParticleStore, c: u32) {
         store.remove_live(self.size(c));
         self.count[c as usize] = 0;
         self.release(c);

@@ -4,6 +4,7 @@
 pub mod descent;
 pub mod field;
 pub mod gravity;
+pub mod hand_off;
 pub mod leapfrog;
 pub mod noise;
 pub mod turbulence;

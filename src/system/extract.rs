@@ -35,7 +35,7 @@ pub(crate) fn snapshot_data(
 /// the loop has no bounds checks and no reloads, and packs into SIMD lanes.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn apply_rows(
+pub(crate) fn apply_rows(
     o0: &mut [f32],
     o1: &mut [f32],
     o2: &mut [f32],

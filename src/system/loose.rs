@@ -7,17 +7,20 @@
 //! does not pay there. A one-member cluster would cost a centre, a Φ, a block, a leaf entry and a
 //! relocation test; a loose particle costs what it costs without SLOD, so k = 1 is the baseline.
 //!
-//! One pass a step: the field kernel over SoA `f32` lanes (packed SIMD after inlining), parallel
-//! over chunks with rayon, colliders and deaths tested in the same chunk while it is in cache;
+//! One pass a step: the field kernel over SoA `f32` lanes (packed SIMD after inlining), over
+//! chunks, on the pool or the calling thread as measured ([`HandOff`]), colliders and deaths
+//! tested in the same chunk while it is in cache;
 //! deaths are then removed by swap from the top, so a step moves only the dead.
 
 use crate::cluster::MemberState;
 use crate::collider::Collider;
+use crate::dynamics::hand_off::HandOff;
 use crate::dynamics::{
     field::FieldForces, par_chunks6_above, CHUNK, PAR_MIN, TURBULENT_CHUNK, TURBULENT_PAR_MIN,
 };
 use crate::store::{ParticleBatch, ParticleStore};
 use glam::Vec3;
+use std::time::Instant;
 
 /// A flat array of particles with absolute states.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
@@ -27,6 +30,9 @@ pub struct LooseParticles {
     /// Indices of the particles the last [`LooseParticles::advance`] found dead, ascending.
     #[serde(skip)]
     dead: Vec<u32>,
+    /// Whether [`LooseParticles::advance`] runs on the pool, measured.
+    #[serde(skip)]
+    hand_off: HandOff,
 }
 
 impl LooseParticles {
@@ -61,14 +67,28 @@ impl LooseParticles {
 
     /// Appends a member state (rounded to `f32`, the precision the kernel steps in).
     pub(crate) fn push(&mut self, m: &MemberState) {
+        let (pos, vel) = (m.pos.map(|x| x as f32), m.vel.map(|x| x as f32));
+        self.push_parts(pos, vel, m.mass, m.death, m.id);
+    }
+
+    /// Appends a particle from its parts (`f32` states, as the kernel steps them).
+    #[inline]
+    pub(crate) fn push_parts(
+        &mut self,
+        pos: [f32; 3],
+        vel: [f32; 3],
+        mass: f32,
+        death: f32,
+        id: u64,
+    ) {
         let s = &mut self.store;
         for a in 0..3 {
-            s.pos[a].push(m.pos[a] as f32);
-            s.vel[a].push(m.vel[a] as f32);
+            s.pos[a].push(pos[a]);
+            s.vel[a].push(vel[a]);
         }
-        s.mass.push(m.mass);
-        s.death.push(m.death);
-        s.id.push(m.id);
+        s.mass.push(mass);
+        s.death.push(death);
+        s.id.push(id);
         s.add_live(1);
     }
 
@@ -169,10 +189,13 @@ impl LooseParticles {
         } else {
             (CHUNK, PAR_MIN)
         };
+        let n = py.len();
+        let parallel = self.hand_off.parallel(n, par_min);
+        let start = Instant::now();
         let dead = par_chunks6_above(
             [px, py, pz, vx, vy, vz],
             chunk,
-            par_min,
+            if parallel { 0 } else { usize::MAX },
             |start, [px, py, pz, vx, vy, vz]| {
                 kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
                 // Colliders (none in most scenes): each particle of the chunk against each.
@@ -200,6 +223,7 @@ impl LooseParticles {
         for d in dead {
             self.dead.extend(d);
         }
+        self.hand_off.record(parallel, n, start.elapsed());
         self.dead.len()
     }
 

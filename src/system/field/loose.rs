@@ -3,7 +3,9 @@
 //! DESIGN "singletons are not clusters"), and `auto` mode's switch between the two
 //! ([`crate::system::auto`]).
 
+use super::floor::FLOOR_HORIZON_S;
 use super::*;
+use crate::dynamics::descent::Descent;
 
 impl SlodSim {
     /// Turns `auto` mode ([`crate::system::auto`]) on (from its warm-up) or off. Off, the ROIs
@@ -61,6 +63,7 @@ impl SlodSim {
             return;
         }
         self.loose_rois = now;
+        self.rehome_quiet = false;
         self.dissolve_loose_clusters();
         self.rehome(0, 1);
     }
@@ -95,10 +98,25 @@ impl SlodSim {
     /// now clusters into the SLOD-tree, [`REHOME_MAX`] at most. Returns how many moved. Spread over steps like the
     /// error control: a loose particle simulated a few steps longer is exact, so a delay
     /// costs time, never accuracy.
+    ///
+    /// A particle that may reach the floor within [`FLOOR_HORIZON_S`] stays loose (it was
+    /// dissolved there, [`SlodSim::dissolve_at_floor`], or will be). Once no ROI is loose and a
+    /// whole cycle moved nothing, the scan stops until the ROIs change: then only such
+    /// particles are loose, and scanning them each step cost 0.05–0.08 ms of the large
+    /// fountain's step.
     pub(super) fn rehome(&mut self, part: usize, parts: usize) -> usize {
         if self.loose.is_empty() || self.loose_rois.iter().all(|&l| l) {
             return 0;
         }
+        let none_loose = !self.loose_rois.iter().any(|&l| l);
+        if none_loose && self.rehome_quiet {
+            return 0;
+        }
+        if part == 0 {
+            self.rehome_cycle = 0;
+        }
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        let descent = Descent::of(&self.forces);
         let n = self.loose.len();
         let (from, to) = (n * part / parts, n * (part + 1) / parts);
         let mut moved = 0;
@@ -108,7 +126,10 @@ impl SlodSim {
             if moved == REHOME_MAX {
                 break;
             }
-            let (p, _) = self.loose.state(i);
+            let (p, v) = self.loose.state(i);
+            if descent.safe_time(f64::from(p.y - floor), f64::from(v.y)) < FLOOR_HORIZON_S {
+                continue;
+            }
             let r = self.tree.master_find(p, self.loose.store.mass[i]) as usize;
             if !self.loose_rois[r] {
                 let m = self.loose.take(i);
@@ -116,6 +137,10 @@ impl SlodSim {
                     .insert_particle(&mut self.clusters, &mut self.store, &m);
                 moved += 1;
             }
+        }
+        self.rehome_cycle += moved;
+        if part + 1 == parts && none_loose && self.rehome_cycle == 0 {
+            self.rehome_quiet = true;
         }
         moved
     }

@@ -11,14 +11,16 @@
 //!    member: their death bound has passed, or their floor test is due
 //!    ([`crate::dynamics::descent`]: not before their lowest member could reach the floor) and
 //!    their offset box reaches below it. Only they are scanned, and each death moves one
-//!    member inside the cluster's block.
+//!    member inside the cluster's block; where particles are cheap to step one by one, a
+//!    cluster that reaches the floor is dissolved instead and its survivors finish their fall
+//!    loose (`floor.rs`).
 //! 4. **Relocate** (§4.3): see [`crate::tree::relocate`].
 //!
 //! Extraction of absolute positions is on demand: one streaming pass over the clusters'
 //! contiguous members.
 //!
 //! The phases are in `phases.rs`, the choice between the tree and loose particles in
-//! `loose.rs`, and the [`Simulation`] trait for [`SlodSim`] (the step's order of phases, the
+//! `loose.rs` and at the floor in `floor.rs`, and the [`Simulation`] trait for [`SlodSim`] (the step's order of phases, the
 //! outputs, by-id edits, saving) in `simulation.rs`.
 
 use crate::cluster::{Clusters, MemberState};
@@ -41,6 +43,7 @@ use glam::Vec3;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+mod floor;
 mod loose;
 mod phases;
 mod simulation;
@@ -101,6 +104,9 @@ pub struct SlodSim {
     /// Scratch of the cull: per member of one cluster, dead or not.
     #[serde(skip)]
     cull_flags: Vec<u8>,
+    /// Scratch of [`SlodSim::dissolve_at_floor`]: one cluster's member states per axis.
+    #[serde(skip)]
+    floor_states: [Vec<f32>; 6],
     /// Scratch of `auto` mode's lower bound on the loose frame (`SlodSim::loose_floor_ns`).
     #[serde(skip)]
     floor_sample: [Vec<f32>; 6],
@@ -113,6 +119,14 @@ pub struct SlodSim {
     buffers: SharedBuffers,
     /// Particles of ROIs that do not cluster, stepped one by one by the baseline's kernel.
     loose: LooseParticles,
+    /// No loose particle can need to rejoin the SLOD-tree: no ROI is loose, and a whole
+    /// cycle of [`SlodSim::rehome`] moved none since the ROIs last changed (particles loose
+    /// only because they fell to the floor stay loose).
+    #[serde(skip)]
+    rehome_quiet: bool,
+    /// Particles [`SlodSim::rehome`] moved in its current cycle.
+    #[serde(skip)]
+    rehome_cycle: usize,
     /// Per ROI: are its particles loose ([`SlodSim::is_loose`])?
     loose_rois: Vec<bool>,
     /// `auto` mode ([`crate::system::auto`]), on unless [`SlodSim::set_auto`] turned it off.
@@ -162,11 +176,14 @@ impl SlodSim {
             cull_mask: Vec::new(),
             cull_flags: Vec::new(),
             floor_sample: Default::default(),
+            floor_states: Default::default(),
             colliders: scene.colliders.clone(),
             collisions: 0,
             events: None,
             buffers: SharedBuffers::default(),
             loose: LooseParticles::default(),
+            rehome_quiet: false,
+            rehome_cycle: 0,
             loose_rois: scene
                 .rois
                 .iter()

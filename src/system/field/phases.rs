@@ -176,12 +176,17 @@ impl SlodSim {
     /// ([`crate::dynamics::descent`]). A cluster whose test is due is tested (its lowest member
     /// through Φ's height row over the offset box): below the floor it is a candidate, and
     /// otherwise its next test is set for when its lowest member could first reach the floor.
-    /// Candidates are scanned from the end of the block, so the member that fills a hole has
-    /// been tested already. Returns the deaths.
+    /// A floor candidate is dissolved where its members are cheap to step one by one
+    /// ([`SlodSim::dissolves_at_floor`]), else culled; candidates by lifetime are culled.
+    /// Culled candidates are scanned from the end of the block, so the member that fills a
+    /// hole has been tested already. Returns the deaths.
     ///
     /// Testing every cluster's box every step cost 9 ns a cluster on the large fountain and
     /// 25 ns under the storm's full Φ (most of them hundreds of steps from the floor).
     pub fn cull_phase(&mut self) -> usize {
+        // Cluster slots are below 2^31 (the store's slots are u32 too): the top bit marks a
+        // candidate found by the floor test.
+        const FLOOR_CANDIDATE: u32 = 1 << 31;
         if self.clusters.live() == 0 {
             return self.cull_loose(Vec::new());
         }
@@ -214,21 +219,28 @@ impl SlodSim {
             }
             let (low, vlow) = cl.height_bounds(c as u32);
             if low < floor {
-                cand.push(c as u32);
+                cand.push(c as u32 | FLOOR_CANDIDATE);
             } else {
                 cl.cull_due[c] = t + descent.safe_time(low - floor, vlow) as f32;
             }
         }
         let mut deaths = 0;
         let mut dead = Vec::new();
-        for (j, &c) in cand.iter().enumerate() {
+        let dissolve = self.dissolves_at_floor();
+        for (j, &tagged) in cand.iter().enumerate() {
             if let Some(&ahead) = cand.get(j + CULL_AHEAD) {
-                self.clusters.prefetch_cull(&self.store, ahead);
+                self.clusters
+                    .prefetch_cull(&self.store, ahead & !FLOOR_CANDIDATE);
             }
+            let c = tagged & !FLOOR_CANDIDATE;
             if !self.clusters.alive[c as usize] {
                 continue;
             }
             let ids = (self.eager.is_some() || self.events.is_some()).then_some(&mut dead);
+            if dissolve && tagged & FLOOR_CANDIDATE != 0 {
+                deaths += self.dissolve_at_floor(c, t, floor as f32, ids);
+                continue;
+            }
             deaths +=
                 self.clusters
                     .cull_members(&mut self.store, c, t, floor, &mut self.cull_flags, ids);

@@ -1,0 +1,95 @@
+//! Clusters that reach the floor (§5.1's kill plane) are dissolved where particles are cheap to
+//! step one by one: their members finish the fall loose ([`crate::system::loose`]).
+//!
+//! Under the linear model a cluster's members fly apart as the particles they stand for do, so
+//! a cluster of the large fountain reaches the floor stretched along its stream and dies over
+//! about nine steps. While it straddles the floor, each step's cull reads its block, its Φ and
+//! its centre to find the few members below it: 0.7–1.2 µs a visit, most of it cache misses,
+//! and 1.1 M visits in a 15 s run at k = 32. Dissolved at its first floor test, the cluster's
+//! block is read once and its survivors are stepped by the baseline's kernel, a few ns a
+//! particle-step over contiguous arrays, until they die a few steps later. Loose particles are
+//! exact, so this costs no accuracy.
+//!
+//! Whether it pays is the ratio of the two costs, a visit (per step, for the cluster) against
+//! its members' loose steps. Under the fountain's field (gravity, drag, a light wind) a
+//! particle-step is 2–5 ns, so a 60-member cluster loose costs 0.1–0.3 µs a step against a
+//! visit's 0.7–1.2 µs; under the storm's turbulent wind it is 40–50 ns (three octaves of noise
+//! with derivatives), 2–3 µs a step against a visit's ~1.7 µs. Measured in one process, the two
+//! engines stepped alternately (2-core Xeon, 2026-12-17, steady state of the last fifth):
+//!
+//! | scene, model, k | step ms, clusters culled | dissolved at the floor |
+//! |---|---|---|
+//! | large fountain, linear, 16 | 3.63 | 3.16 |
+//! | large fountain, linear, 64 | 1.46–1.49 | 1.18–1.22 |
+//! | large fountain, rigid, 32 | 1.119 | 1.121 (rigid clusters die whole in a step or two) |
+//! | large storm, linear, 64 | 2.91–3.22 | 3.71–4.42 |
+//!
+//! So the rule is by the forces, not measured at run time (a run with `auto` off must repeat
+//! bit for bit): a turbulent wind keeps clusters whole at the floor, and any other field
+//! dissolves them. The decision is by cluster and step, so either way no particle is lost or
+//! counted twice (`tests/` check the bookkeeping every step).
+
+use super::*;
+
+/// A loose particle that may reach the floor within this many seconds does not rejoin the
+/// SLOD-tree ([`SlodSim::rehome`]): it was dissolved at the floor, or soon would be, and an
+/// insertion costs more than its last few steps loose.
+pub const FLOOR_HORIZON_S: f64 = 0.5;
+
+impl SlodSim {
+    /// Are clusters that reach the floor dissolved (see the module docs)? Yes unless the wind
+    /// is turbulent.
+    pub(super) fn dissolves_at_floor(&self) -> bool {
+        self.forces.turbulence.is_none()
+    }
+
+    /// Dissolves cluster `c`, which reached the floor: every member's state from the cluster's
+    /// frames in one pass over its block (what extraction computes), the dead (death time `t`
+    /// or earlier, or below `floor`) counted and their ids pushed to `dead` when given, and the
+    /// survivors made loose. Returns the deaths.
+    pub(super) fn dissolve_at_floor(
+        &mut self,
+        c: u32,
+        t: f32,
+        floor: f32,
+        mut dead: Option<&mut Vec<u64>>,
+    ) -> usize {
+        use crate::system::extract::apply_rows;
+        let cl = &self.clusters;
+        let r = cl.members(c);
+        let n = r.len();
+        let st = &mut self.floor_states;
+        for col in st.iter_mut() {
+            col.clear();
+            col.resize(n, 0.0);
+        }
+        let [o0, o1, o2, o3, o4, o5] = st;
+        let [px, py, pz] = self.store.pos.each_ref().map(|col| &col[r.clone()]);
+        let [vx, vy, vz] = self.store.vel.each_ref().map(|col| &col[r.clone()]);
+        let (b, rows) = frame_rows(cl, c, 0);
+        vectorised(|| apply_rows(o0, o1, o2, px, py, pz, vx, vy, vz, &rows, &b));
+        let (b, rows) = frame_rows(cl, c, 3);
+        vectorised(|| apply_rows(o3, o4, o5, px, py, pz, vx, vy, vz, &rows, &b));
+        let mut deaths = 0;
+        for (k, s) in r.enumerate() {
+            let (death, id) = (self.store.death[s], self.store.id[s]);
+            if death <= t || st[1][k] < floor {
+                deaths += 1;
+                if let Some(d) = dead.as_deref_mut() {
+                    d.push(id);
+                }
+            } else {
+                self.loose.push_parts(
+                    [st[0][k], st[1][k], st[2][k]],
+                    [st[3][k], st[4][k], st[5][k]],
+                    self.store.mass[s],
+                    death,
+                    id,
+                );
+            }
+        }
+        self.tree.detach(&mut self.clusters, c);
+        self.clusters.empty_and_release(&mut self.store, c);
+        deaths
+    }
+}
