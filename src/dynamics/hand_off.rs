@@ -16,7 +16,7 @@
 //! sides cut the work into the same chunks, so the results do not depend on the choice: only
 //! the time does.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 /// The measured choice between the pool and the calling thread for one pass (see the module
 /// docs).
@@ -61,6 +61,18 @@ impl HandOff {
         let ns = elapsed.as_secs_f64() * 1e9 / n as f64;
         let mean = &mut self.ns[usize::from(parallel)];
         *mean = Some(mean.map_or(ns, |m| m + Self::WEIGHT * (ns - m)));
+    }
+
+    /// Runs `pass` over `n` elements (its argument: on the pool?), chosen and timed as above.
+    pub fn run<R>(&mut self, n: usize, par_min: usize, pass: impl FnOnce(bool) -> R) -> R {
+        if n < par_min {
+            return pass(false);
+        }
+        let parallel = self.parallel(n, par_min);
+        let start = Instant::now();
+        let out = pass(parallel);
+        self.record(parallel, n, start.elapsed());
+        out
     }
 
     /// The running means, ns per element: (calling thread, pool).

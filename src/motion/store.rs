@@ -8,6 +8,7 @@ use super::advance::{advance_block, advance_block_turbulent, kick_block, Near};
 use super::lanes::{add, scale, Lanes, LANES};
 use super::{Phi, PhiShape};
 use crate::dynamics::field::Kernel;
+use crate::dynamics::hand_off::HandOff;
 use crate::dynamics::{vectorised, PAR_MIN, TURBULENT_PAR_MIN};
 use rayon::prelude::*;
 
@@ -120,6 +121,9 @@ pub struct PhiStore {
     /// Under [`PhiShape::DragTurbulent`], the wind's Jacobian at the same slots' centres
     /// (empty otherwise).
     pub wind_jacobian: Vec<WindJacobianBlock>,
+    /// Whether [`PhiStore::advance`] runs on the pool, measured.
+    #[serde(skip)]
+    hand_off: HandOff,
 }
 
 impl PhiStore {
@@ -280,11 +284,14 @@ impl PhiStore {
         if !matches!(shape, PhiShape::Drag | PhiShape::DragShear) {
             return;
         }
-        if n < PAR_MIN {
-            self.blocks.iter_mut().enumerate().for_each(run);
-        } else {
-            self.blocks.par_iter_mut().enumerate().for_each(run);
-        }
+        let blocks = &mut self.blocks;
+        self.hand_off.run(n, PAR_MIN, |parallel| {
+            if parallel {
+                blocks.par_iter_mut().enumerate().for_each(run);
+            } else {
+                blocks.iter_mut().enumerate().for_each(run);
+            }
+        });
     }
     /// Under turbulence ([`PhiShape::DragTurbulent`]): advances every slot's Φ as
     /// [`PhiStore::advance`] does and then the centres themselves, with the wind that Φ's

@@ -20,7 +20,6 @@ use crate::dynamics::{
 };
 use crate::store::{ParticleBatch, ParticleStore};
 use glam::Vec3;
-use std::time::Instant;
 
 /// A flat array of particles with absolute states.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
@@ -190,40 +189,39 @@ impl LooseParticles {
             (CHUNK, PAR_MIN)
         };
         let n = py.len();
-        let parallel = self.hand_off.parallel(n, par_min);
-        let start = Instant::now();
-        let dead = par_chunks6_above(
-            [px, py, pz, vx, vy, vz],
-            chunk,
-            if parallel { 0 } else { usize::MAX },
-            |start, [px, py, pz, vx, vy, vz]| {
-                kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
-                // Colliders (none in most scenes): each particle of the chunk against each.
-                for k in colliders {
-                    for i in 0..py.len() {
-                        let p = Vec3::new(px[i], py[i], pz[i]);
-                        if k.distance(p) < 0.0 {
-                            let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
-                            (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
-                            (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
+        let dead = self.hand_off.run(n, par_min, |parallel| {
+            par_chunks6_above(
+                [px, py, pz, vx, vy, vz],
+                chunk,
+                if parallel { 0 } else { usize::MAX },
+                |start, [px, py, pz, vx, vy, vz]| {
+                    kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
+                    // Colliders (none in most scenes): each particle of the chunk against each.
+                    for k in colliders {
+                        for i in 0..py.len() {
+                            let p = Vec3::new(px[i], py[i], pz[i]);
+                            if k.distance(p) < 0.0 {
+                                let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
+                                (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
+                                (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
+                            }
                         }
                     }
-                }
-                // The chunk is still in L1: find its dead now (rare, so a branchy scan).
-                let d = &death[start..start + py.len()];
-                py.iter()
-                    .zip(d)
-                    .enumerate()
-                    .filter(|(_, (&y, &dt))| y < floor || dt <= t)
-                    .map(|(i, _)| (start + i) as u32)
-                    .collect::<Vec<u32>>()
-            },
-        );
+                    // The chunk is still in L1: find its dead now (rare, so a branchy scan).
+                    let d = &death[start..start + py.len()];
+                    py.iter()
+                        .zip(d)
+                        .enumerate()
+                        .filter(|(_, (&y, &dt))| y < floor || dt <= t)
+                        .map(|(i, _)| (start + i) as u32)
+                        .collect::<Vec<u32>>()
+                },
+            )
+        });
         self.dead.clear();
         for d in dead {
             self.dead.extend(d);
         }
-        self.hand_off.record(parallel, n, start.elapsed());
         self.dead.len()
     }
 

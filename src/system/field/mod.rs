@@ -25,7 +25,8 @@
 
 use crate::cluster::{Clusters, MemberState};
 use crate::collider::Collider;
-use crate::dynamics::{field::FieldForces, par_chunks6, vectorised, CHUNK};
+use crate::dynamics::hand_off::HandOff;
+use crate::dynamics::{field::FieldForces, par_chunks6_above, vectorised, CHUNK, PAR_MIN};
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::motion::{PhiShape, SplitRule};
@@ -104,6 +105,9 @@ pub struct SlodSim {
     /// Scratch of the cull: per member of one cluster, dead or not.
     #[serde(skip)]
     cull_flags: Vec<u8>,
+    /// Whether the cluster centres' step runs on the pool, measured.
+    #[serde(skip)]
+    centre_hand_off: HandOff,
     /// Scratch of [`SlodSim::dissolve_at_floor`]: one cluster's member states per axis.
     #[serde(skip)]
     floor_states: [Vec<f32>; 6],
@@ -177,6 +181,7 @@ impl SlodSim {
             cull_flags: Vec::new(),
             floor_sample: Default::default(),
             floor_states: Default::default(),
+            centre_hand_off: HandOff::default(),
             colliders: scene.colliders.clone(),
             collisions: 0,
             events: None,

@@ -297,8 +297,12 @@ impl SlodSim {
         // Free slots are advanced too: no branch in the loop, and a free slot is reset when
         // it is reused.
         if !turbulent {
-            par_chunks6([cx, cy, cz, vx, vy, vz], CHUNK, |_, s| {
-                kernel.advance_all(shape, s, dt)
+            let n = cx.len();
+            self.centre_hand_off.run(n, PAR_MIN, |parallel| {
+                let par_min = if parallel { 0 } else { usize::MAX };
+                par_chunks6_above([cx, cy, cz, vx, vy, vz], CHUNK, par_min, |_, s| {
+                    kernel.advance_all(shape, s, dt)
+                })
             });
         }
         if let (Some(old), Some(eager)) = (old, self.eager.as_mut()) {
