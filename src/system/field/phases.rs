@@ -177,7 +177,7 @@ impl SlodSim {
     /// through Φ's height row over the offset box): below the floor it is a candidate, and
     /// otherwise its next test is set for when its lowest member could first reach the floor.
     /// A floor candidate is dissolved where its members are cheap to step one by one
-    /// ([`SlodSim::dissolves_at_floor`]), else culled; candidates by lifetime are culled.
+    /// (unless the wind is turbulent: `floor.rs`), else culled; candidates by lifetime are culled.
     /// Culled candidates are scanned from the end of the block, so the member that fills a
     /// hole has been tested already. Returns the deaths.
     ///
