@@ -156,11 +156,19 @@ impl Clusters {
         let i = c as usize;
         let s = self.start[i] as usize;
         if s < store.slots() {
+            // The whole block, every column: the test reads every member's offsets and death
+            // time, the removal the dead ones' masses, anywhere in it. Asking for the first
+            // line only left the masses' loads the removal's largest stall (a third of its
+            // samples, `perf annotate`, storm k = 64); asking for all took 6–10 % off the
+            // cull (in-process A/B: storm k = 32 1.51 -> 1.35 ms, fountain k = 64 0.40 ->
+            // 0.36 ms). The count read here is a miss the loop overlaps.
+            let n = (self.count[i] as usize).min(store.slots() - s);
+            let lines = (n * 4).div_ceil(64) + 1;
             for col in store.pos.iter().chain(&store.vel) {
-                prefetch(&col[s], 1);
+                prefetch(&col[s], lines);
             }
-            prefetch(&store.death[s], 1);
-            prefetch(&store.mass[s], 1);
+            prefetch(&store.death[s], lines);
+            prefetch(&store.mass[s], lines);
         }
         for a in 0..3 {
             prefetch(&self.centre[a][i], 1);
