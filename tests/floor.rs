@@ -48,3 +48,38 @@ fn storm_particles_die_on_reaching_the_floor() {
         nothing_below_the_floor(&scene, 900);
     }
 }
+
+/// In still air a cluster that reaches the floor is dissolved and its survivors finish the
+/// fall loose (`src/system/field/floor.rs`); they die within a few steps, so they stay a small
+/// share of the particles. Under the storm's turbulent wind clusters stay whole.
+#[test]
+fn clusters_reaching_the_floor_dissolve_in_still_air_only() {
+    let mut sim = common::fixed(&common::fountain_with(32, 3, MotionModel::Linear));
+    let mut most = 0;
+    for _ in 0..480 {
+        sim.advance().unwrap();
+        most = most.max(sim.loose_particles());
+    }
+    let n = sim.particles();
+    assert!(
+        most > 0 && sim.loose_particles() > 0,
+        "no cluster was dissolved at the floor"
+    );
+    assert!(
+        most * 5 < n,
+        "{most} loose particles at most, of {n}: the survivors do not finish their fall"
+    );
+    let scene = storm(&StormConfig {
+        max_cluster: 32,
+        ..StormConfig::default()
+    })
+    .unwrap();
+    let mut sim = common::fixed(&scene);
+    let mut deaths = 0;
+    for _ in 0..900 {
+        sim.advance().unwrap();
+        deaths += sim.counts().deaths;
+        assert_eq!(sim.loose_particles(), 0, "a storm cluster was dissolved");
+    }
+    assert!(deaths > 1_000, "the storm's floor was never reached");
+}
