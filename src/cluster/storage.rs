@@ -51,6 +51,32 @@ impl Clusters {
         }
     }
 
+    /// Asks for the block that the next cluster of `n` members will get (the top of its
+    /// class's free list, freed long enough ago to be out of cache), every column, so that
+    /// the writes of [`Clusters::form`] do not wait on it: a caller calls this, builds the
+    /// members' states, then forms.
+    pub(crate) fn prefetch_block_for(&self, store: &ParticleStore, n: usize) {
+        use crate::dynamics::prefetch;
+        let Some(&s) = self
+            .free_blocks
+            .get(class_for(n) as usize)
+            .and_then(|f| f.last())
+        else {
+            return;
+        };
+        let s = s as usize;
+        if s + n > store.slots() {
+            return;
+        }
+        let lines = (n * 4).div_ceil(64) + 1;
+        for col in store.pos.iter().chain(&store.vel) {
+            prefetch(&col[s], lines);
+        }
+        prefetch(&store.death[s], lines);
+        prefetch(&store.mass[s], lines);
+        prefetch(&store.id[s], 2 * lines);
+    }
+
     /// Gives `c` a block, or a larger one, that holds `n` members (members move, in order).
     pub(super) fn reserve(&mut self, store: &mut ParticleStore, c: u32, n: usize) {
         let i = c as usize;

@@ -153,6 +153,10 @@ impl SlodSim {
                     (lo, hi) = (l, h);
                     j += 1;
                 }
+                // The block is asked for now and written after the states are built (a
+                // run's worth of conversions hides the miss): spawn 0.39 -> 0.29-0.31 ms a
+                // step on the large fountain (in-process A/B, linear k = 32 and 64).
+                self.clusters.prefetch_block_for(&self.store, j - i);
                 group.clear();
                 for k in i..j {
                     let m = self.member_of(&batch.get(k), first_id + k as u64);
