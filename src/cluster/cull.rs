@@ -169,6 +169,8 @@ impl Clusters {
             }
             prefetch(&store.death[s], lines);
             prefetch(&store.mass[s], lines);
+            // Ids are 8 bytes: a dissolve at the floor moves every member's.
+            prefetch(&store.id[s], 2 * lines);
         }
         for a in 0..3 {
             prefetch(&self.centre[a][i], 1);

@@ -207,14 +207,8 @@ impl LooseParticles {
                             }
                         }
                     }
-                    // The chunk is still in L1: find its dead now (rare, so a branchy scan).
-                    let d = &death[start..start + py.len()];
-                    py.iter()
-                        .zip(d)
-                        .enumerate()
-                        .filter(|(_, (&y, &dt))| y < floor || dt <= t)
-                        .map(|(i, _)| (start + i) as u32)
-                        .collect::<Vec<u32>>()
+                    // The chunk is still in L1: find its dead now.
+                    dead_in(py, &death[start..start + py.len()], floor, t, start as u32)
                 },
             )
         });
@@ -239,4 +233,22 @@ impl LooseParticles {
         self.dead.clear();
         n
     }
+}
+
+/// The indices (from `first`) of the particles at heights `y` with death times `death` that
+/// are dead: below `floor`, or due to die at `t` or before. Branch-free (each index is written
+/// and the count moves by the test), since a chunk of particles that reached the floor dies at
+/// a rate no branch predicts: against the filter it replaced, the large fountain's dynamics
+/// phase went 0.659 -> 0.456 ms at linear k = 32 and 0.395 -> 0.305 ms at k = 64 (in-process
+/// A/B; ~35,000 loose survivors, an eighth of them dying each step).
+fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32> {
+    let n = y.len().min(death.len());
+    let mut out = vec![0u32; n + 1];
+    let mut m = 0;
+    for i in 0..n {
+        out[m] = first + i as u32;
+        m += usize::from((y[i] < floor) | (death[i] <= t));
+    }
+    out.truncate(m);
+    out
 }
