@@ -169,7 +169,9 @@ impl Clusters {
             }
             prefetch(&store.death[s], lines);
             prefetch(&store.mass[s], lines);
-            // Ids are 8 bytes: a dissolve at the floor moves every member's.
+            // Ids are 8 bytes: a dissolve at the floor moves every member's, and each death
+            // moves the block's last one into its hole (`copy_slot`). Skipping them where
+            // nothing dissolves was tried: the storm's cull went 1.48 -> 1.57 ms.
             prefetch(&store.id[s], 2 * lines);
         }
         for a in 0..3 {
