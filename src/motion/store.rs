@@ -251,8 +251,9 @@ impl PhiStore {
     }
 
     /// Advances every slot's Φ by the Jacobian of one integrator step at its centre's state
-    /// *before* the step (`centre`, `velocity`). Blocks are independent: in parallel above
-    /// [`PAR_MIN`] slots, each block's update a handful of whole-lane vector operations.
+    /// *before* the step (`centre`, `velocity`). Blocks are independent: on the pool above
+    /// [`PAR_MIN`] slots where that measures cheaper ([`HandOff`]), each block's update a
+    /// handful of whole-lane vector operations.
     pub(crate) fn advance(
         &mut self,
         shape: PhiShape,
@@ -298,7 +299,7 @@ impl PhiStore {
     /// update evaluated at each centre (the noise is most of a cluster-step's cost: evaluated
     /// once, not again by the centres' kernel). The wind is evaluated at the centre rounded to
     /// `f32`, as the particles' kernel evaluates it; the centre's step is in `f64`. Blocks are
-    /// independent: in parallel above [`TURBULENT_PAR_MIN`] slots.
+    /// independent: on the pool above [`TURBULENT_PAR_MIN`] slots where that measures cheaper.
     ///
     /// Block `k` evaluates the wind and its Jacobian anew when `(k + step) % every == 0` or
     /// it is not fresh ([`WindJacobianBlock`]): a block's refreshes are `every` steps apart,
@@ -366,11 +367,17 @@ impl PhiStore {
             .zip(slots)
             .enumerate()
             .collect();
-        if n < TURBULENT_PAR_MIN {
-            items.into_iter().for_each(run);
-        } else {
-            items.into_par_iter().for_each(run);
-        }
+        // Pool or calling thread, as measured (the noise is compute, the blocks memory: which
+        // wins depends on the machine and the cluster count). In-process A/B against always
+        // on the pool, storm large linear: dynamics 1.72 / 2.18 -> 1.58 / 1.64 ms at k = 64,
+        // 5.49 -> 5.68 ms at k = 16.
+        self.hand_off.run(n, TURBULENT_PAR_MIN, |parallel| {
+            if parallel {
+                items.into_par_iter().for_each(run);
+            } else {
+                items.into_iter().for_each(run);
+            }
+        });
     }
 
     /// The variational half-kick of [`PhiShape::Tidal`]: with each slot's tidal tensor `T`
