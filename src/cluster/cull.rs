@@ -146,6 +146,28 @@ impl Clusters {
         deaths
     }
 
+    /// Asks for what the cull's floor test reads of `c` ([`Clusters::height_bounds`]): its
+    /// offset box and bias, height and vertical velocity, death bound and Φ's rows.
+    #[inline(always)]
+    pub(crate) fn prefetch_floor_test(&self, c: u32) {
+        use crate::dynamics::prefetch;
+        let i = c as usize;
+        prefetch(&self.alive[i], 1);
+        prefetch(&self.min_death[i], 1);
+        prefetch(&self.bias[i], 1);
+        prefetch(&self.off_lo[i], 1);
+        prefetch(&self.off_hi[i], 1);
+        prefetch(&self.centre[1][i], 1);
+        prefetch(&self.velocity[1][i], 1);
+        prefetch(&self.age[i], 1);
+        if let Some(b) = self.phi.blocks.get(i / crate::motion::LANES) {
+            prefetch(b, std::mem::size_of_val(b).div_ceil(64));
+        }
+        if let Some(b) = self.phi.tidal.get(i / crate::motion::LANES) {
+            prefetch(b, std::mem::size_of_val(b).div_ceil(64));
+        }
+    }
+
     /// Asks for what [`Clusters::cull_members`] reads of `c`: its block's offset columns and
     /// death times, and its centre, bias, Φ, offset box, mass and counts. Candidates are
     /// scattered through the store and the cluster arrays, so a loop over them waits on one

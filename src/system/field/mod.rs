@@ -102,6 +102,9 @@ pub struct SlodSim {
     candidates: Vec<u32>,
     #[serde(skip)]
     cull_mask: Vec<u8>,
+    /// Scratch of the cull: the clusters whose floor test or death bound is due.
+    #[serde(skip)]
+    due_list: Vec<u32>,
     /// Scratch of the cull: per member of one cluster, dead or not.
     #[serde(skip)]
     cull_flags: Vec<u8>,
@@ -150,6 +153,9 @@ pub const REHOME_MAX: usize = 1024;
 /// How many candidates ahead the cull asks for a candidate's data.
 const CULL_AHEAD: usize = 6;
 
+/// How many due clusters ahead the cull's floor test asks for a cluster's data.
+const DUE_AHEAD: usize = 8;
+
 impl SlodSim {
     /// The engine for a scene.
     pub fn new(scene: &Scene) -> Result<Self> {
@@ -178,6 +184,7 @@ impl SlodSim {
             group: Vec::new(),
             candidates: Vec::new(),
             cull_mask: Vec::new(),
+            due_list: Vec::new(),
             cull_flags: Vec::new(),
             floor_sample: Default::default(),
             floor_states: Default::default(),
