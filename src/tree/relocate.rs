@@ -78,7 +78,16 @@ impl SlodTree {
             find_movers(clusters, &boxes, &mut self.mask, &mut movers);
             // Slots freed by merges during the pass are skipped; slots made by splits (or
             // reused by them) are already in the right cell and pass the tests again.
-            for &c in &movers {
+            // Movers are scattered slots, each one's relocation a chain of dependent loads
+            // (slot, leaf, leaf list): asked for ahead, in two steps. In-process A/B, the
+            // relocation phase 2-8 % less (storm k = 32 / 64, fountain linear k = 16).
+            for (j, &c) in movers.iter().enumerate() {
+                if let Some(&far) = movers.get(j + 2 * MOVER_AHEAD) {
+                    prefetch_mover(clusters, far);
+                }
+                if let Some(&near) = movers.get(j + MOVER_AHEAD) {
+                    self.prefetch_leaf_of(clusters, near);
+                }
                 if !clusters.alive[c as usize] {
                     continue;
                 }
@@ -166,6 +175,41 @@ impl SlodTree {
             self.place(clusters, store, c, r, leaf);
         } else {
             self.reinsert(clusters, store, c);
+        }
+    }
+}
+
+/// How many movers ahead the relocation pass asks for a mover's leaf; its cluster data are
+/// asked for twice as far ahead (the leaf's address is in them).
+const MOVER_AHEAD: usize = 4;
+
+/// Asks for what relocating `c` reads of its cluster: centre, ROI, leaf and place in it, cell.
+#[inline(always)]
+fn prefetch_mover(cl: &Clusters, c: u32) {
+    use crate::dynamics::prefetch;
+    let i = c as usize;
+    prefetch(&cl.alive[i], 1);
+    prefetch(&cl.roi[i], 1);
+    prefetch(&cl.node[i], 1);
+    prefetch(&cl.leaf_slot[i], 1);
+    for a in 0..3 {
+        prefetch(&cl.centre[a][i], 1);
+        prefetch(&cl.cell_lo[a][i], 1);
+        prefetch(&cl.cell_hi[a][i], 1);
+    }
+}
+
+impl SlodTree {
+    /// Asks for `c`'s leaf node and the leaf's cluster list (detaching `c` reads both).
+    #[inline(always)]
+    fn prefetch_leaf_of(&self, cl: &Clusters, c: u32) {
+        use crate::dynamics::prefetch;
+        let leaf = cl.node[c as usize] as usize;
+        if let (Some(n), Some(list)) = (self.arena.nodes.get(leaf), self.arena.clusters.get(leaf)) {
+            prefetch(n, 1);
+            if let Some(first) = list.first() {
+                prefetch(first, list.len().div_ceil(16));
+            }
         }
     }
 }
