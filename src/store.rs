@@ -355,6 +355,26 @@ impl ParticleStore {
         self.live += n;
     }
 
+    /// Asks the cache for slots `s..s + n` of every column (offsets, death times, masses and
+    /// ids): a block about to be read or written all through (a cull, a dissolve, a new
+    /// cluster's members), which a prefetch of its first line each would leave waiting on the
+    /// rest.
+    #[inline(always)]
+    pub(crate) fn prefetch_block(&self, s: usize, n: usize) {
+        use crate::dynamics::prefetch;
+        if s >= self.slots() {
+            return;
+        }
+        let n = n.min(self.slots() - s);
+        let lines = (n * 4).div_ceil(64) + 1;
+        for col in self.pos.iter().chain(&self.vel) {
+            prefetch(&col[s], lines);
+        }
+        prefetch(&self.death[s], lines);
+        prefetch(&self.mass[s], lines);
+        prefetch(&self.id[s], 2 * lines);
+    }
+
     /// Counts `n` particles as dead (block use).
     #[inline]
     pub(crate) fn remove_live(&mut self, n: usize) {

@@ -176,26 +176,15 @@ impl Clusters {
     pub(crate) fn prefetch_cull(&self, store: &ParticleStore, c: u32) {
         use crate::dynamics::prefetch;
         let i = c as usize;
-        let s = self.start[i] as usize;
-        if s < store.slots() {
-            // The whole block, every column: the test reads every member's offsets and death
-            // time, the removal the dead ones' masses, anywhere in it. Asking for the first
-            // line only left the masses' loads the removal's largest stall (a third of its
-            // samples, `perf annotate`, storm k = 64); asking for all took 6–10 % off the
-            // cull (in-process A/B: storm k = 32 1.51 -> 1.35 ms, fountain k = 64 0.40 ->
-            // 0.36 ms). The count read here is a miss the loop overlaps.
-            let n = (self.count[i] as usize).min(store.slots() - s);
-            let lines = (n * 4).div_ceil(64) + 1;
-            for col in store.pos.iter().chain(&store.vel) {
-                prefetch(&col[s], lines);
-            }
-            prefetch(&store.death[s], lines);
-            prefetch(&store.mass[s], lines);
-            // Ids are 8 bytes: a dissolve at the floor moves every member's, and each death
-            // moves the block's last one into its hole (`copy_slot`). Skipping them where
-            // nothing dissolves was tried: the storm's cull went 1.48 -> 1.57 ms.
-            prefetch(&store.id[s], 2 * lines);
-        }
+        // The whole block, every column: the test reads every member's offsets and death
+        // time, the removal the dead ones' masses and ids (`copy_slot` moves the block's last
+        // member into a hole), a dissolve at the floor every member's, anywhere in it. Asking
+        // for the first line only left the masses' loads the removal's largest stall (a third
+        // of its samples, `perf annotate`, storm k = 64); asking for all took 6–10 % off the
+        // cull (in-process A/B: storm k = 32 1.51 -> 1.35 ms, fountain k = 64 0.40 -> 0.36
+        // ms), and leaving out the ids where nothing dissolves made the storm's slower (1.48
+        // -> 1.57 ms). The count read here is a miss the loop overlaps.
+        store.prefetch_block(self.start[i] as usize, self.count[i] as usize);
         for a in 0..3 {
             prefetch(&self.centre[a][i], 1);
             prefetch(&self.velocity[a][i], 1);

@@ -56,7 +56,6 @@ impl Clusters {
     /// the writes of [`Clusters::form`] do not wait on it: a caller calls this, builds the
     /// members' states, then forms.
     pub(crate) fn prefetch_block_for(&self, store: &ParticleStore, n: usize) {
-        use crate::dynamics::prefetch;
         let Some(&s) = self
             .free_blocks
             .get(class_for(n) as usize)
@@ -64,17 +63,7 @@ impl Clusters {
         else {
             return;
         };
-        let s = s as usize;
-        if s + n > store.slots() {
-            return;
-        }
-        let lines = (n * 4).div_ceil(64) + 1;
-        for col in store.pos.iter().chain(&store.vel) {
-            prefetch(&col[s], lines);
-        }
-        prefetch(&store.death[s], lines);
-        prefetch(&store.mass[s], lines);
-        prefetch(&store.id[s], 2 * lines);
+        store.prefetch_block(s as usize, n);
     }
 
     /// Gives `c` a block, or a larger one, that holds `n` members (members move, in order).

@@ -38,18 +38,7 @@ impl SlodSim {
             },
         );
         let mut hit = Vec::new();
-        // The due clusters first, then their floor tests with each one's data asked for a
-        // few ahead (sparse slots the hardware's prefetcher does not follow): the cull's
-        // time 6–9 % less in an in-process A/B (storm k = 64 1.44 -> 1.36 and 1.96 -> 1.77
-        // ms, fountain linear k = 32 0.70 -> 0.64 ms).
-        let due_list = &mut self.due_list;
-        due_list.clear();
-        due_list.extend((0..n as u32).filter(|&c| mask[c as usize] != 0));
-        for (j, &c) in due_list.iter().enumerate() {
-            if let Some(&ahead) = due_list.get(j + DUE_AHEAD) {
-                cl.prefetch_floor_test(ahead);
-            }
-            let c = c as usize;
+        for c in (0..n).filter(|&c| mask[c] != 0) {
             if !cl.alive[c] {
                 continue;
             }
