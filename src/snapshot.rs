@@ -36,9 +36,10 @@ pub const MAGIC: &[u8; 8] = b"SLODSNAP";
 /// The format version this build writes and reads. Version 1 had no scene digest; version 2
 /// no stored wind Jacobians ([`crate::motion::WindJacobianBlock`]) or floor-test due times;
 /// version 3 no collision-test due times; version 4 no stored turbulent wind at the centres
-/// (the expansion of [`crate::motion::WindJacobianBlock`]); a build reads only its own
-/// version, and any other is [`SnapshotError::Version`].
-pub const VERSION: u16 = 5;
+/// (the expansion of [`crate::motion::WindJacobianBlock`]); version 5 no loose-particle
+/// rejoin state (`rehome`'s quiet flag and cycle); a build reads only its own version, and
+/// any other is [`SnapshotError::Version`].
+pub const VERSION: u16 = 6;
 /// Header bytes before the checksum.
 const FIELDS: usize = 8 + 2 + 1 + 1 + 8 + 8;
 /// Header bytes in all.

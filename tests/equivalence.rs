@@ -178,15 +178,17 @@ fn gpu_composition_data_reproduce_the_extracted_positions() {
         for _ in 0..200 {
             sim.advance().unwrap();
         }
-        // Without the loose ROI some particles are loose too: the survivors of clusters
-        // dissolved at the floor.
-        assert!(sim.loose_particles() > 0);
+        // Without the loose ROI particles may be loose too (survivors of clusters dissolved at
+        // the floor); the identity frame is there exactly when some are.
+        if loose {
+            assert!(sim.loose_particles() > 0);
+        }
         let mut comp = Composition::default();
         sim.composition(&mut comp);
         let mut pos = [Vec::new(), Vec::new(), Vec::new()];
         sim.positions_axes(&mut pos);
         assert_eq!(comp.offsets.len(), pos[0].len());
-        let frames = sim.cluster_set().live() + 1;
+        let frames = sim.cluster_set().live() + usize::from(sim.loose_particles() > 0);
         assert_eq!(comp.frames.len(), frames);
         for (i, (d, &c)) in comp.offsets.iter().zip(&comp.cluster).enumerate() {
             // p = b + R·d, as a vertex shader would compose it.

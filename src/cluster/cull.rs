@@ -168,8 +168,9 @@ impl Clusters {
         }
     }
 
-    /// Asks for what [`Clusters::cull_members`] reads of `c`: its block's offset columns and
-    /// death times, and its centre, bias, Φ, offset box, mass and counts. Candidates are
+    /// Asks for what [`Clusters::cull_members`] or a dissolve at the floor reads of `c`: its
+    /// whole block, every column (offsets, death times, masses, ids), and its centre, bias, Φ,
+    /// offset box, mass and counts. Candidates are
     /// scattered through the store and the cluster arrays, so a loop over them waits on one
     /// cache miss after another unless it asks a few candidates ahead.
     #[inline(always)]

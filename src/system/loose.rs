@@ -4,8 +4,10 @@
 //! The baseline ([`crate::system::BaselineSim`]) keeps all its particles here. Under SLOD
 //! ([`crate::system::SlodSim`]) a particle is loose while the ROI that the master node gives it
 //! (§4.1) does not cluster: its maximum cluster size is 1, or `auto` mode found that clustering
-//! does not pay there. A one-member cluster would cost a centre, a Φ, a block, a leaf entry and a
-//! relocation test; a loose particle costs what it costs without SLOD, so k = 1 is the baseline.
+//! does not pay there; or, in still air, while it finishes its fall after its cluster reached the
+//! floor (`src/system/field/floor.rs`). A one-member cluster would cost a centre, a Φ, a block, a
+//! leaf entry and a relocation test; a loose particle costs what it costs without SLOD, so k = 1
+//! is the baseline.
 //!
 //! One pass a step: the field kernel over SoA `f32` lanes (packed SIMD after inlining), over
 //! chunks, on the pool or the calling thread as measured ([`HandOff`]), colliders and deaths

@@ -31,10 +31,15 @@
 
 use super::*;
 
-/// A loose particle that may reach the floor within this many seconds does not rejoin the
-/// SLOD-tree ([`SlodSim::rehome`]): it was dissolved at the floor, or soon would be, and an
-/// insertion costs more than its last few steps loose.
+/// A loose particle whose floor test would fall due within this many seconds
+/// ([`crate::dynamics::descent::Descent::safe_time`], a lower bound on its time to the floor
+/// with [`crate::dynamics::descent::SAFETY`] taken off) does not rejoin the SLOD-tree
+/// ([`SlodSim::rehome`]): it was dissolved at the floor, or soon would be, and an insertion
+/// costs more than its last few steps loose.
 pub const FLOOR_HORIZON_S: f64 = 0.5;
+
+// `safe_time` is capped at MAX_WAIT: a horizon past it would keep every loose particle loose.
+const _: () = assert!(FLOOR_HORIZON_S <= crate::dynamics::descent::MAX_WAIT);
 
 impl SlodSim {
     /// Are clusters that reach the floor dissolved (see the module docs)? Yes unless the wind
@@ -79,13 +84,18 @@ impl SlodSim {
                     d.push(id);
                 }
             } else {
-                self.loose.push_parts(
+                let (pos, vel) = (
                     [st[0][k], st[1][k], st[2][k]],
                     [st[3][k], st[4][k], st[5][k]],
-                    self.store.mass[s],
-                    death,
-                    id,
                 );
+                if let Some(e) = self.eager.as_mut() {
+                    // The eager scheme follows the particle loose from the state it got here.
+                    let state =
+                        std::array::from_fn(|j| f64::from(if j < 3 { pos[j] } else { vel[j - 3] }));
+                    e.insert(id, state);
+                }
+                self.loose
+                    .push_parts(pos, vel, self.store.mass[s], death, id);
             }
         }
         self.tree.detach(&mut self.clusters, c);

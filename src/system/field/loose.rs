@@ -1,7 +1,7 @@
 //! Where the field SLOD engine keeps a particle: in the SLOD-tree, or loose in a flat array
 //! stepped by the baseline's kernel where its ROI does not cluster ([`crate::system::loose`],
-//! DESIGN "singletons are not clusters"), and `auto` mode's switch between the two
-//! ([`crate::system::auto`]).
+//! DESIGN "singletons are not clusters") or after its cluster reached the floor (`floor.rs`),
+//! and `auto` mode's switch between the two ([`crate::system::auto`]).
 
 use super::floor::FLOOR_HORIZON_S;
 use super::*;
@@ -99,13 +99,15 @@ impl SlodSim {
     /// error control: a loose particle simulated a few steps longer is exact, so a delay
     /// costs time, never accuracy.
     ///
-    /// A particle that may reach the floor within [`FLOOR_HORIZON_S`] stays loose (it was
-    /// dissolved there, [`SlodSim::dissolve_at_floor`], or will be). Once no ROI is loose and a
-    /// whole cycle moved nothing, the scan stops until the ROIs change: then only such
-    /// particles are loose, and scanning them each step cost 0.05–0.08 ms of the large
-    /// fountain's step.
+    /// A particle whose floor test would fall due within [`FLOOR_HORIZON_S`]
+    /// ([`Descent::safe_time`]) stays loose (it was dissolved there,
+    /// [`SlodSim::dissolve_at_floor`], or will be). Once no ROI is loose and a whole cycle,
+    /// begun at its first part, moved nothing, the scan stops until the ROIs or the forces
+    /// change: then the loose particles are floor survivors, which stay loose until they die,
+    /// and scanning them each step cost 0.05–0.08 ms of the large fountain's step.
     pub(super) fn rehome(&mut self, part: usize, parts: usize) -> usize {
         if self.loose.is_empty() || self.loose_rois.iter().all(|&l| l) {
+            self.rehome_cycle = None;
             return 0;
         }
         let none_loose = !self.loose_rois.iter().any(|&l| l);
@@ -113,9 +115,8 @@ impl SlodSim {
             return 0;
         }
         if part == 0 {
-            self.rehome_cycle = 0;
+            self.rehome_cycle = Some(0);
         }
-        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
         let descent = Descent::of(&self.forces);
         let n = self.loose.len();
         let (from, to) = (n * part / parts, n * (part + 1) / parts);
@@ -127,8 +128,10 @@ impl SlodSim {
                 break;
             }
             let (p, v) = self.loose.state(i);
-            if descent.safe_time(f64::from(p.y - floor), f64::from(v.y)) < FLOOR_HORIZON_S {
-                continue;
+            if let Some(floor) = self.floor {
+                if descent.safe_time(f64::from(p.y - floor), f64::from(v.y)) < FLOOR_HORIZON_S {
+                    continue;
+                }
             }
             let r = self.tree.master_find(p, self.loose.store.mass[i]) as usize;
             if !self.loose_rois[r] {
@@ -138,8 +141,10 @@ impl SlodSim {
                 moved += 1;
             }
         }
-        self.rehome_cycle += moved;
-        if part + 1 == parts && none_loose && self.rehome_cycle == 0 {
+        if let Some(cycle) = self.rehome_cycle.as_mut() {
+            *cycle += moved;
+        }
+        if part + 1 == parts && none_loose && self.rehome_cycle == Some(0) {
             self.rehome_quiet = true;
         }
         moved

@@ -124,16 +124,17 @@ pub struct SlodSim {
     /// Extraction's reusable buffers (store order, frames).
     #[serde(skip)]
     buffers: SharedBuffers,
-    /// Particles of ROIs that do not cluster, stepped one by one by the baseline's kernel.
+    /// Particles of ROIs that do not cluster, and survivors of clusters dissolved at the floor
+    /// (`floor.rs`), stepped one by one by the baseline's kernel.
     loose: LooseParticles,
-    /// No loose particle can need to rejoin the SLOD-tree: no ROI is loose, and a whole
-    /// cycle of [`SlodSim::rehome`] moved none since the ROIs last changed (particles loose
-    /// only because they fell to the floor stay loose).
-    #[serde(skip)]
+    /// [`SlodSim::rehome`] stops scanning: no ROI is loose, and a whole cycle moved none since
+    /// the ROIs or the forces last changed (particles loose because they fell to the floor
+    /// then stay loose until they die). Saved: it decides which particles rejoin the tree,
+    /// so a resumed run must have it.
     rehome_quiet: bool,
-    /// Particles [`SlodSim::rehome`] moved in its current cycle.
-    #[serde(skip)]
-    rehome_cycle: usize,
+    /// Particles [`SlodSim::rehome`] moved in its current cycle; `None` until a cycle starts
+    /// at its first part (a cycle begun part-way is no evidence of quiet).
+    rehome_cycle: Option<usize>,
     /// Per ROI: are its particles loose ([`SlodSim::is_loose`])?
     loose_rois: Vec<bool>,
     /// `auto` mode ([`crate::system::auto`]), on unless [`SlodSim::set_auto`] turned it off.
@@ -195,7 +196,7 @@ impl SlodSim {
             buffers: SharedBuffers::default(),
             loose: LooseParticles::default(),
             rehome_quiet: false,
-            rehome_cycle: 0,
+            rehome_cycle: None,
             loose_rois: scene
                 .rois
                 .iter()
@@ -408,6 +409,8 @@ impl SlodSim {
         // wind stored at the centres was the old wind.
         self.clusters.bound_tests_due_now();
         self.clusters.phi.wind_stale();
+        // Which loose particles may reach the floor soon was a bound under the old forces.
+        self.rehome_quiet = false;
         self.tree.set_reach_cap(merge_cap(&forces));
         self.forces = forces;
         Ok(())

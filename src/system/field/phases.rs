@@ -201,6 +201,10 @@ impl SlodSim {
         let mut cand = std::mem::take(&mut self.candidates);
         cand.clear();
         let n = cl.slots();
+        debug_assert!(
+            n < FLOOR_CANDIDATE as usize,
+            "cluster slots past the tag bit"
+        );
         // Branch-free over two f32 columns (`|`, not `||`), into a byte mask.
         let mask = &mut self.cull_mask;
         mask.resize(n, 0);
