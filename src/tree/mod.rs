@@ -108,6 +108,9 @@ pub struct SlodTree {
     formed: Vec<u32>,
     #[serde(skip)]
     movers: Vec<u32>,
+    /// Whether the movers' test runs on the pool, measured.
+    #[serde(skip)]
+    movers_hand_off: crate::dynamics::hand_off::HandOff,
     #[serde(skip)]
     mask: Vec<u8>,
     /// Some ROI has a physical axis or a mass band (so placement needs speed and mean mass),
@@ -159,6 +162,7 @@ impl SlodTree {
             scratch: Vec::new(),
             formed: Vec::new(),
             movers: Vec::new(),
+            movers_hand_off: Default::default(),
             mask: Vec::new(),
         })
     }

@@ -30,6 +30,7 @@
 
 use super::SlodTree;
 use crate::cluster::Clusters;
+use crate::dynamics::hand_off::HandOff;
 use crate::dynamics::vectorised;
 use crate::roi::{Aabb, Region};
 use crate::store::ParticleStore;
@@ -75,7 +76,13 @@ impl SlodTree {
                 Vec::new()
             };
             let mut movers = std::mem::take(&mut self.movers);
-            find_movers(clusters, &boxes, &mut self.mask, &mut movers);
+            find_movers(
+                clusters,
+                &boxes,
+                &mut self.mask,
+                &mut movers,
+                &mut self.movers_hand_off,
+            );
             // Slots freed by merges during the pass are skipped; slots made by splits (or
             // reused by them) are already in the right cell and pass the tests again.
             // Movers are scattered slots, each one's relocation a chain of dependent loads
@@ -262,7 +269,8 @@ fn mover_lanes(cl: &Clusters, boxes: &[(u32, Aabb)], k: usize, mask: &mut [u8]) 
     }
 }
 
-/// Clusters below this count are tested on the calling thread (rayon's hand-off costs more).
+/// Clusters below this count are tested on the calling thread (rayon's hand-off costs more);
+/// above it, wherever it measures cheaper.
 const PAR_MOVERS: usize = 32_768;
 
 /// Appends to `out` every cluster slot whose centre is outside its cell box, or inside one of
@@ -270,7 +278,13 @@ const PAR_MOVERS: usize = 32_768;
 /// infinite cell box but may fall in a box: callers skip slots that are not alive.
 /// The tests run over chunks of SoA lanes with no branch (they vectorise); the rare movers
 /// are then collected from a byte mask.
-fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], mask: &mut Vec<u8>, out: &mut Vec<u32>) {
+fn find_movers(
+    cl: &Clusters,
+    boxes: &[(u32, Aabb)],
+    mask: &mut Vec<u8>,
+    out: &mut Vec<u32>,
+    hand_off: &mut HandOff,
+) {
     out.clear();
     let chunk = |k: usize, m: &mut [u8]| {
         vectorised(
@@ -280,15 +294,20 @@ fn find_movers(cl: &Clusters, boxes: &[(u32, Aabb)], mask: &mut Vec<u8>, out: &m
     };
     let n = cl.slots();
     mask.resize(n, 0);
-    if n < PAR_MOVERS {
-        mask.chunks_mut(LANES)
-            .enumerate()
-            .for_each(|(k, m)| chunk(k, m));
-    } else {
-        mask.par_chunks_mut(LANES)
-            .enumerate()
-            .for_each(|(k, m)| chunk(k, m));
-    }
+    // On the pool or the calling thread as measured (HandOff): on the shared 2-core VM the
+    // calling thread took the large fountain's relocation phase from 0.70 to 0.49 ms at
+    // linear k = 16 (58,000 slots; in-process A/B) and 1.31 to 1.15 ms at k = 8.
+    hand_off.run(n, PAR_MOVERS, |parallel| {
+        if parallel {
+            mask.par_chunks_mut(LANES)
+                .enumerate()
+                .for_each(|(k, m)| chunk(k, m));
+        } else {
+            mask.chunks_mut(LANES)
+                .enumerate()
+                .for_each(|(k, m)| chunk(k, m));
+        }
+    });
     out.extend(
         mask.iter()
             .enumerate()
