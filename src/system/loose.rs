@@ -100,7 +100,7 @@ impl LooseParticles {
     pub(crate) fn push_after_advance(&mut self, m: &MemberState, t: f32, floor: f32) {
         self.push(m);
         let i = self.store.len() - 1;
-        if self.store.pos[1][i] < floor || self.store.death[i] <= t {
+        if is_dead(self.store.pos[1][i], self.store.death[i], floor, t) {
             self.dead.push(i as u32);
         }
     }
@@ -249,8 +249,15 @@ fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32>
     let mut m = 0;
     for i in 0..n {
         out[m] = first + i as u32;
-        m += usize::from((y[i] < floor) | (death[i] <= t));
+        m += usize::from(is_dead(y[i], death[i], floor, t));
     }
     out.truncate(m);
     out
+}
+
+/// The kill rule of a particle at height `y` with death time `death`, at time `t`: below the
+/// `floor`, or due to die. Branch-free (`|`), so loops over it vectorise.
+#[inline(always)]
+pub(crate) fn is_dead(y: f32, death: f32, floor: f32, t: f32) -> bool {
+    (y < floor) | (death <= t)
 }

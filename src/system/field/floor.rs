@@ -78,7 +78,7 @@ impl SlodSim {
         let mut deaths = 0;
         for (k, s) in r.enumerate() {
             let (death, id) = (self.store.death[s], self.store.id[s]);
-            if death <= t || st[1][k] < floor {
+            if crate::system::loose::is_dead(st[1][k], death, floor, t) {
                 deaths += 1;
                 if let Some(d) = dead.as_deref_mut() {
                     d.push(id);
