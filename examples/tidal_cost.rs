@@ -37,6 +37,7 @@ fn main() -> slod::Result<()> {
                 out: &mut tidal,
                 concentration: &mut conc,
                 smoothing2: &h2,
+                wanted: None,
             };
             let f = bh.accelerations_tidal(b, &mut acc, Some(out))?;
             with.push(f.force_ms * 1e6 / f.interactions as f64);

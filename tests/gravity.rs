@@ -343,3 +343,87 @@ fn bad_bodies_are_refused_with_an_error() {
     assert!(BarnesHut::new(f64::NAN, 0.01).is_err());
     assert!(DirectSum::new(-1.0).is_err());
 }
+
+#[test]
+fn tidal_tensors_come_only_where_wanted_and_leave_the_accelerations_as_they_are() {
+    use slod::dynamics::gravity::TidalOut;
+    let s = sphere(3_000, 5);
+    let n = s.mass.len();
+    let h2: Vec<f64> = (0..n)
+        .map(|j| if j % 3 == 0 { 0.0 } else { 1e-3 })
+        .collect();
+    let wanted: Vec<bool> = (0..n).map(|j| j % 5 != 0).collect();
+    let run = |bh: &mut dyn FnMut(Option<TidalOut>, &mut [Vec<f64>; 3])| {
+        let (mut a, mut t, mut c) = (acc(), <[Vec<f64>; 6]>::default(), Vec::new());
+        let mut every =
+            |w: Option<&[bool]>, a: &mut [Vec<f64>; 3], t: &mut [Vec<f64>; 6], c: &mut Vec<f64>| {
+                bh(
+                    Some(TidalOut {
+                        out: t,
+                        concentration: c,
+                        smoothing2: &h2,
+                        wanted: w,
+                    }),
+                    a,
+                )
+            };
+        every(None, &mut a, &mut t, &mut c);
+        let (mut a2, mut t2, mut c2) = (acc(), <[Vec<f64>; 6]>::default(), Vec::new());
+        every(Some(&wanted), &mut a2, &mut t2, &mut c2);
+        (a, t, c, a2, t2, c2)
+    };
+    let mut barnes_hut = BarnesHut::new(0.5, 0.01).unwrap();
+    let mut direct = DirectSum::new(0.01).unwrap();
+    let solvers: [(&str, Box<dyn FnMut(Option<TidalOut>, &mut [Vec<f64>; 3])>); 2] = [
+        (
+            "barnes-hut",
+            Box::new(|t, a| {
+                barnes_hut.accelerations_tidal(s.bodies(), a, t).unwrap();
+            }),
+        ),
+        (
+            "direct",
+            Box::new(|t, a| {
+                direct
+                    .accelerations_from_tidal([&s.pos[0], &s.pos[1], &s.pos[2]], s.bodies(), a, t)
+                    .unwrap();
+            }),
+        ),
+    ];
+    for (name, mut solver) in solvers {
+        let (a, t, c, a2, t2, c2) = run(&mut *solver);
+        assert_eq!(
+            a, a2,
+            "{name}: the accelerations do not depend on which tensors are wanted"
+        );
+        for j in 0..n {
+            if wanted[j] {
+                assert!(
+                    (0..6).all(|k| t[k][j] == t2[k][j]) && c[j] == c2[j],
+                    "{name} {j}"
+                );
+            } else {
+                assert!(
+                    (0..6).all(|k| t2[k][j] == 0.0) && c2[j] == 1.0,
+                    "{name} {j}"
+                );
+                assert!(
+                    (0..6).any(|k| t[k][j] != 0.0),
+                    "{name} {j}: a tensor to drop"
+                );
+            }
+        }
+    }
+    // A wanted flag for each target, or the call is refused.
+    let (mut t, mut c) = (<[Vec<f64>; 6]>::default(), Vec::new());
+    let short = TidalOut {
+        out: &mut t,
+        concentration: &mut c,
+        smoothing2: &h2,
+        wanted: Some(&wanted[1..]),
+    };
+    assert!(BarnesHut::new(0.5, 0.01)
+        .unwrap()
+        .accelerations_tidal(s.bodies(), &mut acc(), Some(short))
+        .is_err());
+}

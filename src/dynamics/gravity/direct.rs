@@ -72,19 +72,23 @@ impl DirectSum {
     ) -> Result<u64> {
         check_bodies(&sources)?;
         super::check_positions(targets)?;
-        super::check_smoothing(tidal.as_ref().map(|t| t.smoothing2), targets[0].len())?;
+        super::check_smoothing(tidal.as_ref(), targets[0].len())?;
         let list = SourceList64::new(sources.pos, sources.mass);
         self.sum(targets, &list, acc, None);
         if let Some(tidal) = tidal {
             let eps2 = self.softening * self.softening;
             let n = targets[0].len();
-            let h2 = tidal.smoothing2;
+            let (h2, wanted) = (tidal.smoothing2, tidal.wanted);
             let tt: Vec<([f64; 6], f64)> = (0..n)
                 .into_par_iter()
                 .with_min_len(TARGET_CHUNK)
                 .map(|j| {
                     let t = [targets[0][j], targets[1][j], targets[2][j]];
-                    tidal64(t, &list, eps2, h2[j])
+                    if TidalOut::wants(wanted, j) {
+                        tidal64(t, &list, eps2, h2[j])
+                    } else {
+                        ([0.0; 6], 1.0)
+                    }
                 })
                 .collect();
             for (c, o) in tidal.out.iter_mut().enumerate() {

@@ -77,17 +77,18 @@ pub(crate) fn check_positions(pos: [&[f64]; 3]) -> Result<()> {
     Ok(())
 }
 
-/// Tidal smoothing: one finite `h² >= 0` per target.
-pub(crate) fn check_smoothing(s: Option<&[f64]>, n: usize) -> Result<()> {
-    let Some(s) = s else { return Ok(()) };
-    if s.len() != n {
+/// Tidal outputs: one finite `h² >= 0` per target, and one `wanted` flag per target when
+/// given.
+pub(crate) fn check_smoothing(t: Option<&TidalOut>, n: usize) -> Result<()> {
+    let Some(t) = t else { return Ok(()) };
+    if t.smoothing2.len() != n || t.wanted.is_some_and(|w| w.len() != n) {
         return Err(SlodError::BadParameter {
             name: "tidal smoothing",
-            value: s.len() as f64,
-            why: "there must be one smoothing length per target",
+            value: t.smoothing2.len() as f64,
+            why: "there must be one smoothing length (and wanted flag) per target",
         });
     }
-    match s.iter().find(|h| !(h.is_finite() && **h >= 0.0)) {
+    match t.smoothing2.iter().find(|h| !(h.is_finite() && **h >= 0.0)) {
         Some(&h) => Err(SlodError::BadParameter {
             name: "tidal smoothing",
             value: h,

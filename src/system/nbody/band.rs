@@ -16,6 +16,8 @@ pub(super) struct Band {
     tidal: [Vec<f64>; TIDAL],
     /// Squared radius of each cluster's members' box (the tidal smoothing; linear model).
     radius2: Vec<f64>,
+    /// Whether each cluster wants its tidal tensor (two members or more; linear model).
+    wanted: Vec<bool>,
     concentration: Vec<f64>,
 }
 
@@ -39,9 +41,12 @@ impl Band {
         self.mass
             .extend(self.slots.iter().map(|&c| cl.mass[c as usize]));
         self.radius2.clear();
+        self.wanted.clear();
         if let Some(r2) = radius2 {
             self.radius2
                 .extend(self.slots.iter().map(|&c| r2[c as usize]));
+            self.wanted
+                .extend(self.slots.iter().map(|&c| cl.count[c as usize] > 1));
         }
     }
 
@@ -57,6 +62,7 @@ impl Band {
             acc,
             tidal,
             radius2,
+            wanted,
             concentration,
             ..
         } = self;
@@ -65,6 +71,7 @@ impl Band {
             out: tidal,
             concentration,
             smoothing2: radius2,
+            wanted: Some(wanted),
         });
         ((bodies, acc), t)
     }

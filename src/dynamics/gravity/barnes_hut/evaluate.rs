@@ -32,6 +32,7 @@ pub(super) fn evaluate(
 ) -> u64 {
     let n = targets.order.len();
     let smoothing = tidal.as_ref().map(|t| t.smoothing2);
+    let wanted = tidal.as_ref().and_then(|t| t.wanted);
     // Per sorted target: acceleration (or potential), and with tidal tensors their components
     // and the concentration (a second buffer, so that plain accelerations move no more bytes).
     let mut sorted = vec![[0.0f32; 3]; n];
@@ -72,7 +73,14 @@ pub(super) fn evaluate(
                 let add = |a: [f32; 3], b: [f32; 3]| [a[0] + b[0], a[1] + b[1], a[2] + b[2]];
                 for (k, d) in dst.iter_mut().enumerate() {
                     let t = [tx[k], ty[k], tz[k]];
-                    let h2 = smoothing.map_or(0.0, |h| h[targets.order[st + k] as usize] as f32);
+                    let j = targets.order[st + k] as usize;
+                    let h2 = smoothing.map_or(0.0, |h| h[j] as f32);
+                    // A target whose tensor is not wanted takes the plain kernel (the same
+                    // acceleration, bit for bit) at about half the cost.
+                    let kind = match kind {
+                        Kind::Tidal(q) if !TidalOut::wants(wanted, j) => Kind::Accel(q),
+                        k => k,
+                    };
                     let (a, tt, conc) = match kind {
                         Kind::Accel(false) => (accel(t, list, eps2), [0.0; TIDAL], 1.0),
                         Kind::Accel(true) => (

@@ -192,7 +192,7 @@ impl BarnesHut {
         tidal: Option<TidalOut>,
     ) -> Result<ForceStats> {
         check_bodies(&bodies)?;
-        check_smoothing(tidal.as_ref().map(|t| t.smoothing2), bodies.len())?;
+        check_smoothing(tidal.as_ref(), bodies.len())?;
         self.reset();
         let t0 = Instant::now();
         let (theta, pools) = (self.theta, &mut self.pools);
@@ -247,8 +247,8 @@ impl BarnesHut {
         check_bodies(&heavy)?;
         check_bodies(&light)?;
         if let Some((h, l)) = &tidal {
-            check_smoothing(Some(h.smoothing2), heavy.len())?;
-            check_smoothing(Some(l.smoothing2), light.len())?;
+            check_smoothing(Some(h), heavy.len())?;
+            check_smoothing(Some(l), light.len())?;
         }
         self.reset();
         let t0 = Instant::now();

@@ -97,6 +97,19 @@ pub struct TidalOut<'a> {
     pub concentration: &'a mut Vec<f64>,
     /// `h²` per target.
     pub smoothing2: &'a [f64],
+    /// Per target, whether its tensor is wanted (`None`: every target's). A target whose
+    /// tensor is not wanted runs the plain acceleration kernel (bit-identical, see above) and
+    /// gets a zero tensor and concentration 1: a single body carries no members, so its
+    /// tensor would go unused, and on the galaxy most bodies are single (80 % at k = 64).
+    pub wanted: Option<&'a [bool]>,
+}
+
+impl TidalOut<'_> {
+    /// Is the tensor of target `j` (in input order) wanted?
+    #[inline]
+    pub fn wants(wanted: Option<&[bool]>, j: usize) -> bool {
+        wanted.is_none_or(|w| w[j])
+    }
 }
 
 #[cfg(test)]
