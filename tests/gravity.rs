@@ -344,6 +344,27 @@ fn bad_bodies_are_refused_with_an_error() {
     assert!(DirectSum::new(-1.0).is_err());
 }
 
+/// One tidal evaluation: the tensor outputs, and where the accelerations go.
+type TidalSolver<'a> =
+    dyn FnMut(Option<slod::dynamics::gravity::TidalOut>, &mut [Vec<f64>; 3]) + 'a;
+
+/// Accelerations, tensors and concentrations of one evaluation with `wanted` flags.
+type TidalRun = ([Vec<f64>; 3], [Vec<f64>; 6], Vec<f64>);
+
+fn tidal_run(solver: &mut TidalSolver, h2: &[f64], wanted: Option<&[bool]>) -> TidalRun {
+    let (mut a, mut t, mut c) = (acc(), <[Vec<f64>; 6]>::default(), Vec::new());
+    solver(
+        Some(slod::dynamics::gravity::TidalOut {
+            out: &mut t,
+            concentration: &mut c,
+            smoothing2: h2,
+            wanted,
+        }),
+        &mut a,
+    );
+    (a, t, c)
+}
+
 #[test]
 fn tidal_tensors_come_only_where_wanted_and_leave_the_accelerations_as_they_are() {
     use slod::dynamics::gravity::TidalOut;
@@ -353,45 +374,21 @@ fn tidal_tensors_come_only_where_wanted_and_leave_the_accelerations_as_they_are(
         .map(|j| if j % 3 == 0 { 0.0 } else { 1e-3 })
         .collect();
     let wanted: Vec<bool> = (0..n).map(|j| j % 5 != 0).collect();
-    let run = |bh: &mut dyn FnMut(Option<TidalOut>, &mut [Vec<f64>; 3])| {
-        let (mut a, mut t, mut c) = (acc(), <[Vec<f64>; 6]>::default(), Vec::new());
-        let mut every =
-            |w: Option<&[bool]>, a: &mut [Vec<f64>; 3], t: &mut [Vec<f64>; 6], c: &mut Vec<f64>| {
-                bh(
-                    Some(TidalOut {
-                        out: t,
-                        concentration: c,
-                        smoothing2: &h2,
-                        wanted: w,
-                    }),
-                    a,
-                )
-            };
-        every(None, &mut a, &mut t, &mut c);
-        let (mut a2, mut t2, mut c2) = (acc(), <[Vec<f64>; 6]>::default(), Vec::new());
-        every(Some(&wanted), &mut a2, &mut t2, &mut c2);
-        (a, t, c, a2, t2, c2)
-    };
     let mut barnes_hut = BarnesHut::new(0.5, 0.01).unwrap();
     let mut direct = DirectSum::new(0.01).unwrap();
-    let solvers: [(&str, Box<dyn FnMut(Option<TidalOut>, &mut [Vec<f64>; 3])>); 2] = [
-        (
-            "barnes-hut",
-            Box::new(|t, a| {
-                barnes_hut.accelerations_tidal(s.bodies(), a, t).unwrap();
-            }),
-        ),
-        (
-            "direct",
-            Box::new(|t, a| {
-                direct
-                    .accelerations_from_tidal([&s.pos[0], &s.pos[1], &s.pos[2]], s.bodies(), a, t)
-                    .unwrap();
-            }),
-        ),
-    ];
-    for (name, mut solver) in solvers {
-        let (a, t, c, a2, t2, c2) = run(&mut *solver);
+    let pos = [&s.pos[0][..], &s.pos[1][..], &s.pos[2][..]];
+    let mut bh = |t: Option<TidalOut>, a: &mut [Vec<f64>; 3]| {
+        barnes_hut.accelerations_tidal(s.bodies(), a, t).unwrap();
+    };
+    let mut ds = |t: Option<TidalOut>, a: &mut [Vec<f64>; 3]| {
+        direct
+            .accelerations_from_tidal(pos, s.bodies(), a, t)
+            .unwrap();
+    };
+    let solvers: [(&str, &mut TidalSolver); 2] = [("barnes-hut", &mut bh), ("direct", &mut ds)];
+    for (name, solver) in solvers {
+        let (a, t, c) = tidal_run(solver, &h2, None);
+        let (a2, t2, c2) = tidal_run(solver, &h2, Some(&wanted));
         assert_eq!(
             a, a2,
             "{name}: the accelerations do not depend on which tensors are wanted"
