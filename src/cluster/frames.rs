@@ -4,37 +4,87 @@
 //! shifts that move no member, and the N-body near field's member kicks through `Φ⁻¹`.
 
 use super::*;
+use crate::dynamics::PAR_MIN;
+use rayon::prelude::*;
 
 impl Clusters {
-    /// Kicks the members of `c`: the member at store slot `s` changes velocity by `dv(s)`,
-    /// which enters its stored offsets through `Φ⁻¹`. Φ is symplectic (a product of the
-    /// variational leapfrog's kicks and drifts), so `Φ⁻¹ = −J Φᵀ J` and, with `Φ = [[I + X, P],
-    /// [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv, (I + X)ᵀ Δv)`: nothing is inverted. The offset box
-    /// widens to hold the new offsets. (The N-body near field, [`crate::system::near_field`].)
+    /// Kicks the members of the clusters in `list`: the member at store slot `s` changes
+    /// velocity by `dv(s)`, which enters its stored offsets through `Φ⁻¹`. Φ is symplectic (a
+    /// product of the variational leapfrog's kicks and drifts), so `Φ⁻¹ = −J Φᵀ J` and, with
+    /// `Φ = [[I + X, P], [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv, (I + X)ᵀ Δv)`: nothing is inverted.
+    /// Each offset box widens to hold the new offsets. (The N-body near field,
+    /// [`crate::system::near_field`].)
+    ///
+    /// From [`PAR_MIN`] members on the clusters run in parallel: their blocks are disjoint, so
+    /// taken in store order the offset columns split into one slice per cluster. Each member's
+    /// arithmetic is the same either way.
     pub(crate) fn kick_members(
         &mut self,
         store: &mut ParticleStore,
-        c: u32,
-        dv: impl Fn(usize) -> [f64; 3],
+        list: &[u32],
+        dv: impl Fn(usize) -> [f64; 3] + Sync,
     ) {
-        let phi = self.phi_of(c);
-        let i = c as usize;
-        // New velocities: the bounds the due times were taken under no longer hold.
-        self.cull_due[i] = f32::NEG_INFINITY;
-        self.collide_due[i] = f32::NEG_INFINITY;
-        for s in self.members(c) {
-            let v = dv(s);
-            for a in 0..3 {
-                let dx = -(phi.p[0][a] * v[0] + phi.p[1][a] * v[1] + phi.p[2][a] * v[2]);
-                let dw = v[a] + phi.x[0][a] * v[0] + phi.x[1][a] * v[1] + phi.x[2][a] * v[2];
-                store.pos[a][s] += dx as f32;
-                store.vel[a][s] += dw as f32;
-                let (x, w) = (store.pos[a][s], store.vel[a][s]);
-                self.off_lo[i][a] = self.off_lo[i][a].min(x);
-                self.off_hi[i][a] = self.off_hi[i][a].max(x);
-                self.off_lo[i][3 + a] = self.off_lo[i][3 + a].min(w);
-                self.off_hi[i][3 + a] = self.off_hi[i][3 + a].max(w);
+        let mut order: Vec<u32> = list
+            .iter()
+            .copied()
+            .filter(|&c| self.alive[c as usize])
+            .collect();
+        order.sort_unstable_by_key(|&c| self.start[c as usize]);
+        let members: usize = order.iter().map(|&c| self.size(c)).sum();
+        // One job a cluster: its Φ, its box, and its block of the six offset columns.
+        let mut jobs = Vec::with_capacity(order.len());
+        {
+            let [px, py, pz] = &mut store.pos;
+            let [vx, vy, vz] = &mut store.vel;
+            let mut rest: [&mut [f32]; 6] = [px, py, pz, vx, vy, vz];
+            let mut at = 0;
+            for &c in &order {
+                let block = self.members(c);
+                let cols = rest.each_mut().map(|col| {
+                    let tail = std::mem::take(col).split_at_mut(block.start - at).1;
+                    let (head, tail) = tail.split_at_mut(block.len());
+                    *col = tail;
+                    head
+                });
+                at = block.end;
+                let i = c as usize;
+                jobs.push((
+                    c,
+                    block.start,
+                    self.phi_of(c),
+                    (self.off_lo[i], self.off_hi[i]),
+                    cols,
+                ));
             }
+        }
+        type Job<'a> = (u32, usize, Phi, ([f32; 6], [f32; 6]), [&'a mut [f32]; 6]);
+        let kick = |(_, base, phi, (lo, hi), cols): &mut Job| {
+            for k in 0..cols[0].len() {
+                let v = dv(*base + k);
+                for a in 0..3 {
+                    let dx = -(phi.p[0][a] * v[0] + phi.p[1][a] * v[1] + phi.p[2][a] * v[2]);
+                    let dw = v[a] + phi.x[0][a] * v[0] + phi.x[1][a] * v[1] + phi.x[2][a] * v[2];
+                    cols[a][k] += dx as f32;
+                    cols[3 + a][k] += dw as f32;
+                    let (x, w) = (cols[a][k], cols[3 + a][k]);
+                    lo[a] = lo[a].min(x);
+                    hi[a] = hi[a].max(x);
+                    lo[3 + a] = lo[3 + a].min(w);
+                    hi[3 + a] = hi[3 + a].max(w);
+                }
+            }
+        };
+        if members >= PAR_MIN {
+            jobs.par_iter_mut().for_each(kick);
+        } else {
+            jobs.iter_mut().for_each(kick);
+        }
+        for (c, _, _, (lo, hi), _) in jobs {
+            let i = c as usize;
+            (self.off_lo[i], self.off_hi[i]) = (lo, hi);
+            // New velocities: the bounds the due times were taken under no longer hold.
+            self.cull_due[i] = f32::NEG_INFINITY;
+            self.collide_due[i] = f32::NEG_INFINITY;
         }
     }
 

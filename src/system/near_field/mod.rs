@@ -225,11 +225,7 @@ impl NearField {
     /// One half kick `h` of the residuals: each member's velocity changes by `h·r_i`, through
     /// `Φ⁻¹` into its stored offsets.
     pub(crate) fn kick(&self, cl: &mut Clusters, store: &mut ParticleStore, h: f64) {
-        for &c in &self.clusters {
-            if cl.alive[c as usize] {
-                cl.kick_members(store, c, |s| self.residual[s].map(|r| h * r));
-            }
-        }
+        cl.kick_members(store, &self.clusters, |s| self.residual[s].map(|r| h * r));
     }
 }
 
