@@ -81,8 +81,9 @@ pub(crate) struct Sources<'a> {
 /// What one fixed run of target clusters gives (runs are fixed by the target count, not the
 /// thread count, and summed in order: results do not depend on the threads).
 struct Part {
-    /// Per source: the extra acceleration its perturbed clusters' members give it.
-    reactions: Vec<[f64; 3]>,
+    /// The sources its clusters' members perturbed, each with the extra acceleration they give
+    /// it (summed in cluster order).
+    reactions: Vec<(u32, [f64; 3])>,
     /// Per perturbed cluster: its slot and the residuals' mass-weighted mean (the centre's
     /// extra acceleration).
     clusters: Vec<(u32, [f64; 3])>,
@@ -101,13 +102,68 @@ struct Scratch {
     react: [Vec<f32>; 3],
 }
 
-/// Most runs the targets are cut into (each holds a dense reaction array over the sources).
+/// Most runs the targets are cut into.
 const PARTS: usize = 32;
+
+/// A run's reactions, summed densely by source in a buffer its thread keeps from step to step,
+/// and handed back sparse: a run touches a few of the sources, and a dense array per run was
+/// zeroed and merged whole (32 × 11,800 sources a step at 100,000 stars).
+#[derive(Default)]
+struct Reactions {
+    sum: Vec<[f64; 3]>,
+    /// The run that last touched each source: `sum` holds this run's value only where it is
+    /// `run`.
+    stamp: Vec<u32>,
+    run: u32,
+    touched: Vec<u32>,
+}
+
+impl Reactions {
+    /// Starts a run over `n` sources.
+    fn begin(&mut self, n: usize) {
+        if self.sum.len() < n {
+            self.sum.resize(n, [0.0; 3]);
+            self.stamp.resize(n, 0);
+        }
+        self.run = self.run.wrapping_add(1);
+        if self.run == 0 {
+            self.stamp.fill(0);
+            self.run = 1;
+        }
+        self.touched.clear();
+    }
+
+    #[inline]
+    fn add(&mut self, src: u32, v: [f32; 3]) {
+        let k = src as usize;
+        if self.stamp[k] != self.run {
+            self.stamp[k] = self.run;
+            self.sum[k] = [0.0; 3];
+            self.touched.push(src);
+        }
+        for (to, v) in self.sum[k].iter_mut().zip(v) {
+            *to += f64::from(v);
+        }
+    }
+
+    /// The run's reactions, by source in the order first touched.
+    fn finish(&self) -> Vec<(u32, [f64; 3])> {
+        self.touched
+            .iter()
+            .map(|&k| (k, self.sum[k as usize]))
+            .collect()
+    }
+}
+
+thread_local! {
+    static REACTIONS: std::cell::RefCell<Reactions> = std::cell::RefCell::default();
+}
 
 /// The near field of this step (see the module docs).
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub(crate) struct NearField {
-    /// Per store slot: the member's residual acceleration (zero outside `clusters`).
+    /// Per store slot: the member's residual acceleration (read only for the members of
+    /// `clusters`; other slots hold whatever an earlier evaluation left).
     pub residual: Vec<[f64; 3]>,
     /// The clusters with perturbers, whose members the kicks visit.
     pub clusters: Vec<u32>,
@@ -137,7 +193,6 @@ impl NearField {
     ) {
         self.clusters.clear();
         self.pairs = 0;
-        self.residual.clear();
         let targets: Vec<u32> = (0..cl.slots() as u32)
             .filter(|&c| cl.alive[c as usize] && cl.size(c) >= 2 && target(c))
             .filter(|&c| radius2.get(c as usize).is_some_and(|&r| r > 0.0))
@@ -145,7 +200,9 @@ impl NearField {
         if targets.is_empty() || sources.slots.is_empty() {
             return;
         }
-        self.residual.resize(store.slots(), [0.0; 3]);
+        if self.residual.len() < store.slots() {
+            self.residual.resize(store.slots(), [0.0; 3]);
+        }
         // Cells of the typical search radius (the median's): a query of a larger cluster
         // visits more cells, and one outlying large cluster does not make every cell coarse.
         let mut radii: Vec<f64> = targets
@@ -165,45 +222,52 @@ impl NearField {
             .par_chunks(run)
             .map(|run| {
                 let mut part = Part {
-                    reactions: vec![[0.0; 3]; n_src],
+                    reactions: Vec::new(),
                     clusters: Vec::new(),
                     residual: Vec::new(),
                     pairs: 0,
                 };
                 let mut scratch = Scratch::default();
-                for &c in run {
-                    let near = &mut scratch.near;
-                    near.clear();
-                    let r = factor * radius2[c as usize].sqrt();
-                    let i = c as usize;
-                    // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
-                    // the tolerance of the pull at the centre: m ≥ (tolerance·|a|/R²)·D⁴,
-                    // tested in the grid's pass (without another read of the sources).
-                    let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
-                    let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
-                    grid.query(cl.centre_of(c), r, w, near);
-                    near.retain(|&p| sources.slots[p as usize] != c);
-                    if !near.is_empty() {
-                        let h2 = radius2[c as usize];
-                        one_cluster(
-                            cl,
-                            store,
-                            c,
-                            h2,
-                            sources,
-                            eps2,
-                            bypassed(c),
-                            &mut scratch,
-                            &mut part,
-                        );
+                // No rayon call below, so no other run can start on this thread while the
+                // buffer is borrowed.
+                REACTIONS.with_borrow_mut(|reactions| {
+                    reactions.begin(n_src);
+                    for &c in run {
+                        let near = &mut scratch.near;
+                        near.clear();
+                        let r = factor * radius2[c as usize].sqrt();
+                        let i = c as usize;
+                        // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
+                        // the tolerance of the pull at the centre: m ≥ (tolerance·|a|/R²)·D⁴,
+                        // tested in the grid's pass (without another read of the sources).
+                        let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
+                        let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
+                        grid.query(cl.centre_of(c), r, w, near);
+                        near.retain(|&p| sources.slots[p as usize] != c);
+                        if !near.is_empty() {
+                            let h2 = radius2[c as usize];
+                            one_cluster(
+                                cl,
+                                store,
+                                c,
+                                h2,
+                                sources,
+                                eps2,
+                                bypassed(c),
+                                &mut scratch,
+                                reactions,
+                                &mut part,
+                            );
+                        }
                     }
-                }
+                    part.reactions = reactions.finish();
+                });
                 part
             })
             .collect();
         for part in parts {
-            for (k, extra) in part.reactions.iter().enumerate() {
-                let s = sources.slots[k] as usize;
+            for &(k, extra) in &part.reactions {
+                let s = sources.slots[k as usize] as usize;
                 for (axis, e) in acc.iter_mut().zip(extra) {
                     axis[s] += e;
                 }
@@ -242,6 +306,7 @@ fn one_cluster(
     eps2: f64,
     bypassed: bool,
     scratch: &mut Scratch,
+    reactions: &mut Reactions,
     part: &mut Part,
 ) {
     let centre = cl.centre_of(c);
@@ -304,10 +369,7 @@ fn one_cluster(
         }
     }
     for (k, &src) in near.iter().enumerate() {
-        let to = &mut part.reactions[src as usize];
-        for a in 0..3 {
-            to[a] += f64::from(react[a][k]);
-        }
+        reactions.add(src, [react[0][k], react[1][k], react[2][k]]);
     }
     part.pairs += ((part.residual.len() - first) * np) as u64;
     part.clusters.push((c, mean));
