@@ -66,11 +66,13 @@ impl Clusters {
                     let dw = v[a] + phi.x[0][a] * v[0] + phi.x[1][a] * v[1] + phi.x[2][a] * v[2];
                     cols[a][k] += dx as f32;
                     cols[3 + a][k] += dw as f32;
+                    // Plain compares, not `f32::min`'s NaN handling (half the loop's time;
+                    // offsets are finite).
                     let (x, w) = (cols[a][k], cols[3 + a][k]);
-                    lo[a] = lo[a].min(x);
-                    hi[a] = hi[a].max(x);
-                    lo[3 + a] = lo[3 + a].min(w);
-                    hi[3 + a] = hi[3 + a].max(w);
+                    lo[a] = if x < lo[a] { x } else { lo[a] };
+                    hi[a] = if x > hi[a] { x } else { hi[a] };
+                    lo[3 + a] = if w < lo[3 + a] { w } else { lo[3 + a] };
+                    hi[3 + a] = if w > hi[3 + a] { w } else { hi[3 + a] };
                 }
             }
         };
