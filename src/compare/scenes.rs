@@ -146,7 +146,7 @@ pub fn nbody_config(a: &SceneArgs, k: u32) -> NbodyConfig {
                 breadth: a.breadth,
                 cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
                 bypass: a.bypass,
-                near_field: a.near_field.unwrap_or(d.near_field),
+                near_field: a.near_field.or(d.near_field),
                 model: a.model,
                 ..d
             })

@@ -65,8 +65,9 @@ pub struct GalaxyConfig {
     /// density error 0.04 → 0.27 (issue 18).
     pub bypass: bool,
     /// The linear model's near-field radius factor ([`crate::system::near_field`]); 0 for no
-    /// near field (clusters with a heavy star inside are halved instead).
-    pub near_field: f64,
+    /// near field (clusters with a heavy star inside are halved instead); `None` picks
+    /// [`crate::system::near_field::default_factor`] for the star count.
+    pub near_field: Option<f64>,
     /// How clusters' members move. Rigid by default: on this galaxy the linear model measured
     /// the same density error (0.27 at every k, 10,000 stars, 4 time units: the heavy stars,
     /// which are unclustered, set it) and a 2–4× lower energy drift, but it must split light
@@ -103,7 +104,7 @@ impl Default for GalaxyConfig {
             merge_lambda: 1.3,
             partition: true,
             bypass: false,
-            near_field: crate::system::near_field::NEAR_FACTOR,
+            near_field: None,
             model: MotionModel::Rigid,
         }
     }
@@ -116,6 +117,13 @@ impl GalaxyConfig {
         let heavy = self.bulge_fraction + (1.0 - self.bulge_fraction) * self.heavy_fraction;
         let light = 1.0 / (n * (1.0 - heavy) + n * heavy * self.heavy_mass_ratio);
         (light, light * self.heavy_mass_ratio.sqrt())
+    }
+
+    /// The near-field radius factor used: the configured one, or
+    /// [`crate::system::near_field::default_factor`] for the star count.
+    pub fn near_field(&self) -> f64 {
+        self.near_field
+            .unwrap_or_else(|| crate::system::near_field::default_factor(self.stars))
     }
 
     /// The breadth used: the configured one, or `0.8 · sqrt(10⁴ / stars)` within [0.05, 2].
@@ -302,7 +310,7 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         bodies,
         heavy_rois: usize::from(cfg.partition),
         bypass: cfg.partition && cfg.bypass,
-        near_field: (cfg.near_field > 0.0).then_some(cfg.near_field),
+        near_field: Some(cfg.near_field()).filter(|&f| f > 0.0),
         rois,
         dt: cfg.dt,
         softening: cfg.softening,
@@ -310,4 +318,36 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
     };
     scene.validate()?;
     Ok(scene)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::system::near_field::{default_factor, NEAR_FACTOR};
+
+    #[test]
+    fn the_near_field_factor_follows_the_star_count_unless_set() {
+        assert_eq!(default_factor(2_000), NEAR_FACTOR);
+        assert_eq!(default_factor(10_000), NEAR_FACTOR);
+        assert!((default_factor(40_000) - 1.5).abs() < 1e-12);
+        assert_eq!(default_factor(100_000), 1.0);
+        assert_eq!(default_factor(1_000_000), 1.0);
+        assert_eq!(default_factor(0), NEAR_FACTOR);
+        let cfg = |stars, near_field| GalaxyConfig {
+            stars,
+            near_field,
+            model: MotionModel::Linear,
+            ..Default::default()
+        };
+        assert_eq!(
+            galaxy(&cfg(2_000, None)).unwrap().near_field,
+            Some(NEAR_FACTOR)
+        );
+        assert_eq!(galaxy(&cfg(40_000, None)).unwrap().near_field, Some(1.5));
+        assert_eq!(
+            galaxy(&cfg(40_000, Some(2.5))).unwrap().near_field,
+            Some(2.5)
+        );
+        assert_eq!(galaxy(&cfg(2_000, Some(0.0))).unwrap().near_field, None);
+    }
 }

@@ -153,8 +153,9 @@ struct NbodyOpts {
     #[arg(long)]
     bypass: bool,
     /// Galaxy, linear model: heavy stars within this many cluster radii act on a cluster's
-    /// members exactly (the near field; default 3, 0 for none: clusters with a heavy star
-    /// inside are halved instead).
+    /// members exactly (the near field; default 3 up to 10,000 stars, falling as
+    /// sqrt(10^4 / stars) to 1 from 90,000 on; 0 for none: clusters with a heavy star inside
+    /// are halved instead).
     #[arg(long)]
     near_field: Option<f64>,
 }

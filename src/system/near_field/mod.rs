@@ -9,7 +9,7 @@
 //! halve such a cluster, step after step, down to ~2 stars; now:
 //!
 //! * **Perturbers.** The heavy-band bodies within `f·R` of the centre (`f` =
-//!   [`crate::scene::NbodyScene::near_field`], [`NEAR_FACTOR`] by default). A source of mass
+//!   [`crate::scene::NbodyScene::near_field`]; for the galaxy [`default_factor`] of its star count). A source of mass
 //!   `m` at distance `D` leaves a residual of order `m·R²/D⁴` over the cluster, so `f` sets
 //!   the error left to the linearised far field.
 //! * **Residual.** Each member `i` at `x_i` gets `r_i = Σ_p [g_p(x_i) − g_p(c) − T_p(c)·(x_i −
@@ -45,8 +45,22 @@ mod kernels;
 use grid::Grid;
 use kernels::{centre_tidal, member_pairs, PAIR_LANES};
 
-/// The default near-field radius factor `f`: perturbers within `f` cluster radii.
+/// The near-field radius factor `f` of a galaxy of 10,000 stars or fewer: perturbers within `f`
+/// cluster radii.
 pub const NEAR_FACTOR: f64 = 3.0;
+
+/// The default near-field radius factor for a galaxy of `stars` stars: [`NEAR_FACTOR`] up to
+/// 10,000 stars, then falling as `sqrt(10⁴ / stars)` (as the galaxy's breadth does) to 1 from
+/// 90,000 stars on. Measured (`slod compare galaxy`, linear k = 64, lock-step means, speed-up
+/// over Barnes-Hut θ = 0.5 at density error; 2-core Xeon, 2026-12-17): at 10,000 stars
+/// (4 time units) f = 3 gave 1.03–1.10× at 0.034, f = 1.5 1.22× at 0.048 and f = 0.5 1.37× at
+/// 0.138, so f stays 3 there; at 100,000 stars (1 time unit) f = 3 gave 1.35× at 0.001, f = 1.5
+/// 1.96× at 0.002 and f = 1 2.19× at 0.002 (Barnes-Hut θ = 0.5: 0.002). With more stars each
+/// heavy star is lighter (the mass spectrum is fixed), so fewer of them need exact pairs for
+/// the same error. Between the two measured counts the curve is an interpolation.
+pub fn default_factor(stars: usize) -> f64 {
+    (NEAR_FACTOR * (1e4 / stars.max(1) as f64).sqrt()).clamp(1.0, NEAR_FACTOR)
+}
 
 /// The near field's tolerance: a source within the radius acts exactly only if its residual
 /// over the cluster, about `m·R²/D⁴`, is at least this fraction of the pull at the centre
