@@ -288,6 +288,21 @@ impl Clusters {
         (pos, vel)
     }
 
+    /// The position alone of [`Clusters::member_state_by`] (the same bits).
+    #[inline]
+    pub(crate) fn member_position_by(
+        &self,
+        phi: Option<&Phi>,
+        store: &ParticleStore,
+        c: u32,
+        s: usize,
+    ) -> [f64; 3] {
+        let i = c as usize;
+        let d0 = self.reference_deviation(store, c, s);
+        let d = phi.map_or([d0[0], d0[1], d0[2]], |p| p.apply_position(d0));
+        std::array::from_fn(|a| self.centre[a][i] + d[a])
+    }
+
     /// The deviation from the centre, at the last rebase, of the member of `c` at store slot
     /// `s`: bias plus offset (position xyz, velocity xyz). Φ maps it to the deviation now.
     #[inline]

@@ -67,6 +67,27 @@ impl Phi {
         out
     }
 
+    /// The position rows of [`Phi::apply`] alone (the same operations, so the same bits): a
+    /// loop that needs members' positions only skips half the products.
+    #[inline]
+    pub fn apply_position(&self, d: [f64; 6]) -> [f64; 3] {
+        let mut out = [0.0; 3];
+        for a in 0..3 {
+            let (x, p) = (self.x[a], self.p[a]);
+            out[a] = if self.full {
+                d[a] + x[0] * d[0]
+                    + x[1] * d[1]
+                    + x[2] * d[2]
+                    + p[0] * d[3]
+                    + p[1] * d[4]
+                    + p[2] * d[5]
+            } else {
+                d[a] + x[1] * d[1] + p[0] * d[3] + p[1] * d[4] + p[2] * d[5]
+            };
+        }
+        out
+    }
+
     /// Row `r` of Φ as a dense 6-vector.
     #[inline]
     pub fn row(&self, r: usize) -> [f64; 6] {

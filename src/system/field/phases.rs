@@ -54,7 +54,7 @@ impl SlodSim {
             }
             let phi = cl.phi_once(c);
             let inside = cl.members(c).any(|s| {
-                let x = cl.member_state_by(phi.as_ref(), &self.store, c, s).0;
+                let x = cl.member_position_by(phi.as_ref(), &self.store, c, s);
                 let p = Vec3::from(x.map(|x| x as f32));
                 // The box first (closed: it holds the shape): compares, against the distance.
                 let near = |b: &Aabb| p.cmpge(b.min).all() && p.cmple(b.max).all();

@@ -358,7 +358,7 @@ fn one_cluster(
     let (mut sum, mut mass) = ([0.0f64; 3], 0.0f64);
     let phi = cl.phi_once(c);
     for s in cl.members(c) {
-        let (x, _) = cl.member_state_by(phi.as_ref(), store, c, s);
+        let x = cl.member_position_by(phi.as_ref(), store, c, s);
         let mi = f64::from(store.mass[s]);
         let dx = [0, 1, 2].map(|a| x[a] - centre[a]);
         let q = dx.map(|v| v as f32);
