@@ -146,6 +146,116 @@ fn member_pairs_avx2(
     [sum(ax), sum(ay), sum(az)]
 }
 
+/// Two members against the perturbers: [`member_pairs`] for `q[0]` then for `q[1]`, with the
+/// same results bit for bit (each member's lanes summed as alone, and each perturber's
+/// reaction taking the first member's term, then the second's), in one pass over the
+/// perturbers. The pass loads each perturber once for both and runs two independent
+/// accumulator chains: one member a call was bound by the chain's latency and the call's
+/// fixed cost, with ~50–100 perturbers a member.
+pub(super) fn member_pairs2(
+    q: [[f32; 3]; 2],
+    mi: [f32; 2],
+    eps2: f32,
+    p: [&[f32]; 3],
+    pm: &[f32],
+    react: [&mut [f32]; 3],
+) -> [[f64; 3]; 2] {
+    #[cfg(target_arch = "x86_64")]
+    if crate::dynamics::gravity::kernel::has_avx2() {
+        // SAFETY: the CPU has AVX2 and FMA (checked above).
+        return unsafe { member_pairs2_avx2(q, mi, eps2, p, pm, react) };
+    }
+    let [rx, ry, rz] = react;
+    let a = member_pairs_scalar(q[0], mi[0], eps2, p, pm, [&mut *rx, &mut *ry, &mut *rz]);
+    let b = member_pairs_scalar(q[1], mi[1], eps2, p, pm, [rx, ry, rz]);
+    [a, b]
+}
+
+/// [`member_pairs2`] in AVX2 intrinsics: the operations of [`member_pairs_avx2`] for each
+/// member, interleaved.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn member_pairs2_avx2(
+    q: [[f32; 3]; 2],
+    mi: [f32; 2],
+    eps2: f32,
+    p: [&[f32]; 3],
+    pm: &[f32],
+    react: [&mut [f32]; 3],
+) -> [[f64; 3]; 2] {
+    use std::arch::x86_64::*;
+    let n = pm
+        .len()
+        .min(p[0].len())
+        .min(p[1].len())
+        .min(p[2].len())
+        .min(react[0].len())
+        .min(react[1].len())
+        .min(react[2].len());
+    let [rx, ry, rz] = react;
+    let qv = q.map(|q| q.map(|x| _mm256_set1_ps(x)));
+    let m_i = mi.map(|m| _mm256_set1_ps(m));
+    let (e2, half, three_halves) = (
+        _mm256_set1_ps(eps2),
+        _mm256_set1_ps(0.5),
+        _mm256_set1_ps(1.5),
+    );
+    let zero = _mm256_setzero_ps();
+    let mut acc = [[zero; 3]; 2];
+    let mut k = 0;
+    while k + PAIR_LANES <= n {
+        // SAFETY: k + 8 <= n <= the length of every array read and written.
+        unsafe {
+            let src = [
+                _mm256_loadu_ps(p[0].as_ptr().add(k)),
+                _mm256_loadu_ps(p[1].as_ptr().add(k)),
+                _mm256_loadu_ps(p[2].as_ptr().add(k)),
+            ];
+            let m = _mm256_loadu_ps(pm.as_ptr().add(k));
+            let ptr = [
+                rx.as_mut_ptr().add(k),
+                ry.as_mut_ptr().add(k),
+                rz.as_mut_ptr().add(k),
+            ];
+            let mut r = ptr.map(|p| _mm256_loadu_ps(p));
+            for j in 0..2 {
+                let d = [0, 1, 2].map(|a| _mm256_sub_ps(src[a], qv[j][a]));
+                let s = _mm256_fmadd_ps(
+                    d[2],
+                    d[2],
+                    _mm256_fmadd_ps(d[1], d[1], _mm256_fmadd_ps(d[0], d[0], e2)),
+                );
+                let y = _mm256_rsqrt_ps(s);
+                let y = _mm256_mul_ps(
+                    y,
+                    _mm256_fnmadd_ps(_mm256_mul_ps(half, s), _mm256_mul_ps(y, y), three_halves),
+                );
+                let w = _mm256_and_ps(
+                    _mm256_mul_ps(_mm256_mul_ps(y, y), y),
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(s, zero),
+                );
+                let mw = _mm256_mul_ps(m, w);
+                let iw = _mm256_mul_ps(m_i[j], w);
+                for a in 0..3 {
+                    acc[j][a] = _mm256_fmadd_ps(mw, d[a], acc[j][a]);
+                    r[a] = _mm256_fnmadd_ps(iw, d[a], r[a]);
+                }
+            }
+            for a in 0..3 {
+                _mm256_storeu_ps(ptr[a], r[a]);
+            }
+        }
+        k += PAIR_LANES;
+    }
+    let sum = |v: __m256| {
+        let mut o = [0.0f32; PAIR_LANES];
+        // SAFETY: `o` holds exactly 8 f32.
+        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
+        o.iter().map(|&x| f64::from(x)).sum::<f64>()
+    };
+    acc.map(|a| a.map(sum))
+}
+
 /// The tidal tensor `Σ m (3 d dᵀ / s^{5/2} − I / s^{3/2})`, `s = |d|² + h2` (softening² plus
 /// the cluster's smoothing), of the padded perturbers at `p` (relative to the centre): the
 /// AVX2 build where the CPU has it, else [`centre_tidal_scalar`]. Components xx, yy, zz, xy,
@@ -256,6 +366,31 @@ mod tests {
                     "reaction {k}: {x} {y}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn two_members_at_once_give_what_one_after_the_other_gives_bit_for_bit() {
+        let n = 40;
+        let f = |i: usize, a: usize| ((i * (5 + a) + 3 * a) % 17) as f32 * 0.13 - 1.0;
+        let p: [Vec<f32>; 3] = [0, 1, 2].map(|a| (0..n).map(|i| f(i, a)).collect());
+        let pm: Vec<f32> = (0..n).map(|i| 1e-3 * (1 + i % 5) as f32).collect();
+        let pp = [&p[0][..], &p[1][..], &p[2][..]];
+        let (q, mi) = ([[0.05, -0.1, 0.02], [-0.3, 0.2, 0.1]], [2e-4, 3e-4]);
+        // The second member sits on a perturber: no softening, so that lane pulls nothing.
+        for (eps2, q) in [(1e-4, q), (0.0, [q[0], [p[0][7], p[1][7], p[2][7]]])] {
+            let mut one: [Vec<f32>; 3] = [0, 1, 2].map(|_| vec![0.5f32; n]);
+            let mut two = one.clone();
+            let seq = {
+                let [rx, ry, rz] = &mut one;
+                let a = member_pairs(q[0], mi[0], eps2, pp, &pm, [&mut *rx, &mut *ry, &mut *rz]);
+                [a, member_pairs(q[1], mi[1], eps2, pp, &pm, [rx, ry, rz])]
+            };
+            let [rx, ry, rz] = &mut two;
+            let both = member_pairs2(q, mi, eps2, pp, &pm, [rx, ry, rz]);
+            assert_eq!(seq, both);
+            assert_eq!(one, two);
+            assert!(both.iter().flatten().all(|x| x.is_finite()));
         }
     }
 

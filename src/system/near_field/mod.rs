@@ -43,7 +43,7 @@ mod grid;
 mod kernels;
 
 use grid::Grid;
-use kernels::{centre_tidal, member_pairs, PAIR_LANES};
+use kernels::{centre_tidal, member_pairs, member_pairs2, PAIR_LANES};
 
 /// The near-field radius factor `f` of a galaxy of 10,000 stars or fewer: perturbers within `f`
 /// cluster radii.
@@ -357,13 +357,7 @@ fn one_cluster(
     let first = part.residual.len();
     let (mut sum, mut mass) = ([0.0f64; 3], 0.0f64);
     let phi = cl.phi_once(c);
-    for s in cl.members(c) {
-        let x = cl.member_position_by(phi.as_ref(), store, c, s);
-        let mi = f64::from(store.mass[s]);
-        let dx = [0, 1, 2].map(|a| x[a] - centre[a]);
-        let q = dx.map(|v| v as f32);
-        let [rx, ry, rz] = react;
-        let pull = member_pairs(q, mi as f32, eps2_32, pp, pm, [rx, ry, rz]);
+    let mut residual = |mi: f64, dx: [f64; 3], pull: [f64; 3]| {
         let mut r = [0.0; 3];
         for a in 0..3 {
             r[a] = pull[a] - (g[a] + t[a][0] * dx[0] + t[a][1] * dx[1] + t[a][2] * dx[2]);
@@ -371,6 +365,37 @@ fn one_cluster(
         }
         mass += mi;
         part.residual.push(r);
+    };
+    let member = |s: usize| {
+        let x = cl.member_position_by(phi.as_ref(), store, c, s);
+        let dx: [f64; 3] = std::array::from_fn(|a| x[a] - centre[a]);
+        (f64::from(store.mass[s]), dx)
+    };
+    // Two members a pass over the perturbers (the same bits as one after the other).
+    let (start, end) = (cl.members(c).start, cl.members(c).end);
+    let mut s = start;
+    let [rx, ry, rz] = react;
+    while s + 2 <= end {
+        let (a, b) = (member(s), member(s + 1));
+        let q = [a.1.map(|v| v as f32), b.1.map(|v| v as f32)];
+        let mi = [a.0 as f32, b.0 as f32];
+        let [pa, pb] = member_pairs2(q, mi, eps2_32, pp, pm, [&mut *rx, &mut *ry, &mut *rz]);
+        residual(a.0, a.1, pa);
+        residual(b.0, b.1, pb);
+        s += 2;
+    }
+    if s < end {
+        let (mi, dx) = member(s);
+        let q = dx.map(|v| v as f32);
+        let pull = member_pairs(
+            q,
+            mi as f32,
+            eps2_32,
+            pp,
+            pm,
+            [&mut *rx, &mut *ry, &mut *rz],
+        );
+        residual(mi, dx, pull);
     }
     let mean = if mass > 0.0 {
         sum.map(|x| x / mass)
