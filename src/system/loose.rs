@@ -20,6 +20,7 @@ use crate::dynamics::hand_off::HandOff;
 use crate::dynamics::{
     field::FieldForces, par_chunks6_above, CHUNK, PAR_MIN, TURBULENT_CHUNK, TURBULENT_PAR_MIN,
 };
+use crate::roi::Aabb;
 use crate::store::{ParticleBatch, ParticleStore};
 use glam::Vec3;
 
@@ -191,6 +192,9 @@ impl LooseParticles {
             (CHUNK, PAR_MIN)
         };
         let n = py.len();
+        // Each collider's box first, as the clusters' test does (closed: it holds the shape):
+        // a compare instead of the shape's distance for the particles clear of it.
+        let boxes: Vec<Aabb> = colliders.iter().map(Collider::bounds).collect();
         let dead = self.hand_off.run(n, par_min, |parallel| {
             par_chunks6_above(
                 [px, py, pz, vx, vy, vz],
@@ -199,10 +203,11 @@ impl LooseParticles {
                 |start, [px, py, pz, vx, vy, vz]| {
                     kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
                     // Colliders (none in most scenes): each particle of the chunk against each.
-                    for k in colliders {
+                    for (k, b) in colliders.iter().zip(&boxes) {
                         for i in 0..py.len() {
                             let p = Vec3::new(px[i], py[i], pz[i]);
-                            if k.distance(p) < 0.0 {
+                            let near = p.cmpge(b.min).all() && p.cmple(b.max).all();
+                            if near && k.distance(p) < 0.0 {
                                 let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
                                 (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
                                 (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
