@@ -1,5 +1,5 @@
-//! The near field's SIMD kernels: one member against a cluster's padded perturbers (pulls and
-//! reactions), and the perturbers' tidal tensor at the centre. Each has a scalar reference
+//! The near field's SIMD kernels: members against a cluster's padded perturbers, two a pass
+//! (pulls and reactions), and the perturbers' tidal tensor at the centre. Each has a scalar reference
 //! beside its AVX2 build, dispatched at run time, and a test that they agree.
 
 /// Lanes of the pair kernel: perturbers are padded to a multiple with massless ones.
@@ -11,7 +11,7 @@ pub(super) const PAIR_LANES: usize = 8;
 /// perturber `k`, `w_k = 1/(|d_k|² + ε²)^{3/2}`) and subtracts `m_i w_k d_k` from perturber
 /// `k`'s reaction. Lane accumulators so that the loop packs into SIMD lanes (`vectorised`
 /// compiles it for AVX2 where the CPU has it).
-/// The scalar reference of the pair kernel (and its fallback off AVX2): see [`member_pairs`].
+/// The scalar reference of the pair kernel (and its fallback off AVX2): see [`member_pairs2`].
 /// Indexed by lane on purpose: the accumulators mirror the SIMD kernel's lanes.
 #[inline(always)]
 #[allow(clippy::needless_range_loop)]
@@ -51,9 +51,10 @@ fn member_pairs_scalar(
     acc.map(|lanes| lanes.iter().map(|&x| f64::from(x)).sum())
 }
 
-/// The pair kernel, one member against the padded perturbers: the AVX2 build where the CPU
-/// has it (LLVM packs the scalar loop across x, y, z, not across perturbers: measured 7 ns a
-/// pair), else [`member_pairs_scalar`].
+/// The pair kernel, one member against the padded perturbers: [`member_pairs2`] with a
+/// massless second member, whose reactions are zero (`r − 0·w·d` is `r`), so that one kernel
+/// serves both (LLVM packs the scalar loop across x, y, z, not across perturbers: measured
+/// 7 ns a pair, so the lanes are written by hand).
 pub(super) fn member_pairs(
     q: [f32; 3],
     mi: f32,
@@ -62,96 +63,16 @@ pub(super) fn member_pairs(
     pm: &[f32],
     react: [&mut [f32]; 3],
 ) -> [f64; 3] {
-    #[cfg(target_arch = "x86_64")]
-    if crate::dynamics::gravity::kernel::has_avx2() {
-        // SAFETY: the CPU has AVX2 and FMA (checked above).
-        return unsafe { member_pairs_avx2(q, mi, eps2, p, pm, react) };
-    }
-    member_pairs_scalar(q, mi, eps2, p, pm, react)
+    member_pairs2([q, q], [mi, 0.0], eps2, p, pm, react)[0]
 }
 
-/// [`member_pairs_scalar`] in AVX2 intrinsics: eight perturbers a lane vector, fused
-/// multiply-adds, and `1/s^{3/2}` from the reciprocal square root estimate and a Newton step.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn member_pairs_avx2(
-    q: [f32; 3],
-    mi: f32,
-    eps2: f32,
-    p: [&[f32]; 3],
-    pm: &[f32],
-    react: [&mut [f32]; 3],
-) -> [f64; 3] {
-    use std::arch::x86_64::*;
-    let n = pm
-        .len()
-        .min(p[0].len())
-        .min(p[1].len())
-        .min(p[2].len())
-        .min(react[0].len())
-        .min(react[1].len())
-        .min(react[2].len());
-    let [rx, ry, rz] = react;
-    let (qx, qy, qz) = (
-        _mm256_set1_ps(q[0]),
-        _mm256_set1_ps(q[1]),
-        _mm256_set1_ps(q[2]),
-    );
-    let (e2, m_i) = (_mm256_set1_ps(eps2), _mm256_set1_ps(mi));
-    let (half, three_halves) = (_mm256_set1_ps(0.5), _mm256_set1_ps(1.5));
-    let zero = _mm256_setzero_ps();
-    let (mut ax, mut ay, mut az) = (zero, zero, zero);
-    let mut k = 0;
-    while k + PAIR_LANES <= n {
-        // SAFETY: k + 8 <= n <= the length of every array read and written.
-        unsafe {
-            let dx = _mm256_sub_ps(_mm256_loadu_ps(p[0].as_ptr().add(k)), qx);
-            let dy = _mm256_sub_ps(_mm256_loadu_ps(p[1].as_ptr().add(k)), qy);
-            let dz = _mm256_sub_ps(_mm256_loadu_ps(p[2].as_ptr().add(k)), qz);
-            let s = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_fmadd_ps(dx, dx, e2)));
-            // 1/sqrt(s) from the hardware estimate (12 bits) and one Newton step (~23 bits):
-            // a third of sqrt and div's cost, the error ~1e-7 of a residual.
-            let y = _mm256_rsqrt_ps(s);
-            let y = _mm256_mul_ps(
-                y,
-                _mm256_fnmadd_ps(_mm256_mul_ps(half, s), _mm256_mul_ps(y, y), three_halves),
-            );
-            // Zero where s = 0 (a source at the member, no softening): it pulls nothing.
-            let w = _mm256_and_ps(
-                _mm256_mul_ps(_mm256_mul_ps(y, y), y),
-                _mm256_cmp_ps::<_CMP_GT_OQ>(s, zero),
-            );
-            let mw = _mm256_mul_ps(_mm256_loadu_ps(pm.as_ptr().add(k)), w);
-            ax = _mm256_fmadd_ps(mw, dx, ax);
-            ay = _mm256_fmadd_ps(mw, dy, ay);
-            az = _mm256_fmadd_ps(mw, dz, az);
-            let iw = _mm256_mul_ps(m_i, w);
-            let (px, py, pz) = (
-                rx.as_mut_ptr().add(k),
-                ry.as_mut_ptr().add(k),
-                rz.as_mut_ptr().add(k),
-            );
-            _mm256_storeu_ps(px, _mm256_fnmadd_ps(iw, dx, _mm256_loadu_ps(px)));
-            _mm256_storeu_ps(py, _mm256_fnmadd_ps(iw, dy, _mm256_loadu_ps(py)));
-            _mm256_storeu_ps(pz, _mm256_fnmadd_ps(iw, dz, _mm256_loadu_ps(pz)));
-        }
-        k += PAIR_LANES;
-    }
-    let sum = |v: __m256| {
-        let mut o = [0.0f32; PAIR_LANES];
-        // SAFETY: `o` holds exactly 8 f32.
-        unsafe { _mm256_storeu_ps(o.as_mut_ptr(), v) };
-        o.iter().map(|&x| f64::from(x)).sum::<f64>()
-    };
-    [sum(ax), sum(ay), sum(az)]
-}
-
-/// Two members against the perturbers: [`member_pairs`] for `q[0]` then for `q[1]`, with the
-/// same results bit for bit (each member's lanes summed as alone, and each perturber's
-/// reaction taking the first member's term, then the second's), in one pass over the
-/// perturbers. The pass loads each perturber once for both and runs two independent
-/// accumulator chains: one member a call was bound by the chain's latency and the call's
-/// fixed cost, with ~50–100 perturbers a member.
+/// Two members against the perturbers: [`member_pairs_scalar`]'s sums for `q[0]` then for
+/// `q[1]` (each member's lanes summed as alone, and each perturber's reaction taking the first
+/// member's term, then the second's, so a pair gives what one member after the other gives,
+/// bit for bit), in one pass over the perturbers: each perturber loaded once for both, two
+/// independent accumulator chains (one member a pass was bound by the chain's latency and the
+/// call's fixed cost, with ~50–100 perturbers a member). The AVX2 build where the CPU has it,
+/// else the scalar reference twice.
 pub(super) fn member_pairs2(
     q: [[f32; 3]; 2],
     mi: [f32; 2],
@@ -171,8 +92,10 @@ pub(super) fn member_pairs2(
     [a, b]
 }
 
-/// [`member_pairs2`] in AVX2 intrinsics: the operations of [`member_pairs_avx2`] for each
-/// member, interleaved.
+/// [`member_pairs2`] in AVX2 intrinsics: eight perturbers a lane vector, fused multiply-adds,
+/// and `1/s^{3/2}` from the reciprocal square root estimate and a Newton step (12 bits, then
+/// ~23: a third of sqrt and div's cost, the error ~1e-7 of a residual); zero where `s = 0` (a
+/// source at the member, no softening: it pulls nothing).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn member_pairs2_avx2(
