@@ -1,6 +1,6 @@
 //! The near field's SIMD kernels: members against a cluster's padded perturbers, two a pass
-//! (pulls and reactions), and the perturbers' tidal tensor at the centre. Each has a scalar reference
-//! beside its AVX2 build, dispatched at run time, and a test that they agree.
+//! (pulls and reactions), and the perturbers' tidal tensor at the centre. Each has a scalar
+//! reference beside its AVX2 build, dispatched at run time, and a test that they agree.
 
 /// Lanes of the pair kernel: perturbers are padded to a multiple with massless ones.
 pub(super) const PAIR_LANES: usize = 8;

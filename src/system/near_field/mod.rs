@@ -9,9 +9,9 @@
 //! halve such a cluster, step after step, down to ~2 stars; now:
 //!
 //! * **Perturbers.** The heavy-band bodies within `f·R` of the centre (`f` =
-//!   [`crate::scene::NbodyScene::near_field`]; for the galaxy [`default_factor`] of its star count). A source of mass
-//!   `m` at distance `D` leaves a residual of order `m·R²/D⁴` over the cluster, so `f` sets
-//!   the error left to the linearised far field.
+//!   [`crate::scene::NbodyScene::near_field`]; for the galaxy [`default_factor`] of its star
+//!   count). A source of mass `m` at distance `D` leaves a residual of order `m·R²/D⁴` over the
+//!   cluster, so `f` sets the error left to the linearised far field.
 //! * **Residual.** Each member `i` at `x_i` gets `r_i = Σ_p [g_p(x_i) − g_p(c) − T_p(c)·(x_i −
 //!   c)]`, with `g_p` the perturber's softened pull and `T_p(c)` its tidal tensor as the walk
 //!   took it (smoothed by the cluster's radius, [`crate::dynamics::gravity::tidal`]): what the
