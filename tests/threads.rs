@@ -215,6 +215,38 @@ fn bh() -> Gravity {
 }
 
 #[test]
+fn the_near_fields_parallel_kicks_give_what_one_thread_gives() {
+    // 30,000 stars: about 26,000 light stars in linear clusters with perturbers, above the
+    // PAR_MIN members from which the near field's kicks split the store across the pool.
+    let stars = 30_000;
+    assert!(stars * 85 / 100 >= slod::dynamics::PAR_MIN);
+    let scene = galaxy(&GalaxyConfig {
+        stars,
+        max_cluster: 64,
+        model: MotionModel::Linear,
+        ..Default::default()
+    })
+    .unwrap();
+    let run = |threads| {
+        on_threads(threads, || {
+            let mut sim = SlodNbody::new(&scene, bh()).unwrap();
+            for _ in 0..8 {
+                sim.advance().unwrap();
+            }
+            sim.check_invariants().unwrap();
+            assert!(sim.near_pairs() > 0, "the near field ran");
+            outcome(&sim)
+        })
+    };
+    let one = run(1);
+    assert!(one.bodies < stars, "clusters formed");
+    assert!(
+        run(2) == one,
+        "the near field's kicks: 1 and 2 threads differ"
+    );
+}
+
+#[test]
 fn nbody_engines_give_identical_results_on_one_two_and_four_threads() {
     for model in [MotionModel::Rigid, MotionModel::Linear] {
         // The linear model runs with the near field (on by default).

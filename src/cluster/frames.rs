@@ -30,6 +30,9 @@ impl Clusters {
             .filter(|&c| self.alive[c as usize])
             .collect();
         order.sort_unstable_by_key(|&c| self.start[c as usize]);
+        // A cluster listed twice would ask for its block twice, and an empty one has none.
+        order.dedup();
+        order.retain(|&c| self.size(c) > 0);
         let members: usize = order.iter().map(|&c| self.size(c)).sum();
         // One job a cluster: its Φ, its box, and its block of the six offset columns.
         let mut jobs = Vec::with_capacity(order.len());

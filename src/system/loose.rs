@@ -193,7 +193,9 @@ impl LooseParticles {
         };
         let n = py.len();
         // Each collider's box first, as the clusters' test does (closed: it holds the shape):
-        // a compare instead of the shape's distance for the particles clear of it.
+        // a compare instead of the shape's distance for the particles clear of it. A
+        // half-space's box reaches 10 km along the plane (`Collider::bounds`): beyond it a
+        // loose particle is not tested, as a cluster is not.
         let boxes: Vec<Aabb> = colliders.iter().map(Collider::bounds).collect();
         let dead = self.hand_off.run(n, par_min, |parallel| {
             par_chunks6_above(

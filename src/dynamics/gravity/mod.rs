@@ -81,11 +81,18 @@ pub(crate) fn check_positions(pos: [&[f64]; 3]) -> Result<()> {
 /// given.
 pub(crate) fn check_smoothing(t: Option<&TidalOut>, n: usize) -> Result<()> {
     let Some(t) = t else { return Ok(()) };
-    if t.smoothing2.len() != n || t.wanted.is_some_and(|w| w.len() != n) {
+    if t.smoothing2.len() != n {
         return Err(SlodError::BadParameter {
             name: "tidal smoothing",
             value: t.smoothing2.len() as f64,
-            why: "there must be one smoothing length (and wanted flag) per target",
+            why: "there must be one smoothing length per target",
+        });
+    }
+    if let Some(w) = t.wanted.filter(|w| w.len() != n) {
+        return Err(SlodError::BadParameter {
+            name: "tidal wanted flags",
+            value: w.len() as f64,
+            why: "there must be one wanted flag per target",
         });
     }
     match t.smoothing2.iter().find(|h| !(h.is_finite() && **h >= 0.0)) {

@@ -355,6 +355,8 @@ impl SlodNbody {
     }
 
     /// Tidal tensors of the live clusters, by slot (linear model; empty under the rigid one).
+    /// A single body's is zero: the walk takes the plain kernel for it
+    /// ([`crate::dynamics::gravity::TidalOut::wanted`]).
     pub fn cluster_tidal_tensors(&self) -> &[Vec<f64>; TIDAL] {
         &self.tidal
     }

@@ -52,8 +52,9 @@ fn member_pairs_scalar(
 }
 
 /// The pair kernel, one member against the padded perturbers: [`member_pairs2`] with a
-/// massless second member, whose reactions are zero (`r − 0·w·d` is `r`), so that one kernel
-/// serves both (LLVM packs the scalar loop across x, y, z, not across perturbers: measured
+/// massless second member at the same place, whose reactions are zero (`r − 0·w·d` is `r`
+/// wherever the member's own weight `w` is finite; where it is not, the member's own reaction
+/// already is not), so that one kernel serves both (LLVM packs the scalar loop across x, y, z, not across perturbers: measured
 /// 7 ns a pair, so the lanes are written by hand).
 pub(super) fn member_pairs(
     q: [f32; 3],

@@ -309,7 +309,7 @@ impl NearField {
 
 /// The near field of cluster `c` (squared radius `h2`) against the perturbers in
 /// `scratch.near`: its members' residuals and mean into `part`, and the perturbers' reactions
-/// added to `part.reactions`.
+/// added to the run's `reactions` (which hand them to `part.reactions` when the run ends).
 #[allow(clippy::too_many_arguments)]
 fn one_cluster(
     cl: &Clusters,

@@ -99,8 +99,10 @@ pub struct TidalOut<'a> {
     pub smoothing2: &'a [f64],
     /// Per target, whether its tensor is wanted (`None`: every target's). A target whose
     /// tensor is not wanted runs the plain acceleration kernel (bit-identical, see above) and
-    /// gets a zero tensor and concentration 1: a single body carries no members, so its
-    /// tensor would go unused, and on the galaxy most bodies are single (80 % at k = 64).
+    /// gets a zero tensor and concentration 1. The N-body engine wants none for a single
+    /// body: its one member sits at its centre (up to the rounding of its offset) and its Φ
+    /// restarts at every join, so the tensor moved nothing but that rounding; on the galaxy
+    /// most bodies are single (80 % at k = 64).
     pub wanted: Option<&'a [bool]>,
 }
 
