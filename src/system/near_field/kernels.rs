@@ -51,11 +51,12 @@ fn member_pairs_scalar(
     acc.map(|lanes| lanes.iter().map(|&x| f64::from(x)).sum())
 }
 
-/// The pair kernel, one member against the padded perturbers: [`member_pairs2`] with a
-/// massless second member at the same place, whose reactions are zero (`r − 0·w·d` is `r`
-/// wherever the member's own weight `w` is finite; where it is not, the member's own reaction
-/// already is not), so that one kernel serves both (LLVM packs the scalar loop across x, y, z, not across perturbers: measured
-/// 7 ns a pair, so the lanes are written by hand).
+/// The pair kernel, one member against the padded perturbers: with AVX2, [`member_pairs2`]
+/// with a massless second member at the same place, whose reactions are zero (`r − 0·w·d` is
+/// `r` wherever the member's own weight `w` is finite; where it is not, the member's own
+/// reaction already is not), so that one SIMD kernel serves both (LLVM packs the scalar loop
+/// across x, y, z, not across perturbers: measured 7 ns a pair, so the lanes are written by
+/// hand); else [`member_pairs_scalar`].
 pub(super) fn member_pairs(
     q: [f32; 3],
     mi: f32,
@@ -64,7 +65,11 @@ pub(super) fn member_pairs(
     pm: &[f32],
     react: [&mut [f32]; 3],
 ) -> [f64; 3] {
-    member_pairs2([q, q], [mi, 0.0], eps2, p, pm, react)[0]
+    #[cfg(target_arch = "x86_64")]
+    if crate::dynamics::gravity::kernel::has_avx2() {
+        return member_pairs2([q, q], [mi, 0.0], eps2, p, pm, react)[0];
+    }
+    member_pairs_scalar(q, mi, eps2, p, pm, react)
 }
 
 /// Two members against the perturbers: [`member_pairs_scalar`]'s sums for `q[0]` then for
