@@ -214,6 +214,19 @@ fn bh() -> Gravity {
     Gravity::BarnesHut(BarnesHut::new(0.5, 0.05).unwrap())
 }
 
+/// The N-body SLOD engine on `threads` threads for `steps` steps, its bookkeeping checked: the
+/// outcome, and the near field's member–perturber pairs of the last evaluation.
+fn run_slod_nbody(scene: &slod::scene::NbodyScene, threads: usize, steps: usize) -> (Outcome, u64) {
+    on_threads(threads, || {
+        let mut sim = SlodNbody::new(scene, bh()).unwrap();
+        for _ in 0..steps {
+            sim.advance().unwrap();
+        }
+        sim.check_invariants().unwrap();
+        (outcome(&sim), sim.near_pairs())
+    })
+}
+
 #[test]
 fn the_near_fields_parallel_kicks_give_what_one_thread_gives() {
     // 30,000 stars: about 26,000 light stars in linear clusters with perturbers, above the
@@ -227,21 +240,11 @@ fn the_near_fields_parallel_kicks_give_what_one_thread_gives() {
         ..Default::default()
     })
     .unwrap();
-    let run = |threads| {
-        on_threads(threads, || {
-            let mut sim = SlodNbody::new(&scene, bh()).unwrap();
-            for _ in 0..8 {
-                sim.advance().unwrap();
-            }
-            sim.check_invariants().unwrap();
-            assert!(sim.near_pairs() > 0, "the near field ran");
-            outcome(&sim)
-        })
-    };
-    let one = run(1);
+    let (one, pairs) = run_slod_nbody(&scene, 1, 8);
+    assert!(pairs > 0, "the near field ran");
     assert!(one.bodies < stars, "clusters formed");
     assert!(
-        run(2) == one,
+        run_slod_nbody(&scene, 2, 8).0 == one,
         "the near field's kicks: 1 and 2 threads differ"
     );
 }
@@ -258,20 +261,13 @@ fn nbody_engines_give_identical_results_on_one_two_and_four_threads() {
             ..Default::default()
         })
         .unwrap();
-        let run = |threads| {
-            on_threads(threads, || {
-                let mut sim = SlodNbody::new(&scene, bh()).unwrap();
-                for _ in 0..40 {
-                    sim.advance().unwrap();
-                }
-                sim.check_invariants().unwrap();
-                outcome(&sim)
-            })
-        };
-        let one = run(1);
+        let one = run_slod_nbody(&scene, 1, 40).0;
         assert!(one.bodies < 5_000, "{model}: clusters formed");
         for t in &THREADS[1..] {
-            assert!(run(*t) == one, "SLOD {model}: 1 and {t} threads differ");
+            assert!(
+                run_slod_nbody(&scene, *t, 40).0 == one,
+                "SLOD {model}: 1 and {t} threads differ"
+            );
         }
     }
     let scene = galaxy(&GalaxyConfig {
