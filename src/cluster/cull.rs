@@ -160,12 +160,7 @@ impl Clusters {
         prefetch(&self.centre[1][i], 1);
         prefetch(&self.velocity[1][i], 1);
         prefetch(&self.age[i], 1);
-        if let Some(b) = self.phi.blocks.get(i / crate::motion::LANES) {
-            prefetch(b, std::mem::size_of_val(b).div_ceil(64));
-        }
-        if let Some(b) = self.phi.tidal.get(i / crate::motion::LANES) {
-            prefetch(b, std::mem::size_of_val(b).div_ceil(64));
-        }
+        self.phi.prefetch_axis_rows(self.shape, i, 1);
     }
 
     /// Asks for what [`Clusters::cull_members`] or a dissolve at the floor reads of `c`: its

@@ -250,6 +250,36 @@ impl PhiStore {
         (pos, vel)
     }
 
+    /// Asks for the lines [`PhiStore::axis_rows`] reads of slot `c` (rows `r` and `3 + r`):
+    /// the first and last of each run of three lane arrays it reads, not the whole block (the
+    /// cull's floor test reads the height rows of thousands of scattered clusters a step).
+    #[inline(always)]
+    pub(crate) fn prefetch_axis_rows(&self, shape: PhiShape, c: usize, r: usize) {
+        use crate::dynamics::prefetch;
+        let three = |x: &[Lanes]| {
+            prefetch(&x[0], 1);
+            prefetch(&x[2], 1);
+        };
+        let Some(b) = self.blocks.get(c / LANES) else {
+            return;
+        };
+        three(&b.p[3 * r..3 * r + 3]);
+        three(&b.v[3 * r..3 * r + 3]);
+        match shape {
+            PhiShape::DragShear => {
+                prefetch(&b.x[r], 1);
+                prefetch(&b.y[r], 1);
+            }
+            PhiShape::Tidal | PhiShape::DragTurbulent => {
+                if let Some(t) = self.tidal.get(c / LANES) {
+                    three(&t.x[3 * r..3 * r + 3]);
+                    three(&t.y[3 * r..3 * r + 3]);
+                }
+            }
+            _ => {}
+        }
+    }
+
     /// Advances every slot's Φ by the Jacobian of one integrator step at its centre's state
     /// *before* the step (`centre`, `velocity`). Blocks are independent: on the pool above
     /// [`PAR_MIN`] slots where that measures cheaper ([`HandOff`]), each block's update a
