@@ -217,7 +217,11 @@ impl LooseParticles {
                         }
                     }
                     // The chunk is still in L1: find its dead now.
-                    dead_in(py, &death[start..start + py.len()], floor, t, start as u32)
+                    let d = &death[start..start + py.len()];
+                    crate::dynamics::vectorised(
+                        #[inline(always)]
+                        || dead_in(py, d, floor, t, start as u32),
+                    )
                 },
             )
         });
@@ -245,20 +249,42 @@ impl LooseParticles {
 }
 
 /// The indices (from `first`) of the particles at heights `y` with death times `death` that
-/// are dead: below `floor`, or due to die at `t` or before. Branch-free (each index is written
-/// and the count moves by the test), since a chunk of particles that reached the floor dies at
-/// a rate no branch predicts: against the filter it replaced, the large fountain's dynamics
-/// phase went 0.659 -> 0.456 ms at linear k = 32 and 0.395 -> 0.305 ms at k = 64 (in-process
-/// A/B; ~35,000 loose survivors, an eighth of them dying each step).
+/// are dead: below `floor`, or due to die at `t` or before, ascending.
+///
+/// Eight at a time: the eight tests as one vector compare, and a group with no death (most of
+/// them: a step kills about 1 % of the fountain's particles) costs that and one well-predicted
+/// branch. Inside a group with deaths the indices are written branch-free (each written, the
+/// count moved by the test), since the floor survivors of a dissolved cluster die at a rate
+/// no branch predicts. Against the branch-free loop over every particle it replaced (one
+/// dependent store a particle, not vectorised): 0.74 -> 0.34 ns a particle with 1.5 % dead,
+/// 0.64 -> 0.85 ns with every eighth dead (a microbenchmark of 4,096-particle chunks, 2-core
+/// Xeon); the no-SLOD pass over the large fountain's 905k particles is of the first kind.
+#[inline(always)]
 fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32> {
+    const GROUP: usize = 8;
     let n = y.len().min(death.len());
-    let mut out = vec![0u32; n + 1];
-    let mut m = 0;
-    for i in 0..n {
-        out[m] = first + i as u32;
-        m += usize::from(is_dead(y[i], death[i], floor, t));
+    let (y, death) = (&y[..n], &death[..n]);
+    let mut out = Vec::new();
+    let mut k = 0;
+    while k + GROUP <= n {
+        let dead: [u32; GROUP] =
+            std::array::from_fn(|i| u32::from(is_dead(y[k + i], death[k + i], floor, t)));
+        if dead.iter().fold(0, |a, &b| a | b) != 0 {
+            let mut idx = [0u32; GROUP];
+            let mut m = 0;
+            for (i, &d) in dead.iter().enumerate() {
+                idx[m] = first + (k + i) as u32;
+                m += d as usize;
+            }
+            out.extend_from_slice(&idx[..m]);
+        }
+        k += GROUP;
     }
-    out.truncate(m);
+    out.extend(
+        (k..n)
+            .filter(|&i| is_dead(y[i], death[i], floor, t))
+            .map(|i| first + i as u32),
+    );
     out
 }
 
