@@ -283,6 +283,28 @@ impl ParticleStore {
         self.live -= 1;
     }
 
+    /// Removes the particles at `dead` (ascending, distinct): the same as
+    /// [`ParticleStore::swap_remove`] of each, highest first, but column by column (one pass
+    /// over a column per call instead of nine scattered swaps per particle).
+    pub(crate) fn swap_remove_all(&mut self, dead: &[u32]) {
+        fn column<T: Copy>(col: &mut Vec<T>, dead: &[u32]) {
+            let mut len = col.len();
+            for &d in dead.iter().rev() {
+                len -= 1;
+                col[d as usize] = col[len];
+            }
+            col.truncate(len);
+        }
+        for a in 0..3 {
+            column(&mut self.pos[a], dead);
+            column(&mut self.vel[a], dead);
+        }
+        column(&mut self.mass, dead);
+        column(&mut self.death, dead);
+        column(&mut self.id, dead);
+        self.live -= dead.len();
+    }
+
     /// Grows the columns by `n` spare slots (block use) and returns the first.
     pub(crate) fn grow(&mut self, n: usize) -> usize {
         let at = self.slots();
@@ -379,5 +401,51 @@ impl ParticleStore {
     #[inline]
     pub(crate) fn remove_live(&mut self, n: usize) {
         self.live -= n;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A store of `n` particles whose every column holds its particle's number.
+    fn numbered(n: usize) -> ParticleStore {
+        let mut s = ParticleStore::new();
+        for i in 0..n {
+            let x = i as f32;
+            s.spawn(&ParticleInit {
+                pos: Vec3::new(x, x, x),
+                vel: Vec3::new(x, x, x),
+                mass: x,
+                death_time: x + 1.0,
+            })
+            .unwrap();
+        }
+        s
+    }
+
+    #[test]
+    fn removing_many_at_once_is_removing_each_highest_first() {
+        for dead in [
+            vec![],
+            vec![0],
+            vec![9],
+            vec![0, 9],
+            vec![2, 3, 7, 8, 9],
+            vec![1, 4, 5],
+        ] {
+            let (mut one, mut all) = (numbered(10), numbered(10));
+            for &d in dead.iter().rev() {
+                one.swap_remove(d as usize);
+            }
+            all.swap_remove_all(&dead);
+            assert_eq!(one.len(), all.len(), "{dead:?}");
+            assert_eq!(one.id, all.id, "{dead:?}");
+            for a in 0..3 {
+                assert_eq!(one.pos[a], all.pos[a], "{dead:?}");
+                assert_eq!(one.vel[a], all.vel[a], "{dead:?}");
+            }
+            assert_eq!((one.mass, one.death), (all.mass, all.death), "{dead:?}");
+        }
     }
 }

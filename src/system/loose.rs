@@ -235,13 +235,12 @@ impl LooseParticles {
     /// Removes the particles the last [`LooseParticles::advance`] found dead, pushing their ids
     /// to `ids` when given. Returns how many.
     pub(crate) fn remove_dead(&mut self, mut ids: Option<&mut Vec<u64>>) -> usize {
-        // Highest index first: each swap brings in a live particle from the top.
-        for &i in self.dead.iter().rev() {
-            if let Some(ids) = ids.as_mut() {
-                ids.push(self.store.id[i as usize]);
-            }
-            self.store.swap_remove(i as usize);
+        // Highest index first: each swap brings in a live particle from the top (whose index is
+        // above every dead one left, so the ids read first are the dead's).
+        if let Some(ids) = ids.as_mut() {
+            ids.extend(self.dead.iter().rev().map(|&i| self.store.id[i as usize]));
         }
+        self.store.swap_remove_all(&self.dead);
         let n = self.dead.len();
         self.dead.clear();
         n
