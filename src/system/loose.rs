@@ -266,8 +266,11 @@ fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32>
     let mut out = Vec::new();
     let mut k = 0;
     while k + GROUP <= n {
-        let dead: [u32; GROUP] =
-            std::array::from_fn(|i| u32::from(is_dead(y[k + i], death[k + i], floor, t)));
+        let mut dead = [0u32; GROUP];
+        let (yk, dk) = (&y[k..k + GROUP], &death[k..k + GROUP]);
+        for ((d, &yy), &dd) in dead.iter_mut().zip(yk).zip(dk) {
+            *d = u32::from(is_dead(yy, dd, floor, t));
+        }
         if dead.iter().fold(0, |a, &b| a | b) != 0 {
             let mut idx = [0u32; GROUP];
             let mut m = 0;
