@@ -255,9 +255,12 @@ impl LooseParticles {
 /// branch. Inside a group with deaths the indices are written branch-free (each written, the
 /// count moved by the test), since the floor survivors of a dissolved cluster die at a rate
 /// no branch predicts. Against the branch-free loop over every particle it replaced (one
-/// dependent store a particle, not vectorised): 0.74 -> 0.34 ns a particle with 1.5 % dead,
-/// 0.64 -> 0.85 ns with every eighth dead (a microbenchmark of 4,096-particle chunks, 2-core
-/// Xeon); the no-SLOD pass over the large fountain's 905k particles is of the first kind.
+/// dependent store a particle into a zeroed chunk-sized buffer, not vectorised), a
+/// microbenchmark of 4,096-particle chunks (2-core Xeon; this loop with its tests indexed):
+/// 0.74 -> 0.34 ns a particle with 1.5 % dead, 0.64 -> 0.85 ns with every eighth dead; the
+/// no-SLOD pass over the large fountain's 905k particles is of the first kind. The tests are a
+/// zip over the group: written with `std::array::from_fn` they were left unvectorised (their
+/// line 11.7 % of a no-SLOD large-fountain run's samples, ~1.5 % as a zip).
 #[inline(always)]
 fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32> {
     const GROUP: usize = 8;
