@@ -227,18 +227,24 @@ pub(super) fn advance_block_turbulent(
 /// lane twin of `Kernel::slip_jacobian`, shared by the drag-and-shear and turbulent Φ updates.
 #[inline(always)]
 fn slip_jacobian_lanes(kernel: &Kernel<f32>, u: [Lanes; 3], dt: f32) -> [[Lanes; 3]; 3] {
-    let s: Lanes =
-        std::array::from_fn(|l| (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt());
     let kdt = kernel.k * dt;
-    let inv: Lanes = std::array::from_fn(|l| 1.0 / (1.0 + kdt * s[l]));
-    let f: Lanes = std::array::from_fn(|l| if s[l] > 0.0 { inv[l] * kdt / s[l] } else { 0.0 });
-    let q: [Lanes; 3] = std::array::from_fn(|a| add(u[a], splat(kernel.g[a] * dt)));
-    std::array::from_fn(|r| {
-        std::array::from_fn(|k| {
+    let (mut inv, mut f) = ([0.0f32; LANES], [0.0f32; LANES]);
+    for l in 0..LANES {
+        let s = (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt();
+        inv[l] = 1.0 / (1.0 + kdt * s);
+        f[l] = if s > 0.0 { inv[l] * kdt / s } else { 0.0 };
+    }
+    let mut out = [[[0.0f32; LANES]; 3]; 3];
+    for r in 0..3 {
+        let q = add(u[r], splat(kernel.g[r] * dt));
+        for k in 0..3 {
             let id = if r == k { 1.0 } else { 0.0 };
-            std::array::from_fn(|l| inv[l] * (id - f[l] * q[r][l] * u[k][l]))
-        })
-    })
+            for l in 0..LANES {
+                out[r][k][l] = inv[l] * (id - f[l] * q[l] * u[k][l]);
+            }
+        }
+    }
+    out
 }
 
 /// [`Kernel::jacobian`] on [`LANES`] states at once, as whole-lane operations (the scalar
@@ -250,24 +256,27 @@ fn jacobian_lanes<const SHEAR: bool>(
     vel: &[Lanes; 3],
     dt: f32,
 ) -> ([[Lanes; 3]; 3], [Lanes; 3]) {
-    let w: [Lanes; 3] = std::array::from_fn(|a| {
-        add(
+    // Plain loops, not `std::array::from_fn`: its closures kept this and the slip's Jacobian
+    // from vectorising (a microbenchmark of the drag-and-shear update over 32,768 slots:
+    // 13.8-15.5 -> 8.5-8.8 ns a slot).
+    let mut u = [splat(0.0); 3];
+    for a in 0..3 {
+        let w = add(
             splat(kernel.wind_base[a]),
             scale(kernel.wind_shear[a], pos[1]),
-        )
-    });
-    let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
+        );
+        u[a] = sub(vel[a], w);
+    }
     let a = slip_jacobian_lanes(kernel, u, dt);
-    let c: [Lanes; 3] = if SHEAR {
-        std::array::from_fn(|r| {
+    let mut c = [splat(0.0); 3];
+    if SHEAR {
+        for (r, cr) in c.iter_mut().enumerate() {
             let mut s = splat(kernel.wind_shear[r]);
             for (&wk, &ark) in kernel.wind_shear.iter().zip(&a[r]) {
                 s = sub(s, scale(wk, ark));
             }
-            s
-        })
-    } else {
-        [splat(0.0); 3]
-    };
+            *cr = s;
+        }
+    }
     (a, c)
 }
