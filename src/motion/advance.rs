@@ -150,12 +150,18 @@ pub(super) fn advance_block_turbulent(
     // The wind and its Jacobian (the Hessians) on a refresh; else the last evaluation's
     // first-order expansion while every centre is near where it was then (the lanes past
     // `m` hold no slot and sit at the origin on both sides); else the wind alone.
+    // Plain loops here, not `std::array::from_fn` (see `jacobian_lanes`).
     let since = (near.time - jb.time) as f32;
-    let moved: [Lanes; 3] = std::array::from_fn(|a| sub(pos[a], jb.at[a]));
-    let across: [Lanes; 3] = std::array::from_fn(|a| sub(moved[a], splat(near.drift[a] * since)));
-    let gone: Lanes = std::array::from_fn(|l| {
-        across[0][l] * across[0][l] + across[1][l] * across[1][l] + across[2][l] * across[2][l]
-    });
+    let (mut moved, mut across) = ([splat(0.0); 3], [splat(0.0); 3]);
+    for a in 0..3 {
+        moved[a] = sub(pos[a], jb.at[a]);
+        across[a] = sub(moved[a], splat(near.drift[a] * since));
+    }
+    let mut gone = splat(0.0);
+    for l in 0..LANES {
+        gone[l] =
+            across[0][l] * across[0][l] + across[1][l] * across[1][l] + across[2][l] * across[2][l];
+    }
     let expand = !refresh && gone.iter().all(|&d| d <= near.reach2);
     let w: [Lanes; 3] = if refresh {
         let air = kernel.turbulent_air::<true>(tk, &pos.map(Lane));
@@ -167,20 +173,25 @@ pub(super) fn advance_block_turbulent(
         jb.fresh = true;
         jb.wind
     } else if expand {
-        std::array::from_fn(|r| {
+        let mut w = [splat(0.0); 3];
+        for (r, wr) in w.iter_mut().enumerate() {
             let mut x = add(jb.wind[r], scale(since, jb.rate[r]));
             for (k, d) in moved.iter().enumerate() {
                 x = add(x, mul(jb.w[3 * r + k], *d));
             }
-            x
-        })
+            *wr = x;
+        }
+        w
     } else {
         kernel
             .turbulent_air::<false>(tk, &pos.map(Lane))
             .w
             .map(|x| x.0)
     };
-    let wj: [[Lanes; 3]; 3] = std::array::from_fn(|r| std::array::from_fn(|k| jb.w[3 * r + k]));
+    let mut wj = [[splat(0.0); 3]; 3];
+    for (e, x) in jb.w.iter().enumerate() {
+        wj[e / 3][e % 3] = *x;
+    }
     // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated.
     let [px, py, pz, vx, vy, vz] = s;
     for l in 0..m {
@@ -191,18 +202,22 @@ pub(super) fn advance_block_turbulent(
         (px[l], py[l], pz[l]) = (p[0], p[1], p[2]);
         (vx[l], vy[l], vz[l]) = (v[0], v[1], v[2]);
     }
-    let u: [Lanes; 3] = std::array::from_fn(|a| sub(vel[a], w[a]));
+    let mut u = [splat(0.0); 3];
+    for ax in 0..3 {
+        u[ax] = sub(vel[ax], w[ax]);
+    }
     let a = slip_jacobian_lanes(kernel, u, dt);
     // C = W − A·W.
-    let c: [[Lanes; 3]; 3] = std::array::from_fn(|r| {
-        std::array::from_fn(|k| {
+    let mut c = [[splat(0.0); 3]; 3];
+    for r in 0..3 {
+        for k in 0..3 {
             let mut x = wj[r][k];
             for j in 0..3 {
                 x = sub(x, mul(a[r][j], wj[j][k]));
             }
-            x
-        })
-    });
+            c[r][k] = x;
+        }
+    }
     // Y' = C·(I + X) + A·Y, V' = C·P + A·V, X' = X + dt·Y', P' = P + dt·V'.
     let (xm, ym, pm, vm) = (tb.x, tb.y, b.p, b.v);
     for row in 0..3 {
