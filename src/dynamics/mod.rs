@@ -32,7 +32,9 @@ pub const TURBULENT_CHUNK: usize = 512;
 /// build's baseline (SSE2 on x86-64). For loops that LLVM vectorises by itself (the field
 /// kernel, the relocation and cull tests): `f` is inlined into a function with the feature
 /// enabled, so the same elementwise code gets 256-bit lanes. IEEE operations give the same
-/// bits either way; nothing here fuses a multiply and an add.
+/// bits either way; nothing here fuses a multiply and an add. What `f` calls must be inlined
+/// into it too (`#[inline(always)]`): a function, or a `std::array::from_fn` closure, left out
+/// of line is compiled for the baseline and runs scalar (`docs/design.md`).
 #[inline(always)]
 pub fn vectorised<R>(f: impl FnOnce() -> R) -> R {
     #[cfg(target_arch = "x86_64")]
