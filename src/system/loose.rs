@@ -299,3 +299,31 @@ fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32>
 pub(crate) fn is_dead(y: f32, death: f32, floor: f32, t: f32) -> bool {
     (y < floor) | (death <= t)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `dead_in` against a plain filter: every length around the group of eight, dead by the
+    /// floor, by time, by both and by neither, sparse and dense, with an offset first index.
+    #[test]
+    fn the_dead_are_those_a_plain_filter_finds() {
+        let (floor, t) = (0.0f32, 5.0f32);
+        for n in [0usize, 1, 7, 8, 9, 15, 16, 17, 64, 100] {
+            for every in [1usize, 2, 3, 8, 13, 1000] {
+                let y: Vec<f32> = (0..n)
+                    .map(|i| if i % every == 0 { -0.5 } else { 1.0 + i as f32 })
+                    .collect();
+                let death: Vec<f32> = (0..n)
+                    .map(|i| if (i + 1) % (every + 2) == 0 { 4.0 } else { 9.0 })
+                    .collect();
+                let want: Vec<u32> = (0..n)
+                    .filter(|&i| y[i] < floor || death[i] <= t)
+                    .map(|i| 40 + i as u32)
+                    .collect();
+                let got = crate::dynamics::vectorised(|| dead_in(&y, &death, floor, t, 40));
+                assert_eq!(got, want, "n = {n}, every = {every}");
+            }
+        }
+    }
+}
