@@ -271,21 +271,9 @@ impl ParticleStore {
         self.live += b.len();
     }
 
-    /// Removes particle `i` by moving the last particle into its place (compact use).
-    pub(crate) fn swap_remove(&mut self, i: usize) {
-        for a in 0..3 {
-            self.pos[a].swap_remove(i);
-            self.vel[a].swap_remove(i);
-        }
-        self.mass.swap_remove(i);
-        self.death.swap_remove(i);
-        self.id.swap_remove(i);
-        self.live -= 1;
-    }
-
-    /// Removes the particles at `dead` (ascending, distinct): the same as
-    /// [`ParticleStore::swap_remove`] of each, highest first, but column by column (one pass
-    /// over a column per call instead of nine scattered swaps per particle).
+    /// Removes the particles at `dead` (ascending, distinct) by moving the last particle into
+    /// each place, highest first (compact use), column by column: one pass over a column per
+    /// call, not nine scattered swaps a particle.
     pub(crate) fn swap_remove_all(&mut self, dead: &[u32]) {
         fn column<T: Copy>(col: &mut Vec<T>, dead: &[u32]) {
             let mut len = col.len();
@@ -434,18 +422,28 @@ mod tests {
             vec![2, 3, 7, 8, 9],
             vec![1, 4, 5],
         ] {
-            let (mut one, mut all) = (numbered(10), numbered(10));
+            let mut s = numbered(10);
+            let ids = s.id.clone();
+            // The reference: which particle ends where, by `Vec::swap_remove` highest first.
+            let mut at: Vec<usize> = (0..10).collect();
             for &d in dead.iter().rev() {
-                one.swap_remove(d as usize);
+                at.swap_remove(d as usize);
             }
-            all.swap_remove_all(&dead);
-            assert_eq!(one.len(), all.len(), "{dead:?}");
-            assert_eq!(one.id, all.id, "{dead:?}");
-            for a in 0..3 {
-                assert_eq!(one.pos[a], all.pos[a], "{dead:?}");
-                assert_eq!(one.vel[a], all.vel[a], "{dead:?}");
+            s.swap_remove_all(&dead);
+            assert_eq!(s.len(), at.len(), "{dead:?}");
+            for (j, &k) in at.iter().enumerate() {
+                let x = k as f32;
+                assert_eq!(s.id[j], ids[k], "{dead:?}");
+                for a in 0..3 {
+                    assert_eq!((s.pos[a][j], s.vel[a][j]), (x, x), "{dead:?}");
+                }
+                assert_eq!((s.mass[j], s.death[j]), (x, x + 1.0), "{dead:?}");
             }
-            assert_eq!((one.mass, one.death), (all.mass, all.death), "{dead:?}");
+            assert!(s.pos.iter().chain(&s.vel).all(|c| c.len() == at.len()));
+            assert_eq!(
+                (s.mass.len(), s.death.len(), s.id.len()),
+                (at.len(), at.len(), at.len())
+            );
         }
     }
 }

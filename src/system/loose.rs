@@ -126,7 +126,7 @@ impl LooseParticles {
             "a removal between advance and remove_dead"
         );
         let m = self.member(i);
-        self.store.swap_remove(i);
+        self.store.swap_remove_all(&[i as u32]);
         m
     }
 
