@@ -260,13 +260,19 @@ impl ParticleStore {
 
     /// Appends a batch as it is (compact use): the columns are copied, ids handed out in order.
     pub(crate) fn append(&mut self, b: &ParticleBatch) {
+        let first = self.take_ids(b.len());
+        self.append_with_ids(b, first);
+    }
+
+    /// Appends batch `b` (compact use) with ids `first..`, handed out by someone else's
+    /// store: one copy a column.
+    pub(crate) fn append_with_ids(&mut self, b: &ParticleBatch, first: u64) {
         for a in 0..3 {
             self.pos[a].extend_from_slice(&b.pos[a]);
             self.vel[a].extend_from_slice(&b.vel[a]);
         }
         self.mass.extend_from_slice(&b.mass);
         self.death.extend_from_slice(&b.death);
-        let first = self.take_ids(b.len());
         self.id.extend(first..first + b.len() as u64);
         self.live += b.len();
     }

@@ -53,18 +53,37 @@ impl LooseParticles {
         self.store.append(b);
     }
 
-    /// Appends particle `i` of batch `b` with id `id` (ids handed out by the caller: SLOD's
-    /// clustered store counts them for both).
-    pub(crate) fn push_from_batch(&mut self, b: &ParticleBatch, i: usize, id: u64) {
+    /// Appends batch `b` with ids `first..` (handed out by the caller: SLOD's clustered store
+    /// counts them for both): one copy a column.
+    pub(crate) fn append_with_ids(&mut self, b: &ParticleBatch, first: u64) {
+        self.store.append_with_ids(b, first);
+    }
+
+    /// Appends the particles `keep` (indices into the slices, ascending) of a dissolved
+    /// cluster's block: absolute states from `states` (position xyz, then velocity xyz),
+    /// masses, death times and ids from the block's columns. One gather a column, each
+    /// reserved once: pushing a particle at a time, nine capacity checks and stores each, was
+    /// half the large fountain's cull (`perf`, linear k = 64).
+    pub(crate) fn extend_kept(
+        &mut self,
+        states: &[Vec<f32>; 6],
+        mass: &[f32],
+        death: &[f32],
+        id: &[u64],
+        keep: &[u32],
+    ) {
+        fn gather<T: Copy>(col: &mut Vec<T>, from: &[T], keep: &[u32]) {
+            col.extend(keep.iter().map(|&k| from[k as usize]));
+        }
         let s = &mut self.store;
         for a in 0..3 {
-            s.pos[a].push(b.pos[a][i]);
-            s.vel[a].push(b.vel[a][i]);
+            gather(&mut s.pos[a], &states[a], keep);
+            gather(&mut s.vel[a], &states[3 + a], keep);
         }
-        s.mass.push(b.mass[i]);
-        s.death.push(b.death[i]);
-        s.id.push(id);
-        s.add_live(1);
+        gather(&mut s.mass, mass, keep);
+        gather(&mut s.death, death, keep);
+        gather(&mut s.id, id, keep);
+        s.add_live(keep.len());
     }
 
     /// Appends a member state (rounded to `f32`, the precision the kernel steps in).

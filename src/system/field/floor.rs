@@ -75,29 +75,27 @@ impl SlodSim {
         vectorised(|| apply_rows(o0, o1, o2, px, py, pz, vx, vy, vz, &rows, &b));
         let (b, rows) = frame_rows(cl, c, 3);
         vectorised(|| apply_rows(o3, o4, o5, px, py, pz, vx, vy, vz, &rows, &b));
+        let keep = &mut self.floor_keep;
+        keep.clear();
         let mut deaths = 0;
-        for (k, s) in r.enumerate() {
-            let (death, id) = (self.store.death[s], self.store.id[s]);
-            if crate::system::loose::is_dead(st[1][k], death, floor, t) {
+        let (death, id) = (&self.store.death[r.clone()], &self.store.id[r.clone()]);
+        for k in 0..n {
+            if crate::system::loose::is_dead(st[1][k], death[k], floor, t) {
                 deaths += 1;
                 if let Some(d) = dead.as_deref_mut() {
-                    d.push(id);
+                    d.push(id[k]);
                 }
             } else {
-                let (pos, vel) = (
-                    [st[0][k], st[1][k], st[2][k]],
-                    [st[3][k], st[4][k], st[5][k]],
-                );
+                keep.push(k as u32);
                 if let Some(e) = self.eager.as_mut() {
                     // The eager scheme follows the particle loose from the state it got here.
-                    let state =
-                        std::array::from_fn(|j| f64::from(if j < 3 { pos[j] } else { vel[j - 3] }));
-                    e.insert(id, state);
+                    let state = std::array::from_fn(|j| f64::from(st[j][k]));
+                    e.insert(id[k], state);
                 }
-                self.loose
-                    .push_parts(pos, vel, self.store.mass[s], death, id);
             }
         }
+        let mass = &self.store.mass[r.clone()];
+        self.loose.extend_kept(st, mass, death, id, keep);
         self.tree.detach(&mut self.clusters, c);
         self.clusters.empty_and_release(&mut self.store, c);
         deaths

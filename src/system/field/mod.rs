@@ -114,6 +114,9 @@ pub struct SlodSim {
     /// Scratch of [`SlodSim::dissolve_at_floor`]: one cluster's member states per axis.
     #[serde(skip)]
     floor_states: [Vec<f32>; 6],
+    /// Scratch of [`SlodSim::dissolve_at_floor`]: the members that survive the floor.
+    #[serde(skip)]
+    floor_keep: Vec<u32>,
     /// Scratch of `auto` mode's lower bound on the loose frame (`SlodSim::loose_floor_ns`).
     #[serde(skip)]
     floor_sample: [Vec<f32>; 6],
@@ -189,6 +192,7 @@ impl SlodSim {
             cull_flags: Vec::new(),
             floor_sample: Default::default(),
             floor_states: Default::default(),
+            floor_keep: Vec::new(),
             centre_hand_off: HandOff::default(),
             colliders: scene.colliders.clone(),
             collisions: 0,

@@ -122,9 +122,7 @@ impl SlodSim {
             }
             if self.loose_rois.iter().all(|&l| l) && self.eager.is_none() {
                 // Every ROI is loose: the batch goes to the flat array as it is.
-                for k in 0..n {
-                    self.loose.push_from_batch(&batch, k, first_id + k as u64);
-                }
+                self.loose.append_with_ids(&batch, first_id);
                 continue;
             }
             let mut i = 0;
