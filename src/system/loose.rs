@@ -62,8 +62,8 @@ impl LooseParticles {
     /// Appends the particles `keep` (indices into the slices, ascending) of a dissolved
     /// cluster's block: absolute states from `states` (position xyz, then velocity xyz),
     /// masses, death times and ids from the block's columns. One gather a column, each
-    /// reserved once: pushing a particle at a time, nine capacity checks and stores each, was
-    /// half the large fountain's cull (`perf`, linear k = 64).
+    /// reserved once, instead of nine pushes a particle (each with its capacity check): the
+    /// large fountain's cull 0.31–0.34 → 0.28–0.30 ms at linear k = 64.
     pub(crate) fn extend_kept(
         &mut self,
         states: &[Vec<f32>; 6],
@@ -343,6 +343,32 @@ mod tests {
                 let got = crate::dynamics::vectorised(|| dead_in(&y, &death, floor, t, 40));
                 assert_eq!(got, want, "n = {n}, every = {every}");
             }
+        }
+    }
+
+    /// `extend_kept` appends exactly the kept particles, in order, every column from its own
+    /// source, after what the array held.
+    #[test]
+    fn extend_kept_appends_the_kept_particles_in_order() {
+        let mut l = LooseParticles::default();
+        l.push_parts([9.0; 3], [9.0; 3], 9.0, 9.0, 99);
+        let n = 7;
+        let states: [Vec<f32>; 6] =
+            std::array::from_fn(|j| (0..n).map(|k| (10 * j + k) as f32).collect());
+        let mass: Vec<f32> = (0..n).map(|k| 100.0 + k as f32).collect();
+        let death: Vec<f32> = (0..n).map(|k| 200.0 + k as f32).collect();
+        let id: Vec<u64> = (0..n as u64).map(|k| 1000 + k).collect();
+        let keep = [0u32, 2, 3, 6];
+        l.extend_kept(&states, &mass, &death, &id, &keep);
+        assert_eq!(l.len(), 1 + keep.len());
+        assert_eq!(l.store.id, [99, 1000, 1002, 1003, 1006]);
+        for (i, &k) in keep.iter().enumerate() {
+            let (p, v) = l.state(1 + i);
+            let k = k as usize;
+            assert_eq!(p.to_array(), [0, 1, 2].map(|j| states[j][k]));
+            assert_eq!(v.to_array(), [3, 4, 5].map(|j| states[j][k]));
+            assert_eq!(l.store.mass[1 + i], mass[k]);
+            assert_eq!(l.store.death[1 + i], death[k]);
         }
     }
 }
