@@ -267,6 +267,7 @@ impl SlodNbody {
             &sources,
             eps * eps,
             factor,
+            crate::system::near_field::NEAR_EXACT.min(factor),
             |c| bypass && roi[c as usize] >= heavy,
             |_| true,
             &mut self.acc,

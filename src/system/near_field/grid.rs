@@ -17,11 +17,75 @@ pub(super) struct Grid {
     sorted: [Vec<f32>; 3],
     /// The points' weights (masses), in `items` order, `f32`: the query's weight test.
     weight: Vec<f32>,
+    /// The points' tags (the sources' cluster slots), in `items` order: a query leaves out
+    /// the points tagged as its own.
+    tag: Vec<u32>,
 }
+
+/// What a query found, one entry a point, in the grid's order: the point's grid index (see
+/// [`Grid::point`]), its position relative to the query's centre and its weight, all `f32`,
+/// and room for a reaction per point. The columns are longer than `len`: a query leaves
+/// [`FOUND_PAD`] massless points far away after the last, so that kernels read whole lanes.
+#[derive(Default)]
+pub(super) struct Found {
+    pub index: Vec<u32>,
+    pub d: [Vec<f32>; 3],
+    pub weight: Vec<f32>,
+    pub react: [Vec<f32>; 3],
+    pub len: usize,
+}
+
+/// Entries past a query's last found point: massless, far away (a whole SIMD lane vector).
+pub(super) const FOUND_PAD: usize = 8;
+
+impl Found {
+    /// Room for `n` points and the padding; empties it.
+    pub(super) fn reset(&mut self, n: usize) {
+        let cap = n + 2 * FOUND_PAD;
+        if self.index.len() < cap {
+            self.index.resize(cap, 0);
+            self.weight.resize(cap, 0.0);
+            self.d.iter_mut().for_each(|d| d.resize(cap, 0.0));
+            self.react.iter_mut().for_each(|d| d.resize(cap, 0.0));
+        }
+        self.len = 0;
+    }
+
+    /// Writes the padding after the last point.
+    pub(super) fn pad(&mut self) {
+        for k in self.len..self.len + FOUND_PAD {
+            self.index[k] = 0;
+            self.weight[k] = 0.0;
+            for a in 0..3 {
+                self.d[a][k] = 1e6;
+            }
+        }
+    }
+}
+
+/// For each 8-bit mask, the lanes whose bit is set, packed to the front: the permutation
+/// that compacts the kept lanes of a SIMD vector (AVX2 has no compress instruction).
+#[cfg(target_arch = "x86_64")]
+static COMPACT: [[u32; 8]; 256] = {
+    let mut t = [[0u32; 8]; 256];
+    let mut m = 0;
+    while m < 256 {
+        let (mut n, mut lane) = (0, 0);
+        while lane < 8 {
+            if m & (1 << lane) != 0 {
+                t[m][n] = lane as u32;
+                n += 1;
+            }
+            lane += 1;
+        }
+        m += 1;
+    }
+    t
+};
 
 impl Grid {
     /// A grid of cells about `cell` wide over the points `pos` with weights `weight`.
-    pub(super) fn new(pos: [&[f64]; 3], weight: &[f64], cell: f64) -> Self {
+    pub(super) fn new(pos: [&[f64]; 3], weight: &[f64], tag: &[u32], cell: f64) -> Self {
         let n = pos[0].len();
         let mut lo = [f64::INFINITY; 3];
         let mut hi = [f64::NEG_INFINITY; 3];
@@ -46,6 +110,7 @@ impl Grid {
             items: vec![0; n],
             sorted: [Vec::new(), Vec::new(), Vec::new()],
             weight: Vec::new(),
+            tag: Vec::new(),
         };
         let keys: Vec<usize> = (0..n)
             .map(|i| g.key([pos[0][i], pos[1][i], pos[2][i]]))
@@ -69,7 +134,26 @@ impl Grid {
                 .collect();
         }
         g.weight = g.items.iter().map(|&i| weight[i as usize] as f32).collect();
+        g.tag = g.items.iter().map(|&i| tag[i as usize]).collect();
+        // A lane vector of padding, so that a scan reads whole lanes past the last point
+        // (masked out by index).
+        for a in 0..3 {
+            g.sorted[a].extend([0.0; FOUND_PAD]);
+        }
+        g.weight.extend([0.0; FOUND_PAD]);
+        g.tag.extend([u32::MAX; FOUND_PAD]);
         g
+    }
+
+    /// Points in the grid's order: the point (its index in the arrays `new` was given) at grid
+    /// index `k`.
+    pub(super) fn point(&self, k: u32) -> u32 {
+        self.items[k as usize]
+    }
+
+    /// Points the grid holds.
+    pub(super) fn len(&self) -> usize {
+        self.items.len()
     }
 
     fn index(&self, a: usize, x: f64) -> usize {
@@ -86,34 +170,164 @@ impl Grid {
         (k * self.dims[1] + j) * self.dims[0] + i
     }
 
-    /// Pushes to `out` every point within `r` of `c` (`r²` strictly, in `f32`) whose weight
+    /// Writes to `out` every point within `r` of `c` (`r²` strictly, in `f32`) whose weight
     /// `m` is at least `w·d⁴`, `d` its distance (`w` = 0: every point within `r`; the near
-    /// field's tolerance on `m·R²/D⁴`). Each row of cells along x is one contiguous run of the
-    /// sorted positions and weights, tested without a branch.
-    pub(super) fn query(&self, c: [f64; 3], r: f64, w: f32, out: &mut Vec<u32>) {
+    /// field's tolerance on `m·R²/D⁴`), and whose tag is not `own`. Each row of cells along x
+    /// is one contiguous run of the sorted positions and weights, clipped to the sphere's
+    /// chord through the row, and tested and compacted without a branch.
+    pub(super) fn query(&self, c: [f64; 3], r: f64, w: f32, own: u32, out: &mut Found) {
+        out.reset(self.len());
         let lo = [0, 1, 2].map(|a| self.index(a, c[a] - r));
         let hi = [0, 1, 2].map(|a| self.index(a, c[a] + r));
         let q = [0, 1, 2].map(|a| (c[a] - self.origin[a]) as f32);
         let r2 = (r * r) as f32;
-        let [xs, ys, zs] = &self.sorted;
-        let ms = &self.weight;
+        // The distance along axis `a` from the centre to the slab of cells `j` (the border
+        // cells reach to infinity: points outside the box fall in them).
+        let gap = |a: usize, j: usize| {
+            let x = c[a] - self.origin[a];
+            let below = if j == 0 {
+                f64::NEG_INFINITY
+            } else {
+                j as f64 * self.cell[a]
+            };
+            let above = if j + 1 == self.dims[a] {
+                f64::INFINITY
+            } else {
+                (j + 1) as f64 * self.cell[a]
+            };
+            (below - x).max(x - above).max(0.0)
+        };
         for k in lo[2]..=hi[2] {
+            let gz = gap(2, k);
             for j in lo[1]..=hi[1] {
+                let rest = r * r - gz * gz - gap(1, j).powi(2);
+                if rest < 0.0 {
+                    continue;
+                }
+                let half = rest.sqrt();
+                let (x0, x1) = (self.index(0, c[0] - half), self.index(0, c[0] + half));
                 let row = (k * self.dims[1] + j) * self.dims[0];
                 let (a, b) = (
-                    self.start[row + lo[0]] as usize,
-                    self.start[row + hi[0] + 1] as usize,
+                    self.start[row + x0] as usize,
+                    self.start[row + x1 + 1] as usize,
                 );
-                let mut n = out.len();
-                out.resize(n + (b - a), 0);
-                for i in a..b {
-                    let (dx, dy, dz) = (xs[i] - q[0], ys[i] - q[1], zs[i] - q[2]);
-                    let d2 = dx * dx + dy * dy + dz * dz;
-                    out[n] = self.items[i];
-                    n += usize::from((d2 < r2) & (ms[i] >= w * d2 * d2));
-                }
-                out.truncate(n);
+                self.scan(a, b, q, r2, w, own, out);
             }
+        }
+        out.pad();
+    }
+
+    /// The points at grid indices `a..b` that pass [`Grid::query`]'s tests, appended to
+    /// `out`: the AVX2 build where the CPU has it, else [`Grid::scan_scalar`].
+    #[allow(clippy::too_many_arguments)]
+    fn scan(&self, a: usize, b: usize, q: [f32; 3], r2: f32, w: f32, own: u32, out: &mut Found) {
+        #[cfg(target_arch = "x86_64")]
+        if crate::dynamics::gravity::kernel::has_avx2() {
+            // SAFETY: the CPU has AVX2 and FMA (checked above).
+            return unsafe { self.scan_avx2(a, b, q, r2, w, own, out) };
+        }
+        self.scan_scalar(a, b, q, r2, w, own, out);
+    }
+
+    /// The scalar reference of [`Grid::scan`]: each point's entries written, then the count
+    /// moved past them if it is kept.
+    #[allow(clippy::too_many_arguments)]
+    fn scan_scalar(
+        &self,
+        a: usize,
+        b: usize,
+        q: [f32; 3],
+        r2: f32,
+        w: f32,
+        own: u32,
+        out: &mut Found,
+    ) {
+        let [xs, ys, zs] = &self.sorted;
+        let (ms, tags) = (&self.weight, &self.tag);
+        let mut n = out.len;
+        for i in a..b {
+            let (dx, dy, dz) = (xs[i] - q[0], ys[i] - q[1], zs[i] - q[2]);
+            let d2 = dx * dx + dy * dy + dz * dz;
+            out.index[n] = i as u32;
+            (out.d[0][n], out.d[1][n], out.d[2][n]) = (dx, dy, dz);
+            out.weight[n] = ms[i];
+            n += usize::from((d2 < r2) & (ms[i] >= w * d2 * d2) & (tags[i] != own));
+        }
+        out.len = n;
+    }
+
+    /// [`Grid::scan_scalar`] in AVX2 intrinsics: eight points a lane vector, the kept lanes
+    /// packed to the front by a permutation from [`COMPACT`] and stored whole (the columns
+    /// have room: [`Found::reset`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    fn scan_avx2(
+        &self,
+        a: usize,
+        b: usize,
+        q: [f32; 3],
+        r2: f32,
+        w: f32,
+        own: u32,
+        out: &mut Found,
+    ) {
+        use std::arch::x86_64::*;
+        let [xs, ys, zs] = &self.sorted;
+        let (ms, tags) = (&self.weight, &self.tag);
+        // Every column is padded by a lane vector past the last point, and `out` has room
+        // for every point and a lane vector more.
+        assert!(b <= self.len() && out.index.len() >= out.len + (b - a) + FOUND_PAD);
+        let (qx, qy, qz) = (
+            _mm256_set1_ps(q[0]),
+            _mm256_set1_ps(q[1]),
+            _mm256_set1_ps(q[2]),
+        );
+        let (rr, ww) = (_mm256_set1_ps(r2), _mm256_set1_ps(w));
+        let own = _mm256_set1_epi32(own as i32);
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let end = _mm256_set1_epi32(b as i32);
+        let mut i = a;
+        while i < b {
+            // SAFETY: i < b <= len, and the columns hold len + 8 entries; `out` has room for
+            // a whole lane vector past its count (asserted above: the count grows by at most
+            // the points scanned).
+            unsafe {
+                let dx = _mm256_sub_ps(_mm256_loadu_ps(xs.as_ptr().add(i)), qx);
+                let dy = _mm256_sub_ps(_mm256_loadu_ps(ys.as_ptr().add(i)), qy);
+                let dz = _mm256_sub_ps(_mm256_loadu_ps(zs.as_ptr().add(i)), qz);
+                let m = _mm256_loadu_ps(ms.as_ptr().add(i));
+                let tag = _mm256_loadu_si256(tags.as_ptr().add(i) as *const __m256i);
+                let d2 = _mm256_fmadd_ps(dz, dz, _mm256_fmadd_ps(dy, dy, _mm256_mul_ps(dx, dx)));
+                let idx = _mm256_add_epi32(_mm256_set1_epi32(i as i32), lanes);
+                let inside = _mm256_cmp_ps::<_CMP_LT_OQ>(d2, rr);
+                let heavy =
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(m, _mm256_mul_ps(ww, _mm256_mul_ps(d2, d2)));
+                let other = _mm256_castsi256_ps(_mm256_xor_si256(
+                    _mm256_cmpeq_epi32(tag, own),
+                    _mm256_set1_epi32(-1),
+                ));
+                let valid = _mm256_castsi256_ps(_mm256_cmpgt_epi32(end, idx));
+                let keep = _mm256_and_ps(_mm256_and_ps(inside, heavy), _mm256_and_ps(other, valid));
+                let mask = _mm256_movemask_ps(keep) as usize;
+                if mask != 0 {
+                    let perm = _mm256_loadu_si256(COMPACT[mask].as_ptr() as *const __m256i);
+                    let n = out.len;
+                    let put = |col: &mut Vec<f32>, v: __m256| {
+                        _mm256_storeu_ps(col.as_mut_ptr().add(n), _mm256_permutevar8x32_ps(v, perm))
+                    };
+                    put(&mut out.d[0], dx);
+                    put(&mut out.d[1], dy);
+                    put(&mut out.d[2], dz);
+                    put(&mut out.weight, m);
+                    _mm256_storeu_si256(
+                        out.index.as_mut_ptr().add(n) as *mut __m256i,
+                        _mm256_permutevar8x32_epi32(idx, perm),
+                    );
+                    out.len = n + mask.count_ones() as usize;
+                }
+            }
+            i += FOUND_PAD;
         }
     }
 }
@@ -132,15 +346,32 @@ mod tests {
         });
         let p = [&pos[0][..], &pos[1][..], &pos[2][..]];
         let mass: Vec<f64> = (0..n).map(|i| 1.0 + (i % 5) as f64).collect();
-        let grid = Grid::new(p, &mass, 0.7);
+        // Point 3 is tagged as the queries' own: never found.
+        let tag: Vec<u32> = (0..n as u32).map(|i| if i == 3 { 7 } else { 0 }).collect();
+        let grid = Grid::new(p, &mass, &tag, 0.7);
+        let found = |c: [f64; 3], r: f64, w: f32| {
+            let mut out = Found::default();
+            grid.query(c, r, w, 7, &mut out);
+            for (k, &g) in out.index[..out.len].iter().enumerate() {
+                let i = grid.point(g) as usize;
+                for a in 0..3 {
+                    assert!((f64::from(out.d[a][k]) - (p[a][i] - c[a])).abs() < 1e-4);
+                }
+                assert_eq!(out.weight[k], mass[i] as f32);
+            }
+            out.index[..out.len]
+                .iter()
+                .map(|&g| grid.point(g))
+                .collect::<Vec<u32>>()
+        };
         for (c, r) in [
             ([0.0, 0.0, 0.0], 1.0),
             ([3.9, -4.0, 0.5], 2.5),
             ([50.0, 0.0, 0.0], 3.0),
         ] {
-            let mut got = Vec::new();
-            grid.query(c, r, 0.0, &mut got);
+            let mut got = found(c, r, 0.0);
             got.sort_unstable();
+            assert!(!got.contains(&3));
             let within = |i: u32, f: f64| {
                 (0..3)
                     .map(|a| (p[a][i as usize] - c[a]).powi(2))
@@ -148,7 +379,9 @@ mod tests {
                     < (f * r).powi(2)
             };
             // Everything inside is found, nothing outside (up to f32 rounding at the edge).
-            let inside: Vec<u32> = (0..n as u32).filter(|&i| within(i, 1.0 - 1e-5)).collect();
+            let inside: Vec<u32> = (0..n as u32)
+                .filter(|&i| i != 3 && within(i, 1.0 - 1e-5))
+                .collect();
             assert!(
                 inside.iter().all(|i| got.contains(i)),
                 "centre {c:?} radius {r}"
@@ -160,8 +393,7 @@ mod tests {
             assert!(!inside.is_empty() || c[0] > 10.0);
             // With a weight floor: exactly those within r whose mass is at least w·d⁴.
             let w = 0.5f32;
-            let mut heavy = Vec::new();
-            grid.query(c, r, w, &mut heavy);
+            let heavy = found(c, r, w);
             let d2 = |i: u32| {
                 (0..3)
                     .map(|a| (p[a][i as usize] - c[a]).powi(2))

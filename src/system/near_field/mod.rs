@@ -17,6 +17,10 @@
 //!   took it (smoothed by the cluster's radius, [`crate::dynamics::gravity::tidal`]): what the
 //!   walk's `a(c) + T(c)·(x_i − c)` gets wrong about that source, so a member feels its
 //!   perturbers exactly and the rest linearised.
+//! * **Two tiers.** Only the perturbers within [`NEAR_EXACT`] radii are summed in exact pairs
+//!   with every member; those between it and `f·R` enter through their pull's expansion about
+//!   the centre to second order, summed once a cluster ([`expansion`]): one pass over them
+//!   instead of one a member.
 //! * **The kick** `Δv_i = h·r_i` (each half kick of the leapfrog) enters the member's stored
 //!   offset through `Φ⁻¹`. Φ is a symplectic map (the variational leapfrog's kicks and drifts
 //!   are), so `Φ⁻¹ = −J Φᵀ J`: with `Φ = [[I + X, P], [Y, V]]`, `Φ⁻¹·(0, Δv) = (−Pᵀ Δv,
@@ -27,9 +31,10 @@
 //!   the pull of the cluster as a point at its centre that the walk already gave it (unless
 //!   heavy bodies bypass the light band). With exact pairwise far forces (direct summation),
 //!   momentum is then conserved to rounding (`tests/nbody_linear.rs`).
-//! * **Cost.** Members × perturbers pairs a step (about `0.6·f²·size` a member in the
-//!   prototype), counted in the step's interactions. The perturbers are found on a uniform
-//!   grid over the heavy bodies, built each step.
+//! * **Cost.** Members × inner perturbers pairs a step (about `0.6·f²·size` a member in the
+//!   prototype, with every perturber exact), plus one expansion term a cluster and outer
+//!   perturber, counted in the step's interactions. The perturbers are found on a uniform grid
+//!   over the heavy bodies, built each step.
 //!
 //! With the near field on, the concentration split rule ([`crate::tree::rules::CONCENTRATION_MAX`])
 //! is off: the near field handles the sources it was for. The extent rule stays.
@@ -39,10 +44,12 @@ use crate::dynamics::gravity::tidal::matrix;
 use crate::store::ParticleStore;
 use rayon::prelude::*;
 
+mod expansion;
 mod grid;
 mod kernels;
 
-use grid::Grid;
+use expansion::{outer_tier, Expansion, Moments};
+use grid::{Found, Grid};
 use kernels::{centre_tidal, member_pairs, member_pairs2, PAIR_LANES};
 
 /// The near-field radius factor `f` of a galaxy of 10,000 stars or fewer: perturbers within `f`
@@ -82,6 +89,25 @@ pub fn default_factor(stars: usize) -> f64 {
 /// search read every candidate's position again and cost what the pairs saved.
 pub const NEAR_TOLERANCE: f64 = 1e-4;
 
+/// Perturbers nearer than this many cluster radii act on each member in exact pairs; those
+/// between it and the near-field radius `f·R` through the [`expansion`] tier (second order
+/// about the centre, once a cluster). Below `f` only: at 90,000 stars and more `f` = 1 and
+/// every perturber is exact. `slod compare galaxy --stars 10000 --seconds 4 --sizes
+/// 1,8,16,32,64` (f = 3; 2-core Xeon, 2026-12-17, one run each, lock-step means; linear
+/// speed-up over Barnes-Hut θ = 0.5 and density error):
+///
+/// | exact radius | k = 8 | k = 16 | k = 32 | k = 64 |
+/// |---|---|---|---|---|
+/// | 3 (no tier) | 0.44× at 0.038 | 0.59× at 0.035 | 0.77× at 0.038 | 0.96× at 0.034 |
+/// | 1.5 | 0.53× at 0.040 | 0.70× at 0.038 | 0.91× at 0.040 | 1.13× at 0.035 |
+/// | 1 | 0.57× at 0.049 | 0.79× at 0.049 | 1.02× at 0.046 | 1.33× at 0.043 |
+///
+/// 1.5 takes a sixth off the step for a thousandth of density error; 1 another sixth for
+/// eight thousandths more. Fewer pairs go than the volumes say ((1.5/3)³ = 1/8): the
+/// tolerance's `m ≥ w·D⁴` keeps the near sources before the far ones, so at 1.5 the pairs
+/// fall from ~4.2 M to ~1.9 M a step, not to 0.5 M.
+pub const NEAR_EXACT: f64 = 1.5;
+
 /// The heavy bodies that may perturb: cluster slots, positions and masses.
 pub(crate) struct Sources<'a> {
     /// Cluster slot of each source.
@@ -95,8 +121,8 @@ pub(crate) struct Sources<'a> {
 /// What one fixed run of target clusters gives (runs are fixed by the target count, not the
 /// thread count, and summed in order: results do not depend on the threads).
 struct Part {
-    /// The sources its clusters' members perturbed, each with the extra acceleration they give
-    /// it (summed in cluster order).
+    /// The sources its clusters' members perturbed (by grid index), each with the extra
+    /// acceleration they give it (summed in cluster order).
     reactions: Vec<(u32, [f64; 3])>,
     /// Per perturbed cluster: its slot and the residuals' mass-weighted mean (the centre's
     /// extra acceleration).
@@ -107,29 +133,88 @@ struct Part {
     pairs: u64,
 }
 
+/// The inner perturbers of a cluster (exact pairs), relative to the centre and padded with
+/// massless ones far away.
+#[derive(Default)]
+struct Tier {
+    /// Grid index of each (padding: none).
+    index: Vec<u32>,
+    d: [Vec<f32>; 3],
+    m: Vec<f32>,
+    /// The reactions the kernels add, per perturber.
+    react: [Vec<f32>; 3],
+    /// Perturbers before the padding.
+    len: usize,
+}
+
+impl Tier {
+    /// Room for `n` perturbers and the padding, the reactions zeroed.
+    fn reserve(&mut self, n: usize) {
+        let padded = n.next_multiple_of(PAIR_LANES) + PAIR_LANES;
+        self.index.resize(padded, 0);
+        self.m.resize(padded, 0.0);
+        for a in 0..3 {
+            self.d[a].resize(padded, 0.0);
+            self.react[a].clear();
+            self.react[a].resize(padded, 0.0);
+        }
+        self.len = 0;
+    }
+
+    /// Writes a perturber at the end.
+    fn push(&mut self, g: u32, d: [f32; 3], m: f32) {
+        let n = self.len;
+        self.index[n] = g;
+        self.m[n] = m;
+        for (col, x) in self.d.iter_mut().zip(d) {
+            col[n] = x;
+        }
+        self.len += 1;
+    }
+
+    /// Pads to whole lanes with massless perturbers far away; the padded length.
+    fn pad(&mut self) -> usize {
+        let padded = self.len.next_multiple_of(PAIR_LANES);
+        for k in self.len..padded {
+            self.m[k] = 0.0;
+            for a in 0..3 {
+                self.d[a][k] = 1e6;
+            }
+        }
+        padded
+    }
+}
+
 /// Reusable buffers of one run of clusters.
 #[derive(Default)]
 struct Scratch {
-    near: Vec<u32>,
-    p: [Vec<f32>; 3],
-    pm: Vec<f32>,
-    react: [Vec<f32>; 3],
+    /// The perturbers the grid found.
+    found: Found,
+    /// Those within the exact radius (exact pairs with each member): their positions in
+    /// `found`, then their columns.
+    inner_at: Vec<u32>,
+    inner: Tier,
+    /// The cluster's members: mass and offset from the centre.
+    members: Vec<(f64, [f64; 3])>,
 }
 
 /// Most runs the targets are cut into.
 const PARTS: usize = 32;
 
-/// A run's reactions, summed densely by source in a buffer its thread keeps from step to step,
-/// and handed back sparse: a run touches a few of the sources, and a dense array per run was
-/// zeroed and merged whole (32 × 11,800 sources a step at 100,000 stars).
+/// A run's reactions, summed densely by grid index in a buffer its thread keeps from step to
+/// step (all zero between runs), and handed back sparse: a run touches a few of the sources,
+/// and a dense array per run was zeroed and merged whole (32 × 11,800 sources a step at
+/// 100,000 stars). Adding takes no branch: a source's first touch is recorded by writing it
+/// to the end of `touched` and moving the end only if it was not yet `seen` (with a stamp
+/// test and its branch instead, ~9 ns a source against ~4.5 ns: instrumented single-thread
+/// runs of the 10,000-star galaxy, ~75,000 cluster–source pairs a step).
 #[derive(Default)]
 struct Reactions {
     sum: Vec<[f64; 3]>,
-    /// The run that last touched each source: `sum` holds this run's value only where it is
-    /// `run`.
-    stamp: Vec<u32>,
-    run: u32,
+    seen: Vec<bool>,
+    /// The sources touched in this run, first touch first; one slot of room past them.
     touched: Vec<u32>,
+    len: usize,
 }
 
 impl Reactions {
@@ -137,35 +222,35 @@ impl Reactions {
     fn begin(&mut self, n: usize) {
         if self.sum.len() < n {
             self.sum.resize(n, [0.0; 3]);
-            self.stamp.resize(n, 0);
+            self.seen.resize(n, false);
+            self.touched.resize(n + 1, 0);
         }
-        self.run = self.run.wrapping_add(1);
-        if self.run == 0 {
-            self.stamp.fill(0);
-            self.run = 1;
-        }
-        self.touched.clear();
+        self.len = 0;
     }
 
-    #[inline]
-    fn add(&mut self, src: u32, v: [f32; 3]) {
-        let k = src as usize;
-        if self.stamp[k] != self.run {
-            self.stamp[k] = self.run;
-            self.sum[k] = [0.0; 3];
-            self.touched.push(src);
-        }
+    #[inline(always)]
+    fn add(&mut self, g: u32, v: [f32; 3]) {
+        let k = g as usize;
         for (to, v) in self.sum[k].iter_mut().zip(v) {
             *to += f64::from(v);
         }
+        self.touched[self.len] = g;
+        self.len += usize::from(!self.seen[k]);
+        self.seen[k] = true;
     }
 
-    /// The run's reactions, by source in the order first touched.
-    fn finish(&self) -> Vec<(u32, [f64; 3])> {
-        self.touched
+    /// The run's reactions, by grid index in the order first touched, leaving the buffer
+    /// zero.
+    fn finish(&mut self) -> Vec<(u32, [f64; 3])> {
+        let out = self.touched[..self.len]
             .iter()
-            .map(|&k| (k, self.sum[k as usize]))
-            .collect()
+            .map(|&k| (k, std::mem::take(&mut self.sum[k as usize])))
+            .collect();
+        for &k in &self.touched[..self.len] {
+            self.seen[k as usize] = false;
+        }
+        self.len = 0;
+        out
     }
 }
 
@@ -201,6 +286,7 @@ impl NearField {
         sources: &Sources,
         eps2: f64,
         factor: f64,
+        exact: f64,
         bypassed: impl Fn(u32) -> bool + Sync,
         target: impl Fn(u32) -> bool + Sync,
         acc: &mut [Vec<f64>; 3],
@@ -227,11 +313,16 @@ impl NearField {
         let typical = *radii.select_nth_unstable_by(mid, f64::total_cmp).1;
         // Cells of half the typical search radius: a query scans 5 × 5 × 5 cells, about 4
         // points for each one it keeps (3 × 3 × 3 cells of the whole radius scan about 6).
-        let grid = Grid::new(sources.pos, sources.mass, 0.5 * factor * typical);
+        let grid = Grid::new(
+            sources.pos,
+            sources.mass,
+            sources.slots,
+            0.5 * factor * typical,
+        );
         let run = targets.len().div_ceil(PARTS).max(16);
         let tolerance = NEAR_TOLERANCE;
         let acc_walk: &[Vec<f64>; 3] = acc;
-        let n_src = sources.slots.len();
+        let n_src = grid.len();
         let parts: Vec<Part> = targets
             .par_chunks(run)
             .map(|run| {
@@ -247,25 +338,22 @@ impl NearField {
                 REACTIONS.with_borrow_mut(|reactions| {
                     reactions.begin(n_src);
                     for &c in run {
-                        let near = &mut scratch.near;
-                        near.clear();
-                        let r = factor * radius2[c as usize].sqrt();
                         let i = c as usize;
+                        let r = factor * radius2[i].sqrt();
                         // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
                         // the tolerance of the pull at the centre: m ≥ (tolerance·|a|/R²)·D⁴,
                         // tested in the grid's pass (without another read of the sources).
                         let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
                         let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
-                        grid.query(cl.centre_of(c), r, w, near);
-                        near.retain(|&p| sources.slots[p as usize] != c);
-                        if !near.is_empty() {
-                            let h2 = radius2[c as usize];
+                        grid.query(cl.centre_of(c), r, w, c, &mut scratch.found);
+                        if scratch.found.len > 0 {
+                            let h2 = radius2[i];
                             one_cluster(
                                 cl,
                                 store,
                                 c,
                                 h2,
-                                sources,
+                                exact * exact * h2,
                                 eps2,
                                 bypassed(c),
                                 &mut scratch,
@@ -280,8 +368,8 @@ impl NearField {
             })
             .collect();
         for part in parts {
-            for &(k, extra) in &part.reactions {
-                let s = sources.slots[k as usize] as usize;
+            for &(g, extra) in &part.reactions {
+                let s = sources.slots[grid.point(g) as usize] as usize;
                 for (axis, e) in acc.iter_mut().zip(extra) {
                     axis[s] += e;
                 }
@@ -308,15 +396,17 @@ impl NearField {
 }
 
 /// The near field of cluster `c` (squared radius `h2`) against the perturbers in
-/// `scratch.near`: its members' residuals and mean into `part`, and the perturbers' reactions
-/// added to the run's `reactions` (which hand them to `part.reactions` when the run ends).
+/// `scratch.found`: those within `exact2` (squared) of the centre in exact pairs with each
+/// member, the rest by the [`expansion`] tier; its members' residuals and mean into `part`,
+/// and the perturbers' reactions added to the run's `reactions` (which hand them to
+/// `part.reactions` when the run ends).
 #[allow(clippy::too_many_arguments)]
 fn one_cluster(
     cl: &Clusters,
     store: &ParticleStore,
     c: u32,
     h2: f64,
-    sources: &Sources,
+    exact2: f64,
     eps2: f64,
     bypassed: bool,
     scratch: &mut Scratch,
@@ -324,78 +414,108 @@ fn one_cluster(
     part: &mut Part,
 ) {
     let centre = cl.centre_of(c);
-    let Scratch { near, p, pm, react } = scratch;
-    let np = near.len();
-    // Perturbers relative to the centre, padded with massless ones far away.
-    let padded = np.next_multiple_of(PAIR_LANES);
-    for a in 0..3 {
-        p[a].clear();
-        p[a].resize(padded, 1e6);
-        react[a].clear();
-        react[a].resize(padded, 0.0);
+    let Scratch {
+        found,
+        inner_at,
+        inner,
+        members,
+    } = scratch;
+    // The members' offsets from the centre (one Φ evaluation each) and their moments.
+    members.clear();
+    let mut moments = Moments::default();
+    let phi = cl.phi_once(c);
+    for s in cl.members(c) {
+        let x = cl.member_position_by(phi.as_ref(), store, c, s);
+        let dx: [f64; 3] = std::array::from_fn(|a| x[a] - centre[a]);
+        let mi = f64::from(store.mass[s]);
+        moments.add(mi, dx);
+        members.push((mi, dx));
     }
-    pm.clear();
-    pm.resize(padded, 0.0);
-    for (k, &src) in near.iter().enumerate() {
-        for a in 0..3 {
-            p[a][k] = (sources.pos[a][src as usize] - centre[a]) as f32;
-        }
-        pm[k] = sources.mass[src as usize] as f32;
+    // The outer perturbers by the tier, the inner ones (all of them when the perturbers did
+    // not feel the cluster in the walk: the tier's reactions assume they felt its point pull)
+    // to the pair kernel.
+    inner_at.clear();
+    let tier = if bypassed {
+        inner_at.extend(0..found.len as u32);
+        found
+            .react
+            .iter_mut()
+            .for_each(|r| r[..found.len].fill(0.0));
+        Expansion::default()
+    } else {
+        outer_tier(
+            found,
+            exact2 as f32,
+            eps2 as f32,
+            h2 as f32,
+            &moments,
+            inner_at,
+        )
+    };
+    inner.reserve(inner_at.len());
+    for &k in inner_at.iter() {
+        let k = k as usize;
+        let d = [found.d[0][k], found.d[1][k], found.d[2][k]];
+        inner.push(found.index[k], d, found.weight[k]);
     }
+    let np = inner.len;
+    let pi = inner.pad();
     let eps2_32 = eps2 as f32;
-    let pp = [&p[0][..], &p[1][..], &p[2][..]];
-    // At the centre: the perturbers' pull G, by the members' kernel, whose reaction with the
-    // cluster's mass negated takes back the point pull the walk gave each perturber (unless
-    // the perturbers bypass the light band); and their tidal tensor, smoothed as the walk
-    // took it.
-    let g = {
+    // At the centre: the inner perturbers' pull G, by the members' kernel, whose reaction with
+    // the cluster's mass negated takes back the point pull the walk gave each perturber
+    // (unless the perturbers bypass the light band); and their tidal tensor, smoothed as the
+    // walk took it.
+    let Tier { d, m, react, .. } = inner;
+    let pp = [&d[0][..pi], &d[1][..pi], &d[2][..pi]];
+    let pm = &m[..pi];
+    let (g, t) = if np > 0 {
         let m_c = if bypassed { 0.0 } else { -cl.mass_of(c) as f32 };
         let [rx, ry, rz] = react;
-        member_pairs([0.0; 3], m_c, eps2_32, pp, pm, [rx, ry, rz])
+        let g = member_pairs([0.0; 3], m_c, eps2_32, pp, pm, [rx, ry, rz]);
+        (g, matrix(centre_tidal(pp, pm, (eps2 + h2) as f32)))
+    } else {
+        ([0.0; 3], [[0.0; 3]; 3])
     };
-    let t = matrix(centre_tidal(pp, pm, (eps2 + h2) as f32));
     let first = part.residual.len();
     let (mut sum, mut mass) = ([0.0f64; 3], 0.0f64);
-    let phi = cl.phi_once(c);
     let mut residual = |mi: f64, dx: [f64; 3], pull: [f64; 3]| {
-        let mut r = [0.0; 3];
+        let mut r = tier.at(dx);
         for a in 0..3 {
-            r[a] = pull[a] - (g[a] + t[a][0] * dx[0] + t[a][1] * dx[1] + t[a][2] * dx[2]);
+            r[a] += pull[a] - (g[a] + t[a][0] * dx[0] + t[a][1] * dx[1] + t[a][2] * dx[2]);
             sum[a] += mi * r[a];
         }
         mass += mi;
         part.residual.push(r);
     };
-    let member = |s: usize| {
-        let x = cl.member_position_by(phi.as_ref(), store, c, s);
-        let dx: [f64; 3] = std::array::from_fn(|a| x[a] - centre[a]);
-        (f64::from(store.mass[s]), dx)
-    };
-    // Two members a pass over the perturbers (the same bits as one after the other).
-    let (start, end) = (cl.members(c).start, cl.members(c).end);
-    let mut s = start;
-    let [rx, ry, rz] = react;
-    while s + 2 <= end {
-        let (a, b) = (member(s), member(s + 1));
-        let q = [a.1.map(|v| v as f32), b.1.map(|v| v as f32)];
-        let mi = [a.0 as f32, b.0 as f32];
-        let [pa, pb] = member_pairs2(q, mi, eps2_32, pp, pm, [&mut *rx, &mut *ry, &mut *rz]);
-        residual(a.0, a.1, pa);
-        residual(b.0, b.1, pb);
-        s += 2;
-    }
-    if s < end {
-        let (mi, dx) = member(s);
-        let q = dx.map(|v| v as f32);
-        let pull = member_pairs(
-            q,
-            mi as f32,
-            eps2_32,
-            pp,
-            pm,
-            [&mut *rx, &mut *ry, &mut *rz],
-        );
-        residual(mi, dx, pull);
+    if np == 0 {
+        for &(mi, dx) in members.iter() {
+            residual(mi, dx, [0.0; 3]);
+        }
+    } else {
+        // Two members a pass over the perturbers (the same bits as one after the other).
+        let [rx, ry, rz] = react;
+        let (rx, ry, rz) = (&mut rx[..pi], &mut ry[..pi], &mut rz[..pi]);
+        let mut two = members.chunks_exact(2);
+        for ab in two.by_ref() {
+            let (a, b) = (ab[0], ab[1]);
+            let q = [a.1.map(|v| v as f32), b.1.map(|v| v as f32)];
+            let mi = [a.0 as f32, b.0 as f32];
+            let [pa, pb] = member_pairs2(q, mi, eps2_32, pp, pm, [&mut *rx, &mut *ry, &mut *rz]);
+            residual(a.0, a.1, pa);
+            residual(b.0, b.1, pb);
+        }
+        if let [(mi, dx)] = *two.remainder() {
+            let q = dx.map(|v| v as f32);
+            let pull = member_pairs(
+                q,
+                mi as f32,
+                eps2_32,
+                pp,
+                pm,
+                [&mut *rx, &mut *ry, &mut *rz],
+            );
+            residual(mi, dx, pull);
+        }
     }
     let mean = if mass > 0.0 {
         sum.map(|x| x / mass)
@@ -407,9 +527,15 @@ fn one_cluster(
             r[a] -= mean[a];
         }
     }
-    for (k, &src) in near.iter().enumerate() {
-        reactions.add(src, [react[0][k], react[1][k], react[2][k]]);
+    for k in 0..found.len {
+        let re = [found.react[0][k], found.react[1][k], found.react[2][k]];
+        reactions.add(found.index[k], re);
     }
-    part.pairs += ((part.residual.len() - first) * np) as u64;
+    for k in 0..np {
+        let re = [inner.react[0][k], inner.react[1][k], inner.react[2][k]];
+        reactions.add(inner.index[k], re);
+    }
+    // Exact pairs, and one expansion term a cluster and outer perturber.
+    part.pairs += ((part.residual.len() - first) * np + found.len - np) as u64;
     part.clusters.push((c, mean));
 }
