@@ -185,7 +185,7 @@ impl SlodNbody {
         // less than a heavy and a light tree each walked by every target. The heavy band is
         // still gathered, as the near field's sources.
         let one_tree = h == 0 || !self.bypass;
-        if h > 0 && one_tree && self.near_factor.is_some() && self.linear() {
+        if h > 0 && one_tree && self.near_factor.is_some() && linear {
             self.heavy.gather(cl, None, |c| cl.roi[c as usize] < h);
         }
         let f = if one_tree {
@@ -244,7 +244,9 @@ impl SlodNbody {
     /// The near field of the clusters as they are now, against the heavy band gathered by
     /// [`SlodNbody::forces`].
     fn near_field(&mut self) {
-        if !self.near_on() {
+        // No tidal tensors: no cluster has members to carry (and the heavy band was not
+        // gathered).
+        if !self.near_on() || self.tidal[0].is_empty() {
             self.near = NearField::default();
             return;
         }

@@ -28,11 +28,16 @@ impl Simulation for SlodNbody {
         let refresh_ms = ms(t);
         self.dt = dt;
         let linear = self.linear();
+        // Φ moves only clusters with members to carry: where the last force evaluation found
+        // none (it then took no tidal tensors, as at maximum cluster 1), the clusters are
+        // those it saw until the relocation below, every one a singleton, and Φ's kick and
+        // drift change no member (a singleton's deviation is zero).
+        let carried = linear && !self.tidal[0].is_empty();
         let relocations = self.tree.stats.relocations;
         let t0 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
         drift(&mut self.clusters.centre, &self.clusters.velocity, dt);
-        if linear {
+        if carried {
             let cl = &mut self.clusters;
             cl.phi.kick(&self.tidal, 0.5 * dt);
         }
@@ -40,10 +45,11 @@ impl Simulation for SlodNbody {
         self.near
             .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
         let mut near_ms = ms(tn);
+        if carried {
+            self.clusters.phi.drift(dt);
+        }
         if linear {
-            let cl = &mut self.clusters;
-            cl.phi.drift(dt);
-            cl.age.iter_mut().for_each(|a| *a += dt);
+            self.clusters.age.iter_mut().for_each(|a| *a += dt);
         }
         let mut integrate = ms(t0) - near_ms;
         let t1 = Instant::now();
@@ -65,7 +71,7 @@ impl Simulation for SlodNbody {
         near_ms += self.last.near_ms;
         let t2 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
-        if linear {
+        if linear && !self.tidal[0].is_empty() {
             self.clusters.phi.kick(&self.tidal, 0.5 * dt);
         }
         let tn = Instant::now();
