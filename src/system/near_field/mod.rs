@@ -102,10 +102,13 @@ pub const NEAR_TOLERANCE: f64 = 1e-4;
 /// | 1.5 | 0.53× at 0.040 | 0.70× at 0.038 | 0.91× at 0.040 | 1.13× at 0.035 |
 /// | 1 | 0.57× at 0.049 | 0.79× at 0.049 | 1.02× at 0.046 | 1.33× at 0.043 |
 ///
-/// 1.5 takes a sixth off the step for a thousandth of density error; 1 another sixth for
-/// eight thousandths more. Fewer pairs go than the volumes say ((1.5/3)³ = 1/8): the
-/// tolerance's `m ≥ w·D⁴` keeps the near sources before the far ones, so at 1.5 the pairs
-/// fall from ~4.2 M to ~1.9 M a step, not to 0.5 M.
+/// The runs were minutes apart on a noisy machine: the builds before and after the tier,
+/// alternated twice at k = 64, gave 1.04 / 1.07× and 1.08 / 1.11× (density error 0.034 /
+/// 0.035), so 1.5 buys about 4 % for a thousandth of density error, and 1 more for eight
+/// thousandths. Fewer pairs go than the volumes say ((1.5/3)³ = 1/8): the tolerance's
+/// `m ≥ w·D⁴` keeps the near sources before the far ones, so at 1.5 the pairs fall from
+/// ~4.2 M to ~1.9 M a step, not to 0.5 M, and the tier's own pass (~9 ns a cluster–source
+/// term) spends most of what they save (docs/results.md, "The near field's outer tier").
 pub const NEAR_EXACT: f64 = 1.5;
 
 /// The heavy bodies that may perturb: cluster slots, positions and masses.
