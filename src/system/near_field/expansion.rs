@@ -79,27 +79,18 @@ impl Moments {
     }
 }
 
-/// The outer tier of a cluster over the perturbers a query found (relative to the centre;
-/// see [`Found`]), with softening² `eps2` and the walk's smoothing `h2` (the cluster's
-/// squared radius): those within `exact2` (squared distance) of the centre are left to the
-/// exact pairs, their positions in `found` pushed to `inner`; the others give the returned
-/// [`Expansion`], and each its reaction acceleration (see the module docs) in `found.react`
-/// (zero for the inner ones). The AVX2 build where the CPU has it, else
-/// [`outer_tier_scalar`].
-pub(super) fn outer_tier(
-    found: &mut Found,
-    exact2: f32,
-    eps2: f32,
-    h2: f32,
-    moments: &Moments,
-    inner: &mut Vec<u32>,
-) -> Expansion {
+/// The outer tier of a cluster over the perturbers a query put beyond the exact radius
+/// (relative to the centre; see [`Found`]), with softening² `eps2` and the walk's smoothing
+/// `h2` (the cluster's squared radius): the returned [`Expansion`], and each perturber's
+/// reaction acceleration (see the module docs) in `found.react`. The AVX2 build where the CPU
+/// has it, else [`outer_tier_scalar`].
+pub(super) fn outer_tier(found: &mut Found, eps2: f32, h2: f32, moments: &Moments) -> Expansion {
     #[cfg(target_arch = "x86_64")]
     if crate::dynamics::gravity::kernel::has_avx2() {
         // SAFETY: the CPU has AVX2 and FMA (checked above).
-        return unsafe { outer_tier_avx2(found, exact2, eps2, h2, moments, inner) };
+        return unsafe { outer_tier_avx2(found, eps2, h2, moments) };
     }
-    outer_tier_scalar(found, exact2, eps2, h2, moments, inner)
+    outer_tier_scalar(found, eps2, h2, moments)
 }
 
 /// One perturber's per-unit-mass terms: `ΔT̂` (6), `Ŝ` (10) and the reaction (3), in `f32`
@@ -160,26 +151,12 @@ fn one_source(
 }
 
 /// The scalar reference of [`outer_tier`] (and its fallback off AVX2).
-fn outer_tier_scalar(
-    found: &mut Found,
-    exact2: f32,
-    eps2: f32,
-    h2: f32,
-    moments: &Moments,
-    inner: &mut Vec<u32>,
-) -> Expansion {
+fn outer_tier_scalar(found: &mut Found, eps2: f32, h2: f32, moments: &Moments) -> Expansion {
     let d1 = moments.d1.map(|x| x as f32);
     let m2 = moments.m2.map(|x| x as f32);
     let mut out = Expansion::default();
     for k in 0..found.len {
         let r = [found.d[0][k], found.d[1][k], found.d[2][k]];
-        if r[0] * r[0] + r[1] * r[1] + r[2] * r[2] < exact2 {
-            inner.push(k as u32);
-            for a in 0..3 {
-                found.react[a][k] = 0.0;
-            }
-            continue;
-        }
         let m = found.weight[k];
         let (dt, s3, re) = one_source(r, eps2, h2, d1, m2);
         for (acc, v) in out.dt.iter_mut().zip(dt) {
@@ -200,14 +177,7 @@ fn outer_tier_scalar(
 /// away) and masking it out.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-fn outer_tier_avx2(
-    found: &mut Found,
-    exact2: f32,
-    eps2: f32,
-    h2: f32,
-    moments: &Moments,
-    inner: &mut Vec<u32>,
-) -> Expansion {
+fn outer_tier_avx2(found: &mut Found, eps2: f32, h2: f32, moments: &Moments) -> Expansion {
     use std::arch::x86_64::*;
     let n = found.len;
     // The columns hold the padding past the last point.
@@ -220,14 +190,13 @@ fn outer_tier_avx2(
     let splat = _mm256_set1_ps;
     let d1 = moments.d1.map(|x| splat(x as f32));
     let m2 = moments.m2.map(|x| splat(x as f32));
-    let (e2, hh, one, three, fifteen, half, ex2) = (
+    let (e2, hh, one, three, fifteen, half) = (
         splat(eps2),
         splat(h2),
         splat(1.0),
         splat(3.0),
         splat(15.0),
         splat(0.5),
-        splat(exact2),
     );
     let (mul, add, sub, fma, fms) = (
         _mm256_mul_ps,
@@ -255,13 +224,7 @@ fn outer_tier_avx2(
                 end,
                 _mm256_add_epi32(_mm256_set1_epi32(k as i32), lanes),
             ));
-            let near = _mm256_cmp_ps::<_CMP_LT_OQ>(d2, ex2);
-            let mut bits = _mm256_movemask_ps(_mm256_and_ps(near, valid));
-            while bits != 0 {
-                inner.push(k as u32 + bits.trailing_zeros());
-                bits &= bits - 1;
-            }
-            let outer = _mm256_andnot_ps(near, valid);
+            let outer = valid;
             let m = _mm256_and_ps(_mm256_loadu_ps(found.weight.as_ptr().add(k)), outer);
             let s = add(d2, e2);
             let i3 = _mm256_div_ps(one, mul(s, _mm256_sqrt_ps(s)));
@@ -396,9 +359,7 @@ mod tests {
         let m = 2e-2f64;
         let moments = Moments::default();
         let mut f = found(&[(src.map(|x| x as f32), m as f32)]);
-        let mut inner = Vec::new();
-        let tier = outer_tier_scalar(&mut f, 0.0, eps2 as f32, h2 as f32, &moments, &mut inner);
-        assert!(inner.is_empty());
+        let tier = outer_tier_scalar(&mut f, eps2 as f32, h2 as f32, &moments);
         // The walk's smoothed tensor, in f64.
         let s_r = src.iter().map(|v| v * v).sum::<f64>() + eps2 + h2;
         let t_r = |a: usize, b: usize| {
@@ -440,12 +401,9 @@ mod tests {
             ([0.9f32, 0.3, -0.2], 2e-2f32),
             ([-0.5, 0.6, 0.4], 5e-3),
             ([0.1, -0.7, 0.5], 1e-2),
-            ([0.02, 0.01, 0.0], 1e-2), // inside the exact radius: left to the pairs
         ];
         let mut f = found(&sources);
-        let mut inner = Vec::new();
-        let tier = outer_tier(&mut f, 0.01, 1e-4, 0.09, &moments, &mut inner);
-        assert_eq!(inner, vec![3]);
+        let tier = outer_tier(&mut f, 1e-4, 0.09, &moments);
         let on_members: [f64; 3] =
             std::array::from_fn(|a| ms.iter().map(|&(mi, d)| mi * tier.at(d)[a]).sum::<f64>());
         let on_sources: [f64; 3] = std::array::from_fn(|a| {
@@ -461,10 +419,6 @@ mod tests {
                 "axis {a}: members {on_members:?}, sources {on_sources:?}"
             );
         }
-        assert!(
-            (0..3).all(|a| f.react[a][3] == 0.0),
-            "an inner source reacts through the pairs"
-        );
     }
 
     #[test]
@@ -479,11 +433,8 @@ mod tests {
             moments.add(mi, d);
         }
         let (mut a, mut b) = (found(&points), found(&points));
-        let (mut ia, mut ib) = (Vec::new(), Vec::new());
-        let ta = outer_tier(&mut a, 0.09, 1e-4, 0.04, &moments, &mut ia);
-        let tb = outer_tier_scalar(&mut b, 0.09, 1e-4, 0.04, &moments, &mut ib);
-        assert_eq!(ia, ib);
-        assert!(!ia.is_empty() && ia.len() < n, "both tiers are exercised");
+        let ta = outer_tier(&mut a, 1e-4, 0.04, &moments);
+        let tb = outer_tier_scalar(&mut b, 1e-4, 0.04, &moments);
         let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-5 * scale;
         let scale = |v: &[f64]| v.iter().map(|x| x.abs()).fold(0.0, f64::max);
         for k in 0..6 {

@@ -170,17 +170,34 @@ impl Grid {
         (k * self.dims[1] + j) * self.dims[0] + i
     }
 
-    /// Writes to `out` every point within `r` of `c` (`r²` strictly, in `f32`) whose weight
-    /// `m` is at least `w·d⁴`, `d` its distance (`w` = 0: every point within `r`; the near
-    /// field's tolerance on `m·R²/D⁴`), and whose tag is not `own`. Each row of cells along x
-    /// is one contiguous run of the sorted positions and weights, clipped to the sphere's
-    /// chord through the row, and tested and compacted without a branch.
-    pub(super) fn query(&self, c: [f64; 3], r: f64, w: f32, own: u32, out: &mut Found) {
-        out.reset(self.len());
+    /// Writes to `near` and `far` every point within `r` of `c` (`r²` strictly, in `f32`)
+    /// whose weight `m` is at least `w·d⁴`, `d` its distance (`w` = 0: every point within
+    /// `r`; the near field's tolerance on `m·R²/D⁴`), and whose tag is not `own`: to `near`
+    /// those with `d² < split2`, to `far` the others. Each row of cells along x is one
+    /// contiguous run of the sorted positions and weights, clipped to the sphere's chord
+    /// through the row, and tested and compacted without a branch.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn query(
+        &self,
+        c: [f64; 3],
+        r: f64,
+        w: f32,
+        own: u32,
+        split2: f32,
+        near: &mut Found,
+        far: &mut Found,
+    ) {
+        near.reset(self.len());
+        far.reset(self.len());
         let lo = [0, 1, 2].map(|a| self.index(a, c[a] - r));
         let hi = [0, 1, 2].map(|a| self.index(a, c[a] + r));
-        let q = [0, 1, 2].map(|a| (c[a] - self.origin[a]) as f32);
-        let r2 = (r * r) as f32;
+        let test = Test {
+            q: [0, 1, 2].map(|a| (c[a] - self.origin[a]) as f32),
+            r2: (r * r) as f32,
+            w,
+            own,
+            split2,
+        };
         // The distance along axis `a` from the centre to the slab of cells `j` (the border
         // cells reach to infinity: points outside the box fall in them).
         let gap = |a: usize, j: usize| {
@@ -211,87 +228,79 @@ impl Grid {
                     self.start[row + x0] as usize,
                     self.start[row + x1 + 1] as usize,
                 );
-                self.scan(a, b, q, r2, w, own, out);
+                self.scan(a, b, &test, [&mut *near, &mut *far]);
             }
         }
-        out.pad();
+        near.pad();
+        far.pad();
     }
 
-    /// The points at grid indices `a..b` that pass [`Grid::query`]'s tests, appended to
-    /// `out`: the AVX2 build where the CPU has it, else [`Grid::scan_scalar`].
-    #[allow(clippy::too_many_arguments)]
-    fn scan(&self, a: usize, b: usize, q: [f32; 3], r2: f32, w: f32, own: u32, out: &mut Found) {
+    /// The points at grid indices `a..b` that pass `test`, appended to `out[0]` (near) or
+    /// `out[1]` (far): the AVX2 build where the CPU has it, else [`Grid::scan_scalar`].
+    fn scan(&self, a: usize, b: usize, test: &Test, out: [&mut Found; 2]) {
         #[cfg(target_arch = "x86_64")]
         if crate::dynamics::gravity::kernel::has_avx2() {
             // SAFETY: the CPU has AVX2 and FMA (checked above).
-            return unsafe { self.scan_avx2(a, b, q, r2, w, own, out) };
+            return unsafe { self.scan_avx2(a, b, test, out) };
         }
-        self.scan_scalar(a, b, q, r2, w, own, out);
+        self.scan_scalar(a, b, test, out);
     }
 
-    /// The scalar reference of [`Grid::scan`]: each point's entries written, then the count
-    /// moved past them if it is kept.
-    #[allow(clippy::too_many_arguments)]
-    fn scan_scalar(
-        &self,
-        a: usize,
-        b: usize,
-        q: [f32; 3],
-        r2: f32,
-        w: f32,
-        own: u32,
-        out: &mut Found,
-    ) {
+    /// The scalar reference of [`Grid::scan`]: each point's entries written to both outputs,
+    /// then the count of the one it belongs to moved past them if it is kept.
+    fn scan_scalar(&self, a: usize, b: usize, test: &Test, mut out: [&mut Found; 2]) {
         let [xs, ys, zs] = &self.sorted;
         let (ms, tags) = (&self.weight, &self.tag);
-        let mut n = out.len;
+        let q = test.q;
         for i in a..b {
             let (dx, dy, dz) = (xs[i] - q[0], ys[i] - q[1], zs[i] - q[2]);
             let d2 = dx * dx + dy * dy + dz * dz;
-            out.index[n] = i as u32;
-            (out.d[0][n], out.d[1][n], out.d[2][n]) = (dx, dy, dz);
-            out.weight[n] = ms[i];
-            n += usize::from((d2 < r2) & (ms[i] >= w * d2 * d2) & (tags[i] != own));
+            let keep = (d2 < test.r2) & (ms[i] >= test.w * d2 * d2) & (tags[i] != test.own);
+            let near = d2 < test.split2;
+            for (o, side) in out.iter_mut().zip([near, !near]) {
+                let n = o.len;
+                o.index[n] = i as u32;
+                (o.d[0][n], o.d[1][n], o.d[2][n]) = (dx, dy, dz);
+                o.weight[n] = ms[i];
+                o.len += usize::from(keep & side);
+            }
         }
-        out.len = n;
     }
 
-    /// [`Grid::scan_scalar`] in AVX2 intrinsics: eight points a lane vector, the kept lanes
-    /// packed to the front by a permutation from [`COMPACT`] and stored whole (the columns
-    /// have room: [`Found::reset`]).
+    /// [`Grid::scan_scalar`] in AVX2 intrinsics: eight points a lane vector, each output's
+    /// kept lanes packed to the front by a permutation from [`COMPACT`] and stored whole (the
+    /// columns have room: [`Found::reset`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    fn scan_avx2(
-        &self,
-        a: usize,
-        b: usize,
-        q: [f32; 3],
-        r2: f32,
-        w: f32,
-        own: u32,
-        out: &mut Found,
-    ) {
+    fn scan_avx2(&self, a: usize, b: usize, test: &Test, out: [&mut Found; 2]) {
         use std::arch::x86_64::*;
         let [xs, ys, zs] = &self.sorted;
         let (ms, tags) = (&self.weight, &self.tag);
-        // Every column is padded by a lane vector past the last point, and `out` has room
-        // for every point and a lane vector more.
-        assert!(b <= self.len() && out.index.len() >= out.len + (b - a) + FOUND_PAD);
+        // Every column is padded by a lane vector past the last point, and each output has
+        // room for every point and a lane vector more.
+        assert!(b <= self.len());
+        for o in &out {
+            assert!(o.index.len() >= o.len + (b - a) + FOUND_PAD);
+        }
         let (qx, qy, qz) = (
-            _mm256_set1_ps(q[0]),
-            _mm256_set1_ps(q[1]),
-            _mm256_set1_ps(q[2]),
+            _mm256_set1_ps(test.q[0]),
+            _mm256_set1_ps(test.q[1]),
+            _mm256_set1_ps(test.q[2]),
         );
-        let (rr, ww) = (_mm256_set1_ps(r2), _mm256_set1_ps(w));
-        let own = _mm256_set1_epi32(own as i32);
+        let (rr, ww, split) = (
+            _mm256_set1_ps(test.r2),
+            _mm256_set1_ps(test.w),
+            _mm256_set1_ps(test.split2),
+        );
+        let own = _mm256_set1_epi32(test.own as i32);
         let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
         let end = _mm256_set1_epi32(b as i32);
+        let [near, far] = out;
         let mut i = a;
         while i < b {
-            // SAFETY: i < b <= len, and the columns hold len + 8 entries; `out` has room for
-            // a whole lane vector past its count (asserted above: the count grows by at most
-            // the points scanned).
+            // SAFETY: i < b <= len, and the columns hold len + 8 entries; each output has
+            // room for a whole lane vector past its count (asserted above: the count grows by
+            // at most the points scanned).
             unsafe {
                 let dx = _mm256_sub_ps(_mm256_loadu_ps(xs.as_ptr().add(i)), qx);
                 let dy = _mm256_sub_ps(_mm256_loadu_ps(ys.as_ptr().add(i)), qy);
@@ -309,27 +318,44 @@ impl Grid {
                 ));
                 let valid = _mm256_castsi256_ps(_mm256_cmpgt_epi32(end, idx));
                 let keep = _mm256_and_ps(_mm256_and_ps(inside, heavy), _mm256_and_ps(other, valid));
-                let mask = _mm256_movemask_ps(keep) as usize;
-                if mask != 0 {
+                let close = _mm256_cmp_ps::<_CMP_LT_OQ>(d2, split);
+                let masks = [
+                    _mm256_movemask_ps(_mm256_and_ps(keep, close)) as usize,
+                    _mm256_movemask_ps(_mm256_andnot_ps(close, keep)) as usize,
+                ];
+                for (o, mask) in [&mut *near, &mut *far].into_iter().zip(masks) {
+                    if mask == 0 {
+                        continue;
+                    }
                     let perm = _mm256_loadu_si256(COMPACT[mask].as_ptr() as *const __m256i);
-                    let n = out.len;
+                    let n = o.len;
                     let put = |col: &mut Vec<f32>, v: __m256| {
                         _mm256_storeu_ps(col.as_mut_ptr().add(n), _mm256_permutevar8x32_ps(v, perm))
                     };
-                    put(&mut out.d[0], dx);
-                    put(&mut out.d[1], dy);
-                    put(&mut out.d[2], dz);
-                    put(&mut out.weight, m);
+                    put(&mut o.d[0], dx);
+                    put(&mut o.d[1], dy);
+                    put(&mut o.d[2], dz);
+                    put(&mut o.weight, m);
                     _mm256_storeu_si256(
-                        out.index.as_mut_ptr().add(n) as *mut __m256i,
+                        o.index.as_mut_ptr().add(n) as *mut __m256i,
                         _mm256_permutevar8x32_epi32(idx, perm),
                     );
-                    out.len = n + mask.count_ones() as usize;
+                    o.len = n + mask.count_ones() as usize;
                 }
             }
             i += FOUND_PAD;
         }
     }
+}
+
+/// A query's tests: the centre less the grid's origin, the squared radius, the weight floor's
+/// factor, the tag left out, and the squared distance below which a point is near.
+struct Test {
+    q: [f32; 3],
+    r2: f32,
+    w: f32,
+    own: u32,
+    split2: f32,
 }
 
 #[cfg(test)]
@@ -350,19 +376,27 @@ mod tests {
         let tag: Vec<u32> = (0..n as u32).map(|i| if i == 3 { 7 } else { 0 }).collect();
         let grid = Grid::new(p, &mass, &tag, 0.7);
         let found = |c: [f64; 3], r: f64, w: f32| {
-            let mut out = Found::default();
-            grid.query(c, r, w, 7, &mut out);
-            for (k, &g) in out.index[..out.len].iter().enumerate() {
-                let i = grid.point(g) as usize;
-                for a in 0..3 {
-                    assert!((f64::from(out.d[a][k]) - (p[a][i] - c[a])).abs() < 1e-4);
+            // Split at half the radius: the near ones within it, the far ones beyond.
+            let split2 = (0.25 * r * r) as f32;
+            let (mut near, mut far) = (Found::default(), Found::default());
+            grid.query(c, r, w, 7, split2, &mut near, &mut far);
+            let mut all = Vec::new();
+            for (out, is_near) in [(&near, true), (&far, false)] {
+                for (k, &g) in out.index[..out.len].iter().enumerate() {
+                    let i = grid.point(g) as usize;
+                    let mut d2 = 0.0;
+                    for a in 0..3 {
+                        let d = p[a][i] - c[a];
+                        assert!((f64::from(out.d[a][k]) - d).abs() < 1e-4);
+                        d2 += d * d;
+                    }
+                    assert_eq!(out.weight[k], mass[i] as f32);
+                    let margin = (d2 - f64::from(split2)).abs();
+                    assert!(margin < 1e-4 || (d2 < f64::from(split2)) == is_near);
+                    all.push(grid.point(g));
                 }
-                assert_eq!(out.weight[k], mass[i] as f32);
             }
-            out.index[..out.len]
-                .iter()
-                .map(|&g| grid.point(g))
-                .collect::<Vec<u32>>()
+            all
         };
         for (c, r) in [
             ([0.0, 0.0, 0.0], 1.0),
@@ -409,5 +443,61 @@ mod tests {
             }
             assert!(heavy.iter().all(|i| got.contains(i)));
         }
+    }
+
+    #[test]
+    fn the_scan_kernel_agrees_with_its_scalar_reference() {
+        let n = 301;
+        let pos: [Vec<f64>; 3] = [0, 1, 2].map(|a| {
+            (0..n)
+                .map(|i| ((i * (7 + 3 * a) + a * 11) % 97) as f64 * 0.05 - 2.0)
+                .collect()
+        });
+        let p = [&pos[0][..], &pos[1][..], &pos[2][..]];
+        let mass: Vec<f64> = (0..n).map(|i| 1.0 + (i % 5) as f64).collect();
+        let tag: Vec<u32> = (0..n as u32).map(|i| i % 7).collect();
+        let grid = Grid::new(p, &mass, &tag, 0.9);
+        let test = Test {
+            q: [2.0, 2.1, 1.9],
+            r2: 2.0,
+            w: 0.3,
+            own: 3,
+            split2: 0.6,
+        };
+        let run = |avx: bool| {
+            let (mut near, mut far) = (Found::default(), Found::default());
+            near.reset(n);
+            far.reset(n);
+            // Three uneven runs of the grid's order, as a query's rows are.
+            for (a, b) in [(0, 37), (37, 38), (38, n)] {
+                if avx {
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: only where the CPU has AVX2 and FMA.
+                    unsafe {
+                        grid.scan_avx2(a, b, &test, [&mut near, &mut far])
+                    };
+                } else {
+                    grid.scan_scalar(a, b, &test, [&mut near, &mut far]);
+                }
+            }
+            let cols = |f: &Found| {
+                let k = f.len;
+                (
+                    f.index[..k].to_vec(),
+                    f.weight[..k].to_vec(),
+                    f.d.iter().map(|d| d[..k].to_vec()).collect::<Vec<_>>(),
+                )
+            };
+            (cols(&near), cols(&far))
+        };
+        if !crate::dynamics::gravity::kernel::has_avx2() {
+            return;
+        }
+        let (a, b) = (run(true), run(false));
+        assert!(
+            !b.0 .0.is_empty() && !b.1 .0.is_empty(),
+            "both sides are found"
+        );
+        assert_eq!(a, b);
     }
 }

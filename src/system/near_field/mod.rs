@@ -136,67 +136,13 @@ struct Part {
     pairs: u64,
 }
 
-/// The inner perturbers of a cluster (exact pairs), relative to the centre and padded with
-/// massless ones far away.
-#[derive(Default)]
-struct Tier {
-    /// Grid index of each (padding: none).
-    index: Vec<u32>,
-    d: [Vec<f32>; 3],
-    m: Vec<f32>,
-    /// The reactions the kernels add, per perturber.
-    react: [Vec<f32>; 3],
-    /// Perturbers before the padding.
-    len: usize,
-}
-
-impl Tier {
-    /// Room for `n` perturbers and the padding, the reactions zeroed.
-    fn reserve(&mut self, n: usize) {
-        let padded = n.next_multiple_of(PAIR_LANES) + PAIR_LANES;
-        self.index.resize(padded, 0);
-        self.m.resize(padded, 0.0);
-        for a in 0..3 {
-            self.d[a].resize(padded, 0.0);
-            self.react[a].clear();
-            self.react[a].resize(padded, 0.0);
-        }
-        self.len = 0;
-    }
-
-    /// Writes a perturber at the end.
-    fn push(&mut self, g: u32, d: [f32; 3], m: f32) {
-        let n = self.len;
-        self.index[n] = g;
-        self.m[n] = m;
-        for (col, x) in self.d.iter_mut().zip(d) {
-            col[n] = x;
-        }
-        self.len += 1;
-    }
-
-    /// Pads to whole lanes with massless perturbers far away; the padded length.
-    fn pad(&mut self) -> usize {
-        let padded = self.len.next_multiple_of(PAIR_LANES);
-        for k in self.len..padded {
-            self.m[k] = 0.0;
-            for a in 0..3 {
-                self.d[a][k] = 1e6;
-            }
-        }
-        padded
-    }
-}
-
 /// Reusable buffers of one run of clusters.
 #[derive(Default)]
 struct Scratch {
-    /// The perturbers the grid found.
-    found: Found,
-    /// Those within the exact radius (exact pairs with each member): their positions in
-    /// `found`, then their columns.
-    inner_at: Vec<u32>,
-    inner: Tier,
+    /// The perturbers the grid found within the exact radius (exact pairs with each member).
+    inner: Found,
+    /// Those beyond it (the [`expansion`] tier).
+    outer: Found,
     /// The cluster's members: mass and offset from the centre.
     members: Vec<(f64, [f64; 3])>,
 }
@@ -348,17 +294,26 @@ impl NearField {
                         // tested in the grid's pass (without another read of the sources).
                         let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
                         let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
-                        grid.query(cl.centre_of(c), r, w, c, &mut scratch.found);
-                        if scratch.found.len > 0 {
-                            let h2 = radius2[i];
+                        // Every source to the exact pairs when the perturbers did not feel the
+                        // cluster in the walk: the tier's reactions assume they felt its
+                        // point pull.
+                        let h2 = radius2[i];
+                        let bypass = bypassed(c);
+                        let split2 = if bypass {
+                            f32::INFINITY
+                        } else {
+                            (exact * exact * h2) as f32
+                        };
+                        let Scratch { inner, outer, .. } = &mut scratch;
+                        grid.query(cl.centre_of(c), r, w, c, split2, inner, outer);
+                        if inner.len + outer.len > 0 {
                             one_cluster(
                                 cl,
                                 store,
                                 c,
                                 h2,
-                                exact * exact * h2,
                                 eps2,
-                                bypassed(c),
+                                bypass,
                                 &mut scratch,
                                 reactions,
                                 &mut part,
@@ -399,17 +354,15 @@ impl NearField {
 }
 
 /// The near field of cluster `c` (squared radius `h2`) against the perturbers in
-/// `scratch.found`: those within `exact2` (squared) of the centre in exact pairs with each
-/// member, the rest by the [`expansion`] tier; its members' residuals and mean into `part`,
-/// and the perturbers' reactions added to the run's `reactions` (which hand them to
-/// `part.reactions` when the run ends).
+/// `scratch.inner` (exact pairs with each member) and `scratch.outer` (the [`expansion`]
+/// tier): its members' residuals and mean into `part`, and the perturbers' reactions added to
+/// the run's `reactions` (which hand them to `part.reactions` when the run ends).
 #[allow(clippy::too_many_arguments)]
 fn one_cluster(
     cl: &Clusters,
     store: &ParticleStore,
     c: u32,
     h2: f64,
-    exact2: f64,
     eps2: f64,
     bypassed: bool,
     scratch: &mut Scratch,
@@ -418,9 +371,8 @@ fn one_cluster(
 ) {
     let centre = cl.centre_of(c);
     let Scratch {
-        found,
-        inner_at,
         inner,
+        outer,
         members,
     } = scratch;
     // The members' offsets from the centre (one Φ evaluation each) and their moments.
@@ -434,43 +386,26 @@ fn one_cluster(
         moments.add(mi, dx);
         members.push((mi, dx));
     }
-    // The outer perturbers by the tier, the inner ones (all of them when the perturbers did
-    // not feel the cluster in the walk: the tier's reactions assume they felt its point pull)
-    // to the pair kernel.
-    inner_at.clear();
-    let tier = if bypassed {
-        inner_at.extend(0..found.len as u32);
-        found
-            .react
-            .iter_mut()
-            .for_each(|r| r[..found.len].fill(0.0));
-        Expansion::default()
+    let tier = if outer.len > 0 {
+        outer_tier(outer, eps2 as f32, h2 as f32, &moments)
     } else {
-        outer_tier(
-            found,
-            exact2 as f32,
-            eps2 as f32,
-            h2 as f32,
-            &moments,
-            inner_at,
-        )
+        Expansion::default()
     };
-    inner.reserve(inner_at.len());
-    for &k in inner_at.iter() {
-        let k = k as usize;
-        let d = [found.d[0][k], found.d[1][k], found.d[2][k]];
-        inner.push(found.index[k], d, found.weight[k]);
-    }
+    // The inner perturbers padded to whole lanes (the query left massless ones far away past
+    // the last), their reactions zeroed for the pair kernel to sum into.
     let np = inner.len;
-    let pi = inner.pad();
+    let pi = np.next_multiple_of(PAIR_LANES);
+    inner.react.iter_mut().for_each(|r| r[..pi].fill(0.0));
     let eps2_32 = eps2 as f32;
     // At the centre: the inner perturbers' pull G, by the members' kernel, whose reaction with
     // the cluster's mass negated takes back the point pull the walk gave each perturber
     // (unless the perturbers bypass the light band); and their tidal tensor, smoothed as the
     // walk took it.
-    let Tier { d, m, react, .. } = inner;
+    let Found {
+        d, weight, react, ..
+    } = inner;
     let pp = [&d[0][..pi], &d[1][..pi], &d[2][..pi]];
-    let pm = &m[..pi];
+    let pm = &weight[..pi];
     let (g, t) = if np > 0 {
         let m_c = if bypassed { 0.0 } else { -cl.mass_of(c) as f32 };
         let [rx, ry, rz] = react;
@@ -530,15 +465,13 @@ fn one_cluster(
             r[a] -= mean[a];
         }
     }
-    for k in 0..found.len {
-        let re = [found.react[0][k], found.react[1][k], found.react[2][k]];
-        reactions.add(found.index[k], re);
-    }
-    for k in 0..np {
-        let re = [inner.react[0][k], inner.react[1][k], inner.react[2][k]];
-        reactions.add(inner.index[k], re);
+    for side in [&*inner, &*outer] {
+        for k in 0..side.len {
+            let re = [side.react[0][k], side.react[1][k], side.react[2][k]];
+            reactions.add(side.index[k], re);
+        }
     }
     // Exact pairs, and one expansion term a cluster and outer perturber.
-    part.pairs += ((part.residual.len() - first) * np + found.len - np) as u64;
+    part.pairs += ((part.residual.len() - first) * np + outer.len) as u64;
     part.clusters.push((c, mean));
 }
