@@ -362,16 +362,22 @@ struct Test {
 mod tests {
     use super::*;
 
+    /// `n` points on a lattice-like pattern over `[−40, 56]·spread` per axis, and
+    /// masses 1–5.
+    fn points(n: usize, spread: f64) -> ([Vec<f64>; 3], Vec<f64>) {
+        let pos = [0, 1, 2].map(|a| {
+            (0..n)
+                .map(|i| ((i * (7 + 3 * a) + a * 11) % 97) as f64 * spread - 40.0 * spread)
+                .collect()
+        });
+        (pos, (0..n).map(|i| 1.0 + (i % 5) as f64).collect())
+    }
+
     #[test]
     fn the_grid_finds_the_points_within_the_radius() {
         let n = 500;
-        let pos: [Vec<f64>; 3] = [0, 1, 2].map(|a| {
-            (0..n)
-                .map(|i| ((i * (7 + 3 * a) + a * 11) % 97) as f64 * 0.1 - 4.0)
-                .collect()
-        });
+        let (pos, mass) = points(n, 0.1);
         let p = [&pos[0][..], &pos[1][..], &pos[2][..]];
-        let mass: Vec<f64> = (0..n).map(|i| 1.0 + (i % 5) as f64).collect();
         // Point 3 is tagged as the queries' own: never found.
         let tag: Vec<u32> = (0..n as u32).map(|i| if i == 3 { 7 } else { 0 }).collect();
         let grid = Grid::new(p, &mass, &tag, 0.7);
@@ -448,13 +454,8 @@ mod tests {
     #[test]
     fn the_scan_kernel_agrees_with_its_scalar_reference() {
         let n = 301;
-        let pos: [Vec<f64>; 3] = [0, 1, 2].map(|a| {
-            (0..n)
-                .map(|i| ((i * (7 + 3 * a) + a * 11) % 97) as f64 * 0.05 - 2.0)
-                .collect()
-        });
+        let (pos, mass) = points(n, 0.05);
         let p = [&pos[0][..], &pos[1][..], &pos[2][..]];
-        let mass: Vec<f64> = (0..n).map(|i| 1.0 + (i % 5) as f64).collect();
         let tag: Vec<u32> = (0..n as u32).map(|i| i % 7).collect();
         let grid = Grid::new(p, &mass, &tag, 0.9);
         let test = Test {
