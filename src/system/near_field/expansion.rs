@@ -327,7 +327,7 @@ mod tests {
     /// Perturbers (relative to the centre) and masses in a query's layout.
     fn found(points: &[([f32; 3], f32)]) -> Found {
         let mut f = Found::default();
-        f.reset(points.len());
+        f.room(points.len());
         for (k, &(d, m)) in points.iter().enumerate() {
             f.index[k] = k as u32;
             f.weight[k] = m;

@@ -39,20 +39,28 @@ pub(super) struct Found {
 pub(super) const FOUND_PAD: usize = 8;
 
 impl Found {
-    /// Room for `n` points and the padding; empties it.
-    pub(super) fn reset(&mut self, n: usize) {
-        let cap = n + 2 * FOUND_PAD;
-        if self.index.len() < cap {
+    /// Empties it.
+    pub(super) fn reset(&mut self) {
+        self.len = 0;
+    }
+
+    /// Room for `extra` more points after the last and the padding: the columns grow by
+    /// doubling, so a query's output costs no fill of the whole grid's size (at 100,000 stars
+    /// that fill was ~27 MB a step).
+    pub(super) fn room(&mut self, extra: usize) {
+        let need = self.len + extra + 2 * FOUND_PAD;
+        if self.index.len() < need {
+            let cap = need.max(2 * self.index.len());
             self.index.resize(cap, 0);
             self.weight.resize(cap, 0.0);
             self.d.iter_mut().for_each(|d| d.resize(cap, 0.0));
             self.react.iter_mut().for_each(|d| d.resize(cap, 0.0));
         }
-        self.len = 0;
     }
 
     /// Writes the padding after the last point.
     pub(super) fn pad(&mut self) {
+        self.room(0);
         for k in self.len..self.len + FOUND_PAD {
             self.index[k] = 0;
             self.weight[k] = 0.0;
@@ -187,8 +195,8 @@ impl Grid {
         near: &mut Found,
         far: &mut Found,
     ) {
-        near.reset(self.len());
-        far.reset(self.len());
+        near.reset();
+        far.reset();
         let lo = [0, 1, 2].map(|a| self.index(a, c[a] - r));
         let hi = [0, 1, 2].map(|a| self.index(a, c[a] + r));
         let test = Test {
@@ -237,7 +245,10 @@ impl Grid {
 
     /// The points at grid indices `a..b` that pass `test`, appended to `out[0]` (near) or
     /// `out[1]` (far): the AVX2 build where the CPU has it, else [`Grid::scan_scalar`].
-    fn scan(&self, a: usize, b: usize, test: &Test, out: [&mut Found; 2]) {
+    fn scan(&self, a: usize, b: usize, test: &Test, mut out: [&mut Found; 2]) {
+        for o in &mut out {
+            o.room(b - a);
+        }
         #[cfg(target_arch = "x86_64")]
         if crate::dynamics::gravity::kernel::has_avx2() {
             // SAFETY: the CPU has AVX2 and FMA (checked above).
@@ -269,7 +280,7 @@ impl Grid {
 
     /// [`Grid::scan_scalar`] in AVX2 intrinsics: eight points a lane vector, each output's
     /// kept lanes packed to the front by a permutation from [`COMPACT`] and stored whole (the
-    /// columns have room: [`Found::reset`]).
+    /// columns have room: [`Found::room`]).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     fn scan_avx2(&self, a: usize, b: usize, test: &Test, out: [&mut Found; 2]) {
@@ -467,8 +478,8 @@ mod tests {
         };
         let run = |avx: bool| {
             let (mut near, mut far) = (Found::default(), Found::default());
-            near.reset(n);
-            far.reset(n);
+            near.room(n);
+            far.room(n);
             // Three uneven runs of the grid's order, as a query's rows are.
             for (a, b) in [(0, 37), (37, 38), (38, n)] {
                 if avx {
