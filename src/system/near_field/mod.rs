@@ -19,7 +19,7 @@
 //!   perturbers exactly and the rest linearised.
 //! * **Two tiers.** Only the perturbers within [`NEAR_EXACT`] radii are summed in exact pairs
 //!   with every member; those between it and `f·R` enter through their pull's expansion about
-//!   the centre to second order, summed once a cluster ([`expansion`]): one pass over them
+//!   the centre to second order, summed once a cluster (`expansion.rs`): one pass over them
 //!   instead of one a member.
 //! * **The kick** `Δv_i = h·r_i` (each half kick of the leapfrog) enters the member's stored
 //!   offset through `Φ⁻¹`. Φ is a symplectic map (the variational leapfrog's kicks and drifts
@@ -90,7 +90,7 @@ pub fn default_factor(stars: usize) -> f64 {
 pub const NEAR_TOLERANCE: f64 = 1e-4;
 
 /// Perturbers nearer than this many cluster radii act on each member in exact pairs; those
-/// between it and the near-field radius `f·R` through the [`expansion`] tier (second order
+/// between it and the near-field radius `f·R` through the `expansion.rs` tier (second order
 /// about the centre, once a cluster). Below `f` only: at 90,000 stars and more `f` = 1 and
 /// every perturber is exact. `slod compare galaxy --stars 10000 --seconds 4 --sizes
 /// 1,8,16,32,64` (f = 3; 2-core Xeon, 2026-12-17, one run each, lock-step means; linear
