@@ -33,7 +33,8 @@
 //! ([`dynamics::gravity::barnes_hut`]; direct summation, the error reference, is
 //! [`dynamics::gravity::direct`]), with tidal tensors for the linear model from
 //! [`dynamics::gravity::tidal`], and heavy bodies near a linear cluster acting on each of its
-//! members exactly ([`system::near_field`]). The no-SLOD baselines
+//! members (exactly when close, by a second-order expansion farther out:
+//! [`system::near_field`]). The no-SLOD baselines
 //! ([`system::field_baseline`], [`system::nbody_baseline`]) step every particle; all four
 //! engines share one trait, [`system::Simulation`]. The same pipeline, file by file, is in
 //! `docs/design.md`.

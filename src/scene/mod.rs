@@ -229,7 +229,8 @@ pub struct NbodyScene {
     /// spread past twice the breadth).
     pub model: MotionModel,
     /// Under the linear model with a mass partition: heavy bodies within this many cluster
-    /// radii of a cluster's centre act on its members exactly ([`crate::system::near_field`]);
+    /// radii of a cluster's centre act on each of its members ([`crate::system::near_field`]:
+    /// in exact pairs within 1.5 radii, by their pull's second-order expansion beyond);
     /// `None` for none (clusters with a heavy body inside are halved instead).
     pub near_field: Option<f64>,
 }

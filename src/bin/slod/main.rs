@@ -152,8 +152,9 @@ struct NbodyOpts {
     /// default: the light band's pull matters to the heavy stars' orbits).
     #[arg(long)]
     bypass: bool,
-    /// Galaxy, linear model: heavy stars within this many cluster radii act on a cluster's
-    /// members exactly (the near field; default 3 up to 10,000 stars, falling as
+    /// Galaxy, linear model: heavy stars within this many cluster radii act on each of a
+    /// cluster's members (the near field: exact pairs within 1.5 radii, a second-order
+    /// expansion about the centre beyond; default 3 up to 10,000 stars, falling as
     /// sqrt(10^4 / stars) to 1 from 90,000 on; 0 for none: clusters with a heavy star inside
     /// are halved instead).
     #[arg(long)]
