@@ -93,8 +93,8 @@ pub const NEAR_TOLERANCE: f64 = 1e-4;
 /// between it and the near-field radius `f·R` through the `expansion.rs` tier (second order
 /// about the centre, once a cluster). Below `f` only: at 90,000 stars and more `f` = 1 and
 /// every perturber is exact. `slod compare galaxy --stars 10000 --seconds 4 --sizes
-/// 1,8,16,32,64` (f = 3; 2-core Xeon, 2026-12-17, one run each, lock-step means; linear
-/// speed-up over Barnes-Hut θ = 0.5 and density error):
+/// 1,8,16,32,64` (f = 3; 2-core Xeon, 2026-12-17, one run each before the split query
+/// below, lock-step means; linear speed-up over Barnes-Hut θ = 0.5 and density error):
 ///
 /// | exact radius | k = 8 | k = 16 | k = 32 | k = 64 |
 /// |---|---|---|---|---|
@@ -102,13 +102,14 @@ pub const NEAR_TOLERANCE: f64 = 1e-4;
 /// | 1.5 | 0.53× at 0.040 | 0.70× at 0.038 | 0.91× at 0.040 | 1.13× at 0.035 |
 /// | 1 | 0.57× at 0.049 | 0.79× at 0.049 | 1.02× at 0.046 | 1.33× at 0.043 |
 ///
-/// The runs were minutes apart on a noisy machine: the builds before and after the tier,
-/// alternated twice at k = 64, gave 1.04 / 1.07× and 1.08 / 1.11× (density error 0.034 /
-/// 0.035), so 1.5 buys about 4 % for a thousandth of density error, and 1 more for eight
-/// thousandths. Fewer pairs go than the volumes say ((1.5/3)³ = 1/8): the tolerance's
-/// `m ≥ w·D⁴` keeps the near sources before the far ones, so at 1.5 the pairs fall from
-/// ~4.2 M to ~1.9 M a step, not to 0.5 M, and the tier's own pass (~9 ns a cluster–source
-/// term) spends most of what they save (docs/results.md, "The near field's outer tier").
+/// (one-off runs minutes apart on a noisy machine). Alternated with the build before, the
+/// tier alone bought ~4 % at k = 64 (1.04 / 1.07× → 1.08 / 1.11×); with the query splitting
+/// the sources at this radius (the tier then runs over the outer ones only) 1.12 / 1.14× →
+/// 1.27 / 1.19×. After that, 1 and 1.25 measured no faster than 1.5 (1.27× at 0.043, 1.24× at
+/// 0.038, against 1.29× at 0.035): a source costs about as much in the tier as in a cluster's
+/// exact pairs, so 1.5 stays. The pairs fall from ~4.2 M (~480 a member) to ~1.9 M a step
+/// (~210 a member), not to the volumes' 1/8: the tolerance's `m ≥ w·D⁴` keeps the near
+/// sources first (docs/results.md, "The near field's outer tier").
 pub const NEAR_EXACT: f64 = 1.5;
 
 /// The heavy bodies that may perturb: cluster slots, positions and masses.
