@@ -1,6 +1,6 @@
-//! The near field's outer tier: perturbers between `f₁·R` and `f·R` of a cluster's centre act
-//! on its members through their pull's Taylor expansion about the centre to second order,
-//! summed once a cluster, instead of one exact pair a member and perturber.
+//! The near field's outer tier: perturbers between `f₁·R` (`f₁` = `NEAR_EXACT`) and `f·R` of a
+//! cluster's centre act on its members through their pull's Taylor expansion about the centre
+//! to second order, summed once a cluster, instead of one exact pair a member and perturber.
 //!
 //! For a source of mass `m` at `r` from the centre (Plummer softening `ε`, `s = |r|² + ε²`)
 //! the pull at offset `d` is `g(r − d)`, and
