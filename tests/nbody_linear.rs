@@ -379,3 +379,28 @@ fn momentum_is_kept_with_perturbers_to_rounding() {
     // Offsets are f32: each kick rounds at ~1e-7 of a member's deviation.
     assert!(drift < 1e-7, "momentum drift {drift:e}");
 }
+
+#[test]
+fn at_maximum_cluster_one_the_linear_model_moves_bodies_as_the_rigid_one_does() {
+    // No cluster has members to carry: the linear model skips Φ and the near field, and every
+    // body moves by its own acceleration, bit for bit as under the rigid model (with the
+    // near field and a mass partition on, as in the galaxy).
+    let bodies = swarm_and_star(48, 2e-4);
+    let run = |model: MotionModel| {
+        let mut sc = partitioned(bodies.clone(), 1e-3, Some(3.0));
+        sc.model = model;
+        for roi in &mut sc.rois {
+            roi.params.max_cluster = 1;
+        }
+        let mut sim = SlodNbody::new(&sc, soft_direct()).unwrap();
+        for _ in 0..300 {
+            sim.advance().unwrap();
+            assert_eq!(sim.clusters(), bodies.len());
+        }
+        assert_eq!(sim.near_pairs(), 0);
+        states(&sim)
+    };
+    let (linear, rigid) = (run(MotionModel::Linear), run(MotionModel::Rigid));
+    assert_eq!(linear.pos, rigid.pos);
+    assert_eq!(linear.vel, rigid.vel);
+}
