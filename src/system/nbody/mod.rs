@@ -175,6 +175,14 @@ impl SlodNbody {
         self.clusters.shape == PhiShape::Tidal
     }
 
+    /// Do some clusters carry members under the linear model, as of the last force
+    /// evaluation? It took tidal tensors only then; with none (as at maximum cluster 1) every
+    /// cluster is a singleton until the next relocation, and Φ's kick and drift and the near
+    /// field change no member (a singleton's deviation is zero).
+    fn carries(&self) -> bool {
+        self.linear() && !self.tidal[0].is_empty()
+    }
+
     fn forces(&mut self) -> Result<()> {
         let cl = &self.clusters;
         // Tidal tensors only where some cluster has members to carry (a singleton needs none:
@@ -244,9 +252,8 @@ impl SlodNbody {
     /// The near field of the clusters as they are now, against the heavy band gathered by
     /// [`SlodNbody::forces`].
     fn near_field(&mut self) {
-        // No tidal tensors: no cluster has members to carry (and the heavy band was not
-        // gathered).
-        if !self.near_on() || self.tidal[0].is_empty() {
+        // No cluster has members to carry (and the heavy band was not gathered).
+        if !self.near_on() || !self.carries() {
             self.near = NearField::default();
             return;
         }

@@ -28,11 +28,9 @@ impl Simulation for SlodNbody {
         let refresh_ms = ms(t);
         self.dt = dt;
         let linear = self.linear();
-        // Φ moves only clusters with members to carry: where the last force evaluation found
-        // none (it then took no tidal tensors, as at maximum cluster 1), the clusters are
-        // those it saw until the relocation below, every one a singleton, and Φ's kick and
-        // drift change no member (a singleton's deviation is zero).
-        let carried = linear && !self.tidal[0].is_empty();
+        // Φ moves only clusters with members to carry (the clusters are the last force
+        // evaluation's until the relocation below).
+        let carried = self.carries();
         let relocations = self.tree.stats.relocations;
         let t0 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
@@ -71,7 +69,7 @@ impl Simulation for SlodNbody {
         near_ms += self.last.near_ms;
         let t2 = Instant::now();
         kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
-        if linear && !self.tidal[0].is_empty() {
+        if self.carries() {
             self.clusters.phi.kick(&self.tidal, 0.5 * dt);
         }
         let tn = Instant::now();
