@@ -261,8 +261,9 @@ impl NearField {
             .collect();
         let mid = radii.len() / 2;
         let typical = *radii.select_nth_unstable_by(mid, f64::total_cmp).1;
-        // Cells of half the typical search radius: a query scans 5 × 5 × 5 cells, about 4
-        // points for each one it keeps (3 × 3 × 3 cells of the whole radius scan about 6).
+        // Cells of half the typical search radius: a query scans up to 5 × 5 × 5 cells, each
+        // row of them clipped to the sphere's chord (3 × 3 × 3 cells of the whole radius
+        // scanned about 6 points for each one kept, before the clipping).
         let grid = Grid::new(
             sources.pos,
             sources.mass,
