@@ -18,8 +18,10 @@
 //!    motion model the Jacobian flow Φ of each centre ([`motion`]: `rigid`, the paper's, or
 //!    `linear`, whose members spread as real particles do); collisions with solids
 //!    ([`collider`]);
-//! 4. culling: dead members leave their clusters' blocks, or in still air a cluster reaching
-//!    the floor dissolves and its survivors finish their fall loose ([`cluster`]: lazy deltas, so a step
+//! 4. culling: dead members leave their clusters' blocks, or a cluster reaching the floor
+//!    dissolves and its survivors finish their fall loose (in a turbulent wind, a linear
+//!    cluster's in a floor group stepped by its wind expansion, [`system::floor_groups`])
+//!    ([`cluster`]: lazy deltas, so a step
 //!    is O(clusters), not O(particles); [`store`]: structure-of-arrays particles with stable
 //!    ids, under SLOD a block arena in which each cluster's members are one contiguous range);
 //! 5. relocation, merge and split: clusters that left their grid cell move through the tree

@@ -365,6 +365,29 @@ impl ParticleStore {
         self.id.copy_within(src..src + len, dst);
     }
 
+    /// Appends slot `s` of `from` (every column) as a live particle.
+    pub(crate) fn push_slot(&mut self, from: &ParticleStore, s: usize) {
+        for a in 0..3 {
+            self.pos[a].push(from.pos[a][s]);
+            self.vel[a].push(from.vel[a][s]);
+        }
+        self.mass.push(from.mass[s]);
+        self.death.push(from.death[s]);
+        self.id.push(from.id[s]);
+        self.live += 1;
+    }
+
+    /// Drops every slot from `n` on (block use: none of them live).
+    pub(crate) fn truncate_slots(&mut self, n: usize) {
+        for a in 0..3 {
+            self.pos[a].truncate(n);
+            self.vel[a].truncate(n);
+        }
+        self.mass.truncate(n);
+        self.death.truncate(n);
+        self.id.truncate(n);
+    }
+
     /// Counts `n` particles as born (block use: their slots were written by the caller).
     #[inline]
     pub(crate) fn add_live(&mut self, n: usize) {

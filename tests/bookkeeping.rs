@@ -305,3 +305,58 @@ fn auto_mode_measures_both_sides_and_loses_no_particle_through_its_switches() {
     assert!(sim.cluster_set().live() > 0);
     sim.check_invariants().unwrap();
 }
+
+/// The storm's linear clusters dissolve into floor groups at the floor
+/// (`src/system/floor_groups.rs`): every particle stays in exactly one place, the tree's
+/// invariants hold, and a grouped particle is found, moved and killed by id like any other.
+#[test]
+fn storm_floor_groups_keep_every_particle_once_and_answer_by_id() {
+    use slod::scene::storm::{storm, StormConfig};
+    let scene = storm(&StormConfig {
+        max_cluster: 32,
+        ..StormConfig::default()
+    })
+    .unwrap();
+    let mut sim = SlodSim::new(&scene).unwrap();
+    sim.set_auto(false);
+    let mut grouped = 0;
+    for step in 0..720 {
+        sim.advance().unwrap();
+        grouped = grouped.max(sim.floor_grouped());
+        if step % 60 == 0 {
+            sim.check_invariants().unwrap();
+        }
+    }
+    sim.check_invariants().unwrap();
+    assert!(grouped > 0, "no floor group formed");
+    let p = snapshot(&sim);
+    let ids: BTreeSet<ParticleId> = p.id.iter().copied().collect();
+    assert_eq!(ids.len(), p.id.len(), "a particle held twice");
+    assert_eq!(ids.len(), sim.particles());
+    assert_eq!(p.pos[0].len(), sim.particles());
+    // Loose particles come last in a snapshot; here they are the floor groups' members.
+    assert!(
+        sim.floor_grouped() > 2,
+        "too few grouped members left to test"
+    );
+    let loose: Vec<ParticleId> = (0..p.id.len())
+        .filter(|&i| p.owner[i] == slod::store::NONE)
+        .map(|i| p.id[i])
+        .collect();
+    assert_eq!(loose.len(), sim.loose_particles());
+    let (a, b) = (loose[0], loose[loose.len() - 1]);
+    let i = p.id.iter().position(|&x| x == a).unwrap();
+    let (pos, _) = sim.get(a).unwrap();
+    assert_eq!(pos, Vec3::new(p.pos[0][i], p.pos[1][i], p.pos[2][i]));
+    let (to, v) = (Vec3::new(1.0, 9.0, 2.0), Vec3::new(0.5, -0.5, 0.0));
+    sim.set(a, to, v).unwrap();
+    let (got, _) = sim.get(a).unwrap();
+    assert!((got - to).length() < 1e-3, "{got} after setting {to}");
+    let n = sim.particles();
+    sim.kill(b).unwrap();
+    assert_eq!(sim.particles(), n - 1);
+    assert!(sim.get(b).is_err());
+    sim.check_invariants().unwrap();
+    sim.advance().unwrap();
+    sim.check_invariants().unwrap();
+}

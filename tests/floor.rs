@@ -51,15 +51,22 @@ fn storm_particles_die_on_reaching_the_floor() {
 
 /// In still air a cluster that reaches the floor is dissolved and its survivors finish the
 /// fall loose (`src/system/field/floor.rs`); they die within a few steps, so they stay a small
-/// share of the particles. Under the storm's turbulent wind clusters stay whole.
+/// share of the particles. Under the storm's turbulent wind a linear cluster is dissolved into
+/// a floor group (`src/system/floor_groups.rs`), whose members die as they reach the floor too;
+/// a rigid cluster stays whole.
 #[test]
-fn clusters_reaching_the_floor_dissolve_in_still_air_only() {
-    let mut sim = common::fixed(&common::fountain_with(32, 3, MotionModel::Linear));
-    let mut most = 0;
-    for _ in 0..480 {
-        sim.advance().unwrap();
-        most = most.max(sim.loose_particles());
+fn clusters_reaching_the_floor_dissolve_and_their_survivors_finish_the_fall() {
+    fn most_loose(sim: &mut SlodSim, steps: usize) -> (usize, u64) {
+        let (mut most, mut deaths) = (0, 0);
+        for _ in 0..steps {
+            sim.advance().unwrap();
+            deaths += sim.counts().deaths;
+            most = most.max(sim.loose_particles());
+        }
+        (most, deaths)
     }
+    let mut sim = common::fixed(&common::fountain_with(32, 3, MotionModel::Linear));
+    let (most, _) = most_loose(&mut sim, 480);
     let n = sim.particles();
     assert!(
         most > 0 && sim.loose_particles() > 0,
@@ -69,17 +76,34 @@ fn clusters_reaching_the_floor_dissolve_in_still_air_only() {
         most * 5 < n,
         "{most} loose particles at most, of {n}: the survivors do not finish their fall"
     );
-    let scene = storm(&StormConfig {
-        max_cluster: 32,
-        ..StormConfig::default()
-    })
-    .unwrap();
-    let mut sim = common::fixed(&scene);
-    let mut deaths = 0;
-    for _ in 0..900 {
-        sim.advance().unwrap();
-        deaths += sim.counts().deaths;
-        assert_eq!(sim.loose_particles(), 0, "a storm cluster was dissolved");
+    for model in [MotionModel::Linear, MotionModel::Rigid] {
+        let scene = storm(&StormConfig {
+            max_cluster: 32,
+            model,
+            ..StormConfig::default()
+        })
+        .unwrap();
+        let mut sim = common::fixed(&scene);
+        let (most, deaths) = most_loose(&mut sim, 900);
+        assert!(deaths > 1_000, "the storm's floor was never reached");
+        let n = sim.particles();
+        match model {
+            MotionModel::Linear => {
+                assert!(
+                    most > 0,
+                    "no storm cluster was dissolved into a floor group"
+                );
+                assert_eq!(
+                    sim.loose_particles(),
+                    sim.floor_grouped(),
+                    "the floor groups' members left them"
+                );
+                assert!(
+                    most * 4 < n,
+                    "{most} in floor groups at most, of {n}: they do not finish their fall"
+                );
+            }
+            MotionModel::Rigid => assert_eq!(most, 0, "a rigid storm cluster was dissolved"),
+        }
     }
-    assert!(deaths > 1_000, "the storm's floor was never reached");
 }

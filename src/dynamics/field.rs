@@ -429,6 +429,19 @@ impl<T: Real> Kernel<T> {
         dt: T,
     ) {
         let w = self.turbulent_air::<false>(tk, p).w;
+        self.drag_toward_lanes(&w, p, v, dt);
+    }
+
+    /// The drag step toward the air's velocities `w` ([`Kernel::drag_step_toward`]) of
+    /// [`LANES`] bodies at once, as whole-lane operations.
+    #[inline(always)]
+    pub fn drag_toward_lanes(
+        &self,
+        w: &[Lane<T>; 3],
+        p: &mut [Lane<T>; 3],
+        v: &mut [Lane<T>; 3],
+        dt: T,
+    ) {
         let u: [Lane<T>; 3] = by_axis!(|a| v[a] - w[a]);
         let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
         let kdt = self.k * dt;

@@ -13,7 +13,7 @@ use crate::error::{Result, SlodError};
 use crate::roi::Region;
 use crate::scene::Scene;
 use crate::store::{ParticleBatch, ParticleId, ParticleInit};
-use crate::system::loose::LooseParticles;
+use crate::system::loose::{LooseAt, LooseParticles};
 use crate::system::timings::ms;
 use crate::system::{
     check_dt32, check_region, ParticleStates, Particles, Simulation, StepCounts, StepTimings,
@@ -78,7 +78,7 @@ impl BaselineSim {
         Ok(())
     }
 
-    fn index_of(&self, id: ParticleId) -> Result<usize> {
+    fn index_of(&self, id: ParticleId) -> Result<LooseAt> {
         self.particles
             .index_of(id.raw())
             .ok_or(SlodError::NoSuchParticle(id))

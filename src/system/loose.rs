@@ -13,6 +13,10 @@
 //! chunks, on the pool or the calling thread as measured ([`HandOff`]), colliders and deaths
 //! tested in the same chunk while it is in cache;
 //! deaths are then removed by swap from the top, so a step moves only the dead.
+//!
+//! Beside the flat array, the survivors of linear clusters that reached the floor under a
+//! turbulent wind live in floor groups, stepped through their cluster's wind expansion
+//! ([`crate::system::floor_groups`]); every accessor here sees both.
 
 use crate::cluster::MemberState;
 use crate::collider::Collider;
@@ -22,7 +26,17 @@ use crate::dynamics::{
 };
 use crate::roi::Aabb;
 use crate::store::{ParticleBatch, ParticleStore};
+use crate::system::floor_groups::{FloorGroups, WindExpansion};
 use glam::Vec3;
+
+/// Where a loose particle is: its index in the flat array, or its slot among the floor groups.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum LooseAt {
+    /// Index in the flat array.
+    Flat(usize),
+    /// Slot in the floor groups' store.
+    Grouped(usize),
+}
 
 /// A flat array of particles with absolute states.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
@@ -35,17 +49,43 @@ pub struct LooseParticles {
     /// Whether [`LooseParticles::advance`] runs on the pool, measured.
     #[serde(skip)]
     hand_off: HandOff,
+    /// Survivors of linear clusters that reached the floor under a turbulent wind.
+    #[serde(default)]
+    groups: FloorGroups,
 }
 
 impl LooseParticles {
-    /// Particles held.
+    /// Particles held (the flat array's and the floor groups').
     pub fn len(&self) -> usize {
-        self.store.len()
+        self.store.len() + self.groups.len()
     }
 
     /// True when none is held.
     pub fn is_empty(&self) -> bool {
-        self.store.is_empty()
+        self.store.is_empty() && self.groups.is_empty()
+    }
+
+    /// Particles in the flat array (indices `0..flat_len()`).
+    pub(crate) fn flat_len(&self) -> usize {
+        self.store.len()
+    }
+
+    /// The floor groups.
+    pub fn floor_groups(&self) -> &FloorGroups {
+        &self.groups
+    }
+
+    /// Makes the particles `keep` of a dissolved cluster's block a floor group stepped through
+    /// `wind`, its cluster's wind expansion (see [`LooseParticles::extend_kept`] for the
+    /// arguments).
+    pub(crate) fn add_floor_group(
+        &mut self,
+        states: &[Vec<f32>; 6],
+        columns: (&[f32], &[f32], &[u64]),
+        keep: &[u32],
+        wind: Option<WindExpansion>,
+    ) {
+        self.groups.add(states, columns, keep, wind);
     }
 
     /// Appends a batch with ids handed out by this array's store (the baseline's use).
@@ -125,9 +165,17 @@ impl LooseParticles {
         }
     }
 
-    /// Particle `i` as a member state (its absolute state in `f64`).
-    pub(crate) fn member(&self, i: usize) -> MemberState {
-        let s = &self.store;
+    /// The store and index of the particle at `at`.
+    fn slot(&self, at: LooseAt) -> (&ParticleStore, usize) {
+        match at {
+            LooseAt::Flat(i) => (&self.store, i),
+            LooseAt::Grouped(s) => (self.groups.store(), s),
+        }
+    }
+
+    /// The particle at `at` as a member state (its absolute state in `f64`).
+    pub(crate) fn member(&self, at: LooseAt) -> MemberState {
+        let (s, i) = self.slot(at);
         MemberState {
             id: s.id[i],
             pos: [s.pos[0][i], s.pos[1][i], s.pos[2][i]].map(f64::from),
@@ -137,43 +185,80 @@ impl LooseParticles {
         }
     }
 
-    /// Removes particle `i` (the last one takes its index) and returns it. Not between an
-    /// `advance` and its `remove_dead` (the dead's indices would move).
-    pub(crate) fn take(&mut self, i: usize) -> MemberState {
+    /// Every particle as a member state: the flat array's, then the floor groups'.
+    pub(crate) fn members(&self) -> impl Iterator<Item = MemberState> + '_ {
+        self.places().map(|at| self.member(at))
+    }
+
+    /// Every particle's place: the flat array's, then the floor groups' (the order of
+    /// [`LooseParticles::append_axes`]).
+    pub(crate) fn places(&self) -> impl Iterator<Item = LooseAt> + '_ {
+        (0..self.store.len())
+            .map(LooseAt::Flat)
+            .chain(self.groups.live_slots().map(LooseAt::Grouped))
+    }
+
+    /// Every particle's id, mass and six state numbers (position xyz, velocity xyz), in the
+    /// order of [`LooseParticles::places`].
+    pub(crate) fn rows(&self) -> impl Iterator<Item = (u64, f32, [f32; 6])> + '_ {
+        self.places().map(|at| {
+            let (s, i) = self.slot(at);
+            (s.id[i], s.mass[i], s.six(i))
+        })
+    }
+
+    /// Removes the particle at `at` (in the flat array the last one takes its index, in a
+    /// floor group its group's last) and returns it. Not between an `advance` and its
+    /// `remove_dead` (the dead's indices would move).
+    pub(crate) fn take(&mut self, at: LooseAt) -> MemberState {
         debug_assert!(
             self.dead.is_empty(),
             "a removal between advance and remove_dead"
         );
-        let m = self.member(i);
-        self.store.swap_remove_all(&[i as u32]);
+        let m = self.member(at);
+        match at {
+            LooseAt::Flat(i) => self.store.swap_remove_all(&[i as u32]),
+            LooseAt::Grouped(s) => self.groups.remove(s),
+        }
         m
     }
 
-    /// The index of the particle with id `raw`, if it is here (a linear scan: by-id calls are
+    /// Where the particle with id `raw` is, if it is here (a linear scan: by-id calls are
     /// rare, and an index would have to follow every swap).
-    pub(crate) fn index_of(&self, raw: u64) -> Option<usize> {
-        self.store.id.iter().position(|&i| i == raw)
+    pub(crate) fn index_of(&self, raw: u64) -> Option<LooseAt> {
+        self.store
+            .id
+            .iter()
+            .position(|&i| i == raw)
+            .map(LooseAt::Flat)
+            .or_else(|| self.groups.slot_of(raw).map(LooseAt::Grouped))
     }
 
-    /// Particle `i`'s position and velocity.
-    pub(crate) fn state(&self, i: usize) -> (Vec3, Vec3) {
-        let s = &self.store;
+    /// The position and velocity of the particle at `at`.
+    pub(crate) fn state(&self, at: LooseAt) -> (Vec3, Vec3) {
+        let (s, i) = self.slot(at);
         (
             Vec3::new(s.pos[0][i], s.pos[1][i], s.pos[2][i]),
             Vec3::new(s.vel[0][i], s.vel[1][i], s.vel[2][i]),
         )
     }
 
-    /// Sets particle `i`'s position and velocity.
-    pub(crate) fn set_state(&mut self, i: usize, pos: Vec3, vel: Vec3) {
-        let s = &mut self.store;
-        for a in 0..3 {
-            s.pos[a][i] = pos[a];
-            s.vel[a][i] = vel[a];
+    /// Sets the position and velocity of the particle at `at`.
+    pub(crate) fn set_state(&mut self, at: LooseAt, pos: Vec3, vel: Vec3) {
+        match at {
+            LooseAt::Flat(i) => {
+                let s = &mut self.store;
+                for a in 0..3 {
+                    s.pos[a][i] = pos[a];
+                    s.vel[a][i] = vel[a];
+                }
+            }
+            LooseAt::Grouped(s) => self.groups.set_state(s, pos.into(), vel.into()),
         }
     }
 
-    /// Positions (`vel` false) or velocities, appended to `out` per axis.
+    /// Positions (`vel` false) or velocities, appended to `out` per axis (the flat array's,
+    /// then the floor groups').
     pub(crate) fn append_axes(&self, vel: bool, out: &mut [Vec<f32>; 3]) {
         let src = if vel {
             &self.store.vel
@@ -183,6 +268,7 @@ impl LooseParticles {
         for (o, p) in out.iter_mut().zip(src) {
             o.extend_from_slice(p);
         }
+        self.groups.append_axes(vel, out);
     }
 
     /// One step of `dt` under `forces`, then `colliders`; records as dead every particle whose
@@ -197,8 +283,26 @@ impl LooseParticles {
         dt: f32,
     ) -> usize {
         // The step starts at `t − dt` (a turbulent wind moves with time).
-        let kernel = forces.kernel_at::<f32>(f64::from(t) - f64::from(dt));
+        let start = f64::from(t) - f64::from(dt);
+        let kernel = forces.kernel_at::<f32>(start);
         let shape = forces.shape();
+        // Each collider's box first, as the clusters' test does (closed: it holds the shape):
+        // a compare instead of the shape's distance for the particles clear of it. A
+        // half-space's box reaches 10 km along the plane (`Collider::bounds`): beyond it a
+        // loose particle is not tested, as a cluster is not.
+        let boxes: Vec<Aabb> = colliders.iter().map(Collider::bounds).collect();
+        // The floor groups' winds first: a member that leaves its group joins the flat array
+        // before its pass.
+        if let (Some(tk), false) = (kernel.turbulence.as_ref(), self.groups.is_empty()) {
+            let finest = forces
+                .turbulence
+                .map_or(f32::INFINITY, |t| t.finest_length());
+            let every = forces.jacobian_every(dt);
+            self.groups
+                .refresh(&kernel, tk, (every, finest), start, &mut self.store);
+        }
+        self.groups
+            .step(&kernel, colliders, &boxes, floor, (start, t), dt);
         let s = &mut self.store;
         let [px, py, pz] = &mut s.pos;
         let [vx, vy, vz] = &mut s.vel;
@@ -211,11 +315,6 @@ impl LooseParticles {
             (CHUNK, PAR_MIN)
         };
         let n = py.len();
-        // Each collider's box first, as the clusters' test does (closed: it holds the shape):
-        // a compare instead of the shape's distance for the particles clear of it. A
-        // half-space's box reaches 10 km along the plane (`Collider::bounds`): beyond it a
-        // loose particle is not tested, as a cluster is not.
-        let boxes: Vec<Aabb> = colliders.iter().map(Collider::bounds).collect();
         let dead = self.hand_off.run(n, par_min, |parallel| {
             par_chunks6_above(
                 [px, py, pz, vx, vy, vz],
@@ -223,18 +322,7 @@ impl LooseParticles {
                 if parallel { 0 } else { usize::MAX },
                 |start, [px, py, pz, vx, vy, vz]| {
                     kernel.advance_all(shape, [px, &mut *py, pz, vx, vy, vz], dt);
-                    // Colliders (none in most scenes): each particle of the chunk against each.
-                    for (k, b) in colliders.iter().zip(&boxes) {
-                        for i in 0..py.len() {
-                            let p = Vec3::new(px[i], py[i], pz[i]);
-                            let near = p.cmpge(b.min).all() && p.cmple(b.max).all();
-                            if near && k.distance(p) < 0.0 {
-                                let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
-                                (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
-                                (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
-                            }
-                        }
-                    }
+                    resolve_colliders(colliders, &boxes, [px, &mut *py, pz, vx, vy, vz]);
                     // The chunk is still in L1: find its dead now.
                     let d = &death[start..start + py.len()];
                     crate::dynamics::vectorised(
@@ -248,7 +336,7 @@ impl LooseParticles {
         for d in dead {
             self.dead.extend(d);
         }
-        self.dead.len()
+        self.dead.len() + self.groups.dead_count()
     }
 
     /// Removes the particles the last [`LooseParticles::advance`] found dead, pushing their ids
@@ -260,9 +348,32 @@ impl LooseParticles {
             ids.extend(self.dead.iter().rev().map(|&i| self.store.id[i as usize]));
         }
         self.store.swap_remove_all(&self.dead);
-        let n = self.dead.len();
+        let n = self.dead.len() + self.groups.dead_count();
         self.dead.clear();
+        let grouped = self.groups.take_dead();
+        match ids {
+            Some(ids) => ids.extend(grouped),
+            None => drop(grouped),
+        }
         n
+    }
+}
+
+/// Resolves every particle of the six columns (position xyz, velocity xyz) inside one of
+/// `colliders` (none in most scenes), each collider's box `boxes` tested first.
+#[inline]
+pub(crate) fn resolve_colliders(colliders: &[Collider], boxes: &[Aabb], s: [&mut [f32]; 6]) {
+    let [px, py, pz, vx, vy, vz] = s;
+    for (k, b) in colliders.iter().zip(boxes) {
+        for i in 0..py.len() {
+            let p = Vec3::new(px[i], py[i], pz[i]);
+            let near = p.cmpge(b.min).all() && p.cmple(b.max).all();
+            if near && k.distance(p) < 0.0 {
+                let (q, w) = k.resolve(p, Vec3::new(vx[i], vy[i], vz[i]));
+                (px[i], py[i], pz[i]) = (q.x, q.y, q.z);
+                (vx[i], vy[i], vz[i]) = (w.x, w.y, w.z);
+            }
+        }
     }
 }
 
@@ -282,10 +393,25 @@ impl LooseParticles {
 /// line 11.7 % of a no-SLOD large-fountain run's samples, ~1.5 % as a zip).
 #[inline(always)]
 fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    dead_into(y, death, floor, t, first, &mut out);
+    out
+}
+
+/// [`dead_in`] appending to `out` (a floor group's test, [`crate::system::floor_groups`],
+/// reuses one buffer).
+#[inline(always)]
+pub(crate) fn dead_into(
+    y: &[f32],
+    death: &[f32],
+    floor: f32,
+    t: f32,
+    first: u32,
+    out: &mut Vec<u32>,
+) {
     const GROUP: usize = 8;
     let n = y.len().min(death.len());
     let (y, death) = (&y[..n], &death[..n]);
-    let mut out = Vec::new();
     let mut k = 0;
     while k + GROUP <= n {
         let mut dead = [0u32; GROUP];
@@ -309,7 +435,6 @@ fn dead_in(y: &[f32], death: &[f32], floor: f32, t: f32, first: u32) -> Vec<u32>
             .filter(|&i| is_dead(y[i], death[i], floor, t))
             .map(|i| first + i as u32),
     );
-    out
 }
 
 /// The kill rule of a particle at height `y` with death time `death`, at time `t`: below the
@@ -363,7 +488,7 @@ mod tests {
         assert_eq!(l.len(), 1 + keep.len());
         assert_eq!(l.store.id, [99, 1000, 1002, 1003, 1006]);
         for (i, &k) in keep.iter().enumerate() {
-            let (p, v) = l.state(1 + i);
+            let (p, v) = l.state(LooseAt::Flat(1 + i));
             let k = k as usize;
             assert_eq!(p.to_array(), [0, 1, 2].map(|j| states[j][k]));
             assert_eq!(v.to_array(), [3, 4, 5].map(|j| states[j][k]));

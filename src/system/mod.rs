@@ -20,6 +20,7 @@ pub mod events;
 pub mod extract;
 pub mod field;
 pub mod field_baseline;
+pub mod floor_groups;
 pub mod loose;
 pub mod nbody;
 pub mod nbody_baseline;

@@ -24,12 +24,21 @@
 //! | large fountain, rigid, 32 | 1.119 | 1.121 (rigid clusters die whole in a step or two) |
 //! | large storm, linear, 64 | 2.91–3.22 | 3.71–4.42 |
 //!
-//! So the rule is by the forces, not measured at run time (a run with `auto` off must repeat
-//! bit for bit): a turbulent wind keeps clusters whole at the floor, and any other field
-//! dissolves them. The decision is by cluster and step, so either way no particle is lost or
+//! So the storm's clusters stayed whole at the floor, until the survivors of a linear cluster
+//! could keep its wind expansion instead of the full noise: a floor group
+//! ([`crate::system::floor_groups`]) steps them one by one at ~6 ns a member (the expansion
+//! and the drag, a death test and the group's share of its wind's refresh), against the
+//! visits' ~400 ns a cluster-step. Rigid clusters have no expansion to keep (they step with the
+//! particles' kernel) and die whole in a step or two, so they stay whole.
+//!
+//! The rule is by the forces and the model, not measured at run time (a run with `auto` off
+//! must repeat bit for bit): under the linear model every field dissolves clusters at the
+//! floor (a turbulent one into floor groups), and under the rigid model every field but a
+//! turbulent one. The decision is by cluster and step, so either way no particle is lost or
 //! counted twice (`tests/` check the bookkeeping every step).
 
 use super::*;
+use crate::system::floor_groups::WindExpansion;
 
 /// A loose particle whose floor test would fall due within this many seconds
 /// ([`crate::dynamics::descent::Descent::safe_time`], a lower bound on its time to the floor
@@ -43,9 +52,26 @@ const _: () = assert!(FLOOR_HORIZON_S <= crate::dynamics::descent::MAX_WAIT);
 
 impl SlodSim {
     /// Are clusters that reach the floor dissolved (see the module docs)? Yes unless the wind
-    /// is turbulent.
+    /// is turbulent and the clusters rigid: under the linear model a turbulent wind's
+    /// survivors keep their cluster's wind expansion in a floor group
+    /// ([`crate::system::floor_groups`]).
     pub(super) fn dissolves_at_floor(&self) -> bool {
-        self.forces.turbulence.is_none()
+        self.forces.turbulence.is_none() || self.clusters.shape == PhiShape::DragTurbulent
+    }
+
+    /// The wind expansion cluster `c` moved its members by (its centre's, as last evaluated),
+    /// if it has a current one.
+    fn wind_expansion(&self, c: u32) -> Option<WindExpansion> {
+        use crate::motion::LANES;
+        let (c, l) = (c as usize / LANES, c as usize % LANES);
+        let b = self.clusters.phi.wind_jacobian.get(c).filter(|b| b.fresh)?;
+        Some(WindExpansion {
+            at: [0, 1, 2].map(|a| b.at[a][l]),
+            time: b.time,
+            wind: [0, 1, 2].map(|a| b.wind[a][l]),
+            jac: std::array::from_fn(|e| b.w[e][l]),
+            rate: [0, 1, 2].map(|a| b.rate[a][l]),
+        })
     }
 
     /// Dissolves cluster `c`, which reached the floor: every member's state from the cluster's
@@ -60,6 +86,12 @@ impl SlodSim {
         mut dead: Option<&mut Vec<u64>>,
     ) -> usize {
         use crate::system::extract::apply_rows;
+        let turbulent = self.clusters.shape == PhiShape::DragTurbulent;
+        let wind = if turbulent {
+            self.wind_expansion(c)
+        } else {
+            None
+        };
         let cl = &self.clusters;
         let r = cl.members(c);
         let n = r.len();
@@ -95,7 +127,12 @@ impl SlodSim {
             }
         }
         let mass = &self.store.mass[r.clone()];
-        self.loose.extend_kept(st, mass, death, id, keep);
+        if turbulent {
+            self.loose
+                .add_floor_group(st, (mass, death, id), keep, wind);
+        } else {
+            self.loose.extend_kept(st, mass, death, id, keep);
+        }
         self.tree.detach(&mut self.clusters, c);
         self.clusters.empty_and_release(&mut self.store, c);
         deaths

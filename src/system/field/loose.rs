@@ -6,6 +6,7 @@
 use super::floor::FLOOR_HORIZON_S;
 use super::*;
 use crate::dynamics::descent::Descent;
+use crate::system::loose::LooseAt;
 
 impl SlodSim {
     /// Turns `auto` mode ([`crate::system::auto`]) on (from its warm-up) or off. Off, the ROIs
@@ -34,6 +35,12 @@ impl SlodSim {
     /// Particles held loose now.
     pub fn loose_particles(&self) -> usize {
         self.loose.len()
+    }
+
+    /// Of the loose particles, those in floor groups: survivors of linear clusters that
+    /// reached the floor in a turbulent wind ([`crate::system::floor_groups`]).
+    pub fn floor_grouped(&self) -> usize {
+        self.loose.floor_groups().len()
     }
 
     /// Puts particle `m` where the master node sends it: loose if its ROI is loose, else into
@@ -118,7 +125,8 @@ impl SlodSim {
             self.rehome_cycle = Some(0);
         }
         let descent = Descent::of(&self.forces);
-        let n = self.loose.len();
+        // The flat array only: the floor groups' members are floor survivors.
+        let n = self.loose.flat_len();
         let (from, to) = (n * part / parts, n * (part + 1) / parts);
         let mut moved = 0;
         // Highest index first: the particle a removal swaps in comes from above the range's
@@ -127,7 +135,7 @@ impl SlodSim {
             if moved == REHOME_MAX {
                 break;
             }
-            let (p, v) = self.loose.state(i);
+            let (p, v) = self.loose.state(LooseAt::Flat(i));
             if let Some(floor) = self.floor {
                 if descent.safe_time(f64::from(p.y - floor), f64::from(v.y)) < FLOOR_HORIZON_S {
                     continue;
@@ -135,7 +143,7 @@ impl SlodSim {
             }
             let r = self.tree.master_find(p, self.loose.store.mass[i]) as usize;
             if !self.loose_rois[r] {
-                let m = self.loose.take(i);
+                let m = self.loose.take(LooseAt::Flat(i));
                 self.tree
                     .insert_particle(&mut self.clusters, &mut self.store, &m);
                 moved += 1;
@@ -209,8 +217,7 @@ impl SlodSim {
         self.loose
             .advance(&self.forces, &self.colliders, floor, t, self.dt);
         if let Some(e) = self.eager.as_mut() {
-            for i in 0..self.loose.len() {
-                let m = self.loose.member(i);
+            for m in self.loose.members() {
                 e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
             }
         }

@@ -253,16 +253,15 @@ impl SlodSim {
             }
         });
         // Loose particles: one identity frame at the origin, their offsets their states.
-        let l = &self.loose.store;
-        if !l.is_empty() {
+        if !self.loose.is_empty() {
             let k = out.frames.len() as u32;
             let mut f = [0.0f32; 21];
             for r in 0..3 {
                 f[3 + 6 * r + r] = 1.0;
             }
             out.frames.push(f);
-            for i in 0..l.len() {
-                out.offsets.push(l.six(i));
+            for (_, _, six) in self.loose.rows() {
+                out.offsets.push(six);
                 out.cluster.push(k);
             }
         }
@@ -490,8 +489,7 @@ impl SlodSim {
                 e.insert(self.store.id[s], [p, v].concat().try_into().expect("six"));
             }
         }
-        for i in 0..self.loose.len() {
-            let m = self.loose.member(i);
+        for m in self.loose.members() {
             e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));
         }
         self.eager = Some(e);
@@ -523,7 +521,7 @@ impl SlodSim {
             &self.store,
             &self.clusters,
             &self.tree,
-            &self.loose.store.id,
+            &self.loose.rows().map(|(id, _, _)| id).collect::<Vec<_>>(),
         )
     }
 }

@@ -105,11 +105,12 @@ impl Simulation for SlodSim {
     fn snapshot(&self, out: &mut Particles) {
         self.extract(false, &mut out.pos);
         snapshot_data(&self.store, &self.clusters, &self.buffers, out);
-        let l = &self.loose.store;
-        out.mass.extend_from_slice(&l.mass);
-        out.id.extend(l.id.iter().map(|&i| ParticleId::from_raw(i)));
+        for (id, mass, _) in self.loose.rows() {
+            out.mass.push(mass);
+            out.id.push(ParticleId::from_raw(id));
+        }
         out.owner
-            .extend(std::iter::repeat_n(crate::store::NONE, l.len()));
+            .extend(std::iter::repeat_n(crate::store::NONE, self.loose.len()));
     }
 
     fn states(&self, out: &mut ParticleStates) {
@@ -124,8 +125,7 @@ impl Simulation for SlodSim {
                 }
             }
         });
-        for i in 0..self.loose.len() {
-            let m = self.loose.member(i);
+        for m in self.loose.members() {
             out.push((m.pos, m.vel), f64::from(m.mass));
         }
     }
