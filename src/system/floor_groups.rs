@@ -41,11 +41,6 @@ use crate::roi::Aabb;
 use crate::store::ParticleStore;
 use crate::system::loose::{dead_into, resolve_colliders};
 
-/// How many groups ahead [`FloorGroups::step`] asks for a group's slots: the groups are
-/// adjacent in the store, but each is a line or two of seven columns, which the hardware's
-/// prefetcher did not follow (a group's step cost ~120 ns for ~17 members without it).
-const GROUPS_AHEAD: usize = 4;
-
 /// The turbulent wind about a point as last evaluated there: `w(x, t) ≈ wind + jac·(x − at) +
 /// rate·(t − time)`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -260,7 +255,7 @@ impl FloorGroups {
             t,
             dt,
         };
-        let hits = run.pass(&mut self.groups, s);
+        let hits = run.pass(&self.groups, s);
         // Top down within a group, so the member that fills a hole has been tested already.
         for &(g, k) in hits.iter().rev() {
             let gr = &mut self.groups[g as usize];
@@ -387,15 +382,10 @@ impl Run<'_> {
     /// group. On the calling thread: split in two halves on the pool (at a group's first
     /// slot), the pass took 270–320 µs against 180–210 (storm large, linear k = 32, ~2,000
     /// groups of ~17 members).
-    fn pass(&self, groups: &mut [Group], s: &mut ParticleStore) -> Vec<(u32, u32)> {
+    fn pass(&self, groups: &[Group], s: &mut ParticleStore) -> Vec<(u32, u32)> {
         let mut hits = Vec::new();
         let mut hit = Vec::new();
-        for g in 0..groups.len() {
-            if let Some(ahead) = groups.get(g + GROUPS_AHEAD) {
-                let n = (ahead.len as usize).next_multiple_of(LANES);
-                s.prefetch_block(ahead.start as usize, n);
-            }
-            let gr = &groups[g];
+        for (g, gr) in groups.iter().enumerate() {
             let Some(e) = gr.wind else {
                 debug_assert!(gr.len == 0, "a group stepped before its wind was evaluated");
                 continue;
@@ -425,7 +415,9 @@ impl Run<'_> {
             );
             // The removals wait for the end of the pass: the ids and masses are read only by
             // them, so their lines are asked for now (the removals in the loop, each a miss on
-            // those columns, were ~40 % of the groups' step outside the kernel).
+            // those columns, were ~40 % of the groups' step outside the kernel). The groups'
+            // own columns are not asked for ahead: that made the pass slower (in-process timers,
+            // storm large linear k = 32: pass and removals 230-237 us with it, 206-222 without).
             if let (Some(&k), Some(&j)) = (hit.first(), hit.last()) {
                 prefetch(&s.id[start + k as usize], 1 + (j - k) as usize / 8);
                 prefetch(&s.mass[start + len - 1], 1);
