@@ -81,8 +81,8 @@ struct Group {
     cap: u32,
     /// `None` until the next step evaluates it (its cluster's was stale).
     wind: Option<WindExpansion>,
-    /// Its refresh falls on the steps `s` with `(s + phase) % every == 0`.
-    phase: u32,
+    /// The step ([`FloorGroups::refresh`]'s count) from which its next refresh is due.
+    due: u64,
 }
 
 /// The floor groups of one engine (see the module docs).
@@ -94,7 +94,7 @@ pub struct FloorGroups {
     groups: Vec<Group>,
     /// Steps taken (the refresh's stagger).
     steps: u64,
-    /// Groups made (each one's phase).
+    /// Groups made (the first refreshes' stagger).
     made: u32,
     /// Ids of the members the last [`FloorGroups::step`] found dead and removed.
     #[serde(skip)]
@@ -152,7 +152,14 @@ impl FloorGroups {
             len: n as u32,
             cap: cap as u32,
             wind,
-            phase: self.made,
+            // Refreshed from one to eight steps on, by the order groups are made, so that no
+            // step refreshes a burst of them; a stale wind at once.
+            due: self.steps
+                + if wind.is_some() {
+                    1 + u64::from(self.made % 8)
+                } else {
+                    0
+                },
         });
         self.made = self.made.wrapping_add(1);
     }
@@ -175,13 +182,18 @@ impl FloorGroups {
         let s = &mut self.store;
         let mut due: Vec<(usize, [f32; 3])> = Vec::new();
         for (g, gr) in self.groups.iter_mut().enumerate() {
-            if gr.wind.is_some() && !(step + u64::from(gr.phase)).is_multiple_of(every) {
+            // A compare a group, not a division: ~2,000 groups a step.
+            if gr.due > step {
                 continue;
             }
-            let mut c = centroid(s, gr);
+            gr.due = step + every;
+            let (mut c, far) = vectorised(
+                #[inline(always)]
+                || spread(s, gr),
+            );
             // The members out of the expansion's reach leave for the full noise.
             let n = gr.len;
-            let mut k = gr.len as usize;
+            let mut k = if far > limit2 { gr.len as usize } else { 0 };
             while k > 0 {
                 k -= 1;
                 let i = gr.start as usize + k;
@@ -195,7 +207,10 @@ impl FloorGroups {
                 }
             }
             if gr.len < n {
-                c = centroid(s, gr);
+                c = vectorised(
+                    #[inline(always)]
+                    || spread(s, gr).0,
+                );
             }
             if gr.len > 0 {
                 due.push((g, c));
@@ -429,11 +444,38 @@ impl Run<'_> {
     }
 }
 
-/// The centroid of a group's live members.
-fn centroid(s: &ParticleStore, g: &Group) -> [f32; 3] {
-    let r = g.start as usize..(g.start + g.len) as usize;
-    let n = g.len.max(1) as f32;
-    [0, 1, 2].map(|a| s.pos[a][r.clone()].iter().sum::<f32>() / n)
+/// The centroid of a group's live members and the largest squared distance of one from it:
+/// whole lane vectors over its slots, the unused ones masked out (a group's refresh is its
+/// noise call's share, ~100 ns, and this; member by member, with the far members' test, this
+/// was about as much again).
+#[inline(always)]
+fn spread(s: &ParticleStore, g: &Group) -> ([f32; 3], f32) {
+    let (start, n) = (g.start as usize, g.len as usize);
+    let r = start..start + n.next_multiple_of(LANES);
+    let cols = [0, 1, 2].map(|a| &s.pos[a][r.clone()]);
+    let live = |k: usize| -> [bool; LANES] { std::array::from_fn(|l| k + l < n) };
+    let mut sum = [[0.0f32; LANES]; 3];
+    for k in (0..r.len()).step_by(LANES) {
+        let m = live(k);
+        for (a, col) in cols.iter().enumerate() {
+            for l in 0..LANES {
+                sum[a][l] += if m[l] { col[k + l] } else { 0.0 };
+            }
+        }
+    }
+    let inv = 1.0 / n.max(1) as f32;
+    let c = sum.map(|lanes| lanes.iter().sum::<f32>() * inv);
+    let mut far = [0.0f32; LANES];
+    for k in (0..r.len()).step_by(LANES) {
+        let m = live(k);
+        for l in 0..LANES {
+            let d2 = (cols[0][k + l] - c[0]).powi(2)
+                + (cols[1][k + l] - c[1]).powi(2)
+                + (cols[2][k + l] - c[2]).powi(2);
+            far[l] = far[l].max(if m[l] { d2 } else { 0.0 });
+        }
+    }
+    (c, far.iter().fold(0.0f32, |a, &b| a.max(b)))
 }
 
 /// One drag step of each member toward the affine wind `c + jac·x` (the kernel's own step,
