@@ -23,12 +23,13 @@
 //! | large fountain, linear, 64 | 1.46–1.49 | 1.18–1.22 |
 //! | large fountain, rigid, 32 | 1.119 | 1.121 (rigid clusters die whole in a step or two) |
 //! | large storm, linear, 64 | 2.91–3.22 | 3.71–4.42 |
+//! | large storm, linear, 32 / 64, into floor groups (2026-12-18, `slod run`, mean step of the last 180, alternated) | 3.39–4.20 / 2.57–2.78 | 3.10–3.18 / 2.07–2.38 |
 //!
 //! So the storm's clusters stayed whole at the floor, until the survivors of a linear cluster
 //! could keep its wind expansion instead of the full noise: a floor group
-//! ([`crate::system::floor_groups`]) steps them one by one at ~6 ns a member (the expansion
-//! and the drag, a death test and the group's share of its wind's refresh), against the
-//! visits' ~400 ns a cluster-step. Rigid clusters have no expansion to keep (they step with the
+//! ([`crate::system::floor_groups`]) steps them one by one at ~5 ns a member (the expansion
+//! and the drag, and a death test) plus the group's share of its wind's refresh, against the
+//! visits' ~400 ns a cluster-step (last row). Rigid clusters have no expansion to keep (they step with the
 //! particles' kernel) and die whole in a step or two, so they stay whole.
 //!
 //! The rule is by the forces and the model, not measured at run time (a run with `auto` off
