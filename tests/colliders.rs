@@ -204,3 +204,55 @@ fn slod_run_cones_reports_no_penetration() {
     // The streams reached the cones within the 4 s.
     assert!(frames.last().unwrap()["particles"].as_u64() > Some(1_000));
 }
+
+/// In the storm's turbulent wind, linear clusters that reach the floor become floor groups
+/// (`src/system/floor_groups.rs`), whose members are resolved against colliders one by one
+/// like any loose particle: with solids standing on the floor no particle is ever inside one,
+/// and none is lost.
+#[test]
+fn floor_groups_never_enter_a_collider() {
+    use slod::scene::storm::{storm, StormConfig};
+    let mut scene = storm(&StormConfig {
+        max_cluster: 32,
+        ..StormConfig::default()
+    })
+    .unwrap();
+    // Three spheres half sunk in the floor and a cone, under the snowfall.
+    scene.colliders = [-30.0f32, 0.0, 30.0]
+        .iter()
+        .map(|&x| {
+            let shape = Shape::Sphere {
+                centre: Vec3::new(x, 0.0, 0.0),
+                radius: 2.5,
+            };
+            Collider::new(shape, 0.2, 0.5).unwrap()
+        })
+        .chain(std::iter::once(
+            Collider::new(
+                Shape::Cone {
+                    apex: Vec3::new(15.0, 3.0, 2.0),
+                    axis: Vec3::NEG_Y,
+                    half_angle: 0.7,
+                    height: 3.0,
+                },
+                0.2,
+                0.5,
+            )
+            .unwrap(),
+        ))
+        .collect();
+    let mut sim = common::fixed(&scene);
+    let mut pos = [Vec::new(), Vec::new(), Vec::new()];
+    let (mut grouped, mut hits) = (0, 0);
+    for step in 0..900 {
+        sim.advance().unwrap();
+        grouped = grouped.max(sim.floor_grouped());
+        hits += sim.collisions();
+        sim.positions_axes(&mut pos);
+        assert_eq!(penetrations(&scene.colliders, &pos), 0, "step {step}");
+        assert_eq!(pos[0].len(), sim.particles());
+    }
+    sim.check_invariants().unwrap();
+    assert!(grouped > 0, "no floor group formed");
+    assert!(hits > 0, "the snow never reached a collider");
+}
