@@ -396,7 +396,7 @@ impl Emitter {
         match curve {
             None => crate::dynamics::vectorised(
                 #[inline(always)]
-                move || draw.fill(out, |_, _| p0),
+                move || draw.fill(out, Births::At(p0)),
             ),
             Some((vol, axes, bits, piece)) => {
                 // The curve's cells first, level by level over all the births (the bit loop
@@ -415,23 +415,35 @@ impl Emitter {
                 );
                 let h = vol.half_extent.to_array();
                 let scale = bits.map(|b| (1u64 << b) as f32);
-                let [cx, cy, cz] = &cells;
+                // The cells' centres first, a pass an axis, then the particles from them: read
+                // through a closure inside `fill`, the cells' columns kept their bounds checks
+                // and the whole particle loop scalar (39 ns a birth on the large storm's
+                // emitter, against 6-8 for a point emitter's).
+                let mut base = [vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]];
                 crate::dynamics::vectorised(
                     #[inline(always)]
                     move || {
-                        draw.fill(out, |i, _| {
-                            let c = [cx[i], cy[i], cz[i]];
-                            // The cell's centre, relative to the volume's centre.
-                            let at: [f32; 3] = std::array::from_fn(|a| {
-                                h[a] * (2.0 * (c[a] as f32 + 0.5) / scale[a] - 1.0)
-                            });
-                            p0 + Vec3::from_array(at)
-                        })
+                        for (a, b) in base.iter_mut().enumerate() {
+                            let (o, h, scale) = (p0[a], h[a], scale[a]);
+                            for (b, &c) in b.iter_mut().zip(&cells[a]) {
+                                // The cell's centre, relative to the volume's centre.
+                                *b = o + h * (2.0 * (c as f32 + 0.5) / scale - 1.0);
+                            }
+                        }
+                        draw.fill(out, Births::Each(&base))
                     },
                 );
             }
         }
     }
+}
+
+/// Where an emission's particles are born ([`Draw::fill`]): all at one point, or each at its
+/// own (per axis, one entry a particle).
+#[derive(Clone, Copy)]
+enum Births<'a> {
+    At(Vec3),
+    Each(&'a [Vec<f32>; 3]),
 }
 
 /// What one emission's particles are drawn from ([`Emitter::emit`]): the random stream, the
@@ -454,13 +466,21 @@ struct Draw {
 
 impl Draw {
     /// Writes particle `i` of the emission into `out` (positions, velocities, mass, death
-    /// time, each exactly the emission's length), born at `birth(i, k)` with `k` its draw
-    /// number. One particle per iteration, no loop-carried state: the body vectorises (in
+    /// time, each exactly the emission's length), born at `births` (`k` its draw number). One particle per iteration, no loop-carried state: the body vectorises (in
     /// 256-bit lanes where the CPU has AVX2; the same IEEE operations, so the same bits).
     #[inline(always)]
-    fn fill(self, out: [&mut [f32]; 8], birth: impl Fn(usize, u32) -> Vec3) {
+    fn fill(self, out: [&mut [f32]; 8], births: Births<'_>) {
         let [px, py, pz, vx, vy, vz, mass, death] = out;
         let n = px.len();
+        // Every column exactly `n` long: no bounds checks in the loop.
+        let each = match births {
+            Births::Each([bx, by, bz]) => Some((&bx[..n], &by[..n], &bz[..n])),
+            Births::At(_) => None,
+        };
+        let at = match births {
+            Births::At(p) => p,
+            Births::Each(_) => Vec3::ZERO,
+        };
         let (py, pz, vx, vy, vz) = (
             &mut py[..n],
             &mut pz[..n],
@@ -483,7 +503,11 @@ impl Draw {
             let age = self.dt * (1.0 - (i as f32 + uniform(seed, k, 4)) * self.inv_n);
             let dir = d * cos_a + (u * c_phi + w * s_phi) * sin_a;
             let vel = dir * v;
-            let pos = birth(i, k) + vel * age;
+            let birth = match each {
+                Some((bx, by, bz)) => Vec3::new(bx[i], by[i], bz[i]),
+                None => at,
+            };
+            let pos = birth + vel * age;
             px[i] = pos.x;
             py[i] = pos.y;
             pz[i] = pos.z;
@@ -503,12 +527,14 @@ impl Draw {
 #[inline(always)]
 fn curve_cells(axes: &[u8; CURVE_LEVELS], along: impl Fn(usize) -> f32, cells: &mut [Vec<u32>; 3]) {
     let n = cells[0].len();
-    let index: Vec<u32> = (0..n)
-        .map(|i| {
-            ((along(i).clamp(0.0, 1.0) * (1u32 << CURVE_LEVELS) as f32) as u32)
-                .min((1u32 << CURVE_LEVELS) - 1)
-        })
-        .collect();
+    // A loop into a buffer, not `map().collect()` (whose out-of-line `from_iter` ran scalar,
+    // outside the AVX2 build: 38 % of an emission's samples), and through `i32` (the value is
+    // at most 2³⁰, so the same bits; Rust's saturating `as u32` has no AVX2 form).
+    let mut index = vec![0u32; n];
+    for (i, x) in index.iter_mut().enumerate() {
+        let v = (along(i).clamp(0.0, 1.0) * (1u32 << CURVE_LEVELS) as f32) as i32 as u32;
+        *x = v.min((1u32 << CURVE_LEVELS) - 1);
+    }
     for (level, &axis) in axes.iter().enumerate() {
         // Levels past the curve's last carry the axis 3: no cell's index takes their bit.
         let Some(c) = cells.get_mut(axis as usize) else {
