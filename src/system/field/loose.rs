@@ -207,15 +207,25 @@ impl SlodSim {
         deaths
     }
 
-    /// Loose particles: the baseline's pass, colliders and deaths found in it.
-    pub(super) fn dynamics_loose(&mut self, dt: f64) {
-        if self.loose.is_empty() {
+    /// Loose particles: the baseline's pass (and the floor groups'), colliders and deaths found
+    /// in it, over the step of `dt` from `time`. The fields it reads, not `self`: it runs beside
+    /// the clusters' turbulent update ([`SlodSim::dynamics`]).
+    pub(super) fn advance_loose(
+        loose: &mut LooseParticles,
+        (forces, colliders): (&FieldForces, &[Collider]),
+        floor: Option<f32>,
+        time: f64,
+        dt: f32,
+    ) {
+        if loose.is_empty() {
             return;
         }
-        let t = (self.time + dt) as f32;
-        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
-        self.loose
-            .advance(&self.forces, &self.colliders, floor, t, self.dt);
+        let t = (time + f64::from(dt)) as f32;
+        loose.advance(forces, colliders, floor.unwrap_or(f32::NEG_INFINITY), t, dt);
+    }
+
+    /// The eager scheme follows the loose particles from the states the step gave them.
+    pub(super) fn eager_loose(&mut self) {
         if let Some(e) = self.eager.as_mut() {
             for m in self.loose.members() {
                 e.insert(m.id, [m.pos, m.vel].concat().try_into().expect("six"));

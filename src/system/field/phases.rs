@@ -179,7 +179,7 @@ impl SlodSim {
     /// through Φ's height row over the offset box): below the floor it is a candidate, and
     /// otherwise its next test is set for when its lowest member could first reach the floor.
     /// A floor candidate is dissolved where its members are cheap to step one by one
-    /// (unless the wind is turbulent: `floor.rs`), else culled; candidates by lifetime are culled.
+    /// (unless the wind is turbulent and the clusters rigid: `floor.rs`), else culled; candidates by lifetime are culled.
     /// Culled candidates are scanned from the end of the block, so the member that fills a
     /// hole has been tested already. Returns the deaths.
     ///
@@ -273,32 +273,45 @@ impl SlodSim {
         let kernel = self.forces.kernel_at::<f64>(self.time);
         let shape = self.forces.shape();
         let dt = f64::from(self.dt);
-        self.dynamics_loose(dt);
+        let old = self.eager.as_ref().map(|_| self.clusters.clone());
+        // Φ first: its Jacobian is taken at the state before the step. Under turbulence Φ's
+        // update evaluates the wind at each centre and steps the centres with it (the noise is
+        // most of the cost: once, not twice), and runs beside the loose pass, whose floor
+        // groups step on one thread (`floor_groups.rs`): the two touch disjoint state, so the
+        // pool's threads take Φ's blocks while one steps the groups. One after the other, the
+        // groups' ~0.3-0.4 ms left a thread idle (storm large linear, `slod run ... --no-auto`,
+        // mean of the last 180 steps, alternated, k = 64: 2.03 / 2.15 / 2.04 -> 1.81 / 1.86 /
+        // 1.90 ms; positions byte-identical).
+        let turbulent = self.clusters.shape == PhiShape::DragTurbulent && self.clusters.live() > 0;
+        let (loose, clusters) = (&mut self.loose, &mut self.clusters);
+        let fields = (&self.forces, &self.colliders[..]);
+        let (floor, time, dt32, steps) = (self.floor, self.time, self.dt, self.steps);
+        let phi = |cl: &mut Clusters| {
+            let forces = fields.0;
+            let k32 = forces.kernel_at::<f32>(time);
+            let every = forces.jacobian_every(dt32);
+            let reach = forces.wind_reach();
+            let (c, v) = (&mut cl.centre, &mut cl.velocity);
+            cl.phi
+                .advance_turbulent(&k32, &kernel, c, v, dt, (steps, time), (every, reach));
+        };
+        if turbulent && !loose.is_empty() {
+            rayon::join(
+                || Self::advance_loose(loose, fields, floor, time, dt32),
+                || phi(clusters),
+            );
+        } else {
+            Self::advance_loose(loose, fields, floor, time, dt32);
+            if turbulent {
+                phi(clusters);
+            }
+        }
+        self.eager_loose();
         if self.clusters.live() == 0 {
             // Every particle loose: no cluster lane to step (free slots included).
             return;
         }
-        let old = self.eager.as_ref().map(|_| self.clusters.clone());
-        // Φ first: its Jacobian is taken at the state before the step.
         let cl = &mut self.clusters;
-        let turbulent = cl.shape == PhiShape::DragTurbulent;
-        if turbulent {
-            // Under turbulence Φ's update evaluates the wind at each centre and steps the
-            // centres with it (the noise is most of the cost: once, not twice).
-            let k32 = self.forces.kernel_at::<f32>(self.time);
-            let every = self.forces.jacobian_every(self.dt);
-            let reach = self.forces.wind_reach();
-            let (c, v) = (&mut cl.centre, &mut cl.velocity);
-            cl.phi.advance_turbulent(
-                &k32,
-                &kernel,
-                c,
-                v,
-                dt,
-                (self.steps, self.time),
-                (every, reach),
-            );
-        }
         cl.phi.advance(
             cl.shape,
             &self.forces.kernel_at::<f32>(self.time),
