@@ -281,7 +281,10 @@ impl SlodSim {
         // pool's threads take Φ's blocks while one steps the groups. One after the other, the
         // groups' ~0.3-0.4 ms left a thread idle (storm large linear, `slod run ... --no-auto`,
         // mean of the last 180 steps, alternated, k = 64: 2.03 / 2.15 / 2.04 -> 1.81 / 1.86 /
-        // 1.90 ms; positions byte-identical).
+        // 1.90 ms; positions byte-identical). Not in still air: the large fountain's Φ update
+        // beside its loose pass (which takes the pool) made the dynamics 0.32-0.33 -> 0.40-0.41
+        // ms at linear k = 64. Nor below `PAR_MIN` loose particles: there the hand-off costs
+        // more than the pass (the paper-scale storm's linear step 0.41 -> 0.52 ms joined).
         let turbulent = self.clusters.shape == PhiShape::DragTurbulent && self.clusters.live() > 0;
         let (loose, clusters) = (&mut self.loose, &mut self.clusters);
         let fields = (&self.forces, &self.colliders[..]);
@@ -295,7 +298,7 @@ impl SlodSim {
             cl.phi
                 .advance_turbulent(&k32, &kernel, c, v, dt, (steps, time), (every, reach));
         };
-        if turbulent && !loose.is_empty() {
+        if turbulent && loose.len() >= PAR_MIN {
             rayon::join(
                 || Self::advance_loose(loose, fields, floor, time, dt32),
                 || phi(clusters),
