@@ -311,14 +311,7 @@ fn auto_mode_measures_both_sides_and_loses_no_particle_through_its_switches() {
 /// invariants hold, and a grouped particle is found, moved and killed by id like any other.
 #[test]
 fn storm_floor_groups_keep_every_particle_once_and_answer_by_id() {
-    use slod::scene::storm::{storm, StormConfig};
-    let scene = storm(&StormConfig {
-        max_cluster: 32,
-        ..StormConfig::default()
-    })
-    .unwrap();
-    let mut sim = SlodSim::new(&scene).unwrap();
-    sim.set_auto(false);
+    let mut sim = common::fixed(&common::storm_with(32, MotionModel::Linear));
     let mut grouped = 0;
     for step in 0..720 {
         sim.advance().unwrap();

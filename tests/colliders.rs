@@ -211,12 +211,7 @@ fn slod_run_cones_reports_no_penetration() {
 /// and none is lost.
 #[test]
 fn floor_groups_never_enter_a_collider() {
-    use slod::scene::storm::{storm, StormConfig};
-    let mut scene = storm(&StormConfig {
-        max_cluster: 32,
-        ..StormConfig::default()
-    })
-    .unwrap();
+    let mut scene = common::storm_with(32, MotionModel::Linear);
     // Three spheres half sunk in the floor and a cone, under the snowfall.
     scene.colliders = [-30.0f32, 0.0, 30.0]
         .iter()

@@ -20,6 +20,17 @@ pub fn fountain_with(max_cluster: u32, seed: u64, model: MotionModel) -> Scene {
     .expect("valid fountain")
 }
 
+/// The paper-scale storm at a maximum cluster size, under a motion model.
+pub fn storm_with(max_cluster: u32, model: MotionModel) -> Scene {
+    use slod::scene::storm::{storm, StormConfig};
+    storm(&StormConfig {
+        max_cluster,
+        model,
+        ..StormConfig::default()
+    })
+    .expect("valid storm")
+}
+
 /// Positions of a simulation keyed by particle id.
 pub fn positions_by_id<S: Simulation>(sim: &S) -> Vec<(ParticleId, [f32; 3])> {
     snapshot(sim).by_id()

@@ -6,7 +6,6 @@ mod common;
 
 use slod::motion::MotionModel;
 use slod::prelude::*;
-use slod::scene::storm::{storm, StormConfig};
 
 /// Steps `scene` (auto off) and checks every live particle's height after each step.
 fn nothing_below_the_floor(scene: &Scene, steps: usize) {
@@ -39,12 +38,7 @@ fn fountain_particles_die_on_reaching_the_floor() {
 #[test]
 fn storm_particles_die_on_reaching_the_floor() {
     for model in [MotionModel::Linear, MotionModel::Rigid] {
-        let scene = storm(&StormConfig {
-            max_cluster: 32,
-            model,
-            ..StormConfig::default()
-        })
-        .unwrap();
+        let scene = common::storm_with(32, model);
         nothing_below_the_floor(&scene, 900);
     }
 }
@@ -77,12 +71,7 @@ fn clusters_reaching_the_floor_dissolve_and_their_survivors_finish_the_fall() {
         "{most} loose particles at most, of {n}: the survivors do not finish their fall"
     );
     for model in [MotionModel::Linear, MotionModel::Rigid] {
-        let scene = storm(&StormConfig {
-            max_cluster: 32,
-            model,
-            ..StormConfig::default()
-        })
-        .unwrap();
+        let scene = common::storm_with(32, model);
         let mut sim = common::fixed(&scene);
         let (most, deaths) = most_loose(&mut sim, 900);
         assert!(deaths > 1_000, "the storm's floor was never reached");
