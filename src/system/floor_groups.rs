@@ -1,5 +1,6 @@
 //! Floor groups: the survivors of a linear cluster that reached the floor under a turbulent
-//! wind, stepped one by one through their cluster's wind expansion (issue 19).
+//! wind, stepped one by one through the wind's first-order expansion about their centroid, as
+//! their cluster moved them (issue 19).
 //!
 //! Under a plain field a cluster that reaches the floor is dissolved and its survivors finish
 //! their fall as loose particles, a few ns a particle-step (`src/system/field/floor.rs`). Under
@@ -11,10 +12,11 @@
 //!
 //! But a linear cluster already moves its members through the wind's first-order expansion
 //! about its centre (Φ's Jacobian `W`, [`crate::motion::WindJacobianBlock`]): the wind its
-//! members feel is `w₀ + W·(x − x₀) + ∂w/∂t·(t − t₀)`. Its survivors keep that expansion: a
-//! group's members are stepped one by one, each with its own drag toward the expanded wind, so
-//! the group is no less accurate than the cluster it came from (the drag, which the cluster
-//! linearised too, is now exact), and the noise is evaluated once a group, not once a member.
+//! members feel is `w₀ + W·(x − x₀) + ∂w/∂t·(t − t₀)`. Its survivors keep that model of the
+//! wind, about their own centroid: a group's members are stepped one by one, each with its own
+//! drag toward the expanded wind, so the group is no less accurate than the cluster it came from
+//! (the drag, which the cluster linearised too, is now exact), and the noise is evaluated once
+//! a group, not once a member.
 //!
 //! * **Layout.** A group's members are contiguous slots of one store, so a group is a stream
 //!   over six `f32` columns with its twenty coefficients in registers (the earlier attempt kept
@@ -23,8 +25,9 @@
 //!   group's last live member; the slots a group no longer uses are reclaimed when the store
 //!   holds twice its live members (`FloorGroups::compact`).
 //! * **Refresh.** Each group re-evaluates the wind and its Jacobian at its members' centroid
-//!   every [`crate::dynamics::field::FieldForces::jacobian_every`] steps (staggered by group),
-//!   as a cluster does at its centre, eight groups to a noise call. A member farther than half
+//!   when it is made (at the step after its cluster's dissolve) and every
+//!   [`crate::dynamics::field::FieldForces::jacobian_every`] steps after, as a cluster does at
+//!   its centre, eight groups to a noise call. A member farther than half
 //!   the finest octave from the centroid, where the expansion is no longer one piece of the
 //!   flow (the split rule's bound for a cluster, [`crate::tree::rules::wider_than_gusts`]),
 //!   leaves the group for the flat loose array and the full noise.
@@ -72,13 +75,13 @@ impl WindExpansion {
     }
 }
 
-/// One group: slots `start..start + len` hold its live members, `start + len..start + cap`
-/// its dead ones' (unused) slots.
+/// One group: slots `start..start + len` hold its live members; the slots after them, up to
+/// the next group's start, are its dead members' and padding (at least up to `len` rounded to
+/// whole lane vectors, which the step runs over and nothing reads back).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Group {
     start: u32,
     len: u32,
-    cap: u32,
     /// `None` until the next step evaluates it (its cluster's was stale).
     wind: Option<WindExpansion>,
     /// The step ([`FloorGroups::refresh`]'s count) from which its next refresh is due.
@@ -92,10 +95,8 @@ pub struct FloorGroups {
     /// between groups' live members are holes).
     store: ParticleStore,
     groups: Vec<Group>,
-    /// Steps taken (the refresh's stagger).
+    /// Steps taken (the refreshes' clock).
     steps: u64,
-    /// Groups made (the first refreshes' stagger).
-    made: u32,
     /// Ids of the members the last [`FloorGroups::step`] found dead and removed.
     #[serde(skip)]
     dead: Vec<u64>,
@@ -119,8 +120,9 @@ impl FloorGroups {
 
     /// Adds a group of the particles `keep` (indices into the slices, ascending) of a
     /// dissolved cluster: absolute states from `states` (position xyz, then velocity xyz),
-    /// masses, death times and ids from the block's columns, and the wind expansion its
-    /// cluster moved them by (`None`: evaluated at the next step).
+    /// masses, death times and ids from the block's columns, and the wind expansion to step
+    /// them by until the next refresh (`None`, as the engine adds them: evaluated at the next
+    /// step's refresh).
     pub(crate) fn add(
         &mut self,
         states: &[Vec<f32>; 6],
@@ -150,18 +152,11 @@ impl FloorGroups {
         self.groups.push(Group {
             start: start as u32,
             len: n as u32,
-            cap: cap as u32,
             wind,
-            // Refreshed from one to eight steps on, by the order groups are made, so that no
-            // step refreshes a burst of them; a stale wind at once.
-            due: self.steps
-                + if wind.is_some() {
-                    1 + u64::from(self.made % 8)
-                } else {
-                    0
-                },
+            // Without a wind, at the next step (each step's new groups refresh then, and every
+            // `every` steps after: groups made on different steps are out of phase).
+            due: self.steps + u64::from(wind.is_some()),
         });
-        self.made = self.made.wrapping_add(1);
     }
 
     /// Re-evaluates the wind of the groups due this step at their members' centroids, at time
@@ -310,22 +305,15 @@ impl FloorGroups {
         for gr in &mut self.groups {
             let n = (gr.len as usize).next_multiple_of(LANES);
             self.store.copy_range(gr.start as usize, at, n);
-            (gr.start, gr.cap) = (at as u32, n as u32);
+            gr.start = at as u32;
             at += n;
         }
         self.store.truncate_slots(at);
     }
 
-    /// The live members' slots, group by group.
-    fn slots(&self) -> impl Iterator<Item = usize> + '_ {
-        self.groups
-            .iter()
-            .flat_map(|g| g.start as usize..(g.start + g.len) as usize)
-    }
-
     /// The slot of the member with id `raw`, if it is here.
     pub(crate) fn slot_of(&self, raw: u64) -> Option<usize> {
-        self.slots().find(|&s| self.store.id[s] == raw)
+        self.live_slots().find(|&s| self.store.id[s] == raw)
     }
 
     /// The store the members live in (read: states by slot).
@@ -358,9 +346,11 @@ impl FloorGroups {
         }
     }
 
-    /// Every live member's slot, for the output paths (group by group).
+    /// Every live member's slot, group by group (the output paths' order).
     pub(crate) fn live_slots(&self) -> impl Iterator<Item = usize> + '_ {
-        self.slots()
+        self.groups
+            .iter()
+            .flat_map(|g| g.start as usize..(g.start + g.len) as usize)
     }
 
     /// Positions (`vel` false) or velocities, appended to `out` per axis, group by group.

@@ -26,7 +26,7 @@ use crate::dynamics::{
 };
 use crate::roi::Aabb;
 use crate::store::{ParticleBatch, ParticleStore};
-use crate::system::floor_groups::{FloorGroups, WindExpansion};
+use crate::system::floor_groups::FloorGroups;
 use glam::Vec3;
 
 /// Where a loose particle is: its index in the flat array, or its slot among the floor groups.
@@ -75,17 +75,16 @@ impl LooseParticles {
         &self.groups
     }
 
-    /// Makes the particles `keep` of a dissolved cluster's block a floor group stepped through
-    /// `wind`, its cluster's wind expansion (see [`LooseParticles::extend_kept`] for the
+    /// Makes the particles `keep` of a dissolved cluster's block a floor group, its wind
+    /// expansion evaluated at the next step (see [`LooseParticles::extend_kept`] for the
     /// arguments).
     pub(crate) fn add_floor_group(
         &mut self,
         states: &[Vec<f32>; 6],
         columns: (&[f32], &[f32], &[u64]),
         keep: &[u32],
-        wind: Option<WindExpansion>,
     ) {
-        self.groups.add(states, columns, keep, wind);
+        self.groups.add(states, columns, keep, None);
     }
 
     /// Appends a batch with ids handed out by this array's store (the baseline's use).

@@ -39,7 +39,6 @@
 //! counted twice (`tests/` check the bookkeeping every step).
 
 use super::*;
-use crate::system::floor_groups::WindExpansion;
 
 /// A loose particle whose floor test would fall due within this many seconds
 /// ([`crate::dynamics::descent::Descent::safe_time`], a lower bound on its time to the floor
@@ -60,21 +59,6 @@ impl SlodSim {
         self.forces.turbulence.is_none() || self.clusters.shape == PhiShape::DragTurbulent
     }
 
-    /// The wind expansion cluster `c` moved its members by (its centre's, as last evaluated),
-    /// if it has a current one.
-    fn wind_expansion(&self, c: u32) -> Option<WindExpansion> {
-        use crate::motion::LANES;
-        let (c, l) = (c as usize / LANES, c as usize % LANES);
-        let b = self.clusters.phi.wind_jacobian.get(c).filter(|b| b.fresh)?;
-        Some(WindExpansion {
-            at: [0, 1, 2].map(|a| b.at[a][l]),
-            time: b.time,
-            wind: [0, 1, 2].map(|a| b.wind[a][l]),
-            jac: std::array::from_fn(|e| b.w[e][l]),
-            rate: [0, 1, 2].map(|a| b.rate[a][l]),
-        })
-    }
-
     /// Dissolves cluster `c`, which reached the floor: every member's state from the cluster's
     /// frames in one pass over its block (what extraction computes), the dead (death time `t`
     /// or earlier, or below `floor`) counted and their ids pushed to `dead` when given, and the
@@ -88,11 +72,6 @@ impl SlodSim {
     ) -> usize {
         use crate::system::extract::apply_rows;
         let turbulent = self.clusters.shape == PhiShape::DragTurbulent;
-        let wind = if turbulent {
-            self.wind_expansion(c)
-        } else {
-            None
-        };
         let cl = &self.clusters;
         let r = cl.members(c);
         let n = r.len();
@@ -129,8 +108,7 @@ impl SlodSim {
         }
         let mass = &self.store.mass[r.clone()];
         if turbulent {
-            self.loose
-                .add_floor_group(st, (mass, death, id), keep, wind);
+            self.loose.add_floor_group(st, (mass, death, id), keep);
         } else {
             self.loose.extend_kept(st, mass, death, id, keep);
         }
