@@ -466,20 +466,17 @@ struct Draw {
 
 impl Draw {
     /// Writes particle `i` of the emission into `out` (positions, velocities, mass, death
-    /// time, each exactly the emission's length), born at `births` (`k` its draw number). One particle per iteration, no loop-carried state: the body vectorises (in
-    /// 256-bit lanes where the CPU has AVX2; the same IEEE operations, so the same bits).
+    /// time, each exactly the emission's length), born at `births` (`k` its draw number). One
+    /// particle per iteration, no loop-carried state: the body vectorises (in 256-bit lanes
+    /// where the CPU has AVX2; the same IEEE operations, so the same bits).
     #[inline(always)]
     fn fill(self, out: [&mut [f32]; 8], births: Births<'_>) {
         let [px, py, pz, vx, vy, vz, mass, death] = out;
         let n = px.len();
         // Every column exactly `n` long: no bounds checks in the loop.
-        let each = match births {
-            Births::Each([bx, by, bz]) => Some((&bx[..n], &by[..n], &bz[..n])),
-            Births::At(_) => None,
-        };
-        let at = match births {
-            Births::At(p) => p,
-            Births::Each(_) => Vec3::ZERO,
+        let (each, at) = match births {
+            Births::Each([bx, by, bz]) => (Some((&bx[..n], &by[..n], &bz[..n])), Vec3::ZERO),
+            Births::At(p) => (None, p),
         };
         let (py, pz, vx, vy, vz) = (
             &mut py[..n],

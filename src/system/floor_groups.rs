@@ -88,6 +88,16 @@ struct Group {
     due: u64,
 }
 
+impl Group {
+    /// Removes the member in slot `i` of `s`: the group's last live member takes the slot.
+    #[inline]
+    fn remove(&mut self, s: &mut ParticleStore, i: usize) {
+        s.copy_slot(self.start as usize + self.len as usize - 1, i);
+        self.len -= 1;
+        s.remove_live(1);
+    }
+}
+
 /// The floor groups of one engine (see the module docs).
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct FloorGroups {
@@ -194,11 +204,8 @@ impl FloorGroups {
                 let i = gr.start as usize + k;
                 let d2: f32 = (0..3).map(|a| (s.pos[a][i] - c[a]).powi(2)).sum();
                 if d2 > limit2 {
-                    let last = gr.start as usize + gr.len as usize - 1;
                     flat.push_slot(s, i);
-                    s.copy_slot(last, i);
-                    gr.len -= 1;
-                    s.remove_live(1);
+                    gr.remove(s, i);
                 }
             }
             if gr.len < n {
@@ -243,7 +250,6 @@ impl FloorGroups {
     /// the step: death time `t` or earlier, or below `floor`) and keeps their ids for
     /// [`FloorGroups::take_dead`]. Every group's wind must have been evaluated
     /// ([`FloorGroups::refresh`] this step).
-    #[allow(clippy::too_many_arguments)]
     pub(crate) fn step(
         &mut self,
         kernel: &Kernel<f32>,
@@ -254,8 +260,6 @@ impl FloorGroups {
         dt: f32,
     ) {
         let s = &mut self.store;
-        let dead = &mut self.dead;
-        let before = dead.len();
         let run = Run {
             kernel,
             colliders,
@@ -269,12 +273,10 @@ impl FloorGroups {
         // Top down within a group, so the member that fills a hole has been tested already.
         for &(g, k) in hits.iter().rev() {
             let gr = &mut self.groups[g as usize];
-            let (start, i) = (gr.start as usize, (gr.start + k) as usize);
-            dead.push(s.id[i]);
-            s.copy_slot(start + gr.len as usize - 1, i);
-            gr.len -= 1;
+            let i = (gr.start + k) as usize;
+            self.dead.push(s.id[i]);
+            gr.remove(s, i);
         }
-        s.remove_live(dead.len() - before);
         self.groups.retain(|g| g.len > 0);
         self.compact();
     }
@@ -337,10 +339,7 @@ impl FloorGroups {
             .position(|g| (g.start as usize..(g.start + g.len) as usize).contains(&s))
             .expect("a live member's slot");
         let gr = &mut self.groups[g];
-        let last = gr.start as usize + gr.len as usize - 1;
-        self.store.copy_slot(last, s);
-        gr.len -= 1;
-        self.store.remove_live(1);
+        gr.remove(&mut self.store, s);
         if gr.len == 0 {
             self.groups.remove(g);
         }

@@ -38,11 +38,13 @@ impl SlodSim {
             },
         );
         let mut hit = Vec::new();
-        for c in (0..n).filter(|&c| mask[c] != 0) {
-            if !cl.alive[c] {
+        let due_list = &mut self.due_list;
+        due_list.clear();
+        set_bytes(mask, due_list);
+        for &c in due_list.iter() {
+            if !cl.alive[c as usize] {
                 continue;
             }
-            let c = c as u32;
             let (position, velocity) = cl.state_bounds(c);
             let wait = boxes
                 .iter()
@@ -178,8 +180,9 @@ impl SlodSim {
     /// ([`crate::dynamics::descent`]). A cluster whose test is due is tested (its lowest member
     /// through Φ's height row over the offset box): below the floor it is a candidate, and
     /// otherwise its next test is set for when its lowest member could first reach the floor.
-    /// A floor candidate is dissolved where its members are cheap to step one by one
-    /// (unless the wind is turbulent and the clusters rigid: `floor.rs`), else culled; candidates by lifetime are culled.
+    /// A floor candidate is dissolved where its members are cheap to step one by one (unless
+    /// the wind is turbulent and the clusters rigid: `floor.rs`), else culled; candidates by
+    /// lifetime are culled.
     /// Culled candidates are scanned from the end of the block, so the member that fills a
     /// hole has been tested already. Returns the deaths.
     ///
