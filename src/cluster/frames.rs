@@ -120,13 +120,9 @@ impl Clusters {
     /// The box of `c`'s members' deviations at the last rebase (bias plus offset box): Φ maps
     /// it to their deviations now.
     #[inline]
-    fn deviation_box(&self, c: u32) -> ([f64; 6], [f64; 6]) {
+    pub(crate) fn deviation_box(&self, c: u32) -> ([f64; 6], [f64; 6]) {
         let i = c as usize;
-        let b = self.bias[i];
-        (
-            std::array::from_fn(|j| b[j] + f64::from(self.off_lo[i][j])),
-            std::array::from_fn(|j| b[j] + f64::from(self.off_hi[i][j])),
-        )
+        deviation_box_of(&self.bias[i], &self.off_lo[i], &self.off_hi[i])
     }
 
     /// Absolute bounds of `c`'s members' positions and velocities now (from the offset box,
@@ -154,7 +150,14 @@ impl Clusters {
         let (lo, hi) = if self.shape == PhiShape::Identity {
             ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
         } else {
-            self.phi_of(c).bound(lo, hi)
+            // Φ's three position rows, not the whole matrix (`Phi::bound`'s arithmetic).
+            let i = c as usize;
+            let mut out = ([0.0; 3], [0.0; 3]);
+            for r in 0..3 {
+                let row = self.phi.row(self.shape, i, self.age[i], r);
+                (out.0[r], out.1[r]) = row_range(row, lo, hi);
+            }
+            out
         };
         let c3 = self.centre_of(c);
         (
@@ -285,4 +288,17 @@ impl Clusters {
             self.velocity[a][i] = velocity[a];
         }
     }
+}
+
+/// A deviation box from its parts: `bias + lo ..= bias + hi` ([`Clusters::deviation_box`]).
+#[inline]
+pub(crate) fn deviation_box_of(
+    bias: &[f64; 6],
+    lo: &[f32; 6],
+    hi: &[f32; 6],
+) -> ([f64; 6], [f64; 6]) {
+    (
+        std::array::from_fn(|j| bias[j] + f64::from(lo[j])),
+        std::array::from_fn(|j| bias[j] + f64::from(hi[j])),
+    )
 }

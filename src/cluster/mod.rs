@@ -29,6 +29,7 @@
 
 mod cull;
 mod frames;
+pub(crate) use frames::deviation_box_of;
 mod membership;
 mod storage;
 

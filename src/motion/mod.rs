@@ -55,6 +55,7 @@ mod store;
 
 pub use lanes::LANES;
 pub use phi::{row_range, Phi};
+pub(crate) use store::BlockProbe;
 pub use store::{PhiBlock, PhiStore, TidalBlock, WindJacobianBlock};
 
 use crate::dynamics::field::FieldForces;
@@ -213,6 +214,7 @@ pub fn flow(forces: &FieldForces, p: [f64; 3], v: [f64; 3], dt: f64, steps: usiz
                 dt,
                 (step as u64, t),
                 (every, forces.wind_reach()),
+                None,
             );
             continue;
         }

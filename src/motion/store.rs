@@ -99,6 +99,85 @@ impl WindJacobianBlock {
     };
 }
 
+/// Row `r` (`0..3` a position, `3..6` a velocity) of lane `l`'s Φ in blocks `b` and `t`
+/// (the shapes that store none ignore them), `tau` after its rebase: [`PhiStore::get`]'s row,
+/// reading only its six entries. Bounds of many clusters a step read rows, not whole matrices
+/// (the storm's split tests and merge searches spent more on building [`Phi`]s than on the
+/// bounds).
+#[inline]
+pub(crate) fn block_row(
+    shape: PhiShape,
+    b: Option<&PhiBlock>,
+    t: Option<&TidalBlock>,
+    l: usize,
+    tau: f64,
+    r: usize,
+) -> [f64; 6] {
+    let mut row = [0.0; 6];
+    row[r] = 1.0;
+    let (a, pos) = (r % 3, r < 3);
+    match shape {
+        PhiShape::Identity => {}
+        PhiShape::Drift => {
+            if pos {
+                row[3 + a] = tau;
+            }
+        }
+        PhiShape::Drag | PhiShape::DragShear | PhiShape::DragTurbulent | PhiShape::Tidal => {
+            let b = b.expect("a shape that stores Φ has its block");
+            let upper = if pos { &b.p } else { &b.v };
+            for k in 0..3 {
+                row[3 + k] = f64::from(upper[3 * a + k][l]);
+            }
+            // The position rows add the identity's 1; the velocity rows' left half is the
+            // entries themselves.
+            let mut left = |k: usize, x: f32| {
+                row[k] = if pos {
+                    row[k] + f64::from(x)
+                } else {
+                    f64::from(x)
+                }
+            };
+            match shape {
+                PhiShape::DragShear => left(1, if pos { b.x[a][l] } else { b.y[a][l] }),
+                PhiShape::Tidal | PhiShape::DragTurbulent => {
+                    let t = t.expect("a full Φ has its X and Y block");
+                    let m = if pos { &t.x } else { &t.y };
+                    for k in 0..3 {
+                        left(k, m[3 * a + k][l]);
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    row
+}
+
+/// A measure of some slots taken in [`PhiStore::advance_turbulent`]'s pass, while each
+/// block's new Φ and centres are in cache: `measure(start, rows, centres)` for each block that
+/// holds slots of `range`, with `start` the block's first slot, `rows` Φ's three position rows
+/// lane by lane ([`block_row`]) and `centres` the lanes' centres after the step, returns two
+/// numbers a lane; those of the slots in `range` go to `out[c - range.start]`. (The storm's
+/// error control reads Φ of a tenth of the slots a step; read again after the step, each one
+/// was a cache miss.)
+pub(crate) struct BlockProbe<'a> {
+    /// The slots measured.
+    pub range: std::ops::Range<usize>,
+    /// The measure of one block's lanes.
+    pub measure: &'a ProbeMeasure<'a>,
+    /// One result a slot of `range`.
+    pub out: &'a mut [[f64; 2]],
+}
+
+/// [`BlockProbe::measure`]: a block's first slot, Φ's position rows and the centres, lane by
+/// lane, to two numbers a lane.
+pub(crate) type ProbeMeasure<'a> =
+    dyn Fn(usize, &[[[f64; LANES]; 6]; 3], &[[f64; LANES]; 3]) -> [[f64; LANES]; 2] + Sync + 'a;
+
+/// A block's share of a [`BlockProbe`]: its first slot in the range and its results.
+type Probed<'a> = Option<(usize, &'a mut [[f64; 2]])>;
+
 /// One work item of [`PhiStore::advance_turbulent`]: a block's Φ, full `X` and `Y`, wind
 /// Jacobian, and its slots' centre and velocity lanes.
 type Item<'a> = (
@@ -218,36 +297,22 @@ impl PhiStore {
     /// rows of many clusters).
     #[inline]
     pub fn axis_rows(&self, shape: PhiShape, c: usize, tau: f64, r: usize) -> ([f64; 6], [f64; 6]) {
-        let mut pos = [0.0; 6];
-        let mut vel = [0.0; 6];
-        pos[r] = 1.0;
-        vel[3 + r] = 1.0;
-        match shape {
-            PhiShape::Identity => {}
-            PhiShape::Drift => pos[3 + r] = tau,
-            PhiShape::Drag | PhiShape::DragShear | PhiShape::DragTurbulent | PhiShape::Tidal => {
-                let (b, l) = (&self.blocks[c / LANES], c % LANES);
-                for k in 0..3 {
-                    pos[3 + k] = f64::from(b.p[3 * r + k][l]);
-                    vel[3 + k] = f64::from(b.v[3 * r + k][l]);
-                }
-                match shape {
-                    PhiShape::DragShear => {
-                        pos[1] += f64::from(b.x[r][l]);
-                        vel[1] = f64::from(b.y[r][l]);
-                    }
-                    PhiShape::Tidal | PhiShape::DragTurbulent => {
-                        let t = &self.tidal[c / LANES];
-                        for k in 0..3 {
-                            pos[k] += f64::from(t.x[3 * r + k][l]);
-                            vel[k] = f64::from(t.y[3 * r + k][l]);
-                        }
-                    }
-                    _ => {}
-                }
-            }
-        }
-        (pos, vel)
+        (self.row(shape, c, tau, r), self.row(shape, c, tau, 3 + r))
+    }
+
+    /// Row `r` (`0..3` a position, `3..6` a velocity) of slot `c`'s Φ, `tau` after its
+    /// rebase: [`PhiStore::get`]'s row, reading only its six entries.
+    #[inline]
+    pub fn row(&self, shape: PhiShape, c: usize, tau: f64, r: usize) -> [f64; 6] {
+        let k = c / LANES;
+        block_row(
+            shape,
+            self.blocks.get(k),
+            self.tidal.get(k),
+            c % LANES,
+            tau,
+            r,
+        )
     }
 
     /// Asks for the lines [`PhiStore::axis_rows`] reads of slot `c` (rows `r` and `3 + r`):
@@ -347,6 +412,7 @@ impl PhiStore {
         dt: f64,
         (step, time): (u64, f64),
         (every, reach): (u32, f32),
+        probe: Option<BlockProbe<'_>>,
     ) {
         let Some(tk) = kernel.turbulence.as_ref() else {
             return;
@@ -369,7 +435,8 @@ impl PhiStore {
             .zip(vz.chunks_mut(LANES))
             .map(|(((((x, y), z), u), v), w)| [x, y, z, u, v, w]);
         let every = u64::from(every.max(1));
-        let run = |(k, (((b, t), j), s)): (usize, Item<'_>)| {
+        let measure = probe.as_ref().map(|p| p.measure);
+        let run = |(k, ((((b, t), j), mut s), out)): (usize, (Item<'_>, Probed<'_>))| {
             let refresh = !j.fresh || (k as u64 + step).is_multiple_of(every);
             vectorised(
                 #[inline(always)]
@@ -383,18 +450,55 @@ impl PhiStore {
                         kernel,
                         centre_kernel,
                         tk,
-                        s,
+                        s.each_mut().map(|x| &mut **x),
                         dt,
                     )
                 },
-            )
+            );
+            // The probe's slots of this block, while its Φ and centres are in cache.
+            if let (Some((first, out)), Some(measure)) = (out, measure) {
+                let mut rows = [[[0.0; LANES]; 6]; 3];
+                let mut centres = [[0.0; LANES]; 3];
+                for (l, _) in s[0].iter().enumerate() {
+                    for (a, row) in rows.iter_mut().enumerate() {
+                        let r = block_row(PhiShape::DragTurbulent, Some(b), Some(t), l, 0.0, a);
+                        for j in 0..6 {
+                            row[j][l] = r[j];
+                        }
+                        centres[a][l] = s[a][l];
+                    }
+                }
+                let [x, y] = measure(k * LANES, &rows, &centres);
+                for (j, o) in out.iter_mut().enumerate() {
+                    let l = (first + j) % LANES;
+                    *o = [x[l], y[l]];
+                }
+            }
         };
+        // Each block's share of the probe's range and output.
+        let mut probed: Vec<Probed<'_>> = Vec::with_capacity(self.blocks.len());
+        if let Some(BlockProbe { range, out, .. }) = probe {
+            let mut rest = out;
+            for k in 0..self.blocks.len() {
+                let (lo, hi) = (
+                    (k * LANES).max(range.start),
+                    ((k + 1) * LANES).min(range.end),
+                );
+                probed.push((lo < hi).then(|| {
+                    let (head, tail) = std::mem::take(&mut rest).split_at_mut(hi - lo);
+                    rest = tail;
+                    (lo, head)
+                }));
+            }
+        }
+        probed.resize_with(self.blocks.len(), || None);
         let items: Vec<_> = self
             .blocks
             .iter_mut()
             .zip(self.tidal.iter_mut())
             .zip(self.wind_jacobian.iter_mut())
             .zip(slots)
+            .zip(probed)
             .enumerate()
             .collect();
         // Pool or calling thread, as measured (the noise is compute, the blocks memory: which

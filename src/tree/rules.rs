@@ -289,6 +289,70 @@ pub fn turbulent_error(kappa: f64, radius: f64, k: f64, relax: f64, dv: f64, tau
     0.5 * kappa * radius * radius * tau + k * dv * dv * settle
 }
 
+/// What the turbulent split test needs of the field (see [`turbulent_error`]): the wind's
+/// RMS curvature, its finest octave's length, the drag and the relaxation rate.
+#[derive(Debug, Clone, Copy)]
+pub struct GustRule {
+    /// RMS curvature of the wind, 1/(m·s).
+    pub kappa: f64,
+    /// Length of the finest octave, m.
+    pub finest: f64,
+    /// Quadratic drag per unit mass, 1/m.
+    pub k: f64,
+    /// Relaxation rate at the terminal slip speed (`2·√(k·|g|)`), 1/s.
+    pub relax: f64,
+}
+
+impl GustRule {
+    /// `L` clusters' radii about their centres and their error estimates
+    /// ([`turbulent_error`]), lane by lane: each deviation box `lo..hi` at its rebase
+    /// (position xyz, velocity xyz) through Φ's position rows `rows` gives the members'
+    /// position bounds about the centre `centre`, `tau` after the rebase. One function for
+    /// the error control's scalar test (`L = 1`) and the probe in Φ's pass (`L` = the lane
+    /// count, vectorised), so that the two agree to the bit: every lane's arithmetic is the
+    /// same operations in the same order.
+    #[inline(always)]
+    pub fn measures<const L: usize>(
+        &self,
+        rows: &[[[f64; L]; 6]; 3],
+        (lo, hi): (&[[f64; L]; 6], &[[f64; L]; 6]),
+        centre: &[[f64; L]; 3],
+        tau: &[f64; L],
+    ) -> ([f64; L], [f64; L]) {
+        let mut r2 = [0.0; L];
+        for a in 0..3 {
+            // `row_range` of row `a` over the box, lane by lane.
+            let (mut low, mut high) = ([0.0; L], [0.0; L]);
+            for j in 0..6 {
+                for l in 0..L {
+                    let (p, q) = (rows[a][j][l] * lo[j][l], rows[a][j][l] * hi[j][l]);
+                    low[l] += p.min(q);
+                    high[l] += p.max(q);
+                }
+            }
+            for l in 0..L {
+                let c = centre[a][l];
+                let (bottom, top) = (c + low[l], c + high[l]);
+                r2[l] += (top - c).max(c - bottom).powi(2);
+            }
+        }
+        let (mut radius, mut err) = ([0.0; L], [0.0; L]);
+        for l in 0..L {
+            let dev = |j: usize| lo[j][l].abs().max(hi[j][l].abs());
+            let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
+            radius[l] = r2[l].sqrt();
+            err[l] = turbulent_error(self.kappa, radius[l], self.k, self.relax, dv, tau[l]);
+        }
+        (radius, err)
+    }
+
+    /// Does a cluster of these [`GustRule::measures`] split, under `limits`?
+    #[inline]
+    pub fn splits(&self, (radius, err): (f64, f64), limits: &Limits) -> bool {
+        wider_than_gusts(radius, self.finest) || limits.past_tolerance(err)
+    }
+}
+
 /// The widest merge (a union box's extent on every axis) whose cluster [`wider_than_gusts`]
 /// does not split at once: a box of extent `e` a side has a half-diagonal `(√3/2)·e`, which
 /// stays within half the finest octave `finest` while `e ≤ finest/√3`. Merges are held to it

@@ -44,6 +44,7 @@ use glam::Vec3;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+mod error_control;
 mod floor;
 mod loose;
 mod phases;
@@ -108,6 +109,10 @@ pub struct SlodSim {
     /// Scratch of the cull: per member of one cluster, dead or not.
     #[serde(skip)]
     cull_flags: Vec<u8>,
+    /// The error control's measures of this step's tested slots, taken in Φ's pass.
+    #[serde(skip)]
+    split_probe: error_control::SplitProbe,
+
     /// Whether the cluster centres' step runs on the pool, measured.
     #[serde(skip)]
     centre_hand_off: HandOff,
@@ -190,6 +195,8 @@ impl SlodSim {
             cull_mask: Vec::new(),
             due_list: Vec::new(),
             cull_flags: Vec::new(),
+            split_probe: Default::default(),
+
             floor_sample: Default::default(),
             floor_states: Default::default(),
             floor_keep: Vec::new(),

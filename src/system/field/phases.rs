@@ -264,6 +264,8 @@ impl SlodSim {
             deaths +=
                 self.clusters
                     .cull_members(&mut self.store, c, t, floor, &mut self.cull_flags, ids);
+            // Its box and centre may have moved: the error control measures it again.
+            self.split_probe.forget(c);
             if self.clusters.size(c) == 0 {
                 self.tree.remove_empty(&mut self.clusters, c);
             }
@@ -289,17 +291,14 @@ impl SlodSim {
         // ms at linear k = 64. Nor below `PAR_MIN` loose particles: there the hand-off costs
         // more than the pass (the paper-scale storm's linear step 0.41 -> 0.52 ms joined).
         let turbulent = self.clusters.shape == PhiShape::DragTurbulent && self.clusters.live() > 0;
+        let plan = self.probe_plan();
         let (loose, clusters) = (&mut self.loose, &mut self.clusters);
         let fields = (&self.forces, &self.colliders[..]);
         let (floor, time, dt32, steps) = (self.floor, self.time, self.dt, self.steps);
+        let probe = &mut self.split_probe;
         let phi = |cl: &mut Clusters| {
-            let forces = fields.0;
-            let k32 = forces.kernel_at::<f32>(time);
-            let every = forces.jacobian_every(dt32);
-            let reach = forces.wind_reach();
-            let (c, v) = (&mut cl.centre, &mut cl.velocity);
-            cl.phi
-                .advance_turbulent(&k32, &kernel, c, v, dt, (steps, time), (every, reach));
+            let engine = (time, dt32, steps);
+            Self::advance_turbulent_probed(cl, probe, (fields.0, &kernel), plan, engine);
         };
         if turbulent && loose.len() >= PAR_MIN {
             rayon::join(
@@ -387,87 +386,11 @@ impl SlodSim {
         let relocations = self
             .tree
             .relocate_all(&mut self.clusters, &mut self.store, top_down);
-        self.split_linear(part, parts as usize);
+        self.split_linear();
         self.dissolve_loose_clusters();
         self.rehome(part, parts as usize);
         self.clusters.compact(&mut self.store);
         relocations
-    }
-
-    /// The linear model's error control: every linear cluster whose split rule fires is halved
-    /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
-    ///
-    /// Spread over steps: each step tests the `part`-th of `parts` equal ranges of cluster
-    /// slots, so a cluster is tested about once every `parts` steps (`topdown_every`, as when
-    /// the whole pass ran with the top-down pass; the ranges follow the slot count, so a
-    /// slot near a boundary can wait one more cycle while slots are added) and no step pays
-    /// for all the splits at once.
-    /// Run every 10th step, the splits of the large fountain took 15-24 ms, the p99 frame.
-    pub(super) fn split_linear(&mut self, part: usize, parts: usize) -> usize {
-        let cl = &self.clusters;
-        if cl.shape == PhiShape::Identity {
-            return 0;
-        }
-        let k = f64::from(self.forces.drag.unwrap_or(0.0));
-        let shear = self
-            .forces
-            .wind
-            .map_or(0.0, |w| f64::from(w.shear.length()));
-        // A turbulent wind: its typical curvature, the finest octave's length and the
-        // relaxation rate at the terminal slip speed (rules::turbulent_error).
-        let turbulence = self.forces.turbulence.filter(|_| k > 0.0).map(|t| {
-            let g = f64::from(self.forces.gravity.length());
-            let relax = 2.0 * (k * g).sqrt();
-            (t.curvature_rms(), f64::from(t.finest_length()), relax)
-        });
-        let mut split = std::mem::take(&mut self.candidates);
-        split.clear();
-        let (from, to) = (cl.slots() * part / parts, cl.slots() * (part + 1) / parts);
-        for c in (from as u32..to as u32).filter(|&c| cl.alive[c as usize] && cl.size(c) > 1) {
-            let i = c as usize;
-            let limits = self.tree.rois()[cl.roi[i] as usize].limits();
-            let fires = match self.split_rule {
-                SplitRule::Error => {
-                    if k == 0.0 {
-                        continue;
-                    }
-                    let (b, lo, hi) = (cl.bias[i], cl.off_lo[i], cl.off_hi[i]);
-                    let dev = |j: usize| {
-                        let (a, z) = (b[j] + f64::from(lo[j]), b[j] + f64::from(hi[j]));
-                        a.abs().max(z.abs())
-                    };
-                    let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
-                    if let Some((kappa, finest, relax)) = turbulence {
-                        let (lo, hi) = cl.position_bounds(c);
-                        let centre = cl.centre_of(c);
-                        let radius = (0..3)
-                            .map(|a| (hi[a] - centre[a]).max(centre[a] - lo[a]).powi(2))
-                            .sum::<f64>()
-                            .sqrt();
-                        let err = rules::turbulent_error(kappa, radius, k, relax, dv, cl.age[i]);
-                        rules::wider_than_gusts(radius, finest) || limits.past_tolerance(err)
-                    } else {
-                        let err = rules::linear_error(k, shear, dv, dev(1), cl.age[i]);
-                        limits.past_tolerance(err)
-                    }
-                }
-                SplitRule::Extent => {
-                    let (lo, hi) = cl.position_bounds(c);
-                    limits.overstretched(lo, hi)
-                }
-            };
-            if fires {
-                split.push(c);
-            }
-        }
-        for &c in &split {
-            if self.clusters.alive[c as usize] {
-                self.tree.halve(&mut self.clusters, &mut self.store, c);
-            }
-        }
-        let n = split.len();
-        self.candidates = split;
-        n
     }
 }
 
