@@ -14,6 +14,18 @@
 //! moved it to another ROI, whose tolerance is applied when the measures are read) is
 //! measured again there, through the same function: the same slots split as when every
 //! test ran after the phases.
+//!
+//! The same was tried for the cull's floor test of the clusters due for it (their lowest
+//! height and vertical velocity through Φ's height rows, ~3,500 a step on the large fountain
+//! at linear k = 16), with the fountain's centres stepped in Φ's pass so that the measure saw
+//! them after the step, and not kept. The tested slots are scattered, so their boxes became
+//! cache misses in Φ's pass instead of in the cull, where they are asked for a few ahead: in
+//! an in-process A/B (two engines stepped alternately, 2-core Xeon) the fountain's cull went
+//! 0.70 -> 0.58 ms and its Φ pass 1.53 -> 1.80 ms at k = 16; on the storm at k = 64 the
+//! floor measures took 0.02 ms off the cull.
+//! The centres' step in Φ's pass alone was slower too (the large fountain's dynamics phase,
+//! builds alternated: 0.33 -> 0.43 ms at linear k = 64, 0.96-1.06 -> 1.10-1.47 ms at k = 16):
+//! eight centres a block is too short a run for their kernel.
 
 use super::*;
 use crate::motion::LANES;
