@@ -45,7 +45,7 @@ fn bookkeeping(
     }
     let mut used = vec![false; store.slots()];
     let mut ids = Vec::with_capacity(store.len());
-    let mut live = 0;
+    let (mut live, mut lifted) = (0, 0);
     for c in 0..cl.slots() {
         if !cl.alive[c] {
             if cl.count[c] != 0 || cl.start[c] != NONE {
@@ -79,6 +79,11 @@ fn bookkeeping(
             return Err(format!("cluster {c} mass {} != members' {m}", cl.mass[c]));
         }
         let leaf = cl.node[c];
+        if leaf == NONE {
+            // Lifted out of the k-D tree when it crossed a cell full (`tree::relocate`).
+            lifted += 1;
+            continue;
+        }
         let node = tree
             .arena
             .nodes
@@ -102,8 +107,10 @@ fn bookkeeping(
         return Err(format!("{live} live clusters, counter says {}", cl.live()));
     }
     let listed: usize = tree.arena.clusters.iter().map(Vec::len).sum();
-    if listed != live {
-        return Err(format!("leaves list {listed} clusters, {live} are live"));
+    if listed + lifted != live {
+        return Err(format!(
+            "leaves list {listed} clusters and {lifted} are out of the tree, {live} are live"
+        ));
     }
     if ids.len() != store.len() {
         return Err(format!(

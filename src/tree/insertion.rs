@@ -202,9 +202,14 @@ impl SlodTree {
     }
 
     /// Takes `c` out of its leaf and prunes what that leaves empty or small. Returns the node
-    /// that now covers the old leaf's space, or `NONE` if the cell root itself was freed.
+    /// that now covers the old leaf's space, or `NONE` if the cell root itself was freed or
+    /// `c` was in no leaf (lifted out of the tree, [`super::relocate`]).
     pub(crate) fn detach(&mut self, clusters: &mut Clusters, c: u32) -> u32 {
         let leaf = clusters.node[c as usize];
+        if leaf == NONE {
+            // A full cluster lifted out of the tree ([`super::relocate`]).
+            return NONE;
+        }
         let k = clusters.leaf_slot[c as usize] as usize;
         let list = &mut self.arena.clusters[leaf as usize];
         debug_assert_eq!(list[k], c);

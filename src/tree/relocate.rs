@@ -12,6 +12,23 @@
 //! which merge partners are sought, and clusters of one cell move coherently, so a leaf's
 //! clusters stay neighbours. Field forces never read the tree, so this changes no dynamics.
 //!
+//! **Full clusters leave the tree.** A leaf is where merge partners are sought (§4.2), and a
+//! full cluster (at its ROI's maximum size) takes part in no merge: it has no room, and no
+//! other cluster has room for it. So a full cluster that crosses into another cell of the
+//! same ROI is not placed again: it leaves its leaf (if it was in one) and keeps only the new
+//! cell's box, against which the next relocation test compares its centre. It is placed again
+//! (merge search, splits, its new ROI) once it crosses a cell no longer full (it lost members,
+//! or the governor raised the maximum size: "clusters adapt as they are next placed", §5.2)
+//! or leaves its ROI, or when the top-down pass finds it inside an ROI of higher precedence.
+//! On the large fountain 98-99 % of the clusters that cross a cell are full (56-74 % on the
+//! large storm), and placing one cost ~0.2-1 µs: a leaf search, a merge search over its
+//! neighbours' bounds, and the leaf lists' upkeep. Measured (2-core Xeon, builds alternated,
+//! mean of the last 180 steps): relocations a step 1,913 -> 528 and the relocation phase
+//! 0.59-0.60 -> 0.52-0.53 ms on the large fountain at linear k = 16 (the mover test itself,
+//! a pass over every cluster's centre and cell box, ~0.2 ms of what is left); 237 -> 99 and
+//! 0.29-0.30 -> 0.26-0.28 ms on the large storm at k = 64. The physical path (speed bins,
+//! mass bands, cones) does not lift: a bin is not a cell box.
+//!
 //! Bottom-up search cannot see a higher-precedence ROI that overlaps, so a top-down pass
 //! (§4.3: "we occasionally have to perform a top down search") sends every cluster now inside
 //! an ROI of higher precedence than its own through the master node. The caller asks for it:
@@ -33,7 +50,7 @@ use crate::cluster::Clusters;
 use crate::dynamics::hand_off::HandOff;
 use crate::dynamics::vectorised;
 use crate::roi::{Aabb, Region};
-use crate::store::ParticleStore;
+use crate::store::{ParticleStore, NONE};
 use glam::Vec3;
 use rayon::prelude::*;
 
@@ -105,6 +122,10 @@ impl SlodTree {
                     self.detach(clusters, c);
                     self.reinsert(clusters, store, c);
                 } else if !in_cell(clusters, c) {
+                    if !self.physical && self.lifts(clusters, c, p) {
+                        self.lift(clusters, c, p);
+                        continue;
+                    }
                     // A mass band takes the cluster by its mean mass (no speed bins here).
                     let mm = if self.physical {
                         clusters.mean_mass(c)
@@ -142,11 +163,14 @@ impl SlodTree {
                 (0.0, 0.0)
             };
             let outranked = top_down && r > 0 && self.master_find(p, mm) < r;
+            let leaf = clusters.node[c as usize];
             if outranked {
                 self.stats.relocations += 1;
                 self.detach(clusters, c);
                 self.reinsert(clusters, store, c);
-            } else if !self.cell_holds(clusters.node[c as usize], p, speed, mm) {
+            } else if leaf == NONE || !self.cell_holds(leaf, p, speed, mm) {
+                // (A cluster lifted out of the tree while the tree took the vectorised path
+                // is placed again here.)
                 self.relocate(clusters, store, c, p, speed, mm);
             }
         }
@@ -158,6 +182,24 @@ impl SlodTree {
         let node = &self.arena.nodes[leaf as usize];
         let t = &self.rois[node.roi as usize];
         t.roi.region.contains(p) && t.grid.cell_of(p, self.bin(node.roi, speed, mm)) == node.cell
+    }
+
+    /// Is `c`, whose centre `p` left its grid cell, a full cluster still inside its ROI? Then
+    /// it need not be placed again (see [`SlodTree::lift`]).
+    #[inline]
+    fn lifts(&self, clusters: &Clusters, c: u32, p: Vec3) -> bool {
+        let t = &self.rois[clusters.roi[c as usize] as usize];
+        clusters.size(c) == t.limits.max_cluster() && t.roi.accepts(p, 0.0)
+    }
+
+    /// A full cluster that crossed into another cell of its ROI: out of the k-D tree (if it
+    /// was in it), with the new cell's box for its next relocation test (see the module docs).
+    fn lift(&mut self, clusters: &mut Clusters, c: u32, p: Vec3) {
+        self.stats.full_crossings += 1;
+        self.detach(clusters, c);
+        let grid = &self.rois[clusters.roi[c as usize] as usize].grid;
+        let (lo, hi) = grid.cell_bounds(grid.cell_of(p, 0));
+        clusters.set_cell(c, lo.to_array(), hi.to_array());
     }
 
     /// Bottom-up, then top-down placement of one cluster that left its leaf.

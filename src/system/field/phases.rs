@@ -421,6 +421,11 @@ fn set_bytes(mask: &[u8], out: &mut Vec<u32>) {
 
 #[cfg(test)]
 mod tests {
+    use crate::scene::fountain::{fountain, FountainConfig, Scale};
+    use crate::store::NONE;
+    use crate::system::field::SlodSim;
+    use crate::system::Simulation;
+
     /// `set_bytes` finds what a filter over every byte finds, for lengths around the word.
     #[test]
     fn set_bytes_are_the_non_zero_bytes() {
@@ -433,5 +438,50 @@ mod tests {
                 assert_eq!(got[1..], want[..], "n = {n}, every = {every}");
             }
         }
+    }
+
+    /// Full clusters that cross a cell leave the k-D tree, and every one out of it after a
+    /// step still lies in the cell box its next relocation test reads, inside its ROI: so it
+    /// is placed again once it leaves either (or the top-down pass finds it in an ROI of
+    /// higher precedence). The bookkeeping (every particle once, leaves and lifted clusters
+    /// together the live ones) holds every step.
+    #[test]
+    fn full_clusters_leave_the_tree_and_keep_their_cell() {
+        let scene = fountain(&FountainConfig {
+            scale: Scale::Paper,
+            max_cluster: 16,
+            model: crate::motion::MotionModel::Linear,
+            ..FountainConfig::default()
+        })
+        .expect("valid fountain");
+        let mut sim = SlodSim::new(&scene).expect("valid scene");
+        sim.set_auto(false);
+        let mut most = 0;
+        for _ in 0..600 {
+            sim.advance().expect("a step");
+            sim.check_invariants().expect("bookkeeping");
+            let (cl, tree) = (&sim.clusters, &sim.tree);
+            let mut lifted = 0;
+            for c in (0..cl.slots()).filter(|&c| cl.alive[c] && cl.node[c] == NONE) {
+                lifted += 1;
+                let x = cl.centre_of(c as u32).map(|x| x as f32);
+                let inside = (0..3).all(|a| cl.cell_lo[a][c] <= x[a] && x[a] < cl.cell_hi[a][c]);
+                assert!(inside, "lifted cluster {c} at {x:?} outside its cell box");
+                let roi = &tree.rois()[cl.roi[c] as usize].roi;
+                assert!(
+                    roi.accepts(glam::Vec3::from(x), 0.0),
+                    "lifted cluster {c} left its ROI"
+                );
+            }
+            most = most.max(lifted);
+        }
+        assert!(
+            tree_crossings(&sim) > 0 && most > 10,
+            "{most} lifted at most"
+        );
+    }
+
+    fn tree_crossings(sim: &SlodSim) -> u64 {
+        sim.tree().stats().full_crossings
     }
 }
