@@ -175,6 +175,43 @@ impl SlodSim {
         );
     }
 
+    /// The still-air error test ([`rules::linear_error`] of each cluster's velocity and height
+    /// deviation bounds) over the slots `range`, eight at a time: the live clusters of more
+    /// than one member whose estimate passes their ROI's tolerance go to `out`, ascending.
+    /// The same arithmetic as one slot at a time, lane by lane; as one scalar loop it cost
+    /// ~30 ns a slot (the large fountain at linear k = 16: 5,500 tests, 0.17 ms a step).
+    fn still_air_splits(&self, range: Range<usize>, (k, shear): (f64, f64), out: &mut Vec<u32>) {
+        const L: usize = crate::motion::LANES;
+        let cl = &self.clusters;
+        let rois = self.tree.rois();
+        let mut start = range.start;
+        while start < range.end {
+            let m = L.min(range.end - start);
+            let (mut dv, mut dy, mut tau) = ([0.0; L], [0.0; L], [0.0; L]);
+            for l in 0..m {
+                let c = start + l;
+                let (lo, hi) =
+                    crate::cluster::deviation_box_of(&cl.bias[c], &cl.off_lo[c], &cl.off_hi[c]);
+                let dev = |j: usize| lo[j].abs().max(hi[j].abs());
+                dv[l] = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
+                dy[l] = dev(1);
+                tau[l] = cl.age[c];
+            }
+            let err: [f64; L] =
+                std::array::from_fn(|l| rules::linear_error(k, shear, dv[l], dy[l], tau[l]));
+            for (l, &e) in err.iter().enumerate().take(m) {
+                let c = start + l;
+                if cl.alive[c]
+                    && cl.count[c] > 1
+                    && rois[cl.roi[c] as usize].limits().past_tolerance(e)
+                {
+                    out.push(c as u32);
+                }
+            }
+            start += m;
+        }
+    }
+
     /// The linear model's error control: every linear cluster whose split rule fires is halved
     /// ([`crate::tree::rules::linear_error`], [`SplitRule`]). Returns the splits.
     ///
@@ -198,37 +235,35 @@ impl SlodSim {
         let mut split = std::mem::take(&mut self.candidates);
         split.clear();
         let range = self.tested_slots(self.steps);
+        let still_air = self.split_rule == SplitRule::Error && k > 0.0 && gusts.is_none();
+        if still_air {
+            self.still_air_splits(range.clone(), (k, shear), &mut split);
+        }
         for c in (range.start as u32..range.end as u32)
-            .filter(|&c| cl.alive[c as usize] && cl.size(c) > 1)
+            .filter(|&c| !still_air && cl.alive[c as usize] && cl.size(c) > 1)
         {
             let i = c as usize;
             let limits = self.tree.rois()[cl.roi[i] as usize].limits();
             let fires = match self.split_rule {
                 SplitRule::Error => {
-                    if k == 0.0 {
+                    // Still air went eight at a time above; no drag, no error estimate.
+                    let Some(rule) = gusts.filter(|_| k > 0.0) else {
                         continue;
-                    }
-                    if let Some(rule) = gusts {
-                        // Taken in Φ's pass unless changed since (rebased: age 0).
-                        let measures = match self.split_probe.get(self.steps, i) {
-                            Some(m) if cl.age[i] != 0.0 => m,
-                            _ => {
-                                let rows = [0, 1, 2]
-                                    .map(|r| cl.phi.row(cl.shape, i, cl.age[i], r).map(|x| [x]));
-                                let (lo, hi) = cl.deviation_box(c);
-                                let (lo, hi) = (lo.map(|x| [x]), hi.map(|x| [x]));
-                                let at = cl.centre_of(c).map(|x| [x]);
-                                let (r, e) = rule.measures(&rows, (&lo, &hi), &at, &[cl.age[i]]);
-                                (r[0], e[0])
-                            }
-                        };
-                        rule.splits(measures, limits)
-                    } else {
-                        let (lo, hi) = cl.deviation_box(c);
-                        let dev = |j: usize| lo[j].abs().max(hi[j].abs());
-                        let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
-                        limits.past_tolerance(rules::linear_error(k, shear, dv, dev(1), cl.age[i]))
-                    }
+                    };
+                    // Taken in Φ's pass unless changed since (rebased: age 0).
+                    let measures = match self.split_probe.get(self.steps, i) {
+                        Some(m) if cl.age[i] != 0.0 => m,
+                        _ => {
+                            let rows = [0, 1, 2]
+                                .map(|r| cl.phi.row(cl.shape, i, cl.age[i], r).map(|x| [x]));
+                            let (lo, hi) = cl.deviation_box(c);
+                            let (lo, hi) = (lo.map(|x| [x]), hi.map(|x| [x]));
+                            let at = cl.centre_of(c).map(|x| [x]);
+                            let (r, e) = rule.measures(&rows, (&lo, &hi), &at, &[cl.age[i]]);
+                            (r[0], e[0])
+                        }
+                    };
+                    rule.splits(measures, limits)
                 }
                 SplitRule::Extent => {
                     let (lo, hi) = cl.position_bounds(c);
