@@ -60,6 +60,32 @@ pub fn prefetch<T>(x: &T, lines: usize) {
     let _ = (x, lines);
 }
 
+/// Appends to `out` the indices of the bytes of `mask` (each 0 or 1) that are 1, ascending:
+/// eight bytes at a time as one word, each set byte found by its bit. Against the filter over
+/// every byte it replaced, on 36,000 slots a tenth of them set (the large storm's cull at
+/// k = 32; a timing loop kept out of git, 2-core Xeon): 16-18 -> ~6 us. (The cull's and the
+/// collision phase's due clusters, relocation's movers.)
+pub(crate) fn set_bytes(mask: &[u8], out: &mut Vec<u32>) {
+    const LOW_BITS: u64 = 0x0101_0101_0101_0101;
+    let words = mask.chunks_exact(8);
+    let tail = words.remainder();
+    for (w, bytes) in words.enumerate() {
+        // A byte's low bit: the mask's bytes are 0 or 1.
+        let mut bits = u64::from_le_bytes(bytes.try_into().expect("eight bytes")) & LOW_BITS;
+        let base = 8 * w as u32;
+        while bits != 0 {
+            out.push(base + bits.trailing_zeros() / 8);
+            bits &= bits - 1;
+        }
+    }
+    let base = (mask.len() - tail.len()) as u32;
+    out.extend(
+        (0..tail.len() as u32)
+            .filter(|&k| tail[k as usize] != 0)
+            .map(|k| base + k),
+    );
+}
+
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn with_avx2<R>(f: impl FnOnce() -> R) -> R {
@@ -106,5 +132,22 @@ pub fn par_chunks6_above<T: Send, R: Send>(
         work.into_iter().map(|(i, c)| f(i, c)).collect()
     } else {
         work.into_par_iter().map(|(i, c)| f(i, c)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// `set_bytes` finds what a filter over every byte finds, for lengths around the word.
+    #[test]
+    fn set_bytes_are_the_non_zero_bytes() {
+        for n in [0usize, 1, 7, 8, 9, 16, 17, 100] {
+            for every in [1usize, 2, 5, 9, 1000] {
+                let mask: Vec<u8> = (0..n).map(|i| u8::from(i % every == every / 2)).collect();
+                let want: Vec<u32> = (0..n as u32).filter(|&i| mask[i as usize] != 0).collect();
+                let mut got = vec![7];
+                super::set_bytes(&mask, &mut got);
+                assert_eq!(got[1..], want[..], "n = {n}, every = {every}");
+            }
+        }
     }
 }

@@ -350,10 +350,5 @@ fn find_movers(
                 .for_each(|(k, m)| chunk(k, m));
         }
     });
-    out.extend(
-        mask.iter()
-            .enumerate()
-            .filter(|(_, &m)| m != 0)
-            .map(|(c, _)| c as u32),
-    );
+    crate::dynamics::set_bytes(mask, out);
 }
