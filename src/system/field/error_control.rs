@@ -287,7 +287,6 @@ impl SlodSim {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use crate::scene::fountain::Scale;
     use crate::scene::storm::{storm, StormConfig};
 
@@ -298,15 +297,15 @@ mod tests {
     /// the age before this step's increment, or a cull that did not forget).
     #[test]
     fn probe_measures_are_the_scalar_tests() {
-        let scene = storm(&StormConfig {
-            scale: Scale::Paper,
+        let linear = crate::motion::MotionModel::Linear;
+        let (scale, model) = (Scale::Paper, linear);
+        let storm = storm(&StormConfig {
+            scale,
             max_cluster: 32,
-            model: crate::motion::MotionModel::Linear,
-            ..StormConfig::default()
-        })
-        .expect("valid storm");
-        let mut sim = SlodSim::new(&scene).expect("valid scene");
-        sim.set_auto(false);
+            model,
+            ..Default::default()
+        });
+        let mut sim = super::super::fixed(&storm.expect("valid storm"));
         let rule = sim.gust_rule().expect("a turbulent wind");
         let (mut used, mut forgotten) = (0, 0);
         for _ in 0..600 {

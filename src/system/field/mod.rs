@@ -44,6 +44,14 @@ use glam::Vec3;
 use std::collections::BTreeMap;
 use std::time::Instant;
 
+/// A test's engine for `scene`, with `auto` mode off (the ROIs cluster as the scene says).
+#[cfg(test)]
+fn fixed(scene: &Scene) -> SlodSim {
+    let mut sim = SlodSim::new(scene).expect("a valid scene");
+    sim.set_auto(false);
+    sim
+}
+
 mod error_control;
 mod floor;
 mod loose;

@@ -409,15 +409,14 @@ mod tests {
     /// together the live ones) holds every step.
     #[test]
     fn full_clusters_leave_the_tree_and_keep_their_cell() {
-        let scene = fountain(&FountainConfig {
-            scale: Scale::Paper,
+        let (scale, model) = (Scale::Paper, crate::motion::MotionModel::Linear);
+        let config = FountainConfig {
+            scale,
             max_cluster: 16,
-            model: crate::motion::MotionModel::Linear,
-            ..FountainConfig::default()
-        })
-        .expect("valid fountain");
-        let mut sim = SlodSim::new(&scene).expect("valid scene");
-        sim.set_auto(false);
+            model,
+            ..Default::default()
+        };
+        let mut sim = super::super::fixed(&fountain(&config).expect("valid fountain"));
         let mut most = 0;
         for _ in 0..600 {
             sim.advance().expect("a step");
