@@ -101,9 +101,8 @@ impl WindJacobianBlock {
 
 /// Row `r` (`0..3` a position, `3..6` a velocity) of lane `l`'s Φ in blocks `b` and `t`
 /// (the shapes that store none ignore them), `tau` after its rebase: [`PhiStore::get`]'s row,
-/// reading only its six entries. Bounds of many clusters a step read rows, not whole matrices
-/// (the storm's split tests and merge searches spent more on building [`Phi`]s than on the
-/// bounds).
+/// reading only its six entries (bounds need rows, not the whole [`Phi`]), and the rows the
+/// error control's probe reads in Φ's pass.
 #[inline]
 pub(crate) fn block_row(
     shape: PhiShape,
