@@ -150,14 +150,7 @@ impl Clusters {
         let (lo, hi) = if self.shape == PhiShape::Identity {
             ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
         } else {
-            // Φ's three position rows, not the whole matrix (`Phi::bound`'s arithmetic).
-            let i = c as usize;
-            let mut out = ([0.0; 3], [0.0; 3]);
-            for r in 0..3 {
-                let row = self.phi.row(self.shape, i, self.age[i], r);
-                (out.0[r], out.1[r]) = row_range(row, lo, hi);
-            }
-            out
+            self.phi_of(c).bound(lo, hi)
         };
         let c3 = self.centre_of(c);
         (

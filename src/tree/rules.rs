@@ -338,8 +338,7 @@ impl GustRule {
         }
         let (mut radius, mut err) = ([0.0; L], [0.0; L]);
         for l in 0..L {
-            let dev = |j: usize| lo[j][l].abs().max(hi[j][l].abs());
-            let dv = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
+            let dv = velocity_deviation(|j| lo[j][l].abs().max(hi[j][l].abs()));
             radius[l] = r2[l].sqrt();
             err[l] = turbulent_error(self.kappa, radius[l], self.k, self.relax, dv, tau[l]);
         }
@@ -351,6 +350,13 @@ impl GustRule {
     pub fn splits(&self, (radius, err): (f64, f64), limits: &Limits) -> bool {
         wider_than_gusts(radius, self.finest) || limits.past_tolerance(err)
     }
+}
+
+/// The bound on the members' velocity deviation from `dev(j)`, the largest magnitude of the
+/// deviation box's axis `j` (velocity axes 3, 4 and 5): both error estimates' `dv`.
+#[inline(always)]
+pub fn velocity_deviation(dev: impl Fn(usize) -> f64) -> f64 {
+    (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt()
 }
 
 /// The widest merge (a union box's extent on every axis) whose cluster [`wider_than_gusts`]

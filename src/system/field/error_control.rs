@@ -175,6 +175,18 @@ impl SlodSim {
         );
     }
 
+    /// Slot `c`'s turbulent split measures (radius, error estimate) from its state now: the
+    /// scalar side of [`GustRule::measures`], for the clusters the probe did not measure.
+    fn gust_measures_now(&self, rule: &GustRule, c: u32) -> (f64, f64) {
+        let (cl, i) = (&self.clusters, c as usize);
+        let rows = [0, 1, 2].map(|r| cl.phi.row(cl.shape, i, cl.age[i], r).map(|x| [x]));
+        let (lo, hi) = cl.deviation_box(c);
+        let (lo, hi) = (lo.map(|x| [x]), hi.map(|x| [x]));
+        let at = cl.centre_of(c).map(|x| [x]);
+        let (r, e) = rule.measures(&rows, (&lo, &hi), &at, &[cl.age[i]]);
+        (r[0], e[0])
+    }
+
     /// The still-air error test ([`rules::linear_error`] of each cluster's velocity and height
     /// deviation bounds) over the slots `range`, eight at a time: the live clusters of more
     /// than one member whose estimate passes their ROI's tolerance go to `out`, ascending.
@@ -193,7 +205,7 @@ impl SlodSim {
                 let (lo, hi) =
                     crate::cluster::deviation_box_of(&cl.bias[c], &cl.off_lo[c], &cl.off_hi[c]);
                 let dev = |j: usize| lo[j].abs().max(hi[j].abs());
-                dv[l] = (dev(3).powi(2) + dev(4).powi(2) + dev(5).powi(2)).sqrt();
+                dv[l] = rules::velocity_deviation(dev);
                 dy[l] = dev(1);
                 tau[l] = cl.age[c];
             }
@@ -237,41 +249,34 @@ impl SlodSim {
         let range = self.tested_slots(self.steps);
         let still_air = self.split_rule == SplitRule::Error && k > 0.0 && gusts.is_none();
         if still_air {
-            self.still_air_splits(range.clone(), (k, shear), &mut split);
-        }
-        for c in (range.start as u32..range.end as u32)
-            .filter(|&c| !still_air && cl.alive[c as usize] && cl.size(c) > 1)
-        {
-            let i = c as usize;
-            let limits = self.tree.rois()[cl.roi[i] as usize].limits();
-            let fires = match self.split_rule {
-                SplitRule::Error => {
-                    // Still air went eight at a time above; no drag, no error estimate.
-                    let Some(rule) = gusts.filter(|_| k > 0.0) else {
-                        continue;
-                    };
-                    // Taken in Φ's pass unless changed since (rebased: age 0).
-                    let measures = match self.split_probe.get(self.steps, i) {
-                        Some(m) if cl.age[i] != 0.0 => m,
-                        _ => {
-                            let rows = [0, 1, 2]
-                                .map(|r| cl.phi.row(cl.shape, i, cl.age[i], r).map(|x| [x]));
-                            let (lo, hi) = cl.deviation_box(c);
-                            let (lo, hi) = (lo.map(|x| [x]), hi.map(|x| [x]));
-                            let at = cl.centre_of(c).map(|x| [x]);
-                            let (r, e) = rule.measures(&rows, (&lo, &hi), &at, &[cl.age[i]]);
-                            (r[0], e[0])
-                        }
-                    };
-                    rule.splits(measures, limits)
+            self.still_air_splits(range, (k, shear), &mut split);
+        } else {
+            for c in (range.start as u32..range.end as u32)
+                .filter(|&c| cl.alive[c as usize] && cl.size(c) > 1)
+            {
+                let i = c as usize;
+                let limits = self.tree.rois()[cl.roi[i] as usize].limits();
+                let fires = match self.split_rule {
+                    SplitRule::Error => {
+                        // Still air went eight at a time above; no drag, no estimate.
+                        let Some(rule) = &gusts else {
+                            continue;
+                        };
+                        // Taken in Φ's pass unless changed since (rebased: age 0).
+                        let measures = match self.split_probe.get(self.steps, i) {
+                            Some(m) if cl.age[i] != 0.0 => m,
+                            _ => self.gust_measures_now(rule, c),
+                        };
+                        rule.splits(measures, limits)
+                    }
+                    SplitRule::Extent => {
+                        let (lo, hi) = cl.position_bounds(c);
+                        limits.overstretched(lo, hi)
+                    }
+                };
+                if fires {
+                    split.push(c);
                 }
-                SplitRule::Extent => {
-                    let (lo, hi) = cl.position_bounds(c);
-                    limits.overstretched(lo, hi)
-                }
-            };
-            if fires {
-                split.push(c);
             }
         }
         for &c in &split {
@@ -322,14 +327,10 @@ mod tests {
                     forgotten += 1;
                     continue;
                 };
-                let rows = [0, 1, 2].map(|r| cl.phi.row(cl.shape, i, cl.age[i], r).map(|x| [x]));
-                let (lo, hi) = cl.deviation_box(i as u32);
-                let (lo, hi) = (lo.map(|x| [x]), hi.map(|x| [x]));
-                let at = cl.centre_of(i as u32).map(|x| [x]);
-                let (r, e) = rule.measures(&rows, (&lo, &hi), &at, &[cl.age[i]]);
+                let (r, e) = sim.gust_measures_now(&rule, i as u32);
                 assert_eq!(
                     (probed.0.to_bits(), probed.1.to_bits()),
-                    (r[0].to_bits(), e[0].to_bits()),
+                    (r.to_bits(), e.to_bits()),
                     "slot {i} at step {}",
                     sim.steps
                 );
