@@ -101,8 +101,8 @@ impl WindJacobianBlock {
 
 /// Row `r` (`0..3` a position, `3..6` a velocity) of lane `l`'s Φ in blocks `b` and `t`
 /// (the shapes that store none ignore them), `tau` after its rebase: [`PhiStore::get`]'s row,
-/// reading only its six entries (bounds need rows, not the whole [`Phi`]), and the rows the
-/// error control's probe reads in Φ's pass.
+/// reading only its six entries: the cull's height bounds ([`PhiStore::axis_rows`]) and the
+/// error control's turbulent measures, in Φ's pass and after it.
 #[inline]
 pub(crate) fn block_row(
     shape: PhiShape,
