@@ -15,6 +15,10 @@
 //! tries the other every [`HandOff::EXPLORE_EVERY`]-th call to keep its figure current. Both
 //! sides cut the work into the same chunks, so the results do not depend on the choice: only
 //! the time does.
+//!
+//! [`run_step`] makes the same choice for a whole step: on a pool worker, every parallel pass
+//! inside it starts at once on the worker that runs the step (the other worker steals its
+//! half), so the step pays one hand-off and one wake of its caller instead of one per pass.
 
 use std::time::{Duration, Instant};
 
@@ -81,6 +85,31 @@ impl HandOff {
     }
 }
 
+/// Runs `step` (a whole engine step over `n` particles or bodies) on a pool worker or on the
+/// calling thread, whichever `choice` has measured cheaper (see the module docs; always on the
+/// calling thread below `par_min`), and returns its result and its wall time as the caller
+/// sees it, the hand-off to the pool and back included. Called from a pool worker, the step
+/// runs where it is.
+pub fn run_step<R: Send>(
+    choice: &mut HandOff,
+    (n, par_min): (usize, usize),
+    step: impl FnOnce() -> R + Send,
+) -> (R, Duration) {
+    let start = Instant::now();
+    let out = if rayon::current_thread_index().is_some() {
+        step()
+    } else {
+        choice.run(n, par_min, |on_pool| {
+            if on_pool {
+                rayon::scope(|_| step())
+            } else {
+                step()
+            }
+        })
+    };
+    (out, start.elapsed())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -125,5 +154,26 @@ mod tests {
             }
         }
         assert!(late >= 150, "{late} of the last 160 calls on the pool");
+    }
+
+    /// Below `par_min` a step runs where it is called; above, both sides are measured first
+    /// (the calling thread, then a pool worker), and the step's result comes back either way.
+    #[test]
+    fn a_step_runs_here_below_its_minimum_and_is_tried_on_the_pool_above() {
+        let where_run = || rayon::current_thread_index().is_some();
+        let mut h = HandOff::default();
+        for _ in 0..3 {
+            let (on_pool, _) = run_step(&mut h, (10, 1_000), where_run);
+            assert!(!on_pool);
+        }
+        let sides: Vec<bool> = (0..2)
+            .map(|_| run_step(&mut h, (10_000, 1_000), where_run).0)
+            .collect();
+        assert_eq!(sides, [false, true]);
+        let (a, b) = h.ns_per_element();
+        assert!(a.is_some() && b.is_some());
+        // From a worker the step stays on it, whatever was measured.
+        let nested = rayon::scope(|_| run_step(&mut h, (10_000, 1_000), where_run).0);
+        assert!(nested);
     }
 }

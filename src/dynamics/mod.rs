@@ -20,6 +20,11 @@ pub const CHUNK: usize = 4096;
 /// scale (~5,000 particles, ~10 µs a step).
 pub const PAR_MIN: usize = 16_384;
 
+/// Below this many bodies an N-body step stays on the calling thread
+/// ([`hand_off::run_step`]): a Barnes-Hut step over ~1,000 bodies takes a few hundred µs here
+/// (4.6 ms at 10,000), several hand-offs to the pool.
+pub const NBODY_STEP_PAR_MIN: usize = 1_024;
+
 /// [`PAR_MIN`] for the turbulent wind's kernel, whose element costs 20–50 times a plain field
 /// step's (three octaves of noise with derivatives): a few hundred µs of work pays for the
 /// hand-off to the pool at a tenth of the elements.

@@ -8,6 +8,8 @@
 
 use crate::collider::Collider;
 use crate::dynamics::field::FieldForces;
+use crate::dynamics::hand_off::{run_step, HandOff};
+use crate::dynamics::PAR_MIN;
 use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::roi::Region;
@@ -50,6 +52,9 @@ pub struct BaselineSim {
     colliders: Vec<Collider>,
     #[serde(skip)]
     batch: ParticleBatch,
+    /// Whether the whole step runs on a pool worker, measured.
+    #[serde(skip)]
+    step_hand_off: HandOff,
 }
 
 impl BaselineSim {
@@ -68,6 +73,7 @@ impl BaselineSim {
             last_counts: StepCounts::default(),
             colliders: scene.colliders.clone(),
             batch: ParticleBatch::default(),
+            step_hand_off: HandOff::default(),
         })
     }
 
@@ -109,34 +115,15 @@ impl BaselineSim {
 impl Simulation for BaselineSim {
     type Timings = StepTimings;
 
+    /// On a pool worker or the calling thread, as measured
+    /// ([`crate::dynamics::hand_off::run_step`]).
     fn step(&mut self, dt: f64) -> Result<()> {
-        self.dt = check_dt32(dt)?;
-        let t0 = Instant::now();
-        self.batch.clear();
-        for e in &mut self.emitters {
-            e.emit(self.time, self.dt, &mut self.batch);
-        }
-        self.particles.append_new(&self.batch);
-        self.last.spawn_ms = ms(t0);
-        let t1 = Instant::now();
-        let t = (self.time + f64::from(self.dt)) as f32;
-        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
-        self.particles
-            .advance(&self.forces, &self.colliders, floor, t, self.dt);
-        self.time += f64::from(self.dt);
-        self.last.dynamics_ms = ms(t1);
-        let t2 = Instant::now();
-        let deaths = self.particles.remove_dead(None);
-        self.last.cull_ms = ms(t2);
-        self.last.relocation_ms = 0.0;
-        self.last_counts = StepCounts {
-            births: self.batch.len() as u64,
-            deaths: deaths as u64,
-            relocations: 0,
-            bodies: self.particles.len() as u64,
-            interactions: 0,
-        };
-        Ok(())
+        let mut choice = self.step_hand_off;
+        let n = self.particles.len();
+        let (out, wall) = run_step(&mut choice, (n, PAR_MIN), || self.step_phases(dt));
+        self.step_hand_off = choice;
+        self.last.set_wall(wall);
+        out
     }
 
     fn dt(&self) -> f64 {
@@ -226,5 +213,39 @@ impl Simulation for BaselineSim {
             self.scene_digest,
             self,
         )
+    }
+}
+
+impl BaselineSim {
+    /// One step: emission, the particle kernel, deaths; each timed.
+    fn step_phases(&mut self, dt: f64) -> Result<()> {
+        self.dt = check_dt32(dt)?;
+        self.last.other_ms = 0.0;
+        let t0 = Instant::now();
+        self.batch.clear();
+        for e in &mut self.emitters {
+            e.emit(self.time, self.dt, &mut self.batch);
+        }
+        self.particles.append_new(&self.batch);
+        self.last.spawn_ms = ms(t0);
+        let t1 = Instant::now();
+        let t = (self.time + f64::from(self.dt)) as f32;
+        let floor = self.floor.unwrap_or(f32::NEG_INFINITY);
+        self.particles
+            .advance(&self.forces, &self.colliders, floor, t, self.dt);
+        self.time += f64::from(self.dt);
+        self.last.dynamics_ms = ms(t1);
+        let t2 = Instant::now();
+        let deaths = self.particles.remove_dead(None);
+        self.last.cull_ms = ms(t2);
+        self.last.relocation_ms = 0.0;
+        self.last_counts = StepCounts {
+            births: self.batch.len() as u64,
+            deaths: deaths as u64,
+            relocations: 0,
+            bodies: self.particles.len() as u64,
+            interactions: 0,
+        };
+        Ok(())
     }
 }

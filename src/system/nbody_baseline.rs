@@ -2,7 +2,9 @@
 //! by kick-drift-kick leapfrog in `f64`.
 
 use crate::dynamics::gravity::{Bodies, Gravity};
+use crate::dynamics::hand_off::{run_step, HandOff};
 use crate::dynamics::leapfrog::{drift, kick};
+use crate::dynamics::NBODY_STEP_PAR_MIN;
 use crate::error::{Result, SlodError};
 use crate::roi::Region;
 use crate::scene::NbodyScene;
@@ -36,6 +38,9 @@ pub struct NbodyBaseline {
     /// The accelerations are not those of the positions (a body was set or killed): the next
     /// step evaluates them first.
     stale: bool,
+    /// Whether the whole step runs on a pool worker, measured.
+    #[serde(skip)]
+    step_hand_off: HandOff,
     last: NbodyTimings,
     interactions: u64,
 }
@@ -57,6 +62,7 @@ impl NbodyBaseline {
             dt: scene.dt,
             time: 0.0,
             stale: false,
+            step_hand_off: HandOff::default(),
             last: NbodyTimings::default(),
             interactions: 0,
         };
@@ -118,28 +124,17 @@ impl NbodyBaseline {
 impl Simulation for NbodyBaseline {
     type Timings = NbodyTimings;
 
+    /// On a pool worker or the calling thread, as measured
+    /// ([`crate::dynamics::hand_off::run_step`]).
     fn step(&mut self, dt: f64) -> Result<()> {
-        check_nbody_dt(dt)?;
-        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
-        // in this step's force time.
-        let t = Instant::now();
-        if self.stale {
-            self.forces()?;
-        }
-        let refresh_ms = ms(t);
-        self.dt = dt;
-        let t0 = Instant::now();
-        kick(&mut self.vel, &self.acc, 0.5 * dt);
-        drift(&mut self.pos, &self.vel, dt);
-        let mut integrate = ms(t0);
-        self.forces()?;
-        self.last.force_ms += refresh_ms;
-        let t1 = Instant::now();
-        kick(&mut self.vel, &self.acc, 0.5 * dt);
-        integrate += ms(t1);
-        self.last.integrate_ms = integrate;
-        self.time += dt;
-        Ok(())
+        let mut choice = self.step_hand_off;
+        let n = self.mass.len();
+        let (out, wall) = run_step(&mut choice, (n, NBODY_STEP_PAR_MIN), || {
+            self.step_phases(dt)
+        });
+        self.step_hand_off = choice;
+        self.last.set_wall(wall);
+        out
     }
 
     fn dt(&self) -> f64 {
@@ -253,5 +248,33 @@ impl Simulation for NbodyBaseline {
             self.scene_digest,
             self,
         )
+    }
+}
+
+impl NbodyBaseline {
+    /// One kick-drift-kick step, each part timed.
+    fn step_phases(&mut self, dt: f64) -> Result<()> {
+        self.last.other_ms = 0.0;
+        check_nbody_dt(dt)?;
+        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
+        // in this step's force time.
+        let t = Instant::now();
+        if self.stale {
+            self.forces()?;
+        }
+        let refresh_ms = ms(t);
+        self.dt = dt;
+        let t0 = Instant::now();
+        kick(&mut self.vel, &self.acc, 0.5 * dt);
+        drift(&mut self.pos, &self.vel, dt);
+        let mut integrate = ms(t0);
+        self.forces()?;
+        self.last.force_ms += refresh_ms;
+        let t1 = Instant::now();
+        kick(&mut self.vel, &self.acc, 0.5 * dt);
+        integrate += ms(t1);
+        self.last.integrate_ms = integrate;
+        self.time += dt;
+        Ok(())
     }
 }

@@ -16,6 +16,11 @@ pub struct StepTimings {
     pub cull_ms: f64,
     /// SLOD-tree maintenance (zero for the baseline).
     pub relocation_ms: f64,
+    /// The rest of the step's wall time as its caller sees it: the hand-off to the thread
+    /// pool and back where the step ran on a pool worker
+    /// ([`crate::dynamics::hand_off::run_step`]), and the step's own bookkeeping.
+    #[serde(default)]
+    pub other_ms: f64,
 }
 
 /// Phase timings that add up to a step's wall time.
@@ -39,7 +44,17 @@ impl PhaseTimings for NbodyTimings {
 impl StepTimings {
     /// The whole step.
     pub fn total(&self) -> f64 {
+        self.phases() + self.other_ms
+    }
+
+    /// The four phases' sum.
+    pub fn phases(&self) -> f64 {
         self.spawn_ms + self.dynamics_ms + self.cull_ms + self.relocation_ms
+    }
+
+    /// Sets [`StepTimings::other_ms`] from the step's wall time.
+    pub fn set_wall(&mut self, wall: std::time::Duration) {
+        self.other_ms = rest_ms(wall, self.phases());
     }
 }
 
@@ -90,11 +105,30 @@ pub struct NbodyTimings {
     pub relocate_ms: f64,
     /// The near field's residuals, reactions and kicks (zero without it).
     pub near_ms: f64,
+    /// The rest of the step's wall time as its caller sees it (as
+    /// [`StepTimings::other_ms`]).
+    #[serde(default)]
+    pub other_ms: f64,
 }
 
 impl NbodyTimings {
     /// The whole step.
     pub fn total(&self) -> f64 {
+        self.phases() + self.other_ms
+    }
+
+    /// The five parts' sum.
+    pub fn phases(&self) -> f64 {
         self.build_ms + self.force_ms + self.integrate_ms + self.relocate_ms + self.near_ms
     }
+
+    /// Sets [`NbodyTimings::other_ms`] from the step's wall time.
+    pub fn set_wall(&mut self, wall: std::time::Duration) {
+        self.other_ms = rest_ms(wall, self.phases());
+    }
+}
+
+/// A step's wall time less its timed parts, ms (never below zero).
+fn rest_ms(wall: std::time::Duration, parts: f64) -> f64 {
+    (wall.as_secs_f64() * 1e3 - parts).max(0.0)
 }

@@ -124,6 +124,9 @@ pub struct SlodSim {
     /// Whether the cluster centres' step runs on the pool, measured.
     #[serde(skip)]
     centre_hand_off: HandOff,
+    /// Whether the whole step runs on a pool worker, measured.
+    #[serde(skip)]
+    step_hand_off: HandOff,
     /// Scratch of [`SlodSim::dissolve_at_floor`]: one cluster's member states per axis.
     #[serde(skip)]
     floor_states: [Vec<f32>; 6],
@@ -209,6 +212,7 @@ impl SlodSim {
             floor_states: Default::default(),
             floor_keep: Vec::new(),
             centre_hand_off: HandOff::default(),
+            step_hand_off: HandOff::default(),
             colliders: scene.colliders.clone(),
             collisions: 0,
             events: None,

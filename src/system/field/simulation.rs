@@ -5,6 +5,8 @@
 
 use super::SlodSim;
 use crate::cluster::MemberState;
+use crate::dynamics::hand_off::run_step;
+use crate::dynamics::PAR_MIN;
 use crate::error::Result;
 use crate::roi::Region;
 use crate::store::ParticleId;
@@ -20,47 +22,15 @@ use std::time::Instant;
 impl Simulation for SlodSim {
     type Timings = StepTimings;
 
+    /// On a pool worker or the calling thread, as measured
+    /// ([`crate::dynamics::hand_off::run_step`]).
     fn step(&mut self, dt: f64) -> Result<()> {
-        self.dt = check_dt32(dt)?;
-        let splits_before = self.tree.stats.splits;
-        let t0 = Instant::now();
-        let births = self.spawn_phase();
-        self.last.spawn_ms = ms(t0);
-        let t1 = Instant::now();
-        self.dynamics_phase();
-        self.collision_phase();
-        self.last.dynamics_ms = ms(t1);
-        let t2 = Instant::now();
-        let deaths = self.cull_phase();
-        self.last.cull_ms = ms(t2);
-        let t3 = Instant::now();
-        let relocations = self.relocation_phase();
-        self.last.relocation_ms = ms(t3);
-        self.last_counts = StepCounts {
-            births: births as u64,
-            deaths: deaths as u64,
-            relocations: relocations as u64,
-            bodies: (self.clusters.live() + self.loose.len()) as u64,
-            interactions: 0,
-        };
-        let dt = f64::from(self.dt);
-        let (b, d) = (births as u64, deaths as u64);
-        if let Some(wants) = self.auto.as_ref().map(|a| a.wants_loose_floor(dt, b, d)) {
-            // The frame is taken before the sample is timed: the sample is not in it.
-            let frame = self.last.total() + self.buffers.take_extract_ms();
-            let n = self.store.len() + self.loose.len();
-            let floor = if wants { self.loose_floor_ns() } else { None };
-            if let Some(auto) = self.auto.as_mut() {
-                if auto.observe(dt, frame, n, b, d, floor) {
-                    self.refresh_loose();
-                }
-            }
-        }
-        let splits = self.tree.stats.splits - splits_before;
-        if let (Some(ev), true) = (self.events.as_mut(), splits > 0) {
-            ev.push(Event::Split { count: splits });
-        }
-        Ok(())
+        let mut choice = self.step_hand_off;
+        let n = self.particles();
+        let (out, wall) = run_step(&mut choice, (n, PAR_MIN), || self.step_phases(dt));
+        self.step_hand_off = choice;
+        self.last.set_wall(wall);
+        out
     }
 
     fn dt(&self) -> f64 {
@@ -192,5 +162,52 @@ impl Simulation for SlodSim {
             self.scene_digest,
             self,
         )
+    }
+}
+
+impl SlodSim {
+    /// One step's phases in order (spawn, dynamics and collisions, cull, relocate), each timed.
+    fn step_phases(&mut self, dt: f64) -> Result<()> {
+        self.dt = check_dt32(dt)?;
+        self.last.other_ms = 0.0;
+        let splits_before = self.tree.stats.splits;
+        let t0 = Instant::now();
+        let births = self.spawn_phase();
+        self.last.spawn_ms = ms(t0);
+        let t1 = Instant::now();
+        self.dynamics_phase();
+        self.collision_phase();
+        self.last.dynamics_ms = ms(t1);
+        let t2 = Instant::now();
+        let deaths = self.cull_phase();
+        self.last.cull_ms = ms(t2);
+        let t3 = Instant::now();
+        let relocations = self.relocation_phase();
+        self.last.relocation_ms = ms(t3);
+        self.last_counts = StepCounts {
+            births: births as u64,
+            deaths: deaths as u64,
+            relocations: relocations as u64,
+            bodies: (self.clusters.live() + self.loose.len()) as u64,
+            interactions: 0,
+        };
+        let dt = f64::from(self.dt);
+        let (b, d) = (births as u64, deaths as u64);
+        if let Some(wants) = self.auto.as_ref().map(|a| a.wants_loose_floor(dt, b, d)) {
+            // The frame is taken before the sample is timed: the sample is not in it.
+            let frame = self.last.total() + self.buffers.take_extract_ms();
+            let n = self.store.len() + self.loose.len();
+            let floor = if wants { self.loose_floor_ns() } else { None };
+            if let Some(auto) = self.auto.as_mut() {
+                if auto.observe(dt, frame, n, b, d, floor) {
+                    self.refresh_loose();
+                }
+            }
+        }
+        let splits = self.tree.stats.splits - splits_before;
+        if let (Some(ev), true) = (self.events.as_mut(), splits > 0) {
+            ev.push(Event::Split { count: splits });
+        }
+        Ok(())
     }
 }

@@ -32,6 +32,7 @@ mod simulation;
 
 use crate::cluster::{Clusters, MemberState};
 use crate::dynamics::gravity::{ForceStats, Gravity, TIDAL};
+use crate::dynamics::hand_off::HandOff;
 use crate::error::{Result, SlodError};
 use crate::motion::PhiShape;
 use crate::roi::Region;
@@ -105,6 +106,9 @@ pub struct SlodNbody {
     heavy: Band,
     #[serde(skip)]
     light: Band,
+    /// Whether the whole step runs on a pool worker, measured.
+    #[serde(skip)]
+    step_hand_off: HandOff,
     /// The accelerations are not those of the clusters (a particle was set or killed): the
     /// next step evaluates them first.
     stale: bool,
@@ -147,6 +151,7 @@ impl SlodNbody {
             splits: 0,
             heavy: Band::default(),
             light: Band::default(),
+            step_hand_off: HandOff::default(),
             stale: false,
             pending_regions: Vec::new(),
             relocations: 0,

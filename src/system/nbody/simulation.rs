@@ -3,7 +3,9 @@
 //! id order, and by-id edits and ROI moves.
 
 use super::SlodNbody;
+use crate::dynamics::hand_off::run_step;
 use crate::dynamics::leapfrog::{drift, kick};
+use crate::dynamics::NBODY_STEP_PAR_MIN;
 use crate::error::Result;
 use crate::roi::Region;
 use crate::store::ParticleId;
@@ -17,71 +19,17 @@ use std::time::Instant;
 impl Simulation for SlodNbody {
     type Timings = NbodyTimings;
 
+    /// On a pool worker or the calling thread, as measured
+    /// ([`crate::dynamics::hand_off::run_step`]).
     fn step(&mut self, dt: f64) -> Result<()> {
-        check_nbody_dt(dt)?;
-        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
-        // in this step's force time.
-        let t = Instant::now();
-        if self.stale {
-            self.refresh()?;
-        }
-        let refresh_ms = ms(t);
-        self.dt = dt;
-        let linear = self.linear();
-        // Φ moves only clusters with members to carry (the clusters are the last force
-        // evaluation's until the relocation below).
-        let carried = self.carries();
-        let relocations = self.tree.stats.relocations;
-        let t0 = Instant::now();
-        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
-        drift(&mut self.clusters.centre, &self.clusters.velocity, dt);
-        if carried {
-            let cl = &mut self.clusters;
-            cl.phi.kick(&self.tidal, 0.5 * dt);
-        }
-        let tn = Instant::now();
-        self.near
-            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
-        let mut near_ms = ms(tn);
-        if carried {
-            self.clusters.phi.drift(dt);
-        }
-        if linear {
-            self.clusters.age.iter_mut().for_each(|a| *a += dt);
-        }
-        let mut integrate = ms(t0) - near_ms;
-        let t1 = Instant::now();
-        for (r, region) in std::mem::take(&mut self.pending_regions) {
-            self.tree
-                .set_region(&mut self.clusters, &mut self.store, r, region)?;
-        }
-        self.tree
-            .relocate_all(&mut self.clusters, &mut self.store, false);
-        self.splits = if linear {
-            self.split_overstretched()
-        } else {
-            0
-        };
-        self.clusters.compact(&mut self.store);
-        self.last.relocate_ms = ms(t1);
-        self.forces()?;
-        self.last.force_ms += refresh_ms;
-        near_ms += self.last.near_ms;
-        let t2 = Instant::now();
-        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
-        if self.carries() {
-            self.clusters.phi.kick(&self.tidal, 0.5 * dt);
-        }
-        let tn = Instant::now();
-        self.near
-            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
-        near_ms += ms(tn);
-        self.last.near_ms = near_ms;
-        integrate += ms(t2) - ms(tn);
-        self.last.integrate_ms = integrate;
-        self.time += dt;
-        self.relocations = self.tree.stats.relocations - relocations;
-        Ok(())
+        let mut choice = self.step_hand_off;
+        let n = self.store.len();
+        let (out, wall) = run_step(&mut choice, (n, NBODY_STEP_PAR_MIN), || {
+            self.step_phases(dt)
+        });
+        self.step_hand_off = choice;
+        self.last.set_wall(wall);
+        out
     }
 
     fn dt(&self) -> f64 {
@@ -197,5 +145,76 @@ impl Simulation for SlodNbody {
             self.scene_digest,
             self,
         )
+    }
+}
+
+impl SlodNbody {
+    /// One kick-drift-kick step with relocation, each part timed.
+    fn step_phases(&mut self, dt: f64) -> Result<()> {
+        self.last.other_ms = 0.0;
+        check_nbody_dt(dt)?;
+        // After a set or kill the accelerations are re-evaluated first; that evaluation counts
+        // in this step's force time.
+        let t = Instant::now();
+        if self.stale {
+            self.refresh()?;
+        }
+        let refresh_ms = ms(t);
+        self.dt = dt;
+        let linear = self.linear();
+        // Φ moves only clusters with members to carry (the clusters are the last force
+        // evaluation's until the relocation below).
+        let carried = self.carries();
+        let relocations = self.tree.stats.relocations;
+        let t0 = Instant::now();
+        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
+        drift(&mut self.clusters.centre, &self.clusters.velocity, dt);
+        if carried {
+            let cl = &mut self.clusters;
+            cl.phi.kick(&self.tidal, 0.5 * dt);
+        }
+        let tn = Instant::now();
+        self.near
+            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
+        let mut near_ms = ms(tn);
+        if carried {
+            self.clusters.phi.drift(dt);
+        }
+        if linear {
+            self.clusters.age.iter_mut().for_each(|a| *a += dt);
+        }
+        let mut integrate = ms(t0) - near_ms;
+        let t1 = Instant::now();
+        for (r, region) in std::mem::take(&mut self.pending_regions) {
+            self.tree
+                .set_region(&mut self.clusters, &mut self.store, r, region)?;
+        }
+        self.tree
+            .relocate_all(&mut self.clusters, &mut self.store, false);
+        self.splits = if linear {
+            self.split_overstretched()
+        } else {
+            0
+        };
+        self.clusters.compact(&mut self.store);
+        self.last.relocate_ms = ms(t1);
+        self.forces()?;
+        self.last.force_ms += refresh_ms;
+        near_ms += self.last.near_ms;
+        let t2 = Instant::now();
+        kick(&mut self.clusters.velocity, &self.acc, 0.5 * dt);
+        if self.carries() {
+            self.clusters.phi.kick(&self.tidal, 0.5 * dt);
+        }
+        let tn = Instant::now();
+        self.near
+            .kick(&mut self.clusters, &mut self.store, 0.5 * dt);
+        near_ms += ms(tn);
+        self.last.near_ms = near_ms;
+        integrate += ms(t2) - ms(tn);
+        self.last.integrate_ms = integrate;
+        self.time += dt;
+        self.relocations = self.tree.stats.relocations - relocations;
+        Ok(())
     }
 }
