@@ -1,4 +1,5 @@
-//! Membership (§4.4, §5): forming a cluster from member states, joining one particle,
+//! Membership (§4.4, §5): forming a cluster of one particle (`forming.rs` forms larger ones),
+//! joining one particle,
 //! absorbing one cluster into another (a merge, §6.2's bounds are logged), removing a member,
 //! and dissolving a cluster back into member states. Each keeps the frame fixed and moves
 //! the centre to the new mass-weighted centre (the difference goes into `bias`).
@@ -215,85 +216,5 @@ impl Clusters {
         store.remove_live(self.size(c));
         self.count[c as usize] = 0;
         self.release(c);
-    }
-
-    /// A new cluster from member states (absolute, f64): the centre is their weighted mean,
-    /// offsets are written relative to it into a fresh block. With `adopt_first` (the emitter
-    /// rule of §5.1) every member takes the first one's velocity.
-    pub(crate) fn form(
-        &mut self,
-        store: &mut ParticleStore,
-        states: &[MemberState],
-        adopt_first: bool,
-    ) -> u32 {
-        debug_assert!(!states.is_empty());
-        let c = self.alloc();
-        let i = c as usize;
-        let n = states.len();
-        self.start[i] = NONE;
-        self.count[i] = 0;
-        self.reserve(store, c, n);
-        let mass: f64 = states.iter().map(|s| f64::from(s.mass)).sum();
-        let equal = mass <= 0.0;
-        let w = if equal { n as f64 } else { mass };
-        let mut cp = [0.0f64; 3];
-        let mut cv = [0.0f64; 3];
-        for s in states {
-            let wi = if equal { 1.0 } else { f64::from(s.mass) };
-            for a in 0..3 {
-                cp[a] += wi * s.pos[a];
-                cv[a] += wi * s.vel[a];
-            }
-        }
-        for a in 0..3 {
-            cp[a] /= w;
-            cv[a] = if adopt_first {
-                states[0].vel[a]
-            } else {
-                cv[a] / w
-            };
-            if n == 1 {
-                // The mean of one state is that state: m·x/m can be an ulp off in f64.
-                (cp[a], cv[a]) = (states[0].pos[a], states[0].vel[a]);
-            }
-            self.centre[a][i] = cp[a];
-            self.velocity[a][i] = cv[a];
-        }
-        self.bias[i] = [0.0; 6];
-        self.phi.reset(self.shape, i);
-        self.age[i] = 0.0;
-        let (mut lo, mut hi) = ([f32::INFINITY; 6], [f32::NEG_INFINITY; 6]);
-        let mut min_death = f32::INFINITY;
-        let base = self.start[i] as usize;
-        for (k, s) in states.iter().enumerate() {
-            let j = base + k;
-            for a in 0..3 {
-                let off = (s.pos[a] - cp[a]) as f32;
-                let voff = if adopt_first {
-                    0.0
-                } else {
-                    (s.vel[a] - cv[a]) as f32
-                };
-                store.pos[a][j] = off;
-                store.vel[a][j] = voff;
-                lo[a] = lo[a].min(off);
-                hi[a] = hi[a].max(off);
-                lo[3 + a] = lo[3 + a].min(voff);
-                hi[3 + a] = hi[3 + a].max(voff);
-            }
-            store.mass[j] = s.mass;
-            store.death[j] = s.death;
-            store.id[j] = s.id;
-            min_death = min_death.min(s.death);
-        }
-        store.add_live(n);
-        self.count[i] = n as u32;
-        self.mass[i] = mass;
-        self.off_lo[i] = lo;
-        self.off_hi[i] = hi;
-        self.min_death[i] = min_death;
-        self.cull_due[i] = f32::NEG_INFINITY;
-        self.collide_due[i] = f32::NEG_INFINITY;
-        c
     }
 }

@@ -28,6 +28,7 @@
 //! rebasing and recentring) and `cull` (deaths inside a cluster).
 
 mod cull;
+mod forming;
 mod frames;
 pub(crate) use frames::deviation_box_of;
 mod membership;
@@ -35,6 +36,7 @@ mod storage;
 
 use crate::motion::{row_range, Phi, PhiShape, PhiStore};
 use crate::store::{ParticleStore, NONE};
+pub(crate) use forming::MemberColumns;
 use std::ops::Range;
 
 /// One merge, as seen by the cluster that was merged into and the one absorbed, for checking

@@ -3,6 +3,7 @@
 //! model's error control. [`crate::system::Simulation::step`] runs them in order.
 
 use super::*;
+use crate::cluster::MemberColumns;
 use crate::dynamics::descent::{Approach, Descent};
 use crate::dynamics::set_bytes;
 
@@ -109,7 +110,6 @@ impl SlodSim {
     /// (`benches/field_step.rs`); `step` runs them in order, and so must anyone who calls them.
     pub fn spawn_phase(&mut self) -> usize {
         let mut batch = std::mem::take(&mut self.batch);
-        let mut group = std::mem::take(&mut self.group);
         let mut born = 0;
         for e in 0..self.emitters.len() {
             batch.clear();
@@ -154,25 +154,31 @@ impl SlodSim {
                     (lo, hi) = (l, h);
                     j += 1;
                 }
-                // The block is asked for now and written after the states are built (a
-                // run's worth of conversions hides the miss): spawn 0.39 -> 0.29-0.31 ms a
-                // step on the large fountain (in-process A/B, linear k = 32 and 64).
+                // The block is asked for now and written after the centre's pass over the
+                // run (which hides the miss): spawn 0.39 -> 0.29-0.31 ms a step on the large
+                // fountain (in-process A/B, linear k = 32 and 64).
                 self.clusters.prefetch_block_for(&self.store, j - i);
-                group.clear();
-                for k in i..j {
-                    let m = self.member_of(&batch.get(k), first_id + k as u64);
-                    group.push(m);
+                // The run is read in place from the batch.
+                let members = MemberColumns {
+                    pos: batch.pos.each_ref().map(|x| &x[i..j]),
+                    vel: batch.vel.each_ref().map(|x| &x[i..j]),
+                    mass: &batch.mass[i..j],
+                    death: &batch.death[i..j],
+                    first_id: first_id + i as u64,
+                };
+                if self.eager.is_some() {
+                    for k in i..j {
+                        self.member_of(&batch.get(k), first_id + k as u64);
+                    }
                 }
-                let c = self
-                    .clusters
-                    .form(&mut self.store, &group, params.first_particle_velocity);
+                let adopt = params.first_particle_velocity;
+                let c = (self.clusters).form_from(&mut self.store, members, adopt);
                 self.tree
                     .insert_cluster(&mut self.clusters, &mut self.store, c);
                 i = j;
             }
         }
         self.batch = batch;
-        self.group = group;
         born
     }
 
