@@ -1,7 +1,6 @@
-//! Membership (§4.4, §5): forming a cluster of one particle (`forming.rs` forms larger ones),
-//! joining one particle,
-//! absorbing one cluster into another (a merge, §6.2's bounds are logged), removing a member,
-//! and dissolving a cluster back into member states. Each keeps the frame fixed and moves
+//! Membership (§4.4, §5): a cluster of one particle (`forming.rs` forms larger ones), joining
+//! one particle, absorbing one cluster into another (a merge, §6.2's bounds are logged),
+//! removing a member, and dissolving a cluster back into member states. Each keeps the frame fixed and moves
 //! the centre to the new mass-weighted centre (the difference goes into `bias`).
 
 use super::*;
