@@ -131,6 +131,20 @@ impl LooseParticles {
         self.push_parts(pos, vel, m.mass, m.death, m.id);
     }
 
+    /// Makes room for `additional` more particles at once, so that a run of pushes (a switch
+    /// to loose, [`crate::system::field::DISSOLVE_S`]) does not grow the columns, and copy
+    /// them, part-way.
+    pub(crate) fn reserve(&mut self, additional: usize) {
+        let s = &mut self.store;
+        for a in 0..3 {
+            s.pos[a].reserve(additional);
+            s.vel[a].reserve(additional);
+        }
+        s.mass.reserve(additional);
+        s.death.reserve(additional);
+        s.id.reserve(additional);
+    }
+
     /// Appends a particle from its parts (`f32` states, as the kernel steps them).
     #[inline]
     pub(crate) fn push_parts(

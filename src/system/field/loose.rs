@@ -71,25 +71,51 @@ impl SlodSim {
         }
         self.loose_rois = now;
         self.rehome_quiet = false;
+        // The clusters the switch makes loose go over the next steps ([`DISSOLVE_S`]).
+        let cl = &self.clusters;
+        let members: usize = (0..cl.slots())
+            .filter(|&c| cl.alive[c] && self.loose_rois[cl.roi[c] as usize])
+            .map(|c| cl.size(c as u32))
+            .sum();
+        let steps = (DISSOLVE_S / f64::from(self.dt)).floor() as usize;
+        let steps = steps.clamp(1, DISSOLVE_STEPS_MAX);
+        self.dissolve_budget = (members > 0).then(|| (members.div_ceil(steps), steps));
+        self.loose.reserve(members);
         self.dissolve_loose_clusters();
         self.rehome(0, 1);
     }
 
-    /// Dissolves every cluster that sits in a loose ROI, its members made loose. Returns the
-    /// clusters dissolved. A scan of the slots' ROI numbers, run only while some ROIs are loose
-    /// and some are not (clusters reach a loose ROI by relocation).
+    /// Dissolves the clusters that sit in a loose ROI, their members made loose: every one,
+    /// or while a switch to loose is under way ([`DISSOLVE_S`]) clusters in slot order until
+    /// its share of members for this step is met. Returns the clusters dissolved. A scan of
+    /// the slots' ROI numbers, run only while some ROIs are loose and some are not (clusters
+    /// reach a loose ROI by relocation) or clusters are left in loose ROIs.
     pub(super) fn dissolve_loose_clusters(&mut self) -> usize {
         let any = self.loose_rois.iter().any(|&l| l);
         let all = self.loose_rois.iter().all(|&l| l);
         if !any || (all && self.clusters.live() == 0) {
+            self.dissolve_budget = None;
             return 0;
         }
         let cl = &self.clusters;
         let hit: Vec<u32> = (0..cl.slots() as u32)
             .filter(|&c| cl.alive[c as usize] && self.loose_rois[cl.roi[c as usize] as usize])
             .collect();
+        let budget = match self.dissolve_budget {
+            Some((members, left)) if left > 0 => {
+                self.dissolve_budget = Some((members, left - 1));
+                members
+            }
+            _ => usize::MAX,
+        };
+        let (mut dissolved, mut members) = (0, 0);
         let mut states = std::mem::take(&mut self.group);
         for &c in &hit {
+            if members >= budget {
+                break;
+            }
+            members += self.clusters.size(c);
+            dissolved += 1;
             states.clear();
             self.tree.detach(&mut self.clusters, c);
             self.clusters.dissolve(&mut self.store, c, &mut states);
@@ -98,7 +124,10 @@ impl SlodSim {
             }
         }
         self.group = states;
-        hit.len()
+        if dissolved == hit.len() {
+            self.dissolve_budget = None;
+        }
+        dissolved
     }
 
     /// Sends the loose particles among the `part`-th of `parts` equal index ranges whose ROI

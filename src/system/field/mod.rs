@@ -151,6 +151,10 @@ pub struct SlodSim {
     /// then stay loose until they die). Saved: it decides which particles rejoin the tree,
     /// so a resumed run must have it.
     rehome_quiet: bool,
+    /// While a switch to loose is under way ([`DISSOLVE_S`]): the members it dissolves a step,
+    /// and the steps it has left (after them every cluster left in a loose ROI goes at once).
+    #[serde(skip)]
+    dissolve_budget: Option<(usize, usize)>,
     /// Particles [`SlodSim::rehome`] moved in its current cycle; `None` until a cycle starts
     /// at its first part (a cycle begun part-way is no evidence of quiet).
     rehome_cycle: Option<usize>,
@@ -169,6 +173,16 @@ pub const LOOSE_FLOOR_SAMPLE: usize = 4096;
 /// hundred ns, so this bounds the spike when a whole population's ROI starts clustering
 /// again; the rest wait (exactly simulated) for later steps.
 pub const REHOME_MAX: usize = 1024;
+
+/// A switch to loose (`auto` mode's probe or decision, or a ROI's maximum size set to 1)
+/// dissolves the clusters of the ROIs it makes loose over this many simulated seconds, an
+/// equal share of their members a step, instead of in one step: on the large fountain the
+/// whole switch was one frame of 33–44 ms. It ends before `auto` mode's probe starts to
+/// measure ([`crate::system::auto::PROBE_S`] less [`crate::system::auto::MEASURE_S`]).
+pub const DISSOLVE_S: f64 = 0.25;
+
+/// Most steps a switch to loose is spread over, whatever the step.
+pub const DISSOLVE_STEPS_MAX: usize = 16;
 
 /// How many candidates ahead the cull asks for a candidate's data.
 const CULL_AHEAD: usize = 6;
@@ -219,6 +233,7 @@ impl SlodSim {
             buffers: SharedBuffers::default(),
             loose: LooseParticles::default(),
             rehome_quiet: false,
+            dissolve_budget: None,
             rehome_cycle: None,
             loose_rois: scene
                 .rois

@@ -396,13 +396,19 @@ impl SlodSim {
         self.split_linear();
         self.dissolve_loose_clusters();
         self.rehome(part, parts as usize);
-        self.clusters.compact(&mut self.store);
+        // Not while a switch to loose empties the store (`DISSOLVE_S`): each halving of the
+        // live members would compact it again, a copy of all that is left (6-12 ms at a time
+        // on the large fountain); once it is done, what is left is small.
+        if self.dissolve_budget.is_none() {
+            self.clusters.compact(&mut self.store);
+        }
         relocations
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use crate::roi::RoiParams;
     use crate::scene::fountain::{fountain, FountainConfig, Scale};
     use crate::store::NONE;
     use crate::system::field::SlodSim;
@@ -446,6 +452,56 @@ mod tests {
             tree_crossings(&sim) > 0 && most > 10,
             "{most} lifted at most"
         );
+    }
+
+    /// A switch to loose (here the ROIs' maximum sizes set to 1) dissolves the ROIs' clusters
+    /// over `DISSOLVE_S` of steps, at most an equal share of their members a step, and loses
+    /// or duplicates no particle on the way; once it is over, every particle is loose.
+    #[test]
+    fn a_switch_to_loose_is_spread_over_steps() {
+        let config = FountainConfig {
+            scale: Scale::Paper,
+            max_cluster: 16,
+            model: crate::motion::MotionModel::Linear,
+            ..Default::default()
+        };
+        let mut sim = super::super::fixed(&fountain(&config).expect("valid fountain"));
+        for _ in 0..240 {
+            sim.advance().expect("a step");
+        }
+        let members = |sim: &SlodSim| sim.particles() - sim.loose_particles();
+        let before = members(&sim);
+        assert!(
+            before > 1000,
+            "{before} clustered members before the switch"
+        );
+        let steps = ((super::super::DISSOLVE_S / sim.dt()).floor() as usize)
+            .clamp(1, super::super::DISSOLVE_STEPS_MAX);
+        // Every ROI loose: the last one's switch dissolves what all of them hold.
+        let rois = sim.tree().rois().len();
+        for r in 0..rois {
+            let params = RoiParams {
+                max_cluster: 1,
+                ..sim.roi_params(r).expect("a ROI")
+            };
+            sim.set_roi_params(r, params).expect("valid");
+        }
+        let share = before.div_ceil(steps);
+        let mut left = vec![members(&sim)];
+        for _ in 0..steps + 2 {
+            sim.advance().expect("a step");
+            sim.check_invariants().expect("bookkeeping");
+            left.push(members(&sim));
+        }
+        // Each step dissolves whole clusters up to its share (the last one may overshoot it
+        // by less than a cluster), so more than a step passes with clusters left.
+        assert!(
+            left[0] < before && left[0] + share + 16 >= before,
+            "{before} -> {left:?}"
+        );
+        assert!(left[1] > 0, "all dissolved in two steps: {left:?}");
+        assert_eq!(*left.last().expect("steps"), 0, "{left:?}");
+        assert_eq!(sim.loose_particles(), sim.particles());
     }
 
     fn tree_crossings(sim: &SlodSim) -> u64 {
