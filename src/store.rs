@@ -377,6 +377,17 @@ impl ParticleStore {
         self.live += 1;
     }
 
+    /// Makes room in every column for `additional` more slots at once.
+    pub(crate) fn reserve(&mut self, additional: usize) {
+        for a in 0..3 {
+            self.pos[a].reserve(additional);
+            self.vel[a].reserve(additional);
+        }
+        self.mass.reserve(additional);
+        self.death.reserve(additional);
+        self.id.reserve(additional);
+    }
+
     /// Drops every slot from `n` on (block use: none of them live).
     pub(crate) fn truncate_slots(&mut self, n: usize) {
         for a in 0..3 {

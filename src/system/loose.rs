@@ -135,14 +135,7 @@ impl LooseParticles {
     /// to loose, [`crate::system::field::DISSOLVE_S`]) does not grow the columns, and copy
     /// them, part-way.
     pub(crate) fn reserve(&mut self, additional: usize) {
-        let s = &mut self.store;
-        for a in 0..3 {
-            s.pos[a].reserve(additional);
-            s.vel[a].reserve(additional);
-        }
-        s.mass.reserve(additional);
-        s.death.reserve(additional);
-        s.id.reserve(additional);
+        self.store.reserve(additional);
     }
 
     /// Appends a particle from its parts (`f32` states, as the kernel steps them).
