@@ -72,10 +72,8 @@ impl SlodSim {
         self.loose_rois = now;
         self.rehome_quiet = false;
         // The clusters the switch makes loose go over the next steps ([`DISSOLVE_S`]).
-        let cl = &self.clusters;
-        let members: usize = (0..cl.slots())
-            .filter(|&c| cl.alive[c] && self.loose_rois[cl.roi[c] as usize])
-            .map(|c| cl.size(c as u32))
+        let members: usize = (self.clusters_in_loose_rois())
+            .map(|c| self.clusters.size(c))
             .sum();
         let steps = (DISSOLVE_S / f64::from(self.dt)).floor() as usize;
         let steps = steps.clamp(1, DISSOLVE_STEPS_MAX);
@@ -83,6 +81,13 @@ impl SlodSim {
         self.loose.reserve(members);
         self.dissolve_loose_clusters();
         self.rehome(0, 1);
+    }
+
+    /// The live clusters that sit in a loose ROI, in slot order.
+    fn clusters_in_loose_rois(&self) -> impl Iterator<Item = u32> + '_ {
+        let cl = &self.clusters;
+        (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize] && self.loose_rois[cl.roi[c as usize] as usize])
     }
 
     /// Dissolves the clusters that sit in a loose ROI, their members made loose: every one,
@@ -97,10 +102,7 @@ impl SlodSim {
             self.dissolve_budget = None;
             return 0;
         }
-        let cl = &self.clusters;
-        let hit: Vec<u32> = (0..cl.slots() as u32)
-            .filter(|&c| cl.alive[c as usize] && self.loose_rois[cl.roi[c as usize] as usize])
-            .collect();
+        let hit: Vec<u32> = self.clusters_in_loose_rois().collect();
         let budget = match self.dissolve_budget {
             Some((members, left)) if left > 0 => {
                 self.dissolve_budget = Some((members, left - 1));

@@ -177,7 +177,7 @@ pub const REHOME_MAX: usize = 1024;
 /// A switch to loose (`auto` mode's probe or decision, or a ROI's maximum size set to 1)
 /// dissolves the clusters of the ROIs it makes loose over this many simulated seconds, an
 /// equal share of their members a step, instead of in one step: on the large fountain the
-/// whole switch was one frame of 33–44 ms. It ends before `auto` mode's probe starts to
+/// whole switch was one step of 29–44 ms in the runs measured. It ends before `auto` mode's probe starts to
 /// measure ([`crate::system::auto::PROBE_S`] less [`crate::system::auto::MEASURE_S`]).
 pub const DISSOLVE_S: f64 = 0.25;
 

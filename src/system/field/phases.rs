@@ -167,6 +167,7 @@ impl SlodSim {
                     first_id: first_id + i as u64,
                 };
                 if self.eager.is_some() {
+                    // `member_of` records each in the eager scheme (its state is not needed).
                     for k in i..j {
                         self.member_of(&batch.get(k), first_id + k as u64);
                     }
