@@ -240,6 +240,13 @@ fn nbody_scenes_with_bad_settings_or_bodies_are_refused_by_both_engines() {
             &["softening", "-1"],
         ),
         (
+            NbodyScene {
+                near_every: 0,
+                ..nbody_scene()
+            },
+            &["near_every", "0"],
+        ),
+        (
             with(body(DVec3::new(0.0, f64::NAN, 0.0), 1.0)),
             &["body position", "y"],
         ),

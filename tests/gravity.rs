@@ -160,6 +160,7 @@ fn two_body_orbit_error(gravity: Gravity) -> f64 {
         softening: 0.0,
         model: Default::default(),
         near_field: None,
+        near_every: 1,
     };
     let mut sim = NbodyBaseline::new(&scene, gravity).unwrap();
     for _ in 0..20_000 {

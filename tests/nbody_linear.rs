@@ -40,6 +40,7 @@ fn scene(bodies: Vec<Body>, k: u32, breadth: f32, dt: f64, model: MotionModel) -
         softening: 0.0,
         model,
         near_field: None,
+        near_every: 1,
     }
 }
 
@@ -272,6 +273,7 @@ fn partitioned(bodies: Vec<Body>, threshold: f32, near: Option<f64>) -> NbodySce
         softening: 0.01,
         model: MotionModel::Linear,
         near_field: near,
+        near_every: 1,
     }
 }
 
@@ -346,12 +348,54 @@ fn a_heavy_star_through_a_light_cluster_is_felt_exactly_not_split_on() {
 }
 
 #[test]
+fn a_near_field_on_a_cadence_stays_close_to_one_every_step() {
+    // The same passage with each cluster's near field evaluated up to every 8 steps (the
+    // impulse method, the interval chosen from the residual and the nearest perturber): the
+    // star would move 0.024 in 8 steps, half the swarm's spread, the hardest case a cadence
+    // meets.
+    let bodies = swarm_and_star(48, 1e-9);
+    let every_step = partitioned(bodies.clone(), 1e-3, Some(3.0));
+    let cadence = NbodyScene {
+        near_every: 8,
+        ..every_step.clone()
+    };
+    let (each, _, each_cost) = light_error(&every_step, 1_000);
+    let (eighth, eighth_clusters, eighth_cost) = light_error(&cadence, 1_000);
+    let (split, _, _) = light_error(&partitioned(bodies, 1e-3, None), 1_000);
+    eprintln!(
+        "near field on a cadence of 8: light RMS error {eighth:.3e} ({eighth_clusters:.1} clusters, \
+         {eighth_cost:.0} interactions a step), every step {each:.3e} ({each_cost:.0}), \
+         splitting {split:.3e}"
+    );
+    // Measured: 2.0e-2 against 3.3e-3 every step and 7.4e-2 splitting (with every cluster
+    // every 8 steps, 0.32; with the impulse of the steps ahead only, 5.9e-2).
+    assert!(eighth_cost < each_cost, "fewer interactions a step");
+    assert!(
+        eighth < 0.5 * split,
+        "well within splitting's error: {eighth:e} {split:e}"
+    );
+    assert!(
+        eighth < 10.0 * each,
+        "cadence {eighth:e}, every step {each:e}"
+    );
+}
+
+#[test]
 fn momentum_is_kept_with_perturbers_to_rounding() {
+    for every in [1, 8] {
+        momentum_is_kept_on_a_cadence(every);
+    }
+}
+
+fn momentum_is_kept_on_a_cadence(every: u32) {
     // Light stars with real mass (the reactions matter) and the heavy star: with direct
     // summation every far pair is exact and symmetric, so only the near field could leak
-    // momentum.
+    // momentum (on a cadence too: each impulse and its reactions are equal and opposite).
     let bodies = swarm_and_star(48, 2e-4);
-    let sc = partitioned(bodies, 1e-3, Some(3.0));
+    let sc = NbodyScene {
+        near_every: every,
+        ..partitioned(bodies, 1e-3, Some(3.0))
+    };
     let mut slod = SlodNbody::new(&sc, soft_direct()).unwrap();
     let momentum = |s: &ParticleStates| -> ([f64; 3], f64) {
         let mut p = [0.0; 3];
@@ -374,7 +418,8 @@ fn momentum_is_kept_with_perturbers_to_rounding() {
     let (p1, _) = momentum(&states(&slod));
     let drift = (0..3).map(|a| (p1[a] - p0[a]).abs()).fold(0.0, f64::max) / scale;
     eprintln!(
-        "momentum drift with perturbers: {drift:.2e} of Σ m|v| ({pairs} member–perturber pairs)"
+        "momentum drift with perturbers every {every} steps: {drift:.2e} of Σ m|v| ({pairs} \
+         member–perturber pairs)"
     );
     // Offsets are f32: each kick rounds at ~1e-7 of a member's deviation.
     assert!(drift < 1e-7, "momentum drift {drift:e}");

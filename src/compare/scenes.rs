@@ -84,6 +84,7 @@ pub struct SceneArgs {
     pub cell_breadths: Option<f32>,
     pub bypass: bool,
     pub near_field: Option<f64>,
+    pub near_every: Option<u32>,
     pub model: MotionModel,
 }
 
@@ -110,6 +111,7 @@ impl SceneArgs {
             cell_breadths: None,
             bypass: false,
             near_field: None,
+            near_every: None,
             model: MotionModel::Rigid,
         }
     }
@@ -147,6 +149,7 @@ pub fn nbody_config(a: &SceneArgs, k: u32) -> NbodyConfig {
                 cell_breadths: a.cell_breadths.unwrap_or(d.cell_breadths),
                 bypass: a.bypass,
                 near_field: a.near_field.or(d.near_field),
+                near_every: a.near_every.or(d.near_every),
                 model: a.model,
                 ..d
             })

@@ -68,6 +68,10 @@ pub struct GalaxyConfig {
     /// near field (clusters with a heavy star inside are halved instead); `None` picks
     /// [`crate::system::near_field::default_factor`] for the star count.
     pub near_field: Option<f64>,
+    /// Most steps between a cluster's near-field evaluations ([`crate::system::near_field`]'s
+    /// cadence); `None` picks [`crate::system::near_field::default_every`] for `dt` (8 at the
+    /// default step).
+    pub near_every: Option<u32>,
     /// How clusters' members move. Rigid by default: on this galaxy the linear model measured
     /// the same density error (0.27 at every k, 10,000 stars, 4 time units: the heavy stars,
     /// which are unclustered, set it) and a 2–4× lower energy drift, but it must split light
@@ -105,6 +109,7 @@ impl Default for GalaxyConfig {
             partition: true,
             bypass: false,
             near_field: None,
+            near_every: None,
             model: MotionModel::Rigid,
         }
     }
@@ -311,6 +316,9 @@ pub fn galaxy(cfg: &GalaxyConfig) -> Result<NbodyScene> {
         heavy_rois: usize::from(cfg.partition),
         bypass: cfg.partition && cfg.bypass,
         near_field: Some(cfg.near_field()).filter(|&f| f > 0.0),
+        near_every: cfg
+            .near_every
+            .unwrap_or_else(|| crate::system::near_field::default_every(cfg.dt)),
         rois,
         dt: cfg.dt,
         softening: cfg.softening,

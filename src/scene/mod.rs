@@ -205,6 +205,13 @@ impl NbodyScene {
                 });
             }
         }
+        if !(1..=crate::system::near_field::MAX_NEAR_EVERY).contains(&self.near_every) {
+            return Err(SlodError::BadParameter {
+                name: "near_every",
+                value: f64::from(self.near_every),
+                why: "steps between near-field evaluations must be 1 to 65536",
+            });
+        }
         check_body_count(self.bodies.len())?;
         self.bodies.iter().try_for_each(Body::validate)
     }
@@ -233,6 +240,18 @@ pub struct NbodyScene {
     /// in exact pairs within 1.5 radii, by their pull's second-order expansion beyond);
     /// `None` for none (clusters with a heavy body inside are halved instead).
     pub near_field: Option<f64>,
+    /// Most steps between a cluster's near-field evaluations (1 to 65,536; each kicks with the
+    /// impulse of the steps around it, the interval chosen per cluster:
+    /// [`crate::system::near_field`]'s cadence): 1 evaluates every cluster's near field every
+    /// step.
+    #[serde(skip_serializing_if = "is_every_step")]
+    pub near_every: u32,
+}
+
+/// Whether a near-field cadence is every step (left out of a scene's serialised form, so the
+/// digest of a scene without a cadence is what it was before the cadence existed).
+fn is_every_step(every: &u32) -> bool {
+    *every == 1
 }
 
 /// Longest step of an N-body scene, time units (G = 1, total mass 1: about a dynamical time

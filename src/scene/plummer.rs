@@ -148,6 +148,7 @@ pub fn plummer(cfg: &PlummerConfig) -> Result<NbodyScene> {
         heavy_rois: 0,
         bypass: false,
         near_field: None,
+        near_every: 1,
         dt: cfg.dt,
         softening: cfg.softening,
         model: cfg.model,

@@ -35,6 +35,46 @@ enum SceneName {
     Storm,
 }
 
+/// The options of `slod compare`.
+#[derive(clap::Args)]
+struct CompareArgs {
+    #[command(flatten)]
+    which: Which,
+    /// Maximum cluster sizes (also the subsampling factors).
+    #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
+    sizes: Vec<u32>,
+    /// Simulated seconds (time units for N-body scenes).
+    #[arg(long, value_parser = positive_finite)]
+    seconds: Option<f64>,
+    /// Fountain: paper or large. Galaxy: paper 10,000 stars, default 100,000, large 1M.
+    #[arg(long)]
+    scale: Option<Scale>,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    nbody: NbodyOpts,
+    /// Output folder (default out/compare-SCENE).
+    #[arg(long)]
+    out: Option<std::path::PathBuf>,
+    /// N-body above 20,000 bodies: steps of direct summation to time (its errors are not
+    /// computed); 0 leaves it out.
+    #[arg(long, default_value_t = 2)]
+    direct_steps: usize,
+    /// Fountain, linear model: split clusters on their error estimate or on extent.
+    #[arg(long, default_value = "error")]
+    split_rule: SplitRule,
+    /// Fountain: also run SLOD under each governor holding this frame budget (ms), and
+    /// draw Fig. 8 (governor.png).
+    #[arg(long, value_parser = positive_finite)]
+    budget_ms: Option<f64>,
+    /// Add `slod-view` rows whose view ROIs follow this camera path (`orbit` round the
+    /// fountain, `fly-in` towards the galaxy), and measure every row's density error in
+    /// view and popping.
+    #[arg(long)]
+    camera: Option<CameraPath>,
+}
+
 /// The options of `slod run`.
 #[derive(clap::Args)]
 struct RunArgs {
@@ -159,6 +199,12 @@ struct NbodyOpts {
     /// are halved instead).
     #[arg(long)]
     near_field: Option<f64>,
+    /// Galaxy, linear model: most steps between a cluster's near-field evaluations, each
+    /// kicking with the impulse of the steps around it, the interval chosen per cluster from
+    /// its residual and nearest perturber (default: 0.08 time units of steps, 8 at dt = 0.01;
+    /// 1 evaluates every step).
+    #[arg(long)]
+    near_every: Option<u32>,
 }
 
 #[derive(Subcommand)]
@@ -167,43 +213,7 @@ enum Command {
     Run(Box<RunArgs>),
     /// Run the reference and every setting side by side (one seed, steps interleaved) and
     /// write speed against error: report.json, report.csv and PNG pictures.
-    Compare {
-        #[command(flatten)]
-        which: Which,
-        /// Maximum cluster sizes (also the subsampling factors).
-        #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
-        sizes: Vec<u32>,
-        /// Simulated seconds (time units for N-body scenes).
-        #[arg(long, value_parser = positive_finite)]
-        seconds: Option<f64>,
-        /// Fountain: paper or large. Galaxy: paper 10,000 stars, default 100,000, large 1M.
-        #[arg(long)]
-        scale: Option<Scale>,
-        /// Seed.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        #[command(flatten)]
-        nbody: NbodyOpts,
-        /// Output folder (default out/compare-SCENE).
-        #[arg(long)]
-        out: Option<std::path::PathBuf>,
-        /// N-body above 20,000 bodies: steps of direct summation to time (its errors are not
-        /// computed); 0 leaves it out.
-        #[arg(long, default_value_t = 2)]
-        direct_steps: usize,
-        /// Fountain, linear model: split clusters on their error estimate or on extent.
-        #[arg(long, default_value = "error")]
-        split_rule: SplitRule,
-        /// Fountain: also run SLOD under each governor holding this frame budget (ms), and
-        /// draw Fig. 8 (governor.png).
-        #[arg(long, value_parser = positive_finite)]
-        budget_ms: Option<f64>,
-        /// Add `slod-view` rows whose view ROIs follow this camera path (`orbit` round the
-        /// fountain, `fly-in` towards the galaxy), and measure every row's density error in
-        /// view and popping.
-        #[arg(long)]
-        camera: Option<CameraPath>,
-    },
+    Compare(Box<CompareArgs>),
     /// The demo: `compare` for the fountain and a 10,000-star galaxy (about 90 s on 2 cores).
     Demo {
         /// Output folder.
@@ -278,6 +288,7 @@ fn nbody_args(
         cell_breadths: o.galaxy_cell_breadths,
         bypass: o.bypass,
         near_field: o.near_field,
+        near_every: o.near_every,
         model,
         ..SceneArgs::new(kind)
     }
@@ -361,19 +372,20 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
             }
             profile::finish(guard, r.flamegraph.as_deref())?;
         }
-        Command::Compare {
-            which: Which { scene, scene_file },
-            sizes,
-            seconds,
-            scale,
-            seed,
-            nbody: o,
-            out,
-            direct_steps,
-            split_rule,
-            budget_ms,
-            camera,
-        } => {
+        Command::Compare(args) => {
+            let CompareArgs {
+                which: Which { scene, scene_file },
+                sizes,
+                seconds,
+                scale,
+                seed,
+                nbody: o,
+                out,
+                direct_steps,
+                split_rule,
+                budget_ms,
+                camera,
+            } = *args;
             let name = match (scene, &scene_file) {
                 (Some(sn), _) => format!("{sn:?}").to_lowercase(),
                 (None, Some(p)) => p

@@ -124,6 +124,21 @@ pub struct SlodNbody {
     /// The near field of the last force evaluation: members' residuals, kicked with the
     /// centres.
     near: NearField,
+    /// Most steps between a cluster's near-field evaluations ([`NbodyScene::near_every`]).
+    #[serde(default = "every_step")]
+    near_every: u32,
+    /// Steps taken (the near field's cadence counts them).
+    #[serde(default)]
+    steps: u64,
+    /// Per cluster slot: the step its near field is next due, and the step it was last
+    /// evaluated (slots past the end are due).
+    #[serde(default)]
+    near_due: Vec<(u64, u64)>,
+}
+
+/// The near-field cadence of an engine from before the cadence existed: every step.
+fn every_step() -> u32 {
+    1
 }
 
 impl SlodNbody {
@@ -159,6 +174,9 @@ impl SlodNbody {
             interactions: 0,
             near_factor: scene.near_field.filter(|_| scene.heavy_rois > 0),
             near: NearField::default(),
+            near_every: scene.near_every,
+            steps: 0,
+            near_due: Vec::new(),
         };
         for b in &scene.bodies {
             b.validate()?;
@@ -274,6 +292,25 @@ impl SlodNbody {
         let eps = self.gravity.softening();
         // Under the bypass only the light band's clusters went unfelt by the heavy bodies.
         let (bypass, roi, heavy) = (self.bypass, &self.clusters.roi, self.heavy_rois as u32);
+        // The clusters due this step (kicked at its end and at the next step's start): those
+        // whose turn it is, and those whose members changed since their last evaluation (a
+        // join, merge or split rebases a cluster: its age restarts).
+        let (every, step, dt) = (self.near_every, self.steps, self.dt);
+        let (due, age) = (&self.near_due, &self.clusters.age);
+        let due = |c: u32| match due.get(c as usize) {
+            None => Some(1),
+            Some(&(next, at)) => {
+                let since = step - at;
+                if age[c as usize] + 0.5 * dt < since as f64 * dt {
+                    Some(1)
+                } else {
+                    // At most `every` back: an evaluation missed (the cluster took no part)
+                    // gave no impulse to close.
+                    (step >= next).then_some(since.min(u64::from(every)) as u32)
+                }
+            }
+        };
+        let cadence = crate::system::near_field::Cadence { step, every, dt };
         self.near.evaluate(
             &self.clusters,
             &self.store,
@@ -283,9 +320,16 @@ impl SlodNbody {
             factor,
             crate::system::near_field::NEAR_EXACT.min(factor),
             |c| bypass && roi[c as usize] >= heavy,
-            |_| true,
+            due,
+            cadence,
             &mut self.acc,
         );
+        if self.near_due.len() < self.clusters.slots() {
+            self.near_due.resize(self.clusters.slots(), (0, 0));
+        }
+        for &(c, next) in &self.near.next {
+            self.near_due[c as usize] = (next, step);
+        }
     }
 
     /// Member–perturber pairs of the last force evaluation (0 without the near field).
@@ -450,6 +494,9 @@ impl SlodNbody {
         if self.linear() {
             self.measure_radii(|_| true);
         }
+        // Every cluster's near field again: the evaluation this replaces was the one whose
+        // impulses the next step's first kick gives.
+        self.near_due.clear();
         self.forces()
     }
 

@@ -198,6 +198,9 @@ impl SlodNbody {
         };
         self.clusters.compact(&mut self.store);
         self.last.relocate_ms = ms(t1);
+        // Counted before the forces, so that the near field's turn is this step's (the
+        // construction's evaluation was step 0's).
+        self.steps += 1;
         self.forces()?;
         self.last.force_ms += refresh_ms;
         near_ms += self.last.near_ms;

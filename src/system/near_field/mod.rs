@@ -31,6 +31,18 @@
 //!   the pull of the cluster as a point at its centre that the walk already gave it (unless
 //!   heavy bodies bypass the light band). With exact pairwise far forces (direct summation),
 //!   momentum is then conserved to rounding (`tests/nbody_linear.rs`).
+//! * **Cadence** (the impulse method of multiple time-stepping: Grubmüller, Heller, Windemuth
+//!   and Schulten 1991; Tuckerman, Berne and Martyna's r-RESPA, 1992). The residuals are a
+//!   correction to the walk's linearised pull, and they change as the perturbers move across
+//!   the cluster; where they change slowly, a cluster's near field is evaluated every `n`
+//!   steps and kicked `n` times as hard (its centre's and its perturbers' extra accelerations
+//!   too), so each kick is the impulse of the steps until its next evaluation, equal and
+//!   opposite as before (momentum is still kept). `n` is chosen at each evaluation, a power
+//!   of two up to [`crate::scene::NbodyScene::near_every`], from the impulse's error
+//!   ([`interval`]): a close, fast perturber takes the cluster back to every step. A cluster
+//!   with `n` > 1 is due on the steps `≡ c (mod n)` of its slot `c`, so clusters of one `n`
+//!   take turns and no step pays the whole near field; a cluster whose members changed since
+//!   its evaluation (a join, merge or split rebases it) is due at once.
 //! * **Cost.** Members × inner perturbers pairs a step (about `0.6·f²·size` a member in the
 //!   prototype, with every perturber exact), plus one expansion term a cluster and outer
 //!   perturber, counted in the step's interactions. The perturbers are found on a uniform grid
@@ -112,6 +124,122 @@ pub const NEAR_TOLERANCE: f64 = 1e-4;
 /// sources first (docs/results.md, "The near field's outer tier").
 pub const NEAR_EXACT: f64 = 1.5;
 
+/// The simulated time between a cluster's near-field evaluations that the galaxy allows at
+/// most by default ([`default_every`]): 0.08 time units, 8 steps of the galaxy's `dt` = 0.01.
+/// Measured with a fixed cadence (every cluster every `n` steps and kicked with the `n` steps
+/// ahead, before [`interval`] chose `n` per cluster and the kicks took the trapezoid rule's
+/// weights; `slod compare galaxy --stars 10000 --seconds 4`, linear, lock-step mean
+/// speed-up over Barnes-Hut θ = 0.5 at density error and energy drift; 2-core AMD EPYC,
+/// 2026-12-18, one run each, a temporary build reading `n` from the environment):
+///
+/// | n (steps) | k = 16 | k = 64 |
+/// |---|---|---|
+/// | 1 | | 1.25× at 0.035, drift 6.1e-4 |
+/// | 4 | | 2.55× at 0.036, drift 6.2e-4 |
+/// | 8 | 2.09× at 0.040, drift 6.7e-4 | 3.13× at 0.040, drift 8.9e-4 |
+/// | 16 | 2.53× at 0.044, drift 1.5e-3 | 3.60× at 0.047, drift 2.4e-3 |
+///
+/// and at 100,000 stars (1 time unit, errors against Barnes-Hut θ = 0.3), linear k = 64:
+/// 2.55× at 0.002 every step (the tenth session's table), 4.65× at 0.003 every 8, 5.22× at
+/// 0.003 every 16. Past 8 the energy drift grows fastest (the issue's bound is 2e-3), so 8.
+/// The fixed cadence failed the hard case, a heavy star through a compact light cluster
+/// (`tests/nbody_linear.rs`: light RMS error 0.32 against 3.3e-3 every step): hence
+/// [`interval`].
+pub const NEAR_INTERVAL: f64 = 0.08;
+
+/// Most steps between a cluster's near-field evaluations for a step `dt`: [`NEAR_INTERVAL`]
+/// over `dt`, rounded, at least 1.
+///
+/// ```
+/// use slod::system::near_field::default_every;
+/// assert_eq!(default_every(0.01), 8);
+/// assert_eq!(default_every(0.1), 1);
+/// assert_eq!(default_every(1e-9), 1 << 16);
+/// ```
+pub fn default_every(dt: f64) -> u32 {
+    let steps = (NEAR_INTERVAL / dt).round();
+    // NaN (a NaN step) compares false: 1.
+    if steps >= 1.0 {
+        steps.min(f64::from(MAX_NEAR_EVERY)) as u32
+    } else {
+        1
+    }
+}
+
+/// Most steps between a cluster's near-field evaluations a scene may ask for.
+pub const MAX_NEAR_EVERY: u32 = 1 << 16;
+
+/// How far, as a fraction of the distance to the nearest perturber, a cluster's near-field
+/// interval may leave its members off ([`interval`]). Measured (a build reading it from the
+/// environment, 2-core AMD EPYC, 2026-12-18; most steps between evaluations 8): `slod compare
+/// galaxy --stars 10000 --seconds 4 --sizes 16,64`, linear k = 64, lock-step mean speed-up over
+/// Barnes-Hut θ = 0.5 at density error and energy drift, and the light stars' RMS error in
+/// `tests/nbody_linear.rs`'s heavy star through a compact light cluster (3.3e-3 every step,
+/// 7.4e-2 splitting instead):
+///
+/// | tolerance | galaxy, k = 64 | heavy star through a cluster |
+/// |---|---|---|
+/// | 0.005 | 1.90× at 0.036, drift 6.0e-4 | 3.6e-3 |
+/// | 0.02 | 2.63× at 0.038, drift 6.5e-4 | 2.0e-2 |
+/// | 0.03 | 2.66× at 0.038, drift 6.3e-4 | 2.3e-2 |
+/// | 0.05 | 2.74× at 0.039, drift 7.9e-4 | 7.4e-2 |
+///
+/// (every cluster every 8 steps instead, each evaluation kicking with the 8 steps ahead,
+/// before the trapezoid weights of [`interval`]'s callers: 3.13× at 0.040, drift 8.9e-4, and
+/// 0.32 in the hard case; with the weights ahead only, tolerance 0.02 gave 5.9e-2 there). 0.02 is where the galaxy stops gaining and the hard case still beats splitting by
+/// more than three times.
+pub const NEAR_CADENCE_TOLERANCE: f64 = 0.02;
+
+/// Steps until a cluster's next near-field evaluation, at most `every` (a power of two), from
+/// what its evaluation at step `step` measured: `residual`, its members' RMS residual
+/// acceleration, and `reach`, how close its nearest perturber comes to a member (its distance
+/// less the cluster's radius, at least the softening).
+///
+/// A residual `r` that changes as its perturber moves at `v` across a distance `D` changes
+/// at `|r|·v/D`; an impulse `n·dt·r` for `n` steps is then off by about `½ (n·dt)²·|r|·v/D`
+/// in a member's velocity. Against the encounter's speed `v` (an error in its deflection
+/// angle), `v` drops out: `n² ≤ 2·tol·D / (dt²·|r|)`, tol = [`NEAR_CADENCE_TOLERANCE`], the
+/// impulse's displacement error held to `tol` of the perturber's distance. The largest power
+/// of two within that and `every`, at least 1; the cluster `c` is then due next on the first
+/// step `≡ c (mod n)` after `step`, and the interval returned is the steps until then (so
+/// clusters of one `n` take turns).
+///
+/// ```
+/// use slod::system::near_field::interval;
+/// // A weak residual against a far perturber: the longest interval, slot 3's turn of 8
+/// // after step 0, then 8 steps.
+/// assert_eq!(interval(3, 0, 8, 0.01, 0.01, 1.0), 3);
+/// assert_eq!(interval(3, 3, 8, 0.01, 0.01, 1.0), 8);
+/// // A strong one against a perturber at a member: every step.
+/// assert_eq!(interval(3, 3, 8, 0.01, 50.0, 0.01), 1);
+/// // A cadence of 1 is every step whatever was measured.
+/// assert_eq!(interval(3, 3, 1, 0.01, 0.0, 1.0), 1);
+/// ```
+pub fn interval(c: u32, step: u64, every: u32, dt: f64, residual: f64, reach: f64) -> u32 {
+    let allowed = 2.0 * NEAR_CADENCE_TOLERANCE * reach / (dt * dt * residual);
+    let most = every.max(1);
+    // NaN (nothing measured) compares false: the longest.
+    let n = if allowed < f64::from(most).powi(2) {
+        (allowed.sqrt() as u32).max(1)
+    } else {
+        most
+    };
+    let n = 1u64 << n.ilog2();
+    let next = step + 1 + (u64::from(c) + n - (step + 1) % n) % n;
+    (next - step) as u32
+}
+
+/// What [`NearField::evaluate`] needs to choose each cluster's next evaluation.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Cadence {
+    /// The step evaluated.
+    pub step: u64,
+    /// Most steps between evaluations.
+    pub every: u32,
+    /// The step's length.
+    pub dt: f64,
+}
+
 /// The heavy bodies that may perturb: cluster slots, positions and masses.
 pub(crate) struct Sources<'a> {
     /// Cluster slot of each source.
@@ -129,8 +257,10 @@ struct Part {
     /// acceleration they give it (summed in cluster order).
     reactions: Vec<(u32, [f64; 3])>,
     /// Per perturbed cluster: its slot and the residuals' mass-weighted mean (the centre's
-    /// extra acceleration).
+    /// extra acceleration), both as kicked (times the cluster's interval).
     clusters: Vec<(u32, [f64; 3])>,
+    /// Every evaluated cluster's slot and the step it is next due.
+    next: Vec<(u32, u64)>,
     /// The perturbed clusters' members' residuals (less the mean), cluster after cluster, in
     /// member order.
     residual: Vec<[f64; 3]>,
@@ -216,17 +346,22 @@ pub(crate) struct NearField {
     pub residual: Vec<[f64; 3]>,
     /// The clusters with perturbers, whose members the kicks visit.
     pub clusters: Vec<u32>,
+    /// Every cluster the last evaluation took, and the step it is next due ([`interval`]).
+    pub next: Vec<(u32, u64)>,
     /// Member–perturber pairs evaluated in the last evaluation.
     pub pairs: u64,
 }
 
 impl NearField {
     /// Evaluates the near field of every live cluster of two members or more that `target`
-    /// takes, against `sources`: residuals per member, and the centres' and perturbers'
+    /// takes (it gives the steps since the cluster's last evaluation, 1 for a new one), against `sources`: residuals per member, and the centres' and perturbers'
     /// extra accelerations added to `acc` (by slot). `radius2` is each slot's squared radius
     /// (the walk's tidal smoothing), `eps2` the softening², `factor` the radius factor;
     /// `bypassed(c)` says whether the perturbers felt cluster `c` not at all in the walk (a light
-    /// cluster under the bypass), else they felt its pull as a point at its centre.
+    /// cluster under the bypass), else they felt its pull as a point at its centre. Each
+    /// cluster's residuals and extra accelerations are its [`interval`]'s multiple (the
+    /// impulse of the steps until it is next due, see the module docs; 1 under a cadence of
+    /// every step), and [`NearField::next`] says when that is.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn evaluate(
         &mut self,
@@ -238,13 +373,15 @@ impl NearField {
         factor: f64,
         exact: f64,
         bypassed: impl Fn(u32) -> bool + Sync,
-        target: impl Fn(u32) -> bool + Sync,
+        target: impl Fn(u32) -> Option<u32> + Sync,
+        cadence: Cadence,
         acc: &mut [Vec<f64>; 3],
     ) {
         self.clusters.clear();
+        self.next.clear();
         self.pairs = 0;
         let targets: Vec<u32> = (0..cl.slots() as u32)
-            .filter(|&c| cl.alive[c as usize] && cl.size(c) >= 2 && target(c))
+            .filter(|&c| cl.alive[c as usize] && cl.size(c) >= 2 && target(c).is_some())
             .filter(|&c| radius2.get(c as usize).is_some_and(|&r| r > 0.0))
             .collect();
         if targets.is_empty() || sources.slots.is_empty() {
@@ -280,6 +417,7 @@ impl NearField {
                 let mut part = Part {
                     reactions: Vec::new(),
                     clusters: Vec::new(),
+                    next: Vec::new(),
                     residual: Vec::new(),
                     pairs: 0,
                 };
@@ -308,7 +446,11 @@ impl NearField {
                         };
                         let Scratch { inner, outer, .. } = &mut scratch;
                         grid.query(cl.centre_of(c), r, w, c, split2, inner, outer);
-                        if inner.len + outer.len > 0 {
+                        let pace = Pace {
+                            cadence,
+                            since: target(c).unwrap_or(1),
+                        };
+                        let n = if inner.len + outer.len > 0 {
                             one_cluster(
                                 cl,
                                 store,
@@ -316,11 +458,16 @@ impl NearField {
                                 h2,
                                 eps2,
                                 bypass,
+                                pace,
                                 &mut scratch,
                                 reactions,
                                 &mut part,
-                            );
-                        }
+                            )
+                        } else {
+                            // Nothing near: the longest interval.
+                            interval(c, cadence.step, cadence.every, cadence.dt, 0.0, 0.0)
+                        };
+                        part.next.push((c, cadence.step + u64::from(n)));
                     }
                     part.reactions = reactions.finish();
                 });
@@ -344,6 +491,7 @@ impl NearField {
                 }
                 self.clusters.push(c);
             }
+            self.next.extend(part.next);
             self.pairs += part.pairs;
         }
     }
@@ -358,7 +506,8 @@ impl NearField {
 /// The near field of cluster `c` (squared radius `h2`) against the perturbers in
 /// `scratch.inner` (exact pairs with each member) and `scratch.outer` (the [`expansion`]
 /// tier): its members' residuals and mean into `part`, and the perturbers' reactions added to
-/// the run's `reactions` (which hand them to `part.reactions` when the run ends).
+/// the run's `reactions` (which hand them to `part.reactions` when the run ends), each times
+/// the cluster's [`interval`], which it returns.
 #[allow(clippy::too_many_arguments)]
 fn one_cluster(
     cl: &Clusters,
@@ -367,10 +516,11 @@ fn one_cluster(
     h2: f64,
     eps2: f64,
     bypassed: bool,
+    pace: Pace,
     scratch: &mut Scratch,
     reactions: &mut Reactions,
     part: &mut Part,
-) {
+) -> u32 {
     let centre = cl.centre_of(c);
     let Scratch {
         inner,
@@ -417,12 +567,13 @@ fn one_cluster(
         ([0.0; 3], [[0.0; 3]; 3])
     };
     let first = part.residual.len();
-    let (mut sum, mut mass) = ([0.0f64; 3], 0.0f64);
+    let (mut sum, mut sum2, mut mass) = ([0.0f64; 3], 0.0f64, 0.0f64);
     let mut residual = |mi: f64, dx: [f64; 3], pull: [f64; 3]| {
         let mut r = tier.at(dx);
         for a in 0..3 {
             r[a] += pull[a] - (g[a] + t[a][0] * dx[0] + t[a][1] * dx[1] + t[a][2] * dx[2]);
             sum[a] += mi * r[a];
+            sum2 += mi * r[a] * r[a];
         }
         mass += mi;
         part.residual.push(r);
@@ -462,18 +613,64 @@ fn one_cluster(
     } else {
         [0.0; 3]
     };
+    // The steps until the next evaluation, and the kicks as the impulse of half the steps
+    // since the last one and half those until the next (the trapezoid rule over the
+    // evaluations, so the scheme stays second order where the interval changes; times 1,
+    // exactly, under a cadence of every step).
+    let n = pace.interval(c, h2.sqrt(), eps2.sqrt(), (sum2, mass), [&*inner, &*outer]);
+    let w = 0.5 * f64::from(pace.since + n);
     for r in &mut part.residual[first..] {
         for a in 0..3 {
-            r[a] -= mean[a];
+            r[a] = w * (r[a] - mean[a]);
         }
     }
     for side in [&*inner, &*outer] {
         for k in 0..side.len {
             let re = [side.react[0][k], side.react[1][k], side.react[2][k]];
-            reactions.add(side.index[k], re);
+            reactions.add(side.index[k], re.map(|x| w as f32 * x));
         }
     }
     // Exact pairs, and one expansion term a cluster and outer perturber.
     part.pairs += ((part.residual.len() - first) * np + outer.len) as u64;
-    part.clusters.push((c, mean));
+    part.clusters.push((c, mean.map(|m| w * m)));
+    n
+}
+
+/// What [`one_cluster`] needs for its cluster's [`interval`].
+#[derive(Clone, Copy)]
+struct Pace {
+    cadence: Cadence,
+    /// Steps since the cluster's last evaluation (1 for a new one).
+    since: u32,
+}
+
+impl Pace {
+    /// The cluster `c`'s [`interval`] (radius `radius`, softening `eps`) from its residuals'
+    /// `(Σ m·|r|², Σ m)` and the perturbers found (their offsets from the centre and grid
+    /// indices).
+    fn interval(
+        &self,
+        c: u32,
+        radius: f64,
+        eps: f64,
+        (sum2, mass): (f64, f64),
+        sides: [&Found; 2],
+    ) -> u32 {
+        let Cadence { step, every, dt } = self.cadence;
+        if every <= 1 {
+            return 1;
+        }
+        let residual = (sum2 / mass).sqrt();
+        // How close a perturber comes to the nearest member: its distance less the radius, at
+        // least the softening (or a thousandth of the radius without one).
+        let (radius, floor) = (radius as f32, eps.max(1e-3 * radius) as f32);
+        let mut reach = f32::INFINITY;
+        for side in sides {
+            for k in 0..side.len {
+                let d2 = (0..3).map(|a| side.d[a][k].powi(2)).sum::<f32>();
+                reach = reach.min((d2.sqrt() - radius).max(floor));
+            }
+        }
+        interval(c, step, every, dt, residual, f64::from(reach))
+    }
 }
