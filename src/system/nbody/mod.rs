@@ -300,7 +300,7 @@ impl SlodNbody {
         let due = |c: u32| match due.get(c as usize) {
             None => Some(1),
             Some(&(next, at)) => {
-                let since = step - at;
+                let since = step.saturating_sub(at);
                 if age[c as usize] + 0.5 * dt < since as f64 * dt {
                     Some(1)
                 } else {
