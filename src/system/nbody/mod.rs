@@ -510,3 +510,67 @@ impl SlodNbody {
         &self.acc
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::SlodNbody;
+    use crate::dynamics::gravity::{BarnesHut, Gravity};
+    use crate::motion::MotionModel;
+    use crate::scene::galaxy::{galaxy, GalaxyConfig};
+    use crate::system::Simulation;
+
+    /// On a cadence the clusters take turns: a step evaluates a fraction of them, and no
+    /// cluster that stays a target waits longer than the cadence allows.
+    #[test]
+    fn clusters_take_turns_on_the_near_field_cadence_and_none_waits_past_it() {
+        let scene = galaxy(&GalaxyConfig {
+            stars: 2_000,
+            max_cluster: 16,
+            model: MotionModel::Linear,
+            ..Default::default()
+        })
+        .expect("a galaxy");
+        let every = scene.near_every;
+        assert_eq!(every, 8, "the galaxy's default cadence at dt = 0.01");
+        let bh = Gravity::BarnesHut(BarnesHut::new(0.5, scene.softening).expect("theta"));
+        let mut sim = SlodNbody::new(&scene, bh).expect("an engine");
+        let mut last: Vec<Option<u64>> = Vec::new();
+        let (mut evaluated, mut targets) = (0usize, 0usize);
+        for _ in 0..80 {
+            sim.advance().expect("a step");
+            let step = sim.steps;
+            last.resize(sim.clusters.slots(), None);
+            for &(c, next) in &sim.near.next {
+                assert!(
+                    next > step && next <= step + u64::from(every),
+                    "slot {c}: {next}"
+                );
+                last[c as usize] = Some(step);
+            }
+            evaluated += sim.near.next.len();
+            for c in 0..sim.clusters.slots() {
+                let target = sim.clusters.alive[c]
+                    && sim.clusters.size(c as u32) >= 2
+                    && sim.radius2.get(c).is_some_and(|&r| r > 0.0);
+                if !target {
+                    last[c] = None;
+                    continue;
+                }
+                targets += 1;
+                if let Some(at) = last[c] {
+                    assert!(
+                        step - at < u64::from(every),
+                        "slot {c} last evaluated at {at}, now {step}"
+                    );
+                }
+            }
+        }
+        // Turns: about one in four to eight a step (a cluster near a perturber every step).
+        eprintln!("near-field cadence: {evaluated} evaluations for {targets} cluster-steps");
+        assert!(evaluated > 0, "the near field ran");
+        assert!(
+            (evaluated as f64) < 0.6 * targets as f64,
+            "{evaluated} evaluations for {targets} cluster-steps"
+        );
+    }
+}
