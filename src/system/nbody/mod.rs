@@ -548,16 +548,16 @@ mod tests {
                 last[c as usize] = Some(step);
             }
             evaluated += sim.near.next.len();
-            for c in 0..sim.clusters.slots() {
+            for (c, seen) in last.iter_mut().enumerate() {
                 let target = sim.clusters.alive[c]
                     && sim.clusters.size(c as u32) >= 2
                     && sim.radius2.get(c).is_some_and(|&r| r > 0.0);
                 if !target {
-                    last[c] = None;
+                    *seen = None;
                     continue;
                 }
                 targets += 1;
-                if let Some(at) = last[c] {
+                if let Some(at) = *seen {
                     assert!(
                         step - at < u64::from(every),
                         "slot {c} last evaluated at {at}, now {step}"
