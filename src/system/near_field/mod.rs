@@ -665,6 +665,9 @@ impl Pace {
         // least the softening (or a thousandth of the radius without one).
         let (radius, floor) = (radius as f32, eps.max(1e-3 * radius) as f32);
         let mut reach = f32::INFINITY;
+        // The query put the nearer sources inner (all of them under the bypass), so the
+        // nearest is an inner one whenever there is one: the outer side only without.
+        let sides = if sides[0].len > 0 { &sides[..1] } else { &sides[1..] };
         for side in sides {
             for k in 0..side.len {
                 let d2 = (0..3).map(|a| side.d[a][k].powi(2)).sum::<f32>();
