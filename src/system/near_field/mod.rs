@@ -35,8 +35,9 @@
 //!   and Schulten 1991; Tuckerman, Berne and Martyna's r-RESPA, 1992). The residuals are a
 //!   correction to the walk's linearised pull, and they change as the perturbers move across
 //!   the cluster; where they change slowly, a cluster's near field is evaluated every `n`
-//!   steps and kicked `n` times as hard (its centre's and its perturbers' extra accelerations
-//!   too), so each kick is the impulse of the steps until its next evaluation, equal and
+//!   steps, and each evaluation kicks with the impulse of the steps around it (half those
+//!   since the last evaluation and half those until the next: the trapezoid rule over the
+//!   evaluations), its centre's and its perturbers' extra accelerations too, equal and
 //!   opposite as before (momentum is still kept). `n` is chosen at each evaluation, a power
 //!   of two up to [`crate::scene::NbodyScene::near_every`], from the impulse's error
 //!   ([`interval`]): a close, fast perturber takes the cluster back to every step. A cluster
@@ -186,8 +187,9 @@ pub const MAX_NEAR_EVERY: u32 = 1 << 16;
 ///
 /// (every cluster every 8 steps instead, each evaluation kicking with the 8 steps ahead,
 /// before the trapezoid weights of [`interval`]'s callers: 3.13× at 0.040, drift 8.9e-4, and
-/// 0.32 in the hard case; with the weights ahead only, tolerance 0.02 gave 5.9e-2 there). 0.02 is where the galaxy stops gaining and the hard case still beats splitting by
-/// more than three times.
+/// 0.32 in the hard case; with the weights ahead only, tolerance 0.02 gave 5.9e-2 there).
+/// 0.02 is where the galaxy stops gaining and the hard case still beats splitting by more
+/// than three times.
 pub const NEAR_CADENCE_TOLERANCE: f64 = 0.02;
 
 /// Steps until a cluster's next near-field evaluation, at most `every` (a power of two), from
@@ -257,7 +259,7 @@ struct Part {
     /// acceleration they give it (summed in cluster order).
     reactions: Vec<(u32, [f64; 3])>,
     /// Per perturbed cluster: its slot and the residuals' mass-weighted mean (the centre's
-    /// extra acceleration), both as kicked (times the cluster's interval).
+    /// extra acceleration), both as kicked (times the cluster's impulse weight).
     clusters: Vec<(u32, [f64; 3])>,
     /// Every evaluated cluster's slot and the step it is next due.
     next: Vec<(u32, u64)>,
@@ -354,14 +356,16 @@ pub(crate) struct NearField {
 
 impl NearField {
     /// Evaluates the near field of every live cluster of two members or more that `target`
-    /// takes (it gives the steps since the cluster's last evaluation, 1 for a new one), against `sources`: residuals per member, and the centres' and perturbers'
+    /// takes (it gives the steps since the cluster's last evaluation, 1 for a new one),
+    /// against `sources`: residuals per member, and the centres' and perturbers'
     /// extra accelerations added to `acc` (by slot). `radius2` is each slot's squared radius
     /// (the walk's tidal smoothing), `eps2` the softening², `factor` the radius factor;
     /// `bypassed(c)` says whether the perturbers felt cluster `c` not at all in the walk (a light
     /// cluster under the bypass), else they felt its pull as a point at its centre. Each
-    /// cluster's residuals and extra accelerations are its [`interval`]'s multiple (the
-    /// impulse of the steps until it is next due, see the module docs; 1 under a cadence of
-    /// every step), and [`NearField::next`] says when that is.
+    /// cluster's residuals and extra accelerations are the impulse of the steps around its
+    /// evaluation: times half the steps since its last one plus half those until its next,
+    /// its [`interval`] (see the module docs; exactly 1 under a cadence of every step), and
+    /// [`NearField::next`] says when that is.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn evaluate(
         &mut self,
@@ -507,7 +511,7 @@ impl NearField {
 /// `scratch.inner` (exact pairs with each member) and `scratch.outer` (the [`expansion`]
 /// tier): its members' residuals and mean into `part`, and the perturbers' reactions added to
 /// the run's `reactions` (which hand them to `part.reactions` when the run ends), each times
-/// the cluster's [`interval`], which it returns.
+/// the cluster's impulse weight; returns its [`interval`].
 #[allow(clippy::too_many_arguments)]
 fn one_cluster(
     cl: &Clusters,
@@ -667,7 +671,11 @@ impl Pace {
         let mut reach = f32::INFINITY;
         // The query put the nearer sources inner (all of them under the bypass), so the
         // nearest is an inner one whenever there is one: the outer side only without.
-        let sides = if sides[0].len > 0 { &sides[..1] } else { &sides[1..] };
+        let sides = if sides[0].len > 0 {
+            &sides[..1]
+        } else {
+            &sides[1..]
+        };
         for side in sides {
             for k in 0..side.len {
                 let d2 = (0..3).map(|a| side.d[a][k].powi(2)).sum::<f32>();
