@@ -39,7 +39,7 @@ use crate::roi::Region;
 use crate::scene::NbodyScene;
 use crate::store::{ParticleStore, NONE};
 use crate::system::bookkeeping::check_bookkeeping;
-use crate::system::near_field::{NearField, Sources};
+use crate::system::near_field::{NearField, Plan, Sources};
 use crate::system::timings::ms;
 use crate::system::NbodyTimings;
 use crate::tree::rules;
@@ -66,6 +66,79 @@ fn zeros3() -> [Vec<f64>; 3] {
 /// Half the diagonal of the box `lo..hi`, squared.
 fn radius2(lo: [f64; 3], hi: [f64; 3]) -> f64 {
     (0..3).map(|a| (0.5 * (hi[a] - lo[a])).powi(2)).sum()
+}
+
+/// What the near field's [`Plan`] and evaluation read of an engine, borrowed field by field
+/// (so that the plan can be made beside the walk, which borrows others mutably).
+macro_rules! near_plan_maker {
+    ($s:expr) => {
+        NearPlanMaker {
+            clusters: &$s.clusters,
+            radius2: &$s.radius2,
+            heavy: &$s.heavy,
+            due: &$s.near_due,
+            factor: $s.near_factor.unwrap_or(0.0),
+            every: $s.near_every,
+            step: $s.steps,
+            dt: $s.dt,
+        }
+    };
+}
+
+/// The engine's state a near-field [`Plan`] is made from (`near_plan_maker!`).
+struct NearPlanMaker<'a> {
+    clusters: &'a Clusters,
+    radius2: &'a [f64],
+    heavy: &'a Band,
+    due: &'a [(u64, u64)],
+    factor: f64,
+    every: u32,
+    step: u64,
+    dt: f64,
+}
+
+impl NearPlanMaker<'_> {
+    /// The heavy band gathered for this step, as the near field's sources.
+    fn sources(&self) -> Sources<'_> {
+        let h = self.heavy;
+        Sources {
+            slots: &h.slots,
+            pos: [&h.pos[0], &h.pos[1], &h.pos[2]],
+            mass: &h.mass,
+        }
+    }
+
+    /// The clusters due this step (kicked at its end and at the next step's start), with the
+    /// steps since their last evaluation: those whose turn it is, and those whose members
+    /// changed since (a join, merge or split rebases a cluster: its age restarts).
+    fn due(&self) -> impl Fn(u32) -> Option<u32> + Sync + '_ {
+        let (every, step, dt) = (self.every, self.step, self.dt);
+        let (due, age) = (self.due, &self.clusters.age);
+        move |c: u32| match due.get(c as usize) {
+            None => Some(1),
+            Some(&(next, at)) => {
+                let since = step.saturating_sub(at);
+                if age[c as usize] + 0.5 * dt < since as f64 * dt {
+                    Some(1)
+                } else {
+                    // At most `every` back: an evaluation missed (the cluster took no part)
+                    // gave no impulse to close.
+                    (step >= next).then_some(since.min(u64::from(every)) as u32)
+                }
+            }
+        }
+    }
+
+    /// The step's [`Plan`].
+    fn make(&self) -> Plan {
+        Plan::new(
+            self.clusters,
+            self.radius2,
+            &self.sources(),
+            self.factor,
+            self.due(),
+        )
+    }
 }
 
 /// SLOD: the solver's bodies are cluster centres.
@@ -219,11 +292,24 @@ impl SlodNbody {
         if h > 0 && one_tree && self.near_factor.is_some() && linear {
             self.heavy.gather(cl, None, |c| cl.roi[c as usize] < h);
         }
+        // The near field's plan (the clusters due, the perturbers' grid) needs only
+        // positions: on a pool worker it is made beside the walk, whose tree build runs on one
+        // thread (a join there costs no hand-off).
+        let wants_near = linear && self.near_on();
+        let (plan_of, mut plan) = (near_plan_maker!(self), None);
         let f = if one_tree {
             let r2 = linear.then_some(&self.radius2[..]);
             self.light.gather(cl, r2, |_| true);
             let (lb, lt) = self.light.split(linear);
-            self.gravity.accelerations_tidal(lb.0, lb.1, lt)?
+            let gravity = &mut self.gravity;
+            let walk = || gravity.accelerations_tidal(lb.0, lb.1, lt);
+            if wants_near && rayon::current_thread_index().is_some() {
+                let (f, p) = rayon::join(walk, || plan_of.make());
+                plan = Some(p);
+                f?
+            } else {
+                walk()?
+            }
         } else {
             let r2 = linear.then_some(&self.radius2[..]);
             self.heavy.gather(cl, r2, |c| cl.roi[c as usize] < h);
@@ -260,7 +346,10 @@ impl SlodNbody {
         }
         (self.last, self.interactions) = record(self.last, f);
         let t = Instant::now();
-        self.near_field();
+        if wants_near && plan.is_none() {
+            plan = Some(near_plan_maker!(self).make());
+        }
+        self.near_field(plan);
         self.last.near_ms = ms(t);
         self.interactions += self.near.pairs;
         self.stale = false;
@@ -273,45 +362,22 @@ impl SlodNbody {
     }
 
     /// The near field of the clusters as they are now, against the heavy band gathered by
-    /// [`SlodNbody::forces`].
-    fn near_field(&mut self) {
-        // No cluster has members to carry (and the heavy band was not gathered).
-        if !self.near_on() || !self.carries() {
+    /// [`SlodNbody::forces`], over `plan` (`None` when no cluster has members to carry, and
+    /// the heavy band was not gathered).
+    fn near_field(&mut self, plan: Option<Plan>) {
+        let (Some(plan), Some(factor)) = (plan, self.near_factor) else {
             self.near = NearField::default();
             return;
-        }
-        let Some(factor) = self.near_factor else {
-            return;
         };
-        let h = &self.heavy;
-        let sources = Sources {
-            slots: &h.slots,
-            pos: [&h.pos[0], &h.pos[1], &h.pos[2]],
-            mass: &h.mass,
-        };
+        let maker = near_plan_maker!(self);
+        let (sources, due) = (maker.sources(), maker.due());
         let eps = self.gravity.softening();
         // Under the bypass only the light band's clusters went unfelt by the heavy bodies.
         let (bypass, roi, heavy) = (self.bypass, &self.clusters.roi, self.heavy_rois as u32);
-        // The clusters due this step (kicked at its end and at the next step's start): those
-        // whose turn it is, and those whose members changed since their last evaluation (a
-        // join, merge or split rebases a cluster: its age restarts).
         let (every, step, dt) = (self.near_every, self.steps, self.dt);
-        let (due, age) = (&self.near_due, &self.clusters.age);
-        let due = |c: u32| match due.get(c as usize) {
-            None => Some(1),
-            Some(&(next, at)) => {
-                let since = step.saturating_sub(at);
-                if age[c as usize] + 0.5 * dt < since as f64 * dt {
-                    Some(1)
-                } else {
-                    // At most `every` back: an evaluation missed (the cluster took no part)
-                    // gave no impulse to close.
-                    (step >= next).then_some(since.min(u64::from(every)) as u32)
-                }
-            }
-        };
         let cadence = crate::system::near_field::Cadence { step, every, dt };
         self.near.evaluate(
+            plan,
             &self.clusters,
             &self.store,
             &self.radius2,

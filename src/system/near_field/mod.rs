@@ -354,45 +354,34 @@ pub(crate) struct NearField {
     pub pairs: u64,
 }
 
-impl NearField {
-    /// Evaluates the near field of every live cluster of two members or more that `target`
-    /// takes (it gives the steps since the cluster's last evaluation, 1 for a new one),
-    /// against `sources`: residuals per member, and the centres' and perturbers'
-    /// extra accelerations added to `acc` (by slot). `radius2` is each slot's squared radius
-    /// (the walk's tidal smoothing), `eps2` the softening², `factor` the radius factor;
-    /// `bypassed(c)` says whether the perturbers felt cluster `c` not at all in the walk (a light
-    /// cluster under the bypass), else they felt its pull as a point at its centre. Each
-    /// cluster's residuals and extra accelerations are the impulse of the steps around its
-    /// evaluation: times half the steps since its last one plus half those until its next,
-    /// its [`interval`] (see the module docs; exactly 1 under a cadence of every step), and
-    /// [`NearField::next`] says when that is.
-    #[allow(clippy::too_many_arguments)]
-    pub(crate) fn evaluate(
-        &mut self,
+/// What an evaluation is over, found before it ([`Plan::new`]): the clusters due and the
+/// perturbers' grid. It needs only the clusters' radii and the sources' positions, so the
+/// engine makes it beside the walk's tree build, which runs on one thread.
+pub(crate) struct Plan {
+    targets: Vec<u32>,
+    grid: Option<Grid>,
+}
+
+impl Plan {
+    /// The live clusters of two members or more that `target` takes, with a radius, and the
+    /// grid over `sources` for their searches (`factor` the radius factor); no grid when there
+    /// is nothing to search.
+    pub(crate) fn new(
         cl: &Clusters,
-        store: &ParticleStore,
         radius2: &[f64],
         sources: &Sources,
-        eps2: f64,
         factor: f64,
-        exact: f64,
-        bypassed: impl Fn(u32) -> bool + Sync,
-        target: impl Fn(u32) -> Option<u32> + Sync,
-        cadence: Cadence,
-        acc: &mut [Vec<f64>; 3],
-    ) {
-        self.clusters.clear();
-        self.next.clear();
-        self.pairs = 0;
+        target: impl Fn(u32) -> Option<u32>,
+    ) -> Self {
         let targets: Vec<u32> = (0..cl.slots() as u32)
             .filter(|&c| cl.alive[c as usize] && cl.size(c) >= 2 && target(c).is_some())
             .filter(|&c| radius2.get(c as usize).is_some_and(|&r| r > 0.0))
             .collect();
         if targets.is_empty() || sources.slots.is_empty() {
-            return;
-        }
-        if self.residual.len() < store.slots() {
-            self.residual.resize(store.slots(), [0.0; 3]);
+            return Self {
+                targets,
+                grid: None,
+            };
         }
         // Cells of the typical search radius (the median's): a query of a larger cluster
         // visits more cells, and one outlying large cluster does not make every cell coarse.
@@ -411,6 +400,54 @@ impl NearField {
             sources.slots,
             0.5 * factor * typical,
         );
+        Self {
+            targets,
+            grid: Some(grid),
+        }
+    }
+}
+
+impl NearField {
+    /// Evaluates the near field of the clusters `plan` found ([`Plan::new`]; `target` gives
+    /// the steps since each one's last evaluation, 1 for a new one), against `sources`, the
+    /// sources the plan's grid holds: residuals per member, and the centres' and perturbers'
+    /// extra accelerations added to `acc` (by slot). `radius2` is each slot's squared radius
+    /// (the walk's tidal smoothing), `eps2` the softening², `factor` the radius factor;
+    /// `bypassed(c)` says whether the perturbers felt cluster `c` not at all in the walk (a light
+    /// cluster under the bypass), else they felt its pull as a point at its centre. Each
+    /// cluster's residuals and extra accelerations are the impulse of the steps around its
+    /// evaluation: times half the steps since its last one plus half those until its next,
+    /// its [`interval`] (see the module docs; exactly 1 under a cadence of every step), and
+    /// [`NearField::next`] says when that is.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn evaluate(
+        &mut self,
+        plan: Plan,
+        cl: &Clusters,
+        store: &ParticleStore,
+        radius2: &[f64],
+        sources: &Sources,
+        eps2: f64,
+        factor: f64,
+        exact: f64,
+        bypassed: impl Fn(u32) -> bool + Sync,
+        target: impl Fn(u32) -> Option<u32> + Sync,
+        cadence: Cadence,
+        acc: &mut [Vec<f64>; 3],
+    ) {
+        self.clusters.clear();
+        self.next.clear();
+        self.pairs = 0;
+        let Plan {
+            targets,
+            grid: Some(grid),
+        } = plan
+        else {
+            return;
+        };
+        if self.residual.len() < store.slots() {
+            self.residual.resize(store.slots(), [0.0; 3]);
+        }
         let run = targets.len().div_ceil(PARTS).max(16);
         let tolerance = NEAR_TOLERANCE;
         let acc_walk: &[Vec<f64>; 3] = acc;
