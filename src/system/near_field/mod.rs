@@ -269,7 +269,7 @@ struct Part {
     pairs: u64,
 }
 
-/// Reusable buffers of one run of clusters.
+/// Reusable buffers of a thread's runs of clusters (`SCRATCH`).
 #[derive(Default)]
 struct Scratch {
     /// The perturbers the grid found within the exact radius (exact pairs with each member).
@@ -338,6 +338,8 @@ impl Reactions {
 
 thread_local! {
     static REACTIONS: std::cell::RefCell<Reactions> = std::cell::RefCell::default();
+    /// The thread's query and member buffers, kept from run to run (they grow by doubling).
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
 }
 
 /// The near field of this step (see the module docs).
@@ -462,55 +464,50 @@ impl NearField {
                     residual: Vec::new(),
                     pairs: 0,
                 };
-                let mut scratch = Scratch::default();
                 // No rayon call below, so no other run can start on this thread while the
-                // buffer is borrowed.
-                REACTIONS.with_borrow_mut(|reactions| {
-                    reactions.begin(n_src);
-                    for &c in run {
-                        let i = c as usize;
-                        let r = factor * radius2[i].sqrt();
-                        // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
-                        // the tolerance of the pull at the centre: m ≥ (tolerance·|a|/R²)·D⁴,
-                        // tested in the grid's pass (without another read of the sources).
-                        let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
-                        let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
-                        // Every source to the exact pairs when the perturbers did not feel the
-                        // cluster in the walk: the tier's reactions assume they felt its
-                        // point pull.
-                        let h2 = radius2[i];
-                        let bypass = bypassed(c);
-                        let split2 = if bypass {
-                            f32::INFINITY
-                        } else {
-                            (exact * exact * h2) as f32
-                        };
-                        let Scratch { inner, outer, .. } = &mut scratch;
-                        grid.query(cl.centre_of(c), r, w, c, split2, inner, outer);
-                        let pace = Pace {
-                            cadence,
-                            since: target(c).unwrap_or(1),
-                        };
-                        let n = if inner.len + outer.len > 0 {
-                            one_cluster(
-                                cl,
-                                store,
-                                c,
-                                h2,
-                                eps2,
-                                bypass,
-                                pace,
-                                &mut scratch,
-                                reactions,
-                                &mut part,
-                            )
-                        } else {
-                            // Nothing near: the longest interval.
-                            interval(c, cadence.step, cadence.every, cadence.dt, 0.0, 0.0)
-                        };
-                        part.next.push((c, cadence.step + u64::from(n)));
-                    }
-                    part.reactions = reactions.finish();
+                // buffers are borrowed. The scratch is the thread's, not the run's: a fresh
+                // one regrew its columns by doubling in every run (in-process A/B, 10k galaxy
+                // at linear k = 64: 1.737 / 1.762 / 1.724 -> 1.658 / 1.675 / 1.675 ms a step).
+                SCRATCH.with_borrow_mut(|scratch| {
+                    REACTIONS.with_borrow_mut(|reactions| {
+                        reactions.begin(n_src);
+                        for &c in run {
+                            let i = c as usize;
+                            let r = factor * radius2[i].sqrt();
+                            // Keep a source whose residual over the cluster, ~m·R²/D⁴, is at least
+                            // the tolerance of the pull at the centre: m ≥ (tolerance·|a|/R²)·D⁴,
+                            // tested in the grid's pass (without another read of the sources).
+                            let a2 = (0..3).map(|a| acc_walk[a][i].powi(2)).sum::<f64>();
+                            let w = (tolerance * a2.sqrt() / radius2[i]) as f32;
+                            // Every source to the exact pairs when the perturbers did not feel the
+                            // cluster in the walk: the tier's reactions assume they felt its
+                            // point pull.
+                            let h2 = radius2[i];
+                            let bypass = bypassed(c);
+                            let split2 = if bypass {
+                                f32::INFINITY
+                            } else {
+                                (exact * exact * h2) as f32
+                            };
+                            let Scratch { inner, outer, .. } = &mut *scratch;
+                            grid.query(cl.centre_of(c), r, w, c, split2, inner, outer);
+                            let pace = Pace {
+                                cadence,
+                                since: target(c).unwrap_or(1),
+                            };
+                            let n = if inner.len + outer.len > 0 {
+                                one_cluster(
+                                    cl, store, c, h2, eps2, bypass, pace, scratch, reactions,
+                                    &mut part,
+                                )
+                            } else {
+                                // Nothing near: the longest interval.
+                                interval(c, cadence.step, cadence.every, cadence.dt, 0.0, 0.0)
+                            };
+                            part.next.push((c, cadence.step + u64::from(n)));
+                        }
+                        part.reactions = reactions.finish();
+                    })
                 });
                 part
             })
