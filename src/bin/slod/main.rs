@@ -214,7 +214,8 @@ enum Command {
     /// Run the reference and every setting side by side (one seed, steps interleaved) and
     /// write speed against error: report.json, report.csv and PNG pictures.
     Compare(Box<CompareArgs>),
-    /// The demo: `compare` for the fountain and a 10,000-star galaxy (about 90 s on 2 cores).
+    /// The demo: `compare` for the paper-scale fountain and storm and a 10,000-star galaxy
+    /// (about a minute on 2 cores).
     Demo {
         /// Output folder.
         #[arg(long, default_value = "out/demo")]
