@@ -39,7 +39,7 @@ use crate::roi::Region;
 use crate::scene::NbodyScene;
 use crate::store::{ParticleStore, NONE};
 use crate::system::bookkeeping::check_bookkeeping;
-use crate::system::near_field::{NearField, Plan, Sources};
+use crate::system::near_field::{Cadence, NearField, Plan, Sources};
 use crate::system::timings::ms;
 use crate::system::NbodyTimings;
 use crate::tree::rules;
@@ -126,6 +126,15 @@ impl NearPlanMaker<'_> {
                     (step >= next).then_some(since.min(u64::from(every)) as u32)
                 }
             }
+        }
+    }
+
+    /// The cadence this step evaluates under.
+    fn cadence(&self) -> Cadence {
+        Cadence {
+            step: self.step,
+            every: self.every,
+            dt: self.dt,
         }
     }
 
@@ -370,12 +379,10 @@ impl SlodNbody {
             return;
         };
         let maker = near_plan_maker!(self);
-        let (sources, due) = (maker.sources(), maker.due());
+        let (sources, due, cadence) = (maker.sources(), maker.due(), maker.cadence());
         let eps = self.gravity.softening();
         // Under the bypass only the light band's clusters went unfelt by the heavy bodies.
         let (bypass, roi, heavy) = (self.bypass, &self.clusters.roi, self.heavy_rois as u32);
-        let (every, step, dt) = (self.near_every, self.steps, self.dt);
-        let cadence = crate::system::near_field::Cadence { step, every, dt };
         self.near.evaluate(
             plan,
             &self.clusters,
@@ -394,7 +401,7 @@ impl SlodNbody {
             self.near_due.resize(self.clusters.slots(), (0, 0));
         }
         for &(c, next) in &self.near.next {
-            self.near_due[c as usize] = (next, step);
+            self.near_due[c as usize] = (next, cadence.step);
         }
     }
 
