@@ -59,25 +59,32 @@ pub(super) fn advance_block<const SHEAR: bool>(
     m: usize,
     dt: f32,
 ) {
-    let mut pos = [[0.0f32; LANES]; 3];
-    let mut vel = [[0.0f32; LANES]; 3];
+    let (pos, vel) = gather(centre, velocity, start, m);
+    let mut u = [splat(0.0); 3];
     for a in 0..3 {
-        let (c, v) = (&centre[a][start..start + m], &velocity[a][start..start + m]);
-        for l in 0..m {
-            pos[a][l] = c[l] as f32;
-            vel[a][l] = v[l] as f32;
+        let w = add(
+            splat(kernel.wind_base[a]),
+            scale(kernel.wind_shear[a], pos[1]),
+        );
+        u[a] = sub(vel[a], w);
+    }
+    let slip = SlipJacobian::new(kernel, u, dt);
+    // c = (I − A)·shear.
+    let mut c = [splat(0.0); 3];
+    if SHEAR {
+        let a_shear = slip.apply(kernel.wind_shear.map(splat));
+        for (r, cr) in c.iter_mut().enumerate() {
+            *cr = sub(splat(kernel.wind_shear[r]), a_shear[r]);
         }
     }
-    let (a, c) = jacobian_lanes::<SHEAR>(kernel, &pos, &vel, dt);
     // V' = c ⊗ P[y,:] + A·V, P' = P + dt·V'; y' = (1 + x_y)·c + A·y, x' = x + dt·y'.
-    // Every operation is on whole lane arrays: one vector instruction each.
+    // Every operation is on whole lane arrays: one vector instruction each; A·V column by
+    // column through A's rank-one form.
     let (pm, vm) = (b.p, b.v);
-    for row in 0..3 {
-        for k in 0..3 {
-            let mut s = add(
-                add(mul(a[row][0], vm[k]), mul(a[row][1], vm[3 + k])),
-                mul(a[row][2], vm[6 + k]),
-            );
+    for k in 0..3 {
+        let av = slip.apply([vm[k], vm[3 + k], vm[6 + k]]);
+        for row in 0..3 {
+            let mut s = av[row];
             if SHEAR {
                 s = add(s, mul(c[row], pm[3 + k]));
             }
@@ -88,18 +95,42 @@ pub(super) fn advance_block<const SHEAR: bool>(
     if SHEAR {
         let (xs, ys) = (b.x, b.y);
         let one_x = add(splat(1.0), xs[1]);
+        let ay = slip.apply(ys);
         for row in 0..3 {
-            let y = add(
-                mul(one_x, c[row]),
-                add(
-                    add(mul(a[row][0], ys[0]), mul(a[row][1], ys[1])),
-                    mul(a[row][2], ys[2]),
-                ),
-            );
+            let y = add(mul(one_x, c[row]), ay[row]);
             b.y[row] = y;
             b.x[row] = add(xs[row], scale(dt, y));
         }
     }
+}
+
+/// Slots `start..start + m` of the centres' and velocities' `f64` columns as `f32` lanes
+/// (lanes past `m` at zero). A full block is a fixed-length loop, which vectorises to packed
+/// conversions; the tail block, lane by lane.
+#[inline(always)]
+fn gather(
+    centre: &[Vec<f64>; 3],
+    velocity: &[Vec<f64>; 3],
+    start: usize,
+    m: usize,
+) -> ([Lanes; 3], [Lanes; 3]) {
+    let mut pos = [[0.0f32; LANES]; 3];
+    let mut vel = [[0.0f32; LANES]; 3];
+    for a in 0..3 {
+        let (c, v) = (&centre[a][start..start + m], &velocity[a][start..start + m]);
+        if let (Ok(c), Ok(v)) = (<&[f64; LANES]>::try_from(c), <&[f64; LANES]>::try_from(v)) {
+            for l in 0..LANES {
+                pos[a][l] = c[l] as f32;
+                vel[a][l] = v[l] as f32;
+            }
+        } else {
+            for l in 0..m {
+                pos[a][l] = c[l] as f32;
+                vel[a][l] = v[l] as f32;
+            }
+        }
+    }
+    (pos, vel)
 }
 
 /// What a turbulent step's blocks need to expand the wind about their last evaluation: the
@@ -150,7 +181,7 @@ pub(super) fn advance_block_turbulent(
     // The wind and its Jacobian (the Hessians) on a refresh; else the last evaluation's
     // first-order expansion while every centre is near where it was then (the lanes past
     // `m` hold no slot and sit at the origin on both sides); else the wind alone.
-    // Plain loops here, not `std::array::from_fn` (see `jacobian_lanes`).
+    // Plain loops here, not `std::array::from_fn` (see `SlipJacobian::new`).
     let since = (near.time - jb.time) as f32;
     let (mut moved, mut across) = ([splat(0.0); 3], [splat(0.0); 3]);
     for a in 0..3 {
@@ -206,29 +237,26 @@ pub(super) fn advance_block_turbulent(
     for ax in 0..3 {
         u[ax] = sub(vel[ax], w[ax]);
     }
-    let a = slip_jacobian_lanes(kernel, u, dt);
-    // C = W − A·W.
+    let slip = SlipJacobian::new(kernel, u, dt);
+    // C = W − A·W, column by column.
     let mut c = [[splat(0.0); 3]; 3];
-    for r in 0..3 {
-        for k in 0..3 {
-            let mut x = wj[r][k];
-            for j in 0..3 {
-                x = sub(x, mul(a[r][j], wj[j][k]));
-            }
-            c[r][k] = x;
+    for k in 0..3 {
+        let aw = slip.apply([wj[0][k], wj[1][k], wj[2][k]]);
+        for r in 0..3 {
+            c[r][k] = sub(wj[r][k], aw[r]);
         }
     }
     // Y' = C·(I + X) + A·Y, V' = C·P + A·V, X' = X + dt·Y', P' = P + dt·V'.
     let (xm, ym, pm, vm) = (tb.x, tb.y, b.p, b.v);
-    for row in 0..3 {
-        for k in 0..3 {
-            let mut y = c[row][k];
-            let mut v = splat(0.0);
+    for k in 0..3 {
+        let ay = slip.apply([ym[k], ym[3 + k], ym[6 + k]]);
+        let av = slip.apply([vm[k], vm[3 + k], vm[6 + k]]);
+        for row in 0..3 {
+            let mut y = add(c[row][k], ay[row]);
+            let mut v = av[row];
             for j in 0..3 {
                 y = add(y, mul(c[row][j], xm[3 * j + k]));
-                y = add(y, mul(a[row][j], ym[3 * j + k]));
                 v = add(v, mul(c[row][j], pm[3 * j + k]));
-                v = add(v, mul(a[row][j], vm[3 * j + k]));
             }
             tb.y[3 * row + k] = y;
             b.v[3 * row + k] = v;
@@ -240,58 +268,48 @@ pub(super) fn advance_block_turbulent(
 
 /// `A = ∂v'/∂v` of one drag step per lane, from the slip `u` (velocity less the air's): the
 /// lane twin of `Kernel::slip_jacobian`, shared by the drag-and-shear and turbulent Φ updates.
-#[inline(always)]
-fn slip_jacobian_lanes(kernel: &Kernel<f32>, u: [Lanes; 3], dt: f32) -> [[Lanes; 3]; 3] {
-    let kdt = kernel.k * dt;
-    let (mut inv, mut f) = ([0.0f32; LANES], [0.0f32; LANES]);
-    for l in 0..LANES {
-        let s = (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt();
-        inv[l] = 1.0 / (1.0 + kdt * s);
-        f[l] = if s > 0.0 { inv[l] * kdt / s } else { 0.0 };
-    }
-    let mut out = [[[0.0f32; LANES]; 3]; 3];
-    for r in 0..3 {
-        let q = add(u[r], splat(kernel.g[r] * dt));
-        for k in 0..3 {
-            let id = if r == k { 1.0 } else { 0.0 };
-            for l in 0..LANES {
-                out[r][k][l] = inv[l] * (id - f[l] * q[l] * u[k][l]);
-            }
-        }
-    }
-    out
+/// The implicit drag step makes it rank one off a multiple of the identity,
+/// `A = inv·(I − (f·q) ⊗ u)` with `s = |u|`, `inv = 1/(1 + k·dt·s)`, `f = inv·k·dt/s` and
+/// `q = u + g·dt`, so `A·m = inv·(m − f·q·(u·m))`: 11 lane operations a column instead of 15,
+/// and A's nine lane arrays are never formed (the update spilled registers with them: a
+/// drag-and-shear block was ~1,000 instructions).
+struct SlipJacobian {
+    inv: Lanes,
+    fq: [Lanes; 3],
+    u: [Lanes; 3],
 }
 
-/// [`Kernel::jacobian`] on [`LANES`] states at once, as whole-lane operations (the scalar
-/// version is the reference; `tests/motion.rs` checks that they agree).
-#[inline(always)]
-fn jacobian_lanes<const SHEAR: bool>(
-    kernel: &Kernel<f32>,
-    pos: &[Lanes; 3],
-    vel: &[Lanes; 3],
-    dt: f32,
-) -> ([[Lanes; 3]; 3], [Lanes; 3]) {
-    // Plain loops, not `std::array::from_fn`: its closures kept this and the slip's Jacobian
-    // from vectorising (a microbenchmark of the drag-and-shear update over 32,768 slots:
-    // 13.8-15.5 -> 8.5-8.8 ns a slot).
-    let mut u = [splat(0.0); 3];
-    for a in 0..3 {
-        let w = add(
-            splat(kernel.wind_base[a]),
-            scale(kernel.wind_shear[a], pos[1]),
-        );
-        u[a] = sub(vel[a], w);
-    }
-    let a = slip_jacobian_lanes(kernel, u, dt);
-    let mut c = [splat(0.0); 3];
-    if SHEAR {
-        for (r, cr) in c.iter_mut().enumerate() {
-            let mut s = splat(kernel.wind_shear[r]);
-            for (&wk, &ark) in kernel.wind_shear.iter().zip(&a[r]) {
-                s = sub(s, scale(wk, ark));
-            }
-            *cr = s;
+impl SlipJacobian {
+    // Plain loops, not `std::array::from_fn`: its closures kept the Jacobian from vectorising
+    // (a microbenchmark of the drag-and-shear update over 32,768 slots: 13.8-15.5 -> 8.5-8.8
+    // ns a slot).
+    #[inline(always)]
+    fn new(kernel: &Kernel<f32>, u: [Lanes; 3], dt: f32) -> Self {
+        let kdt = kernel.k * dt;
+        let (mut inv, mut f) = ([0.0f32; LANES], [0.0f32; LANES]);
+        for l in 0..LANES {
+            let s = (u[0][l] * u[0][l] + u[1][l] * u[1][l] + u[2][l] * u[2][l]).sqrt();
+            inv[l] = 1.0 / (1.0 + kdt * s);
+            f[l] = if s > 0.0 { inv[l] * kdt / s } else { 0.0 };
         }
+        let mut fq = [splat(0.0); 3];
+        for (r, fqr) in fq.iter_mut().enumerate() {
+            *fqr = mul(f, add(u[r], splat(kernel.g[r] * dt)));
+        }
+        Self { inv, fq, u }
     }
-    (a, c)
+
+    /// `A·m` for one column `m`.
+    #[inline(always)]
+    fn apply(&self, m: [Lanes; 3]) -> [Lanes; 3] {
+        let um = add(
+            add(mul(self.u[0], m[0]), mul(self.u[1], m[1])),
+            mul(self.u[2], m[2]),
+        );
+        let mut out = [splat(0.0); 3];
+        for (r, o) in out.iter_mut().enumerate() {
+            *o = mul(self.inv, sub(m[r], mul(self.fq[r], um)));
+        }
+        out
+    }
 }
