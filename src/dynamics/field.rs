@@ -380,6 +380,29 @@ impl<T: Real> Kernel<T> {
         self.drag_toward(w, p, v, dt);
     }
 
+    /// [`Kernel::drag_step_toward`] on [`LANES`] bodies at once, lane `l` of each axis array
+    /// one body: the scalar step's operations in its order, so each lane's bits are the
+    /// scalar step's, and one fixed-length loop that vectorises (the turbulent clusters'
+    /// centres took the scalar step lane by lane: 16 % of Φ's turbulent pass).
+    #[inline(always)]
+    pub fn drag_step_toward_lanes(
+        &self,
+        w: &[[T; LANES]; 3],
+        p: &mut [[T; LANES]; 3],
+        v: &mut [[T; LANES]; 3],
+        dt: T,
+    ) {
+        for l in 0..LANES {
+            let u = [v[0][l] - w[0][l], v[1][l] - w[1][l], v[2][l] - w[2][l]];
+            let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
+            let inv = T::of(1.0) / (T::of(1.0) + self.k * speed * dt);
+            for a in 0..3 {
+                v[a][l] = w[a][l] + (u[a] + self.g[a] * dt) * inv;
+                p[a][l] = p[a][l] + v[a][l] * dt;
+            }
+        }
+    }
+
     /// The drag step toward the air's velocity `w` at `p` (see the module docs).
     #[inline(always)]
     fn drag_toward(&self, w: [T; 3], p: &mut [T; 3], v: &mut [T; 3], dt: T) {

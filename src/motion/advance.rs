@@ -223,15 +223,27 @@ pub(super) fn advance_block_turbulent(
     for (e, x) in jb.w.iter().enumerate() {
         wj[e / 3][e % 3] = *x;
     }
-    // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated.
-    let [px, py, pz, vx, vy, vz] = s;
-    for l in 0..m {
-        let mut p = [px[l], py[l], pz[l]];
-        let mut v = [vx[l], vy[l], vz[l]];
-        let wind = [w[0][l], w[1][l], w[2][l]].map(f64::from);
-        centre_kernel.drag_step_toward(wind, &mut p, &mut v, dt64);
-        (px[l], py[l], pz[l]) = (p[0], p[1], p[2]);
-        (vx[l], vy[l], vz[l]) = (v[0], v[1], v[2]);
+    // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated, the
+    // block's lanes at once (the tail lanes past `m` step from rest at the origin in still
+    // air: no NaN, and discarded).
+    let (mut p, mut v, mut wind) = (
+        [[0.0f64; LANES]; 3],
+        [[0.0f64; LANES]; 3],
+        [[0.0; LANES]; 3],
+    );
+    for a in 0..3 {
+        for l in 0..m {
+            p[a][l] = s[a][l];
+            v[a][l] = s[3 + a][l];
+        }
+        for l in 0..LANES {
+            wind[a][l] = f64::from(w[a][l]);
+        }
+    }
+    centre_kernel.drag_step_toward_lanes(&wind, &mut p, &mut v, dt64);
+    for a in 0..3 {
+        s[a][..m].copy_from_slice(&p[a][..m]);
+        s[3 + a][..m].copy_from_slice(&v[a][..m]);
     }
     let mut u = [splat(0.0); 3];
     for ax in 0..3 {
