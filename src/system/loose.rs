@@ -75,9 +75,10 @@ impl LooseParticles {
         &self.groups
     }
 
-    /// Makes the particles `keep` of a dissolved cluster's block a floor group, its wind
-    /// expansion evaluated at the next step (see [`LooseParticles::extend_kept`] for the
-    /// arguments).
+    /// Makes the particles `keep` (indices into the slices, ascending) of a dissolved
+    /// cluster's block a floor group, its wind expansion evaluated at the next step: absolute
+    /// states from `states` (position xyz, then velocity xyz), masses, death times and ids
+    /// from the block's columns.
     pub(crate) fn add_floor_group(
         &mut self,
         states: &[Vec<f32>; 6],
@@ -98,31 +99,37 @@ impl LooseParticles {
         self.store.append_with_ids(b, first);
     }
 
-    /// Appends the particles `keep` (indices into the slices, ascending) of a dissolved
-    /// cluster's block: absolute states from `states` (position xyz, then velocity xyz),
-    /// masses, death times and ids from the block's columns. One gather a column, each
-    /// reserved once, instead of nine pushes a particle (each with its capacity check): the
-    /// large fountain's cull 0.31–0.34 → 0.28–0.30 ms at linear k = 64.
-    pub(crate) fn extend_kept(
+    /// Appends a dissolved cluster's members after this step's [`LooseParticles::advance`]:
+    /// `states` writes their absolute states into the six new tails (position xyz, then
+    /// velocity xyz), and their masses, death times and ids are copied. Those dead already
+    /// (below `floor`, or due to die at `t` or before) are recorded as
+    /// [`LooseParticles::push_after_advance`] records one (their indices are the highest, so
+    /// the dead stay ascending), and this step's [`LooseParticles::remove_dead`] takes them.
+    pub(crate) fn append_dissolved(
         &mut self,
-        states: &[Vec<f32>; 6],
-        mass: &[f32],
-        death: &[f32],
-        id: &[u64],
-        keep: &[u32],
+        (mass, death, id): (&[f32], &[f32], &[u64]),
+        floor: f32,
+        t: f32,
+        states: impl FnOnce([&mut [f32]; 6]),
     ) {
-        fn gather<T: Copy>(col: &mut Vec<T>, from: &[T], keep: &[u32]) {
-            col.extend(keep.iter().map(|&k| from[k as usize]));
-        }
         let s = &mut self.store;
-        for a in 0..3 {
-            gather(&mut s.pos[a], &states[a], keep);
-            gather(&mut s.vel[a], &states[3 + a], keep);
-        }
-        gather(&mut s.mass, mass, keep);
-        gather(&mut s.death, death, keep);
-        gather(&mut s.id, id, keep);
-        s.add_live(keep.len());
+        let (at, n) = (s.len(), mass.len());
+        let [px, py, pz] = &mut s.pos;
+        let [vx, vy, vz] = &mut s.vel;
+        let mut tails = [px, py, pz, vx, vy, vz].map(|col| {
+            col.resize(at + n, 0.0);
+            &mut col[at..]
+        });
+        states(tails.each_mut().map(|col| &mut **col));
+        s.mass.extend_from_slice(mass);
+        s.death.extend_from_slice(death);
+        s.id.extend_from_slice(id);
+        s.add_live(n);
+        let (y, dead) = (&s.pos[1][at..], &mut self.dead);
+        crate::dynamics::vectorised(
+            #[inline(always)]
+            || dead_into(y, death, floor, t, at as u32, dead),
+        );
     }
 
     /// Appends a member state (rounded to `f32`, the precision the kernel steps in).
@@ -477,29 +484,69 @@ mod tests {
         }
     }
 
-    /// `extend_kept` appends exactly the kept particles, in order, every column from its own
-    /// source, after what the array held.
+    /// `append_dissolved` appends every member after what the array held, each column from
+    /// its own source; the dead among them (below the floor, or due) join the loose pass's
+    /// dead in ascending order, and `remove_dead` then leaves exactly the survivors, each
+    /// with its own state, mass, death time and id.
     #[test]
-    fn extend_kept_appends_the_kept_particles_in_order() {
+    fn append_dissolved_keeps_the_survivors_and_records_the_dead() {
+        let (floor, t) = (0.0f32, 5.0f32);
         let mut l = LooseParticles::default();
         l.push_parts([9.0; 3], [9.0; 3], 9.0, 9.0, 99);
-        let n = 7;
-        let states: [Vec<f32>; 6] =
-            std::array::from_fn(|j| (0..n).map(|k| (10 * j + k) as f32).collect());
+        l.push_parts([8.0; 3], [8.0; 3], 8.0, 8.0, 98);
+        // The loose pass found the second one dead.
+        l.dead.push(1);
+        let n = 11;
+        // Member k's state j is 10 j + k; members 2 and 7 are below the floor, 4 is due.
+        let height = |k: usize| {
+            if k == 2 || k == 7 {
+                -1.0
+            } else {
+                10.0 + k as f32
+            }
+        };
         let mass: Vec<f32> = (0..n).map(|k| 100.0 + k as f32).collect();
-        let death: Vec<f32> = (0..n).map(|k| 200.0 + k as f32).collect();
+        let death: Vec<f32> = (0..n).map(|k| if k == 4 { 5.0 } else { 200.0 }).collect();
         let id: Vec<u64> = (0..n as u64).map(|k| 1000 + k).collect();
-        let keep = [0u32, 2, 3, 6];
-        l.extend_kept(&states, &mass, &death, &id, &keep);
-        assert_eq!(l.len(), 1 + keep.len());
-        assert_eq!(l.store.id, [99, 1000, 1002, 1003, 1006]);
-        for (i, &k) in keep.iter().enumerate() {
-            let (p, v) = l.state(LooseAt::Flat(1 + i));
-            let k = k as usize;
-            assert_eq!(p.to_array(), [0, 1, 2].map(|j| states[j][k]));
-            assert_eq!(v.to_array(), [3, 4, 5].map(|j| states[j][k]));
-            assert_eq!(l.store.mass[1 + i], mass[k]);
-            assert_eq!(l.store.death[1 + i], death[k]);
+        l.append_dissolved((&mass, &death, &id), floor, t, |cols| {
+            for (j, col) in cols.into_iter().enumerate() {
+                for (k, x) in col.iter_mut().enumerate() {
+                    *x = if j == 1 {
+                        height(k)
+                    } else {
+                        (10 * j + k) as f32
+                    };
+                }
+            }
+        });
+        assert_eq!(l.len(), 2 + n);
+        assert_eq!(l.dead, [1, 2 + 2, 2 + 4, 2 + 7]);
+        let mut ids = Vec::new();
+        assert_eq!(l.remove_dead(Some(&mut ids)), 4);
+        ids.sort_unstable();
+        assert_eq!(ids, [98, 1002, 1004, 1007]);
+        assert_eq!(l.len(), 1 + n - 3);
+        let mut kept: Vec<u64> = l.store.id.clone();
+        kept.sort_unstable();
+        let want: Vec<u64> = std::iter::once(99)
+            .chain(
+                (0..n as u64)
+                    .filter(|k| ![2, 4, 7].contains(k))
+                    .map(|k| 1000 + k),
+            )
+            .collect();
+        assert_eq!(kept, want);
+        for i in 0..l.len() {
+            let k = l.store.id[i];
+            if k == 99 {
+                continue;
+            }
+            let k = (k - 1000) as usize;
+            let (p, v) = l.state(LooseAt::Flat(i));
+            assert_eq!(p.to_array(), [k as f32, height(k), (20 + k) as f32]);
+            assert_eq!(v.to_array(), [3, 4, 5].map(|j| (10 * j + k) as f32));
+            assert_eq!(l.store.mass[i], mass[k]);
+            assert_eq!(l.store.death[i], death[k]);
         }
     }
 }

@@ -60,58 +60,85 @@ impl SlodSim {
     }
 
     /// Dissolves cluster `c`, which reached the floor: every member's state from the cluster's
-    /// frames in one pass over its block (what extraction computes), the dead (death time `t`
-    /// or earlier, or below `floor`) counted and their ids pushed to `dead` when given, and the
-    /// survivors made loose. Returns the deaths.
+    /// frames in one pass over its block (what extraction computes), and the members made
+    /// loose. In still air they are appended to the flat array whole, their states written
+    /// straight into its new tail, and those dead already (death time `t` or earlier, or below
+    /// `floor`) are recorded there for this step's [`SlodSim::cull_loose`], which removes and
+    /// counts them (and reports their ids) with the loose pass's dead: returns 0. Under a
+    /// turbulent wind the survivors go to a floor group and the dead are counted here, their
+    /// ids pushed to `dead` when given: returns the deaths.
+    ///
+    /// The flat path had written the states into scratch columns, listed the survivors and
+    /// gathered them into the flat array column by column (nine gathers of the survivors,
+    /// about a quarter of the large fountain's cull at linear k = 64).
     pub(super) fn dissolve_at_floor(
         &mut self,
         c: u32,
         t: f32,
         floor: f32,
-        mut dead: Option<&mut Vec<u64>>,
+        dead: Option<&mut Vec<u64>>,
     ) -> usize {
         use crate::system::extract::apply_rows;
-        let turbulent = self.clusters.shape == PhiShape::DragTurbulent;
         let cl = &self.clusters;
         let r = cl.members(c);
-        let n = r.len();
-        let st = &mut self.floor_states;
-        for col in st.iter_mut() {
-            col.clear();
-            col.resize(n, 0.0);
-        }
-        let [o0, o1, o2, o3, o4, o5] = st;
+        let (pb, prows) = frame_rows(cl, c, 0);
+        let (vb, vrows) = frame_rows(cl, c, 3);
         let [px, py, pz] = self.store.pos.each_ref().map(|col| &col[r.clone()]);
         let [vx, vy, vz] = self.store.vel.each_ref().map(|col| &col[r.clone()]);
-        let (b, rows) = frame_rows(cl, c, 0);
-        vectorised(|| apply_rows(o0, o1, o2, px, py, pz, vx, vy, vz, &rows, &b));
-        let (b, rows) = frame_rows(cl, c, 3);
-        vectorised(|| apply_rows(o3, o4, o5, px, py, pz, vx, vy, vz, &rows, &b));
-        let keep = &mut self.floor_keep;
-        keep.clear();
-        let mut deaths = 0;
-        let (death, id) = (&self.store.death[r.clone()], &self.store.id[r.clone()]);
-        for k in 0..n {
-            if crate::system::loose::is_dead(st[1][k], death[k], floor, t) {
-                deaths += 1;
-                if let Some(d) = dead.as_deref_mut() {
-                    d.push(id[k]);
-                }
-            } else {
-                keep.push(k as u32);
-                if let Some(e) = self.eager.as_mut() {
-                    // The eager scheme follows the particle loose from the state it got here.
-                    let state = std::array::from_fn(|j| f64::from(st[j][k]));
-                    e.insert(id[k], state);
+        let states = |[o0, o1, o2, o3, o4, o5]: [&mut [f32]; 6]| {
+            vectorised(|| apply_rows(o0, o1, o2, px, py, pz, vx, vy, vz, &prows, &pb));
+            vectorised(|| apply_rows(o3, o4, o5, px, py, pz, vx, vy, vz, &vrows, &vb));
+        };
+        let (mass, death, id) = (
+            &self.store.mass[r.clone()],
+            &self.store.death[r.clone()],
+            &self.store.id[r.clone()],
+        );
+        let deaths = if cl.shape == PhiShape::DragTurbulent {
+            // Into a floor group: the states in scratch columns, the dead counted here.
+            let n = r.len();
+            let st = &mut self.floor_states;
+            for col in st.iter_mut() {
+                col.clear();
+                col.resize(n, 0.0);
+            }
+            states(st.each_mut().map(|col| &mut col[..]));
+            let keep = &mut self.floor_keep;
+            keep.clear();
+            let (mut deaths, mut dead) = (0, dead);
+            for k in 0..n {
+                if crate::system::loose::is_dead(st[1][k], death[k], floor, t) {
+                    deaths += 1;
+                    if let Some(d) = dead.as_deref_mut() {
+                        d.push(id[k]);
+                    }
+                } else {
+                    keep.push(k as u32);
+                    if let Some(e) = self.eager.as_mut() {
+                        // The eager scheme follows the particle loose from the state it got
+                        // here.
+                        let state = std::array::from_fn(|j| f64::from(st[j][k]));
+                        e.insert(id[k], state);
+                    }
                 }
             }
-        }
-        let mass = &self.store.mass[r.clone()];
-        if turbulent {
             self.loose.add_floor_group(st, (mass, death, id), keep);
+            deaths
         } else {
-            self.loose.extend_kept(st, mass, death, id, keep);
-        }
+            let first = self.loose.flat_len();
+            self.loose
+                .append_dissolved((mass, death, id), floor, t, states);
+            if let Some(e) = self.eager.as_mut() {
+                // The eager scheme follows each particle loose from the state it got here (the
+                // dead among them leave it with the loose pass's dead).
+                for k in first..self.loose.flat_len() {
+                    let (p, v) = self.loose.state(crate::system::loose::LooseAt::Flat(k));
+                    let state = [p.x, p.y, p.z, v.x, v.y, v.z].map(f64::from);
+                    e.insert(self.loose.store.id[k], state);
+                }
+            }
+            0
+        };
         self.tree.detach(&mut self.clusters, c);
         self.clusters.empty_and_release(&mut self.store, c);
         deaths
