@@ -219,10 +219,6 @@ pub(super) fn advance_block_turbulent(
             .w
             .map(|x| x.0)
     };
-    let mut wj = [[splat(0.0); 3]; 3];
-    for (e, x) in jb.w.iter().enumerate() {
-        wj[e / 3][e % 3] = *x;
-    }
     // The centres' step (the kernel's drag step, in f64) toward the wind just evaluated, the
     // block's lanes at once (the tail lanes past `m` step from rest at the origin in still
     // air: no NaN, and discarded).
@@ -251,29 +247,34 @@ pub(super) fn advance_block_turbulent(
     }
     let slip = SlipJacobian::new(kernel, u, dt);
     // C = W − A·W, column by column.
+    let wj = &jb.w;
     let mut c = [[splat(0.0); 3]; 3];
     for k in 0..3 {
-        let aw = slip.apply([wj[0][k], wj[1][k], wj[2][k]]);
+        let aw = slip.apply([wj[k], wj[3 + k], wj[6 + k]]);
         for r in 0..3 {
-            c[r][k] = sub(wj[r][k], aw[r]);
+            c[r][k] = sub(wj[3 * r + k], aw[r]);
         }
     }
-    // Y' = C·(I + X) + A·Y, V' = C·P + A·V, X' = X + dt·Y', P' = P + dt·V'.
-    let (xm, ym, pm, vm) = (tb.x, tb.y, b.p, b.v);
+    // Y' = C·(I + X) + A·Y, V' = C·P + A·V, X' = X + dt·Y', P' = P + dt·V', a column at a
+    // time: column k of each new block reads only column k of the old ones, so only that is
+    // copied before it is overwritten (a copy of the four whole blocks, 1.2 KB, was 12 % of
+    // the pass's samples in `memcpy`).
     for k in 0..3 {
-        let ay = slip.apply([ym[k], ym[3 + k], ym[6 + k]]);
-        let av = slip.apply([vm[k], vm[3 + k], vm[6 + k]]);
+        let ay = slip.apply([tb.y[k], tb.y[3 + k], tb.y[6 + k]]);
+        let av = slip.apply([b.v[k], b.v[3 + k], b.v[6 + k]]);
+        let xk = [tb.x[k], tb.x[3 + k], tb.x[6 + k]];
+        let pk = [b.p[k], b.p[3 + k], b.p[6 + k]];
         for row in 0..3 {
             let mut y = add(c[row][k], ay[row]);
             let mut v = av[row];
             for j in 0..3 {
-                y = add(y, mul(c[row][j], xm[3 * j + k]));
-                v = add(v, mul(c[row][j], pm[3 * j + k]));
+                y = add(y, mul(c[row][j], xk[j]));
+                v = add(v, mul(c[row][j], pk[j]));
             }
             tb.y[3 * row + k] = y;
             b.v[3 * row + k] = v;
-            tb.x[3 * row + k] = add(xm[3 * row + k], scale(dt, y));
-            b.p[3 * row + k] = add(pm[3 * row + k], scale(dt, v));
+            tb.x[3 * row + k] = add(xk[row], scale(dt, y));
+            b.p[3 * row + k] = add(pk[row], scale(dt, v));
         }
     }
 }
