@@ -127,10 +127,12 @@ pub struct SlodSim {
     /// Whether the whole step runs on a pool worker, measured.
     #[serde(skip)]
     step_hand_off: HandOff,
-    /// Scratch of [`SlodSim::dissolve_at_floor`]: one cluster's member states per axis.
+    /// Scratch of [`SlodSim::dissolve_at_floor`] into a floor group: one cluster's member
+    /// states per axis.
     #[serde(skip)]
     floor_states: [Vec<f32>; 6],
-    /// Scratch of [`SlodSim::dissolve_at_floor`]: the members that survive the floor.
+    /// Scratch of [`SlodSim::dissolve_at_floor`] into a floor group: the members that survive
+    /// the floor.
     #[serde(skip)]
     floor_keep: Vec<u32>,
     /// Scratch of `auto` mode's lower bound on the loose frame (`SlodSim::loose_floor_ns`).
