@@ -20,6 +20,15 @@ pub const CHUNK: usize = 4096;
 /// scale (~5,000 particles, ~10 µs a step).
 pub const PAR_MIN: usize = 16_384;
 
+/// [`PAR_MIN`] for passes over cluster slots that cost several particle-steps a slot: Φ's
+/// drag update ([`crate::motion::PhiStore`], ~7 ns a slot on one thread) and extraction's
+/// frames (~13 ns). The same work pays for the pool at a quarter of the elements: at
+/// [`PAR_MIN`] the large fountain's ~13,800 clusters at linear k = 64 stayed on one thread in
+/// both (Φ 0.094 ms a step). In-process A/B there, two engines stepped and extracted
+/// alternately (AMD EPYC, 2 cores): step 0.775 / 0.780 -> 0.757 / 0.770 ms, extraction 1.830 /
+/// 1.558 -> 1.750 / 1.508 ms.
+pub const CLUSTER_PAR_MIN: usize = 4_096;
+
 /// Below this many bodies an N-body step stays on the calling thread
 /// ([`hand_off::run_step`]): a Barnes-Hut step over ~1,000 bodies takes a few hundred µs here
 /// (4.6 ms at 10,000), several hand-offs to the pool.

@@ -9,7 +9,7 @@ use super::lanes::{add, scale, Lanes, LANES};
 use super::{Phi, PhiShape};
 use crate::dynamics::field::Kernel;
 use crate::dynamics::hand_off::HandOff;
-use crate::dynamics::{vectorised, PAR_MIN, TURBULENT_PAR_MIN};
+use crate::dynamics::{vectorised, CLUSTER_PAR_MIN, PAR_MIN, TURBULENT_PAR_MIN};
 use rayon::prelude::*;
 
 /// Φ of [`LANES`] consecutive cluster slots, each entry a lane array: one contiguous block,
@@ -346,7 +346,7 @@ impl PhiStore {
 
     /// Advances every slot's Φ by the Jacobian of one integrator step at its centre's state
     /// *before* the step (`centre`, `velocity`). Blocks are independent: on the pool above
-    /// [`PAR_MIN`] slots where that measures cheaper ([`HandOff`]), each block's update a
+    /// [`CLUSTER_PAR_MIN`] slots where that measures cheaper ([`HandOff`]), each block's update a
     /// handful of whole-lane vector operations.
     pub(crate) fn advance(
         &mut self,
@@ -380,7 +380,7 @@ impl PhiStore {
             return;
         }
         let blocks = &mut self.blocks;
-        self.hand_off.run(n, PAR_MIN, |parallel| {
+        self.hand_off.run(n, CLUSTER_PAR_MIN, |parallel| {
             if parallel {
                 blocks.par_iter_mut().enumerate().for_each(run);
             } else {

@@ -3,7 +3,7 @@
 //! needs to do the same on the GPU ([`Composition`]).
 
 use crate::cluster::Clusters;
-use crate::dynamics::{prefetch, vectorised, CHUNK, PAR_MIN};
+use crate::dynamics::{prefetch, vectorised, CHUNK, CLUSTER_PAR_MIN, PAR_MIN};
 use crate::motion::{PhiShape, LANES};
 use crate::store::{ParticleId, ParticleStore};
 use crate::system::Particles;
@@ -213,7 +213,7 @@ fn store_order(clusters: &Clusters, keys: &mut Vec<u64>, tmp: &mut Vec<u64>) {
 }
 
 /// Every cluster slot's frame for positions (`base` 0) or velocities (`base` 3), in one pass
-/// over the cluster arrays in slot order (in parallel above [`PAR_MIN`] slots). Free slots get
+/// over the cluster arrays in slot order (in parallel above [`CLUSTER_PAR_MIN`] slots). Free slots get
 /// a meaningless frame, which no run reads.
 ///
 /// The field shapes read Φ's lanes directly, in the operation order of [`Phi::apply`] and
@@ -312,7 +312,7 @@ fn fill_frames(clusters: &Clusters, base: usize, frames: &mut Vec<Run>) {
             }
         }
     };
-    if slots < PAR_MIN {
+    if slots < CLUSTER_PAR_MIN {
         frames.chunks_mut(CHUNK).enumerate().for_each(fill);
     } else {
         frames.par_chunks_mut(CHUNK).enumerate().for_each(fill);
@@ -339,8 +339,8 @@ pub(crate) fn with_order<R>(
 /// Three passes: the order (one pass over the slots and a radix sort), the frames (one pass
 /// in slot order, [`fill_frames`]), then the members, one pass through the store: per cluster
 /// its frame, read by slot (the one read out of sequence, prefetched [`PREFETCH`] clusters
-/// ahead), and `b + R·d` over its block. The frames and the members go in parallel above
-/// [`PAR_MIN`]. Under the rigid model `R` is `[I | 0]` and the pass reads only the three
+/// ahead), and `b + R·d` over its block. The frames go in parallel above [`CLUSTER_PAR_MIN`]
+/// slots, the members above [`PAR_MIN`] particles. Under the rigid model `R` is `[I | 0]` and the pass reads only the three
 /// matching offsets.
 pub(crate) fn extract_into(
     store: &ParticleStore,
