@@ -381,9 +381,9 @@ impl<T: Real> Kernel<T> {
     }
 
     /// [`Kernel::drag_step_toward`] on [`LANES`] bodies at once, lane `l` of each axis array
-    /// one body: the scalar step's operations in its order, so each lane's bits are the
-    /// scalar step's, and one fixed-length loop that vectorises (the turbulent clusters'
-    /// centres took the scalar step lane by lane: 16 % of Φ's turbulent pass).
+    /// one body: the scalar step itself lane by lane (so each lane's bits are its), in one
+    /// fixed-length loop over arrays that vectorises (the turbulent clusters' centres took the
+    /// scalar step over their block's slices: 16 % of Φ's turbulent pass).
     #[inline(always)]
     pub fn drag_step_toward_lanes(
         &self,
@@ -393,12 +393,11 @@ impl<T: Real> Kernel<T> {
         dt: T,
     ) {
         for l in 0..LANES {
-            let u = [v[0][l] - w[0][l], v[1][l] - w[1][l], v[2][l] - w[2][l]];
-            let speed = (u[0] * u[0] + u[1] * u[1] + u[2] * u[2]).sqrt();
-            let inv = T::of(1.0) / (T::of(1.0) + self.k * speed * dt);
+            let mut pl = [p[0][l], p[1][l], p[2][l]];
+            let mut vl = [v[0][l], v[1][l], v[2][l]];
+            self.drag_toward([w[0][l], w[1][l], w[2][l]], &mut pl, &mut vl, dt);
             for a in 0..3 {
-                v[a][l] = w[a][l] + (u[a] + self.g[a] * dt) * inv;
-                p[a][l] = p[a][l] + v[a][l] * dt;
+                (p[a][l], v[a][l]) = (pl[a], vl[a]);
             }
         }
     }
