@@ -439,7 +439,13 @@ pub(crate) fn dead_into(
                 idx[m] = first + (k + i) as u32;
                 m += d as usize;
             }
-            out.extend_from_slice(&idx[..m]);
+            // The whole group, then the survivors' tail cut: a fixed-length copy is two
+            // vector stores, where `&idx[..m]` called `memcpy` for a few bytes (3.7 % of the
+            // large fountain's linear dynamics samples, whose floor survivors die a fifth a
+            // step).
+            let len = out.len();
+            out.extend_from_slice(&idx);
+            out.truncate(len + m);
         }
         k += GROUP;
     }
