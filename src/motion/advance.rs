@@ -105,8 +105,7 @@ pub(super) fn advance_block<const SHEAR: bool>(
 }
 
 /// Slots `start..start + m` of the centres' and velocities' `f64` columns as `f32` lanes
-/// (lanes past `m` at zero). A full block is a fixed-length loop, which vectorises to packed
-/// conversions; the tail block, lane by lane.
+/// (lanes past `m` at zero).
 #[inline(always)]
 fn gather(
     centre: &[Vec<f64>; 3],
@@ -114,23 +113,37 @@ fn gather(
     start: usize,
     m: usize,
 ) -> ([Lanes; 3], [Lanes; 3]) {
-    let mut pos = [[0.0f32; LANES]; 3];
-    let mut vel = [[0.0f32; LANES]; 3];
+    // Plain loops, not `std::array::from_fn` (see `SlipJacobian::new`).
+    let (mut pos, mut vel) = ([[0.0f32; LANES]; 3], [[0.0f32; LANES]; 3]);
     for a in 0..3 {
-        let (c, v) = (&centre[a][start..start + m], &velocity[a][start..start + m]);
-        if let (Ok(c), Ok(v)) = (<&[f64; LANES]>::try_from(c), <&[f64; LANES]>::try_from(v)) {
-            for l in 0..LANES {
-                pos[a][l] = c[l] as f32;
-                vel[a][l] = v[l] as f32;
-            }
-        } else {
-            for l in 0..m {
-                pos[a][l] = c[l] as f32;
-                vel[a][l] = v[l] as f32;
-            }
-        }
+        pos[a] = lanes_f32(&centre[a][start..start + m]);
+        vel[a] = lanes_f32(&velocity[a][start..start + m]);
     }
     (pos, vel)
+}
+
+/// At most [`LANES`] values as lanes (lanes past the slice at zero). A full block is a
+/// fixed-length loop, which vectorises (to packed conversions for `f32`); the tail block,
+/// lane by lane.
+#[inline(always)]
+fn lanes_of<T: Copy + Default>(x: &[f64], of: impl Fn(f64) -> T) -> [T; LANES] {
+    let mut out = [T::default(); LANES];
+    if let Ok(x) = <&[f64; LANES]>::try_from(x) {
+        for l in 0..LANES {
+            out[l] = of(x[l]);
+        }
+    } else {
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = of(v);
+        }
+    }
+    out
+}
+
+/// [`lanes_of`] rounded to `f32`.
+#[inline(always)]
+fn lanes_f32(x: &[f64]) -> Lanes {
+    lanes_of(x, |v| v as f32)
 }
 
 /// What a turbulent step's blocks need to expand the wind about their last evaluation: the
@@ -170,13 +183,10 @@ pub(super) fn advance_block_turbulent(
 ) {
     let dt = dt64 as f32;
     let m = s[0].len();
-    let mut pos = [[0.0f32; LANES]; 3];
-    let mut vel = [[0.0f32; LANES]; 3];
+    let (mut pos, mut vel) = ([[0.0f32; LANES]; 3], [[0.0f32; LANES]; 3]);
     for a in 0..3 {
-        for l in 0..m {
-            pos[a][l] = s[a][l] as f32;
-            vel[a][l] = s[3 + a][l] as f32;
-        }
+        pos[a] = lanes_f32(s[a]);
+        vel[a] = lanes_f32(s[3 + a]);
     }
     // The wind and its Jacobian (the Hessians) on a refresh; else the last evaluation's
     // first-order expansion while every centre is near where it was then (the lanes past
@@ -228,10 +238,8 @@ pub(super) fn advance_block_turbulent(
         [[0.0; LANES]; 3],
     );
     for a in 0..3 {
-        for l in 0..m {
-            p[a][l] = s[a][l];
-            v[a][l] = s[3 + a][l];
-        }
+        p[a] = lanes_of(s[a], |x| x);
+        v[a] = lanes_of(s[3 + a], |x| x);
         for l in 0..LANES {
             wind[a][l] = f64::from(w[a][l]);
         }
