@@ -637,18 +637,18 @@ impl<T: Real> Kernel<T> {
         let zero = Lane::splat(T::of(0.0));
         let mut start = 0;
         while start < n {
-            let m = LANES.min(n - start);
+            let r = start..n.min(start + LANES);
             let (mut p, mut v) = ([zero; 3], [zero; 3]);
             for a in 0..3 {
-                p[a].0[..m].copy_from_slice(&s[a][start..start + m]);
-                v[a].0[..m].copy_from_slice(&s[3 + a][start..start + m]);
+                load_group(&mut p[a].0, &s[a][r.clone()]);
+                load_group(&mut v[a].0, &s[3 + a][r.clone()]);
             }
             self.advance_turbulent_lanes(tk, &mut p, &mut v, dt);
             for a in 0..3 {
-                s[a][start..start + m].copy_from_slice(&p[a].0[..m]);
-                s[3 + a][start..start + m].copy_from_slice(&v[a].0[..m]);
+                store_group(&mut s[a][r.clone()], &p[a].0);
+                store_group(&mut s[3 + a][r.clone()], &v[a].0);
             }
-            start += m;
+            start = r.end;
         }
     }
 
@@ -663,5 +663,27 @@ impl<T: Real> Kernel<T> {
             (true, false) => self.advance_lanes::<true, false>(s, dt),
             _ => self.advance_lanes::<false, false>(s, dt),
         }
+    }
+}
+
+/// Copies a group of at most [`LANES`] values into lanes (the lanes past it keep theirs). A
+/// whole group is a fixed-length copy, a few vector moves; copied by `copy_from_slice` over a
+/// length the compiler cannot see, each was a `memcpy` call (the turbulent kernel's twelve a
+/// group were 4.3 % of the no-SLOD storm's samples).
+#[inline(always)]
+fn load_group<T: Copy>(dst: &mut [T; LANES], src: &[T]) {
+    match <&[T; LANES]>::try_from(src) {
+        Ok(whole) => *dst = *whole,
+        Err(_) => dst[..src.len()].copy_from_slice(src),
+    }
+}
+
+/// Copies lanes back to a group of at most [`LANES`] values ([`load_group`]'s reverse).
+#[inline(always)]
+fn store_group<T: Copy>(dst: &mut [T], src: &[T; LANES]) {
+    let m = dst.len();
+    match <&mut [T; LANES]>::try_from(&mut *dst) {
+        Ok(whole) => *whole = *src,
+        Err(_) => dst.copy_from_slice(&src[..m]),
     }
 }
