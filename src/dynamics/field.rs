@@ -15,6 +15,7 @@
 
 use crate::dynamics::noise::{by_axis, Lane, LANES};
 use crate::dynamics::turbulence::{Air, Turbulence, TurbulenceKernel};
+use crate::dynamics::{lanes_of, store_lanes};
 use crate::error::{finite, finite3, within_magnitude, within_magnitude3, Result};
 use glam::Vec3;
 use std::ops::{Add, Div, Mul, Sub};
@@ -22,6 +23,7 @@ use std::ops::{Add, Div, Mul, Sub};
 /// The few float operations the kernel needs, for `f32` (particles) and `f64` (cluster centres).
 pub trait Real:
     Copy
+    + Default
     + Add<Output = Self>
     + Sub<Output = Self>
     + Mul<Output = Self>
@@ -640,13 +642,13 @@ impl<T: Real> Kernel<T> {
             let r = start..n.min(start + LANES);
             let (mut p, mut v) = ([zero; 3], [zero; 3]);
             for a in 0..3 {
-                load_group(&mut p[a].0, &s[a][r.clone()]);
-                load_group(&mut v[a].0, &s[3 + a][r.clone()]);
+                p[a].0 = lanes_of(&s[a][r.clone()], |x| x);
+                v[a].0 = lanes_of(&s[3 + a][r.clone()], |x| x);
             }
             self.advance_turbulent_lanes(tk, &mut p, &mut v, dt);
             for a in 0..3 {
-                store_group(&mut s[a][r.clone()], &p[a].0);
-                store_group(&mut s[3 + a][r.clone()], &v[a].0);
+                store_lanes(&mut s[a][r.clone()], &p[a].0);
+                store_lanes(&mut s[3 + a][r.clone()], &v[a].0);
             }
             start = r.end;
         }
@@ -663,27 +665,5 @@ impl<T: Real> Kernel<T> {
             (true, false) => self.advance_lanes::<true, false>(s, dt),
             _ => self.advance_lanes::<false, false>(s, dt),
         }
-    }
-}
-
-/// Copies a group of at most [`LANES`] values into lanes (the lanes past it keep theirs). A
-/// whole group is a fixed-length copy, a few vector moves; copied by `copy_from_slice` over a
-/// length the compiler cannot see, each was a `memcpy` call (the turbulent kernel's twelve a
-/// group were 4.3 % of the no-SLOD storm's samples).
-#[inline(always)]
-fn load_group<T: Copy>(dst: &mut [T; LANES], src: &[T]) {
-    match <&[T; LANES]>::try_from(src) {
-        Ok(whole) => *dst = *whole,
-        Err(_) => dst[..src.len()].copy_from_slice(src),
-    }
-}
-
-/// Copies lanes back to a group of at most [`LANES`] values ([`load_group`]'s reverse).
-#[inline(always)]
-fn store_group<T: Copy>(dst: &mut [T], src: &[T; LANES]) {
-    let m = dst.len();
-    match <&mut [T; LANES]>::try_from(&mut *dst) {
-        Ok(whole) => *whole = *src,
-        Err(_) => dst.copy_from_slice(&src[..m]),
     }
 }

@@ -59,6 +59,40 @@ pub fn vectorised<R>(f: impl FnOnce() -> R) -> R {
     f()
 }
 
+/// At most [`noise::LANES`] values of a column as lanes, each through `of` (lanes past the
+/// slice at their default, zero). A whole group is a fixed-length loop, a few vector moves
+/// (or packed conversions); over a length the compiler cannot see, a copy was a `memcpy` call
+/// (the turbulent kernel's twelve a group were 4.3 % of the no-SLOD storm's samples) and a
+/// conversion stayed scalar. The tail group goes lane by lane.
+#[inline(always)]
+pub(crate) fn lanes_of<S: Copy, T: Copy + Default>(
+    x: &[S],
+    of: impl Fn(S) -> T,
+) -> [T; noise::LANES] {
+    let mut out = [T::default(); noise::LANES];
+    if let Ok(x) = <&[S; noise::LANES]>::try_from(x) {
+        for l in 0..noise::LANES {
+            out[l] = of(x[l]);
+        }
+    } else {
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = of(v);
+        }
+    }
+    out
+}
+
+/// Writes lanes back to a group of at most [`noise::LANES`] values of a column
+/// ([`lanes_of`]'s reverse, a fixed-length copy for a whole group).
+#[inline(always)]
+pub(crate) fn store_lanes<T: Copy>(dst: &mut [T], src: &[T; noise::LANES]) {
+    let m = dst.len();
+    match <&mut [T; noise::LANES]>::try_from(&mut *dst) {
+        Ok(whole) => *whole = *src,
+        Err(_) => dst.copy_from_slice(&src[..m]),
+    }
+}
+
 /// Asks the CPU to bring the `lines` cache lines from `x` on into cache: a hint for a read
 /// the code will make soon at an address it cannot predict (a cluster's block, its frame),
 /// so that the latency of several such reads overlaps. Does nothing off x86-64.

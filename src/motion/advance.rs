@@ -6,6 +6,7 @@
 use super::lanes::{add, mul, scale, splat, sub, Lanes, LANES};
 use super::{PhiBlock, TidalBlock, WindJacobianBlock};
 use crate::dynamics::field::Kernel;
+use crate::dynamics::lanes_of;
 use crate::dynamics::noise::Lane;
 use crate::dynamics::turbulence::TurbulenceKernel;
 
@@ -122,25 +123,7 @@ fn gather(
     (pos, vel)
 }
 
-/// At most [`LANES`] values as lanes (lanes past the slice at zero). A full block is a
-/// fixed-length loop, which vectorises (to packed conversions for `f32`); the tail block,
-/// lane by lane.
-#[inline(always)]
-fn lanes_of<T: Copy + Default>(x: &[f64], of: impl Fn(f64) -> T) -> [T; LANES] {
-    let mut out = [T::default(); LANES];
-    if let Ok(x) = <&[f64; LANES]>::try_from(x) {
-        for l in 0..LANES {
-            out[l] = of(x[l]);
-        }
-    } else {
-        for (o, &v) in out.iter_mut().zip(x) {
-            *o = of(v);
-        }
-    }
-    out
-}
-
-/// [`lanes_of`] rounded to `f32`.
+/// [`crate::dynamics::lanes_of`] rounded to `f32`.
 #[inline(always)]
 fn lanes_f32(x: &[f64]) -> Lanes {
     lanes_of(x, |v| v as f32)

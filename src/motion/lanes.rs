@@ -5,6 +5,9 @@
 /// Slots advanced together by [`super::PhiStore`]'s update: eight `f32` lanes (one AVX2 register).
 pub const LANES: usize = 8;
 
+// Φ's blocks take their columns through `dynamics::lanes_of`, whose groups are the noise's.
+const _: () = assert!(LANES == crate::dynamics::noise::LANES);
+
 pub(super) type Lanes = [f32; LANES];
 
 #[inline(always)]
