@@ -5,7 +5,7 @@
 //! columns are the store's layout: the offsets are then written a column at a time, in lanes.
 
 use super::*;
-use crate::dynamics::vectorised;
+use crate::dynamics::{range_of, vectorised, weighted_sum};
 
 /// A new cluster's members as columns (a run of an emitter's batch): absolute positions and
 /// velocities, masses, death times, and the first member's id (the rest follow in order).
@@ -31,6 +31,24 @@ pub(crate) trait Members {
     fn state(&self, k: usize) -> ([f64; 3], [f64; 3]);
     /// Member `k`'s mass.
     fn mass(&self, k: usize) -> f32;
+    /// The members' total mass and their weighted sums of positions and velocities, the
+    /// weights their masses (or one each where the total is not positive), with the total
+    /// weight: `(mass, Σ w·x, Σ w·v, Σ w)`.
+    fn sums(&self) -> (f64, [f64; 3], [f64; 3], f64) {
+        let n = self.len();
+        let mass: f64 = (0..n).map(|k| f64::from(self.mass(k))).sum();
+        let equal = mass <= 0.0;
+        let (mut sp, mut sv) = ([0.0f64; 3], [0.0f64; 3]);
+        for k in 0..n {
+            let (p, v) = self.state(k);
+            let wi = if equal { 1.0 } else { f64::from(self.mass(k)) };
+            for a in 0..3 {
+                sp[a] += wi * p[a];
+                sv[a] += wi * v[a];
+            }
+        }
+        (mass, sp, sv, if equal { n as f64 } else { mass })
+    }
     /// Writes the members' offsets from `(cp, cv)` (velocities zero with `adopt_first`), masses,
     /// death times and ids into the store's slots `base..`; returns the offsets' box (lo, hi)
     /// and the earliest death.
@@ -91,18 +109,16 @@ impl Members for &[MemberState] {
 }
 
 /// One column's offsets from `centre` into `out`, and their range. The same arithmetic as the
-/// states' loop a member at a time; the range by compares (the members are finite), so that
-/// the loop runs in lanes.
+/// states' loop a member at a time, in two passes that each vectorise: the offsets, then
+/// their range ([`range_of`]). In one loop with a compare-and-select into one accumulator
+/// (floating-point min and max are not reassociated) the whole loop had stayed scalar: 9 ns a
+/// member for the six columns.
 #[inline(always)]
 fn offsets_into(out: &mut [f32], column: &[f32], centre: f64) -> (f32, f32) {
-    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
     for (o, &x) in out.iter_mut().zip(column) {
-        let off = (f64::from(x) - centre) as f32;
-        *o = off;
-        lo = if off < lo { off } else { lo };
-        hi = if off > hi { off } else { hi };
+        *o = (f64::from(x) - centre) as f32;
     }
-    (lo, hi)
+    range_of(out)
 }
 
 impl Members for MemberColumns<'_> {
@@ -121,6 +137,30 @@ impl Members for MemberColumns<'_> {
         self.mass[k]
     }
 
+    /// Each sum in lanes ([`weighted_sum`]).
+    fn sums(&self) -> (f64, [f64; 3], [f64; 3], f64) {
+        vectorised(
+            #[inline(always)]
+            || {
+                let mass = weighted_sum(self.mass, None);
+                let w = (mass > 0.0).then_some(self.mass);
+                // Loops, not `map`: an array's `map` closure is left out of line, so it would
+                // run without AVX (see `vectorised`).
+                let (mut sp, mut sv) = ([0.0; 3], [0.0; 3]);
+                for a in 0..3 {
+                    sp[a] = weighted_sum(self.pos[a], w);
+                    sv[a] = weighted_sum(self.vel[a], w);
+                }
+                (
+                    mass,
+                    sp,
+                    sv,
+                    if w.is_some() { mass } else { self.len() as f64 },
+                )
+            },
+        )
+    }
+
     fn write(
         &self,
         store: &mut ParticleStore,
@@ -131,6 +171,7 @@ impl Members for MemberColumns<'_> {
         let n = self.len();
         let r = base..base + n;
         let (mut lo, mut hi) = ([0.0f32; 6], [0.0f32; 6]);
+        let mut min_death = f32::INFINITY;
         vectorised(
             #[inline(always)]
             || {
@@ -143,14 +184,14 @@ impl Members for MemberColumns<'_> {
                         (lo[3 + a], hi[3 + a]) = offsets_into(v, self.vel[a], cv[a]);
                     }
                 }
+                store.mass[r.clone()].copy_from_slice(self.mass);
+                store.death[r.clone()].copy_from_slice(self.death);
+                for (k, id) in store.id[r.clone()].iter_mut().enumerate() {
+                    *id = self.first_id + k as u64;
+                }
+                min_death = range_of(self.death).0;
             },
         );
-        store.mass[r.clone()].copy_from_slice(self.mass);
-        store.death[r.clone()].copy_from_slice(self.death);
-        for (k, id) in store.id[r].iter_mut().enumerate() {
-            *id = self.first_id + k as u64;
-        }
-        let min_death = self.death.iter().fold(f32::INFINITY, |m, &d| m.min(d));
         (lo, hi, min_death)
     }
 }
@@ -181,23 +222,7 @@ impl Clusters {
         self.start[i] = NONE;
         self.count[i] = 0;
         self.reserve(store, c, n);
-        let mass: f64 = (0..n).map(|k| f64::from(members.mass(k))).sum();
-        let equal = mass <= 0.0;
-        let w = if equal { n as f64 } else { mass };
-        let mut cp = [0.0f64; 3];
-        let mut cv = [0.0f64; 3];
-        for k in 0..n {
-            let (p, v) = members.state(k);
-            let wi = if equal {
-                1.0
-            } else {
-                f64::from(members.mass(k))
-            };
-            for a in 0..3 {
-                cp[a] += wi * p[a];
-                cv[a] += wi * v[a];
-            }
-        }
+        let (mass, mut cp, mut cv, w) = members.sums();
         let (p0, v0) = members.state(0);
         for a in 0..3 {
             cp[a] /= w;

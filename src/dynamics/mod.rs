@@ -93,6 +93,89 @@ pub(crate) fn store_lanes<T: Copy>(dst: &mut [T], src: &[T; noise::LANES]) {
     }
 }
 
+/// The least and greatest of `x` (finite values; `(+inf, -inf)` for none). Min and max of
+/// finite values are exact, so any order gives the sequential loop's answer (up to the sign
+/// of a zero). With AVX, eight lanes of `vminps`/`vmaxps` by intrinsics: the compiler keeps a
+/// compare-and-select reduction scalar (floating-point min and max are not reassociated),
+/// and eight lanes written out as arrays came out as a chain of shuffles through every
+/// iteration, 5–9 ns a member for a new cluster's six offset columns.
+#[inline(always)]
+pub(crate) fn range_of(x: &[f32]) -> (f32, f32) {
+    #[cfg(target_arch = "x86_64")]
+    if gravity::kernel::has_avx2() {
+        // SAFETY: the CPU has AVX2, so AVX (checked above).
+        return unsafe { range_avx(x) };
+    }
+    x.iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), &v| {
+            (if v < lo { v } else { lo }, if v > hi { v } else { hi })
+        })
+}
+
+/// [`range_of`] in AVX lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+unsafe fn range_avx(x: &[f32]) -> (f32, f32) {
+    use std::arch::x86_64::*;
+    let mut groups = x.chunks_exact(8);
+    let (mut lo, mut hi) = (
+        _mm256_set1_ps(f32::INFINITY),
+        _mm256_set1_ps(f32::NEG_INFINITY),
+    );
+    for g in &mut groups {
+        // SAFETY: `g` holds eight f32 (an unaligned load).
+        let v = unsafe { _mm256_loadu_ps(g.as_ptr()) };
+        lo = _mm256_min_ps(lo, v);
+        hi = _mm256_max_ps(hi, v);
+    }
+    let (mut l, mut h) = ([0.0f32; 8], [0.0f32; 8]);
+    // SAFETY: the arrays hold eight f32 each.
+    unsafe {
+        _mm256_storeu_ps(l.as_mut_ptr(), lo);
+        _mm256_storeu_ps(h.as_mut_ptr(), hi);
+    }
+    let rest = groups.remainder().iter();
+    let lo = l
+        .iter()
+        .chain(rest.clone())
+        .fold(f32::INFINITY, |m, &v| if v < m { v } else { m });
+    let hi = h
+        .iter()
+        .chain(rest)
+        .fold(f32::NEG_INFINITY, |m, &v| if v > m { v } else { m });
+    (lo, hi)
+}
+
+/// Σ w_i·x_i in `f64` (Σ x_i without weights), in four lanes reduced in a fixed order at the
+/// end: a sequential sum cannot run in lanes (floating-point addition is not reassociated),
+/// and a new cluster's centre, seven such sums over its members, had cost 4–8 ns a member.
+/// The lanes round differently from the sequential sum, by an ulp or so of the total.
+#[inline(always)]
+pub(crate) fn weighted_sum(x: &[f32], w: Option<&[f32]>) -> f64 {
+    const L: usize = 4;
+    let mut acc = [0.0f64; L];
+    let weight = |k: usize| w.map_or(1.0, |w| f64::from(w[k]));
+    let whole = x.len() / L * L;
+    if let Some(w) = w {
+        assert_eq!(w.len(), x.len(), "one weight a value");
+        for (g, h) in x[..whole].chunks_exact(L).zip(w.chunks_exact(L)) {
+            for l in 0..L {
+                acc[l] += f64::from(h[l]) * f64::from(g[l]);
+            }
+        }
+    } else {
+        for g in x[..whole].chunks_exact(L) {
+            for l in 0..L {
+                acc[l] += f64::from(g[l]);
+            }
+        }
+    }
+    for k in whole..x.len() {
+        acc[k - whole] += weight(k) * f64::from(x[k]);
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
+}
+
 /// Asks the CPU to bring the `lines` cache lines from `x` on into cache: a hint for a read
 /// the code will make soon at an address it cannot predict (a cluster's block, its frame),
 /// so that the latency of several such reads overlaps. Does nothing off x86-64.
@@ -195,6 +278,39 @@ mod tests {
                 let mut got = vec![7];
                 super::set_bytes(&mask, &mut got);
                 assert_eq!(got[1..], want[..], "n = {n}, every = {every}");
+            }
+        }
+    }
+
+    /// `range_of` is the sequential min and max, and `weighted_sum` the sequential sum to
+    /// rounding, for lengths around the lanes, inside `vectorised` and out.
+    #[test]
+    fn lane_reductions_are_the_sequential_ones() {
+        for n in [0usize, 1, 3, 4, 7, 8, 9, 17, 64, 100] {
+            let x: Vec<f32> = (0..n).map(|i| ((i * 37 % 11) as f32 - 5.3) * 0.7).collect();
+            let w: Vec<f32> = (0..n).map(|i| 0.5 + (i % 3) as f32).collect();
+            let lo = x.iter().copied().fold(f32::INFINITY, f32::min);
+            let hi = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            assert_eq!(super::range_of(&x), (lo, hi), "n = {n}");
+            assert_eq!(
+                super::vectorised(|| super::range_of(&x)),
+                (lo, hi),
+                "n = {n}"
+            );
+            let plain: f64 = x.iter().map(|&v| f64::from(v)).sum();
+            let weighted: f64 = x
+                .iter()
+                .zip(&w)
+                .map(|(&v, &m)| f64::from(m) * f64::from(v))
+                .sum();
+            for (got, want) in [
+                (super::weighted_sum(&x, None), plain),
+                (super::weighted_sum(&x, Some(&w)), weighted),
+            ] {
+                assert!(
+                    (got - want).abs() <= 1e-12 * (1.0 + want.abs()),
+                    "n = {n}: {got} against {want}"
+                );
             }
         }
     }

@@ -167,7 +167,7 @@ impl Limits {
     }
 
     /// Are velocities `a` and `b` within the ROI's θ and λ ([`velocities_compatible`])?
-    #[inline]
+    #[inline(always)]
     pub fn velocities_compatible(&self, a: [f64; 3], b: [f64; 3]) -> bool {
         velocities_compatible(a, b, self.cos_theta, self.lambda)
     }
@@ -203,21 +203,19 @@ impl Limits {
     }
 }
 
-/// Whether velocities `a` and `b` satisfy the θ/λ limits (`cos_theta = cos θ`).
-#[inline]
+/// Whether velocities `a` and `b` satisfy the θ/λ limits (`cos_theta = cos θ`): both at rest,
+/// or speeds within a factor λ and directions within θ. Branch-free (`&`, `|`), so that a
+/// loop of tests runs in lanes (a new run of births is tested whole, `spawn_phase`).
+#[inline(always)]
 pub fn velocities_compatible(a: [f64; 3], b: [f64; 3], cos_theta: f64, lambda: f64) -> bool {
     let sa2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2];
     let sb2 = b[0] * b[0] + b[1] * b[1] + b[2] * b[2];
     let (sa, sb) = (sa2.sqrt(), sb2.sqrt());
-    if sa < REST_SPEED && sb < REST_SPEED {
-        return true;
-    }
+    let at_rest = (sa < REST_SPEED) & (sb < REST_SPEED);
     let (lo, hi) = if sa < sb { (sa, sb) } else { (sb, sa) };
-    if hi > lambda * lo {
-        return false;
-    }
+    let ratio_past = hi > lambda * lo;
     let dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-    dot >= cos_theta * sa * sb
+    at_rest | (!ratio_past & (dot >= cos_theta * sa * sb))
 }
 
 /// The paper's first-order bounds (speed change, direction change in radians) for a cluster of

@@ -5,7 +5,68 @@
 use super::*;
 use crate::cluster::MemberColumns;
 use crate::dynamics::descent::{Approach, Descent};
-use crate::dynamics::set_bytes;
+use crate::dynamics::{range_of, set_bytes};
+
+/// Where the run of births that starts at `i` ends: the first particle after `i` that would
+/// take the run past the ROI's size, past its reach on an axis, or out of θ and λ of the
+/// run's first velocity (or the batch's end). The run is first tested whole at the most it
+/// may hold, in lanes: in a fountain nearly every run is full, and the test a particle at a
+/// time cost 8–16 ns a birth (two square roots and a branch each). Where the whole run fails,
+/// the particle-at-a-time test finds where it ends; both give the same answer, since a
+/// run's box and its first velocity's test only get stricter as it grows.
+fn run_end(batch: &ParticleBatch, i: usize, limits: &rules::Limits) -> usize {
+    let n = batch.len();
+    let p0 = batch.get(i);
+    let v0 = p0.vel.as_dvec3().to_array();
+    let most = (n - i).min(limits.max_cluster().max(1));
+    let whole = i..i + most;
+    let fits_whole = vectorised(
+        #[inline(always)]
+        || {
+            // Loops, not iterator adaptors or `map`: their closures are left out of line, and
+            // would run without AVX (see `vectorised`).
+            let mut extent = f32::NEG_INFINITY;
+            for a in 0..3 {
+                let (lo, hi) = range_of(&batch.pos[a][whole.clone()]);
+                extent = extent.max(hi - lo);
+            }
+            let v = [0, 1, 2].map(|a| &batch.vel[a][whole.clone()]);
+            let mut incompatible = 0u32;
+            for ((&x, &y), &z) in v[0].iter().zip(v[1]).zip(v[2]) {
+                let vk = [f64::from(x), f64::from(y), f64::from(z)];
+                incompatible |= u32::from(!limits.velocities_compatible(v0, vk));
+            }
+            limits.spans_within(f64::from(extent)) && incompatible == 0
+        },
+    );
+    if fits_whole {
+        i + most
+    } else {
+        run_end_one_by_one(batch, i, limits)
+    }
+}
+
+/// [`run_end`] a particle at a time: the run grows while the next particle keeps it within
+/// the ROI's size, reach, θ and λ.
+fn run_end_one_by_one(batch: &ParticleBatch, i: usize, limits: &rules::Limits) -> usize {
+    let n = batch.len();
+    let p0 = batch.get(i);
+    let v0 = p0.vel.as_dvec3().to_array();
+    let (mut lo, mut hi) = (p0.pos, p0.pos);
+    let mut j = i + 1;
+    while j < n && !limits.is_full(j - i) {
+        let p = batch.get(j);
+        let (l, h) = (lo.min(p.pos), hi.max(p.pos));
+        let fits = limits.spans_within(f64::from((h - l).max_element()));
+        let v = p.vel.as_dvec3().to_array();
+        if !fits || !limits.velocities_compatible(v0, v) {
+            break;
+        }
+        (lo, hi) = (l, h);
+        j += 1;
+    }
+    j
+}
 
 impl SlodSim {
     /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
@@ -140,20 +201,7 @@ impl SlodSim {
                 }
                 let t = &self.tree.rois()[r as usize];
                 let (limits, params) = (*t.limits(), t.roi.params);
-                let v0 = p0.vel.as_dvec3().to_array();
-                let (mut lo, mut hi) = (p0.pos, p0.pos);
-                let mut j = i + 1;
-                while j < n && !limits.is_full(j - i) {
-                    let p = batch.get(j);
-                    let (l, h) = (lo.min(p.pos), hi.max(p.pos));
-                    let fits = limits.spans_within(f64::from((h - l).max_element()));
-                    let v = p.vel.as_dvec3().to_array();
-                    if !fits || !limits.velocities_compatible(v0, v) {
-                        break;
-                    }
-                    (lo, hi) = (l, h);
-                    j += 1;
-                }
+                let j = run_end(&batch, i, &limits);
                 // The block is asked for now and written after the centre's pass over the
                 // run (which hides the miss): spawn 0.39 -> 0.29-0.31 ms a step on the large
                 // fountain (in-process A/B, linear k = 32 and 64).
@@ -409,11 +457,14 @@ impl SlodSim {
 
 #[cfg(test)]
 mod tests {
+    use super::{run_end, run_end_one_by_one};
     use crate::roi::RoiParams;
     use crate::scene::fountain::{fountain, FountainConfig, Scale};
+    use crate::store::ParticleBatch;
     use crate::store::NONE;
     use crate::system::field::SlodSim;
     use crate::system::Simulation;
+    use crate::tree::rules;
 
     /// Full clusters that cross a cell leave the k-D tree, and every one out of it after a
     /// step still lies in the cell box its next relocation test reads, inside its ROI: so it
@@ -503,6 +554,48 @@ mod tests {
         assert!(left[1] > 0, "all dissolved in two steps: {left:?}");
         assert_eq!(*left.last().expect("steps"), 0, "{left:?}");
         assert_eq!(sim.loose_particles(), sim.particles());
+    }
+
+    #[test]
+    fn a_run_tested_whole_ends_where_it_ends_one_by_one() {
+        // Batches whose runs end at every kind of limit: size, reach, θ and λ.
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for (max_cluster, breadth, theta, lambda) in [
+            (64, 0.5, 0.3, 1.2),
+            (8, 0.05, 0.3, 1.2),
+            (32, 0.5, 0.02, 1.2),
+            (16, 0.5, 0.3, 1.01),
+        ] {
+            let params = RoiParams::new(max_cluster, breadth, theta, lambda).unwrap();
+            let limits = rules::Limits::new(&params);
+            let mut batch = ParticleBatch::default();
+            for _ in 0..500 {
+                for a in 0..3 {
+                    batch.pos[a].push(next() * 0.2);
+                    batch.vel[a].push(if a == 1 { 5.0 } else { 0.0 } + next() * 0.3);
+                }
+                batch.mass.push(1.0);
+                batch.death.push(2.0);
+            }
+            let (mut i, mut runs, mut whole) = (0, 0, 0);
+            while i < batch.len() {
+                let j = run_end(&batch, i, &limits);
+                assert_eq!(j, run_end_one_by_one(&batch, i, &limits), "run from {i}");
+                assert!(j > i);
+                whole += usize::from(j - i == max_cluster as usize);
+                (i, runs) = (j, runs + 1);
+            }
+            assert!(runs > 1, "{runs} runs");
+            if max_cluster == 8 {
+                assert!(whole < runs, "no run cut short by the reach");
+            }
+        }
     }
 
     fn tree_crossings(sim: &SlodSim) -> u64 {
