@@ -82,6 +82,42 @@ pub(crate) fn lanes_of<S: Copy, T: Copy + Default>(
     out
 }
 
+/// A group of at most [`noise::LANES`] `f64` values as `f32` lanes ([`lanes_of`] rounded to
+/// `f32`). With AVX a whole group is two packed conversions joined in a register: through
+/// `lanes_of` they were stored as two 16-byte halves and read back as one 32-byte vector, a
+/// store-to-load forwarding failure for each of a Φ block's six centre and velocity columns.
+#[inline(always)]
+pub(crate) fn f32_lanes(x: &[f64]) -> [f32; noise::LANES] {
+    #[cfg(target_arch = "x86_64")]
+    if let (Ok(whole), true) = (
+        <&[f64; noise::LANES]>::try_from(x),
+        gravity::kernel::has_avx2(),
+    ) {
+        // SAFETY: the CPU has AVX2, so AVX (checked above).
+        return unsafe { f32_lanes_avx(whole) };
+    }
+    lanes_of(x, |v| v as f32)
+}
+
+/// [`f32_lanes`] of a whole group with AVX.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx")]
+#[inline]
+unsafe fn f32_lanes_avx(x: &[f64; noise::LANES]) -> [f32; noise::LANES] {
+    use std::arch::x86_64::*;
+    const { assert!(noise::LANES == 8) };
+    // SAFETY: `x` holds eight f64 (two unaligned loads of four).
+    let (lo, hi) = unsafe {
+        (
+            _mm256_loadu_pd(x.as_ptr()),
+            _mm256_loadu_pd(x.as_ptr().add(4)),
+        )
+    };
+    let v = _mm256_set_m128(_mm256_cvtpd_ps(hi), _mm256_cvtpd_ps(lo));
+    // SAFETY: a __m256 is eight f32.
+    unsafe { std::mem::transmute::<__m256, [f32; noise::LANES]>(v) }
+}
+
 /// Writes lanes back to a group of at most [`noise::LANES`] values of a column
 /// ([`lanes_of`]'s reverse, a fixed-length copy for a whole group).
 #[inline(always)]
@@ -279,6 +315,24 @@ mod tests {
                 super::set_bytes(&mask, &mut got);
                 assert_eq!(got[1..], want[..], "n = {n}, every = {every}");
             }
+        }
+    }
+
+    /// `f32_lanes` rounds a group as `lanes_of` does, whole or short, inside `vectorised` and
+    /// out.
+    #[test]
+    fn f32_lanes_are_the_rounded_lanes() {
+        let x: Vec<f64> = (0..8)
+            .map(|i| 1.0 / 3.0 + f64::from(i) * 1e-9 - 4.0)
+            .collect();
+        for n in 0..=8 {
+            let want = super::lanes_of(&x[..n], |v| v as f32);
+            assert_eq!(super::f32_lanes(&x[..n]), want, "n = {n}");
+            assert_eq!(
+                super::vectorised(|| super::f32_lanes(&x[..n])),
+                want,
+                "n = {n}"
+            );
         }
     }
 

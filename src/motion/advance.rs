@@ -6,9 +6,9 @@
 use super::lanes::{add, mul, scale, splat, sub, Lanes, LANES};
 use super::{PhiBlock, TidalBlock, WindJacobianBlock};
 use crate::dynamics::field::Kernel;
-use crate::dynamics::lanes_of;
 use crate::dynamics::noise::Lane;
 use crate::dynamics::turbulence::TurbulenceKernel;
+use crate::dynamics::{f32_lanes, lanes_of};
 
 /// [`super::PhiStore::kick`] on one block (tail lanes past `m` get `T = 0`: unchanged).
 #[inline(always)]
@@ -117,16 +117,10 @@ fn gather(
     // Plain loops, not `std::array::from_fn` (see `SlipJacobian::new`).
     let (mut pos, mut vel) = ([[0.0f32; LANES]; 3], [[0.0f32; LANES]; 3]);
     for a in 0..3 {
-        pos[a] = lanes_f32(&centre[a][start..start + m]);
-        vel[a] = lanes_f32(&velocity[a][start..start + m]);
+        pos[a] = f32_lanes(&centre[a][start..start + m]);
+        vel[a] = f32_lanes(&velocity[a][start..start + m]);
     }
     (pos, vel)
-}
-
-/// [`crate::dynamics::lanes_of`] rounded to `f32`.
-#[inline(always)]
-fn lanes_f32(x: &[f64]) -> Lanes {
-    lanes_of(x, |v| v as f32)
 }
 
 /// What a turbulent step's blocks need to expand the wind about their last evaluation: the
@@ -168,8 +162,8 @@ pub(super) fn advance_block_turbulent(
     let m = s[0].len();
     let (mut pos, mut vel) = ([[0.0f32; LANES]; 3], [[0.0f32; LANES]; 3]);
     for a in 0..3 {
-        pos[a] = lanes_f32(s[a]);
-        vel[a] = lanes_f32(s[3 + a]);
+        pos[a] = f32_lanes(s[a]);
+        vel[a] = f32_lanes(s[3 + a]);
     }
     // The wind and its Jacobian (the Hessians) on a refresh; else the last evaluation's
     // first-order expansion while every centre is near where it was then (the lanes past
