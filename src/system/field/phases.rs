@@ -199,6 +199,10 @@ impl SlodSim {
                     i += 1;
                     continue;
                 }
+                // The next cluster's slot rows are asked for before the run is cut, which
+                // hides their misses (in-process A/B, large fountain, linear k = 16: spawn
+                // 0.670 -> 0.623 and 0.884 -> 0.814 ms).
+                self.clusters.prefetch_next_slot();
                 let t = &self.tree.rois()[r as usize];
                 let (limits, params) = (*t.limits(), t.roi.params);
                 let j = run_end(&batch, i, &limits);
