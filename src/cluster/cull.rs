@@ -170,7 +170,6 @@ impl Clusters {
     /// cache miss after another unless it asks a few candidates ahead.
     #[inline(always)]
     pub(crate) fn prefetch_cull(&self, store: &ParticleStore, c: u32) {
-        use crate::dynamics::prefetch;
         let i = c as usize;
         // The whole block, every column: the test reads every member's offsets and death
         // time, the removal the dead ones' masses and ids (`copy_slot` moves the block's last
@@ -181,6 +180,15 @@ impl Clusters {
         // ms), and leaving out the ids where nothing dissolves made the storm's slower (1.48
         // -> 1.57 ms). The count read here is a miss the loop overlaps.
         store.prefetch_block(self.start[i] as usize, self.count[i] as usize);
+        self.prefetch_frame_rows(i);
+    }
+
+    /// Asks for slot `i`'s frame and bookkeeping rows: centre, velocity, bias, offset box,
+    /// mass, count, age, death bound and Φ's block (what a cull, a dissolve or a new
+    /// cluster's forming reads or writes of the slot).
+    #[inline(always)]
+    pub(crate) fn prefetch_frame_rows(&self, i: usize) {
+        use crate::dynamics::prefetch;
         for a in 0..3 {
             prefetch(&self.centre[a][i], 1);
             prefetch(&self.velocity[a][i], 1);

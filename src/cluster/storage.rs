@@ -61,30 +61,19 @@ impl Clusters {
             return;
         };
         let i = c as usize;
+        self.prefetch_frame_rows(i);
         for a in 0..3 {
-            prefetch(&self.centre[a][i], 1);
-            prefetch(&self.velocity[a][i], 1);
             prefetch(&self.cell_lo[a][i], 1);
             prefetch(&self.cell_hi[a][i], 1);
         }
-        prefetch(&self.bias[i], 1);
-        prefetch(&self.off_lo[i], 1);
-        prefetch(&self.off_hi[i], 1);
-        prefetch(&self.mass[i], 1);
         prefetch(&self.start[i], 1);
-        prefetch(&self.count[i], 1);
         prefetch(&self.class[i], 1);
         prefetch(&self.alive[i], 1);
         prefetch(&self.node[i], 1);
         prefetch(&self.leaf_slot[i], 1);
         prefetch(&self.roi[i], 1);
-        prefetch(&self.age[i], 1);
-        prefetch(&self.min_death[i], 1);
         prefetch(&self.cull_due[i], 1);
         prefetch(&self.collide_due[i], 1);
-        if let Some(b) = self.phi.blocks.get(i / crate::motion::LANES) {
-            prefetch(b, std::mem::size_of_val(b).div_ceil(64));
-        }
     }
 
     /// Asks for the block that the next cluster of `n` members will get (the top of its
