@@ -424,15 +424,6 @@ impl PhiStore {
         let n = centre[0].len();
         let [cx, cy, cz] = centre;
         let [vx, vy, vz] = velocity;
-        // One work item per Φ block: its eight slots' centre and velocity lanes.
-        let slots = cx
-            .chunks_mut(LANES)
-            .zip(cy.chunks_mut(LANES))
-            .zip(cz.chunks_mut(LANES))
-            .zip(vx.chunks_mut(LANES))
-            .zip(vy.chunks_mut(LANES))
-            .zip(vz.chunks_mut(LANES))
-            .map(|(((((x, y), z), u), v), w)| [x, y, z, u, v, w]);
         let every = u64::from(every.max(1));
         let measure = probe.as_ref().map(|p| p.measure);
         let run = |(k, ((((b, t), j), mut s), out)): (usize, (Item<'_>, Probed<'_>))| {
@@ -491,24 +482,44 @@ impl PhiStore {
             }
         }
         probed.resize_with(self.blocks.len(), || None);
-        let items: Vec<_> = self
-            .blocks
-            .iter_mut()
-            .zip(self.tidal.iter_mut())
-            .zip(self.wind_jacobian.iter_mut())
-            .zip(slots)
-            .zip(probed)
-            .enumerate()
-            .collect();
+        // One work item per Φ block: its Φ, full `X` and `Y`, wind Jacobian, its eight slots'
+        // centre and velocity lanes and its share of the probe, zipped as they are used (a
+        // `Vec` of the items, ~150 bytes a block, had cost ~3 % of the storm's samples in
+        // `from_iter`).
+        let (blocks, tidal, jacobian) =
+            (&mut self.blocks, &mut self.tidal, &mut self.wind_jacobian);
+        let lanes = |(((((x, y), z), u), v), w)| -> [&mut [f64]; 6] { [x, y, z, u, v, w] };
         // Pool or calling thread, as measured (the noise is compute, the blocks memory: which
         // wins depends on the machine and the cluster count). In-process A/B against always
         // on the pool, storm large linear: dynamics 1.72 / 2.18 -> 1.58 / 1.64 ms at k = 64,
         // 5.49 -> 5.68 ms at k = 16.
         self.hand_off.run(n, TURBULENT_PAR_MIN, |parallel| {
             if parallel {
-                items.into_par_iter().for_each(run);
+                let slots = (cx.par_chunks_mut(LANES).zip(cy.par_chunks_mut(LANES)))
+                    .zip(cz.par_chunks_mut(LANES))
+                    .zip(vx.par_chunks_mut(LANES))
+                    .zip(vy.par_chunks_mut(LANES))
+                    .zip(vz.par_chunks_mut(LANES))
+                    .map(lanes);
+                (blocks.par_iter_mut().zip(tidal.par_iter_mut()))
+                    .zip(jacobian.par_iter_mut())
+                    .zip(slots)
+                    .zip(probed.into_par_iter())
+                    .enumerate()
+                    .for_each(run);
             } else {
-                items.into_iter().for_each(run);
+                let slots = (cx.chunks_mut(LANES).zip(cy.chunks_mut(LANES)))
+                    .zip(cz.chunks_mut(LANES))
+                    .zip(vx.chunks_mut(LANES))
+                    .zip(vy.chunks_mut(LANES))
+                    .zip(vz.chunks_mut(LANES))
+                    .map(lanes);
+                (blocks.iter_mut().zip(tidal.iter_mut()))
+                    .zip(jacobian.iter_mut())
+                    .zip(slots)
+                    .zip(probed)
+                    .enumerate()
+                    .for_each(run);
             }
         });
     }
