@@ -217,14 +217,21 @@ pub(crate) fn weighted_sum(x: &[f32], w: Option<&[f32]>) -> f64 {
 /// so that the latency of several such reads overlaps. Does nothing off x86-64.
 #[inline(always)]
 pub fn prefetch<T>(x: &T, lines: usize) {
+    prefetch_at(std::ptr::from_ref(x).addr(), lines);
+}
+
+/// [`prefetch`] by address: for data the caller may not borrow (another work item's rows,
+/// mutably borrowed elsewhere); an address is only a hint, so any is sound.
+#[inline(always)]
+pub fn prefetch_at(address: usize, lines: usize) {
     #[cfg(target_arch = "x86_64")]
     for k in 0..lines {
-        let p = (x as *const T).cast::<i8>().wrapping_add(64 * k);
+        let p = std::ptr::without_provenance::<i8>(address.wrapping_add(64 * k));
         // SAFETY: a prefetch is a hint; it never faults and reads nothing architecturally.
         unsafe { std::arch::x86_64::_mm_prefetch(p, std::arch::x86_64::_MM_HINT_T0) };
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (x, lines);
+    let _ = (address, lines);
 }
 
 /// Appends to `out` the indices of the bytes of `mask` (each 0 or 1) that are 1, ascending:

@@ -204,6 +204,62 @@ pub struct PhiStore {
     hand_off: HandOff,
 }
 
+/// How many blocks ahead Φ's turbulent pass asks for a block's rows ([`TurbulentRows`]).
+/// In-process A/B (two engines of the large storm at linear k = 64 stepped alternately, the
+/// order alternated, 600 steps; 2-core AMD EPYC), mean step in ms: 2 blocks ahead 1.390 /
+/// 1.281 -> 1.309 / 1.212, 3 ahead 1.444 / 1.425 -> 1.380 / 1.341, 4 ahead 1.182 / 1.135 /
+/// 1.297 / 1.447 -> 1.135 / 1.079 / 1.220 / 1.317, 8 ahead 1.294 / 1.186 -> 1.246 / 1.140;
+/// at k = 32, 4 ahead, 1.941 / 2.290 -> 1.760 / 1.983.
+const TURBULENT_AHEAD: usize = 4;
+
+/// Where the rows of Φ's turbulent pass lie, by address, so that the pass can ask for a block's
+/// rows a few blocks before it steps them (it holds only the current block's borrows). A
+/// block's update reads and writes ~1.5 KB in nine places (six centre and velocity lanes, Φ's
+/// position and velocity columns, the full `X` and `Y`, the wind's Jacobian), each a stream of
+/// its own that the hardware's prefetchers did not keep ahead of: with timers (rdtsc, kept out
+/// of git) the first loads of a block, its centres' lanes, took ~275 of its ~1,100 cycles.
+struct TurbulentRows {
+    centres: [usize; 6],
+    blocks: usize,
+    tidal: usize,
+    jacobian: usize,
+    len: usize,
+}
+
+impl TurbulentRows {
+    fn of(store: &PhiStore, centres: [&[f64]; 6]) -> Self {
+        Self {
+            centres: centres.map(|c| c.as_ptr().addr()),
+            blocks: store.blocks.as_ptr().addr(),
+            tidal: store.tidal.as_ptr().addr(),
+            jacobian: store.wind_jacobian.as_ptr().addr(),
+            len: store.blocks.len(),
+        }
+    }
+
+    /// Asks for block `k`'s rows (none past the last block). Φ's height columns `x` and `y`
+    /// are not read under turbulence (the full `X` and `Y` are).
+    #[inline(always)]
+    fn prefetch(&self, k: usize) {
+        use crate::dynamics::prefetch_at;
+        use std::mem::{offset_of, size_of};
+        if k >= self.len {
+            return;
+        }
+        for c in self.centres {
+            prefetch_at(c + k * LANES * size_of::<f64>(), 1);
+        }
+        let lanes = size_of::<[Lanes; 9]>().div_ceil(64);
+        let block = self.blocks + k * size_of::<PhiBlock>();
+        prefetch_at(block + offset_of!(PhiBlock, p), lanes);
+        prefetch_at(block + offset_of!(PhiBlock, v), lanes);
+        let tidal = size_of::<TidalBlock>();
+        prefetch_at(self.tidal + k * tidal, tidal.div_ceil(64));
+        let jacobian = size_of::<WindJacobianBlock>();
+        prefetch_at(self.jacobian + k * jacobian, jacobian.div_ceil(64));
+    }
+}
+
 impl PhiStore {
     /// Adds a slot (slot number `slot`) holding the identity.
     pub(crate) fn push(&mut self, shape: PhiShape, slot: usize) {
@@ -426,7 +482,9 @@ impl PhiStore {
         let [vx, vy, vz] = velocity;
         let every = u64::from(every.max(1));
         let measure = probe.as_ref().map(|p| p.measure);
+        let ahead = TurbulentRows::of(self, [&*cx, &*cy, &*cz, &*vx, &*vy, &*vz]);
         let run = |(k, ((((b, t), j), mut s), out)): (usize, (Item<'_>, Probed<'_>))| {
+            ahead.prefetch(k + TURBULENT_AHEAD);
             let refresh = !j.fresh || (k as u64 + step).is_multiple_of(every);
             vectorised(
                 #[inline(always)]
