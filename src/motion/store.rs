@@ -204,41 +204,46 @@ pub struct PhiStore {
     hand_off: HandOff,
 }
 
-/// How many blocks ahead Φ's turbulent pass asks for a block's rows ([`TurbulentRows`]).
-/// In-process A/B (two engines of the large storm at linear k = 64 stepped alternately, the
-/// order alternated, 600 steps; 2-core AMD EPYC), mean step in ms: 2 blocks ahead 1.390 /
-/// 1.281 -> 1.309 / 1.212, 3 ahead 1.444 / 1.425 -> 1.380 / 1.341, 4 ahead 1.182 / 1.135 /
-/// 1.297 / 1.447 -> 1.135 / 1.079 / 1.220 / 1.317, 8 ahead 1.294 / 1.186 -> 1.246 / 1.140;
-/// at k = 32, 4 ahead, 1.941 / 2.290 -> 1.760 / 1.983.
-const TURBULENT_AHEAD: usize = 4;
+/// How many blocks ahead Φ's passes ask for a block's rows ([`BlockRows`]). In-process A/B
+/// (two engines of the large storm at linear k = 64 stepped alternately, the order
+/// alternated, 600 steps; 2-core AMD EPYC), mean step in ms: 2 blocks ahead 1.390 / 1.281 ->
+/// 1.309 / 1.212, 3 ahead 1.444 / 1.425 -> 1.380 / 1.341, 4 ahead 1.182 / 1.135 / 1.297 /
+/// 1.447 -> 1.135 / 1.079 / 1.220 / 1.317, 8 ahead 1.294 / 1.186 -> 1.246 / 1.140; at k = 32,
+/// 4 ahead, 1.941 / 2.290 -> 1.760 / 1.983. The large fountain's still-air pass (Φ's whole
+/// block and the centres), 900 steps: linear k = 16 1.709 / 1.814 -> 1.553 / 1.655 ms, k = 64
+/// 0.638 / 0.534 -> 0.625 / 0.526 ms.
+const BLOCKS_AHEAD: usize = 4;
 
-/// Where the rows of Φ's turbulent pass lie, by address, so that the pass can ask for a block's
-/// rows a few blocks before it steps them (it holds only the current block's borrows). A
+/// Where the rows of Φ's passes lie, by address, so that a pass can ask for a block's rows a
+/// few blocks before it steps them (it holds only the current block's borrows). A turbulent
 /// block's update reads and writes ~1.5 KB in nine places (six centre and velocity lanes, Φ's
 /// position and velocity columns, the full `X` and `Y`, the wind's Jacobian), each a stream of
 /// its own that the hardware's prefetchers did not keep ahead of: with timers (rdtsc, kept out
 /// of git) the first loads of a block, its centres' lanes, took ~275 of its ~1,100 cycles.
-struct TurbulentRows {
+struct BlockRows {
     centres: [usize; 6],
     blocks: usize,
     tidal: usize,
     jacobian: usize,
     len: usize,
+    turbulent: bool,
 }
 
-impl TurbulentRows {
-    fn of(store: &PhiStore, centres: [&[f64]; 6]) -> Self {
+impl BlockRows {
+    fn of(store: &PhiStore, centres: [&[f64]; 6], turbulent: bool) -> Self {
         Self {
             centres: centres.map(|c| c.as_ptr().addr()),
             blocks: store.blocks.as_ptr().addr(),
             tidal: store.tidal.as_ptr().addr(),
             jacobian: store.wind_jacobian.as_ptr().addr(),
             len: store.blocks.len(),
+            turbulent,
         }
     }
 
-    /// Asks for block `k`'s rows (none past the last block). Φ's height columns `x` and `y`
-    /// are not read under turbulence (the full `X` and `Y` are).
+    /// Asks for block `k`'s rows (none past the last block): under turbulence Φ's position and
+    /// velocity columns, the full `X` and `Y` and the wind's Jacobian (Φ's height columns `x`
+    /// and `y` are not read there), else Φ's whole block.
     #[inline(always)]
     fn prefetch(&self, k: usize) {
         use crate::dynamics::prefetch_at;
@@ -249,8 +254,12 @@ impl TurbulentRows {
         for c in self.centres {
             prefetch_at(c + k * LANES * size_of::<f64>(), 1);
         }
-        let lanes = size_of::<[Lanes; 9]>().div_ceil(64);
         let block = self.blocks + k * size_of::<PhiBlock>();
+        if !self.turbulent {
+            prefetch_at(block, size_of::<PhiBlock>().div_ceil(64));
+            return;
+        }
+        let lanes = size_of::<[Lanes; 9]>().div_ceil(64);
         prefetch_at(block + offset_of!(PhiBlock, p), lanes);
         prefetch_at(block + offset_of!(PhiBlock, v), lanes);
         let tidal = size_of::<TidalBlock>();
@@ -414,7 +423,11 @@ impl PhiStore {
     ) {
         let dt = dt as f32;
         let n = centre[0].len();
+        let [cx, cy, cz] = centre.each_ref().map(|c| &c[..]);
+        let [vx, vy, vz] = velocity.each_ref().map(|c| &c[..]);
+        let ahead = BlockRows::of(self, [cx, cy, cz, vx, vy, vz], false);
         let run = |(k, b): (usize, &mut PhiBlock)| {
+            ahead.prefetch(k + BLOCKS_AHEAD);
             let start = k * LANES;
             let m = LANES.min(n - start);
             match shape {
@@ -482,9 +495,9 @@ impl PhiStore {
         let [vx, vy, vz] = velocity;
         let every = u64::from(every.max(1));
         let measure = probe.as_ref().map(|p| p.measure);
-        let ahead = TurbulentRows::of(self, [&*cx, &*cy, &*cz, &*vx, &*vy, &*vz]);
+        let ahead = BlockRows::of(self, [&*cx, &*cy, &*cz, &*vx, &*vy, &*vz], true);
         let run = |(k, ((((b, t), j), mut s), out)): (usize, (Item<'_>, Probed<'_>))| {
-            ahead.prefetch(k + TURBULENT_AHEAD);
+            ahead.prefetch(k + BLOCKS_AHEAD);
             let refresh = !j.fresh || (k as u64 + step).is_multiple_of(every);
             vectorised(
                 #[inline(always)]
