@@ -144,13 +144,20 @@ impl Clusters {
         out
     }
 
-    /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ).
+    /// Absolute bounds of `c`'s members' positions now (from the offset box, through Φ's
+    /// position rows alone: the merge tests read many scattered clusters' bounds, and the
+    /// whole Φ, velocity rows too, doubled the cache lines each read).
     pub fn position_bounds(&self, c: u32) -> ([f64; 3], [f64; 3]) {
         let (lo, hi) = self.deviation_box(c);
         let (lo, hi) = if self.shape == PhiShape::Identity {
             ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
         } else {
-            self.phi_of(c).bound(lo, hi)
+            let (i, mut out) = (c as usize, ([0.0; 3], [0.0; 3]));
+            for r in 0..3 {
+                let row = self.phi.row(self.shape, i, self.age[i], r);
+                (out.0[r], out.1[r]) = row_range(row, lo, hi);
+            }
+            out
         };
         let c3 = self.centre_of(c);
         (
