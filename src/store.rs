@@ -12,6 +12,8 @@
 use crate::error::{finite, finite3, Result, SlodError};
 use glam::Vec3;
 
+pub(crate) mod prefault;
+
 /// `u32::MAX`: "no cluster" / "no node".
 pub const NONE: u32 = u32::MAX;
 
@@ -386,6 +388,29 @@ impl ParticleStore {
         self.mass.reserve(additional);
         self.death.reserve(additional);
         self.id.reserve(additional);
+    }
+
+    /// Where the next `slots` slots past the columns' length lie, `(address, bytes)` a
+    /// column: spare capacity, for [`prefault::Prefault`] (the capacity must hold them).
+    pub(crate) fn spare_spans(&self, slots: usize) -> [(usize, usize); 9] {
+        fn span<T>(v: &[T], cap: usize, slots: usize) -> (usize, usize) {
+            debug_assert!(v.len() + slots <= cap);
+            let size = std::mem::size_of::<T>();
+            (v.as_ptr().addr() + std::mem::size_of_val(v), slots * size)
+        }
+        let [p0, p1, p2] = &self.pos;
+        let [v0, v1, v2] = &self.vel;
+        [
+            span(p0, p0.capacity(), slots),
+            span(p1, p1.capacity(), slots),
+            span(p2, p2.capacity(), slots),
+            span(v0, v0.capacity(), slots),
+            span(v1, v1.capacity(), slots),
+            span(v2, v2.capacity(), slots),
+            span(&self.mass, self.mass.capacity(), slots),
+            span(&self.death, self.death.capacity(), slots),
+            span(&self.id, self.id.capacity(), slots),
+        ]
     }
 
     /// Drops every slot from `n` on (block use: none of them live).

@@ -236,6 +236,9 @@ impl BaselineSim {
         self.time += f64::from(self.dt);
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
+        // The store's next pages are faulted in beside the serial work to the next kernel
+        // pass, as the SLOD engine's are (`store::prefault`).
+        self.particles.prefault_ahead();
         let deaths = self.particles.remove_dead(None);
         self.last.cull_ms = ms(t2);
         self.last.relocation_ms = 0.0;

@@ -52,6 +52,9 @@ pub struct LooseParticles {
     /// Survivors of linear clusters that reached the floor under a turbulent wind.
     #[serde(default)]
     groups: FloorGroups,
+    /// The flat array's next pages, faulted in on an idle core ([`crate::store::prefault`]).
+    #[serde(skip)]
+    prefault: crate::store::prefault::Prefault,
 }
 
 impl LooseParticles {
@@ -63,6 +66,12 @@ impl LooseParticles {
     /// True when none is held.
     pub fn is_empty(&self) -> bool {
         self.store.is_empty() && self.groups.is_empty()
+    }
+
+    /// Keeps the flat array's next pages faulted in ([`crate::store::prefault`]): for an
+    /// owner to call before its serial phases.
+    pub(crate) fn prefault_ahead(&mut self) {
+        self.prefault.ahead(&mut self.store);
     }
 
     /// Particles in the flat array (indices `0..flat_len()`).

@@ -124,6 +124,9 @@ pub struct SlodSim {
     /// Whether the cluster centres' step runs on the pool, measured.
     #[serde(skip)]
     centre_hand_off: HandOff,
+    /// The store's next pages, faulted in on an idle core ([`crate::store::prefault`]).
+    #[serde(skip)]
+    prefault: crate::store::prefault::Prefault,
     /// Whether the whole step runs on a pool worker, measured.
     #[serde(skip)]
     step_hand_off: HandOff,
@@ -228,6 +231,7 @@ impl SlodSim {
             floor_states: Default::default(),
             floor_keep: Vec::new(),
             centre_hand_off: HandOff::default(),
+            prefault: Default::default(),
             step_hand_off: HandOff::default(),
             colliders: scene.colliders.clone(),
             collisions: 0,

@@ -249,6 +249,15 @@ impl SlodSim {
     /// Testing every cluster's box every step cost 9 ns a cluster on the large fountain and
     /// 25 ns under the storm's full Φ (most of them hundreds of steps from the floor).
     pub fn cull_phase(&mut self) -> usize {
+        // The stores' next pages are faulted in beside the serial phases from here to the
+        // next dynamics phase (`store::prefault`). In-process A/B (two engines stepped
+        // alternately, the order alternated), mean step: large storm, linear k = 64, 600
+        // steps, 1.566 / 1.517 / 1.561 / 1.602 / 1.924 / 1.644 -> 1.501 / 1.426 / 1.458 /
+        // 1.584 / 1.750 / 1.569 ms; large fountain, linear k = 64, 900 steps, 0.800 / 0.811 /
+        // 0.775 / 0.615 -> 0.747 / 0.778 / 0.756 / 0.593 ms (the ramp-up's growth; the last
+        // fifth's steps unchanged).
+        self.prefault.ahead(&mut self.store);
+        self.loose.prefault_ahead();
         // Cluster slots are below 2^31 (the store's slots are u32 too): the top bit marks a
         // candidate found by the floor test.
         const FLOOR_CANDIDATE: u32 = 1 << 31;
