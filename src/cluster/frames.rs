@@ -152,12 +152,9 @@ impl Clusters {
         let (lo, hi) = if self.shape == PhiShape::Identity {
             ([lo[0], lo[1], lo[2]], [hi[0], hi[1], hi[2]])
         } else {
-            let (i, mut out) = (c as usize, ([0.0; 3], [0.0; 3]));
-            for r in 0..3 {
-                let row = self.phi.row(self.shape, i, self.age[i], r);
-                (out.0[r], out.1[r]) = row_range(row, lo, hi);
-            }
-            out
+            let i = c as usize;
+            let row = |r| self.phi.row(self.shape, i, self.age[i], r);
+            crate::motion::position_bounds(row, lo, hi)
         };
         let c3 = self.centre_of(c);
         (

@@ -54,7 +54,7 @@ mod phi;
 mod store;
 
 pub use lanes::LANES;
-pub use phi::{row_range, Phi};
+pub use phi::{position_bounds, row_range, Phi};
 pub(crate) use store::BlockProbe;
 pub use store::{PhiBlock, PhiStore, TidalBlock, WindJacobianBlock};
 

@@ -108,13 +108,23 @@ impl Phi {
     /// (interval arithmetic, exact for a box: each row is linear, so its extremes are at
     /// corners chosen per term).
     pub fn bound(&self, lo: [f64; 6], hi: [f64; 6]) -> ([f64; 3], [f64; 3]) {
-        let mut out_lo = [0.0; 3];
-        let mut out_hi = [0.0; 3];
-        for r in 0..3 {
-            (out_lo[r], out_hi[r]) = row_range(self.row(r), lo, hi);
-        }
-        (out_lo, out_hi)
+        position_bounds(|r| self.row(r), lo, hi)
     }
+}
+
+/// [`Phi::bound`] from the position rows `row(0..3)` alone, for a caller that reads them
+/// without gathering the whole Φ ([`crate::cluster::Clusters::position_bounds`]).
+#[inline]
+pub fn position_bounds(
+    row: impl Fn(usize) -> [f64; 6],
+    lo: [f64; 6],
+    hi: [f64; 6],
+) -> ([f64; 3], [f64; 3]) {
+    let mut out = ([0.0; 3], [0.0; 3]);
+    for r in 0..3 {
+        (out.0[r], out.1[r]) = row_range(row(r), lo, hi);
+    }
+    out
 }
 
 /// The smallest and largest of `row · δ` over the box `lo ≤ δ ≤ hi` (interval arithmetic,
