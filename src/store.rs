@@ -393,23 +393,24 @@ impl ParticleStore {
     /// Where the next `slots` slots past the columns' length lie, `(address, bytes)` a
     /// column: spare capacity, for [`prefault::Prefault`] (the capacity must hold them).
     pub(crate) fn spare_spans(&self, slots: usize) -> [(usize, usize); 9] {
-        fn span<T>(v: &[T], cap: usize, slots: usize) -> (usize, usize) {
-            debug_assert!(v.len() + slots <= cap);
-            let size = std::mem::size_of::<T>();
-            (v.as_ptr().addr() + std::mem::size_of_val(v), slots * size)
+        fn span<T>(v: &Vec<T>, slots: usize) -> (usize, usize) {
+            debug_assert!(v.len() + slots <= v.capacity());
+            (
+                v.as_ptr().addr() + std::mem::size_of_val(&v[..]),
+                slots * std::mem::size_of::<T>(),
+            )
         }
-        let [p0, p1, p2] = &self.pos;
-        let [v0, v1, v2] = &self.vel;
+        let ([p0, p1, p2], [v0, v1, v2]) = (&self.pos, &self.vel);
         [
-            span(p0, p0.capacity(), slots),
-            span(p1, p1.capacity(), slots),
-            span(p2, p2.capacity(), slots),
-            span(v0, v0.capacity(), slots),
-            span(v1, v1.capacity(), slots),
-            span(v2, v2.capacity(), slots),
-            span(&self.mass, self.mass.capacity(), slots),
-            span(&self.death, self.death.capacity(), slots),
-            span(&self.id, self.id.capacity(), slots),
+            span(p0, slots),
+            span(p1, slots),
+            span(p2, slots),
+            span(v0, slots),
+            span(v1, slots),
+            span(v2, slots),
+            span(&self.mass, slots),
+            span(&self.death, slots),
+            span(&self.id, slots),
         ]
     }
 
