@@ -73,17 +73,110 @@ pub(crate) fn apply_rows(
 /// offsets `d` (position then velocity) is at `b + R·d`, with `b` the centre plus Φ applied to
 /// the frame bias and `R` rows `base..base + 3` of Φ (rigid: `b` the frame, `R` the identity
 /// on the matching three offsets).
+///
+/// The field shapes read Φ's lanes directly, in the operation order of [`Phi::apply`] and
+/// [`Phi::row`], so the frames are bit for bit those of the whole `f64` Φ, without building it
+/// (which cost ~60 ns a cluster: a floor dissolve takes two frames, extraction one a slot).
+///
+/// [`Phi::apply`]: crate::motion::Phi::apply
+/// [`Phi::row`]: crate::motion::Phi::row
+#[inline]
 pub(crate) fn frame_rows(clusters: &Clusters, c: u32, base: usize) -> ([f32; 3], [[f32; 6]; 3]) {
-    let phi = clusters.phi_of(c);
-    let dev = phi.apply(clusters.bias[c as usize]);
-    let centre = if base == 0 {
-        clusters.centre_of(c)
+    let c = c as usize;
+    let vel = base == 3;
+    let centre = if vel {
+        &clusters.velocity
     } else {
-        clusters.velocity_of(c)
+        &clusters.centre
     };
-    let rows: [[f32; 6]; 3] = std::array::from_fn(|ax| phi.row(base + ax).map(|x| x as f32));
-    let b: [f32; 3] = std::array::from_fn(|ax| (centre[ax] + dev[base + ax]) as f32);
-    (b, rows)
+    let bias = clusters.bias[c];
+    let mut frame = ([0.0f32; 3], [[0.0f32; 6]; 3]);
+    let f = &mut frame;
+    match clusters.shape {
+        PhiShape::Identity => {
+            for a in 0..3 {
+                f.0[a] = (centre[a][c] + bias[base + a]) as f32;
+                f.1[a] = [0.0; 6];
+                f.1[a][base + a] = 1.0;
+            }
+        }
+        PhiShape::Drag | PhiShape::DragShear => {
+            let (blk, l) = (&clusters.phi.blocks[c / LANES], c % LANES);
+            let shear = clusters.shape == PhiShape::DragShear;
+            for a in 0..3 {
+                let col = if vel { &blk.y } else { &blk.x };
+                let m = if vel { &blk.v } else { &blk.p };
+                let h = if shear { f64::from(col[a][l]) } else { 0.0 };
+                let r = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(m[e][l]));
+                // Φ·bias, row `base + a`, as `Phi::apply` sums it.
+                let dev = if vel {
+                    h * bias[1] + r[0] * bias[3] + r[1] * bias[4] + r[2] * bias[5]
+                } else {
+                    bias[a] + h * bias[1] + r[0] * bias[3] + r[1] * bias[4] + r[2] * bias[5]
+                };
+                f.0[a] = (centre[a][c] + dev) as f32;
+                let mut row = [0.0f64; 6];
+                row[1] = h;
+                if !vel {
+                    row[a] += 1.0;
+                }
+                row[3..].copy_from_slice(&r);
+                f.1[a] = row.map(|x| x as f32);
+            }
+        }
+        PhiShape::DragTurbulent => {
+            // Every entry of Φ varies: rows of the full X, P (or Y, V), read from the
+            // lanes in `Phi::apply`'s order.
+            let (blk, l) = (&clusters.phi.blocks[c / LANES], c % LANES);
+            let tb = &clusters.phi.tidal[c / LANES];
+            let (left, right) = if vel {
+                (&tb.y, &blk.v)
+            } else {
+                (&tb.x, &blk.p)
+            };
+            for a in 0..3 {
+                let x = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(left[e][l]));
+                let r = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(right[e][l]));
+                // Φ·bias, row `base + a`, summed as `Phi::apply` sums it.
+                let dev = if vel {
+                    x[0] * bias[0]
+                        + x[1] * bias[1]
+                        + x[2] * bias[2]
+                        + r[0] * bias[3]
+                        + r[1] * bias[4]
+                        + r[2] * bias[5]
+                } else {
+                    bias[a]
+                        + x[0] * bias[0]
+                        + x[1] * bias[1]
+                        + x[2] * bias[2]
+                        + r[0] * bias[3]
+                        + r[1] * bias[4]
+                        + r[2] * bias[5]
+                };
+                f.0[a] = (centre[a][c] + dev) as f32;
+                let mut row = [0.0f64; 6];
+                row[..3].copy_from_slice(&x);
+                if !vel {
+                    row[a] += 1.0;
+                }
+                row[3..].copy_from_slice(&r);
+                f.1[a] = row.map(|x| x as f32);
+            }
+        }
+        PhiShape::Drift | PhiShape::Tidal => {
+            let phi = clusters.phi_of(c as u32);
+            let dev = phi.apply(bias);
+            let centre = if vel {
+                clusters.velocity_of(c as u32)
+            } else {
+                clusters.centre_of(c as u32)
+            };
+            f.1 = std::array::from_fn(|ax| phi.row(base + ax).map(|x| x as f32));
+            f.0 = std::array::from_fn(|ax| (centre[ax] + dev[base + ax]) as f32);
+        }
+    }
+    frame
 }
 
 /// What a renderer needs to compose particle positions on the GPU instead of reading them
@@ -215,101 +308,15 @@ fn store_order(clusters: &Clusters, keys: &mut Vec<u64>, tmp: &mut Vec<u64>) {
 /// Every cluster slot's frame for positions (`base` 0) or velocities (`base` 3), in one pass
 /// over the cluster arrays in slot order (in parallel above [`CLUSTER_PAR_MIN`] slots). Free slots get
 /// a meaningless frame, which no run reads.
-///
-/// The field shapes read Φ's lanes directly, in the operation order of [`Phi::apply`] and
-/// [`Phi::row`], so the frames are bit for bit those of [`frame_rows`], without building a
-/// whole `f64` Φ per cluster (which cost ~60 ns a cluster).
 fn fill_frames(clusters: &Clusters, base: usize, frames: &mut Vec<Run>) {
     let slots = clusters.slots();
     frames.resize(slots, Run::default());
-    let shape = clusters.shape;
-    let vel = base == 3;
-    let centre = if vel {
-        &clusters.velocity
-    } else {
-        &clusters.centre
-    };
     let fill = |(k, chunk): (usize, &mut [Run])| {
         for (j, run) in chunk.iter_mut().enumerate() {
             let c = k * CHUNK + j;
             (run.start, run.len) = (clusters.start[c], clusters.count[c]);
             run.cap = 1 << clusters.class[c];
-            let bias = clusters.bias[c];
-            let f = &mut run.frame;
-            match shape {
-                PhiShape::Identity => {
-                    for a in 0..3 {
-                        f.0[a] = (centre[a][c] + bias[base + a]) as f32;
-                        f.1[a] = [0.0; 6];
-                        f.1[a][base + a] = 1.0;
-                    }
-                }
-                PhiShape::Drag | PhiShape::DragShear => {
-                    let (blk, l) = (&clusters.phi.blocks[c / LANES], c % LANES);
-                    let shear = shape == PhiShape::DragShear;
-                    for a in 0..3 {
-                        let col = if vel { &blk.y } else { &blk.x };
-                        let m = if vel { &blk.v } else { &blk.p };
-                        let h = if shear { f64::from(col[a][l]) } else { 0.0 };
-                        let r = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(m[e][l]));
-                        // Φ·bias, row `base + a`, as `Phi::apply` sums it.
-                        let dev = if vel {
-                            h * bias[1] + r[0] * bias[3] + r[1] * bias[4] + r[2] * bias[5]
-                        } else {
-                            bias[a] + h * bias[1] + r[0] * bias[3] + r[1] * bias[4] + r[2] * bias[5]
-                        };
-                        f.0[a] = (centre[a][c] + dev) as f32;
-                        let mut row = [0.0f64; 6];
-                        row[1] = h;
-                        if !vel {
-                            row[a] += 1.0;
-                        }
-                        row[3..].copy_from_slice(&r);
-                        f.1[a] = row.map(|x| x as f32);
-                    }
-                }
-                PhiShape::DragTurbulent => {
-                    // Every entry of Φ varies: rows of the full X, P (or Y, V), read from the
-                    // lanes in `Phi::apply`'s order.
-                    let (blk, l) = (&clusters.phi.blocks[c / LANES], c % LANES);
-                    let tb = &clusters.phi.tidal[c / LANES];
-                    let (left, right) = if vel {
-                        (&tb.y, &blk.v)
-                    } else {
-                        (&tb.x, &blk.p)
-                    };
-                    for a in 0..3 {
-                        let x = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(left[e][l]));
-                        let r = [3 * a, 3 * a + 1, 3 * a + 2].map(|e| f64::from(right[e][l]));
-                        // Φ·bias, row `base + a`, summed as `Phi::apply` sums it.
-                        let dev = if vel {
-                            x[0] * bias[0]
-                                + x[1] * bias[1]
-                                + x[2] * bias[2]
-                                + r[0] * bias[3]
-                                + r[1] * bias[4]
-                                + r[2] * bias[5]
-                        } else {
-                            bias[a]
-                                + x[0] * bias[0]
-                                + x[1] * bias[1]
-                                + x[2] * bias[2]
-                                + r[0] * bias[3]
-                                + r[1] * bias[4]
-                                + r[2] * bias[5]
-                        };
-                        f.0[a] = (centre[a][c] + dev) as f32;
-                        let mut row = [0.0f64; 6];
-                        row[..3].copy_from_slice(&x);
-                        if !vel {
-                            row[a] += 1.0;
-                        }
-                        row[3..].copy_from_slice(&r);
-                        f.1[a] = row.map(|x| x as f32);
-                    }
-                }
-                PhiShape::Drift | PhiShape::Tidal => *f = frame_rows(clusters, c as u32, base),
-            }
+            run.frame = frame_rows(clusters, c as u32, base);
         }
     };
     if slots < CLUSTER_PAR_MIN {

@@ -144,3 +144,77 @@ impl SlodSim {
         deaths
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::motion::{MotionModel, PhiShape};
+    use crate::scene::cones::{cones, ConesConfig};
+    use crate::scene::fountain::{fountain, FountainConfig};
+    use crate::scene::storm::{storm, StormConfig};
+    use crate::system::extract::frame_rows;
+    use crate::system::Simulation;
+
+    /// The frames a dissolve and extraction read from Φ's lanes are bit for bit those of the
+    /// whole `f64` Φ (`Clusters::phi_of`), under every shape a field scene's clusters take.
+    #[test]
+    fn frames_from_the_lanes_are_the_whole_phis() {
+        let linear = MotionModel::Linear;
+        let scenes = [
+            fountain(&FountainConfig {
+                model: MotionModel::Rigid,
+                ..Default::default()
+            }),
+            fountain(&FountainConfig {
+                model: linear,
+                ..Default::default()
+            }),
+            cones(&ConesConfig {
+                model: linear,
+                ..Default::default()
+            }),
+            storm(&StormConfig {
+                model: linear,
+                ..Default::default()
+            }),
+        ];
+        let mut shapes = Vec::new();
+        for scene in scenes {
+            let mut sim = super::super::fixed(&scene.expect("a valid scene"));
+            for _ in 0..150 {
+                sim.advance().expect("a step");
+            }
+            let cl = &sim.clusters;
+            shapes.push(cl.shape);
+            let live: Vec<u32> = (0..cl.slots() as u32)
+                .filter(|&c| cl.alive[c as usize])
+                .collect();
+            assert!(!live.is_empty(), "no cluster under {:?}", cl.shape);
+            for c in live {
+                let phi = cl.phi_of(c);
+                let dev = phi.apply(cl.bias[c as usize]);
+                for base in [0, 3] {
+                    let centre = if base == 0 {
+                        cl.centre_of(c)
+                    } else {
+                        cl.velocity_of(c)
+                    };
+                    let b: [f32; 3] = std::array::from_fn(|a| (centre[a] + dev[base + a]) as f32);
+                    let rows: [[f32; 6]; 3] =
+                        std::array::from_fn(|a| phi.row(base + a).map(|x| x as f32));
+                    let (fb, frows) = frame_rows(cl, c, base);
+                    let bits = |r: [[f32; 6]; 3]| r.map(|row| row.map(f32::to_bits));
+                    assert_eq!(fb.map(f32::to_bits), b.map(f32::to_bits), "slot {c}");
+                    assert_eq!(bits(frows), bits(rows), "slot {c}");
+                }
+            }
+        }
+        for shape in [
+            PhiShape::Identity,
+            PhiShape::DragShear,
+            PhiShape::Drag,
+            PhiShape::DragTurbulent,
+        ] {
+            assert!(shapes.contains(&shape), "{shape:?} untested: {shapes:?}");
+        }
+    }
+}
