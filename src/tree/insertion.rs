@@ -162,6 +162,15 @@ impl SlodTree {
         } else {
             ([0.0; 3], [0.0; 3])
         };
+        // Nor can a cluster already wider than the merge reach: a union's box spans at least
+        // either box. On the large storm (linear k = 64, the last 180 of 600 steps) 83 of
+        // the 134 searches a step were of such clusters, whose Φ shear had spread them past
+        // the finest gust's reach: ~580 candidates' scattered rows read for no merge.
+        let first = if first < n && !limits.within_reach(bounds_c, bounds_c) {
+            n
+        } else {
+            first
+        };
         for k in (first..n).rev() {
             let o = self.arena.clusters[leaf as usize][k];
             // The size test first: it reads one compact array.
