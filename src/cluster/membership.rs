@@ -202,9 +202,50 @@ impl Clusters {
         c: u32,
         out: &mut Vec<MemberState>,
     ) {
+        // The members a lane chunk at a time: their deviations, Φ over the lanes
+        // (`Phi::apply_lanes`, the same bits as `Clusters::member_state_by`), then the states.
+        // One member at a time the loop was ~70 ns a member (the large storm's halves, ~4 µs
+        // a halve at ~54 members, a third of the error control's time).
+        const N: usize = 32;
         let phi = self.phi_once(c);
-        for s in self.members(c) {
-            out.push(self.member_by(phi.as_ref(), store, c, s));
+        let i = c as usize;
+        let (b, members) = (self.bias[i], self.members(c));
+        let (centre, velocity) = (self.centre_of(c), self.velocity_of(c));
+        out.reserve(members.len());
+        let mut s = members.start;
+        while s < members.end {
+            let m = N.min(members.end - s);
+            let mut d = [[0.0f64; N]; 6];
+            let mut o = [[0.0f64; N]; 6];
+            crate::dynamics::vectorised(
+                #[inline(always)]
+                || {
+                    for (j, dj) in d.iter_mut().enumerate() {
+                        let col = if j < 3 {
+                            &store.pos[j]
+                        } else {
+                            &store.vel[j - 3]
+                        };
+                        for (x, &y) in dj[..m].iter_mut().zip(&col[s..s + m]) {
+                            *x = b[j] + f64::from(y);
+                        }
+                    }
+                    match &phi {
+                        Some(p) => p.apply_lanes(&d, &mut o),
+                        None => o = d,
+                    }
+                },
+            );
+            for (k, t) in (s..s + m).enumerate() {
+                out.push(MemberState {
+                    id: store.id[t],
+                    pos: std::array::from_fn(|a| centre[a] + o[a][k]),
+                    vel: std::array::from_fn(|a| velocity[a] + o[3 + a][k]),
+                    mass: store.mass[t],
+                    death: store.death[t],
+                });
+            }
+            s += m;
         }
         self.empty_and_release(store, c);
     }

@@ -330,19 +330,6 @@ impl Clusters {
         }
     }
 
-    /// The member at store slot `s` of `c`, whole, with `c`'s Φ given as in
-    /// [`Clusters::member_state_by`].
-    fn member_by(&self, phi: Option<&Phi>, store: &ParticleStore, c: u32, s: usize) -> MemberState {
-        let (pos, vel) = self.member_state_by(phi, store, c, s);
-        MemberState {
-            id: store.id[s],
-            pos,
-            vel,
-            mass: store.mass[s],
-            death: store.death[s],
-        }
-    }
-
     /// Sets the grid-cell box that `c`'s relocation test compares its centre with.
     #[inline]
     pub(crate) fn set_cell(&mut self, c: u32, lo: [f32; 3], hi: [f32; 3]) {

@@ -67,6 +67,43 @@ impl Phi {
         out
     }
 
+    /// [`Phi::apply`] over `N` deviations at once, one per lane of `d` (position xyz, velocity
+    /// xyz), into `out`: each lane takes the same operations in the same order, so the same
+    /// bits, and the loops over lanes vectorise (a dissolve's members, one at a time, were ~70
+    /// ns each).
+    #[inline(always)]
+    pub fn apply_lanes<const N: usize>(&self, d: &[[f64; N]; 6], out: &mut [[f64; N]; 6]) {
+        let [d0, d1, d2, d3, d4, d5] = d;
+        for a in 0..3 {
+            let (x, y, p, v) = (self.x[a], self.y[a], self.p[a], self.v[a]);
+            let da = &d[a];
+            let (lo, hi) = out.split_at_mut(3);
+            let (pos, vel) = (&mut lo[a], &mut hi[a]);
+            if self.full {
+                for l in 0..N {
+                    pos[l] = da[l]
+                        + x[0] * d0[l]
+                        + x[1] * d1[l]
+                        + x[2] * d2[l]
+                        + p[0] * d3[l]
+                        + p[1] * d4[l]
+                        + p[2] * d5[l];
+                    vel[l] = y[0] * d0[l]
+                        + y[1] * d1[l]
+                        + y[2] * d2[l]
+                        + v[0] * d3[l]
+                        + v[1] * d4[l]
+                        + v[2] * d5[l];
+                }
+            } else {
+                for l in 0..N {
+                    pos[l] = da[l] + x[1] * d1[l] + p[0] * d3[l] + p[1] * d4[l] + p[2] * d5[l];
+                    vel[l] = y[1] * d1[l] + v[0] * d3[l] + v[1] * d4[l] + v[2] * d5[l];
+                }
+            }
+        }
+    }
+
     /// The position rows of [`Phi::apply`] alone (the same operations, so the same bits): a
     /// loop that needs members' positions only skips half the products.
     #[inline]
@@ -138,4 +175,41 @@ pub fn row_range(row: [f64; 6], lo: [f64; 6], hi: [f64; 6]) -> (f64, f64) {
         high += a.max(b);
     }
     (low, high)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Phi;
+
+    /// `apply_lanes` is `apply` lane by lane, to the bit, with and without the full blocks.
+    #[test]
+    fn lanes_apply_as_one_at_a_time() {
+        // A deterministic spread of entries and deviations, of mixed signs and magnitudes.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+        };
+        for full in [false, true] {
+            let mut block = || std::array::from_fn(|_| std::array::from_fn(|_| next()));
+            let phi = Phi {
+                x: block(),
+                y: block(),
+                p: block(),
+                v: block(),
+                full,
+            };
+            let d: [[f64; 5]; 6] = std::array::from_fn(|_| std::array::from_fn(|_| next()));
+            let mut out = [[0.0; 5]; 6];
+            phi.apply_lanes(&d, &mut out);
+            for l in 0..5 {
+                let one = phi.apply(std::array::from_fn(|j| d[j][l]));
+                for j in 0..6 {
+                    assert_eq!(out[j][l].to_bits(), one[j].to_bits(), "lane {l}, row {j}");
+                }
+            }
+        }
+    }
 }

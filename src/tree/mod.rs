@@ -110,6 +110,11 @@ pub struct SlodTree {
     scratch: Vec<MemberState>,
     #[serde(skip)]
     formed: Vec<u32>,
+    /// A split's sort keys and sorted states ([`splitting`]).
+    #[serde(skip)]
+    order: Vec<(i64, u64, u32)>,
+    #[serde(skip)]
+    sorted: Vec<MemberState>,
     #[serde(skip)]
     movers: Vec<u32>,
     /// Whether the movers' test runs on the pool, measured.
@@ -165,6 +170,8 @@ impl SlodTree {
             stats: TreeStats::default(),
             scratch: Vec::new(),
             formed: Vec::new(),
+            order: Vec::new(),
+            sorted: Vec::new(),
             movers: Vec::new(),
             movers_hand_off: Default::default(),
             mask: Vec::new(),

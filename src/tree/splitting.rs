@@ -124,7 +124,7 @@ impl SlodTree {
             let axis = (0..3)
                 .max_by(|&a, &b| spread[a].total_cmp(&spread[b]))
                 .unwrap_or(0);
-            part.sort_unstable_by(|x, y| x.pos[axis].total_cmp(&y.pos[axis]).then(x.id.cmp(&y.id)));
+            sort_along(part, axis, &mut self.order, &mut self.sorted);
             let mid = part.len() / 2;
             let split = part[mid].pos[axis] as f32;
             let cut = part.partition_point(|m| (m.pos[axis] as f32) < split);
@@ -240,4 +240,31 @@ fn weighted_centre(part: &[MemberState]) -> Vec3 {
         }
     }
     Vec3::from(c.map(|x| (x / total) as f32))
+}
+
+/// Sorts `part` by position along `axis`, ties by id (`f64::total_cmp`, then the id: a total
+/// order, so the result is the one any sort gives), through a key a member: 24-byte keys
+/// sorted and the 64-byte states moved once, where sorting the states moved them at every
+/// exchange (~2 µs a halve of ~54 members on the large storm). `keys` and `moved` are scratch.
+fn sort_along(
+    part: &mut [MemberState],
+    axis: usize,
+    keys: &mut Vec<(i64, u64, u32)>,
+    moved: &mut Vec<MemberState>,
+) {
+    // `total_cmp`'s order as a signed integer's.
+    let key = |x: f64| {
+        let b = x.to_bits() as i64;
+        b ^ (((b >> 63) as u64) >> 1) as i64
+    };
+    keys.clear();
+    keys.extend(
+        part.iter()
+            .enumerate()
+            .map(|(k, m)| (key(m.pos[axis]), m.id, k as u32)),
+    );
+    keys.sort_unstable();
+    moved.clear();
+    moved.extend(keys.iter().map(|&(_, _, k)| part[k as usize]));
+    part.copy_from_slice(moved);
 }
