@@ -152,7 +152,7 @@ impl SlodTree {
         // A full cluster cannot merge: skip the search. Otherwise the search is bounded: the
         // last MERGE_CANDIDATES of the leaf, the most recent arrivals, which in a stream are
         // the nearest.
-        let first = if room == 0 {
+        let mut first = if room == 0 {
             n
         } else {
             n.saturating_sub(MERGE_CANDIDATES)
@@ -166,11 +166,13 @@ impl SlodTree {
         // either box. On the large storm (linear k = 64, the last 180 of 600 steps) 83 of
         // the 134 searches a step were of such clusters, whose Φ shear had spread them past
         // the finest gust's reach: ~580 candidates' scattered rows read for no merge.
-        let first = if first < n && !limits.within_reach(bounds_c, bounds_c) {
-            n
-        } else {
-            first
-        };
+        if first < n && !limits.within_reach(bounds_c, bounds_c) {
+            if !self.physical {
+                self.leave_tree(clusters, c, r, leaf);
+                return;
+            }
+            first = n;
+        }
         for k in (first..n).rev() {
             let o = self.arena.clusters[leaf as usize][k];
             // The size test first: it reads one compact array.
@@ -186,6 +188,18 @@ impl SlodTree {
         self.settle(clusters, c, r, leaf);
         self.leaf_push(clusters, leaf, c);
         self.split_crowded(clusters, leaf);
+    }
+
+    /// Leaves `c`, which takes part in no merge (wider than the merge reach), out of the k-D
+    /// tree, as a full cluster that crosses a cell is ([`super::relocate`]): with the box of
+    /// `leaf`'s grid cell for its next relocation test.
+    fn leave_tree(&mut self, clusters: &mut Clusters, c: u32, r: u32, leaf: u32) {
+        self.stats.full_crossings += 1;
+        clusters.roi[c as usize] = r;
+        clusters.node[c as usize] = NONE;
+        let grid = &self.rois[r as usize].grid;
+        let (lo, hi) = grid.cell_bounds(self.arena.nodes[leaf as usize].cell);
+        clusters.set_cell(c, lo.to_array(), hi.to_array());
     }
 
     /// Places a detached cluster from the master node down.

@@ -92,8 +92,9 @@ pub struct TreeStats {
     pub splits: u64,
     /// k-D sibling pairs pruned back into their parent.
     pub prunes: u64,
-    /// Cell crossings of full clusters within their ROI, answered by the new cell's box
-    /// alone: the cluster stays out of the k-D tree ([`relocate`]).
+    /// Cell crossings of clusters that take part in no merge (full, or wider than the merge
+    /// reach) within their ROI, answered by the new cell's box alone, and placements of such
+    /// clusters: the cluster stays out of the k-D tree ([`relocate`]).
     #[serde(default)]
     pub full_crossings: u64,
 }

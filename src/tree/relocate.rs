@@ -20,6 +20,11 @@
 //! (merge search, splits, its new ROI) once it crosses a cell no longer full (it lost members,
 //! or the governor raised the maximum size: "clusters adapt as they are next placed", §5.2)
 //! or leaves its ROI, or when the top-down pass finds it inside an ROI of higher precedence.
+//! So does a cluster wider than the merge reach (no union box with it fits, whoever is
+//! placed): a placement leaves it out of the tree, and its crossings lift it while it stays
+//! that wide. On the large storm at linear k = 64 (the last 180 of 600 steps) 83 of the 134
+//! merge searches a step were of such clusters, which Φ's shear spreads past the finest gust's
+//! reach.
 //! On the large fountain 98-99 % of the clusters that cross a cell are full (56-74 % on the
 //! large storm), and placing one cost ~0.2-1 µs: a leaf search, a merge search over its
 //! neighbours' bounds, and the leaf lists' upkeep. Measured (2-core Xeon, builds alternated,
@@ -184,12 +189,24 @@ impl SlodTree {
         t.roi.region.contains(p) && t.grid.cell_of(p, self.bin(node.roi, speed, mm)) == node.cell
     }
 
-    /// Is `c`, whose centre `p` left its grid cell, a full cluster still inside its ROI? Then
+    /// Is `c`, whose centre `p` left its grid cell, still inside its ROI and out of every
+    /// merge: full, or wider than the merge reach (a union's box spans at least either box, so
+    /// no merge with it passes `within_reach`, as the placed cluster or as a candidate)? Then
     /// it need not be placed again (see [`SlodTree::lift`]).
     #[inline]
     fn lifts(&self, clusters: &Clusters, c: u32, p: Vec3) -> bool {
         let t = &self.rois[clusters.roi[c as usize] as usize];
-        clusters.size(c) == t.limits.max_cluster() && t.roi.accepts(p, 0.0)
+        let (size, max) = (clusters.size(c), t.limits.max_cluster());
+        if size > max || !t.roi.accepts(p, 0.0) {
+            return false;
+        }
+        // (Only a cluster out of the tree already is measured: one in it was wide enough to
+        // merge when it was placed, and its placement measures it again.)
+        size == max
+            || (clusters.node[c as usize] == NONE && {
+                let b = clusters.position_bounds(c);
+                !t.limits.within_reach(b, b)
+            })
     }
 
     /// A full cluster that crossed into another cell of its ROI: out of the k-D tree (if it

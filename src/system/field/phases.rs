@@ -542,6 +542,11 @@ mod tests {
         );
         let steps = ((super::super::DISSOLVE_S / sim.dt()).floor() as usize)
             .clamp(1, super::super::DISSOLVE_STEPS_MAX);
+        // The members the floor takes in the switch's first step, which its share does not
+        // count: a twin stepped without the switch (the same cull; its births clustered).
+        let mut twin = sim.clone();
+        twin.advance().expect("a step");
+        let floor = (before + twin.counts().births as usize).saturating_sub(members(&twin));
         // Every ROI loose: the last one's switch dissolves what all of them hold.
         let rois = sim.tree().rois().len();
         for r in 0..rois {
@@ -559,10 +564,11 @@ mod tests {
             left.push(members(&sim));
         }
         // Each step dissolves whole clusters up to its share (the last one may overshoot it
-        // by less than a cluster), so more than a step passes with clusters left.
+        // by less than a cluster) beside what the floor takes, so more than a step passes
+        // with clusters left.
         assert!(
-            left[0] < before && left[0] + share + 16 >= before,
-            "{before} -> {left:?}"
+            left[0] < before && left[0] + share + 16 + floor >= before,
+            "{before} -> {left:?}, share {share}, {floor} at the floor"
         );
         assert!(left[1] > 0, "all dissolved in two steps: {left:?}");
         assert_eq!(*left.last().expect("steps"), 0, "{left:?}");
