@@ -168,7 +168,8 @@ impl SlodTree {
         // the finest gust's reach: ~580 candidates' scattered rows read for no merge.
         if first < n && !limits.within_reach(bounds_c, bounds_c) {
             if !self.physical {
-                self.leave_tree(clusters, c, r, leaf);
+                let cell = self.arena.nodes[leaf as usize].cell;
+                self.out_of_tree(clusters, c, r, cell);
                 return;
             }
             first = n;
@@ -190,15 +191,14 @@ impl SlodTree {
         self.split_crowded(clusters, leaf);
     }
 
-    /// Leaves `c`, which takes part in no merge (wider than the merge reach), out of the k-D
-    /// tree, as a full cluster that crosses a cell is ([`super::relocate`]): with the box of
-    /// `leaf`'s grid cell for its next relocation test.
-    fn leave_tree(&mut self, clusters: &mut Clusters, c: u32, r: u32, leaf: u32) {
+    /// Keeps `c`, which takes part in no merge (full, or wider than the merge reach) and is in
+    /// no leaf, out of the k-D tree ([`super::relocate`]): in ROI `r`, with the box of grid
+    /// cell `cell` for its next relocation test.
+    pub(super) fn out_of_tree(&mut self, clusters: &mut Clusters, c: u32, r: u32, cell: u32) {
         self.stats.full_crossings += 1;
         clusters.roi[c as usize] = r;
         clusters.node[c as usize] = NONE;
-        let grid = &self.rois[r as usize].grid;
-        let (lo, hi) = grid.cell_bounds(self.arena.nodes[leaf as usize].cell);
+        let (lo, hi) = self.rois[r as usize].grid.cell_bounds(cell);
         clusters.set_cell(c, lo.to_array(), hi.to_array());
     }
 

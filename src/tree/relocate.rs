@@ -212,11 +212,10 @@ impl SlodTree {
     /// A full cluster that crossed into another cell of its ROI: out of the k-D tree (if it
     /// was in it), with the new cell's box for its next relocation test (see the module docs).
     fn lift(&mut self, clusters: &mut Clusters, c: u32, p: Vec3) {
-        self.stats.full_crossings += 1;
         self.detach(clusters, c);
-        let grid = &self.rois[clusters.roi[c as usize] as usize].grid;
-        let (lo, hi) = grid.cell_bounds(grid.cell_of(p, 0));
-        clusters.set_cell(c, lo.to_array(), hi.to_array());
+        let r = clusters.roi[c as usize];
+        let cell = self.rois[r as usize].grid.cell_of(p, 0);
+        self.out_of_tree(clusters, c, r, cell);
     }
 
     /// Bottom-up, then top-down placement of one cluster that left its leaf.
