@@ -519,6 +519,41 @@ mod tests {
         );
     }
 
+    /// Under a turbulent wind Φ's shear spreads clusters past the merge reach, and such a
+    /// cluster leaves the k-D tree though it is not full: it too keeps a cell box that holds
+    /// its centre, inside its ROI, and the bookkeeping holds every step.
+    #[test]
+    fn wide_clusters_leave_the_tree_and_keep_their_cell() {
+        use crate::scene::storm::{storm, StormConfig};
+        let config = StormConfig {
+            max_cluster: 64,
+            model: crate::motion::MotionModel::Linear,
+            ..Default::default()
+        };
+        let mut sim = super::super::fixed(&storm(&config).expect("valid storm"));
+        let mut wide = 0;
+        for _ in 0..600 {
+            sim.advance().expect("a step");
+            sim.check_invariants().expect("bookkeeping");
+            let (cl, tree) = (&sim.clusters, &sim.tree);
+            for c in (0..cl.slots()).filter(|&c| cl.alive[c] && cl.node[c] == NONE) {
+                let x = cl.centre_of(c as u32).map(|x| x as f32);
+                let inside = (0..3).all(|a| cl.cell_lo[a][c] <= x[a] && x[a] < cl.cell_hi[a][c]);
+                assert!(inside, "lifted cluster {c} at {x:?} outside its cell box");
+                let t = &tree.rois()[cl.roi[c] as usize];
+                assert!(
+                    t.roi.accepts(glam::Vec3::from(x), 0.0),
+                    "lifted cluster {c} left its ROI"
+                );
+                let b = cl.position_bounds(c as u32);
+                if cl.size(c as u32) < t.limits().max_cluster() && !t.limits().within_reach(b, b) {
+                    wide += 1;
+                }
+            }
+        }
+        assert!(wide > 0, "no wide cluster out of the tree");
+    }
+
     /// A switch to loose (here the ROIs' maximum sizes set to 1) dissolves the ROIs' clusters
     /// over `DISSOLVE_S` of steps, at most an equal share of their members a step, and loses
     /// or duplicates no particle on the way; once it is over, every particle is loose.
