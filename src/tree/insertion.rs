@@ -166,7 +166,7 @@ impl SlodTree {
         // either box. On the large storm (linear k = 64, the last 180 of 600 steps) 83 of
         // the 134 searches a step were of such clusters, whose Φ shear had spread them past
         // the finest gust's reach: ~580 candidates' scattered rows read for no merge.
-        if first < n && !limits.within_reach(bounds_c, bounds_c) {
+        if first < n && limits.overstretched(bounds_c.0, bounds_c.1) {
             if !self.physical {
                 let cell = self.arena.nodes[leaf as usize].cell;
                 self.out_of_tree(clusters, c, r, cell);

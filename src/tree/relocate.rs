@@ -204,8 +204,8 @@ impl SlodTree {
         // merge when it was placed, and its placement measures it again.)
         size == max
             || (clusters.node[c as usize] == NONE && {
-                let b = clusters.position_bounds(c);
-                !t.limits.within_reach(b, b)
+                let (lo, hi) = clusters.position_bounds(c);
+                t.limits.overstretched(lo, hi)
             })
     }
 

@@ -479,6 +479,28 @@ mod tests {
     use crate::system::Simulation;
     use crate::tree::rules;
 
+    /// Checks the bookkeeping, and that every live cluster out of the k-D tree lies in the
+    /// cell box its next relocation test reads, inside its ROI; returns those clusters.
+    fn lifted_in_their_cells(sim: &SlodSim) -> Vec<u32> {
+        sim.check_invariants().expect("bookkeeping");
+        let (cl, tree) = (&sim.clusters, &sim.tree);
+        let lifted: Vec<u32> = (0..cl.slots() as u32)
+            .filter(|&c| cl.alive[c as usize] && cl.node[c as usize] == NONE)
+            .collect();
+        for &c in &lifted {
+            let i = c as usize;
+            let x = cl.centre_of(c).map(|x| x as f32);
+            let inside = (0..3).all(|a| cl.cell_lo[a][i] <= x[a] && x[a] < cl.cell_hi[a][i]);
+            assert!(inside, "lifted cluster {c} at {x:?} outside its cell box");
+            let roi = &tree.rois()[cl.roi[i] as usize].roi;
+            assert!(
+                roi.accepts(glam::Vec3::from(x), 0.0),
+                "lifted cluster {c} left its ROI"
+            );
+        }
+        lifted
+    }
+
     /// Full clusters that cross a cell leave the k-D tree, and every one out of it after a
     /// step still lies in the cell box its next relocation test reads, inside its ROI: so it
     /// is placed again once it leaves either (or the top-down pass finds it in an ROI of
@@ -497,21 +519,7 @@ mod tests {
         let mut most = 0;
         for _ in 0..600 {
             sim.advance().expect("a step");
-            sim.check_invariants().expect("bookkeeping");
-            let (cl, tree) = (&sim.clusters, &sim.tree);
-            let mut lifted = 0;
-            for c in (0..cl.slots()).filter(|&c| cl.alive[c] && cl.node[c] == NONE) {
-                lifted += 1;
-                let x = cl.centre_of(c as u32).map(|x| x as f32);
-                let inside = (0..3).all(|a| cl.cell_lo[a][c] <= x[a] && x[a] < cl.cell_hi[a][c]);
-                assert!(inside, "lifted cluster {c} at {x:?} outside its cell box");
-                let roi = &tree.rois()[cl.roi[c] as usize].roi;
-                assert!(
-                    roi.accepts(glam::Vec3::from(x), 0.0),
-                    "lifted cluster {c} left its ROI"
-                );
-            }
-            most = most.max(lifted);
+            most = most.max(lifted_in_their_cells(&sim).len());
         }
         assert!(
             tree_crossings(&sim) > 0 && most > 10,
@@ -534,19 +542,11 @@ mod tests {
         let mut wide = 0;
         for _ in 0..600 {
             sim.advance().expect("a step");
-            sim.check_invariants().expect("bookkeeping");
-            let (cl, tree) = (&sim.clusters, &sim.tree);
-            for c in (0..cl.slots()).filter(|&c| cl.alive[c] && cl.node[c] == NONE) {
-                let x = cl.centre_of(c as u32).map(|x| x as f32);
-                let inside = (0..3).all(|a| cl.cell_lo[a][c] <= x[a] && x[a] < cl.cell_hi[a][c]);
-                assert!(inside, "lifted cluster {c} at {x:?} outside its cell box");
-                let t = &tree.rois()[cl.roi[c] as usize];
-                assert!(
-                    t.roi.accepts(glam::Vec3::from(x), 0.0),
-                    "lifted cluster {c} left its ROI"
-                );
-                let b = cl.position_bounds(c as u32);
-                if cl.size(c as u32) < t.limits().max_cluster() && !t.limits().within_reach(b, b) {
+            let (cl, rois) = (&sim.clusters, sim.tree.rois());
+            for c in lifted_in_their_cells(&sim) {
+                let limits = rois[cl.roi[c as usize] as usize].limits();
+                let (lo, hi) = cl.position_bounds(c);
+                if cl.size(c) < limits.max_cluster() && limits.overstretched(lo, hi) {
                     wide += 1;
                 }
             }
