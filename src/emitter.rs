@@ -31,7 +31,7 @@ use glam::Vec3;
 pub const MAX_RATE: f64 = 1e7;
 
 /// A particle source.
-#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Emitter {
     /// Nozzle position.
     pub(crate) position: Vec3,

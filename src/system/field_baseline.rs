@@ -14,7 +14,7 @@ use crate::emitter::Emitter;
 use crate::error::{Result, SlodError};
 use crate::roi::Region;
 use crate::scene::Scene;
-use crate::store::{ParticleBatch, ParticleId, ParticleInit};
+use crate::store::{ParticleId, ParticleInit};
 use crate::system::loose::{LooseAt, LooseParticles};
 use crate::system::timings::ms;
 use crate::system::{
@@ -51,7 +51,7 @@ pub struct BaselineSim {
     /// Solids the particles bounce off, tested per particle after each move.
     colliders: Vec<Collider>,
     #[serde(skip)]
-    batch: ParticleBatch,
+    births: crate::system::births::Births,
     /// Whether the whole step runs on a pool worker, measured.
     #[serde(skip)]
     step_hand_off: HandOff,
@@ -72,7 +72,7 @@ impl BaselineSim {
             last: StepTimings::default(),
             last_counts: StepCounts::default(),
             colliders: scene.colliders.clone(),
-            batch: ParticleBatch::default(),
+            births: Default::default(),
             step_hand_off: HandOff::default(),
         })
     }
@@ -222,11 +222,11 @@ impl BaselineSim {
         self.dt = check_dt32(dt)?;
         self.last.other_ms = 0.0;
         let t0 = Instant::now();
-        self.batch.clear();
-        for e in &mut self.emitters {
-            e.emit(self.time, self.dt, &mut self.batch);
+        // Drawn beside the last step's compaction where it could be (`births.rs`), as the
+        // SLOD engine's are beside its cull and relocation.
+        for batch in self.births.draw(&mut self.emitters, self.time, self.dt) {
+            self.particles.append_new(batch);
         }
-        self.particles.append_new(&self.batch);
         self.last.spawn_ms = ms(t0);
         let t1 = Instant::now();
         let t = (self.time + f64::from(self.dt)) as f32;
@@ -239,11 +239,12 @@ impl BaselineSim {
         // The store's next pages are faulted in beside the serial work to the next kernel
         // pass, as the SLOD engine's are (`store::prefault`).
         self.particles.prefault_ahead();
+        self.births.draw_ahead(&self.emitters, self.time, self.dt);
         let deaths = self.particles.remove_dead(None);
         self.last.cull_ms = ms(t2);
         self.last.relocation_ms = 0.0;
         self.last_counts = StepCounts {
-            births: self.batch.len() as u64,
+            births: self.births.len() as u64,
             deaths: deaths as u64,
             relocations: 0,
             bodies: self.particles.len() as u64,

@@ -14,6 +14,7 @@
 //! GPU composition data, events) sits on that engine.
 
 pub mod auto;
+pub mod births;
 pub mod bookkeeping;
 mod by_id;
 pub mod events;

@@ -104,7 +104,7 @@ pub struct SlodSim {
     #[serde(skip)]
     eager: Option<BTreeMap<u64, [f64; 6]>>,
     #[serde(skip)]
-    batch: ParticleBatch,
+    births: crate::system::births::Births,
     #[serde(skip)]
     group: Vec<MemberState>,
     #[serde(skip)]
@@ -219,7 +219,7 @@ impl SlodSim {
             last: StepTimings::default(),
             last_counts: StepCounts::default(),
             eager: None,
-            batch: ParticleBatch::default(),
+            births: Default::default(),
             group: Vec::new(),
             candidates: Vec::new(),
             cull_mask: Vec::new(),

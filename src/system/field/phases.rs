@@ -170,11 +170,12 @@ impl SlodSim {
     /// born. The four phases are public so that benchmarks can time each
     /// (`benches/field_step.rs`); `step` runs them in order, and so must anyone who calls them.
     pub fn spawn_phase(&mut self) -> usize {
-        let mut batch = std::mem::take(&mut self.batch);
+        // Drawn on an idle core beside the last step's cull and relocation where it could be
+        // (`births.rs`).
+        self.births.draw(&mut self.emitters, self.time, self.dt);
+        let births = std::mem::take(&mut self.births);
         let mut born = 0;
-        for e in 0..self.emitters.len() {
-            batch.clear();
-            self.emitters[e].emit(self.time, self.dt, &mut batch);
+        for batch in births.batches() {
             let n = batch.len();
             born += n;
             let first_id = self.store.take_ids(n);
@@ -186,7 +187,7 @@ impl SlodSim {
             }
             if self.loose_rois.iter().all(|&l| l) && self.eager.is_none() {
                 // Every ROI is loose: the batch goes to the flat array as it is.
-                self.loose.append_with_ids(&batch, first_id);
+                self.loose.append_with_ids(batch, first_id);
                 continue;
             }
             let mut i = 0;
@@ -205,7 +206,7 @@ impl SlodSim {
                 self.clusters.prefetch_next_slot();
                 let t = &self.tree.rois()[r as usize];
                 let (limits, params) = (*t.limits(), t.roi.params);
-                let j = run_end(&batch, i, &limits);
+                let j = run_end(batch, i, &limits);
                 // The block is asked for now and written after the centre's pass over the
                 // run (which hides the miss): spawn 0.39 -> 0.29-0.31 ms a step on the large
                 // fountain (in-process A/B, linear k = 32 and 64).
@@ -231,7 +232,7 @@ impl SlodSim {
                 i = j;
             }
         }
-        self.batch = batch;
+        self.births = births;
         born
     }
 

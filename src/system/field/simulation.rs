@@ -179,6 +179,9 @@ impl SlodSim {
         self.collision_phase();
         self.last.dynamics_ms = ms(t1);
         let t2 = Instant::now();
+        // The next step's births are drawn on an idle core beside the cull and the relocation
+        // (`births.rs`).
+        self.births.draw_ahead(&self.emitters, self.time, self.dt);
         let deaths = self.cull_phase();
         self.last.cull_ms = ms(t2);
         let t3 = Instant::now();
