@@ -47,26 +47,47 @@ fn run_end(batch: &ParticleBatch, i: usize, limits: &rules::Limits) -> usize {
 }
 
 /// [`run_end`] a particle at a time: the run grows while the next particle keeps it within
-/// the ROI's size, reach, θ and λ.
+/// the ROI's size, reach, θ and λ. The velocity tests come first, a window of
+/// [`RUN_WINDOW`] in lanes (two square roots each, which one at a time in the loop's
+/// dependency chain cost ~20 ns a birth on the large storm, whose volume emitter's runs are
+/// mostly cut short by the reach), then the box grows member by member to the first that
+/// breaks either.
 fn run_end_one_by_one(batch: &ParticleBatch, i: usize, limits: &rules::Limits) -> usize {
     let n = batch.len();
     let p0 = batch.get(i);
     let v0 = p0.vel.as_dvec3().to_array();
+    let end = i + (n - i).min(limits.max_cluster().max(1));
     let (mut lo, mut hi) = (p0.pos, p0.pos);
     let mut j = i + 1;
-    while j < n && !limits.is_full(j - i) {
-        let p = batch.get(j);
-        let (l, h) = (lo.min(p.pos), hi.max(p.pos));
-        let fits = limits.spans_within(f64::from((h - l).max_element()));
-        let v = p.vel.as_dvec3().to_array();
-        if !fits || !limits.velocities_compatible(v0, v) {
-            break;
+    while j < end {
+        let to = (j + RUN_WINDOW).min(end);
+        let mut compatible = [false; RUN_WINDOW];
+        let v = [0, 1, 2].map(|a| &batch.vel[a][j..to]);
+        vectorised(
+            #[inline(always)]
+            || {
+                let tests = v[0].iter().zip(v[1]).zip(v[2]);
+                for (ok, ((&x, &y), &z)) in compatible.iter_mut().zip(tests) {
+                    let vk = [f64::from(x), f64::from(y), f64::from(z)];
+                    *ok = limits.velocities_compatible(v0, vk);
+                }
+            },
+        );
+        for (k, &ok) in (j..to).zip(&compatible) {
+            let p = Vec3::new(batch.pos[0][k], batch.pos[1][k], batch.pos[2][k]);
+            let (l, h) = (lo.min(p), hi.max(p));
+            if !ok || !limits.spans_within(f64::from((h - l).max_element())) {
+                return k;
+            }
+            (lo, hi) = (l, h);
         }
-        (lo, hi) = (l, h);
-        j += 1;
+        j = to;
     }
-    j
+    end
 }
+
+/// Births whose velocity tests [`run_end_one_by_one`] runs at once.
+const RUN_WINDOW: usize = 64;
 
 impl SlodSim {
     /// Phase 2½ (with colliders): every cluster whose members' box meets a collider's box is
@@ -622,6 +643,9 @@ mod tests {
             (state >> 40) as f32 / (1u64 << 24) as f32
         };
         for (max_cluster, breadth, theta, lambda) in [
+            // Runs longer than the velocity tests' window.
+            (200, 5.0, 0.3, 1.2),
+            (200, 0.5, 0.3, 1.2),
             (64, 0.5, 0.3, 1.2),
             (8, 0.05, 0.3, 1.2),
             (32, 0.5, 0.02, 1.2),
@@ -641,7 +665,13 @@ mod tests {
             let (mut i, mut runs, mut whole) = (0, 0, 0);
             while i < batch.len() {
                 let j = run_end(&batch, i, &limits);
-                assert_eq!(j, run_end_one_by_one(&batch, i, &limits), "run from {i}");
+                let reference = run_end_scalar(&batch, i, &limits);
+                assert_eq!(j, reference, "run from {i}");
+                assert_eq!(
+                    run_end_one_by_one(&batch, i, &limits),
+                    reference,
+                    "run from {i}"
+                );
                 assert!(j > i);
                 whole += usize::from(j - i == max_cluster as usize);
                 (i, runs) = (j, runs + 1);
@@ -651,6 +681,26 @@ mod tests {
                 assert!(whole < runs, "no run cut short by the reach");
             }
         }
+    }
+
+    /// Where a run ends, a member at a time in the plainest form: the box and the velocity
+    /// test of each next member, in the arithmetic `run_end` must reproduce.
+    fn run_end_scalar(batch: &ParticleBatch, i: usize, limits: &rules::Limits) -> usize {
+        let p0 = batch.get(i);
+        let v0 = p0.vel.as_dvec3().to_array();
+        let (mut lo, mut hi) = (p0.pos, p0.pos);
+        let mut j = i + 1;
+        while j < batch.len() && !limits.is_full(j - i) {
+            let p = batch.get(j);
+            let (l, h) = (lo.min(p.pos), hi.max(p.pos));
+            let fits = limits.spans_within(f64::from((h - l).max_element()));
+            if !fits || !limits.velocities_compatible(v0, p.vel.as_dvec3().to_array()) {
+                break;
+            }
+            (lo, hi) = (l, h);
+            j += 1;
+        }
+        j
     }
 
     fn tree_crossings(sim: &SlodSim) -> u64 {
