@@ -22,6 +22,16 @@ use crate::store::ParticleBatch;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 
+/// Fewest births (the last step's) worth drawing ahead. Handing a job to the pool costs the
+/// caller about a microsecond on this VM, what ~50–100 births cost to draw, and a tight loop
+/// of steps leaves the job no time to finish. One engine stepped in a loop (paper fountain,
+/// 51 births a step, four runs each, alternated, 2-core AMD EPYC): 10.31 µs a step drawn
+/// ahead, 10.08 µs with this floor; the cones 27.9 against 26.5 µs. With other engines
+/// stepped in between (as `slod compare` and a game's frame give the job time) drawing ahead
+/// was the faster, 9.0 against 9.7 µs; the ratio to the baseline, which draws the same way,
+/// moved within the runs' noise either way. Small batches are drawn on the spot.
+pub const DRAW_AHEAD_MIN: usize = 256;
+
 /// The births of one step, an emitter's batch each, and the draw made ahead for the next.
 #[derive(Debug, Default)]
 pub struct Births {
@@ -94,9 +104,11 @@ impl Births {
 
     /// Starts drawing the step at `time`, `dt` from copies of `emitters` on a pool worker,
     /// for the next [`Births::draw`] to take. Nothing starts without emitters, with a pool of
-    /// one thread, or while the last draw ahead is still running.
+    /// one thread, while the last draw ahead is still running, or when the last draw had
+    /// fewer than [`DRAW_AHEAD_MIN`] births.
     pub fn draw_ahead(&mut self, emitters: &[Emitter], time: f64, dt: f32) {
         if emitters.is_empty()
+            || self.len() < DRAW_AHEAD_MIN
             || rayon::current_num_threads() < 2
             || self.busy.load(Ordering::Acquire)
         {
@@ -145,10 +157,16 @@ impl Births {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scene::fountain::Scale;
     use crate::scene::storm::{storm, StormConfig};
 
+    /// The large storm's emitter: ~2,900 births a step, past [`DRAW_AHEAD_MIN`].
     fn emitters() -> Vec<Emitter> {
-        storm(&StormConfig::default()).unwrap().emitters
+        let large = StormConfig {
+            scale: Scale::Large,
+            ..Default::default()
+        };
+        storm(&large).unwrap().emitters
     }
 
     fn columns(b: &[ParticleBatch]) -> Vec<Vec<u32>> {
