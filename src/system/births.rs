@@ -130,9 +130,16 @@ impl Births {
         });
     }
 
-    /// The batches of the last [`Births::draw`].
-    pub fn batches(&self) -> &[ParticleBatch] {
-        &self.batches
+    /// Takes the batches of the last [`Births::draw`] out, to be read while their owner is
+    /// borrowed otherwise, and handed back with [`Births::restore`] (their allocations are
+    /// kept for the next draw).
+    pub fn take_batches(&mut self) -> Vec<ParticleBatch> {
+        std::mem::take(&mut self.batches)
+    }
+
+    /// Hands back what [`Births::take_batches`] took.
+    pub fn restore(&mut self, batches: Vec<ParticleBatch>) {
+        self.batches = batches;
     }
 
     /// Births in the last draw, all emitters.

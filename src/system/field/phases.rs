@@ -194,9 +194,9 @@ impl SlodSim {
         // Drawn on an idle core beside the last step's cull and relocation where it could be
         // (`births.rs`).
         self.births.draw(&mut self.emitters, self.time, self.dt);
-        let births = std::mem::take(&mut self.births);
+        let batches = self.births.take_batches();
         let mut born = 0;
-        for batch in births.batches() {
+        for batch in &batches {
             let n = batch.len();
             born += n;
             let first_id = self.store.take_ids(n);
@@ -253,7 +253,7 @@ impl SlodSim {
                 i = j;
             }
         }
-        self.births = births;
+        self.births.restore(batches);
         born
     }
 
