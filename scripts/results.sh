@@ -22,7 +22,7 @@ o=out/results
 results=docs/results.md
 readme=README.md
 
-steps=(demo galaxy-10k galaxy-100k fountain-large parity fountain-phases fountain-layout
+steps=(demo galaxy-10k galaxy-100k galaxy-100k-theta fountain-large parity fountain-phases fountain-layout
     fountain-auto cones-auto storm-large governor fountain-budget fountain-view galaxy-view
     cones fountain-extent near-field galaxy-ablation galaxy-models galaxy-heavy tidal-cost
     galaxy-1m opening-angle bench-gravity snapshot-formats)
@@ -77,6 +77,12 @@ step_galaxy_10k() {
 step_galaxy_100k() {
     $slod compare galaxy --stars 100000 --seconds 1 --out "$o/galaxy-100k" | tee "$o/galaxy-100k.txt"
     put galaxy-100k "$results" R table "$o/galaxy-100k.txt" 0
+}
+# SLOD's own walk at a coarser opening angle (the speed reference stays Barnes-Hut θ = 0.5).
+step_galaxy_100k_theta() {
+    $slod compare galaxy --stars 100000 --seconds 1 --sizes 64,128,256 --slod-theta 0.9 \
+        --out "$o/galaxy-100k-theta" | tee "$o/galaxy-100k-theta.txt"
+    put galaxy-100k-theta "$results" R table "$o/galaxy-100k-theta.txt" 0
 }
 
 # The fountain at large scale, and the README's fountain table.

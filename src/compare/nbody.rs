@@ -110,11 +110,14 @@ fn slod_force_error(sim: &SlodNbody, exact: &[Vec<f64>; 3]) -> f64 {
 ///
 /// Direct summation runs throughout up to [`crate::system::DIRECT_ENERGY_MAX`] bodies; above, and up to 200,000, it
 /// is timed on its first `direct_steps` steps only (its errors are then `null`).
+///
+/// The SLOD rows walk their trees at opening angle `slod_theta` (the speed reference is
+/// Barnes-Hut at θ = 0.5 whatever it is); rows at another angle than 0.5 say so in their label.
 pub fn nbody(
     a: &SceneArgs,
     sizes: &[u32],
     seconds: f64,
-    direct_steps: usize,
+    (direct_steps, slod_theta): (usize, f64),
     camera: Option<CameraPath>,
     dir: &Path,
 ) -> Result<Report> {
@@ -122,6 +125,7 @@ pub fn nbody(
     let source = NbodySource {
         framing: super::scenes::nbody_framing(a.kind),
         build: Box::new(move |k, model| nbody_scene(&SceneArgs { model, ..a }, k)),
+        slod_theta,
     };
     nbody_from(&source, sizes, seconds, direct_steps, camera, dir)
 }
@@ -134,6 +138,8 @@ pub struct NbodySource<'a> {
     /// The scene at size `k` under `model`.
     #[allow(clippy::type_complexity)]
     pub build: Box<dyn Fn(u32, MotionModel) -> Result<NbodyScene> + 'a>,
+    /// The SLOD engines' Barnes-Hut opening angle.
+    pub slod_theta: f64,
 }
 
 /// [`nbody()`] for any source of scenes (a scene file's generator, say).
@@ -210,9 +216,9 @@ pub fn nbody_from(
     for model in MODELS {
         for &k in sizes {
             let sc = (source.build)(k, model)?;
-            let sim = SlodNbody::new(&sc, gravity(false, 0.5, eps)?)?;
+            let sim = SlodNbody::new(&sc, gravity(false, source.slod_theta, eps)?)?;
             let e = slod_force_error(&sim, &exact);
-            let mut r = blank("slod", Some(k), Some(0.5));
+            let mut r = blank("slod", Some(k), Some(source.slod_theta));
             r.model = Some(model.to_string());
             add(r, Box::new(sim), Some(e), false)?;
         }
@@ -249,9 +255,9 @@ pub fn nbody_from(
                 }
                 sc.rois.insert(first, o);
                 sc.rois.insert(first, c);
-                let sim = SlodNbody::new(&sc, gravity(false, 0.5, eps)?)?;
+                let sim = SlodNbody::new(&sc, gravity(false, source.slod_theta, eps)?)?;
                 let e = slod_force_error(&sim, &exact);
-                let mut r = blank("slod-view", Some(k), Some(0.5));
+                let mut r = blank("slod-view", Some(k), Some(source.slod_theta));
                 r.model = Some(model.to_string());
                 add(r, Box::new(sim), Some(e), false)?;
                 views.push((first, grid));

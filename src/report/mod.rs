@@ -227,10 +227,17 @@ impl Row {
     /// A short label: "slod 16", "barnes-hut θ=0.5", "subsample 8", "no-slod".
     pub fn label(&self) -> String {
         match (self.method.as_str(), self.max_cluster, self.theta) {
-            ("slod", Some(k), _) => match &self.model {
-                Some(m) => format!("slod {m} {k}"),
-                None => format!("slod {k}"),
-            },
+            ("slod", Some(k), theta) => {
+                let base = match &self.model {
+                    Some(m) => format!("slod {m} {k}"),
+                    None => format!("slod {k}"),
+                };
+                // N-body rows walk at θ = 0.5 unless asked otherwise (`--slod-theta`).
+                match theta {
+                    Some(t) if t != 0.5 => format!("{base} θ={t}"),
+                    _ => base,
+                }
+            }
             ("slod-auto", Some(k), _) => {
                 format!("slod-auto {} {k}", self.model.as_deref().unwrap_or("?"))
             }
@@ -409,5 +416,26 @@ impl Report {
             );
         }
         Some(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Row;
+
+    /// A SLOD row's label names its opening angle only when it walks at another than 0.5
+    /// (`slod compare --slod-theta`), so the default rows keep the labels the scripts read.
+    #[test]
+    fn slod_labels_name_an_opening_angle_other_than_the_default() {
+        let row = |theta| Row {
+            method: "slod".into(),
+            max_cluster: Some(64),
+            theta,
+            model: Some("linear".into()),
+            ..Default::default()
+        };
+        assert_eq!(row(Some(0.5)).label(), "slod linear 64");
+        assert_eq!(row(None).label(), "slod linear 64");
+        assert_eq!(row(Some(0.9)).label(), "slod linear 64 θ=0.9");
     }
 }

@@ -61,6 +61,10 @@ struct CompareArgs {
     /// computed); 0 leaves it out.
     #[arg(long, default_value_t = 2)]
     direct_steps: usize,
+    /// N-body: the SLOD engines' Barnes-Hut opening angle (the speed reference stays
+    /// Barnes-Hut at θ = 0.5; rows at another angle say so in their label).
+    #[arg(long, value_parser = positive_finite, default_value_t = 0.5)]
+    slod_theta: f64,
     /// Fountain, linear model: split clusters on their error estimate or on extent.
     #[arg(long, default_value = "error")]
     split_rule: SplitRule,
@@ -383,6 +387,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 nbody: o,
                 out,
                 direct_steps,
+                slod_theta,
                 split_rule,
                 budget_ms,
                 camera,
@@ -416,7 +421,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 Some(sn) if budget_ms.is_none() => {
                     let a = nbody_args(sn, &o, scale, seed, 1, MotionModel::Rigid);
                     let secs = seconds.unwrap_or(1.0);
-                    compare::nbody(&a, &sizes, secs, direct_steps, camera, &dir)?
+                    compare::nbody(&a, &sizes, secs, (direct_steps, slod_theta), camera, &dir)?
                 }
                 Some(_) => return Err("--budget-ms governs field scenes; N-body has none".into()),
             };
