@@ -45,7 +45,7 @@ pub fn demo(out: &Path) -> Result<()> {
     let s = storm(&sizes, 10.0, scale, 1, rule, None, None, &dir)?;
     print(&s, &dir);
     let dir = out.join("galaxy");
-    let g = nbody(&demo_galaxy(1), &sizes, 4.0, (0, 0.5), None, &dir)?;
+    let g = nbody(&demo_galaxy(1), &sizes, 4.0, 0, 0.5, None, &dir)?;
     print(&g, &dir);
     println!(
         "\ndemo finished in {:.0} s; pictures in {}/fountain, {}/storm and {}/galaxy",

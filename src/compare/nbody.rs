@@ -117,7 +117,8 @@ pub fn nbody(
     a: &SceneArgs,
     sizes: &[u32],
     seconds: f64,
-    (direct_steps, slod_theta): (usize, f64),
+    direct_steps: usize,
+    slod_theta: f64,
     camera: Option<CameraPath>,
     dir: &Path,
 ) -> Result<Report> {

@@ -421,7 +421,7 @@ fn real_main() -> std::result::Result<(), Box<dyn std::error::Error>> {
                 Some(sn) if budget_ms.is_none() => {
                     let a = nbody_args(sn, &o, scale, seed, 1, MotionModel::Rigid);
                     let secs = seconds.unwrap_or(1.0);
-                    compare::nbody(&a, &sizes, secs, (direct_steps, slod_theta), camera, &dir)?
+                    compare::nbody(&a, &sizes, secs, direct_steps, slod_theta, camera, &dir)?
                 }
                 Some(_) => return Err("--budget-ms governs field scenes; N-body has none".into()),
             };
